@@ -1,0 +1,1 @@
+//! The learner configuration (issue 2).

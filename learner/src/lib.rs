@@ -1,0 +1,21 @@
+//! The ACR learner: everything that trains.
+//!
+//! It keeps the replay buffers, learns the action-chunk representation (a causal Transformer
+//! encoder trained with the action-chunk bisimulation metric, and its decoder), keeps the
+//! representation valid with periodic updates and the adaptive range, runs TD3 in the latent
+//! space, and publishes new weights to the actors.
+//!
+//! # Layout
+//! - [`config`]: the TOML run configuration, validated field by field.
+//! - [`batch`]: the batch types that flow from the replay buffer into the pure updates.
+//! - [`repr`]: the representation interface, ACR and the identity representation (pure).
+//! - [`td3`]: TD3 over latent chunks as a pure update (pure).
+//! - [`replay`]: the chunk replay buffers `D_r` and `D`.
+//!
+//! The algorithm modules (`repr`, `td3`) do no IPC, no file IO and read no clock.
+
+pub mod batch;
+pub mod config;
+pub mod repr;
+pub mod replay;
+pub mod td3;

@@ -1,0 +1,1 @@
+//! The chunk replay buffers (issue 5).

@@ -1,0 +1,1 @@
+//! The action-chunk representation (issue 9).

@@ -1,0 +1,1 @@
+//! TD3 over latent chunks (issue 5).

@@ -1,0 +1,1 @@
+//! Flat weights snapshots (issue 9).
