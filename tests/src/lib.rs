@@ -1,1 +1,70 @@
-//! placeholder
+//! Shared helpers for the end-to-end tests in `tests/tests/`: where the real binaries are, and
+//! scratch folders that clean up after themselves.
+//!
+//! The tests start the real `learner` and `actor` binaries. `deploy/test.sh` builds them first
+//! (`cargo build --workspace --bins`); they sit in the same target folder as the test binary.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// Path of a workspace binary (`learner`, `actor`) built in the same profile as this test.
+/// `ACR_BIN_DIR` overrides the folder.
+pub fn bin(name: &str) -> PathBuf {
+    let dir = match std::env::var_os("ACR_BIN_DIR") {
+        Some(dir) => PathBuf::from(dir),
+        None => {
+            // target/<profile>/deps/<test-binary> -> target/<profile>/
+            let exe = std::env::current_exe().expect("the test binary knows its path");
+            exe.parent().and_then(Path::parent).expect("test binary lives in target/<profile>/deps").to_path_buf()
+        }
+    };
+    let path = dir.join(name);
+    assert!(
+        path.is_file(),
+        "{} is missing: build the binaries first with `cargo build --workspace --bins` (deploy/test.sh does)",
+        path.display()
+    );
+    path
+}
+
+/// Runs a binary to completion with the given arguments, in `cwd`.
+pub fn run_in(cwd: &Path, name: &str, args: &[&str]) -> Output {
+    Command::new(bin(name)).args(args).current_dir(cwd).output().expect("the binary starts")
+}
+
+/// A scratch folder under the system temp dir, removed on drop.
+pub struct Scratch(PathBuf);
+
+impl Scratch {
+    pub fn new(tag: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("acr-test-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("temp dir is writable");
+        Self(dir)
+    }
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+    /// Writes `text` to `name` inside the folder and returns its path.
+    pub fn write(&self, name: &str, text: &str) -> PathBuf {
+        let path = self.0.join(name);
+        std::fs::write(&path, text).expect("temp file is writable");
+        path
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Standard error of a finished process, as text.
+pub fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// Standard output of a finished process, as text.
+pub fn stdout(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}

@@ -1,0 +1,123 @@
+//! The two binaries' command lines: help text, and exit status 2 with a message that names the
+//! problem for bad arguments and bad configs.
+
+use acr_tests::{run_in, stderr, stdout, Scratch};
+
+const GOOD: &str = r#"
+[run]
+name = "cli-test"
+env = "pusher"
+seed = 3
+total_env_steps = 20000
+
+[actors]
+processes = 2
+envs_per_actor = 1
+"#;
+
+#[test]
+fn learner_help_explains_every_option() {
+    let dir = Scratch::new("learner-help");
+    let out = run_in(dir.path(), "learner", &["--help"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let help = stdout(&out);
+    for option in ["--config", "--run-dir", "--set", "--check", "RUST_LOG"] {
+        assert!(help.contains(option), "learner --help does not mention {option}:\n{help}");
+    }
+}
+
+#[test]
+fn actor_help_explains_every_option() {
+    let dir = Scratch::new("actor-help");
+    let out = run_in(dir.path(), "actor", &["--help"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let help = stdout(&out);
+    for option in ["--env", "--num-envs", "--run-id", "--actor-id", "--seed", "--rollout", "--episodes"] {
+        assert!(help.contains(option), "actor --help does not mention {option}:\n{help}");
+    }
+}
+
+#[test]
+fn learner_missing_config_exits_2_naming_the_file() {
+    let dir = Scratch::new("missing");
+    let out = run_in(dir.path(), "learner", &["--config", "missing.toml"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(err.contains("missing.toml"), "{err}");
+    assert_eq!(err.trim_end().lines().filter(|l| l.starts_with("error:")).count(), 1, "{err}");
+}
+
+#[test]
+fn learner_unknown_field_exits_2_naming_the_field() {
+    let dir = Scratch::new("unknown");
+    let path = dir.write("bad.toml", &GOOD.replace("seed = 3", "seed = 3\nsede = 4"));
+    let out = run_in(dir.path(), "learner", &["--config", path.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(err.contains("sede") && err.contains("bad.toml"), "{err}");
+}
+
+#[test]
+fn learner_out_of_range_field_exits_2_naming_field_and_range() {
+    let dir = Scratch::new("range");
+    let path = dir.write("bad.toml", &GOOD.replace("processes = 2", "processes = 500"));
+    let out = run_in(dir.path(), "learner", &["--config", path.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(err.contains("actors.processes") && err.contains("0..=64") && err.contains("500"), "{err}");
+}
+
+#[test]
+fn learner_wrong_type_exits_2_naming_the_field() {
+    let dir = Scratch::new("type");
+    let path = dir.write("bad.toml", &GOOD.replace("seed = 3", "seed = \"three\""));
+    let out = run_in(dir.path(), "learner", &["--config", path.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(err.contains("run.seed"), "{err}");
+}
+
+#[test]
+fn learner_unknown_task_lists_the_known_ones() {
+    let dir = Scratch::new("task");
+    let path = dir.write("bad.toml", &GOOD.replace("\"pusher\"", "\"pushr\""));
+    let out = run_in(dir.path(), "learner", &["--config", path.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(err.contains("run.env") && err.contains("maze-ultra") && err.contains("pushr"), "{err}");
+}
+
+#[test]
+fn learner_check_prints_resolved_config_with_overrides() {
+    let dir = Scratch::new("check");
+    let path = dir.write("good.toml", GOOD);
+    let out = run_in(
+        dir.path(),
+        "learner",
+        &["--config", path.to_str().unwrap(), "--check", "--set", "schedule.replay_ratio=0.5", "--set", "run.seed=9"],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let resolved = stdout(&out);
+    assert!(resolved.contains("replay_ratio = 0.5"), "{resolved}");
+    assert!(resolved.contains("seed = 9"), "{resolved}");
+    // Defaults are written out in full.
+    assert!(resolved.contains("random_chunks = 10000"), "{resolved}");
+}
+
+#[test]
+fn learner_bad_override_exits_2() {
+    let dir = Scratch::new("override");
+    let path = dir.write("good.toml", GOOD);
+    let out = run_in(dir.path(), "learner", &["--config", path.to_str().unwrap(), "--set", "noequals"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("noequals"), "{}", stderr(&out));
+}
+
+#[test]
+fn actor_unknown_env_exits_2_listing_the_known_ones() {
+    let dir = Scratch::new("actor-env");
+    let out = run_in(dir.path(), "actor", &["--env", "thrown", "--rollout", "zero", "--episodes", "1"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(err.contains("thrown") && err.contains("thrower"), "{err}");
+}
