@@ -1,0 +1,647 @@
+//! The nine MuJoCo tasks of the paper behind one small gymnasium-style interface.
+//!
+//! Three families, written for this project from the facts sheet
+//! (`shared/specs/ENVIRONMENTS.md`) with our own MJCF files in `actors/models/`:
+//! - [`reacher`]: the DynE 2-DoF arms in a vertical plane (`reacher-vertical`, `reacher-turn`,
+//!   `reacher-push`); RK4, dt 0.01 × 2, 100 steps.
+//! - [`arm`]: the gym-v2 7-DoF arms (`pusher`, `striker`, `thrower`); Euler, dt 0.01 × 5,
+//!   100 steps.
+//! - [`maze`]: the D4RL maze2d point mass (`maze-medium`, `maze-large`, `maze-ultra`); the models
+//!   are generated from the layout strings; Euler, dt 0.01, 600/800/1000 steps.
+//!
+//! # The interface
+//! - [`spec`] gives a task's [`EnvSpec`] without touching MuJoCo (the learner sizes its networks
+//!   from it); [`make`] builds a runnable [`Env`].
+//! - [`Env::reset`]`(seed)` returns the first observation. `Some(seed)` reseeds the env's own RNG
+//!   (ChaCha8, `seed_from_u64`); `None` continues the current stream, as in gymnasium.
+//! - [`Env::step`]`(action)` returns a [`Step`] (`obs`, `reward`, `terminated`, `truncated`).
+//!   Observations are `f32` copies of MuJoCo's `f64` state; nothing is allocated per step.
+//!
+//! # Deviations and decisions
+//! - **Reward timing as in the originals.** The arms compute the reward from the state *before*
+//!   the physics step (with the current action in the control cost), the mazes after it.
+//! - **Positions are read the way the originals read them.** mujoco-py and our code both read
+//!   `data.xpos` / `data.site_xpos` as MuJoCo leaves them after `mj_step`. `mj_step` computes
+//!   kinematics at the *start* of its last substep and then integrates, so these positions lag
+//!   the returned `qpos` by one substep (0.01 s). The originals' rewards and observations carry
+//!   the same lag, so we keep it rather than pay for an extra `mj_kinematics` per step.
+//! - **Latches (Striker, Thrower).** The originals keep a live numpy view of `xpos`, so their
+//!   "strike position" and "hit location" are never latched. We implement the evident intent and
+//!   copy the position at the moment of the strike or hit. [`arm::Arm::with_live_view_latch`]
+//!   reproduces the original (unlatched) behaviour.
+//! - **The reachers' target** is a mocap body instead of a static body moved by editing
+//!   `model.body_pos`: it has no mass, no joint and no collision, so physics and observations
+//!   are the same, and the compiled model stays immutable (shareable across envs).
+//! - **Contact rejection** at reset uses MuJoCo's own collision detection: after setting the
+//!   sampled state, `mj_forward` runs and the try is accepted when `ncon == 0`, up to 1000 tries
+//!   (the last try is kept if none passes, as the original loop does).
+//! - **Time limits are truncation.** No task ever sets `terminated`; `truncated` is set on the
+//!   step that reaches `max_episode_steps`. Stepping again before `reset` is an error.
+//! - **Actions.** NaN, infinite or wrong-length actions are rejected with [`EnvError`]. Finite
+//!   out-of-range actions are accepted as in gym: MuJoCo clamps `ctrl` to `ctrlrange`, while the
+//!   arms' control cost uses the raw action; the mazes clip to [−1, 1] first, as D4RL does.
+//! - **RNG streams.** Draws follow the originals' structure (same distributions, same order
+//!   within a reset) but come from ChaCha8, so no trajectory matches numpy's draws. An env that
+//!   was never reset with a seed uses seed 0, so every run is reproducible.
+//! - **The maze's velocity clip** writes `qvel` directly; the original goes through
+//!   `set_state`, whose extra `mj_forward` is recomputed by `mj_step` anyway.
+
+pub mod arm;
+pub mod maze;
+pub mod reacher;
+
+use std::sync::Arc;
+
+use mujoco_rs::prelude::{MjData, MjModel, MjtObjBase};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// The CLI names of the nine tasks, in the paper's order.
+pub const TASK_NAMES: [&str; 9] = [
+    "reacher-vertical",
+    "reacher-turn",
+    "reacher-push",
+    "pusher",
+    "striker",
+    "thrower",
+    "maze-medium",
+    "maze-large",
+    "maze-ultra",
+];
+
+/// Everything a learner needs to know about a task, without building its model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvSpec {
+    /// The CLI name, one of [`TASK_NAMES`].
+    pub name: String,
+    /// Length of every observation.
+    pub obs_dim: usize,
+    /// Length of every action (the number of actuators).
+    pub act_dim: usize,
+    /// Lower action bounds (the actuators' `ctrlrange`), `act_dim` values.
+    pub act_low: Vec<f32>,
+    /// Upper action bounds (the actuators' `ctrlrange`), `act_dim` values.
+    pub act_high: Vec<f32>,
+    /// The time limit: the step that reaches it returns `truncated = true`.
+    pub max_episode_steps: u32,
+    /// MuJoCo's `timestep` in seconds.
+    pub timestep: f64,
+    /// `mj_step` calls per env step.
+    pub frame_skip: u32,
+    /// Seconds per env step: `timestep × frame_skip`.
+    pub dt: f64,
+}
+
+/// What can go wrong when naming, building or stepping an env.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The name is none of [`TASK_NAMES`].
+    #[error("unknown env '{name}': expected one of {}", TASK_NAMES.join(", "))]
+    UnknownEnv { name: String },
+    /// The action does not have `act_dim` values.
+    #[error("action for {env} has {found} values: expected {expected}")]
+    ActionLength { env: &'static str, expected: usize, found: usize },
+    /// The action holds a NaN or an infinity.
+    #[error("action for {env} has {value} at index {index}: expected finite values")]
+    NonFiniteAction { env: &'static str, index: usize, value: f32 },
+    /// `step` before the first `reset`.
+    #[error("step called on {env} before reset: call reset first")]
+    StepBeforeReset { env: &'static str },
+    /// `step` after the episode was truncated.
+    #[error("step called on {env} after its episode ended at {steps} steps: call reset first")]
+    EpisodeOver { env: &'static str, steps: u32 },
+    /// MuJoCo rejected a model.
+    #[error("could not compile the MuJoCo model of {env}: {source}")]
+    Model {
+        env: &'static str,
+        #[source]
+        source: mujoco_rs::prelude::MjModelError,
+    },
+    /// A compiled model lacks a body or site the env reads, or has other sizes than its spec.
+    #[error("the MuJoCo model of {env} does not match its spec: {detail}")]
+    ModelMismatch { env: &'static str, detail: String },
+    /// A maze layout string is malformed.
+    #[error("maze layout of {maze} is malformed: {detail}")]
+    MazeLayout { maze: &'static str, detail: String },
+    /// `set_state` got vectors of the wrong length.
+    #[error("set_state on {env} got {found_qpos} qpos and {found_qvel} qvel values: expected {nq} and {nv}")]
+    StateLength { env: &'static str, nq: usize, nv: usize, found_qpos: usize, found_qvel: usize },
+}
+
+/// One transition, borrowing the env's observation buffer (no allocation per step).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step<'a> {
+    /// The observation after the step, `obs_dim` values.
+    pub obs: &'a [f32],
+    /// The reward of this step, computed where the original computes it.
+    pub reward: f32,
+    /// Reached a terminal state. None of the nine tasks ever terminates.
+    pub terminated: bool,
+    /// Cut off by the time limit (`max_episode_steps`).
+    pub truncated: bool,
+}
+
+/// A task in gymnasium's terms. Implementations keep MuJoCo's `f64` state inside and hand out
+/// `f32` observations.
+pub trait Env: Send {
+    /// The task's spec (the same value [`spec`] returns for its name).
+    fn spec(&self) -> &EnvSpec;
+    /// Starts a new episode and returns its first observation. `Some(seed)` reseeds the env's
+    /// RNG; `None` continues it.
+    fn reset(&mut self, seed: Option<u64>) -> &[f32];
+    /// Applies `action` for one env step (`frame_skip` physics steps).
+    fn step(&mut self, action: &[f32]) -> Result<Step<'_>, EnvError>;
+    /// The current observation (the last one `reset` or `step` returned).
+    fn obs(&self) -> &[f32];
+    /// Env steps taken in the current episode.
+    fn elapsed_steps(&self) -> u32;
+}
+
+/// The spec of the task called `name`. Cheap: it does not load MuJoCo.
+pub fn spec(name: &str) -> Result<EnvSpec, EnvError> {
+    let static_spec = StaticSpec::find(name)?;
+    Ok(static_spec.to_spec())
+}
+
+/// Builds the task called `name`: compiles its model and returns it ready for `reset`.
+pub fn make(name: &str) -> Result<Box<dyn Env>, EnvError> {
+    let static_spec = StaticSpec::find(name)?;
+    Ok(match static_spec.family {
+        Family::Reacher(kind) => Box::new(reacher::ReacherEnv::new(kind)?),
+        Family::Arm(kind) => Box::new(arm::ArmEnv::new(kind)?),
+        Family::Maze(kind) => Box::new(maze::MazeEnv::new(kind)?),
+    })
+}
+
+/// Compiles the MuJoCo model the task called `name` steps, the very one [`make`] uses (for the
+/// raw `mj_step` baseline of the benchmark, and for tests that read the model).
+pub fn compile_model(name: &str) -> Result<MjModel, EnvError> {
+    let static_spec = StaticSpec::find(name)?;
+    let env = static_spec.name;
+    let compiled = match static_spec.family {
+        Family::Reacher(kind) => MjModel::from_xml_string(kind.xml()),
+        Family::Arm(kind) => MjModel::from_xml_string(kind.xml()),
+        Family::Maze(kind) => MjModel::from_xml_string(&maze::maze_xml(&kind.layout()?)),
+    };
+    compiled.map_err(|source| EnvError::Model { env, source })
+}
+
+/// Which family and variant a name stands for.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Family {
+    Reacher(reacher::ReacherKind),
+    Arm(arm::ArmKind),
+    Maze(maze::MazeKind),
+}
+
+/// The hand-written table behind [`spec`]; `tests/dimensions.rs` checks it against the compiled
+/// models.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct StaticSpec {
+    pub name: &'static str,
+    pub family: Family,
+    pub obs_dim: usize,
+    pub act_low: &'static [f32],
+    pub act_high: &'static [f32],
+    pub max_episode_steps: u32,
+    pub timestep: f64,
+    pub frame_skip: u32,
+}
+
+const UNIT_2: &[f32] = &[1.0, 1.0];
+const NEG_UNIT_2: &[f32] = &[-1.0, -1.0];
+
+const STATIC_SPECS: [StaticSpec; 9] = [
+    StaticSpec {
+        name: "reacher-vertical",
+        family: Family::Reacher(reacher::ReacherKind::Vertical),
+        obs_dim: 11,
+        act_low: NEG_UNIT_2,
+        act_high: UNIT_2,
+        max_episode_steps: 100,
+        timestep: 0.01,
+        frame_skip: 2,
+    },
+    StaticSpec {
+        name: "reacher-turn",
+        family: Family::Reacher(reacher::ReacherKind::Turn),
+        obs_dim: 11,
+        act_low: NEG_UNIT_2,
+        act_high: UNIT_2,
+        max_episode_steps: 100,
+        timestep: 0.01,
+        frame_skip: 2,
+    },
+    StaticSpec {
+        name: "reacher-push",
+        family: Family::Reacher(reacher::ReacherKind::Push),
+        obs_dim: 14,
+        act_low: NEG_UNIT_2,
+        act_high: UNIT_2,
+        max_episode_steps: 100,
+        timestep: 0.01,
+        frame_skip: 2,
+    },
+    StaticSpec {
+        name: "pusher",
+        family: Family::Arm(arm::ArmKind::Pusher),
+        obs_dim: 23,
+        act_low: &[-2.0; 7],
+        act_high: &[2.0; 7],
+        max_episode_steps: 100,
+        timestep: 0.01,
+        frame_skip: 5,
+    },
+    StaticSpec {
+        name: "striker",
+        family: Family::Arm(arm::ArmKind::Striker),
+        obs_dim: 23,
+        act_low: &[-3.0; 7],
+        act_high: &[3.0; 7],
+        max_episode_steps: 100,
+        timestep: 0.01,
+        frame_skip: 5,
+    },
+    StaticSpec {
+        name: "thrower",
+        family: Family::Arm(arm::ArmKind::Thrower),
+        obs_dim: 23,
+        act_low: &[-10.0, -10.0, -10.0, -10.0, -15.0, -15.0, -15.0],
+        act_high: &[10.0, 10.0, 10.0, 10.0, 15.0, 15.0, 15.0],
+        max_episode_steps: 100,
+        timestep: 0.01,
+        frame_skip: 5,
+    },
+    StaticSpec {
+        name: "maze-medium",
+        family: Family::Maze(maze::MazeKind::Medium),
+        obs_dim: 4,
+        act_low: NEG_UNIT_2,
+        act_high: UNIT_2,
+        max_episode_steps: 600,
+        timestep: 0.01,
+        frame_skip: 1,
+    },
+    StaticSpec {
+        name: "maze-large",
+        family: Family::Maze(maze::MazeKind::Large),
+        obs_dim: 4,
+        act_low: NEG_UNIT_2,
+        act_high: UNIT_2,
+        max_episode_steps: 800,
+        timestep: 0.01,
+        frame_skip: 1,
+    },
+    StaticSpec {
+        name: "maze-ultra",
+        family: Family::Maze(maze::MazeKind::Ultra),
+        obs_dim: 4,
+        act_low: NEG_UNIT_2,
+        act_high: UNIT_2,
+        max_episode_steps: 1000,
+        timestep: 0.01,
+        frame_skip: 1,
+    },
+];
+
+impl StaticSpec {
+    pub(crate) fn find(name: &str) -> Result<&'static StaticSpec, EnvError> {
+        STATIC_SPECS
+            .iter()
+            .find(|s| s.name == name)
+            .ok_or_else(|| EnvError::UnknownEnv { name: name.to_string() })
+    }
+
+    fn to_spec(&self) -> EnvSpec {
+        EnvSpec {
+            name: self.name.to_string(),
+            obs_dim: self.obs_dim,
+            act_dim: self.act_low.len(),
+            act_low: self.act_low.to_vec(),
+            act_high: self.act_high.to_vec(),
+            max_episode_steps: self.max_episode_steps,
+            timestep: self.timestep,
+            frame_skip: self.frame_skip,
+            dt: self.timestep * self.frame_skip as f64,
+        }
+    }
+}
+
+/// The simulation an env wraps: the compiled model and its `MjData`, with the few accessors the
+/// tasks use. Positions are read as MuJoCo left them (see the module docs on the one-substep lag).
+pub struct Sim {
+    data: MjData<Arc<MjModel>>,
+    env: &'static str,
+    frame_skip: u32,
+}
+
+impl Sim {
+    fn new(env: &'static str, model: MjModel, frame_skip: u32) -> Self {
+        Sim { data: MjData::new(Arc::new(model)), env, frame_skip }
+    }
+
+    /// The compiled model.
+    pub fn model(&self) -> &MjModel {
+        self.data.model()
+    }
+
+    /// The raw `MjData`, for reading anything the accessors below do not cover.
+    pub fn data(&self) -> &MjData<Arc<MjModel>> {
+        &self.data
+    }
+
+    pub fn qpos(&self) -> &[f64] {
+        self.data.qpos()
+    }
+
+    pub fn qvel(&self) -> &[f64] {
+        self.data.qvel()
+    }
+
+    /// The model's default pose (gym's `init_qpos`).
+    pub fn model_qpos0(&self) -> &[f64] {
+        self.model().qpos0()
+    }
+
+    /// World position of a body frame's origin (what gym's `get_body_com` returns).
+    #[inline]
+    pub fn xpos(&self, body_id: usize) -> [f64; 3] {
+        self.data.xpos()[body_id]
+    }
+
+    /// World position of a site.
+    #[inline]
+    pub fn site_xpos(&self, site_id: usize) -> [f64; 3] {
+        self.data.site_xpos()[site_id]
+    }
+
+    /// Number of contacts found by the last collision pass (`mj_forward` or `mj_step`).
+    pub fn ncon(&self) -> usize {
+        self.data.ffi().ncon as usize
+    }
+
+    /// Sets `qpos` and `qvel`, then runs `mj_forward` (gym's `set_state`).
+    pub fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<(), EnvError> {
+        let (nq, nv) = (self.data.qpos().len(), self.data.qvel().len());
+        if qpos.len() != nq || qvel.len() != nv {
+            return Err(EnvError::StateLength {
+                env: self.env,
+                nq,
+                nv,
+                found_qpos: qpos.len(),
+                found_qvel: qvel.len(),
+            });
+        }
+        self.data.qpos_mut().copy_from_slice(qpos);
+        self.data.qvel_mut().copy_from_slice(qvel);
+        self.data.forward();
+        Ok(())
+    }
+
+    /// `mj_resetData`: qpos ← qpos0, qvel ← 0, mocap bodies at their model positions.
+    fn reset_data(&mut self) {
+        self.data.reset();
+    }
+
+    /// Writes an (already validated) action into `ctrl`; MuJoCo clamps it to `ctrlrange`.
+    #[inline]
+    fn set_ctrl(&mut self, action: &[f32]) {
+        for (ctrl, &a) in self.data.ctrl_mut().iter_mut().zip(action) {
+            *ctrl = a as f64;
+        }
+    }
+
+    /// gym's `do_simulation` after `ctrl` is set: `frame_skip` × `mj_step`.
+    #[inline]
+    fn simulate(&mut self) {
+        for _ in 0..self.frame_skip {
+            self.data.step();
+        }
+    }
+
+    fn body_id(&self, name: &str) -> Result<usize, EnvError> {
+        self.model().name_to_id(MjtObjBase::mjOBJ_BODY, name).ok_or_else(|| {
+            EnvError::ModelMismatch { env: self.env, detail: format!("no body named '{name}'") }
+        })
+    }
+
+    fn site_id(&self, name: &str) -> Result<usize, EnvError> {
+        self.model().name_to_id(MjtObjBase::mjOBJ_SITE, name).ok_or_else(|| {
+            EnvError::ModelMismatch { env: self.env, detail: format!("no site named '{name}'") }
+        })
+    }
+
+    /// The mocap slot of a mocap body.
+    fn mocap_id(&self, body_id: usize) -> Result<usize, EnvError> {
+        let mocap = self.model().body_mocapid()[body_id];
+        usize::try_from(mocap).map_err(|_| EnvError::ModelMismatch {
+            env: self.env,
+            detail: format!("body {body_id} is not a mocap body"),
+        })
+    }
+
+    fn mocap_pos(&self, mocap_id: usize) -> [f64; 3] {
+        self.data.mocap_pos()[mocap_id]
+    }
+
+    fn set_mocap_pos(&mut self, mocap_id: usize, pos: [f64; 3]) {
+        self.data.mocap_pos_mut()[mocap_id] = pos;
+    }
+
+    /// Checks the compiled model against the hand-written spec, so that a wrong MJCF fails at
+    /// construction instead of producing wrong-sized observations.
+    fn check_against(&self, spec: &StaticSpec, nq: usize, nv: usize) -> Result<(), EnvError> {
+        let model = self.model().ffi();
+        let mismatch = |detail: String| EnvError::ModelMismatch { env: spec.name, detail };
+        if model.nq as usize != nq || model.nv as usize != nv {
+            return Err(mismatch(format!(
+                "nq {} and nv {}: expected {nq} and {nv}",
+                model.nq, model.nv
+            )));
+        }
+        if model.nu as usize != spec.act_low.len() {
+            return Err(mismatch(format!(
+                "{} actuators: expected {}",
+                model.nu,
+                spec.act_low.len()
+            )));
+        }
+        if model.opt.timestep != spec.timestep {
+            return Err(mismatch(format!(
+                "timestep {}: expected {}",
+                model.opt.timestep, spec.timestep
+            )));
+        }
+        for (i, range) in self.model().actuator_ctrlrange().iter().enumerate() {
+            if range[0] as f32 != spec.act_low[i] || range[1] as f32 != spec.act_high[i] {
+                return Err(mismatch(format!(
+                    "actuator {i} ctrlrange [{}, {}]: expected [{}, {}]",
+                    range[0], range[1], spec.act_low[i], spec.act_high[i]
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One family's physics-facing half: how it resets, steps and observes. [`MujocoEnv`] adds the
+/// parts every task shares (validation, RNG, time limit, observation buffer).
+pub trait Task: Send + 'static {
+    /// gym's `reset_model`: samples the initial state from `rng`, with `sim` freshly
+    /// `mj_resetData`-ed, and leaves it forwarded.
+    fn reset_model(&mut self, sim: &mut Sim, rng: &mut ChaCha8Rng);
+    /// One env step with a validated action: the reward is computed where the original computes
+    /// it, around `frame_skip` physics steps.
+    fn step(&mut self, sim: &mut Sim, action: &[f32]) -> f32;
+    /// Writes the observation (`obs_dim` values) of the current state.
+    fn observe(&self, sim: &Sim, obs: &mut [f32]);
+}
+
+/// A task plus what all tasks share. [`reacher::ReacherEnv`], [`arm::ArmEnv`] and
+/// [`maze::MazeEnv`] are this type with their task.
+pub struct MujocoEnv<T: Task> {
+    spec: EnvSpec,
+    name: &'static str,
+    sim: Sim,
+    task: T,
+    rng: ChaCha8Rng,
+    obs: Vec<f32>,
+    elapsed_steps: u32,
+    /// No step is allowed before the first reset, nor after truncation.
+    episode_open: bool,
+    has_been_reset: bool,
+}
+
+/// The seed an env's RNG starts from until `reset(Some(seed))`.
+pub const DEFAULT_SEED: u64 = 0;
+
+impl<T: Task> MujocoEnv<T> {
+    fn build(
+        static_spec: &'static StaticSpec,
+        model: MjModel,
+        nq: usize,
+        nv: usize,
+        make_task: impl FnOnce(&Sim) -> Result<T, EnvError>,
+    ) -> Result<Self, EnvError> {
+        let sim = Sim::new(static_spec.name, model, static_spec.frame_skip);
+        sim.check_against(static_spec, nq, nv)?;
+        let task = make_task(&sim)?;
+        Ok(MujocoEnv {
+            spec: static_spec.to_spec(),
+            name: static_spec.name,
+            sim,
+            task,
+            rng: ChaCha8Rng::seed_from_u64(DEFAULT_SEED),
+            obs: vec![0.0; static_spec.obs_dim],
+            elapsed_steps: 0,
+            episode_open: false,
+            has_been_reset: false,
+        })
+    }
+
+    /// The simulation, for reading state (tests, diagnostics).
+    pub fn sim(&self) -> &Sim {
+        &self.sim
+    }
+
+    /// The task, for reading its episode state (latches, targets).
+    pub fn task(&self) -> &T {
+        &self.task
+    }
+
+    /// gym's `set_state`: overwrites `qpos` and `qvel` mid-episode (then `mj_forward`) and
+    /// refreshes the observation. Used by tests to place the system in hand-chosen states.
+    pub fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<&[f32], EnvError> {
+        self.sim.set_state(qpos, qvel)?;
+        self.task.observe(&self.sim, &mut self.obs);
+        Ok(&self.obs)
+    }
+
+    fn validate(&self, action: &[f32]) -> Result<(), EnvError> {
+        if !self.episode_open {
+            return Err(if self.has_been_reset {
+                EnvError::EpisodeOver { env: self.name, steps: self.elapsed_steps }
+            } else {
+                EnvError::StepBeforeReset { env: self.name }
+            });
+        }
+        if action.len() != self.spec.act_dim {
+            return Err(EnvError::ActionLength {
+                env: self.name,
+                expected: self.spec.act_dim,
+                found: action.len(),
+            });
+        }
+        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction { env: self.name, index, value });
+        }
+        Ok(())
+    }
+}
+
+impl<T: Task> Env for MujocoEnv<T> {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> &[f32] {
+        if let Some(seed) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(seed);
+        }
+        self.sim.reset_data();
+        self.task.reset_model(&mut self.sim, &mut self.rng);
+        self.task.observe(&self.sim, &mut self.obs);
+        self.elapsed_steps = 0;
+        self.episode_open = true;
+        self.has_been_reset = true;
+        &self.obs
+    }
+
+    fn step(&mut self, action: &[f32]) -> Result<Step<'_>, EnvError> {
+        self.validate(action)?;
+        let reward = self.task.step(&mut self.sim, action);
+        self.task.observe(&self.sim, &mut self.obs);
+        self.elapsed_steps += 1;
+        let truncated = self.elapsed_steps >= self.spec.max_episode_steps;
+        if truncated {
+            self.episode_open = false;
+        }
+        Ok(Step { obs: &self.obs, reward, terminated: false, truncated })
+    }
+
+    fn obs(&self) -> &[f32] {
+        &self.obs
+    }
+
+    fn elapsed_steps(&self) -> u32 {
+        self.elapsed_steps
+    }
+}
+
+/// One draw of U(low, high), as numpy's `uniform(low, high)`: `low + (high − low)·u`, u ∈ [0, 1).
+#[inline]
+pub(crate) fn uniform(rng: &mut ChaCha8Rng, low: f64, high: f64) -> f64 {
+    low + (high - low) * rng.random::<f64>()
+}
+
+/// One draw of N(0, 1) by the Box–Muller transform (rand 0.9 has no normal distribution
+/// without `rand_distr`; this is exact enough for a reset noise and fully deterministic).
+pub(crate) fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
+    // 1 − U lies in (0, 1], so the logarithm is finite.
+    let u1 = 1.0 - rng.random::<f64>();
+    let u2 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// Euclidean norm of the difference of two 3-vectors.
+#[inline]
+pub(crate) fn dist3(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// Σ a², accumulated in `f64`.
+#[inline]
+pub(crate) fn sum_sq(action: &[f32]) -> f64 {
+    action.iter().map(|&a| (a as f64) * (a as f64)).sum()
+}

@@ -1,0 +1,135 @@
+//! The learner-free check mode: run N episodes of a fixed policy on one env and summarise them.
+//!
+//! Seeding, as a gymnasium loop does it: the first `reset` gets the seed, later resets continue
+//! the env's RNG. The random policy draws from its own ChaCha8 stream, seeded from the same seed
+//! with a fixed offset so that it is independent of the env's stream. Everything but
+//! `env_steps_per_second` is therefore a pure function of (env, policy, episodes, seed).
+//!
+//! # Deviations and decisions
+//! - Returns are summed in `f64` from the `f32` step rewards; `std_return` is the population
+//!   standard deviation (numpy's default, ddof 0).
+//! - `env_steps_per_second` counts every `step` call over the wall time of the whole run, resets
+//!   included.
+
+use std::str::FromStr;
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::envs::{self, EnvError};
+
+/// Added to the seed for the random policy's stream, so the policy and the env never share one.
+pub const POLICY_SEED_OFFSET: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// The fixed policies of the check mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RolloutPolicy {
+    /// The all-zero action.
+    Zero,
+    /// Uniform over the action box `[act_low, act_high]`.
+    Random,
+}
+
+impl RolloutPolicy {
+    pub fn name(self) -> &'static str {
+        match self {
+            RolloutPolicy::Zero => "zero",
+            RolloutPolicy::Random => "random",
+        }
+    }
+}
+
+impl FromStr for RolloutPolicy {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "zero" => Ok(RolloutPolicy::Zero),
+            "random" => Ok(RolloutPolicy::Random),
+            other => Err(format!("unknown rollout policy '{other}': expected zero or random")),
+        }
+    }
+}
+
+/// The one JSON line the check mode prints.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RolloutReport {
+    pub env: String,
+    pub policy: RolloutPolicy,
+    pub episodes: u32,
+    pub seed: u64,
+    pub mean_return: f64,
+    pub std_return: f64,
+    pub mean_episode_length: f64,
+    pub env_steps_per_second: f64,
+    /// Every episode's return, in order (for checking determinism bit for bit).
+    pub returns: Vec<f64>,
+}
+
+/// Runs `episodes` episodes of `policy` on a fresh `env_name`, seeded with `seed`.
+pub fn run_rollout(
+    env_name: &str,
+    policy: RolloutPolicy,
+    episodes: u32,
+    seed: u64,
+) -> Result<RolloutReport, EnvError> {
+    let mut env = envs::make(env_name)?;
+    let spec = env.spec().clone();
+    let mut policy_rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(POLICY_SEED_OFFSET));
+    let mut action = vec![0.0f32; spec.act_dim];
+    let mut returns = Vec::with_capacity(episodes as usize);
+    let mut lengths = Vec::with_capacity(episodes as usize);
+    let mut total_steps: u64 = 0;
+
+    let start = Instant::now();
+    for episode in 0..episodes {
+        env.reset(if episode == 0 { Some(seed) } else { None });
+        let mut episode_return = 0.0f64;
+        let mut length = 0u32;
+        loop {
+            if policy == RolloutPolicy::Random {
+                for (a, (&low, &high)) in action.iter_mut().zip(spec.act_low.iter().zip(&spec.act_high)) {
+                    *a = policy_rng.random_range(low..=high);
+                }
+            }
+            let step = env.step(&action)?;
+            episode_return += step.reward as f64;
+            length += 1;
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+        total_steps += length as u64;
+        returns.push(episode_return);
+        lengths.push(length as f64);
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+
+    let (mean_return, std_return) = mean_std(&returns);
+    let (mean_episode_length, _) = mean_std(&lengths);
+    Ok(RolloutReport {
+        env: spec.name,
+        policy,
+        episodes,
+        seed,
+        mean_return,
+        std_return,
+        mean_episode_length,
+        env_steps_per_second: if elapsed > 0.0 { total_steps as f64 / elapsed } else { 0.0 },
+        returns,
+    })
+}
+
+/// Mean and population standard deviation; (0, 0) for an empty slice.
+fn mean_std(values: &[f64]) -> (f64, f64) {
+    if values.is_empty() {
+        return (0.0, 0.0);
+    }
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
