@@ -1,1 +1,243 @@
-//! The action-chunk representation (issue 9).
+//! The action-chunk representation (issue 9): one interface, [`Representation`], with ACR
+//! ([`Acr`]) and the identity representation of plain TD3 ([`Identity`]) behind it. The later
+//! baselines (PLAS, CVAE, LASER, DynE, PGRA, MERLION) implement the same trait; the ablations
+//! of RQ3 are [`AcrConfig`] switches.
+//!
+//! Pure: no IPC, no files, no clocks. Data comes in through a caller-supplied [`ChunkSampler`]
+//! (the replay buffer, or a synthetic MDP in tests); the result goes out as encoded/decoded
+//! rows, `(μ, σ, b)` and a flat weights snapshot section.
+//!
+//! # Layout
+//! - [`config`]: [`AcrConfig`], the hyperparameters and ablation switches.
+//! - [`encoder`]: `E_φ`, the causal Transformer (or the MLP of the ablation).
+//! - [`models`]: `P̂` and `R̂`, used to estimate the bisimulation distance.
+//! - [`decoder`]: `D_ψ`, the one-sided inverse, squashed into the action bounds.
+//! - [`range`]: the adaptive range `(μ, σ, b)`.
+//! - [`acr`]: the losses (Eq. 2–4), stage-1 pre-training, the periodic update.
+//! - [`identity`]: `k = 1`, `c̄ = a`.
+//! - [`export`]: burn layers → the flat layout of [`protocol::snapshot`].
+
+pub mod acr;
+pub mod config;
+pub mod decoder;
+pub mod encoder;
+pub mod export;
+pub mod identity;
+pub mod models;
+pub mod range;
+
+pub use acr::Acr;
+pub use config::{AcrConfig, EncoderKind, PairSource};
+pub use identity::Identity;
+pub use range::LatentRange;
+
+use protocol::snapshot::{DecoderLayout, SnapshotError, SnapshotLayout};
+use rand::RngCore;
+
+use crate::batch::ChunkBatch;
+
+/// Draws a batch of `n` whole chunks. Stage 1 passes one over `D_r`; the periodic update one
+/// over the `β`-mix of `D_r` and `D` (the caller owns `β`, see [`AcrConfig::beta`]).
+pub type ChunkSampler<'a> = dyn FnMut(usize, &mut dyn RngCore) -> ChunkBatch + 'a;
+
+/// What a representation needs to know about the environment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvDims {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// `[act_dim]`
+    pub act_low: Vec<f32>,
+    /// `[act_dim]`
+    pub act_high: Vec<f32>,
+}
+
+/// Errors of the representation modules.
+#[derive(Debug, thiserror::Error)]
+pub enum ReprError {
+    #[error("representation input `{what}`: expected {expected}, found {found}")]
+    Shape {
+        what: &'static str,
+        expected: String,
+        found: String,
+    },
+    #[error("representation config: {0}")]
+    Config(#[from] crate::config::RangeError),
+    #[error("action bounds: expected low < high and {expected} values each, found {found}")]
+    Bounds { expected: usize, found: String },
+    #[error(transparent)]
+    Snapshot(#[from] SnapshotError),
+}
+
+/// Losses of one update step (means over the batch). Absent parts are `None`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ReprMetrics {
+    /// Eq. 2: `(‖c̄_i − c̄_j‖₁ − d̂)²`.
+    pub encoder_loss: Option<f32>,
+    /// `‖P̂(s_t, c̄_i) − s_{t+k}‖²`.
+    pub transition_loss: Option<f32>,
+    /// `(R̂(s_t, c̄_i) − R_i)²`.
+    pub reward_loss: Option<f32>,
+    /// Eq. 4: `‖E(D(c̄)) − c̄‖² + λ‖D(c̄)‖²`.
+    pub decoder_loss: Option<f32>,
+    /// Mean of `d̂` (Eq. 3) over the batch, to watch the metric's scale.
+    pub mean_d_hat: Option<f32>,
+}
+
+impl ReprMetrics {
+    /// Namespaced scalars for logging (`repr/encoder_loss`, …).
+    pub fn scalars(&self) -> Vec<(&'static str, f32)> {
+        [
+            ("repr/encoder_loss", self.encoder_loss),
+            ("repr/transition_loss", self.transition_loss),
+            ("repr/reward_loss", self.reward_loss),
+            ("repr/decoder_loss", self.decoder_loss),
+            ("repr/mean_d_hat", self.mean_d_hat),
+        ]
+        .into_iter()
+        .filter_map(|(n, v)| v.map(|v| (n, v)))
+        .collect()
+    }
+}
+
+/// What stage-1 pre-training reports: the losses averaged over the first and last
+/// `min(100, steps)` steps of each phase, and the range it ended with.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PretrainReport {
+    pub encoder_steps: usize,
+    pub decoder_steps: usize,
+    pub first: ReprMetrics,
+    pub last: ReprMetrics,
+}
+
+/// The swappable action-chunk representation.
+///
+/// Latent coordinates: `encode` returns the raw `c̄`; the policy acts in standardised
+/// `z ∈ [−b, b]^latent_dim` and `c̄ = μ + σ ⊙ z` (see [`LatentRange`]). `decode` takes `c̄`.
+pub trait Representation {
+    /// A short name for logs (`acr`, `identity`, …).
+    fn name(&self) -> &'static str;
+    /// Chunk length `k`.
+    fn k(&self) -> usize;
+    fn latent_dim(&self) -> usize;
+    fn env(&self) -> &EnvDims;
+
+    /// `c̄ = E(c)`: `chunks: [n, k, act_dim]` → `[n, latent_dim]`.
+    fn encode(&self, chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError>;
+    /// `c = D(c̄)`: `latents: [n, latent_dim]` → `[n, k, act_dim]`, inside the action bounds.
+    fn decode(&self, latents: &[f32], n: usize) -> Result<Vec<f32>, ReprError>;
+    /// The current `(μ, σ, b)`.
+    fn range(&self) -> &LatentRange;
+
+    /// Stage 1: learn the representation from chunks drawn by `sampler` (over `D_r`).
+    fn pretrain(
+        &mut self,
+        sampler: &mut ChunkSampler<'_>,
+        rng: &mut dyn RngCore,
+    ) -> Result<PretrainReport, ReprError>;
+
+    /// The periodic update: `sampler` draws from the `β`-mix; afterwards the range is
+    /// recomputed (adaptive constraint). Returns the metrics of the last step.
+    fn periodic_update(
+        &mut self,
+        sampler: &mut ChunkSampler<'_>,
+        rng: &mut dyn RngCore,
+    ) -> Result<ReprMetrics, ReprError>;
+
+    /// How an actor decodes with this representation.
+    fn decoder_layout(&self) -> DecoderLayout;
+
+    /// The snapshot layout for a latent policy with hidden widths `policy_hidden`.
+    fn snapshot_layout(&self, policy_hidden: &[usize]) -> SnapshotLayout {
+        SnapshotLayout {
+            obs_dim: self.env().obs_dim,
+            act_dim: self.env().act_dim,
+            k: self.k(),
+            latent_dim: self.latent_dim(),
+            policy_hidden: policy_hidden.to_vec(),
+            decoder: self.decoder_layout(),
+        }
+    }
+
+    /// Writes the decoder, `μ`, `σ`, `b` and the action bounds into their sections of
+    /// `snapshot` (laid out by `layout`); the policy section is left to the RL algorithm.
+    fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError>;
+}
+
+/// Shared by the implementations: fills the range and bounds sections of a snapshot.
+pub(crate) fn write_range_and_bounds(
+    layout: &SnapshotLayout,
+    snapshot: &mut [f32],
+    range: &LatentRange,
+    env: &EnvDims,
+) -> Result<(), ReprError> {
+    let s = layout.sections();
+    if snapshot.len() != s.len {
+        return Err(SnapshotError::Length {
+            expected: s.len,
+            found: snapshot.len(),
+        }
+        .into());
+    }
+    snapshot[s.mu].copy_from_slice(&range.mu);
+    snapshot[s.sigma].copy_from_slice(&range.sigma);
+    snapshot[s.b] = range.b;
+    snapshot[s.act_low].copy_from_slice(&env.act_low);
+    snapshot[s.act_high].copy_from_slice(&env.act_high);
+    Ok(())
+}
+
+/// Checks a batch against the representation's dimensions.
+pub(crate) fn check_batch(
+    batch: &ChunkBatch,
+    k: usize,
+    obs_dim: usize,
+    act_dim: usize,
+) -> Result<(), ReprError> {
+    let shape = |what, expected: usize, found: usize| {
+        if expected == found {
+            Ok(())
+        } else {
+            Err(ReprError::Shape {
+                what,
+                expected: expected.to_string(),
+                found: found.to_string(),
+            })
+        }
+    };
+    shape("chunk batch k", k, batch.k)?;
+    shape("chunk batch obs_dim", obs_dim, batch.obs_dim)?;
+    shape("chunk batch act_dim", act_dim, batch.act_dim)?;
+    shape("chunk batch s_t length", batch.n * obs_dim, batch.s_t.len())?;
+    shape("chunk batch chunk length", batch.n * k * act_dim, batch.chunk.len())?;
+    shape("chunk batch reward_sum length", batch.n, batch.reward_sum.len())?;
+    shape("chunk batch s_tk length", batch.n * obs_dim, batch.s_tk.len())?;
+    if batch.n < 2 {
+        return Err(ReprError::Shape {
+            what: "chunk batch n",
+            expected: "at least 2".into(),
+            found: batch.n.to_string(),
+        });
+    }
+    Ok(())
+}
+
+/// Checks action bounds: `act_dim` values each, `low < high`, all finite.
+pub(crate) fn check_env(env: &EnvDims) -> Result<(), ReprError> {
+    let ok = env.act_dim > 0
+        && env.obs_dim > 0
+        && env.act_low.len() == env.act_dim
+        && env.act_high.len() == env.act_dim
+        && env
+            .act_low
+            .iter()
+            .zip(&env.act_high)
+            .all(|(l, h)| l.is_finite() && h.is_finite() && l < h);
+    if ok {
+        Ok(())
+    } else {
+        Err(ReprError::Bounds {
+            expected: env.act_dim,
+            found: format!("low {:?}, high {:?}", env.act_low, env.act_high),
+        })
+    }
+}

@@ -1,0 +1,538 @@
+//! ACR: Action Chunk Representation (Shi, Hao, Tang, Dong, Zheng, "Self-Supervised
+//! Bisimulation Action Chunk Representation for Efficient RL"), stage 1 and the
+//! representation's side of stage 2.
+//!
+//! Stage 1 (algorithm 1, lines 4–17):
+//! 1. Pre-train the encoder `E_φ` for `T_E` steps with the action-chunk bisimulation loss
+//!    (Eq. 2–3), and the models `P̂`, `R̂` with their prediction loss, on chunks from `D_r`.
+//! 2. Pre-train the decoder `D_ψ` for `T_D` steps with the encoder frozen (Eq. 4).
+//! 3. Compute the adaptive range `(μ, σ, b)` on a large batch.
+//!
+//! Stage 2 (appendix A.1): every `I` environment steps the learner calls
+//! [`Representation::periodic_update`] with a sampler over the `β`-mix of `D_r` and `D`; it
+//! updates `φ, P̂, R̂` and `ψ`, then recomputes `(μ, σ, b)`.
+//!
+//! # Deviations and decisions
+//! - `c_j` ([`PairSource`]): by default the chunk of another row of the same batch (a random
+//!   cyclic permutation, so never the row's own chunk), rather than a second batch. Each `c_j`
+//!   is still a draw from the same buffer, independent of row `i`'s `(s_t, c_i)`; the encoder
+//!   runs on `N` chunks instead of `2N`, which is what the issue's cost figure (0.94 GFLOP per
+//!   step) counts. `pair_source = "independent"` draws a second batch, as the spec words it.
+//! - The encoder and model losses are summed and back-propagated once; since every input of
+//!   `P̂` and `R̂` is stop-gradient and `d̂` is a constant target, this gives each of `φ` and
+//!   `(P̂, R̂)` exactly the gradient of its own loss. Each has its own optimiser.
+//! - `P̂` and `R̂` run once on the `2N` rows `[s_t, sg(c̄_i)]; [s_t, sg(c̄_j)]`; the model loss
+//!   uses the first `N`, `d̂` the detached predictions of both.
+//! - The transition loss sums the squared error over state dimensions and averages over the
+//!   batch (`‖·‖²` of algorithm 1, line 12).
+//! - Ablation "w/o ACB metric" (`acb_loss = false`): Eq. 2 is dropped and the model loss flows
+//!   into `φ` (no stop-gradient), i.e. the encoder learns by forward prediction like
+//!   CVAE/LASER. The decoder and range are unchanged.
+//! - The decoder is trained through a copy of the encoder whose parameters do not require
+//!   gradients, with dropout off (`E` is frozen in Eq. 4); `E(c)` itself is a constant target.
+//! - A periodic update runs `periodic_steps` (default 1) encoder/model steps and as many
+//!   decoder steps, all on batches from the caller's `β`-mixed sampler, then the range is
+//!   recomputed on `range_batch_size` chunks from the same sampler.
+//! - Optimiser epsilon is PyTorch's 1e-8 for all three optimisers (burn's default is 1e-5);
+//!   the decoder uses Adam with lr 1e-4 (the paper gives no decoder optimiser).
+//! - The burn device's global RNG (dropout, initialisation) is seeded from the `seed` given to
+//!   [`Acr::new`]; batches and pairings come from the caller's `rng`.
+
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use burn::optim::{AdamConfig, AdamWConfig, GradientsParams};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use protocol::snapshot::{DecoderLayout, SnapshotLayout};
+use rand::{Rng, RngCore};
+
+use super::config::{AcrConfig, PairSource};
+use super::decoder::ChunkDecoder;
+use super::encoder::ChunkEncoder;
+use super::models::BisimModels;
+use super::range::LatentRange;
+use super::{
+    ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_batch,
+    check_env, write_range_and_bounds,
+};
+use crate::batch::ChunkBatch;
+
+/// Chunks encoded per forward when computing the range or encoding many chunks.
+const ENCODE_BLOCK: usize = 2048;
+
+/// The ACR representation: `E_φ`, `P̂`, `R̂`, `D_ψ`, their optimisers and `(μ, σ, b)`.
+pub struct Acr {
+    cfg: AcrConfig,
+    env: EnvDims,
+    latent_dim: usize,
+    device: Device,
+    encoder: Option<ChunkEncoder>,
+    models: Option<BisimModels>,
+    decoder: Option<ChunkDecoder>,
+    encoder_optim: ModuleOptimizer,
+    model_optim: ModuleOptimizer,
+    decoder_optim: ModuleOptimizer,
+    range: LatentRange,
+}
+
+impl Acr {
+    /// Builds fresh networks on `device` (autodiff is enabled on it here). The range starts as
+    /// the fixed `(0, 1, fixed_b)` until the first pre-training or periodic update.
+    pub fn new(cfg: AcrConfig, env: EnvDims, device: &Device, seed: u64) -> Result<Self, ReprError> {
+        cfg.validate()?;
+        check_env(&env)?;
+        let device = device.clone().autodiff();
+        device.seed(seed);
+        let latent_dim = cfg.latent_dim_for(env.act_dim);
+        let encoder = ChunkEncoder::new(&cfg, env.act_dim, &device);
+        let models = BisimModels::new(env.obs_dim, latent_dim, cfg.model_hidden, &device);
+        let decoder = ChunkDecoder::new(
+            latent_dim,
+            cfg.decoder_hidden,
+            cfg.decoder_layers,
+            cfg.k,
+            &env.act_low,
+            &env.act_high,
+            &device,
+        );
+        let encoder_optim = AdamWConfig::new()
+            .with_beta_1(cfg.encoder_betas[0])
+            .with_beta_2(cfg.encoder_betas[1])
+            .with_weight_decay(cfg.encoder_weight_decay)
+            .with_epsilon(cfg.adam_eps)
+            .init();
+        let model_optim = AdamConfig::new().with_epsilon(cfg.adam_eps).init();
+        let decoder_optim = AdamConfig::new().with_epsilon(cfg.adam_eps).init();
+        let range = LatentRange::fixed(latent_dim, cfg.fixed_b);
+        Ok(Self {
+            cfg,
+            env,
+            latent_dim,
+            device,
+            encoder: Some(encoder),
+            models: Some(models),
+            decoder: Some(decoder),
+            encoder_optim,
+            model_optim,
+            decoder_optim,
+            range,
+        })
+    }
+
+    pub fn config(&self) -> &AcrConfig {
+        &self.cfg
+    }
+
+    pub fn encoder(&self) -> &ChunkEncoder {
+        self.encoder.as_ref().expect("encoder present between steps")
+    }
+
+    pub fn models(&self) -> &BisimModels {
+        self.models.as_ref().expect("models present between steps")
+    }
+
+    pub fn decoder(&self) -> &ChunkDecoder {
+        self.decoder.as_ref().expect("decoder present between steps")
+    }
+
+    fn tensor2(&self, data: &[f32], shape: [usize; 2]) -> Tensor<2> {
+        Tensor::from_data(TensorData::new(data.to_vec(), shape), &self.device)
+    }
+
+    fn tensor3(&self, data: &[f32], shape: [usize; 3]) -> Tensor<3> {
+        Tensor::from_data(TensorData::new(data.to_vec(), shape), &self.device)
+    }
+
+    /// One step of Eq. 2–3 for `E_φ` and of the prediction loss for `P̂`, `R̂` (algorithm 1,
+    /// lines 6–12). `chunks_j: [n, k, act_dim]` is the second batch when `pair_source` is
+    /// `independent`; with `shuffled` it must be `None`.
+    pub fn encoder_model_step(
+        &mut self,
+        batch: &ChunkBatch,
+        chunks_j: Option<&[f32]>,
+        rng: &mut dyn RngCore,
+    ) -> Result<ReprMetrics, ReprError> {
+        let (k, obs_dim, act_dim) = (self.cfg.k, self.env.obs_dim, self.env.act_dim);
+        check_batch(batch, k, obs_dim, act_dim)?;
+        let n = batch.n;
+        let s_t = self.tensor2(&batch.s_t, [n, obs_dim]); // [n, obs_dim]
+        let s_tk = self.tensor2(&batch.s_tk, [n, obs_dim]); // [n, obs_dim]
+        let reward = self.tensor2(&batch.reward_sum, [n, 1]); // [n, 1]: R_i = R_{s_t}^{c_i}
+        let chunk_i = self.tensor3(&batch.chunk, [n, k, act_dim]); // [n, k, act_dim]
+
+        let encoder = self.encoder.take().expect("encoder present");
+        let models = self.models.take().expect("models present");
+
+        // c̄_i = E(c_i), c̄_j = E(c_j).
+        let (c_i, c_j) = match (self.cfg.pair_source, chunks_j) {
+            (PairSource::Shuffled, None) => {
+                let c_i = encoder.forward(chunk_i, true); // [n, latent]
+                let perm = cyclic_permutation(n, rng);
+                let idx = Tensor::<1, Int>::from_data(TensorData::new(perm, [n]), &self.device);
+                let c_j = c_i.clone().select(0, idx); // [n, latent]
+                (c_i, c_j)
+            }
+            (PairSource::Independent, Some(chunks_j)) => {
+                if chunks_j.len() != n * k * act_dim {
+                    self.encoder = Some(encoder);
+                    self.models = Some(models);
+                    return Err(ReprError::Shape {
+                        what: "second chunk batch c_j length",
+                        expected: (n * k * act_dim).to_string(),
+                        found: chunks_j.len().to_string(),
+                    });
+                }
+                let chunk_j = self.tensor3(chunks_j, [n, k, act_dim]);
+                // One encoder pass over [c_i; c_j]: fewer, larger operations.
+                let both = encoder.forward(Tensor::cat(vec![chunk_i, chunk_j], 0), true); // [2n, latent]
+                (both.clone().narrow(0, 0, n), both.narrow(0, n, n))
+            }
+            (source, given) => {
+                self.encoder = Some(encoder);
+                self.models = Some(models);
+                return Err(ReprError::Shape {
+                    what: "second chunk batch c_j",
+                    expected: format!("{} for pair_source {source:?}", if matches!(source, PairSource::Independent) { "a batch" } else { "none" }),
+                    found: if given.is_some() { "a batch".into() } else { "none".into() },
+                });
+            }
+        };
+
+        // Model inputs [s_t, sg(c̄)] (all stop-gradient, Eq. 3); without the ACB loss the model
+        // loss trains the encoder, so c̄_i keeps its gradient there.
+        let acb = self.cfg.acb_loss;
+        let c_i_in = if acb { c_i.clone().detach() } else { c_i.clone() };
+        let s_c = Tensor::cat(
+            vec![
+                Tensor::cat(vec![s_t.clone(), c_i_in], 1),
+                Tensor::cat(vec![s_t, c_j.clone().detach()], 1),
+            ],
+            0,
+        ); // [2n, obs_dim + latent]
+        let p_hat = models.transition.forward(s_c.clone()); // [2n, obs_dim]
+        let r_hat = models.reward.forward(s_c); // [2n, 1]
+        let p_i = p_hat.clone().narrow(0, 0, n); // [n, obs_dim]: P̂(s_t, c̄_i)
+        let r_i = r_hat.clone().narrow(0, 0, n); // [n, 1]: R̂(s_t, c̄_i)
+
+        // Model loss (algorithm 1, line 12).
+        let transition_loss = (p_i.clone() - s_tk).square().sum_dim(1).mean(); // [1]
+        let reward_loss = (r_i - reward.clone()).square().mean(); // [1]
+        let mut total = transition_loss.clone() + reward_loss.clone();
+
+        let mut encoder_loss_value = None;
+        let mut mean_d_hat = None;
+        if acb {
+            // Eq. 3: d̂ = |R_i − R̂(s_t, c̄_j)| + γ · W2(P̂(·|s_t, c̄_i), P̂(·|s_t, c̄_j)), a constant.
+            let p_j = p_hat.narrow(0, n, n).detach(); // [n, obs_dim]
+            let r_j = r_hat.narrow(0, n, n).detach(); // [n, 1]
+            let w2 = (p_i.detach() - p_j).square().sum_dim(1).sqrt(); // [n, 1]
+            let d_hat = ((reward - r_j).abs() + w2 * self.cfg.gamma).detach(); // [n, 1]
+            // Eq. 2: (‖c̄_i − c̄_j‖₁ − d̂)².
+            let l1 = (c_i - c_j).abs().sum_dim(1); // [n, 1]
+            let encoder_loss = (l1 - d_hat.clone()).square().mean(); // [1]
+            total = total + encoder_loss.clone();
+            encoder_loss_value = Some(encoder_loss.into_scalar::<f32>());
+            mean_d_hat = Some(d_hat.mean().into_scalar::<f32>());
+        }
+
+        let mut grads = total.backward();
+        let encoder_grads = GradientsParams::from_module(&mut grads, &encoder);
+        let model_grads = GradientsParams::from_grads(grads, &models);
+        self.encoder = Some(self.encoder_optim.step(self.cfg.encoder_lr, encoder, encoder_grads));
+        self.models = Some(self.model_optim.step(self.cfg.model_lr, models, model_grads));
+
+        Ok(ReprMetrics {
+            encoder_loss: encoder_loss_value,
+            transition_loss: Some(transition_loss.into_scalar::<f32>()),
+            reward_loss: Some(reward_loss.into_scalar::<f32>()),
+            decoder_loss: None,
+            mean_d_hat,
+        })
+    }
+
+    /// A frozen copy of the encoder for Eq. 4: no parameter gradients (dropout is off by the
+    /// `train = false` argument of its forward).
+    pub fn frozen_encoder(&self) -> ChunkEncoder {
+        self.encoder().clone().set_require_grad(false)
+    }
+
+    /// One step of Eq. 4: `‖E(D(E(c))) − E(c)‖² + λ‖D(E(c))‖²`, updating `ψ` only.
+    /// `chunks: [n, k, act_dim]`.
+    pub fn decoder_step(
+        &mut self,
+        frozen: &ChunkEncoder,
+        chunks: &[f32],
+        n: usize,
+    ) -> Result<ReprMetrics, ReprError> {
+        let (k, act_dim) = (self.cfg.k, self.env.act_dim);
+        check_len("decoder chunks", chunks.len(), n * k * act_dim)?;
+        let chunk = self.tensor3(chunks, [n, k, act_dim]);
+        let target = frozen.forward(chunk, false).detach(); // [n, latent]: c̄ = E(c)
+        let decoder = self.decoder.take().expect("decoder present");
+        let decoded = decoder.forward(target.clone()); // [n, k, act_dim]: c* = D(c̄)
+        let re_encoded = frozen.forward(decoded.clone(), false); // [n, latent]: E(c*)
+        let inverse = (re_encoded - target).square().sum_dim(1).mean(); // [1]
+        let norm = decoded.square().reshape([n, k * act_dim]).sum_dim(1).mean(); // [1]
+        let loss = inverse + norm * self.cfg.lambda;
+        let grads = GradientsParams::from_grads(loss.backward(), &decoder);
+        self.decoder = Some(self.decoder_optim.step(self.cfg.decoder_lr, decoder, grads));
+        Ok(ReprMetrics {
+            decoder_loss: Some(loss.into_scalar::<f32>()),
+            ..ReprMetrics::default()
+        })
+    }
+
+    /// Recomputes `(μ, σ, b)` on `chunks` (`[n, k, act_dim]`), or resets it to the fixed range
+    /// in the "w/o adaptive constraint" ablation.
+    pub fn update_range(&mut self, chunks: &[f32], n: usize) -> Result<&LatentRange, ReprError> {
+        if self.cfg.adaptive_range {
+            let latents = self.encode(chunks, n)?;
+            self.range = LatentRange::from_latents(&latents, self.latent_dim, self.cfg.sigma_floor);
+        } else {
+            self.range = LatentRange::fixed(self.latent_dim, self.cfg.fixed_b);
+        }
+        Ok(&self.range)
+    }
+
+    fn draw(
+        &self,
+        sampler: &mut ChunkSampler<'_>,
+        n: usize,
+        rng: &mut dyn RngCore,
+    ) -> Result<ChunkBatch, ReprError> {
+        let batch = sampler(n, rng);
+        check_batch(&batch, self.cfg.k, self.env.obs_dim, self.env.act_dim)?;
+        if batch.n != n {
+            return Err(ReprError::Shape {
+                what: "sampled chunk batch n",
+                expected: n.to_string(),
+                found: batch.n.to_string(),
+            });
+        }
+        Ok(batch)
+    }
+
+    /// One encoder/model step on fresh batches from `sampler`.
+    fn sampled_encoder_step(
+        &mut self,
+        sampler: &mut ChunkSampler<'_>,
+        rng: &mut dyn RngCore,
+    ) -> Result<(ReprMetrics, ChunkBatch), ReprError> {
+        let n = self.cfg.batch_size;
+        let batch = self.draw(sampler, n, rng)?;
+        let metrics = match self.cfg.pair_source {
+            PairSource::Shuffled => self.encoder_model_step(&batch, None, rng)?,
+            PairSource::Independent => {
+                let second = self.draw(sampler, n, rng)?;
+                self.encoder_model_step(&batch, Some(&second.chunk), rng)?
+            }
+        };
+        Ok((metrics, batch))
+    }
+
+    fn sampled_range(&mut self, sampler: &mut ChunkSampler<'_>, rng: &mut dyn RngCore) -> Result<(), ReprError> {
+        if self.cfg.adaptive_range {
+            let n = self.cfg.range_batch_size;
+            let batch = self.draw(sampler, n, rng)?;
+            self.update_range(&batch.chunk, n)?;
+        } else {
+            self.range = LatentRange::fixed(self.latent_dim, self.cfg.fixed_b);
+        }
+        Ok(())
+    }
+}
+
+/// A uniformly random cyclic permutation (Sattolo's algorithm): `perm[r] ≠ r` for every row.
+fn cyclic_permutation(n: usize, rng: &mut dyn RngCore) -> Vec<i64> {
+    let mut perm: Vec<i64> = (0..n as i64).collect();
+    for i in (1..n).rev() {
+        let j = rng.random_range(0..i);
+        perm.swap(i, j);
+    }
+    perm
+}
+
+fn check_len(what: &'static str, found: usize, expected: usize) -> Result<(), ReprError> {
+    if found == expected {
+        Ok(())
+    } else {
+        Err(ReprError::Shape {
+            what,
+            expected: expected.to_string(),
+            found: found.to_string(),
+        })
+    }
+}
+
+/// Running means of the first and last `WINDOW` steps of a phase.
+const WINDOW: usize = 100;
+
+fn window_mean(values: &[f32]) -> Option<f32> {
+    if values.is_empty() {
+        None
+    } else {
+        Some(values.iter().sum::<f32>() / values.len() as f32)
+    }
+}
+
+#[derive(Default)]
+struct LossTrace {
+    encoder: Vec<f32>,
+    transition: Vec<f32>,
+    reward: Vec<f32>,
+    decoder: Vec<f32>,
+    d_hat: Vec<f32>,
+}
+
+impl LossTrace {
+    fn push(&mut self, m: &ReprMetrics) {
+        let pairs = [
+            (&mut self.encoder, m.encoder_loss),
+            (&mut self.transition, m.transition_loss),
+            (&mut self.reward, m.reward_loss),
+            (&mut self.decoder, m.decoder_loss),
+            (&mut self.d_hat, m.mean_d_hat),
+        ];
+        for (v, x) in pairs {
+            if let Some(x) = x {
+                v.push(x);
+            }
+        }
+    }
+
+    fn summary(&self, last: bool) -> ReprMetrics {
+        let pick = |v: &Vec<f32>| {
+            let w = WINDOW.min(v.len());
+            if last {
+                window_mean(&v[v.len() - w..])
+            } else {
+                window_mean(&v[..w])
+            }
+        };
+        ReprMetrics {
+            encoder_loss: pick(&self.encoder),
+            transition_loss: pick(&self.transition),
+            reward_loss: pick(&self.reward),
+            decoder_loss: pick(&self.decoder),
+            mean_d_hat: pick(&self.d_hat),
+        }
+    }
+}
+
+impl Representation for Acr {
+    fn name(&self) -> &'static str {
+        "acr"
+    }
+
+    fn k(&self) -> usize {
+        self.cfg.k
+    }
+
+    fn latent_dim(&self) -> usize {
+        self.latent_dim
+    }
+
+    fn env(&self) -> &EnvDims {
+        &self.env
+    }
+
+    fn encode(&self, chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+        let (k, act_dim) = (self.cfg.k, self.env.act_dim);
+        check_len("chunks to encode", chunks.len(), n * k * act_dim)?;
+        let encoder = self.encoder().valid();
+        let device = self.device.clone().inner();
+        let mut out = Vec::with_capacity(n * self.latent_dim);
+        for start in (0..n).step_by(ENCODE_BLOCK) {
+            let rows = ENCODE_BLOCK.min(n - start);
+            let data = chunks[start * k * act_dim..(start + rows) * k * act_dim].to_vec();
+            let x = Tensor::<3>::from_data(TensorData::new(data, [rows, k, act_dim]), &device);
+            let latent = encoder.forward(x, false).into_data().convert::<f32>();
+            out.extend_from_slice(latent.as_slice::<f32>().expect("f32 latents"));
+        }
+        Ok(out)
+    }
+
+    fn decode(&self, latents: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+        check_len("latents to decode", latents.len(), n * self.latent_dim)?;
+        let decoder = self.decoder().valid();
+        let device = self.device.clone().inner();
+        let x = Tensor::<2>::from_data(TensorData::new(latents.to_vec(), [n, self.latent_dim]), &device);
+        let chunks = decoder.forward(x).into_data().convert::<f32>();
+        Ok(chunks.as_slice::<f32>().expect("f32 chunks").to_vec())
+    }
+
+    fn range(&self) -> &LatentRange {
+        &self.range
+    }
+
+    fn pretrain(
+        &mut self,
+        sampler: &mut ChunkSampler<'_>,
+        rng: &mut dyn RngCore,
+    ) -> Result<PretrainReport, ReprError> {
+        let mut trace = LossTrace::default();
+        // Algorithm 1, lines 5–13: the encoder and the models.
+        for _ in 0..self.cfg.pretrain_encoder_steps {
+            let (m, _) = self.sampled_encoder_step(sampler, rng)?;
+            trace.push(&m);
+        }
+        // Lines 14–17: the decoder, encoder frozen.
+        let frozen = self.frozen_encoder();
+        for _ in 0..self.cfg.pretrain_decoder_steps {
+            let batch = self.draw(sampler, self.cfg.batch_size, rng)?;
+            let m = self.decoder_step(&frozen, &batch.chunk, batch.n)?;
+            trace.push(&m);
+        }
+        // Line 16: the range.
+        self.sampled_range(sampler, rng)?;
+        Ok(PretrainReport {
+            encoder_steps: self.cfg.pretrain_encoder_steps,
+            decoder_steps: self.cfg.pretrain_decoder_steps,
+            first: trace.summary(false),
+            last: trace.summary(true),
+        })
+    }
+
+    fn periodic_update(
+        &mut self,
+        sampler: &mut ChunkSampler<'_>,
+        rng: &mut dyn RngCore,
+    ) -> Result<ReprMetrics, ReprError> {
+        if !self.cfg.periodic_update {
+            return Ok(ReprMetrics::default());
+        }
+        let mut metrics = ReprMetrics::default();
+        for _ in 0..self.cfg.periodic_steps {
+            let (m, batch) = self.sampled_encoder_step(sampler, rng)?;
+            let frozen = self.frozen_encoder();
+            let d = self.decoder_step(&frozen, &batch.chunk, batch.n)?;
+            metrics = ReprMetrics {
+                decoder_loss: d.decoder_loss,
+                ..m
+            };
+        }
+        self.sampled_range(sampler, rng)?;
+        Ok(metrics)
+    }
+
+    fn decoder_layout(&self) -> DecoderLayout {
+        DecoderLayout::Mlp {
+            hidden: self.decoder().hidden_dims(),
+        }
+    }
+
+    fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError> {
+        let expected = self.snapshot_layout(&layout.policy_hidden);
+        if &expected != layout {
+            return Err(ReprError::Shape {
+                what: "snapshot layout",
+                expected: format!("{expected:?}"),
+                found: format!("{layout:?}"),
+            });
+        }
+        write_range_and_bounds(layout, snapshot, &self.range, &self.env)?;
+        let mut params = Vec::with_capacity(layout.sections().decoder.len());
+        super::export::push_mlp(&self.decoder().layers, &mut params);
+        snapshot[layout.sections().decoder].copy_from_slice(&params);
+        Ok(())
+    }
+}

@@ -1,0 +1,202 @@
+//! The chunk encoder `E_φ: c → c̄` (paper appendix C.2): a Decision-Transformer-style causal
+//! Transformer over the `k` action tokens, or (ablation "w/o Transformer") an MLP over the
+//! flattened chunk.
+//!
+//! # Deviations and decisions
+//! - Blocks are GPT-2 style pre-LayerNorm with a final LayerNorm, as in the Decision
+//!   Transformer code the paper builds on, but with ReLU in the feed-forward (table 7) instead of
+//!   GELU.
+//! - Q, K and V come from one fused `d_model → 3·d_model` linear layer (one GEMM instead of
+//!   three); with one head this is the same function as separate projections.
+//! - Only the last token's output is used (`c̄` is the projection of token `k−1`). In the last
+//!   block, the query, the attention output projection and the feed-forward are therefore
+//!   computed for that token alone; keys and values still come from all `k` tokens. This is the
+//!   same function as running the whole block and slicing afterwards, with about a third fewer
+//!   FLOPs.
+//! - Dropout (p = 0.1) on the embeddings, the attention weights and both residual branches, as
+//!   in GPT-2; it is switched by an explicit `train` argument, so the decoder can backpropagate
+//!   through a frozen encoder without dropout.
+//! - The MLP encoder has `n_layers` hidden layers of width `d_model` with ReLU.
+
+use burn::module::{Module, Param};
+use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::activation::{relu, softmax};
+use burn::tensor::{Device, Distribution, Tensor};
+
+use super::config::{AcrConfig, EncoderKind};
+
+/// `E_φ`: either network, behind one forward.
+#[derive(Module, Debug)]
+pub enum ChunkEncoder {
+    Transformer(CausalTransformer),
+    Mlp(MlpEncoder),
+}
+
+impl ChunkEncoder {
+    pub fn new(cfg: &AcrConfig, act_dim: usize, device: &Device) -> Self {
+        let latent_dim = cfg.latent_dim_for(act_dim);
+        match cfg.encoder {
+            EncoderKind::Transformer => {
+                Self::Transformer(CausalTransformer::new(cfg, act_dim, latent_dim, device))
+            }
+            EncoderKind::Mlp => Self::Mlp(MlpEncoder::new(cfg, act_dim, latent_dim, device)),
+        }
+    }
+
+    /// `c̄ = E_φ(c)`. `chunk: [batch, k, act_dim]` → `[batch, latent_dim]`.
+    pub fn forward(&self, chunk: Tensor<3>, train: bool) -> Tensor<2> {
+        match self {
+            Self::Transformer(t) => t.forward(chunk, train),
+            Self::Mlp(m) => m.forward(chunk),
+        }
+    }
+}
+
+fn dropout<const D: usize>(x: Tensor<D>, p: f64, train: bool) -> Tensor<D> {
+    if !train || p <= 0.0 {
+        return x;
+    }
+    let keep = 1.0 - p;
+    let mask = x.random_like(Distribution::Bernoulli(keep));
+    x * mask * (1.0 / keep)
+}
+
+/// One pre-LN Transformer block with causal self-attention.
+#[derive(Module, Debug)]
+pub struct Block {
+    pub ln_1: LayerNorm,
+    /// Fused `W_Q | W_K | W_V`: `[d_model, 3·d_model]`.
+    pub qkv: Linear,
+    pub proj: Linear,
+    pub ln_2: LayerNorm,
+    pub ff_in: Linear,
+    pub ff_out: Linear,
+}
+
+/// The causal Transformer encoder of appendix C.2.
+#[derive(Module, Debug)]
+pub struct CausalTransformer {
+    /// Token embedding `Linear(act_dim → d_model)`.
+    pub embed_action: Linear,
+    /// Learned embedding of the in-chunk index `i ∈ [0, k)`: `[k, d_model]`.
+    pub embed_step: Param<Tensor<2>>,
+    pub blocks: Vec<Block>,
+    pub ln_f: LayerNorm,
+    /// Projection of the last token to `latent_dim`.
+    pub head: Linear,
+    pub n_heads: usize,
+    pub dropout: f64,
+}
+
+impl CausalTransformer {
+    pub fn new(cfg: &AcrConfig, act_dim: usize, latent_dim: usize, device: &Device) -> Self {
+        let d = cfg.d_model;
+        let blocks = (0..cfg.n_layers)
+            .map(|_| Block {
+                ln_1: LayerNormConfig::new(d).init(device),
+                qkv: LinearConfig::new(d, 3 * d).init(device),
+                proj: LinearConfig::new(d, d).init(device),
+                ln_2: LayerNormConfig::new(d).init(device),
+                ff_in: LinearConfig::new(d, cfg.d_ff).init(device),
+                ff_out: LinearConfig::new(cfg.d_ff, d).init(device),
+            })
+            .collect();
+        let embed_step = Tensor::<2>::random([cfg.k, d], Distribution::Normal(0.0, 0.02), device);
+        Self {
+            embed_action: LinearConfig::new(act_dim, d).init(device),
+            embed_step: Param::from_tensor(embed_step),
+            blocks,
+            ln_f: LayerNormConfig::new(d).init(device),
+            head: LinearConfig::new(d, latent_dim).init(device),
+            n_heads: cfg.n_heads,
+            dropout: cfg.dropout,
+        }
+    }
+
+    /// `chunk: [batch, k, act_dim]` → `c̄: [batch, latent_dim]`.
+    pub fn forward(&self, chunk: Tensor<3>, train: bool) -> Tensor<2> {
+        let [batch, k, _] = chunk.dims();
+        let device = chunk.device();
+        let p = self.dropout;
+        // token_i = W_a a_{t+i} + e_i
+        let mut h = self.embed_action.forward(chunk) + self.embed_step.val().unsqueeze_dim(0); // [batch, k, d]
+        h = dropout(h, p, train);
+        let d = h.dims()[2];
+        let heads = self.n_heads;
+        let dh = d / heads;
+        let scale = 1.0 / (dh as f32).sqrt();
+        // Additive causal mask: −∞ above the diagonal (token i attends to j ≤ i).
+        let mask_rows: Vec<f32> = (0..k * k)
+            .map(|ij| if ij % k > ij / k { -1.0e9 } else { 0.0 })
+            .collect();
+        let causal = Tensor::<2>::from_data(
+            burn::tensor::TensorData::new(mask_rows, [k, k]),
+            &device,
+        ); // [k, k]
+        let n_blocks = self.blocks.len();
+        for (idx, block) in self.blocks.iter().enumerate() {
+            let last_block = idx + 1 == n_blocks;
+            let a = block.ln_1.forward(h.clone());
+            let qkv = block.qkv.forward(a); // [batch, k, 3d]
+            let q_rows = if last_block { 1 } else { k };
+            let q = qkv.clone().narrow(1, k - q_rows, q_rows).narrow(2, 0, d); // [batch, q_rows, d]
+            let key = qkv.clone().narrow(2, d, d); // [batch, k, d]
+            let val = qkv.narrow(2, 2 * d, d); // [batch, k, d]
+            let q = q.reshape([batch, q_rows, heads, dh]).swap_dims(1, 2); // [batch, H, q_rows, dh]
+            let key = key.reshape([batch, k, heads, dh]).swap_dims(1, 2); // [batch, H, k, dh]
+            let val = val.reshape([batch, k, heads, dh]).swap_dims(1, 2); // [batch, H, k, dh]
+            let mask = causal.clone().narrow(0, k - q_rows, q_rows); // [q_rows, k]
+            let scores = q.matmul(key.swap_dims(2, 3)) * scale
+                + mask.unsqueeze_dims::<4>(&[0, 1]); // [batch, H, q_rows, k]
+            let weights = dropout(softmax(scores, 3), p, train);
+            let ctx = weights
+                .matmul(val)
+                .swap_dims(1, 2)
+                .reshape([batch, q_rows, d]); // [batch, q_rows, d]
+            let resid = if last_block {
+                h.narrow(1, k - 1, 1)
+            } else {
+                h
+            }; // [batch, q_rows, d]
+            let h1 = resid + dropout(block.proj.forward(ctx), p, train);
+            let f = relu(block.ff_in.forward(block.ln_2.forward(h1.clone()))); // [batch, q_rows, d_ff]
+            h = h1 + dropout(block.ff_out.forward(f), p, train);
+        }
+        let rows = h.dims()[1];
+        let last = h.narrow(1, rows - 1, 1).reshape([batch, d]); // [batch, d]
+        self.head.forward(self.ln_f.forward(last)) // [batch, latent_dim]
+    }
+}
+
+/// Ablation "w/o Transformer": `c̄ = MLP(flatten(c))`.
+#[derive(Module, Debug)]
+pub struct MlpEncoder {
+    pub layers: Vec<Linear>,
+}
+
+impl MlpEncoder {
+    pub fn new(cfg: &AcrConfig, act_dim: usize, latent_dim: usize, device: &Device) -> Self {
+        let mut dims = vec![cfg.k * act_dim];
+        dims.extend(std::iter::repeat_n(cfg.d_model, cfg.n_layers));
+        dims.push(latent_dim);
+        let layers = dims
+            .windows(2)
+            .map(|w| LinearConfig::new(w[0], w[1]).init(device))
+            .collect();
+        Self { layers }
+    }
+
+    /// `chunk: [batch, k, act_dim]` → `[batch, latent_dim]`.
+    pub fn forward(&self, chunk: Tensor<3>) -> Tensor<2> {
+        let [batch, k, act_dim] = chunk.dims();
+        let mut x = chunk.reshape([batch, k * act_dim]); // [batch, k·act_dim]
+        let n = self.layers.len();
+        for (i, layer) in self.layers.iter().enumerate() {
+            x = layer.forward(x);
+            if i + 1 < n {
+                x = relu(x);
+            }
+        }
+        x
+    }
+}
