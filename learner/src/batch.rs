@@ -23,3 +23,33 @@ pub struct ChunkBatch {
     /// `s_{t+k}`, the state after the chunk. `[n, obs_dim]`
     pub s_tk: Vec<f32>,
 }
+
+/// `(chunk, i)` samples for TD3 over latent chunks (stage 2 of ACR, Eq. 5 and 6): one in-chunk
+/// step `i < k_executed` of a stored chunk, with everything the critic target and the delayed
+/// actor update need already reduced to per-sample numbers, so that the update itself never
+/// touches the chunk's rewards.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TransitionBatch {
+    /// Number of samples in the batch.
+    pub n: usize,
+    /// Chunk length `k` of the buffer the samples come from.
+    pub k: usize,
+    pub obs_dim: usize,
+    pub latent_dim: usize,
+    /// `s_{t+i}`, the critic's state input. `[n, obs_dim]`
+    pub s_i: Vec<f32>,
+    /// `z`, the (standardised) latent chunk the actor chose at `s_t`. `[n, latent_dim]`
+    pub z: Vec<f32>,
+    /// The in-chunk step `i ∈ [0, k)`, as a float. `[n]`
+    pub step: Vec<f32>,
+    /// `Σ_{j=0}^{k_exec-i-1} γ^j r_{t+i+j}`: the discounted rewards from `t+i` to the end of
+    /// the chunk as it was executed. `[n]`
+    pub reward_sum: Vec<f32>,
+    /// `s_{t+k_exec}`, the state after the chunk (the next chunk boundary). `[n, obs_dim]`
+    pub s_next: Vec<f32>,
+    /// The bootstrap factor `γ^{k_exec-i} · (1 − terminated)`: zero for a terminal chunk,
+    /// the real remaining length for a chunk cut short by a time limit. `[n]`
+    pub discount: Vec<f32>,
+    /// `s_t`, the state at which the chunk was chosen, for the actor update. `[n, obs_dim]`
+    pub s_t: Vec<f32>,
+}

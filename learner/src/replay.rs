@@ -1,1 +1,777 @@
-//! The chunk replay buffers (issue 5).
+//! The chunk replay buffers: the random buffer `D_r` (stage 1 of ACR) and the policy buffer `D`
+//! (stage 2), both of the same type, [`ChunkReplay`].
+//!
+//! A record is one executed action chunk: the states `s_t … s_{t+k_exec}`, the latent `z` the
+//! policy chose at `s_t`, the raw chunk `c = (a_t … a_{t+k-1})` the decoder produced, the rewards
+//! `r_t … r_{t+k_exec-1}`, the terminated/truncated flags and the version of the policy that
+//! acted. Storage is flat and preallocated at the configured capacity (a ring: the oldest
+//! record is overwritten); sampling fills caller-owned batches and allocates nothing once the
+//! batch has reached its size.
+//!
+//! Three ways to sample:
+//! - [`ChunkReplay::sample_transitions`]: `(chunk, i)` pairs for TD3 (Eq. 5, 6), uniform over
+//!   all valid pairs `i < k_exec`, reduced to a [`TransitionBatch`];
+//! - [`ChunkReplay::sample_chunks`]: whole full-length chunks for the representation, a
+//!   [`ChunkBatch`] with `reward_sum = Σ_{i<k} γ^i r_{t+i}`;
+//! - [`sample_mixed_chunks`]: the periodic update's mix of `βN` chunks from `D_r` and
+//!   `(1−β)N` from `D` (appendix A.1).
+//!
+//! [`ChunkReplay::write_to`] / [`ChunkReplay::read_from`] give a versioned binary format for
+//! checkpoints (see "File format" below); writing the file atomically is the caller's job.
+//!
+//! # Deviations and decisions
+//! - Capacity is counted in chunks, not environment steps. The paper's `D` holds `10^5`
+//!   transitions; [`crate::td3::Td3Config::buffer_chunks`] converts that into
+//!   `ceil(10^5 / k)` chunk slots, which is the same number of env steps when chunks run
+//!   their full length.
+//! - A chunk cut short by the episode's end stores its real length `k_exec < k`; its raw chunk
+//!   `c` is still the full `[k, act_dim]` the decoder produced (the actions not executed are
+//!   kept, not zeroed), and the unused state and reward slots are zero. Such a chunk must be
+//!   terminated or truncated, or the push is refused.
+//! - `(chunk, i)` sampling is uniform over valid pairs, so a chunk contributes in proportion to
+//!   its executed length: draw a slot and an `i < k` uniformly, retry when `i ≥ k_exec`
+//!   (acceptance is at least `1/k`).
+//! - Representation batches use only chunks with `k_exec = k`, since `s_{t+k}` must exist; a
+//!   draw rejects the others.
+//! - The β-mix takes `round(β N)` chunks from `D_r` and the rest from `D`.
+//! - When both flags are set, `terminated` wins (no bootstrap), as in Gymnasium.
+//!
+//! # File format (version 1, little-endian)
+//! `b"ACRCHUNK"`, `u32` format version, six `u64` (`k`, `obs_dim`, `act_dim`, `latent_dim`,
+//! `capacity`, `len`), a `u64` FNV-1a checksum of the header so far (checked before anything is
+//! allocated), then `len` records oldest first (states `[(k+1)·obs_dim]`, `z [latent_dim]`,
+//! chunk `[k·act_dim]`, rewards `[k]` as `f32`; `k_exec` `u32`; flags `u8`; policy version
+//! `u64`), then a `u64` FNV-1a checksum of every byte before it.
+
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+
+use rand::Rng;
+
+use crate::batch::{ChunkBatch, TransitionBatch};
+
+/// The sizes every record of a buffer shares.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ReplayDims {
+    /// Chunk length `k` (1 for plain TD3 on raw actions).
+    pub k: usize,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// Size of the policy's output `z` (`act_dim` for the identity representation).
+    pub latent_dim: usize,
+}
+
+/// One executed chunk, borrowed: what an actor sends and what [`ChunkReplay::push`] copies in.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ChunkRecord<'a> {
+    /// `s_t … s_{t+k_exec}`. `[k_exec + 1, obs_dim]`
+    pub states: &'a [f32],
+    /// The standardised latent the policy chose at `s_t`. `[latent_dim]`
+    pub z: &'a [f32],
+    /// The raw chunk `c = D(μ + σ z)`, all `k` actions. `[k, act_dim]`
+    pub chunk: &'a [f32],
+    /// `r_t … r_{t+k_exec-1}`; its length is `k_exec`. `[k_exec]`
+    pub rewards: &'a [f32],
+    /// The episode ended in a terminal state inside this chunk: no bootstrap.
+    pub terminated: bool,
+    /// The episode hit its time limit inside this chunk: bootstrap from the last state.
+    pub truncated: bool,
+    /// Version of the weights snapshot the actor acted with.
+    pub policy_version: u64,
+}
+
+impl ChunkRecord<'_> {
+    /// `k_exec`, the number of steps that ran.
+    pub fn k_executed(&self) -> usize {
+        self.rewards.len()
+    }
+}
+
+/// Errors of the replay buffer: bad records, impossible samples, damaged files.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("replay buffer dims: expected k, obs_dim, act_dim, latent_dim and capacity ≥ 1, found {dims:?} with capacity {capacity}")]
+    InvalidDims { dims: ReplayDims, capacity: usize },
+    #[error("chunk record field `{field}`: expected {expected}, found {found}")]
+    Record {
+        field: &'static str,
+        expected: String,
+        found: String,
+    },
+    #[error("replay buffer sampling: expected {expected}, found {found}")]
+    CannotSample { expected: String, found: String },
+    #[error("replay buffers of the β-mix: expected the same dims, found D_r {d_r:?} and D {d:?}")]
+    MixDims { d_r: ReplayDims, d: ReplayDims },
+    #[error("replay buffer file: expected magic `ACRCHUNK`, found {found:?} (not a chunk replay buffer file)")]
+    BadMagic { found: [u8; 8] },
+    #[error("replay buffer file: expected format version {expected}, found {found}")]
+    UnsupportedVersion { expected: u32, found: u32 },
+    #[error("replay buffer file: {part} checksum mismatch: expected {expected:#018x}, found {found:#018x} (the file is damaged)")]
+    Checksum {
+        part: &'static str,
+        expected: u64,
+        found: u64,
+    },
+    #[error("replay buffer file: {what}: expected {expected}, found {found}")]
+    Corrupt {
+        what: &'static str,
+        expected: String,
+        found: String,
+    },
+    #[error("replay buffer file: expected dims {expected:?}, found {found:?}")]
+    DimsMismatch {
+        expected: ReplayDims,
+        found: ReplayDims,
+    },
+    #[error("replay buffer file ends early: expected more data while reading {what}")]
+    Truncated { what: &'static str },
+    #[error("replay buffer file io: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("replay buffer file `{path}`: {source}")]
+    File {
+        path: PathBuf,
+        #[source]
+        source: Box<ReplayError>,
+    },
+}
+
+const MAGIC: [u8; 8] = *b"ACRCHUNK";
+const FORMAT_VERSION: u32 = 1;
+/// Refuse headers that claim more than this many bytes of storage (a damaged file must not make
+/// us allocate terabytes before its checksum is read).
+const MAX_STORAGE_BYTES: u128 = 1 << 40;
+const FLAG_TERMINATED: u8 = 1;
+const FLAG_TRUNCATED: u8 = 2;
+
+/// A ring buffer of chunk records in flat preallocated storage.
+#[derive(Clone)]
+pub struct ChunkReplay {
+    dims: ReplayDims,
+    capacity: usize,
+    /// Number of stored records (≤ capacity).
+    len: usize,
+    /// Slot the next push writes.
+    head: usize,
+    /// Stored records with `k_exec = k`.
+    n_full: usize,
+    /// `Σ k_exec` over stored records: the number of `(chunk, i)` samples.
+    n_transitions: usize,
+    states: Vec<f32>,          // [capacity, k+1, obs_dim]
+    z: Vec<f32>,               // [capacity, latent_dim]
+    chunk: Vec<f32>,           // [capacity, k, act_dim]
+    rewards: Vec<f32>,         // [capacity, k]
+    k_executed: Vec<u32>,      // [capacity]
+    flags: Vec<u8>,            // [capacity]
+    policy_version: Vec<u64>,  // [capacity]
+}
+
+impl std::fmt::Debug for ChunkReplay {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ChunkReplay")
+            .field("dims", &self.dims)
+            .field("capacity", &self.capacity)
+            .field("len", &self.len)
+            .field("n_full", &self.n_full)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ChunkReplay {
+    /// An empty buffer with all storage for `capacity` chunks allocated now.
+    pub fn new(dims: ReplayDims, capacity: usize) -> Result<Self, ReplayError> {
+        let ReplayDims {
+            k,
+            obs_dim,
+            act_dim,
+            latent_dim,
+        } = dims;
+        if k == 0 || obs_dim == 0 || act_dim == 0 || latent_dim == 0 || capacity == 0 {
+            return Err(ReplayError::InvalidDims { dims, capacity });
+        }
+        Ok(Self {
+            dims,
+            capacity,
+            len: 0,
+            head: 0,
+            n_full: 0,
+            n_transitions: 0,
+            states: vec![0.0; capacity * (k + 1) * obs_dim],
+            z: vec![0.0; capacity * latent_dim],
+            chunk: vec![0.0; capacity * k * act_dim],
+            rewards: vec![0.0; capacity * k],
+            k_executed: vec![0; capacity],
+            flags: vec![0; capacity],
+            policy_version: vec![0; capacity],
+        })
+    }
+
+    pub fn dims(&self) -> ReplayDims {
+        self.dims
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Number of stored chunks.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Stored chunks that ran their full `k` steps (usable for representation batches).
+    pub fn n_full_chunks(&self) -> usize {
+        self.n_full
+    }
+
+    /// Stored `(chunk, i)` pairs, `Σ k_exec`: the number of environment steps held.
+    pub fn n_transitions(&self) -> usize {
+        self.n_transitions
+    }
+
+    /// Copies one chunk in, overwriting the oldest when full. Checks every length.
+    pub fn push(&mut self, record: ChunkRecord<'_>) -> Result<(), ReplayError> {
+        let ReplayDims {
+            k,
+            obs_dim,
+            act_dim,
+            latent_dim,
+        } = self.dims;
+        let k_exec = record.rewards.len();
+        if k_exec == 0 || k_exec > k {
+            return Err(ReplayError::Record {
+                field: "rewards",
+                expected: format!("between 1 and k = {k} rewards"),
+                found: format!("{k_exec}"),
+            });
+        }
+        if k_exec < k && !record.terminated && !record.truncated {
+            return Err(ReplayError::Record {
+                field: "rewards",
+                expected: format!(
+                    "k = {k} rewards, or fewer only for a terminated or truncated chunk"
+                ),
+                found: format!("{k_exec} rewards and neither flag set"),
+            });
+        }
+        check_len("states", record.states.len(), (k_exec + 1) * obs_dim, || {
+            format!("(k_exec + 1) × obs_dim = {} × {obs_dim}", k_exec + 1)
+        })?;
+        check_len("z", record.z.len(), latent_dim, || "latent_dim".to_string())?;
+        check_len("chunk", record.chunk.len(), k * act_dim, || {
+            format!("k × act_dim = {k} × {act_dim}")
+        })?;
+
+        let slot = self.head;
+        if self.len == self.capacity {
+            // Overwriting the oldest record: forget its counts.
+            let old = self.k_executed[slot] as usize;
+            self.n_transitions -= old;
+            if old == k {
+                self.n_full -= 1;
+            }
+        } else {
+            self.len += 1;
+        }
+        self.head = (self.head + 1) % self.capacity;
+
+        let row = (k + 1) * obs_dim;
+        let states = &mut self.states[slot * row..(slot + 1) * row];
+        states[..record.states.len()].copy_from_slice(record.states);
+        states[record.states.len()..].fill(0.0);
+        self.z[slot * latent_dim..(slot + 1) * latent_dim].copy_from_slice(record.z);
+        self.chunk[slot * k * act_dim..(slot + 1) * k * act_dim].copy_from_slice(record.chunk);
+        let rewards = &mut self.rewards[slot * k..(slot + 1) * k];
+        rewards[..k_exec].copy_from_slice(record.rewards);
+        rewards[k_exec..].fill(0.0);
+        self.k_executed[slot] = k_exec as u32;
+        self.flags[slot] = (record.terminated as u8 * FLAG_TERMINATED)
+            | (record.truncated as u8 * FLAG_TRUNCATED);
+        self.policy_version[slot] = record.policy_version;
+
+        self.n_transitions += k_exec;
+        if k_exec == k {
+            self.n_full += 1;
+        }
+        Ok(())
+    }
+
+    /// The `idx`-th stored record, oldest first (`idx < len`).
+    pub fn record(&self, idx: usize) -> Option<ChunkRecord<'_>> {
+        if idx >= self.len {
+            return None;
+        }
+        let slot = (self.oldest_slot() + idx) % self.capacity;
+        Some(self.slot_record(slot))
+    }
+
+    fn oldest_slot(&self) -> usize {
+        if self.len < self.capacity { 0 } else { self.head }
+    }
+
+    fn slot_record(&self, slot: usize) -> ChunkRecord<'_> {
+        let ReplayDims {
+            k,
+            obs_dim,
+            act_dim,
+            latent_dim,
+        } = self.dims;
+        let k_exec = self.k_executed[slot] as usize;
+        let row = (k + 1) * obs_dim;
+        ChunkRecord {
+            states: &self.states[slot * row..slot * row + (k_exec + 1) * obs_dim],
+            z: &self.z[slot * latent_dim..(slot + 1) * latent_dim],
+            chunk: &self.chunk[slot * k * act_dim..(slot + 1) * k * act_dim],
+            rewards: &self.rewards[slot * k..slot * k + k_exec],
+            terminated: self.flags[slot] & FLAG_TERMINATED != 0,
+            truncated: self.flags[slot] & FLAG_TRUNCATED != 0,
+            policy_version: self.policy_version[slot],
+        }
+    }
+
+    /// Fills `out` with `n` `(chunk, i)` samples drawn uniformly over all stored pairs
+    /// `i < k_exec`, already reduced for the critic target of Eq. 5:
+    /// `reward_sum = Σ_{j<k_exec−i} γ^j r_{t+i+j}`, `discount = γ^{k_exec−i}·(1 − terminated)`.
+    pub fn sample_transitions<R: Rng + ?Sized>(
+        &self,
+        n: usize,
+        gamma: f32,
+        rng: &mut R,
+        out: &mut TransitionBatch,
+    ) -> Result<(), ReplayError> {
+        if self.len == 0 {
+            return Err(ReplayError::CannotSample {
+                expected: "at least one stored chunk".to_string(),
+                found: "an empty buffer".to_string(),
+            });
+        }
+        let ReplayDims {
+            k,
+            obs_dim,
+            latent_dim,
+            ..
+        } = self.dims;
+        out.n = n;
+        out.k = k;
+        out.obs_dim = obs_dim;
+        out.latent_dim = latent_dim;
+        out.s_i.resize(n * obs_dim, 0.0);
+        out.z.resize(n * latent_dim, 0.0);
+        out.step.resize(n, 0.0);
+        out.reward_sum.resize(n, 0.0);
+        out.s_next.resize(n * obs_dim, 0.0);
+        out.discount.resize(n, 0.0);
+        out.s_t.resize(n * obs_dim, 0.0);
+
+        let row = (k + 1) * obs_dim;
+        for b in 0..n {
+            let (slot, i) = loop {
+                let slot = rng.random_range(0..self.len);
+                let i = rng.random_range(0..k);
+                if i < self.k_executed[slot] as usize {
+                    break (slot, i);
+                }
+            };
+            let k_exec = self.k_executed[slot] as usize;
+            let states = &self.states[slot * row..(slot + 1) * row];
+            let rewards = &self.rewards[slot * k..slot * k + k_exec];
+            // Eq. 5 with r indexed from t+i: Σ_{j=0}^{k_exec-i-1} γ^j r_{t+i+j}.
+            let mut sum = 0.0f32;
+            let mut g = 1.0f32;
+            for &r in &rewards[i..] {
+                sum += g * r;
+                g *= gamma;
+            }
+            // After the loop g = γ^{k_exec - i}.
+            let terminated = self.flags[slot] & FLAG_TERMINATED != 0;
+            out.reward_sum[b] = sum;
+            out.discount[b] = if terminated { 0.0 } else { g };
+            out.step[b] = i as f32;
+            out.s_i[b * obs_dim..(b + 1) * obs_dim]
+                .copy_from_slice(&states[i * obs_dim..(i + 1) * obs_dim]);
+            out.s_next[b * obs_dim..(b + 1) * obs_dim]
+                .copy_from_slice(&states[k_exec * obs_dim..(k_exec + 1) * obs_dim]);
+            out.s_t[b * obs_dim..(b + 1) * obs_dim].copy_from_slice(&states[..obs_dim]);
+            out.z[b * latent_dim..(b + 1) * latent_dim]
+                .copy_from_slice(&self.z[slot * latent_dim..(slot + 1) * latent_dim]);
+        }
+        Ok(())
+    }
+
+    /// Fills `out` with `n` whole full-length chunks drawn uniformly among those with
+    /// `k_exec = k`, with `reward_sum = Σ_{i<k} γ^i r_{t+i}` (the reward model's target).
+    pub fn sample_chunks<R: Rng + ?Sized>(
+        &self,
+        n: usize,
+        gamma: f32,
+        rng: &mut R,
+        out: &mut ChunkBatch,
+    ) -> Result<(), ReplayError> {
+        prepare_chunk_batch(out, n, self.dims);
+        self.fill_chunk_rows(0, n, gamma, rng, out)
+    }
+
+    /// Writes rows `start .. start + n` of an already sized `out`.
+    fn fill_chunk_rows<R: Rng + ?Sized>(
+        &self,
+        start: usize,
+        n: usize,
+        gamma: f32,
+        rng: &mut R,
+        out: &mut ChunkBatch,
+    ) -> Result<(), ReplayError> {
+        if n == 0 {
+            return Ok(());
+        }
+        let ReplayDims {
+            k,
+            obs_dim,
+            act_dim,
+            ..
+        } = self.dims;
+        if self.n_full == 0 {
+            return Err(ReplayError::CannotSample {
+                expected: format!("at least one chunk that ran its full k = {k} steps"),
+                found: format!("none among {} stored chunks", self.len),
+            });
+        }
+        let row = (k + 1) * obs_dim;
+        for b in start..start + n {
+            let slot = loop {
+                let slot = rng.random_range(0..self.len);
+                if self.k_executed[slot] as usize == k {
+                    break slot;
+                }
+            };
+            let states = &self.states[slot * row..(slot + 1) * row];
+            out.s_t[b * obs_dim..(b + 1) * obs_dim].copy_from_slice(&states[..obs_dim]);
+            out.s_tk[b * obs_dim..(b + 1) * obs_dim]
+                .copy_from_slice(&states[k * obs_dim..(k + 1) * obs_dim]);
+            out.chunk[b * k * act_dim..(b + 1) * k * act_dim]
+                .copy_from_slice(&self.chunk[slot * k * act_dim..(slot + 1) * k * act_dim]);
+            let mut sum = 0.0f32;
+            let mut g = 1.0f32;
+            for &r in &self.rewards[slot * k..(slot + 1) * k] {
+                sum += g * r;
+                g *= gamma;
+            }
+            out.reward_sum[b] = sum;
+        }
+        Ok(())
+    }
+
+    /// Writes the buffer in the versioned format of the module docs. The caller makes it
+    /// atomic (write to a temporary file, then rename).
+    pub fn write_to<W: Write>(&self, writer: W) -> Result<(), ReplayError> {
+        let mut w = HashingWriter {
+            inner: BufWriter::new(writer),
+            hash: Fnv::new(),
+        };
+        w.write_all(&MAGIC)?;
+        w.write_all(&FORMAT_VERSION.to_le_bytes())?;
+        let ReplayDims {
+            k,
+            obs_dim,
+            act_dim,
+            latent_dim,
+        } = self.dims;
+        for v in [k, obs_dim, act_dim, latent_dim, self.capacity, self.len] {
+            w.write_all(&(v as u64).to_le_bytes())?;
+        }
+        let header_sum = w.hash.0;
+        w.write_all(&header_sum.to_le_bytes())?;
+
+        let mut bytes = Vec::new();
+        let oldest = self.oldest_slot();
+        let row = (k + 1) * obs_dim;
+        for idx in 0..self.len {
+            let slot = (oldest + idx) % self.capacity;
+            bytes.clear();
+            for src in [
+                &self.states[slot * row..(slot + 1) * row],
+                &self.z[slot * latent_dim..(slot + 1) * latent_dim],
+                &self.chunk[slot * k * act_dim..(slot + 1) * k * act_dim],
+                &self.rewards[slot * k..(slot + 1) * k],
+            ] {
+                for v in src {
+                    bytes.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+            bytes.extend_from_slice(&self.k_executed[slot].to_le_bytes());
+            bytes.push(self.flags[slot]);
+            bytes.extend_from_slice(&self.policy_version[slot].to_le_bytes());
+            w.write_all(&bytes)?;
+        }
+        let body_sum = w.hash.0;
+        w.inner.write_all(&body_sum.to_le_bytes())?;
+        w.inner.flush()?;
+        Ok(())
+    }
+
+    /// Reads a buffer written by [`ChunkReplay::write_to`]; any damage (magic, version,
+    /// impossible sizes, checksums, a short file) is an error, never a partial buffer.
+    pub fn read_from<R: Read>(reader: R) -> Result<Self, ReplayError> {
+        let mut r = HashingReader {
+            inner: BufReader::new(reader),
+            hash: Fnv::new(),
+        };
+        let mut magic = [0u8; 8];
+        read_exact(&mut r, &mut magic, "the magic")?;
+        if magic != MAGIC {
+            return Err(ReplayError::BadMagic { found: magic });
+        }
+        let mut b4 = [0u8; 4];
+        read_exact(&mut r, &mut b4, "the format version")?;
+        let version = u32::from_le_bytes(b4);
+        if version != FORMAT_VERSION {
+            return Err(ReplayError::UnsupportedVersion {
+                expected: FORMAT_VERSION,
+                found: version,
+            });
+        }
+        let mut header = [0u64; 6];
+        let mut b8 = [0u8; 8];
+        for h in &mut header {
+            read_exact(&mut r, &mut b8, "the header")?;
+            *h = u64::from_le_bytes(b8);
+        }
+        let computed = r.hash.0;
+        read_exact(&mut r, &mut b8, "the header checksum")?;
+        let stored = u64::from_le_bytes(b8);
+        if stored != computed {
+            return Err(ReplayError::Checksum {
+                part: "header",
+                expected: stored,
+                found: computed,
+            });
+        }
+        let [k, obs_dim, act_dim, latent_dim, capacity, len] = header;
+        let row_floats = (k as u128 + 1) * obs_dim as u128
+            + latent_dim as u128
+            + k as u128 * act_dim as u128
+            + k as u128;
+        let storage = capacity as u128 * (row_floats * 4 + 13);
+        if storage > MAX_STORAGE_BYTES || len > capacity {
+            return Err(ReplayError::Corrupt {
+                what: "header sizes",
+                expected: format!(
+                    "len ≤ capacity and at most {MAX_STORAGE_BYTES} bytes of storage"
+                ),
+                found: format!("len {len}, capacity {capacity}, {storage} bytes"),
+            });
+        }
+        let dims = ReplayDims {
+            k: k as usize,
+            obs_dim: obs_dim as usize,
+            act_dim: act_dim as usize,
+            latent_dim: latent_dim as usize,
+        };
+        let mut buf = Self::new(dims, capacity as usize)?;
+        let (k, obs_dim, act_dim, latent_dim) = (
+            dims.k,
+            dims.obs_dim,
+            dims.act_dim,
+            dims.latent_dim,
+        );
+        let row = (k + 1) * obs_dim;
+        let rec_bytes = row_floats as usize * 4 + 4 + 1 + 8;
+        let mut bytes = vec![0u8; rec_bytes];
+        for slot in 0..len as usize {
+            read_exact(&mut r, &mut bytes, "a record")?;
+            let mut floats = bytes[..row_floats as usize * 4]
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+            for dst in [
+                &mut buf.states[slot * row..(slot + 1) * row],
+                &mut buf.z[slot * latent_dim..(slot + 1) * latent_dim],
+                &mut buf.chunk[slot * k * act_dim..(slot + 1) * k * act_dim],
+                &mut buf.rewards[slot * k..(slot + 1) * k],
+            ] {
+                for (d, v) in dst.iter_mut().zip(&mut floats) {
+                    *d = v;
+                }
+            }
+            let tail = &bytes[row_floats as usize * 4..];
+            let k_exec = u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]);
+            let flags = tail[4];
+            let mut v8 = [0u8; 8];
+            v8.copy_from_slice(&tail[5..13]);
+            if k_exec == 0 || k_exec as usize > k || flags > (FLAG_TERMINATED | FLAG_TRUNCATED) {
+                return Err(ReplayError::Corrupt {
+                    what: "a record",
+                    expected: format!("k_exec in 1..={k} and flags ≤ 3"),
+                    found: format!("k_exec {k_exec}, flags {flags} in record {slot}"),
+                });
+            }
+            buf.k_executed[slot] = k_exec;
+            buf.flags[slot] = flags;
+            buf.policy_version[slot] = u64::from_le_bytes(v8);
+            buf.n_transitions += k_exec as usize;
+            if k_exec as usize == k {
+                buf.n_full += 1;
+            }
+        }
+        buf.len = len as usize;
+        buf.head = buf.len % buf.capacity;
+        let computed = r.hash.0;
+        let mut b8 = [0u8; 8];
+        read_exact(&mut r.inner, &mut b8, "the body checksum")?;
+        let stored = u64::from_le_bytes(b8);
+        if stored != computed {
+            return Err(ReplayError::Checksum {
+                part: "body",
+                expected: stored,
+                found: computed,
+            });
+        }
+        let mut extra = [0u8; 1];
+        if r.inner.read(&mut extra)? != 0 {
+            return Err(ReplayError::Corrupt {
+                what: "file length",
+                expected: "the end of the file after the body checksum".to_string(),
+                found: "more bytes".to_string(),
+            });
+        }
+        Ok(buf)
+    }
+
+    /// [`ChunkReplay::read_from`], then checks that the file holds a buffer of `expected` dims.
+    pub fn read_matching<R: Read>(reader: R, expected: ReplayDims) -> Result<Self, ReplayError> {
+        let buf = Self::read_from(reader)?;
+        if buf.dims != expected {
+            return Err(ReplayError::DimsMismatch {
+                expected,
+                found: buf.dims,
+            });
+        }
+        Ok(buf)
+    }
+
+    /// Reads the file at `path` (errors name the file).
+    pub fn load(path: &Path, expected: ReplayDims) -> Result<Self, ReplayError> {
+        let in_file = |e: ReplayError| ReplayError::File {
+            path: path.to_path_buf(),
+            source: Box::new(e),
+        };
+        let file = std::fs::File::open(path).map_err(|e| in_file(e.into()))?;
+        Self::read_matching(file, expected).map_err(in_file)
+    }
+}
+
+/// Fills `out` with the periodic update's mix (appendix A.1): `round(β n)` full chunks from
+/// `d_r`, the rest from `d`.
+pub fn sample_mixed_chunks<R: Rng + ?Sized>(
+    d_r: &ChunkReplay,
+    d: &ChunkReplay,
+    beta: f32,
+    n: usize,
+    gamma: f32,
+    rng: &mut R,
+    out: &mut ChunkBatch,
+) -> Result<(), ReplayError> {
+    if d_r.dims.k != d.dims.k || d_r.dims.obs_dim != d.dims.obs_dim || d_r.dims.act_dim != d.dims.act_dim {
+        return Err(ReplayError::MixDims {
+            d_r: d_r.dims,
+            d: d.dims,
+        });
+    }
+    if !(0.0..=1.0).contains(&beta) {
+        return Err(ReplayError::CannotSample {
+            expected: "β in 0..=1".to_string(),
+            found: format!("β = {beta}"),
+        });
+    }
+    let n_r = ((beta as f64) * n as f64).round() as usize;
+    let n_r = n_r.min(n);
+    prepare_chunk_batch(out, n, d_r.dims);
+    d_r.fill_chunk_rows(0, n_r, gamma, rng, out)?;
+    d.fill_chunk_rows(n_r, n - n_r, gamma, rng, out)
+}
+
+/// Sizes `out` for `n` chunks; allocates only when it grows past its capacity.
+fn prepare_chunk_batch(out: &mut ChunkBatch, n: usize, dims: ReplayDims) {
+    out.n = n;
+    out.k = dims.k;
+    out.obs_dim = dims.obs_dim;
+    out.act_dim = dims.act_dim;
+    out.s_t.resize(n * dims.obs_dim, 0.0);
+    out.chunk.resize(n * dims.k * dims.act_dim, 0.0);
+    out.reward_sum.resize(n, 0.0);
+    out.s_tk.resize(n * dims.obs_dim, 0.0);
+}
+
+fn check_len(
+    field: &'static str,
+    found: usize,
+    expected: usize,
+    how: impl FnOnce() -> String,
+) -> Result<(), ReplayError> {
+    if found == expected {
+        Ok(())
+    } else {
+        Err(ReplayError::Record {
+            field,
+            expected: format!("{} = {expected} floats", how()),
+            found: format!("{found}"),
+        })
+    }
+}
+
+fn read_exact<R: Read>(r: &mut R, buf: &mut [u8], what: &'static str) -> Result<(), ReplayError> {
+    r.read_exact(buf).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::UnexpectedEof {
+            ReplayError::Truncated { what }
+        } else {
+            ReplayError::Io(e)
+        }
+    })
+}
+
+/// 64-bit FNV-1a: enough to tell a damaged file from a good one, with no dependency.
+struct Fnv(u64);
+
+impl Fnv {
+    fn new() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+
+    fn update(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 ^= b as u64;
+            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+}
+
+struct HashingWriter<W: Write> {
+    inner: W,
+    hash: Fnv,
+}
+
+impl<W: Write> Write for HashingWriter<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.hash.update(&buf[..n]);
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+struct HashingReader<R: Read> {
+    inner: R,
+    hash: Fnv,
+}
+
+impl<R: Read> Read for HashingReader<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.hash.update(&buf[..n]);
+        Ok(n)
+    }
+}
