@@ -1,1 +1,444 @@
-//! TD3 over latent chunks (issue 5).
+//! TD3 over latent chunks (stage 2 of ACR, Eq. 5 and 6), as a pure update.
+//!
+//! Fujimoto, van Hoof, Meger: "Addressing Function Approximation Error in Actor-Critic Methods"
+//! (TD3), run in the standardised latent space of the action-chunk representation. All training
+//! state (actor `π_ω`, twin critics `Q_θ1, Q_θ2`, their targets, both Adam optimisers, the update
+//! counter and the RNG) lives in one [`Td3State`]; [`update`] takes it and one
+//! [`TransitionBatch`] of `(chunk, i)` samples and returns [`Td3Metrics`]. No IO, no clock.
+//!
+//! One update, in the paper's order:
+//! 1. Select the target action with clipped noise (target policy smoothing):
+//!    `z' = clip(π̄(s_{t+k}) + clip(N(0, (0.2 b)²), −0.5 b, 0.5 b), −b, b)`.
+//! 2. Compute the target (Eq. 5, `r` indexed from `t+i`):
+//!    `y = Σ_{j<k−i} γ^j r_{t+i+j} + γ^{k−i}·notdone·min_n Q̄_n(s_{t+k}, z', 0)`; the replay
+//!    buffer has already reduced the first term and the bootstrap factor per sample.
+//! 3. Critic loss (Eq. 6): `Σ_m mean (Q_m(s_{t+i}, z, i) − y)²`, one Adam step.
+//! 4. Every `policy_frequency`-th update (delayed policy update): actor loss
+//!    `−mean Q_1(s_t, π(s_t), 0)`, one Adam step, then soft target updates with `τ`.
+//!
+//! The policy's last layer is `b·tanh`; target smoothing and exploration are scaled by `b`.
+//! With `k = 1` and the identity representation (`latent_dim = act_dim`, `b = 1` for actions
+//! normalised to `[-1, 1]`) this is plain TD3 on raw actions, the RQ1 baseline: the step input is
+//! then always 0 and its weights receive no gradient, so it is exactly the same code.
+//!
+//! # Layout
+//! - this file: [`Td3Config`], [`Td3State`], [`update`], parameter init and export;
+//! - `burn_update`: the update on burn-flex tensors (autodiff, burn's Adam).
+//!
+//! # Deviations and decisions
+//! - The in-chunk step enters the critic as one extra input `i / k ∈ [0, 1)` (scaled so that
+//!   it has the size of the other inputs); the target's step is 0 (a chunk boundary).
+//! - Both critics are stored stacked: their first layers side by side as one
+//!   `[in, 2·hidden]` weight (one matmul for both), the later layers as `[2, d_in, d_out]` for a
+//!   batched matmul. This is a storage choice only; each critic is still its own network.
+//! - The actor loss is computed with the critic's weights held constant (gradients flow through
+//!   `Q_1` into the actor only), which is what TD3's `actor_optimizer.step()` amounts to, and saves
+//!   the critic's weight gradients.
+//! - Initialisation follows PyTorch's `nn.Linear` default (weights and biases
+//!   `U(±1/√fan_in)`), as the official TD3 does, drawn from the state's seeded RNG so that a
+//!   seed gives the same network on every backend.
+//! - Adam with `ε = 1e-8` (PyTorch's default, used by the official TD3; burn's default is 1e-5).
+//! - Separate learning rates for actor and critic (both 3e-4 by default).
+//! - `update` checks the batch's shapes and returns an error instead of panicking.
+
+mod burn_update;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::batch::TransitionBatch;
+use crate::config::{RangeError, check_range};
+
+/// TD3's hyperparameters; the defaults are the official implementation's (and the paper's
+/// batch and buffer sizes).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Td3Config {
+    /// Adam learning rate of the actor (TD3: 3e-4).
+    pub actor_lr: f64,
+    /// Adam learning rate of the critics (TD3: 3e-4).
+    pub critic_lr: f64,
+    /// Adam's ε (PyTorch's default 1e-8, which the official TD3 uses).
+    pub adam_epsilon: f32,
+    /// Discount factor `γ` (TD3: 0.99).
+    pub gamma: f32,
+    /// Soft target update rate `τ` (TD3: 0.005); 1 copies the online networks.
+    pub tau: f32,
+    /// Std of the target policy smoothing noise, in units of `b` (TD3: 0.2).
+    pub policy_noise: f32,
+    /// Clip of the target policy smoothing noise, in units of `b` (TD3: 0.5).
+    pub noise_clip: f32,
+    /// The actor and the targets are updated every `policy_frequency` critic updates (TD3: 2).
+    pub policy_frequency: usize,
+    /// Std of the Gaussian exploration noise at acting time, in units of `b` (TD3: 0.1).
+    pub exploration_noise: f32,
+    /// Width of both hidden layers of the actor and of each critic (TD3: 256).
+    pub hidden: usize,
+    /// Samples per update `N` (the paper: 100).
+    pub batch_size: usize,
+    /// Capacity of the policy buffer `D` in environment steps (the paper: 10^5).
+    pub buffer_size: usize,
+}
+
+impl Default for Td3Config {
+    fn default() -> Self {
+        Self {
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            adam_epsilon: 1e-8,
+            gamma: 0.99,
+            tau: 0.005,
+            policy_noise: 0.2,
+            noise_clip: 0.5,
+            policy_frequency: 2,
+            exploration_noise: 0.1,
+            hidden: 256,
+            batch_size: 100,
+            buffer_size: 100_000,
+        }
+    }
+}
+
+impl Td3Config {
+    /// Checks every field's range; errors name the field as `td3.<field>`.
+    pub fn validate(&self) -> Result<(), RangeError> {
+        check_range("td3.actor_lr", self.actor_lr, 1e-9..=1.0)?;
+        check_range("td3.critic_lr", self.critic_lr, 1e-9..=1.0)?;
+        check_range("td3.adam_epsilon", self.adam_epsilon, 1e-12..=1.0)?;
+        check_range("td3.gamma", self.gamma, 0.0..=1.0)?;
+        check_range("td3.tau", self.tau, 1e-6..=1.0)?;
+        check_range("td3.policy_noise", self.policy_noise, 0.0..=10.0)?;
+        check_range("td3.noise_clip", self.noise_clip, 0.0..=10.0)?;
+        check_range("td3.policy_frequency", self.policy_frequency, 1..=1000)?;
+        check_range("td3.exploration_noise", self.exploration_noise, 0.0..=10.0)?;
+        check_range("td3.hidden", self.hidden, 1..=8192)?;
+        check_range("td3.batch_size", self.batch_size, 1..=1 << 20)?;
+        check_range("td3.buffer_size", self.buffer_size, 1..=1 << 31)?;
+        Ok(())
+    }
+
+    /// Chunk slots of `D` for chunk length `k`: `ceil(buffer_size / k)`, the same number of
+    /// environment steps when chunks run their full length.
+    pub fn buffer_chunks(&self, k: usize) -> usize {
+        self.buffer_size.div_ceil(k.max(1))
+    }
+}
+
+/// Sizes of the networks: the policy maps `obs_dim → latent_dim`, the critics take
+/// `(s, z, i/k)`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Td3Dims {
+    pub obs_dim: usize,
+    pub latent_dim: usize,
+    /// Chunk length (1 for plain TD3).
+    pub k: usize,
+}
+
+impl Td3Dims {
+    /// Critic input width: state, latent, and the in-chunk step.
+    pub fn critic_in(&self) -> usize {
+        self.obs_dim + self.latent_dim + 1
+    }
+}
+
+/// Errors of the TD3 module.
+#[derive(Debug, thiserror::Error)]
+pub enum Td3Error {
+    #[error("td3 batch field `{field}`: expected {expected}, found {found}")]
+    Batch {
+        field: &'static str,
+        expected: String,
+        found: String,
+    },
+    #[error("td3 dims: expected obs_dim, latent_dim, k ≥ 1, found {0:?}")]
+    Dims(Td3Dims),
+    #[error("td3 range b: expected a finite value > 0, found {0}")]
+    Range(f32),
+    #[error(transparent)]
+    Config(#[from] RangeError),
+}
+
+/// What one update did, for logging (`losses/critic`, `losses/actor`, …).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Td3Metrics {
+    /// `mean (Q_1 − y)² + mean (Q_2 − y)²`.
+    pub critic_loss: f32,
+    /// `−mean Q_1(s_t, π(s_t), 0)`, on updates where the actor moved.
+    pub actor_loss: Option<f32>,
+    /// Mean of `Q_1(s_{t+i}, z, i)` over the batch.
+    pub q1_mean: f32,
+    /// Mean of `Q_2(s_{t+i}, z, i)` over the batch.
+    pub q2_mean: f32,
+    /// Mean of the target `y`.
+    pub target_mean: f32,
+    /// Updates done so far, this one included.
+    pub n_updates: u64,
+}
+
+/// Flat parameters in the team's convention: for each linear layer in order, the weight
+/// `[d_in, d_out]` row-major, then the bias `[d_out]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FlatMlp {
+    /// `[d_0, d_1, …, d_L]`.
+    pub dims: Vec<usize>,
+    pub params: Vec<f32>,
+}
+
+impl FlatMlp {
+    /// PyTorch's `nn.Linear` default init: weight and bias `U(±1/√d_in)`.
+    fn init(dims: &[usize], rng: &mut ChaCha8Rng) -> Self {
+        let mut params = Vec::new();
+        for w in dims.windows(2) {
+            let (d_in, d_out) = (w[0], w[1]);
+            let bound = 1.0 / (d_in as f32).sqrt();
+            for _ in 0..d_in * d_out + d_out {
+                params.push(rng.random_range(-bound..bound));
+            }
+        }
+        Self {
+            dims: dims.to_vec(),
+            params,
+        }
+    }
+
+    /// `(weight, bias)` of layer `l`.
+    pub fn layer(&self, l: usize) -> (&[f32], &[f32]) {
+        let mut offset = 0;
+        for w in self.dims.windows(2).take(l) {
+            offset += w[0] * w[1] + w[1];
+        }
+        let (d_in, d_out) = (self.dims[l], self.dims[l + 1]);
+        (
+            &self.params[offset..offset + d_in * d_out],
+            &self.params[offset + d_in * d_out..offset + d_in * d_out + d_out],
+        )
+    }
+
+    /// Number of linear layers.
+    pub fn n_layers(&self) -> usize {
+        self.dims.len() - 1
+    }
+}
+
+/// All of TD3's training state.
+pub struct Td3State {
+    config: Td3Config,
+    dims: Td3Dims,
+    /// Half-width of the policy's box `[-b, b]^latent_dim` (the adaptive range).
+    b: f32,
+    n_updates: u64,
+    rng: ChaCha8Rng,
+    nets: burn_update::BurnNets,
+    /// Target smoothing noise of one update. `[batch, latent_dim]`
+    noise: Vec<f32>,
+    /// Critic input `(s_{t+i}, z, i/k)` of one update. `[batch, critic_in]`
+    critic_input: Vec<f32>,
+}
+
+impl Td3State {
+    /// Fresh networks drawn from `seed`; `b` is the current range (1 for plain TD3).
+    pub fn new(config: Td3Config, dims: Td3Dims, b: f32, seed: u64) -> Result<Self, Td3Error> {
+        config.validate()?;
+        if dims.obs_dim == 0 || dims.latent_dim == 0 || dims.k == 0 {
+            return Err(Td3Error::Dims(dims));
+        }
+        check_b(b)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let h = config.hidden;
+        let actor = FlatMlp::init(&[dims.obs_dim, h, h, dims.latent_dim], &mut rng);
+        let critic_dims = [dims.critic_in(), h, h, 1];
+        let critics = [
+            FlatMlp::init(&critic_dims, &mut rng),
+            FlatMlp::init(&critic_dims, &mut rng),
+        ];
+        let nets = burn_update::BurnNets::new(&config, &actor, &critics);
+        Ok(Self {
+            config,
+            dims,
+            b,
+            n_updates: 0,
+            rng,
+            nets,
+            noise: Vec::new(),
+            critic_input: Vec::new(),
+        })
+    }
+
+    pub fn config(&self) -> &Td3Config {
+        &self.config
+    }
+
+    pub fn dims(&self) -> Td3Dims {
+        self.dims
+    }
+
+    /// The current range `b`.
+    pub fn range(&self) -> f32 {
+        self.b
+    }
+
+    /// Sets a new range `b` after the adaptive constraint moved it (appendix A.1).
+    pub fn set_range(&mut self, b: f32) -> Result<(), Td3Error> {
+        check_b(b)?;
+        self.b = b;
+        Ok(())
+    }
+
+    /// Updates done so far.
+    pub fn n_updates(&self) -> u64 {
+        self.n_updates
+    }
+
+    /// The policy in the flat snapshot convention; its output map is `b·tanh`.
+    pub fn policy_flat(&self) -> FlatMlp {
+        self.nets.actor_flat(false)
+    }
+
+    /// The target policy `π̄`, flat.
+    pub fn policy_target_flat(&self) -> FlatMlp {
+        self.nets.actor_flat(true)
+    }
+
+    /// Critic `m ∈ {0, 1}` (`Q_θ1`, `Q_θ2`), flat, input `(s, z, i/k)`.
+    pub fn critic_flat(&self, m: usize) -> FlatMlp {
+        self.nets.critic_flat(m, false)
+    }
+
+    /// Target critic `m`, flat.
+    pub fn critic_target_flat(&self, m: usize) -> FlatMlp {
+        self.nets.critic_flat(m, true)
+    }
+
+    /// `π(s)` for `rows` states (`[rows, obs_dim]` → `[rows, latent_dim]`), no noise.
+    pub fn policy(&self, states: &[f32], rows: usize) -> Vec<f32> {
+        self.nets.policy(states, rows, self.b)
+    }
+
+    /// `Q_m(s, z, i)` for `rows` samples, for inspection and tests.
+    pub fn q_values(&self, m: usize, s: &[f32], z: &[f32], step: &[f32]) -> Vec<f32> {
+        let rows = step.len();
+        let mut x = Vec::with_capacity(rows * self.dims.critic_in());
+        for r in 0..rows {
+            x.extend_from_slice(&s[r * self.dims.obs_dim..(r + 1) * self.dims.obs_dim]);
+            x.extend_from_slice(&z[r * self.dims.latent_dim..(r + 1) * self.dims.latent_dim]);
+            x.push(step[r] / self.dims.k as f32);
+        }
+        self.nets.q_values(m, &x, rows)
+    }
+}
+
+fn check_b(b: f32) -> Result<(), Td3Error> {
+    if b.is_finite() && b > 0.0 {
+        Ok(())
+    } else {
+        Err(Td3Error::Range(b))
+    }
+}
+
+/// One TD3 update (see the module docs for the steps).
+pub fn update(state: &mut Td3State, batch: &TransitionBatch) -> Result<Td3Metrics, Td3Error> {
+    check_batch(state.dims, batch)?;
+    let n = batch.n;
+    let Td3Dims {
+        obs_dim,
+        latent_dim,
+        k,
+    } = state.dims;
+    let b = state.b;
+    let cfg = &state.config;
+
+    // Target policy smoothing noise: ε̃ = clip(N(0, (0.2 b)²), −0.5 b, 0.5 b).  [n, latent_dim]
+    state.noise.resize(n * latent_dim, 0.0);
+    let (std, clip) = (cfg.policy_noise * b, cfg.noise_clip * b);
+    for e in state.noise.iter_mut() {
+        *e = (standard_normal(&mut state.rng) * std).clamp(-clip, clip);
+    }
+
+    // Critic input (s_{t+i}, z, i/k).  [n, critic_in]
+    let width = state.dims.critic_in();
+    state.critic_input.resize(n * width, 0.0);
+    for r in 0..n {
+        let row = &mut state.critic_input[r * width..(r + 1) * width];
+        row[..obs_dim].copy_from_slice(&batch.s_i[r * obs_dim..(r + 1) * obs_dim]);
+        row[obs_dim..obs_dim + latent_dim]
+            .copy_from_slice(&batch.z[r * latent_dim..(r + 1) * latent_dim]);
+        row[width - 1] = batch.step[r] / k as f32;
+    }
+
+    state.n_updates += 1;
+    let update_actor = state.n_updates % cfg.policy_frequency as u64 == 0;
+    let step = burn_update::Step {
+        n,
+        b,
+        tau: cfg.tau,
+        actor_lr: cfg.actor_lr,
+        critic_lr: cfg.critic_lr,
+        update_actor,
+    };
+    let mut metrics = state.nets.update(
+        &step,
+        &state.critic_input,
+        batch,
+        &state.noise,
+    );
+    metrics.n_updates = state.n_updates;
+    Ok(metrics)
+}
+
+/// Adds acting-time exploration noise to a policy output in place:
+/// `z ← clip(z + N(0, (σ_expl·b)²), −b, b)` (ACR stage 2, "Acting").
+pub fn explore<R: Rng + ?Sized>(z: &mut [f32], b: f32, exploration_noise: f32, rng: &mut R) {
+    for v in z.iter_mut() {
+        *v = (*v + standard_normal(rng) * exploration_noise * b).clamp(-b, b);
+    }
+}
+
+/// One `N(0, 1)` draw (Box–Muller; rand 0.9 has no normal distribution without `rand_distr`).
+pub fn standard_normal<R: Rng + ?Sized>(rng: &mut R) -> f32 {
+    // u1 in (0, 1] so that ln(u1) is finite.
+    let u1: f32 = 1.0 - rng.random::<f32>();
+    let u2: f32 = rng.random::<f32>();
+    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+}
+
+fn check_batch(dims: Td3Dims, batch: &TransitionBatch) -> Result<(), Td3Error> {
+    let bad = |field: &'static str, expected: String, found: String| {
+        Err(Td3Error::Batch {
+            field,
+            expected,
+            found,
+        })
+    };
+    if batch.n == 0 {
+        return bad("n", "at least one sample".into(), "0".into());
+    }
+    if batch.obs_dim != dims.obs_dim {
+        return bad("obs_dim", dims.obs_dim.to_string(), batch.obs_dim.to_string());
+    }
+    if batch.latent_dim != dims.latent_dim {
+        return bad(
+            "latent_dim",
+            dims.latent_dim.to_string(),
+            batch.latent_dim.to_string(),
+        );
+    }
+    if batch.k != dims.k {
+        return bad("k", dims.k.to_string(), batch.k.to_string());
+    }
+    let n = batch.n;
+    for (field, len, want) in [
+        ("s_i", batch.s_i.len(), n * dims.obs_dim),
+        ("z", batch.z.len(), n * dims.latent_dim),
+        ("step", batch.step.len(), n),
+        ("reward_sum", batch.reward_sum.len(), n),
+        ("s_next", batch.s_next.len(), n * dims.obs_dim),
+        ("discount", batch.discount.len(), n),
+        ("s_t", batch.s_t.len(), n * dims.obs_dim),
+    ] {
+        if len != want {
+            return bad(field, format!("{want} floats"), len.to_string());
+        }
+    }
+    Ok(())
+}
