@@ -21,8 +21,13 @@ use clap::Parser;
 use tracing_subscriber::EnvFilter;
 
 /// Runs MuJoCo environments for the ACR learner, or checks them without one (--rollout).
+///
+/// Check mode: `actor --env NAME --rollout zero|random --episodes N --seed S` prints one JSON
+/// line (env, policy, episodes, seed, mean_return, std_return, mean_episode_length,
+/// env_steps_per_second, returns). Streaming mode (`-n`, `--run-id`, `--actor-id`) is not built
+/// yet. Exit status 2 on bad arguments or a failed run. Logs go to stderr (RUST_LOG).
 #[derive(Debug, Parser)]
-#[command(name = "actor", version, about, long_about = None)]
+#[command(name = "actor", version)]
 struct Cli {
     /// The task to run: reacher-vertical, reacher-turn, reacher-push, pusher, striker, thrower,
     /// maze-medium, maze-large or maze-ultra.
@@ -91,11 +96,17 @@ fn main() -> ExitCode {
     }
 }
 
-/// Clap's own message without its usage block: its first line, which starts with `error:`.
+/// Clap's own message on one line, without its usage block: the lines before the first blank
+/// one (the first starts with `error:`), joined.
 fn one_line_clap_error(e: &clap::Error) -> String {
     let rendered = e.to_string();
-    let first = rendered.lines().find(|l| !l.trim().is_empty()).unwrap_or("error: bad arguments");
-    format!("{} (see actor --help)", first.trim_end())
+    let message: Vec<&str> = rendered
+        .lines()
+        .map(str::trim)
+        .take_while(|l| !l.is_empty() && !l.starts_with("Usage:"))
+        .collect();
+    let message = if message.is_empty() { "error: bad arguments".to_string() } else { message.join(" ") };
+    format!("{message} (see actor --help)")
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
