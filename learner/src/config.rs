@@ -33,3 +33,287 @@ pub fn check_range<T: PartialOrd + Display>(
         })
     }
 }
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// Why a configuration could not be used. Every variant names the file it came from.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {path}")]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("config file {path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("override `{arg}`: {reason}")]
+    Override { arg: String, reason: String },
+    #[error("config file {path}")]
+    Invalid {
+        path: PathBuf,
+        #[source]
+        source: RangeError,
+    },
+}
+
+/// The whole learner configuration, one TOML section per concern.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// What is trained, for how long, and where its folder goes.
+    pub run: RunConfig,
+    /// The actor processes the learner starts and supervises.
+    #[serde(default)]
+    pub actors: ActorsConfig,
+    /// When each part of training happens.
+    #[serde(default)]
+    pub schedule: ScheduleConfig,
+}
+
+/// `[run]`: what is trained and for how long.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Name of the run: its folder is `runs/<name>/` unless `--run-dir` says otherwise, and it
+    /// is the run id under which the run's iceoryx2 services live (what hand-started actors
+    /// pass as `--run-id`). 1 to 40 characters from `a-z`, `0-9`, `-`, `_`.
+    #[serde(default = "RunConfig::default_name")]
+    pub name: String,
+    /// The task, by its CLI name (`reacher-vertical`, …, `pusher`, …, `maze-ultra`).
+    pub env: String,
+    /// The run seed; every actor's and environment's seed is derived from it.
+    #[serde(default)]
+    pub seed: u64,
+    /// `T_max`: environment steps over the whole run, stage 1 included. 1..=10^10.
+    #[serde(default = "RunConfig::default_total_env_steps")]
+    pub total_env_steps: u64,
+}
+
+impl RunConfig {
+    fn default_name() -> String {
+        "acr".to_string()
+    }
+    fn default_total_env_steps() -> u64 {
+        1_000_000
+    }
+}
+
+/// `[actors]`: the actor processes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActorsConfig {
+    /// Actor processes the learner starts as children. 0 means they are started by hand,
+    /// elsewhere, with `actor --env … --run-id …`. 0..=64.
+    pub processes: u32,
+    /// Environments each actor process steps, batched through one policy forward. 1..=256.
+    pub envs_per_actor: u32,
+}
+
+impl Default for ActorsConfig {
+    fn default() -> Self {
+        Self { processes: 2, envs_per_actor: 1 }
+    }
+}
+
+/// `[schedule]`: when each part of training happens (ACR's stage 1, then stage 2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScheduleConfig {
+    /// Chunks from the uniform random policy that fill `D_r` before pre-training
+    /// (the paper: 10^4). 1..=10^7.
+    pub random_chunks: u64,
+    /// Gradient updates per environment step, held by the learner whatever the number of
+    /// actors (the paper's loop: 1). 0.001..=64.
+    pub replay_ratio: f64,
+    /// `P`: TD3 updates between two published weights snapshots. 1..=10^6.
+    pub publish_interval: u64,
+    /// `E`: environment steps between evaluations. 1..=10^9.
+    pub eval_interval: u64,
+    /// Episodes per evaluation, without exploration noise (the paper: 10). 1..=1000.
+    pub eval_episodes: u32,
+}
+
+impl Default for ScheduleConfig {
+    fn default() -> Self {
+        Self {
+            random_chunks: 10_000,
+            replay_ratio: 1.0,
+            publish_interval: 50,
+            eval_interval: 5_000,
+            eval_episodes: 10,
+        }
+    }
+}
+
+impl LearnerConfig {
+    /// Reads `path`, applies `--set section.field=value` overrides, and validates every field.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        Self::from_toml(&text, overrides, path)
+    }
+
+    /// Parses a config from TOML text; `origin` names it in errors.
+    pub fn from_toml(text: &str, overrides: &[String], origin: &Path) -> Result<Self, ConfigError> {
+        let parse_error =
+            |message: String| ConfigError::Parse { path: origin.to_path_buf(), message };
+        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            parse_error(e.to_string().trim_end().replace('\n', " "))
+        })?;
+        for arg in overrides {
+            apply_override(&mut table, arg)?;
+        }
+        let merged = toml::to_string(&table).expect("a parsed TOML table serialises");
+        let de = toml::Deserializer::parse(&merged)
+            .map_err(|e| parse_error(e.message().to_string()))?;
+        let config: Self = serde_path_to_error::deserialize(de).map_err(|e| {
+            let field = e.path().to_string();
+            parse_error(format!("field `{field}`: {}", e.into_inner().message()))
+        })?;
+        config
+            .validate()
+            .map_err(|source| ConfigError::Invalid { path: origin.to_path_buf(), source })?;
+        Ok(config)
+    }
+
+    /// Checks every field's range; the first field out of range is reported.
+    pub fn validate(&self) -> Result<(), RangeError> {
+        let run = &self.run;
+        if protocol::ids::RunId::new(run.name.clone()).is_err() {
+            return Err(RangeError {
+                field: "run.name".into(),
+                expected: format!(
+                    "1 to {} characters from a-z, 0-9, `-`, `_`",
+                    protocol::ids::MAX_RUN_ID_LEN
+                ),
+                found: format!("{:?}", run.name),
+            });
+        }
+        if !actors::envs::TASK_NAMES.contains(&run.env.as_str()) {
+            return Err(RangeError {
+                field: "run.env".into(),
+                expected: format!("one of {}", actors::envs::TASK_NAMES.join(", ")),
+                found: format!("{:?}", run.env),
+            });
+        }
+        check_range("run.total_env_steps", run.total_env_steps, 1..=10_000_000_000)?;
+        check_range("actors.processes", self.actors.processes, 0..=64)?;
+        check_range("actors.envs_per_actor", self.actors.envs_per_actor, 1..=256)?;
+        let s = &self.schedule;
+        check_range("schedule.random_chunks", s.random_chunks, 1..=10_000_000)?;
+        check_range("schedule.replay_ratio", s.replay_ratio, 0.001..=64.0)?;
+        check_range("schedule.publish_interval", s.publish_interval, 1..=1_000_000)?;
+        check_range("schedule.eval_interval", s.eval_interval, 1..=1_000_000_000)?;
+        check_range("schedule.eval_episodes", s.eval_episodes, 1..=1000)?;
+        Ok(())
+    }
+
+    /// The resolved configuration as TOML, every default written out.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("the config serialises to TOML")
+    }
+}
+
+/// Applies one `section.field=value` override to the parsed table. The value is read as a
+/// TOML value (`3`, `1e-3`, `true`, `"x"`); anything that is not one is taken as a string.
+fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError> {
+    let bad = |reason: &str| ConfigError::Override { arg: arg.to_string(), reason: reason.to_string() };
+    let (key, raw) = arg.split_once('=').ok_or_else(|| bad("expected `section.field=value`"))?;
+    let path: Vec<&str> = key.trim().split('.').collect();
+    if path.iter().any(|p| p.is_empty()) {
+        return Err(bad("expected a dotted field name like `td3.batch_size`"));
+    }
+    let value = format!("v = {raw}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+    let (last, sections) = path.split_last().expect("split yields at least one part");
+    let mut current = table;
+    for section in sections {
+        let entry = current
+            .entry(section.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        current = entry.as_table_mut().ok_or_else(|| bad(&format!("`{section}` is not a section")))?;
+    }
+    current.insert(last.to_string(), value);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = "[run]\nenv = \"pusher\"\n";
+
+    fn parse(text: &str, overrides: &[&str]) -> Result<LearnerConfig, ConfigError> {
+        let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        LearnerConfig::from_toml(text, &overrides, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn a_minimal_config_takes_the_documented_defaults() {
+        let config = parse(MINIMAL, &[]).unwrap();
+        assert_eq!(config.run.name, "acr");
+        assert_eq!(config.actors, ActorsConfig::default());
+        assert_eq!(config.schedule.random_chunks, 10_000);
+        assert_eq!(config.schedule.replay_ratio, 1.0);
+    }
+
+    #[test]
+    fn the_resolved_config_reads_back_as_itself() {
+        let config = parse(MINIMAL, &["run.seed=7", "schedule.replay_ratio=0.25"]).unwrap();
+        let again = parse(&config.to_toml(), &[]).unwrap();
+        assert_eq!(config, again);
+    }
+
+    #[test]
+    fn overrides_parse_toml_values_and_create_sections() {
+        let config =
+            parse(MINIMAL, &["actors.processes=0", "schedule.replay_ratio=1e-2", "run.env=thrower"])
+                .unwrap();
+        assert_eq!(config.actors.processes, 0);
+        assert_eq!(config.schedule.replay_ratio, 0.01);
+        assert_eq!(config.run.env, "thrower");
+    }
+
+    #[test]
+    fn an_unknown_field_is_named_with_its_section() {
+        let err = parse("[run]\nenv = \"pusher\"\n[schedule]\nreplay_ration = 1.0\n", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("schedule") && err.contains("replay_ration"), "{err}");
+        assert!(err.contains("test.toml"), "{err}");
+    }
+
+    #[test]
+    fn a_missing_required_field_is_named() {
+        let err = parse("[run]\nseed = 1\n", &[]).unwrap_err().to_string();
+        assert!(err.contains("env"), "{err}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_field_expected_and_found() {
+        let err = parse(MINIMAL, &["schedule.eval_episodes=0"]).unwrap_err().to_string();
+        assert!(err.contains("schedule.eval_episodes") && err.contains("1..=1000") && err.contains("found 0"), "{err}");
+        let err = parse(MINIMAL, &["run.name=\"Has Spaces\""]).unwrap_err().to_string();
+        assert!(err.contains("run.name"), "{err}");
+    }
+
+    #[test]
+    fn a_syntax_error_names_the_file() {
+        let err = parse("[run\nenv = 1", &[]).unwrap_err().to_string();
+        assert!(err.starts_with("config file test.toml"), "{err}");
+    }
+
+    #[test]
+    fn check_range_accepts_the_ends_and_rejects_outside() {
+        assert!(check_range("a.b", 1, 1..=3).is_ok());
+        assert!(check_range("a.b", 3, 1..=3).is_ok());
+        let err = check_range("a.b", 4, 1..=3).unwrap_err();
+        assert_eq!(err.to_string(), "field `a.b`: expected a value in 1..=3, found 4");
+    }
+}

@@ -18,4 +18,5 @@ pub mod batch;
 pub mod config;
 pub mod repr;
 pub mod replay;
+pub mod service;
 pub mod td3;

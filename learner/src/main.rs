@@ -1,1 +1,72 @@
-fn main(){}
+//! `learner --config FILE`: the ACR learner process.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Parser;
+use learner::config::LearnerConfig;
+
+/// The ACR learner: keeps the replay buffers, learns the action-chunk representation, runs TD3
+/// in the latent space, publishes weights to its actors, and writes the run folder.
+///
+/// Logging goes to stderr through tracing; set RUST_LOG (e.g. RUST_LOG=debug) for more.
+/// Exit status: 0 on success, 2 on bad arguments, a bad config or a failed run.
+#[derive(Debug, Parser)]
+#[command(name = "learner", version, about, long_about)]
+struct Args {
+    /// The run configuration (TOML). Every field is documented in deploy/configs/README.md
+    /// and range-checked; unknown fields are errors.
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+
+    /// The run folder (resolved config, metrics.jsonl, checkpoints). Default: runs/<run.name>.
+    #[arg(long, value_name = "DIR")]
+    run_dir: Option<PathBuf>,
+
+    /// Override one config field, e.g. `--set td3.batch_size=256` or
+    /// `--set run.env=thrower`. May be given many times; applied in order, after the file.
+    #[arg(long = "set", value_name = "SECTION.FIELD=VALUE")]
+    overrides: Vec<String>,
+
+    /// Only read and validate the config, print it resolved (every default written out) on
+    /// stdout, and exit.
+    #[arg(long)]
+    check: bool,
+}
+
+fn main() -> ExitCode {
+    init_tracing();
+    let args = match Args::try_parse() {
+        Ok(args) => args,
+        Err(e) => {
+            // Help and version are not errors; everything else exits 2, as clap does.
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    match run(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    let config = LearnerConfig::load(&args.config, &args.overrides).context("bad config")?;
+    if args.check {
+        print!("{}", config.to_toml());
+        return Ok(());
+    }
+    let run_dir = args.run_dir.unwrap_or_else(|| PathBuf::from("runs").join(&config.run.name));
+    learner::service::run(config, run_dir)
+}
