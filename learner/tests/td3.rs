@@ -3,7 +3,7 @@
 
 use learner::batch::TransitionBatch;
 use learner::replay::{ChunkRecord, ChunkReplay, ReplayDims};
-use learner::td3::{FlatMlp, Td3Config, Td3Dims, Td3State, update};
+use learner::td3::{FlatMlp, Td3Backend, Td3Config, Td3Dims, Td3State, update};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -12,6 +12,8 @@ const DIMS: Td3Dims = Td3Dims {
     latent_dim: 2,
     k: 4,
 };
+
+const BACKENDS: [Td3Backend; 2] = [Td3Backend::Fast, Td3Backend::Burn];
 
 fn small_config() -> Td3Config {
     Td3Config {
@@ -55,27 +57,29 @@ fn q(flat: &FlatMlp, s: &[f32], z: &[f32], step: f32, k: usize) -> f32 {
 
 #[test]
 fn the_exported_policy_matches_the_training_forward_and_the_snapshot_forward() {
-    let state = Td3State::new(small_config(), DIMS, 1.7, 3).unwrap();
-    let flat = state.policy_flat();
-    assert_eq!(flat.dims, [3, 32, 32, 2]);
-    assert_eq!(flat.params.len(), 3 * 32 + 32 + 32 * 32 + 32 + 32 * 2 + 2);
-    let states = [0.3, -1.2, 0.5, 2.0, 0.1, -0.4];
-    let burn = state.policy(&states, 2);
+    for backend in BACKENDS {
+        let state = Td3State::with_backend(small_config(), DIMS, 1.7, 3, backend).unwrap();
+        let flat = state.policy_flat();
+        assert_eq!(flat.dims, [3, 32, 32, 2]);
+        assert_eq!(flat.params.len(), 3 * 32 + 32 + 32 * 32 + 32 + 32 * 2 + 2);
+        let states = [0.3, -1.2, 0.5, 2.0, 0.1, -0.4];
+        let burn = state.policy(&states, 2);
 
-    // The actors' forward over the same flat weights (protocol::snapshot).
-    let layout = protocol::snapshot::MlpLayout {
-        dims: flat.dims.clone(),
-    };
-    let mut scratch = protocol::snapshot::ForwardScratch::for_mlp(&layout, 2);
-    let mut pre = [0.0f32; 4];
-    protocol::snapshot::mlp_forward(&layout, &flat.params, &states, 2, &mut scratch, &mut pre)
-        .unwrap();
-    for r in 0..2 {
-        let mine = policy(&flat, &states[r * 3..(r + 1) * 3], 1.7);
-        for j in 0..2 {
-            assert!((burn[r * 2 + j] - mine[j]).abs() < 1e-5);
-            assert!((burn[r * 2 + j] - 1.7 * pre[r * 2 + j].tanh()).abs() < 1e-5);
-            assert!(burn[r * 2 + j].abs() <= 1.7);
+        // The actors' forward over the same flat weights (protocol::snapshot).
+        let layout = protocol::snapshot::MlpLayout {
+            dims: flat.dims.clone(),
+        };
+        let mut scratch = protocol::snapshot::ForwardScratch::for_mlp(&layout, 2);
+        let mut pre = [0.0f32; 4];
+        protocol::snapshot::mlp_forward(&layout, &flat.params, &states, 2, &mut scratch, &mut pre)
+            .unwrap();
+        for r in 0..2 {
+            let mine = policy(&flat, &states[r * 3..(r + 1) * 3], 1.7);
+            for j in 0..2 {
+                assert!((burn[r * 2 + j] - mine[j]).abs() < 1e-5);
+                assert!((burn[r * 2 + j] - 1.7 * pre[r * 2 + j].tanh()).abs() < 1e-5);
+                assert!(burn[r * 2 + j].abs() <= 1.7);
+            }
         }
     }
 }
@@ -117,141 +121,149 @@ fn three_chunk_batch(gamma: f32, n: usize) -> (TransitionBatch, Vec<(Vec<f32>, V
 
 #[test]
 fn the_critic_target_matches_a_hand_computation_for_every_i() {
-    // With policy noise 0 the target is deterministic, and the first update computes it from
-    // the freshly initialised target networks, which the hand computation reads out.
-    let config = Td3Config {
-        policy_noise: 0.0,
-        ..small_config()
-    };
-    let b = 1.3;
-    let state = Td3State::new(config.clone(), DIMS, b, 5).unwrap();
-    let (batch, chunks) = three_chunk_batch(config.gamma, 400);
-    let actor_t = state.policy_target_flat();
-    let critics_t = [state.critic_target_flat(0), state.critic_target_flat(1)];
+    for backend in BACKENDS {
+        // With policy noise 0 the target is deterministic, and the first update computes it from
+        // the freshly initialised target networks, which the hand computation reads out.
+        let config = Td3Config {
+            policy_noise: 0.0,
+            ..small_config()
+        };
+        let b = 1.3;
+        let state = Td3State::with_backend(config.clone(), DIMS, b, 5, backend).unwrap();
+        let (batch, chunks) = three_chunk_batch(config.gamma, 400);
+        let actor_t = state.policy_target_flat();
+        let critics_t = [state.critic_target_flat(0), state.critic_target_flat(1)];
 
-    // Expected mean target, by hand from the raw chunk: for sample (chunk, i),
-    // y = Σ_{j<k_exec−i} γ^j r_{t+i+j} + γ^{k_exec−i}·notdone·min_n Q̄_n(s_{t+k_exec}, π̄(s'), 0).
-    let gamma = config.gamma;
-    let mut expected = 0.0f64;
-    let mut seen = std::collections::HashSet::new();
-    for r in 0..batch.n {
-        let id = batch.s_t[r * 3] as usize;
-        let (states, rewards, terminated) = &chunks[id];
-        let i = batch.step[r] as usize;
-        seen.insert((id, i));
-        let k_exec = rewards.len();
-        let mut y: f32 = (0..k_exec - i).map(|j| gamma.powi(j as i32) * rewards[i + j]).sum();
-        let s_next = &states[k_exec * 3..(k_exec + 1) * 3];
-        let z_next = policy(&actor_t, s_next, b);
-        let q_min = q(&critics_t[0], s_next, &z_next, 0.0, 4).min(q(&critics_t[1], s_next, &z_next, 0.0, 4));
-        if !terminated {
-            y += gamma.powi((k_exec - i) as i32) * q_min;
+        // Expected mean target, by hand from the raw chunk: for sample (chunk, i),
+        // y = Σ_{j<k_exec−i} γ^j r_{t+i+j} + γ^{k_exec−i}·notdone·min_n Q̄_n(s_{t+k_exec}, π̄(s'), 0).
+        let gamma = config.gamma;
+        let mut expected = 0.0f64;
+        let mut seen = std::collections::HashSet::new();
+        for r in 0..batch.n {
+            let id = batch.s_t[r * 3] as usize;
+            let (states, rewards, terminated) = &chunks[id];
+            let i = batch.step[r] as usize;
+            seen.insert((id, i));
+            let k_exec = rewards.len();
+            let mut y: f32 = (0..k_exec - i).map(|j| gamma.powi(j as i32) * rewards[i + j]).sum();
+            let s_next = &states[k_exec * 3..(k_exec + 1) * 3];
+            let z_next = policy(&actor_t, s_next, b);
+            let q_min = q(&critics_t[0], s_next, &z_next, 0.0, 4).min(q(&critics_t[1], s_next, &z_next, 0.0, 4));
+            if !terminated {
+                y += gamma.powi((k_exec - i) as i32) * q_min;
+            }
+            // The per-sample pieces the buffer handed over agree with the hand computation.
+            assert_eq!(&batch.s_next[r * 3..r * 3 + 3], s_next);
+            expected += y as f64;
         }
-        // The per-sample pieces the buffer handed over agree with the hand computation.
-        assert_eq!(&batch.s_next[r * 3..r * 3 + 3], s_next);
-        expected += y as f64;
-    }
-    assert_eq!(seen.len(), 4 + 2 + 3, "every (chunk, i) pair was drawn");
-    let expected = (expected / batch.n as f64) as f32;
+        assert_eq!(seen.len(), 4 + 2 + 3, "every (chunk, i) pair was drawn");
+        let expected = (expected / batch.n as f64) as f32;
 
-    let mut state = state;
-    let metrics = update(&mut state, &batch).unwrap();
-    assert!(
-        (metrics.target_mean - expected).abs() < 1e-4 * (1.0 + expected.abs()),
-        "target mean {} against the hand computation {expected}",
-        metrics.target_mean
-    );
+        let mut state = state;
+        let metrics = update(&mut state, &batch).unwrap();
+        assert!(
+            (metrics.target_mean - expected).abs() < 1e-4 * (1.0 + expected.abs()),
+            "target mean {} against the hand computation {expected}",
+            metrics.target_mean
+        );
+    }
 }
 
 #[test]
 fn a_truncated_chunk_bootstraps_and_a_terminal_one_does_not() {
-    // One sample per case, built directly: rewards sum 1, discount γ² for a truncated chunk
-    // cut at k_exec = 2 (i = 0), 0 for a terminal one.
-    let config = Td3Config {
-        policy_noise: 0.0,
-        ..small_config()
-    };
-    let b = 1.0;
-    let s_next = [0.2f32, -0.3, 0.9];
-    let one = |discount: f32| TransitionBatch {
-        n: 1,
-        k: 4,
-        obs_dim: 3,
-        latent_dim: 2,
-        s_i: vec![0.0; 3],
-        z: vec![0.1, 0.1],
-        step: vec![0.0],
-        reward_sum: vec![1.0],
-        s_next: s_next.to_vec(),
-        discount: vec![discount],
-        s_t: vec![0.0; 3],
-    };
-    let state = Td3State::new(config.clone(), DIMS, b, 9).unwrap();
-    let z_next = policy(&state.policy_target_flat(), &s_next, b);
-    let q_min = q(&state.critic_target_flat(0), &s_next, &z_next, 0.0, 4)
-        .min(q(&state.critic_target_flat(1), &s_next, &z_next, 0.0, 4));
-    assert!(q_min.abs() > 1e-3, "a bootstrap value that can be told from zero");
+    for backend in BACKENDS {
+        // One sample per case, built directly: rewards sum 1, discount γ² for a truncated chunk
+        // cut at k_exec = 2 (i = 0), 0 for a terminal one.
+        let config = Td3Config {
+            policy_noise: 0.0,
+            ..small_config()
+        };
+        let b = 1.0;
+        let s_next = [0.2f32, -0.3, 0.9];
+        let one = |discount: f32| TransitionBatch {
+            n: 1,
+            k: 4,
+            obs_dim: 3,
+            latent_dim: 2,
+            s_i: vec![0.0; 3],
+            z: vec![0.1, 0.1],
+            step: vec![0.0],
+            reward_sum: vec![1.0],
+            s_next: s_next.to_vec(),
+            discount: vec![discount],
+            s_t: vec![0.0; 3],
+        };
+        let state = Td3State::with_backend(config.clone(), DIMS, b, 9, backend).unwrap();
+        let z_next = policy(&state.policy_target_flat(), &s_next, b);
+        let q_min = q(&state.critic_target_flat(0), &s_next, &z_next, 0.0, 4)
+            .min(q(&state.critic_target_flat(1), &s_next, &z_next, 0.0, 4));
+        assert!(q_min.abs() > 1e-3, "a bootstrap value that can be told from zero");
 
-    let mut truncated = Td3State::new(config.clone(), DIMS, b, 9).unwrap();
-    let m = update(&mut truncated, &one(0.99f32.powi(2))).unwrap();
-    assert!((m.target_mean - (1.0 + 0.99f32.powi(2) * q_min)).abs() < 1e-5);
+        let mut truncated = Td3State::with_backend(config.clone(), DIMS, b, 9, backend).unwrap();
+        let m = update(&mut truncated, &one(0.99f32.powi(2))).unwrap();
+        assert!((m.target_mean - (1.0 + 0.99f32.powi(2) * q_min)).abs() < 1e-5);
 
-    let mut terminal = Td3State::new(config, DIMS, b, 9).unwrap();
-    let m = update(&mut terminal, &one(0.0)).unwrap();
-    assert_eq!(m.target_mean, 1.0);
+        let mut terminal = Td3State::with_backend(config.clone(), DIMS, b, 9, backend).unwrap();
+        let m = update(&mut terminal, &one(0.0)).unwrap();
+        assert_eq!(m.target_mean, 1.0);
+    }
 }
 
 #[test]
 fn the_actor_moves_only_every_second_update_and_tau_one_copies() {
-    let config = Td3Config {
-        tau: 1.0,
-        ..small_config()
-    };
-    let mut state = Td3State::new(config.clone(), DIMS, 1.0, 1).unwrap();
-    let (batch, _) = three_chunk_batch(config.gamma, 16);
-    let actor0 = state.policy_flat();
-    let critic0 = state.critic_flat(0);
-    let target0 = state.policy_target_flat();
+    for backend in BACKENDS {
+        let config = Td3Config {
+            tau: 1.0,
+            ..small_config()
+        };
+        let mut state = Td3State::with_backend(config.clone(), DIMS, 1.0, 1, backend).unwrap();
+        let (batch, _) = three_chunk_batch(config.gamma, 16);
+        let actor0 = state.policy_flat();
+        let critic0 = state.critic_flat(0);
+        let target0 = state.policy_target_flat();
 
-    let m1 = update(&mut state, &batch).unwrap();
-    assert!(m1.actor_loss.is_none());
-    assert_eq!(state.policy_flat(), actor0, "the actor must not move on update 1");
-    assert_ne!(state.critic_flat(0), critic0, "the critic moves on every update");
-    assert_eq!(state.policy_target_flat(), target0, "targets move only with the actor");
+        let m1 = update(&mut state, &batch).unwrap();
+        assert!(m1.actor_loss.is_none());
+        assert_eq!(state.policy_flat(), actor0, "the actor must not move on update 1");
+        assert_ne!(state.critic_flat(0), critic0, "the critic moves on every update");
+        assert_eq!(state.policy_target_flat(), target0, "targets move only with the actor");
 
-    let m2 = update(&mut state, &batch).unwrap();
-    assert!(m2.actor_loss.is_some());
-    let actor2 = state.policy_flat();
-    assert_ne!(actor2, actor0, "the actor moves on update 2");
-    // τ = 1: θ̄ ← 1·θ + 0·θ̄ is an exact copy.
-    assert_eq!(state.policy_target_flat(), actor2);
-    for m in 0..2 {
-        assert_eq!(state.critic_target_flat(m), state.critic_flat(m));
+        let m2 = update(&mut state, &batch).unwrap();
+        assert!(m2.actor_loss.is_some());
+        let actor2 = state.policy_flat();
+        assert_ne!(actor2, actor0, "the actor moves on update 2");
+        // τ = 1: θ̄ ← 1·θ + 0·θ̄ is an exact copy.
+        assert_eq!(state.policy_target_flat(), actor2);
+        for m in 0..2 {
+            assert_eq!(state.critic_target_flat(m), state.critic_flat(m));
+        }
+
+        let m3 = update(&mut state, &batch).unwrap();
+        assert!(m3.actor_loss.is_none());
+        assert_eq!(state.policy_flat(), actor2, "the actor must not move on update 3");
+        update(&mut state, &batch).unwrap();
+        assert_ne!(state.policy_flat(), actor2, "the actor moves on update 4");
+        assert_eq!(state.n_updates(), 4);
     }
-
-    let m3 = update(&mut state, &batch).unwrap();
-    assert!(m3.actor_loss.is_none());
-    assert_eq!(state.policy_flat(), actor2, "the actor must not move on update 3");
-    update(&mut state, &batch).unwrap();
-    assert_ne!(state.policy_flat(), actor2, "the actor moves on update 4");
-    assert_eq!(state.n_updates(), 4);
 }
 
 #[test]
 fn soft_updates_mix_with_tau() {
-    let config = Td3Config {
-        tau: 0.25,
-        ..small_config()
-    };
-    let mut state = Td3State::new(config.clone(), DIMS, 1.0, 2).unwrap();
-    let (batch, _) = three_chunk_batch(config.gamma, 16);
-    let before = state.critic_target_flat(1);
-    update(&mut state, &batch).unwrap();
-    update(&mut state, &batch).unwrap();
-    let online = state.critic_flat(1);
-    let after = state.critic_target_flat(1);
-    for ((a, o), t) in after.params.iter().zip(&online.params).zip(&before.params) {
-        assert!((a - (0.25 * o + 0.75 * t)).abs() < 1e-6);
+    for backend in BACKENDS {
+        let config = Td3Config {
+            tau: 0.25,
+            ..small_config()
+        };
+        let mut state = Td3State::with_backend(config.clone(), DIMS, 1.0, 2, backend).unwrap();
+        let (batch, _) = three_chunk_batch(config.gamma, 16);
+        let before = state.critic_target_flat(1);
+        update(&mut state, &batch).unwrap();
+        update(&mut state, &batch).unwrap();
+        let online = state.critic_flat(1);
+        let after = state.critic_target_flat(1);
+        for ((a, o), t) in after.params.iter().zip(&online.params).zip(&before.params) {
+            assert!((a - (0.25 * o + 0.75 * t)).abs() < 1e-6);
+        }
     }
 }
 
@@ -290,62 +302,142 @@ fn bad_batches_and_configs_are_clear_errors() {
 /// policy is `π(s) = z*(s)`; TD3 must get within 0.1 of it in every coordinate.
 #[test]
 fn td3_finds_the_known_optimal_action_on_a_tiny_problem() {
+    for backend in BACKENDS {
+        let dims = Td3Dims {
+            obs_dim: 2,
+            latent_dim: 2,
+            k: 1,
+        };
+        let config = Td3Config {
+            hidden: 64,
+            batch_size: 64,
+            actor_lr: 1e-3,
+            critic_lr: 1e-3,
+            ..Td3Config::default()
+        };
+        let b = 1.0;
+        let states: [[f32; 2]; 4] = [[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]];
+        let optimal: [[f32; 2]; 4] = [[0.5, -0.3], [-0.6, 0.2], [0.1, 0.7], [-0.2, -0.5]];
+        let mut state = Td3State::with_backend(config.clone(), dims, b, 42, backend).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(42);
+        let n = config.batch_size;
+        let mut batch = TransitionBatch {
+            n,
+            k: 1,
+            obs_dim: 2,
+            latent_dim: 2,
+            s_i: vec![0.0; n * 2],
+            z: vec![0.0; n * 2],
+            step: vec![0.0; n],
+            reward_sum: vec![0.0; n],
+            s_next: vec![0.0; n * 2],
+            discount: vec![0.0; n],
+            s_t: vec![0.0; n * 2],
+        };
+        let updates = 1500;
+        for _ in 0..updates {
+            // Uniformly random actions over [-b, b]: the critic sees the whole box.
+            for r in 0..n {
+                let c = rng.random_range(0..4);
+                let z = [rng.random_range(-b..b), rng.random_range(-b..b)];
+                let reward = -((z[0] - optimal[c][0]).powi(2) + (z[1] - optimal[c][1]).powi(2));
+                batch.s_i[r * 2..r * 2 + 2].copy_from_slice(&states[c]);
+                batch.s_t[r * 2..r * 2 + 2].copy_from_slice(&states[c]);
+                batch.s_next[r * 2..r * 2 + 2].copy_from_slice(&states[(c + 1) % 4]);
+                batch.z[r * 2..r * 2 + 2].copy_from_slice(&z);
+                batch.reward_sum[r] = reward;
+            }
+            update(&mut state, &batch).unwrap();
+        }
+        let flat: Vec<f32> = states.iter().flatten().copied().collect();
+        let z = state.policy(&flat, 4);
+        for c in 0..4 {
+            for j in 0..2 {
+                assert!(
+                    (z[c * 2 + j] - optimal[c][j]).abs() < 0.1,
+                    "state {c}: π = {:?}, optimal {:?}",
+                    &z[c * 2..c * 2 + 2],
+                    optimal[c]
+                );
+            }
+        }
+    }
+}
+
+/// The default plain-Rust backend and the burn reference compute the same update: the same
+/// seed gives the same networks, and after a few critic and actor updates on the same batches
+/// (same noise, drawn by the state) the metrics and every parameter agree.
+#[test]
+fn the_fast_backend_computes_what_the_burn_backend_computes() {
     let dims = Td3Dims {
-        obs_dim: 2,
-        latent_dim: 2,
-        k: 1,
+        obs_dim: 5,
+        latent_dim: 3,
+        k: 4,
     };
     let config = Td3Config {
-        hidden: 64,
-        batch_size: 64,
-        actor_lr: 1e-3,
-        critic_lr: 1e-3,
+        hidden: 48,
+        tau: 0.1,
         ..Td3Config::default()
     };
-    let b = 1.0;
-    let states: [[f32; 2]; 4] = [[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]];
-    let optimal: [[f32; 2]; 4] = [[0.5, -0.3], [-0.6, 0.2], [0.1, 0.7], [-0.2, -0.5]];
-    let mut state = Td3State::new(config.clone(), dims, b, 42).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(42);
-    let n = config.batch_size;
-    let mut batch = TransitionBatch {
-        n,
-        k: 1,
-        obs_dim: 2,
-        latent_dim: 2,
-        s_i: vec![0.0; n * 2],
-        z: vec![0.0; n * 2],
-        step: vec![0.0; n],
-        reward_sum: vec![0.0; n],
-        s_next: vec![0.0; n * 2],
-        discount: vec![0.0; n],
-        s_t: vec![0.0; n * 2],
+    let b = 1.4;
+    let mut fast = Td3State::with_backend(config.clone(), dims, b, 77, Td3Backend::Fast).unwrap();
+    let mut burn = Td3State::with_backend(config.clone(), dims, b, 77, Td3Backend::Burn).unwrap();
+    assert_eq!(fast.policy_flat(), burn.policy_flat());
+    assert_eq!(fast.critic_flat(1), burn.critic_flat(1));
+
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let n = 37; // not a multiple of any kernel block
+    let mut max_moved = 0.0f32;
+    for u in 0..6 {
+        let mut batch = TransitionBatch {
+            n,
+            k: 4,
+            obs_dim: 5,
+            latent_dim: 3,
+            s_i: (0..n * 5).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            z: (0..n * 3).map(|_| rng.random_range(-b..b)).collect(),
+            step: (0..n).map(|_| rng.random_range(0..4) as f32).collect(),
+            reward_sum: (0..n).map(|_| rng.random_range(-2.0..2.0)).collect(),
+            s_next: (0..n * 5).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            discount: (0..n).map(|_| if rng.random_bool(0.2) { 0.0 } else { 0.97 }).collect(),
+            s_t: Vec::new(),
+        };
+        batch.s_t = batch.s_i.clone();
+        let before = fast.policy_flat();
+        let mf = update(&mut fast, &batch).unwrap();
+        let mb = update(&mut burn, &batch).unwrap();
+        let rel = |a: f32, b: f32| (a - b).abs() <= 1e-4 * (1.0 + b.abs());
+        assert!(rel(mf.target_mean, mb.target_mean), "update {u}: target {} vs {}", mf.target_mean, mb.target_mean);
+        assert!(rel(mf.critic_loss, mb.critic_loss), "update {u}: loss {} vs {}", mf.critic_loss, mb.critic_loss);
+        assert!(rel(mf.q1_mean, mb.q1_mean) && rel(mf.q2_mean, mb.q2_mean), "update {u}: q means");
+        assert_eq!(mf.actor_loss.is_some(), mb.actor_loss.is_some());
+        if let (Some(a), Some(c)) = (mf.actor_loss, mb.actor_loss) {
+            assert!(rel(a, c), "update {u}: actor loss {a} vs {c}");
+        }
+        let after = fast.policy_flat();
+        for (x, y) in after.params.iter().zip(&before.params) {
+            max_moved = max_moved.max((x - y).abs());
+        }
+    }
+    // Adam moves each parameter by up to lr = 3e-4 a step; the two backends must agree to a
+    // small fraction of that.
+    assert!(max_moved > 2e-4, "the actor moved (by {max_moved})");
+    let compare = |what: &str, a: &FlatMlp, c: &FlatMlp| {
+        assert_eq!(a.dims, c.dims);
+        let worst = a.params.iter().zip(&c.params).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        assert!(worst < 2e-5, "{what}: the backends differ by up to {worst}");
     };
-    let updates = 1500;
-    for _ in 0..updates {
-        // Uniformly random actions over [-b, b]: the critic sees the whole box.
-        for r in 0..n {
-            let c = rng.random_range(0..4);
-            let z = [rng.random_range(-b..b), rng.random_range(-b..b)];
-            let reward = -((z[0] - optimal[c][0]).powi(2) + (z[1] - optimal[c][1]).powi(2));
-            batch.s_i[r * 2..r * 2 + 2].copy_from_slice(&states[c]);
-            batch.s_t[r * 2..r * 2 + 2].copy_from_slice(&states[c]);
-            batch.s_next[r * 2..r * 2 + 2].copy_from_slice(&states[(c + 1) % 4]);
-            batch.z[r * 2..r * 2 + 2].copy_from_slice(&z);
-            batch.reward_sum[r] = reward;
-        }
-        update(&mut state, &batch).unwrap();
+    compare("actor", &fast.policy_flat(), &burn.policy_flat());
+    compare("actor target", &fast.policy_target_flat(), &burn.policy_target_flat());
+    for m in 0..2 {
+        compare("critic", &fast.critic_flat(m), &burn.critic_flat(m));
+        compare("critic target", &fast.critic_target_flat(m), &burn.critic_target_flat(m));
     }
-    let flat: Vec<f32> = states.iter().flatten().copied().collect();
-    let z = state.policy(&flat, 4);
-    for c in 0..4 {
-        for j in 0..2 {
-            assert!(
-                (z[c * 2 + j] - optimal[c][j]).abs() < 0.1,
-                "state {c}: π = {:?}, optimal {:?}",
-                &z[c * 2..c * 2 + 2],
-                optimal[c]
-            );
-        }
+    let s = [0.1, 0.2, -0.3, 0.4, -0.5];
+    let (pf, pb) = (fast.policy(&s, 1), burn.policy(&s, 1));
+    for (x, y) in pf.iter().zip(&pb) {
+        assert!((x - y).abs() < 1e-5);
     }
+    let (qf, qb) = (fast.q_values(1, &s, &pf, &[2.0]), burn.q_values(1, &s, &pf, &[2.0]));
+    assert!((qf[0] - qb[0]).abs() < 1e-4);
 }

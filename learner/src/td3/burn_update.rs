@@ -9,18 +9,8 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 
-use super::{FlatMlp, Td3Config, Td3Metrics};
+use super::{FlatMlp, Step, Td3Config, Td3Metrics};
 use crate::batch::TransitionBatch;
-
-/// What one update needs from the state besides the networks.
-pub(super) struct Step {
-    pub n: usize,
-    pub b: f32,
-    pub tau: f32,
-    pub actor_lr: f64,
-    pub critic_lr: f64,
-    pub update_actor: bool,
-}
 
 fn tensor2(values: &[f32], shape: [usize; 2], device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(values.to_vec(), shape), device)

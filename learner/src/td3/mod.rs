@@ -22,8 +22,11 @@
 //! then always 0 and its weights receive no gradient, so it is exactly the same code.
 //!
 //! # Layout
-//! - this file: [`Td3Config`], [`Td3State`], [`update`], parameter init and export;
-//! - `burn_update`: the update on burn-flex tensors (autodiff, burn's Adam).
+//! - this file: [`Td3Config`], [`Td3State`], [`update`], parameter init and export, the
+//!   noise (the only randomness, drawn here so that both backends see the same);
+//! - `fast`: the update in plain Rust with hand-written backward passes (the default backend);
+//! - `kernels`: the single-thread matrix products `fast` uses (AVX2+FMA, scalar fallback);
+//! - `burn_update`: the same update on burn-flex tensors (autodiff, burn's Adam), the reference.
 //!
 //! # Deviations and decisions
 //! - The in-chunk step enters the critic as one extra input `i / k ∈ [0, 1)` (scaled so that
@@ -42,6 +45,8 @@
 //! - `update` checks the batch's shapes and returns an error instead of panicking.
 
 mod burn_update;
+mod fast;
+mod kernels;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -221,6 +226,70 @@ impl FlatMlp {
     }
 }
 
+/// Which implementation runs [`update`]. Both compute the same update from the same state;
+/// the tests hold them to each other.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Td3Backend {
+    /// Plain Rust over flat buffers with hand-written backward passes and single-thread
+    /// matrix kernels (`fast`, `kernels`): the default, for speed.
+    #[default]
+    Fast,
+    /// burn-flex tensors with autodiff and burn's Adam (`burn_update`): the reference.
+    Burn,
+}
+
+/// What one update needs from the state besides the networks.
+struct Step {
+    n: usize,
+    b: f32,
+    tau: f32,
+    actor_lr: f64,
+    critic_lr: f64,
+    update_actor: bool,
+}
+
+enum Nets {
+    Fast(fast::FastNets),
+    Burn(burn_update::BurnNets),
+}
+
+impl Nets {
+    fn actor_flat(&self, target: bool) -> FlatMlp {
+        match self {
+            Self::Fast(n) => n.actor_flat(target),
+            Self::Burn(n) => n.actor_flat(target),
+        }
+    }
+
+    fn critic_flat(&self, m: usize, target: bool) -> FlatMlp {
+        match self {
+            Self::Fast(n) => n.critic_flat(m, target),
+            Self::Burn(n) => n.critic_flat(m, target),
+        }
+    }
+
+    fn policy(&self, states: &[f32], rows: usize, b: f32) -> Vec<f32> {
+        match self {
+            Self::Fast(n) => n.policy(states, rows, b),
+            Self::Burn(n) => n.policy(states, rows, b),
+        }
+    }
+
+    fn q_values(&self, m: usize, x: &[f32], rows: usize) -> Vec<f32> {
+        match self {
+            Self::Fast(n) => n.q_values(m, x, rows),
+            Self::Burn(n) => n.q_values(m, x, rows),
+        }
+    }
+
+    fn update(&mut self, step: &Step, critic_input: &[f32], batch: &TransitionBatch, noise: &[f32]) -> Td3Metrics {
+        match self {
+            Self::Fast(n) => n.update(step, critic_input, batch, noise),
+            Self::Burn(n) => n.update(step, critic_input, batch, noise),
+        }
+    }
+}
+
 /// All of TD3's training state.
 pub struct Td3State {
     config: Td3Config,
@@ -229,7 +298,8 @@ pub struct Td3State {
     b: f32,
     n_updates: u64,
     rng: ChaCha8Rng,
-    nets: burn_update::BurnNets,
+    backend: Td3Backend,
+    nets: Nets,
     /// Target smoothing noise of one update. `[batch, latent_dim]`
     noise: Vec<f32>,
     /// Critic input `(s_{t+i}, z, i/k)` of one update. `[batch, critic_in]`
@@ -237,8 +307,21 @@ pub struct Td3State {
 }
 
 impl Td3State {
-    /// Fresh networks drawn from `seed`; `b` is the current range (1 for plain TD3).
+    /// Fresh networks drawn from `seed`; `b` is the current range (1 for plain TD3). Runs on
+    /// the default (fast) backend.
     pub fn new(config: Td3Config, dims: Td3Dims, b: f32, seed: u64) -> Result<Self, Td3Error> {
+        Self::with_backend(config, dims, b, seed, Td3Backend::default())
+    }
+
+    /// As [`Td3State::new`], on the given backend; the same seed gives the same networks on
+    /// both.
+    pub fn with_backend(
+        config: Td3Config,
+        dims: Td3Dims,
+        b: f32,
+        seed: u64,
+        backend: Td3Backend,
+    ) -> Result<Self, Td3Error> {
         config.validate()?;
         if dims.obs_dim == 0 || dims.latent_dim == 0 || dims.k == 0 {
             return Err(Td3Error::Dims(dims));
@@ -252,11 +335,15 @@ impl Td3State {
             FlatMlp::init(&critic_dims, &mut rng),
             FlatMlp::init(&critic_dims, &mut rng),
         ];
-        let nets = burn_update::BurnNets::new(&config, &actor, &critics);
+        let nets = match backend {
+            Td3Backend::Fast => Nets::Fast(fast::FastNets::new(config.adam_epsilon, &actor, &critics)),
+            Td3Backend::Burn => Nets::Burn(burn_update::BurnNets::new(&config, &actor, &critics)),
+        };
         Ok(Self {
             config,
             dims,
             b,
+            backend,
             n_updates: 0,
             rng,
             nets,
@@ -271,6 +358,10 @@ impl Td3State {
 
     pub fn dims(&self) -> Td3Dims {
         self.dims
+    }
+
+    pub fn backend(&self) -> Td3Backend {
+        self.backend
     }
 
     /// The current range `b`.
@@ -368,7 +459,7 @@ pub fn update(state: &mut Td3State, batch: &TransitionBatch) -> Result<Td3Metric
 
     state.n_updates += 1;
     let update_actor = state.n_updates % cfg.policy_frequency as u64 == 0;
-    let step = burn_update::Step {
+    let step = Step {
         n,
         b,
         tau: cfg.tau,

@@ -1,0 +1,534 @@
+//! The TD3 update in plain Rust over flat buffers: hand-written backward passes, one fused Adam
+//! loop per network, and the matrix products of [`super::kernels`].
+//!
+//! Why it exists: at Pusher sizes and batch 100 each matrix product is small (about 6.5 MFLOP),
+//! so the per-operation cost of a tensor library (graph recording, an allocation per result,
+//! one pass per elementwise op, an Adam of ~10 tensor ops per parameter) is as large as the
+//! arithmetic. Here every buffer is allocated once, bias, ReLU and their masks are fused into
+//! the passes that need them, and the actor's backward pass goes through `Q_1` to `z` only.
+//! It computes exactly what `burn_update` computes; the tests check the two against each other.
+//!
+//! Layouts (all row-major):
+//! - actor: the flat snapshot convention itself, `W1 [obs, h], b1, W2 [h, h], b2, W3 [h, L], b3`;
+//! - critics, stacked: `W1 [in, 2h]` (critic 1's columns, then critic 2's), `b1 [2h]`,
+//!   `W2 [2, h, h]`, `b2 [2, h]`, `w3 [2, h]`, `b3 [2]`.
+
+use super::kernels::{View, matmul_nn as matmul, matmul_nt};
+use super::{FlatMlp, Step, Td3Metrics};
+use crate::batch::TransitionBatch;
+
+/// `row += bias; row = max(row, 0)` for each of `n` rows of width `w` (row stride `ld`).
+fn bias_relu(x: &mut [f32], offset: usize, n: usize, w: usize, ld: usize, bias: &[f32]) {
+    for r in 0..n {
+        let row = &mut x[offset + r * ld..offset + r * ld + w];
+        for (v, b) in row.iter_mut().zip(bias) {
+            *v = (*v + b).max(0.0);
+        }
+    }
+}
+
+/// Column sums of `n` rows of width `w` (row stride `ld`) into `out`.
+fn col_sum(x: &[f32], offset: usize, n: usize, w: usize, ld: usize, out: &mut [f32]) {
+    out[..w].fill(0.0);
+    for r in 0..n {
+        for (o, v) in out[..w].iter_mut().zip(&x[offset + r * ld..offset + r * ld + w]) {
+            *o += v;
+        }
+    }
+}
+
+/// `g ← g ⊙ [h > 0]` (the ReLU backward), elementwise over equal-length slices.
+fn relu_mask(g: &mut [f32], h: &[f32]) {
+    for (g, &h) in g.iter_mut().zip(h) {
+        if h <= 0.0 {
+            *g = 0.0;
+        }
+    }
+}
+
+/// Offsets of the actor's parameters in its flat vector.
+#[derive(Clone, Copy, Debug)]
+struct ActorLayout {
+    obs: usize,
+    h: usize,
+    latent: usize,
+    w1: usize,
+    b1: usize,
+    w2: usize,
+    b2: usize,
+    w3: usize,
+    b3: usize,
+    len: usize,
+}
+
+impl ActorLayout {
+    fn new(obs: usize, h: usize, latent: usize) -> Self {
+        let w1 = 0;
+        let b1 = w1 + obs * h;
+        let w2 = b1 + h;
+        let b2 = w2 + h * h;
+        let w3 = b2 + h;
+        let b3 = w3 + h * latent;
+        Self {
+            obs,
+            h,
+            latent,
+            w1,
+            b1,
+            w2,
+            b2,
+            w3,
+            b3,
+            len: b3 + latent,
+        }
+    }
+}
+
+/// Offsets of the stacked critics' parameters in their flat vector.
+#[derive(Clone, Copy, Debug)]
+struct CriticLayout {
+    cin: usize,
+    h: usize,
+    w1: usize,
+    b1: usize,
+    w2: usize,
+    b2: usize,
+    w3: usize,
+    b3: usize,
+    len: usize,
+}
+
+impl CriticLayout {
+    fn new(cin: usize, h: usize) -> Self {
+        let w1 = 0;
+        let b1 = w1 + cin * 2 * h;
+        let w2 = b1 + 2 * h;
+        let b2 = w2 + 2 * h * h;
+        let w3 = b2 + 2 * h;
+        let b3 = w3 + 2 * h;
+        Self {
+            cin,
+            h,
+            w1,
+            b1,
+            w2,
+            b2,
+            w3,
+            b3,
+            len: b3 + 2,
+        }
+    }
+
+    fn pack(&self, critics: &[FlatMlp; 2]) -> Vec<f32> {
+        let (cin, h) = (self.cin, self.h);
+        let mut p = vec![0.0; self.len];
+        for (m, c) in critics.iter().enumerate() {
+            let (w, b) = c.layer(0);
+            for r in 0..cin {
+                p[self.w1 + r * 2 * h + m * h..self.w1 + r * 2 * h + (m + 1) * h]
+                    .copy_from_slice(&w[r * h..(r + 1) * h]);
+            }
+            p[self.b1 + m * h..self.b1 + (m + 1) * h].copy_from_slice(b);
+            let (w, b) = c.layer(1);
+            p[self.w2 + m * h * h..self.w2 + (m + 1) * h * h].copy_from_slice(w);
+            p[self.b2 + m * h..self.b2 + (m + 1) * h].copy_from_slice(b);
+            let (w, b) = c.layer(2);
+            p[self.w3 + m * h..self.w3 + (m + 1) * h].copy_from_slice(w);
+            p[self.b3 + m] = b[0];
+        }
+        p
+    }
+
+    fn unpack(&self, p: &[f32], m: usize) -> FlatMlp {
+        let (cin, h) = (self.cin, self.h);
+        let mut params = Vec::with_capacity(cin * h + h + h * h + h + h + 1);
+        for r in 0..cin {
+            params.extend_from_slice(&p[self.w1 + r * 2 * h + m * h..self.w1 + r * 2 * h + (m + 1) * h]);
+        }
+        params.extend_from_slice(&p[self.b1 + m * h..self.b1 + (m + 1) * h]);
+        params.extend_from_slice(&p[self.w2 + m * h * h..self.w2 + (m + 1) * h * h]);
+        params.extend_from_slice(&p[self.b2 + m * h..self.b2 + (m + 1) * h]);
+        params.extend_from_slice(&p[self.w3 + m * h..self.w3 + (m + 1) * h]);
+        params.push(p[self.b3 + m]);
+        FlatMlp {
+            dims: vec![cin, h, h, 1],
+            params,
+        }
+    }
+}
+
+/// Adam (PyTorch's form, as burn computes it): one fused pass over a whole network.
+#[derive(Clone, Debug)]
+struct Adam {
+    m: Vec<f32>,
+    v: Vec<f32>,
+    t: i32,
+    epsilon: f32,
+}
+
+impl Adam {
+    const BETA_1: f32 = 0.9;
+    const BETA_2: f32 = 0.999;
+
+    fn new(len: usize, epsilon: f32) -> Self {
+        Self {
+            m: vec![0.0; len],
+            v: vec![0.0; len],
+            t: 0,
+            epsilon,
+        }
+    }
+
+    fn step(&mut self, lr: f64, params: &mut [f32], grads: &[f32]) {
+        self.t += 1;
+        let (b1, b2) = (Self::BETA_1, Self::BETA_2);
+        let bc2_sqrt = (1.0 - b2.powi(self.t)).sqrt();
+        let factor = lr as f32 * bc2_sqrt / (1.0 - b1.powi(self.t));
+        let eps = self.epsilon * bc2_sqrt;
+        for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(&mut self.m).zip(&mut self.v) {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p -= factor * *m / (v.sqrt() + eps);
+        }
+    }
+}
+
+/// Activations and gradients of one update, sized for the largest batch seen.
+#[derive(Default)]
+struct Scratch {
+    n: usize,
+    // Actor forward: hidden activations, pre-tanh output, output.
+    a1: Vec<f32>, // [n, h]
+    a2: Vec<f32>, // [n, h]
+    u: Vec<f32>,  // [n, latent]
+    z: Vec<f32>,  // [n, latent]
+    // Critic input and both critics' activations.
+    x: Vec<f32>,  // [n, cin]
+    h1: Vec<f32>, // [n, 2h]
+    h2: Vec<f32>, // [n, 2h]
+    q: Vec<f32>,  // [2, n]
+    y: Vec<f32>,  // [n]
+    // Backward.
+    dq: Vec<f32>,  // [2, n]
+    dh2: Vec<f32>, // [n, 2h]
+    dh1: Vec<f32>, // [n, 2h]
+    dz: Vec<f32>,  // [n, latent]
+    da2: Vec<f32>, // [n, h]
+    da1: Vec<f32>, // [n, h]
+}
+
+impl Scratch {
+    fn resize(&mut self, n: usize, h: usize, latent: usize, cin: usize) {
+        self.n = n;
+        for (v, len) in [
+            (&mut self.a1, n * h),
+            (&mut self.a2, n * h),
+            (&mut self.u, n * latent),
+            (&mut self.z, n * latent),
+            (&mut self.x, n * cin),
+            (&mut self.h1, n * 2 * h),
+            (&mut self.h2, n * 2 * h),
+            (&mut self.q, 2 * n),
+            (&mut self.y, n),
+            (&mut self.dq, 2 * n),
+            (&mut self.dh2, n * 2 * h),
+            (&mut self.dh1, n * 2 * h),
+            (&mut self.dz, n * latent),
+            (&mut self.da2, n * h),
+            (&mut self.da1, n * h),
+        ] {
+            v.resize(len, 0.0);
+        }
+    }
+}
+
+/// The four networks, both optimisers and the scratch buffers.
+pub(super) struct FastNets {
+    al: ActorLayout,
+    cl: CriticLayout,
+    actor: Vec<f32>,
+    actor_target: Vec<f32>,
+    actor_grad: Vec<f32>,
+    actor_adam: Adam,
+    critic: Vec<f32>,
+    critic_target: Vec<f32>,
+    critic_grad: Vec<f32>,
+    critic_adam: Adam,
+    s: Scratch,
+}
+
+/// `π(s) = b·tanh(…)` over `n` rows: fills `a1`, `a2`, `u`, `z`.
+#[allow(clippy::too_many_arguments)]
+fn actor_forward(
+    al: &ActorLayout,
+    p: &[f32],
+    states: &[f32],
+    n: usize,
+    b: f32,
+    a1: &mut [f32],
+    a2: &mut [f32],
+    u: &mut [f32],
+    z: &mut [f32],
+) {
+    let (obs, h, l) = (al.obs, al.h, al.latent);
+    // [n, obs] · [obs, h] → [n, h]
+    matmul(a1, 0, h, false, View::rows(states, 0, n, obs, obs), View::rows(p, al.w1, obs, h, h));
+    bias_relu(a1, 0, n, h, h, &p[al.b1..al.b1 + h]);
+    // [n, h] · [h, h] → [n, h]
+    matmul(a2, 0, h, false, View::rows(a1, 0, n, h, h), View::rows(p, al.w2, h, h, h));
+    bias_relu(a2, 0, n, h, h, &p[al.b2..al.b2 + h]);
+    // [n, h] · [h, latent] → [n, latent]
+    matmul(u, 0, l, false, View::rows(a2, 0, n, h, h), View::rows(p, al.w3, h, l, l));
+    let b3 = &p[al.b3..al.b3 + l];
+    for r in 0..n {
+        for j in 0..l {
+            let v = u[r * l + j] + b3[j];
+            u[r * l + j] = v;
+            z[r * l + j] = b * v.tanh();
+        }
+    }
+}
+
+/// Both critics over `x` (`[n, cin]`): fills `h1`, `h2` (`[n, 2h]`) and `q` (`[2, n]`).
+fn critics_forward(cl: &CriticLayout, p: &[f32], x: &[f32], n: usize, h1: &mut [f32], h2: &mut [f32], q: &mut [f32]) {
+    let (cin, h) = (cl.cin, cl.h);
+    // Both first layers in one product: [n, cin] · [cin, 2h] → [n, 2h]
+    matmul(h1, 0, 2 * h, false, View::rows(x, 0, n, cin, cin), View::rows(p, cl.w1, cin, 2 * h, 2 * h));
+    bias_relu(h1, 0, n, 2 * h, 2 * h, &p[cl.b1..cl.b1 + 2 * h]);
+    for m in 0..2 {
+        // [n, h] · [h, h] → [n, h], critic m's columns of h2
+        matmul(
+            h2,
+            m * h,
+            2 * h,
+            false,
+            View::rows(h1, m * h, n, h, 2 * h),
+            View::rows(p, cl.w2 + m * h * h, h, h, h),
+        );
+        bias_relu(h2, m * h, n, h, 2 * h, &p[cl.b2 + m * h..cl.b2 + (m + 1) * h]);
+        let w3 = &p[cl.w3 + m * h..cl.w3 + (m + 1) * h];
+        let b3 = p[cl.b3 + m];
+        for r in 0..n {
+            let row = &h2[r * 2 * h + m * h..r * 2 * h + (m + 1) * h];
+            q[m * n + r] = b3 + row.iter().zip(w3).map(|(a, w)| a * w).sum::<f32>();
+        }
+    }
+}
+
+/// `x[r] = (s[r], z[r], step)` for a chunk boundary (`step = 0`).
+fn boundary_input(x: &mut [f32], s: &[f32], z: &[f32], n: usize, obs: usize, l: usize) {
+    let cin = obs + l + 1;
+    for r in 0..n {
+        let row = &mut x[r * cin..(r + 1) * cin];
+        row[..obs].copy_from_slice(&s[r * obs..(r + 1) * obs]);
+        row[obs..obs + l].copy_from_slice(&z[r * l..(r + 1) * l]);
+        row[cin - 1] = 0.0;
+    }
+}
+
+impl FastNets {
+    pub(super) fn new(adam_epsilon: f32, actor: &FlatMlp, critics: &[FlatMlp; 2]) -> Self {
+        let (obs, h, latent) = (actor.dims[0], actor.dims[1], actor.dims[3]);
+        let al = ActorLayout::new(obs, h, latent);
+        let cl = CriticLayout::new(critics[0].dims[0], h);
+        assert_eq!(actor.params.len(), al.len);
+        let critic = cl.pack(critics);
+        Self {
+            al,
+            cl,
+            actor_target: actor.params.clone(),
+            actor: actor.params.clone(),
+            actor_grad: vec![0.0; al.len],
+            actor_adam: Adam::new(al.len, adam_epsilon),
+            critic_target: critic.clone(),
+            critic_grad: vec![0.0; cl.len],
+            critic_adam: Adam::new(cl.len, adam_epsilon),
+            critic,
+            s: Scratch::default(),
+        }
+    }
+
+    pub(super) fn actor_flat(&self, target: bool) -> FlatMlp {
+        let al = &self.al;
+        FlatMlp {
+            dims: vec![al.obs, al.h, al.h, al.latent],
+            params: if target { self.actor_target.clone() } else { self.actor.clone() },
+        }
+    }
+
+    pub(super) fn critic_flat(&self, m: usize, target: bool) -> FlatMlp {
+        self.cl.unpack(if target { &self.critic_target } else { &self.critic }, m)
+    }
+
+    pub(super) fn policy(&self, states: &[f32], rows: usize, b: f32) -> Vec<f32> {
+        let (h, l) = (self.al.h, self.al.latent);
+        let (mut a1, mut a2, mut u, mut z) = (vec![0.0; rows * h], vec![0.0; rows * h], vec![0.0; rows * l], vec![0.0; rows * l]);
+        actor_forward(&self.al, &self.actor, states, rows, b, &mut a1, &mut a2, &mut u, &mut z);
+        z
+    }
+
+    pub(super) fn q_values(&self, m: usize, x: &[f32], rows: usize) -> Vec<f32> {
+        let h = self.cl.h;
+        let (mut h1, mut h2, mut q) = (vec![0.0; rows * 2 * h], vec![0.0; rows * 2 * h], vec![0.0; 2 * rows]);
+        critics_forward(&self.cl, &self.critic, x, rows, &mut h1, &mut h2, &mut q);
+        q[m * rows..(m + 1) * rows].to_vec()
+    }
+
+    pub(super) fn update(&mut self, step: &Step, critic_input: &[f32], batch: &TransitionBatch, noise: &[f32]) -> Td3Metrics {
+        let (n, b) = (step.n, step.b);
+        let (al, cl) = (self.al, self.cl);
+        let (obs, h, l, cin) = (al.obs, al.h, al.latent, cl.cin);
+        self.s.resize(n, h, l, cin);
+        let s = &mut self.s;
+
+        // Target action with clipped noise: z' = clip(π̄(s_{t+k}) + ε̃, −b, b).  [n, latent]
+        actor_forward(&al, &self.actor_target, &batch.s_next, n, b, &mut s.a1, &mut s.a2, &mut s.u, &mut s.z);
+        for (z, e) in s.z.iter_mut().zip(noise) {
+            *z = (*z + e).clamp(-b, b);
+        }
+        // Eq. 5: y = R + γ^{k−i}·notdone·min_n Q̄_n(s_{t+k}, z', 0).  [n]
+        boundary_input(&mut s.x, &batch.s_next, &s.z, n, obs, l);
+        critics_forward(&cl, &self.critic_target, &s.x, n, &mut s.h1, &mut s.h2, &mut s.q);
+        for r in 0..n {
+            s.y[r] = batch.reward_sum[r] + batch.discount[r] * s.q[r].min(s.q[n + r]);
+        }
+
+        // Critic loss (Eq. 6): Σ_m mean (Q_m(s_{t+i}, z, i) − y)².
+        critics_forward(&cl, &self.critic, critic_input, n, &mut s.h1, &mut s.h2, &mut s.q);
+        let mut critic_loss = 0.0f32;
+        for m in 0..2 {
+            for r in 0..n {
+                let d = s.q[m * n + r] - s.y[r];
+                critic_loss += d * d;
+                s.dq[m * n + r] = 2.0 * d / n as f32; // ∂loss/∂Q_m
+            }
+        }
+        critic_loss /= n as f32;
+        let q1_mean = s.q[..n].iter().sum::<f32>() / n as f32;
+        let q2_mean = s.q[n..].iter().sum::<f32>() / n as f32;
+        let target_mean = s.y.iter().sum::<f32>() / n as f32;
+
+        // Backward through both critics.
+        let (p, g) = (&self.critic, &mut self.critic_grad);
+        for m in 0..2 {
+            // Layer 3: gw3 = h2ᵀ dq, gb3 = Σ dq, dh2 = dq w3ᵀ ⊙ [h2 > 0].
+            let w3 = &p[cl.w3 + m * h..cl.w3 + (m + 1) * h];
+            let gw3 = &mut g[cl.w3 + m * h..cl.w3 + (m + 1) * h];
+            gw3.fill(0.0);
+            let mut gb3 = 0.0;
+            for r in 0..n {
+                let dq = s.dq[m * n + r];
+                gb3 += dq;
+                let h2 = &s.h2[r * 2 * h + m * h..r * 2 * h + (m + 1) * h];
+                let dh2 = &mut s.dh2[r * 2 * h + m * h..r * 2 * h + (m + 1) * h];
+                for j in 0..h {
+                    gw3[j] += h2[j] * dq;
+                    dh2[j] = if h2[j] > 0.0 { dq * w3[j] } else { 0.0 };
+                }
+            }
+            g[cl.b3 + m] = gb3;
+            // Layer 2: gW2 = h1ᵀ dh2 ([h, n] · [n, h]), gb2 = Σ dh2, dh1 = dh2 W2ᵀ.
+            matmul(
+                g,
+                cl.w2 + m * h * h,
+                h,
+                false,
+                View::transposed(&s.h1, m * h, h, n, 2 * h),
+                View::rows(&s.dh2, m * h, n, h, 2 * h),
+            );
+            col_sum(&s.dh2, m * h, n, h, 2 * h, &mut g[cl.b2 + m * h..cl.b2 + (m + 1) * h]);
+            matmul_nt(
+                &mut s.dh1,
+                m * h,
+                2 * h,
+                false,
+                View::rows(&s.dh2, m * h, n, h, 2 * h),
+                View::rows(p, cl.w2 + m * h * h, h, h, h),
+            );
+        }
+        relu_mask(&mut s.dh1, &s.h1);
+        // Layer 1, both critics at once: gW1 = xᵀ dh1 ([cin, n] · [n, 2h]), gb1 = Σ dh1.
+        matmul(g, cl.w1, 2 * h, false, View::transposed(critic_input, 0, cin, n, cin), View::rows(&s.dh1, 0, n, 2 * h, 2 * h));
+        col_sum(&s.dh1, 0, n, 2 * h, 2 * h, &mut g[cl.b1..cl.b1 + 2 * h]);
+        self.critic_adam.step(step.critic_lr, &mut self.critic, &self.critic_grad);
+
+        let mut metrics = Td3Metrics {
+            critic_loss,
+            actor_loss: None,
+            q1_mean,
+            q2_mean,
+            target_mean,
+            n_updates: 0,
+        };
+        if !step.update_actor {
+            return metrics;
+        }
+
+        // Delayed policy update: maximise Q_1(s_t, π(s_t), 0), critic weights held constant.
+        let p = &self.actor;
+        actor_forward(&al, p, &batch.s_t, n, b, &mut s.a1, &mut s.a2, &mut s.u, &mut s.z);
+        boundary_input(&mut s.x, &batch.s_t, &s.z, n, obs, l);
+        let c = &self.critic;
+        // Q_1 alone: its columns of the stacked first layer.  [n, cin] · [cin, h] → [n, h]
+        matmul(&mut s.h1, 0, h, false, View::rows(&s.x, 0, n, cin, cin), View::rows(c, cl.w1, cin, h, 2 * h));
+        bias_relu(&mut s.h1, 0, n, h, h, &c[cl.b1..cl.b1 + h]);
+        matmul(&mut s.h2, 0, h, false, View::rows(&s.h1, 0, n, h, h), View::rows(c, cl.w2, h, h, h));
+        bias_relu(&mut s.h2, 0, n, h, h, &c[cl.b2..cl.b2 + h]);
+        let w3 = &c[cl.w3..cl.w3 + h];
+        let mut q_sum = 0.0f32;
+        for r in 0..n {
+            let row = &s.h2[r * h..(r + 1) * h];
+            q_sum += c[cl.b3] + row.iter().zip(w3).map(|(a, w)| a * w).sum::<f32>();
+        }
+        let actor_loss = -q_sum / n as f32;
+        // Backward to z: dq = −1/n; dh2 = dq w3 ⊙ [h2 > 0]; dh1 = dh2 W2ᵀ ⊙ [h1 > 0];
+        // dz = dh1 · (W1's z rows)ᵀ.
+        let dq = -1.0 / n as f32;
+        for r in 0..n {
+            for j in 0..h {
+                let a = s.h2[r * h + j];
+                s.dh2[r * h + j] = if a > 0.0 { dq * w3[j] } else { 0.0 };
+            }
+        }
+        matmul_nt(&mut s.dh1, 0, h, false, View::rows(&s.dh2, 0, n, h, h), View::rows(c, cl.w2, h, h, h));
+        relu_mask(&mut s.dh1[..n * h], &s.h1[..n * h]);
+        // [n, h] · [latent, h]ᵀ: the z rows of W1, critic 1's columns.
+        matmul_nt(
+            &mut s.dz,
+            0,
+            l,
+            false,
+            View::rows(&s.dh1, 0, n, h, h),
+            View::rows(c, cl.w1 + obs * 2 * h, l, h, 2 * h),
+        );
+        // Through z = b·tanh(u): ∂z/∂u = b (1 − (z/b)²).
+        for (dz, &z) in s.dz.iter_mut().zip(&s.z) {
+            let t = z / b;
+            *dz *= b * (1.0 - t * t);
+        }
+        // Actor backward.
+        let g = &mut self.actor_grad;
+        matmul(g, al.w3, l, false, View::transposed(&s.a2, 0, h, n, h), View::rows(&s.dz, 0, n, l, l));
+        col_sum(&s.dz, 0, n, l, l, &mut g[al.b3..al.b3 + l]);
+        matmul_nt(&mut s.da2, 0, h, false, View::rows(&s.dz, 0, n, l, l), View::rows(p, al.w3, h, l, l));
+        relu_mask(&mut s.da2, &s.a2);
+        matmul(g, al.w2, h, false, View::transposed(&s.a1, 0, h, n, h), View::rows(&s.da2, 0, n, h, h));
+        col_sum(&s.da2, 0, n, h, h, &mut g[al.b2..al.b2 + h]);
+        matmul_nt(&mut s.da1, 0, h, false, View::rows(&s.da2, 0, n, h, h), View::rows(p, al.w2, h, h, h));
+        relu_mask(&mut s.da1, &s.a1);
+        matmul(g, al.w1, h, false, View::transposed(&batch.s_t, 0, obs, n, obs), View::rows(&s.da1, 0, n, h, h));
+        col_sum(&s.da1, 0, n, h, h, &mut g[al.b1..al.b1 + h]);
+        self.actor_adam.step(step.actor_lr, &mut self.actor, &self.actor_grad);
+        metrics.actor_loss = Some(actor_loss);
+
+        // Soft target updates: θ̄ ← τ θ + (1 − τ) θ̄.
+        let tau = step.tau;
+        for (t, &o) in self.actor_target.iter_mut().zip(&self.actor) {
+            *t = tau * o + (1.0 - tau) * *t;
+        }
+        for (t, &o) in self.critic_target.iter_mut().zip(&self.critic) {
+            *t = tau * o + (1.0 - tau) * *t;
+        }
+        metrics
+    }
+}
