@@ -1,0 +1,228 @@
+//! `cargo bench -p learner --bench td3_update`: one full TD3 update (critic step, and the
+//! delayed actor step with soft target updates every second update, averaged over the cycle)
+//! at Pusher sizes (state 23, latent 7, k 4, 256-unit MLPs), at batch 100 and 256, on one
+//! thread; the FLOP count of the update and the floor it implies at this machine's measured
+//! matrix speed. Prints a table, then one JSON line.
+//!
+//! Both backends are timed: the default plain-Rust one (`b100_ms`, `b256_ms`) and the burn
+//! reference (`burn_b100_ms`, `burn_b256_ms`).
+//!
+//! One thread: burn-flex is built without its `rayon` feature here (the workspace enables only
+//! `std`, `flex`, `autodiff`, `optim`), so its matmuls run on the calling thread, and the
+//! plain-Rust kernels never spawn; the bench prints the process's OS thread count at the end
+//! as a check.
+
+use std::time::Instant;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use learner::batch::TransitionBatch;
+use learner::replay::{ChunkRecord, ChunkReplay, ReplayDims};
+use learner::td3::{Td3Backend, Td3Config, Td3Dims, Td3State, update};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const OBS: usize = 23;
+const LATENT: usize = 7;
+const K: usize = 4;
+const HIDDEN: usize = 256;
+const REPEATS: usize = 9;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[v.len() / 2]
+}
+
+/// Forward and backward FLOPs of one update averaged over the policy-frequency cycle of 2.
+/// A linear layer `[n, d_in] → d_out` costs `2 n d_in d_out` forward, the same again for its
+/// weight gradient and again for its input gradient.
+fn update_flops(n: usize) -> f64 {
+    let lin = |d_in: usize, d_out: usize| 2.0 * (n * d_in * d_out) as f64;
+    let critic_in = OBS + LATENT + 1;
+    let actor_layers = [(OBS, HIDDEN), (HIDDEN, HIDDEN), (HIDDEN, LATENT)];
+    let critic_layers = [(critic_in, HIDDEN), (HIDDEN, HIDDEN), (HIDDEN, 1)];
+    let fwd = |layers: &[(usize, usize)]| layers.iter().map(|&(a, b)| lin(a, b)).sum::<f64>();
+    // Backward: weight gradients everywhere, input gradients from layer 2 on (the first
+    // layer's input is data), or everywhere when the input itself needs a gradient.
+    let bwd = |layers: &[(usize, usize)], weights: bool, input_of_first: bool| {
+        let mut f = 0.0;
+        for (l, &(a, b)) in layers.iter().enumerate() {
+            if weights {
+                f += lin(a, b);
+            }
+            if l > 0 || input_of_first {
+                f += lin(a, b);
+            }
+        }
+        f
+    };
+    // Target: π̄ forward, both Q̄ forward.
+    let target = fwd(&actor_layers) + 2.0 * fwd(&critic_layers);
+    // Critic step: both critics forward and backward (weight gradients).
+    let critic = 2.0 * (fwd(&critic_layers) + bwd(&critic_layers, true, false));
+    // Actor step: π forward, Q_1 forward, Q_1 backward to its input only, π backward.
+    let actor = fwd(&actor_layers)
+        + fwd(&critic_layers)
+        + bwd(&critic_layers, false, true)
+        + bwd(&actor_layers, true, false);
+    target + critic + actor / 2.0
+}
+
+/// Single-thread matrix speed of burn-flex on the update's dominant shape,
+/// `[n, 256] × [256, 256]`, in FLOP/s.
+fn matmul_speed(n: usize) -> f64 {
+    let device = Device::flex();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut rand_t = |r: usize, c: usize| {
+        let v: Vec<f32> = (0..r * c).map(|_| rng.random_range(-1.0..1.0)).collect();
+        Tensor::<2>::from_data(TensorData::new(v, [r, c]), &device)
+    };
+    let a = rand_t(n, HIDDEN);
+    let w = rand_t(HIDDEN, HIDDEN);
+    let reps = 200;
+    let mut times = Vec::new();
+    for _ in 0..REPEATS {
+        let t0 = Instant::now();
+        let mut acc = 0.0f32;
+        for _ in 0..reps {
+            let y = a.clone().matmul(w.clone());
+            acc += y.slice([0..1, 0..1]).into_scalar::<f32>();
+        }
+        std::hint::black_box(acc);
+        times.push(t0.elapsed().as_secs_f64() / reps as f64);
+    }
+    2.0 * (n * HIDDEN * HIDDEN) as f64 / median(times)
+}
+
+/// Time of the Adam steps of one update (critics every update, the actor every second), as a
+/// tight plain-Rust loop over the parameters: the memory-bound part of the floor.
+fn adam_seconds() -> f64 {
+    let critic_params = 2 * ((OBS + LATENT + 1) * HIDDEN + HIDDEN + HIDDEN * HIDDEN + HIDDEN + HIDDEN + 1);
+    let actor_params = OBS * HIDDEN + HIDDEN + HIDDEN * HIDDEN + HIDDEN + HIDDEN * LATENT + LATENT;
+    let n = critic_params + actor_params / 2;
+    let mut p = vec![0.1f32; n];
+    let g = vec![0.01f32; n];
+    let mut m = vec![0.0f32; n];
+    let mut v = vec![0.0f32; n];
+    let mut times = Vec::new();
+    for _ in 0..REPEATS {
+        let t0 = Instant::now();
+        for _ in 0..50 {
+            for i in 0..n {
+                m[i] = 0.9 * m[i] + 0.1 * g[i];
+                v[i] = 0.999 * v[i] + 0.001 * g[i] * g[i];
+                p[i] -= 3e-4 * m[i] / (v[i].sqrt() + 1e-8);
+            }
+            std::hint::black_box(&mut p);
+        }
+        times.push(t0.elapsed().as_secs_f64() / 50.0);
+    }
+    median(times)
+}
+
+fn filled_buffer(rng: &mut ChaCha8Rng) -> ChunkReplay {
+    let dims = ReplayDims {
+        k: K,
+        obs_dim: OBS,
+        act_dim: LATENT,
+        latent_dim: LATENT,
+    };
+    let mut buf = ChunkReplay::new(dims, 10_000).unwrap();
+    for _ in 0..10_000 {
+        let states: Vec<f32> = (0..(K + 1) * OBS).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let z: Vec<f32> = (0..LATENT).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let chunk: Vec<f32> = (0..K * LATENT).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let rewards: Vec<f32> = (0..K).map(|_| rng.random_range(-1.0..0.0)).collect();
+        buf.push(ChunkRecord {
+            states: &states,
+            z: &z,
+            chunk: &chunk,
+            rewards: &rewards,
+            terminated: false,
+            truncated: false,
+            policy_version: 0,
+        })
+        .unwrap();
+    }
+    buf
+}
+
+/// Median milliseconds of one update at batch `n`, over the actor/no-actor cycle.
+fn time_update(n: usize, backend: Td3Backend, buf: &ChunkReplay, rng: &mut ChaCha8Rng) -> f64 {
+    let config = Td3Config {
+        batch_size: n,
+        ..Td3Config::default()
+    };
+    let dims = Td3Dims {
+        obs_dim: OBS,
+        latent_dim: LATENT,
+        k: K,
+    };
+    let mut state = Td3State::with_backend(config.clone(), dims, 1.0, 0, backend).unwrap();
+    // A few distinct batches, sampled outside the timed region.
+    let batches: Vec<TransitionBatch> = (0..8)
+        .map(|_| {
+            let mut b = TransitionBatch::default();
+            buf.sample_transitions(n, config.gamma, rng, &mut b).unwrap();
+            b
+        })
+        .collect();
+    for i in 0..20 {
+        update(&mut state, &batches[i % batches.len()]).unwrap();
+    }
+    let per_repeat = 100; // even: 50 actor updates and 50 without
+    let mut times = Vec::new();
+    for _ in 0..REPEATS {
+        let t0 = Instant::now();
+        for i in 0..per_repeat {
+            let m = update(&mut state, &batches[i % batches.len()]).unwrap();
+            std::hint::black_box(m);
+        }
+        times.push(t0.elapsed().as_secs_f64() * 1e3 / per_repeat as f64);
+    }
+    median(times)
+}
+
+fn os_threads() -> String {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("Threads:"))
+                .map(|l| l["Threads:".len()..].trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".to_string())
+}
+
+fn main() {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let buf = filled_buffer(&mut rng);
+
+    let speed = matmul_speed(100);
+    let adam = adam_seconds();
+    let b100 = time_update(100, Td3Backend::Fast, &buf, &mut rng);
+    let b256 = time_update(256, Td3Backend::Fast, &buf, &mut rng);
+    let burn100 = time_update(100, Td3Backend::Burn, &buf, &mut rng);
+    let burn256 = time_update(256, Td3Backend::Burn, &buf, &mut rng);
+    let flops100 = update_flops(100);
+    let flops256 = update_flops(256);
+    let floor100 = (flops100 / speed + adam) * 1e3;
+    let floor256 = (flops256 / speed + adam) * 1e3;
+
+    println!("td3_update: state {OBS}, latent {LATENT}, k {K}, hidden {HIDDEN}, one thread, median of {REPEATS}");
+    println!("matrix speed ([100,256]x[256,256], burn-flex matmul): {:.1} GFLOP/s", speed / 1e9);
+    println!("adam (critics + half the actor, plain loop): {:.3} ms", adam * 1e3);
+    println!("| backend | batch | update ms | MFLOP/update | floor ms | update / floor |");
+    println!("|---|---|---|---|---|---|");
+    for (name, n, t, f, fl) in [
+        ("fast (default)", 100, b100, flops100, floor100),
+        ("fast (default)", 256, b256, flops256, floor256),
+        ("burn", 100, burn100, flops100, floor100),
+        ("burn", 256, burn256, flops256, floor256),
+    ] {
+        println!("| {name} | {n} | {t:.3} | {:.1} | {fl:.3} | {:.2} |", f / 1e6, t / fl);
+    }
+    println!("os threads of this process: {}", os_threads());
+    println!(
+        "{{\"bench\":\"td3_update\",\"b100_ms\":{b100:.3},\"b256_ms\":{b256:.3},\"floor_b100_ms\":{floor100:.3},\"burn_b100_ms\":{burn100:.3},\"burn_b256_ms\":{burn256:.3}}}"
+    );
+}
