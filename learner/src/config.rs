@@ -71,6 +71,22 @@ pub struct LearnerConfig {
     /// When each part of training happens.
     #[serde(default)]
     pub schedule: ScheduleConfig,
+    /// The action-chunk representation (ACR) and its ablation switches.
+    #[serde(default)]
+    pub acr: crate::repr::AcrConfig,
+    /// TD3 in the latent space (or on raw actions with the identity representation).
+    #[serde(default)]
+    pub td3: crate::td3::Td3Config,
+}
+
+/// Which action representation the policy acts through.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RepresentationKind {
+    /// ACR: latent chunks of `acr.k` actions, decoded by `D_ψ`.
+    Acr,
+    /// None: plain TD3 on raw actions (`k = 1`), the RQ1 baseline.
+    Identity,
 }
 
 /// `[run]`: what is trained and for how long.
@@ -87,9 +103,13 @@ pub struct RunConfig {
     /// The run seed; every actor's and environment's seed is derived from it.
     #[serde(default)]
     pub seed: u64,
-    /// `T_max`: environment steps over the whole run, stage 1 included. 1..=10^10.
+    /// `T_max`: environment steps over the whole run, stage 1's random chunks included.
+    /// 1..=10^10.
     #[serde(default = "RunConfig::default_total_env_steps")]
     pub total_env_steps: u64,
+    /// `acr` (the paper's method) or `identity` (plain TD3 on raw actions).
+    #[serde(default = "RunConfig::default_representation")]
+    pub representation: RepresentationKind,
 }
 
 impl RunConfig {
@@ -98,6 +118,9 @@ impl RunConfig {
     }
     fn default_total_env_steps() -> u64 {
         1_000_000
+    }
+    fn default_representation() -> RepresentationKind {
+        RepresentationKind::Acr
     }
 }
 
@@ -110,11 +133,15 @@ pub struct ActorsConfig {
     pub processes: u32,
     /// Environments each actor process steps, batched through one policy forward. 1..=256.
     pub envs_per_actor: u32,
+    /// The `actor` binary to start. Default: the `actor` next to the running `learner`.
+    pub binary: Option<PathBuf>,
+    /// Seconds an actor waits for a missing learner before it exits. 1..=3600.
+    pub connect_timeout_s: u64,
 }
 
 impl Default for ActorsConfig {
     fn default() -> Self {
-        Self { processes: 2, envs_per_actor: 1 }
+        Self { processes: 2, envs_per_actor: 1, binary: None, connect_timeout_s: 30 }
     }
 }
 
@@ -134,6 +161,11 @@ pub struct ScheduleConfig {
     pub eval_interval: u64,
     /// Episodes per evaluation, without exploration noise (the paper: 10). 1..=1000.
     pub eval_episodes: u32,
+    /// How many environment steps the actors may run ahead of `updates / replay_ratio` before
+    /// the learner pauses them (and behind which it lets them go again). 1..=10^7.
+    pub max_lead_steps: u64,
+    /// Seconds between two lines of `metrics.jsonl` (and progress lines). 0.1..=3600.
+    pub metrics_interval_s: f64,
 }
 
 impl Default for ScheduleConfig {
@@ -144,6 +176,8 @@ impl Default for ScheduleConfig {
             publish_interval: 50,
             eval_interval: 5_000,
             eval_episodes: 10,
+            max_lead_steps: 1_000,
+            metrics_interval_s: 2.0,
         }
     }
 }
@@ -208,6 +242,11 @@ impl LearnerConfig {
         check_range("schedule.publish_interval", s.publish_interval, 1..=1_000_000)?;
         check_range("schedule.eval_interval", s.eval_interval, 1..=1_000_000_000)?;
         check_range("schedule.eval_episodes", s.eval_episodes, 1..=1000)?;
+        check_range("schedule.max_lead_steps", s.max_lead_steps, 1..=10_000_000)?;
+        check_range("schedule.metrics_interval_s", s.metrics_interval_s, 0.1..=3600.0)?;
+        check_range("actors.connect_timeout_s", self.actors.connect_timeout_s, 1..=3600)?;
+        self.acr.validate()?;
+        self.td3.validate()?;
         Ok(())
     }
 

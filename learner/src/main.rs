@@ -68,5 +68,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     let run_dir = args.run_dir.unwrap_or_else(|| PathBuf::from("runs").join(&config.run.name));
-    learner::service::run(config, run_dir)
+    let summary = learner::service::run(config, run_dir)?;
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
 }

@@ -1,0 +1,167 @@
+//! The ingest thread: the one owner of the run's iceoryx2 endpoint.
+//!
+//! It waits on the endpoint (wait-set, bounded timeout), copies each valid chunk out of shared
+//! memory into an [`OwnedChunk`] for the training thread, forwards episode reports and actor
+//! membership changes, and publishes what the training thread asks for (weights, control).
+//! Validation and rejection counting happen inside the endpoint; rejected messages never reach
+//! this thread's output.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, TryRecvError};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use protocol::{
+    ChunkFlags, EpisodeReport, LearnerConfig, LearnerEndpoint, Membership, Phase, WeightsMeta,
+};
+
+/// A chunk transition copied out of shared memory: only the executed part.
+#[derive(Debug, Clone)]
+pub struct OwnedChunk {
+    pub actor_id: u32,
+    pub policy_version: u64,
+    pub flags: ChunkFlags,
+    /// `s_t … s_{t+k_exec}`. `[k_exec + 1, obs_dim]`
+    pub states: Vec<f32>,
+    /// `[latent_dim]`
+    pub z: Vec<f32>,
+    /// All `k` actions of the chunk. `[k, act_dim]`
+    pub chunk: Vec<f32>,
+    /// `r_t … r_{t+k_exec-1}`. `[k_exec]`
+    pub rewards: Vec<f32>,
+}
+
+impl OwnedChunk {
+    pub fn k_executed(&self) -> usize {
+        self.rewards.len()
+    }
+}
+
+/// What the ingest thread hands to the training thread.
+#[derive(Debug)]
+pub enum Event {
+    Chunk(OwnedChunk),
+    Report(EpisodeReport),
+    Membership(Membership),
+    /// The endpoint failed; the run cannot go on.
+    Failed(String),
+}
+
+/// What the training thread (and the supervisor) ask the ingest thread to publish.
+#[derive(Debug)]
+pub enum Command {
+    Weights { meta: WeightsMeta, values: Vec<f32> },
+    Control { phase: Phase, paused: bool, shutdown: bool },
+    /// Close the endpoint and end the thread.
+    Stop,
+}
+
+/// Counters the ingest thread shares with the others.
+#[derive(Debug, Default)]
+pub struct IngestCounters {
+    pub rejected: AtomicU64,
+    pub actors_alive: AtomicU64,
+}
+
+/// A running ingest thread.
+pub struct Ingest {
+    pub commands: mpsc::Sender<Command>,
+    pub counters: Arc<IngestCounters>,
+    thread: JoinHandle<()>,
+}
+
+impl Ingest {
+    /// Creates the endpoint on a new thread and returns once its services exist.
+    pub fn start(config: LearnerConfig, events: mpsc::Sender<Event>) -> anyhow::Result<Self> {
+        let (command_tx, command_rx) = mpsc::channel();
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
+        let counters = Arc::new(IngestCounters::default());
+        let shared = counters.clone();
+        let run_id = config.run_id.clone();
+        let thread = std::thread::Builder::new().name("ingest".into()).spawn(move || {
+            let endpoint = match LearnerEndpoint::create(config) {
+                Ok(endpoint) => {
+                    let _ = ready_tx.send(Ok(()));
+                    endpoint
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(format!("{e}")));
+                    return;
+                }
+            };
+            if let Err(e) = ingest_loop(endpoint, command_rx, &events, &shared) {
+                tracing::error!("ingest failed: {e}");
+                let _ = events.send(Event::Failed(e));
+            }
+        })?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(Self { commands: command_tx, counters, thread }),
+            Ok(Err(e)) => anyhow::bail!("cannot create the services of run `{run_id}`: {e}"),
+            Err(_) => anyhow::bail!("the ingest thread of run `{run_id}` ended before its services existed"),
+        }
+    }
+
+    /// Asks the thread to close the endpoint, and waits for it.
+    pub fn stop(self) {
+        let _ = self.commands.send(Command::Stop);
+        let _ = self.thread.join();
+    }
+}
+
+fn ingest_loop(
+    mut endpoint: LearnerEndpoint,
+    commands: mpsc::Receiver<Command>,
+    events: &mpsc::Sender<Event>,
+    counters: &IngestCounters,
+) -> Result<(), String> {
+    // Short enough that a weights snapshot or a control message the training thread asks for
+    // goes out within a few milliseconds; the wait itself sleeps on the wait-set.
+    const WAIT: Duration = Duration::from_millis(5);
+    loop {
+        loop {
+            match commands.try_recv() {
+                Ok(Command::Weights { meta, values }) => {
+                    endpoint.publish_weights(&meta, &values).map_err(|e| e.to_string())?
+                }
+                Ok(Command::Control { phase, paused, shutdown }) => {
+                    endpoint.publish_control(phase, paused, shutdown).map_err(|e| e.to_string())?;
+                }
+                Ok(Command::Stop) | Err(TryRecvError::Disconnected) => return Ok(()),
+                Err(TryRecvError::Empty) => break,
+            }
+        }
+        let wake = endpoint.wait(WAIT).map_err(|e| e.to_string())?;
+        for change in wake.membership {
+            match change {
+                Membership::Joined(id) => tracing::info!(actor = id.0, "actor joined"),
+                Membership::Left(id) => tracing::info!(actor = id.0, "actor left"),
+                Membership::Died(id) => tracing::warn!(actor = id.0, "actor died; its resources were cleaned up"),
+            }
+            let _ = events.send(Event::Membership(change));
+        }
+        while let Some(received) = endpoint.try_recv_chunk().map_err(|e| e.to_string())? {
+            let view = received.view();
+            let dims = view.dims();
+            let k_exec = view.k_executed() as usize;
+            let obs_dim = dims.obs_dim as usize;
+            let chunk = OwnedChunk {
+                actor_id: view.actor_id().0,
+                policy_version: view.policy_version().0,
+                flags: view.flags(),
+                states: view.states()[..(k_exec + 1) * obs_dim].to_vec(),
+                z: view.latent().to_vec(),
+                chunk: view.actions().to_vec(),
+                rewards: view.executed_rewards().to_vec(),
+            };
+            drop(received);
+            // A training thread that is gone is not an error here: the run is ending.
+            let _ = events.send(Event::Chunk(chunk));
+        }
+        while let Some(report) = endpoint.try_recv_report().map_err(|e| e.to_string())? {
+            let _ = events.send(Event::Report(report));
+        }
+        counters.rejected.store(endpoint.rejections().total(), Ordering::Relaxed);
+        counters.actors_alive.store(endpoint.alive_actors().len() as u64, Ordering::Relaxed);
+    }
+}

@@ -1,0 +1,147 @@
+//! `metrics.jsonl`: one JSON object per line, written by its own thread so that the training
+//! thread never waits on a file. Also the plain progress line for long runs.
+
+use std::io::Write;
+use std::path::Path;
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+
+use serde::Serialize;
+
+/// One line of `metrics.jsonl`. Names follow cleanrl's namespacing in spirit: counters first,
+/// then rates, then losses; `None` fields are left out of the line.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct MetricsLine {
+    /// Seconds since the learner started.
+    pub wall_s: f64,
+    /// `random` (stage 1), `pretrain`, `policy` or `evaluate`.
+    pub stage: &'static str,
+    /// Environment steps received so far, stage 1 included.
+    pub env_steps: u64,
+    /// Environment steps of stage 2 (what the replay ratio is held against).
+    pub stage2_env_steps: u64,
+    /// TD3 updates done.
+    pub updates: u64,
+    /// Version of the newest weights snapshot published.
+    pub policy_version: u64,
+    /// Representation updates done (pre-training counts as the first).
+    pub representation_version: u64,
+    /// `(chunk, i)` samples in `D` (environment steps stored).
+    pub replay_size: u64,
+    /// Chunks in `D_r`.
+    pub random_replay_size: u64,
+    /// `updates / stage2_env_steps`.
+    pub replay_ratio: f64,
+    /// Mean, over the chunks received since the last line, of the updates between the weights
+    /// an actor acted with and the learner's updates when the chunk arrived.
+    pub policy_lag: Option<f64>,
+    /// Largest policy lag since the last line.
+    pub policy_lag_max: Option<u64>,
+    /// Environment steps per second since the last line.
+    pub env_steps_per_s: f64,
+    /// Updates per second since the last line.
+    pub updates_per_s: f64,
+    /// Mean critic loss over the updates since the last line.
+    #[serde(rename = "losses/critic")]
+    pub critic_loss: Option<f64>,
+    /// Mean actor loss (`−Q_1`) over the actor updates since the last line.
+    #[serde(rename = "losses/actor")]
+    pub actor_loss: Option<f64>,
+    #[serde(rename = "losses/q1_mean")]
+    pub q1_mean: Option<f64>,
+    /// Losses of the newest representation update.
+    #[serde(rename = "losses/repr_encoder")]
+    pub repr_encoder_loss: Option<f64>,
+    #[serde(rename = "losses/repr_transition")]
+    pub repr_transition_loss: Option<f64>,
+    #[serde(rename = "losses/repr_reward")]
+    pub repr_reward_loss: Option<f64>,
+    #[serde(rename = "losses/repr_decoder")]
+    pub repr_decoder_loss: Option<f64>,
+    /// The range's half-width `b` in use.
+    pub b: f64,
+    /// `β` of the periodic update's mix.
+    pub beta: f64,
+    /// Mean undiscounted return of the training episodes that ended since the last line.
+    pub episodic_return: Option<f64>,
+    /// Training episodes that ended since the last line.
+    pub episodes: u64,
+    /// Mean return of the evaluation that finished at this line (`schedule.eval_episodes`
+    /// episodes, no exploration noise), and its standard deviation.
+    pub eval_return: Option<f64>,
+    pub eval_return_std: Option<f64>,
+    /// Messages rejected by validation so far (all reasons).
+    pub rejected_messages: u64,
+    /// Actor processes alive.
+    pub actors_alive: u64,
+}
+
+/// Writes metric lines to `metrics.jsonl` from its own thread.
+pub struct MetricsWriter {
+    tx: Option<mpsc::Sender<MetricsLine>>,
+    thread: Option<JoinHandle<std::io::Result<()>>>,
+}
+
+impl MetricsWriter {
+    /// Opens `path` for appending (a resumed run adds to its metrics, it never overwrites them).
+    /// Each line is also summarised as a progress line on stderr.
+    pub fn open(path: &Path, total_env_steps: u64) -> std::io::Result<Self> {
+        let file = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+        let (tx, rx) = mpsc::channel::<MetricsLine>();
+        let thread = std::thread::Builder::new().name("metrics".into()).spawn(move || {
+            let mut out = std::io::BufWriter::new(file);
+            let mut last_eval = None;
+            for line in rx {
+                serde_json::to_writer(&mut out, &line)?;
+                out.write_all(b"\n")?;
+                // A line is flushed as soon as it is written, so a person can `tail -f` the run.
+                out.flush()?;
+                last_eval = line.eval_return.or(last_eval);
+                eprintln!("{}", progress_line(&line, total_env_steps, last_eval));
+            }
+            out.into_inner().map_err(|e| e.into_error())?.sync_all()
+        })?;
+        Ok(Self { tx: Some(tx), thread: Some(thread) })
+    }
+
+    /// A sender for the training thread.
+    pub fn sender(&self) -> mpsc::Sender<MetricsLine> {
+        self.tx.clone().expect("the writer is open")
+    }
+
+    /// Flushes and closes the file once every sender is gone.
+    pub fn close(mut self) -> std::io::Result<()> {
+        self.tx.take();
+        match self.thread.take() {
+            Some(thread) => thread.join().unwrap_or_else(|_| Err(std::io::Error::other("metrics thread panicked"))),
+            None => Ok(()),
+        }
+    }
+}
+
+/// The progress line for long runs: steps, evaluation return, throughput, time left.
+pub fn progress_line(line: &MetricsLine, total_env_steps: u64, last_eval: Option<f64>) -> String {
+    let done = line.env_steps.min(total_env_steps) as f64 / total_env_steps.max(1) as f64;
+    let eta = if line.env_steps_per_s > 0.0 && line.stage != "pretrain" {
+        let left = total_env_steps.saturating_sub(line.env_steps) as f64 / line.env_steps_per_s;
+        format!("{:.0}s", left)
+    } else {
+        "?".into()
+    };
+    let eval = last_eval.map_or_else(|| "-".to_string(), |r| format!("{r:.2}"));
+    let ret = line.episodic_return.map_or_else(|| "-".to_string(), |r| format!("{r:.2}"));
+    format!(
+        "[{:>5.1}%] {} steps {}/{} | updates {} | eval {} | return {} | {:.0} steps/s {:.0} upd/s | lag {} | left {}",
+        100.0 * done,
+        line.stage,
+        line.env_steps,
+        total_env_steps,
+        line.updates,
+        eval,
+        ret,
+        line.env_steps_per_s,
+        line.updates_per_s,
+        line.policy_lag.map_or_else(|| "-".to_string(), |l| format!("{l:.1}")),
+        eta,
+    )
+}

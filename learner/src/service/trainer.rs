@@ -1,0 +1,649 @@
+//! The training thread: ACR-TD3's two stages (Algorithm 1 of the paper) driven by the chunks
+//! the actors stream in.
+//!
+//! It owns the replay buffers, the representation and the TD3 state, and never waits on IO:
+//! chunks arrive through a channel from the ingest thread, weights and control go out through
+//! another, metric lines through a third. The only blocking it does is waiting for data when
+//! the replay ratio says there is nothing to train on.
+//!
+//! 1. **Stage 1.** Actors in the random phase fill `D_r` (`schedule.random_chunks` chunks);
+//!    they are paused; the representation is pre-trained (`T_E`, `T_D`) and its range
+//!    computed; weights version 1 is published and the actors switch to the policy phase.
+//! 2. **Stage 2.** Chunks go into `D`. TD3 updates run at `schedule.replay_ratio` updates per
+//!    stage-2 environment step: when the learner is ahead it waits for data, when the actors are
+//!    more than `schedule.max_lead_steps` ahead they are paused. Every `acr.update_interval`
+//!    stage-2 environment steps the representation gets its periodic update on a `β`-mixed
+//!    batch and its range is recomputed; every `schedule.publish_interval` updates (and after
+//!    each representation update) a new snapshot is published; every
+//!    `schedule.eval_interval` environment steps the actors run an evaluation.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use actors::envs::EnvSpec;
+use protocol::snapshot::SnapshotLayout;
+use protocol::{ChunkFlags, LayoutId, Phase, RepresentationVersion, WeightsMeta, WeightsVersion};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::ingest::{Command, Event, IngestCounters, OwnedChunk};
+use super::metrics::MetricsLine;
+use crate::batch::{ChunkBatch, TransitionBatch};
+use crate::config::{LearnerConfig, RepresentationKind};
+use crate::replay::{ChunkRecord, ChunkReplay, ReplayDims, sample_mixed_chunks};
+use crate::repr::{Acr, EnvDims, Identity, ReprMetrics, Representation};
+use crate::td3::{self, Td3Dims, Td3State};
+
+/// How the run ended, for the closing summary line.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Summary {
+    pub env: String,
+    pub representation: &'static str,
+    pub env_steps: u64,
+    pub updates: u64,
+    pub policy_version: u64,
+    pub replay_ratio: f64,
+    /// Mean return of each evaluation, in order.
+    pub eval_returns: Vec<f64>,
+    /// `true` when the run was stopped (signal) before `run.total_env_steps`.
+    pub stopped_early: bool,
+    pub wall_s: f64,
+}
+
+/// The parts of the run the training thread owns.
+pub struct Trainer {
+    cfg: LearnerConfig,
+    env: EnvSpec,
+    repr: Box<dyn Representation + Send>,
+    td3: Td3State,
+    d_r: ChunkReplay,
+    d: ChunkReplay,
+    layout: SnapshotLayout,
+    layout_id: LayoutId,
+    rng: ChaCha8Rng,
+    k: usize,
+    latent_dim: usize,
+}
+
+/// Seeds for the learner's own random streams, derived from the run seed.
+fn derive_seed(run_seed: u64, stream: u64) -> u64 {
+    // SplitMix64 of the pair: different streams are far apart even for adjacent run seeds.
+    let mut x = run_seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
+
+impl Trainer {
+    /// Builds the representation, TD3 and both buffers for `env`.
+    pub fn new(cfg: LearnerConfig, env: EnvSpec) -> anyhow::Result<Self> {
+        let env_dims = EnvDims {
+            obs_dim: env.obs_dim,
+            act_dim: env.act_dim,
+            act_low: env.act_low.clone(),
+            act_high: env.act_high.clone(),
+        };
+        let seed = cfg.run.seed;
+        let repr: Box<dyn Representation + Send> = match cfg.run.representation {
+            RepresentationKind::Acr => Box::new(
+                Acr::new(cfg.acr.clone(), env_dims, &burn::tensor::Device::flex(), derive_seed(seed, 1))
+                    .context("cannot build the ACR representation")?,
+            ),
+            RepresentationKind::Identity => {
+                Box::new(Identity::new(env_dims).context("cannot build the identity representation")?)
+            }
+        };
+        let k = repr.k();
+        let latent_dim = repr.latent_dim();
+        let td3 = Td3State::new(
+            cfg.td3.clone(),
+            Td3Dims { obs_dim: env.obs_dim, latent_dim, k },
+            repr.range().b,
+            derive_seed(seed, 2),
+        )
+        .context("cannot build TD3")?;
+        let replay_dims = ReplayDims { k, obs_dim: env.obs_dim, act_dim: env.act_dim, latent_dim };
+        let d_r = ChunkReplay::new(replay_dims, cfg.schedule.random_chunks as usize)
+            .context("cannot allocate the random buffer D_r")?;
+        let d = ChunkReplay::new(replay_dims, cfg.td3.buffer_chunks(k))
+            .context("cannot allocate the policy buffer D")?;
+        let layout = repr.snapshot_layout(&[cfg.td3.hidden, cfg.td3.hidden]);
+        let layout_id = LayoutId(layout.layout_id());
+        Ok(Self {
+            rng: ChaCha8Rng::seed_from_u64(derive_seed(seed, 3)),
+            cfg,
+            env,
+            repr,
+            td3,
+            d_r,
+            d,
+            layout,
+            layout_id,
+            k,
+            latent_dim,
+        })
+    }
+
+    /// Chunk length `k` of the representation (1 for plain TD3).
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
+    pub fn latent_dim(&self) -> usize {
+        self.latent_dim
+    }
+
+    /// The weights snapshot layout the actors must expect.
+    pub fn layout(&self) -> &SnapshotLayout {
+        &self.layout
+    }
+
+    /// Runs both stages to the end of the run (or until `stop` is raised).
+    pub fn run(self, io: TrainerIo) -> anyhow::Result<Summary> {
+        Loop::new(self, io).run()
+    }
+}
+
+/// The channels and flags the training thread works through.
+pub struct TrainerIo {
+    pub events: Receiver<Event>,
+    pub commands: Sender<Command>,
+    pub metrics: Sender<MetricsLine>,
+    pub counters: Arc<IngestCounters>,
+    /// Raised by the supervisor on a signal or when no actor is left.
+    pub stop: Arc<AtomicBool>,
+}
+
+/// Sums over the interval since the last metrics line.
+#[derive(Default)]
+struct Interval {
+    critic_loss: f64,
+    q1_mean: f64,
+    critic_n: u64,
+    actor_loss: f64,
+    actor_n: u64,
+    lag_sum: f64,
+    lag_n: u64,
+    lag_max: u64,
+    return_sum: f64,
+    episodes: u64,
+}
+
+/// An evaluation in progress: the version it evaluates and the returns reported so far.
+struct EvalRound {
+    version: u64,
+    returns: Vec<f64>,
+}
+
+/// The state of the training loop.
+struct Loop {
+    t: Trainer,
+    io: TrainerIo,
+    start: Instant,
+    stage: &'static str,
+    phase: Phase,
+    paused: bool,
+    env_steps: u64,
+    stage2_env_steps: u64,
+    /// Environment steps that stage 2 has in the run: `T_max` minus what stage 1 used.
+    stage2_budget: u64,
+    updates: u64,
+    weights_version: u64,
+    representation_version: u64,
+    /// `(weights version, updates when it was published)`, oldest first, for the policy lag.
+    published: VecDeque<(u64, u64)>,
+    next_eval_at: u64,
+    next_repr_update_at: u64,
+    eval: Option<EvalRound>,
+    eval_returns: Vec<f64>,
+    interval: Interval,
+    last_line: (Instant, u64, u64),
+    last_repr: ReprMetrics,
+    transitions: TransitionBatch,
+    /// Chunks that came in flagged as evaluation (the contract says actors send none).
+    stray_eval_chunks: u64,
+}
+
+impl Loop {
+    fn new(t: Trainer, io: TrainerIo) -> Self {
+        let now = Instant::now();
+        Self {
+            next_eval_at: t.cfg.schedule.eval_interval,
+            next_repr_update_at: t.cfg.acr.update_interval as u64,
+            stage2_budget: t.cfg.run.total_env_steps,
+            t,
+            io,
+            start: now,
+            stage: "random",
+            phase: Phase::Random,
+            paused: false,
+            env_steps: 0,
+            stage2_env_steps: 0,
+            updates: 0,
+            weights_version: 0,
+            representation_version: 0,
+            published: VecDeque::new(),
+            eval: None,
+            eval_returns: Vec::new(),
+            interval: Interval::default(),
+            last_line: (now, 0, 0),
+            last_repr: ReprMetrics::default(),
+            transitions: TransitionBatch::default(),
+            stray_eval_chunks: 0,
+        }
+    }
+
+    fn stopped(&self) -> bool {
+        self.io.stop.load(Ordering::Relaxed)
+    }
+
+    fn run(mut self) -> anyhow::Result<Summary> {
+        let result = self.stages();
+        // Whatever happened, tell the actors to finish.
+        self.control(self.phase, false, true);
+        let stopped_early = match result {
+            Ok(stopped_early) => stopped_early,
+            Err(e) => return Err(e),
+        };
+        self.emit_line(None);
+        if self.stray_eval_chunks > 0 {
+            tracing::warn!(chunks = self.stray_eval_chunks, "evaluation chunks were received and ignored");
+        }
+        Ok(Summary {
+            env: self.t.env.name.clone(),
+            representation: self.t.repr.name(),
+            env_steps: self.env_steps,
+            updates: self.updates,
+            policy_version: self.weights_version,
+            replay_ratio: self.replay_ratio(),
+            eval_returns: self.eval_returns.clone(),
+            stopped_early,
+            wall_s: self.start.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Both stages; `Ok(true)` when stopped early.
+    fn stages(&mut self) -> anyhow::Result<bool> {
+        // Stage 1: random chunks into D_r.
+        self.control(Phase::Random, false, false);
+        let wanted = self.t.cfg.schedule.random_chunks as usize;
+        tracing::info!(chunks = wanted, "stage 1: collecting random chunks into D_r");
+        while self.t.d_r.len() < wanted {
+            if self.stopped() {
+                return Ok(true);
+            }
+            self.wait_for_event(Duration::from_millis(100))?;
+            self.maybe_emit_line();
+        }
+        self.control(Phase::Random, true, false);
+        self.stage2_budget = self.t.cfg.run.total_env_steps.saturating_sub(self.env_steps).max(1);
+        self.next_eval_at = self.env_steps + self.t.cfg.schedule.eval_interval;
+
+        // Stage 1, continued: pre-train the representation and compute its range.
+        self.stage = "pretrain";
+        self.emit_line(None);
+        self.pretrain()?;
+        self.publish_weights()?;
+        self.stage = "policy";
+        self.control(Phase::Policy, false, false);
+
+        // Stage 2.
+        loop {
+            self.drain_events()?;
+            if self.stopped() {
+                return Ok(true);
+            }
+            if let Some(done) = self.step_evaluation()? {
+                if done && self.env_steps >= self.t.cfg.run.total_env_steps {
+                    return Ok(false);
+                }
+                continue;
+            }
+            if self.env_steps >= self.t.cfg.run.total_env_steps {
+                // A final evaluation, so that every run ends with one.
+                self.start_evaluation()?;
+                continue;
+            }
+            if self.env_steps >= self.next_eval_at {
+                self.next_eval_at += self.t.cfg.schedule.eval_interval;
+                self.start_evaluation()?;
+                continue;
+            }
+            self.maybe_update_representation()?;
+            let trained = self.maybe_update_td3()?;
+            self.hold_replay_ratio();
+            if !trained {
+                self.wait_for_event(Duration::from_millis(20))?;
+            }
+            self.maybe_emit_line();
+        }
+    }
+
+    fn pretrain(&mut self) -> anyhow::Result<()> {
+        if self.t.d_r.n_full_chunks() == 0 {
+            bail!(
+                "stage 1: none of the {} random chunks ran its full k = {} steps; the representation cannot be trained",
+                self.t.d_r.len(),
+                self.t.k
+            );
+        }
+        let started = Instant::now();
+        let gamma = self.t.cfg.acr.gamma;
+        let d_r = &self.t.d_r;
+        let mut sampler = |n: usize, rng: &mut dyn rand::RngCore| {
+            let mut batch = ChunkBatch::default();
+            d_r.sample_chunks(n, gamma, rng, &mut batch)
+                .expect("D_r holds full chunks (checked above)");
+            batch
+        };
+        let report = self.t.repr.pretrain(&mut sampler, &mut self.t.rng).context("stage 1 pre-training failed")?;
+        self.last_repr = report.last.clone();
+        self.representation_version = 1;
+        self.t.td3.set_range(self.t.repr.range().b)?;
+        tracing::info!(
+            encoder_steps = report.encoder_steps,
+            decoder_steps = report.decoder_steps,
+            first = ?report.first.scalars(),
+            last = ?report.last.scalars(),
+            b = self.t.repr.range().b,
+            seconds = started.elapsed().as_secs_f64(),
+            "stage 1: representation pre-trained"
+        );
+        if self.t.cfg.run.representation == RepresentationKind::Identity {
+            // Plain TD3 learns from its random start-up steps too (the official implementation
+            // fills its buffer with them); with the identity representation z is the action in
+            // standardised coordinates, so the random chunks are valid experience for D.
+            self.copy_random_chunks_into_d()?;
+        }
+        Ok(())
+    }
+
+    fn copy_random_chunks_into_d(&mut self) -> anyhow::Result<()> {
+        let range = self.t.repr.range().clone();
+        let mut z = vec![0.0f32; self.t.latent_dim];
+        for idx in 0..self.t.d_r.len() {
+            let record = self.t.d_r.record(idx).expect("index below len");
+            for (j, zj) in z.iter_mut().enumerate() {
+                *zj = ((record.chunk[j] - range.mu[j]) / range.sigma[j]).clamp(-range.b, range.b);
+            }
+            self.t.d.push(ChunkRecord { z: &z, ..record })?;
+        }
+        Ok(())
+    }
+
+    fn maybe_update_representation(&mut self) -> anyhow::Result<()> {
+        let interval = self.t.cfg.acr.update_interval as u64;
+        if self.stage2_env_steps < self.next_repr_update_at {
+            return Ok(());
+        }
+        // One update per interval crossed since the last one (normally exactly one).
+        while self.next_repr_update_at <= self.stage2_env_steps {
+            self.next_repr_update_at += interval;
+        }
+        if !self.t.cfg.acr.periodic_update || self.t.cfg.run.representation != RepresentationKind::Acr {
+            return Ok(());
+        }
+        let beta = if self.t.d.n_full_chunks() == 0 { 1.0 } else { self.beta() as f32 };
+        let gamma = self.t.cfg.acr.gamma;
+        let (d_r, d) = (&self.t.d_r, &self.t.d);
+        let mut sampler = |n: usize, rng: &mut dyn rand::RngCore| {
+            let mut batch = ChunkBatch::default();
+            sample_mixed_chunks(d_r, d, beta, n, gamma, rng, &mut batch)
+                .expect("both buffers hold full chunks (checked above)");
+            batch
+        };
+        self.last_repr =
+            self.t.repr.periodic_update(&mut sampler, &mut self.t.rng).context("periodic representation update failed")?;
+        self.representation_version += 1;
+        self.t.td3.set_range(self.t.repr.range().b)?;
+        self.publish_weights()
+    }
+
+    /// One TD3 update if the replay ratio allows one; `true` if it ran.
+    fn maybe_update_td3(&mut self) -> anyhow::Result<bool> {
+        let allowed = (self.t.cfg.schedule.replay_ratio * self.stage2_env_steps as f64).floor() as u64;
+        let batch_size = self.t.cfg.td3.batch_size;
+        if self.updates >= allowed || self.t.d.n_transitions() < batch_size {
+            return Ok(false);
+        }
+        self.t.d.sample_transitions(batch_size, self.t.cfg.td3.gamma, &mut self.t.rng, &mut self.transitions)?;
+        let m = td3::update(&mut self.t.td3, &self.transitions)?;
+        self.updates += 1;
+        self.interval.critic_loss += m.critic_loss as f64;
+        self.interval.q1_mean += m.q1_mean as f64;
+        self.interval.critic_n += 1;
+        if let Some(actor_loss) = m.actor_loss {
+            self.interval.actor_loss += actor_loss as f64;
+            self.interval.actor_n += 1;
+        }
+        if self.updates % self.t.cfg.schedule.publish_interval == 0 {
+            self.publish_weights()?;
+        }
+        Ok(true)
+    }
+
+    /// Pauses the actors when they run too far ahead of the updates, and lets them go again
+    /// once the learner has caught up half-way.
+    fn hold_replay_ratio(&mut self) {
+        let ratio = self.t.cfg.schedule.replay_ratio;
+        let steps_covered = (self.updates as f64 / ratio) as u64;
+        let lead = self.stage2_env_steps.saturating_sub(steps_covered);
+        // Until D holds one batch no update can run, so the lead is not the learner's fault.
+        let warming_up = self.t.d.n_transitions() < self.t.cfg.td3.batch_size;
+        let max_lead = self.t.cfg.schedule.max_lead_steps;
+        if !self.paused && !warming_up && lead > max_lead {
+            self.paused = true;
+            self.control(self.phase, true, false);
+        } else if self.paused && lead <= max_lead / 2 {
+            self.paused = false;
+            self.control(self.phase, false, false);
+        }
+    }
+
+    fn start_evaluation(&mut self) -> anyhow::Result<()> {
+        // Evaluate the newest policy: publish it first, unless nothing changed since.
+        let newest = self.published.back().map(|&(_, updates)| updates);
+        if newest != Some(self.updates) {
+            self.publish_weights()?;
+        }
+        self.eval = Some(EvalRound { version: self.weights_version, returns: Vec::new() });
+        self.stage = "evaluate";
+        self.phase = Phase::Evaluate;
+        self.control(Phase::Evaluate, false, false);
+        Ok(())
+    }
+
+    /// Advances a running evaluation: `None` when none runs, `Some(done)` otherwise.
+    fn step_evaluation(&mut self) -> anyhow::Result<Option<bool>> {
+        let Some(round) = &self.eval else { return Ok(None) };
+        let wanted = self.t.cfg.schedule.eval_episodes as usize;
+        if round.returns.len() < wanted {
+            self.wait_for_event(Duration::from_millis(50))?;
+            return Ok(Some(false));
+        }
+        let returns = &round.returns[..wanted];
+        let mean = returns.iter().sum::<f64>() / wanted as f64;
+        let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / wanted as f64).sqrt();
+        self.eval = None;
+        self.eval_returns.push(mean);
+        tracing::info!(env_steps = self.env_steps, eval_return = mean, std, "evaluation");
+        self.emit_line(Some((mean, std)));
+        self.stage = "policy";
+        self.phase = Phase::Policy;
+        if self.env_steps < self.t.cfg.run.total_env_steps {
+            self.control(Phase::Policy, self.paused, false);
+        }
+        Ok(Some(true))
+    }
+
+    fn publish_weights(&mut self) -> anyhow::Result<()> {
+        let layout = &self.t.layout;
+        let mut values = vec![0.0f32; layout.len()];
+        self.t.repr.export_into(layout, &mut values).context("cannot export the representation")?;
+        let policy = self.t.td3.policy_flat();
+        values[layout.sections().policy].copy_from_slice(&policy.params);
+        self.weights_version += 1;
+        let meta = WeightsMeta {
+            weights_version: WeightsVersion(self.weights_version),
+            representation_version: RepresentationVersion(self.representation_version),
+            layout_id: self.t.layout_id,
+            latent_dim: self.t.latent_dim as u32,
+            b: self.t.repr.range().b,
+        };
+        self.published.push_back((self.weights_version, self.updates));
+        if self.published.len() > 4096 {
+            self.published.pop_front();
+        }
+        self.send(Command::Weights { meta, values });
+        Ok(())
+    }
+
+    fn control(&mut self, phase: Phase, paused: bool, shutdown: bool) {
+        self.phase = phase;
+        self.send(Command::Control { phase, paused, shutdown });
+    }
+
+    fn send(&self, command: Command) {
+        // The ingest thread outlives this one (the supervisor stops it last).
+        let _ = self.io.commands.send(command);
+    }
+
+    fn drain_events(&mut self) -> anyhow::Result<()> {
+        while let Ok(event) = self.io.events.try_recv() {
+            self.handle(event)?;
+        }
+        Ok(())
+    }
+
+    fn wait_for_event(&mut self, timeout: Duration) -> anyhow::Result<()> {
+        match self.io.events.recv_timeout(timeout) {
+            Ok(event) => {
+                self.handle(event)?;
+                self.drain_events()
+            }
+            Err(RecvTimeoutError::Timeout) => Ok(()),
+            Err(RecvTimeoutError::Disconnected) => bail!("the ingest thread ended while training"),
+        }
+    }
+
+    fn handle(&mut self, event: Event) -> anyhow::Result<()> {
+        match event {
+            Event::Chunk(chunk) => self.ingest_chunk(chunk),
+            Event::Report(report) => {
+                if report.evaluation {
+                    if let Some(round) = &mut self.eval {
+                        if report.policy_version.0 == round.version {
+                            round.returns.push(report.episode_return);
+                        }
+                    }
+                } else {
+                    self.interval.return_sum += report.episode_return;
+                    self.interval.episodes += 1;
+                }
+                Ok(())
+            }
+            Event::Membership(_) => Ok(()),
+            Event::Failed(e) => bail!("the run's services failed: {e}"),
+        }
+    }
+
+    fn ingest_chunk(&mut self, chunk: OwnedChunk) -> anyhow::Result<()> {
+        if chunk.flags.contains(ChunkFlags::EVALUATION) {
+            self.stray_eval_chunks += 1;
+            return Ok(());
+        }
+        let k_exec = chunk.k_executed() as u64;
+        self.env_steps += k_exec;
+        let record = ChunkRecord {
+            states: &chunk.states,
+            z: &chunk.z,
+            chunk: &chunk.chunk,
+            rewards: &chunk.rewards,
+            terminated: chunk.flags.contains(ChunkFlags::TERMINATED),
+            truncated: chunk.flags.contains(ChunkFlags::TRUNCATED),
+            policy_version: chunk.policy_version,
+        };
+        if chunk.flags.contains(ChunkFlags::RANDOM_PHASE) {
+            // Late random chunks (sent before an actor saw the switch) still belong in D_r.
+            self.t.d_r.push(record)?;
+        } else {
+            self.t.d.push(record)?;
+            self.stage2_env_steps += k_exec;
+            let lag = self.policy_lag(chunk.policy_version);
+            self.interval.lag_sum += lag as f64;
+            self.interval.lag_n += 1;
+            self.interval.lag_max = self.interval.lag_max.max(lag);
+        }
+        Ok(())
+    }
+
+    /// Updates done since the weights an actor acted with were published.
+    fn policy_lag(&self, version: u64) -> u64 {
+        let at = match self.published.binary_search_by_key(&version, |&(v, _)| v) {
+            Ok(i) => self.published[i].1,
+            Err(0) => self.published.front().map_or(0, |&(_, u)| u),
+            Err(i) => self.published[i - 1].1,
+        };
+        self.updates.saturating_sub(at)
+    }
+
+    fn beta(&self) -> f64 {
+        self.t.cfg.acr.beta(self.stage2_env_steps, self.stage2_budget)
+    }
+
+    fn replay_ratio(&self) -> f64 {
+        if self.stage2_env_steps == 0 { 0.0 } else { self.updates as f64 / self.stage2_env_steps as f64 }
+    }
+
+    fn maybe_emit_line(&mut self) {
+        let interval = Duration::from_secs_f64(self.t.cfg.schedule.metrics_interval_s);
+        if self.last_line.0.elapsed() >= interval || self.interval.episodes > 0 && self.last_line.0.elapsed() >= interval / 4 {
+            self.emit_line(None);
+        }
+    }
+
+    fn emit_line(&mut self, eval: Option<(f64, f64)>) {
+        let now = Instant::now();
+        let (then, steps_then, updates_then) = self.last_line;
+        let dt = now.duration_since(then).as_secs_f64().max(1e-9);
+        let i = std::mem::take(&mut self.interval);
+        let mean = |sum: f64, n: u64| if n > 0 { Some(sum / n as f64) } else { None };
+        let line = MetricsLine {
+            wall_s: self.start.elapsed().as_secs_f64(),
+            stage: self.stage,
+            env_steps: self.env_steps,
+            stage2_env_steps: self.stage2_env_steps,
+            updates: self.updates,
+            policy_version: self.weights_version,
+            representation_version: self.representation_version,
+            replay_size: self.t.d.n_transitions() as u64,
+            random_replay_size: self.t.d_r.len() as u64,
+            replay_ratio: self.replay_ratio(),
+            policy_lag: mean(i.lag_sum, i.lag_n),
+            policy_lag_max: (i.lag_n > 0).then_some(i.lag_max),
+            env_steps_per_s: (self.env_steps - steps_then) as f64 / dt,
+            updates_per_s: (self.updates - updates_then) as f64 / dt,
+            critic_loss: mean(i.critic_loss, i.critic_n),
+            actor_loss: mean(i.actor_loss, i.actor_n),
+            q1_mean: mean(i.q1_mean, i.critic_n),
+            repr_encoder_loss: self.last_repr.encoder_loss.map(f64::from),
+            repr_transition_loss: self.last_repr.transition_loss.map(f64::from),
+            repr_reward_loss: self.last_repr.reward_loss.map(f64::from),
+            repr_decoder_loss: self.last_repr.decoder_loss.map(f64::from),
+            b: self.t.repr.range().b as f64,
+            beta: if self.stage == "random" || self.stage == "pretrain" { 1.0 } else { self.beta() },
+            episodic_return: mean(i.return_sum, i.episodes),
+            episodes: i.episodes,
+            eval_return: eval.map(|(m, _)| m),
+            eval_return_std: eval.map(|(_, s)| s),
+            rejected_messages: self.io.counters.rejected.load(Ordering::Relaxed),
+            actors_alive: self.io.counters.actors_alive.load(Ordering::Relaxed),
+        };
+        self.last_line = (now, self.env_steps, self.updates);
+        let _ = self.io.metrics.send(line);
+    }
+}
