@@ -156,6 +156,9 @@ pub trait Env: Send {
     fn obs(&self) -> &[f32];
     /// Env steps taken in the current episode.
     fn elapsed_steps(&self) -> u32;
+    /// The simulation inside, read-only (diagnostics, and the benchmark's raw baseline, which
+    /// steps a copy of this very compiled model).
+    fn sim(&self) -> &Sim;
 }
 
 /// The spec of the task called `name`. Cheap: it does not load MuJoCo.
@@ -616,6 +619,10 @@ impl<T: Task> Env for MujocoEnv<T> {
 
     fn elapsed_steps(&self) -> u32 {
         self.elapsed_steps
+    }
+
+    fn sim(&self) -> &Sim {
+        &self.sim
     }
 }
 
