@@ -1,0 +1,163 @@
+//! Blocking waits and node liveness, shared by both endpoints.
+//!
+//! Each side has one event service it listens on (`to_learner`, `to_actors`). A sender
+//! publishes its sample, then notifies with the event id of the kind it sent. iceoryx2 folds
+//! notifications the listener has not drained yet into one, so a stream of chunks costs one
+//! wake-up per drain, not one per chunk. The listener is attached to a `WaitSet` for each wait
+//! (the guard borrows both, so it cannot live in the endpoint struct); attaching is one
+//! `epoll_ctl` each way.
+
+use std::time::Duration;
+
+use iceoryx2::config::Config;
+use iceoryx2::node::{DeadNodeView, NodeView};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::*;
+
+use crate::error::ProtocolError;
+
+pub(crate) type Svc = ipc::Service;
+
+/// Event ids on the two event services.
+pub(crate) mod event_id {
+    /// A chunk was published (to_learner).
+    pub const CHUNK: usize = 1;
+    /// An episode report was published (to_learner).
+    pub const REPORT: usize = 2;
+    /// A weights snapshot was published (to_actors).
+    pub const WEIGHTS: usize = 3;
+    /// A control message was published (to_actors).
+    pub const CONTROL: usize = 4;
+    /// A notifier's node was found dead and cleaned up (both services).
+    pub const NOTIFIER_DEAD: usize = 5;
+    /// The largest id used.
+    pub const MAX: usize = 7;
+}
+
+/// What a wait saw.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct Woken {
+    /// A data notification (chunk, report, weights or control) arrived.
+    pub notified: bool,
+    /// A peer's notifier was cleaned up as dead.
+    pub notifier_died: bool,
+}
+
+/// Blocks on `listener` through `waitset` for at most `timeout`, then drains its events.
+pub(crate) fn wait_on(
+    waitset: &WaitSet<Svc>,
+    listener: &Listener<Svc>,
+    timeout: Duration,
+    service: &str,
+) -> Result<Woken, ProtocolError> {
+    let mut fired = false;
+    {
+        let guard = waitset
+            .attach_notification(listener)
+            .map_err(|e| ProtocolError::ipc(service, "waitset attach", e))?;
+        let result = waitset.wait_and_process_once_with_timeout(
+            |attachment| {
+                if attachment.has_event_from(&guard) {
+                    fired = true;
+                }
+                CallbackProgression::Continue
+            },
+            timeout,
+        );
+        // An interrupted wait (a signal such as SIGCHLD) comes back as `Ok(Interrupt)`: a
+        // spurious wake-up that the callers' loops absorb.
+        if let Err(e) = result {
+            return Err(ProtocolError::ipc(service, "waitset wait", e));
+        }
+    }
+    let mut woken = Woken::default();
+    if fired {
+        listener
+            .try_wait(|event| {
+                if event.id.as_value() == event_id::NOTIFIER_DEAD {
+                    woken.notifier_died = true;
+                } else {
+                    woken.notified = true;
+                }
+            })
+            .map_err(|e| ProtocolError::ipc(service, "listener drain", e))?;
+    }
+    Ok(woken)
+}
+
+/// The nodes of a run, by name.
+pub(crate) struct NodeScan {
+    /// Names of the alive nodes (a node without readable details has no name and is skipped).
+    pub alive: Vec<String>,
+    /// Dead nodes, with their names if readable.
+    pub dead: Vec<(Option<String>, DeadNodeView<Svc>)>,
+}
+
+/// Lists the nodes of the run whose configuration is `config` (the file prefix selects the run).
+pub(crate) fn scan_nodes(config: &Config) -> Result<NodeScan, ProtocolError> {
+    let mut scan = NodeScan {
+        alive: Vec::new(),
+        dead: Vec::new(),
+    };
+    Node::<Svc>::list(config, |state| {
+        match state {
+            NodeState::Alive(view) => {
+                if let Some(details) = view.details() {
+                    scan.alive.push(details.name().as_str().to_string());
+                }
+            }
+            NodeState::Dead(view) => {
+                let name = view.details().as_ref().map(|d| d.name().as_str().to_string());
+                scan.dead.push((name, view));
+            }
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ProtocolError::ipc("node list", "Node::list", e))?;
+    Ok(scan)
+}
+
+/// True if a node named `name` is alive in the run of `config`. Used inside backpressure
+/// handlers, so it allocates nothing per alive node beyond the name comparison.
+pub(crate) fn node_alive(config: &Config, name: &str) -> bool {
+    let mut alive = false;
+    let listed = Node::<Svc>::list(config, |state| {
+        if let NodeState::Alive(view) = state
+            && let Some(details) = view.details()
+            && details.name().as_str() == name
+        {
+            alive = true;
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    // If the listing itself fails, do not declare the peer dead on that alone.
+    listed.is_err() || alive
+}
+
+/// The last field of each endpoint, so it is dropped after the node: when no node of the run
+/// is left, it removes the run's global management segment. iceoryx2 keeps that one small file
+/// (`<prefix><hash>_node.<version>.global_mgmt` in /dev/shm) per file prefix for ever; with a
+/// prefix per run it would otherwise leak one file per run.
+pub(crate) struct RunDomainGuard {
+    pub config: Config,
+}
+
+impl Drop for RunDomainGuard {
+    fn drop(&mut self) {
+        let mut any_node = false;
+        let listed = Node::<Svc>::list(&self.config, |_| {
+            any_node = true;
+            CallbackProgression::Stop
+        });
+        if listed.is_ok() && !any_node {
+            // SAFETY: no node of this run (this file prefix) exists any more, so no process
+            // uses the segment; a node created from now on creates a new one.
+            let removed = unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&self.config) };
+            if let Err(e) = removed {
+                tracing::debug!(error = ?e, "could not remove the run's global management segment");
+            }
+        }
+    }
+}
