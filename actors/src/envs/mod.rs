@@ -21,10 +21,11 @@
 //! - **Reward timing as in the originals.** The arms compute the reward from the state *before*
 //!   the physics step (with the current action in the control cost), the mazes after it.
 //! - **Positions are read the way the originals read them.** mujoco-py and our code both read
-//!   `data.xpos` / `data.site_xpos` as MuJoCo leaves them after `mj_step`. `mj_step` computes
-//!   kinematics at the *start* of its last substep and then integrates, so these positions lag
-//!   the returned `qpos` by one substep (0.01 s). The originals' rewards and observations carry
-//!   the same lag, so we keep it rather than pay for an extra `mj_kinematics` per step.
+//!   `data.xpos` / `data.site_xpos` as the last `mj_step` left them. Those are the kinematics
+//!   `mj_step` computed on its way, not of the `qpos` it returns: with Euler, of the state at the
+//!   start of the last substep; with RK4, of its last intermediate stage. The originals' rewards
+//!   and observations carry the same lag (`qpos`/`qvel` parts are current), so we keep it rather
+//!   than pay for an extra `mj_kinematics` per step. Right after a reset everything is current.
 //! - **Latches (Striker, Thrower).** The originals keep a live numpy view of `xpos`, so their
 //!   "strike position" and "hit location" are never latched. We implement the evident intent and
 //!   copy the position at the moment of the strike or hit. [`arm::Arm::with_live_view_latch`]
