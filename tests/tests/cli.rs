@@ -121,3 +121,42 @@ fn actor_unknown_env_exits_2_listing_the_known_ones() {
     let err = stderr(&out);
     assert!(err.contains("thrown") && err.contains("thrower"), "{err}");
 }
+
+#[test]
+fn every_config_field_is_documented_in_the_configs_readme() {
+    let dir = Scratch::new("doc");
+    let path = dir.write("good.toml", GOOD);
+    let out = run_in(dir.path(), "learner", &["--config", path.to_str().unwrap(), "--check"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let readme_path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs/README.md");
+    let readme = std::fs::read_to_string(readme_path).expect("deploy/configs/README.md exists");
+    let mut section = String::new();
+    let mut checked = 0;
+    for line in stdout(&out).lines() {
+        let line = line.trim();
+        if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            section = name.to_string();
+        } else if let Some((key, _)) = line.split_once(" = ") {
+            let field = format!("`{section}.{key}`");
+            assert!(readme.contains(&field), "{field} is not documented in deploy/configs/README.md (run deploy/gen-config-doc.py)");
+            checked += 1;
+        }
+    }
+    assert!(checked > 40, "only {checked} fields seen");
+}
+
+#[test]
+fn every_task_config_in_deploy_is_valid() {
+    let dir = Scratch::new("deploy-configs");
+    let configs = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/configs");
+    let mut seen = 0;
+    for entry in std::fs::read_dir(configs).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let out = run_in(dir.path(), "learner", &["--config", path.to_str().unwrap(), "--check"]);
+            assert!(out.status.success(), "{}: {}", path.display(), stderr(&out));
+            seen += 1;
+        }
+    }
+    assert!(seen >= 10, "expected the nine task configs and the quickstart, found {seen}");
+}

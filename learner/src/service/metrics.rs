@@ -24,6 +24,8 @@ pub struct MetricsLine {
     pub updates: u64,
     /// Version of the newest weights snapshot published.
     pub policy_version: u64,
+    /// The newest weights version seen in a chunk from an actor (the snapshot reached them).
+    pub actor_policy_version: u64,
     /// Representation updates done (pre-training counts as the first).
     pub representation_version: u64,
     /// `(chunk, i)` samples in `D` (environment steps stored).

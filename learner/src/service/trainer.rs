@@ -193,6 +193,7 @@ struct Loop {
     stage2_budget: u64,
     updates: u64,
     weights_version: u64,
+    actor_policy_version: u64,
     representation_version: u64,
     /// `(weights version, updates when it was published)`, oldest first, for the policy lag.
     published: VecDeque<(u64, u64)>,
@@ -225,6 +226,7 @@ impl Loop {
             stage2_env_steps: 0,
             updates: 0,
             weights_version: 0,
+            actor_policy_version: 0,
             representation_version: 0,
             published: VecDeque::new(),
             eval: None,
@@ -573,6 +575,7 @@ impl Loop {
         } else {
             self.t.d.push(record)?;
             self.stage2_env_steps += k_exec;
+            self.actor_policy_version = self.actor_policy_version.max(chunk.policy_version);
             let lag = self.policy_lag(chunk.policy_version);
             self.interval.lag_sum += lag as f64;
             self.interval.lag_n += 1;
@@ -619,6 +622,7 @@ impl Loop {
             stage2_env_steps: self.stage2_env_steps,
             updates: self.updates,
             policy_version: self.weights_version,
+            actor_policy_version: self.actor_policy_version,
             representation_version: self.representation_version,
             replay_size: self.t.d.n_transitions() as u64,
             random_replay_size: self.t.d_r.len() as u64,

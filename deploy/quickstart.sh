@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# The README's main command: a real ACR-TD3 training run on the default task with its two local
+# actor processes (deploy/configs/quickstart.toml), on a fresh machine with nothing done first.
+# Extra arguments go to the learner (e.g. `--set run.seed=3`).
+#
+# At the end it puts the run's final evaluation return next to the zero-action policy's return
+# on the same task, measured here by the actor's rollout check mode.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+
+deploy/setup.sh
+cargo build --release --bins
+config=deploy/configs/quickstart.toml
+env=$(target/release/learner --config "$config" "$@" --check | sed -n 's/^env = "\(.*\)"$/\1/p')
+run=$(target/release/learner --config "$config" "$@" --check | sed -n 's/^name = "\(.*\)"$/\1/p')
+run_dir="runs/$run"
+rm -rf "$run_dir"
+target/release/learner --config "$config" --run-dir "$run_dir" "$@"
+zero=$(target/release/actor --env "$env" --rollout zero --episodes 10 --seed 12345)
+python3 - "$run_dir" "$zero" <<'PY'
+import json, sys
+run_dir, zero = sys.argv[1], json.loads(sys.argv[2])
+summary = json.load(open(f"{run_dir}/summary.json"))
+evals = summary["eval_returns"]
+print(f"\nrun folder: {run_dir} (metrics.jsonl, config.toml, summary.json)")
+print(f"evaluation returns over the run: {', '.join(f'{r:.2f}' for r in evals)}")
+print(f"final evaluation return: {evals[-1]:.2f}   zero-action policy on {zero['env']}: "
+      f"{zero['mean_return']:.2f} ± {zero['std_return']:.2f} over {zero['episodes']} episodes")
+PY

@@ -1,0 +1,149 @@
+//! End to end: the real `learner` starts two real `actor` processes on a tiny budget, and the
+//! run goes through both stages of ACR-TD3. Checked from the outside, as a user would: the
+//! run folder, `metrics.jsonl`, the summary line, and /dev/shm afterwards.
+
+use std::collections::BTreeSet;
+
+use acr_tests::{Scratch, run_in, stderr, stdout};
+use serde_json::Value;
+
+/// A run small enough for CI: a few thousand environment steps of reacher-vertical, narrow
+/// networks, short pre-training.
+fn tiny_config(name: &str, representation: &str) -> String {
+    format!(
+        r#"
+[run]
+name = "{name}"
+env = "reacher-vertical"
+seed = 7
+total_env_steps = 3600
+representation = "{representation}"
+
+[actors]
+processes = 2
+envs_per_actor = 1
+
+[schedule]
+random_chunks = 200
+replay_ratio = 1.0
+publish_interval = 20
+eval_interval = 1200
+eval_episodes = 2
+max_lead_steps = 200
+metrics_interval_s = 0.5
+
+[acr]
+pretrain_encoder_steps = 40
+pretrain_decoder_steps = 40
+range_batch_size = 200
+d_model = 32
+d_ff = 64
+model_hidden = 64
+decoder_hidden = 64
+update_interval = 100
+
+[td3]
+hidden = 64
+batch_size = 32
+buffer_size = 10000
+"#
+    )
+}
+
+/// A run id that no other test (or run) on this machine uses.
+fn unique_name(tag: &str) -> String {
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
+    format!("{tag}-{}-{}", std::process::id(), nanos % 1_000_000)
+}
+
+fn shm_files_of(run: &str) -> Vec<String> {
+    let prefix = format!("acr_{run}_");
+    let mut left = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for entry in entries.flatten() {
+                let name = entry.file_name().to_string_lossy().into_owned();
+                if name.contains(&prefix) {
+                    left.push(format!("{dir}/{name}"));
+                }
+            }
+        }
+    }
+    left
+}
+
+fn read_metrics(dir: &std::path::Path) -> Vec<Value> {
+    let text = std::fs::read_to_string(dir.join("metrics.jsonl")).expect("metrics.jsonl exists");
+    text.lines().map(|l| serde_json::from_str(l).expect("every line is JSON")).collect()
+}
+
+fn max_u64(lines: &[Value], field: &str) -> u64 {
+    lines.iter().filter_map(|l| l[field].as_u64()).max().unwrap_or(0)
+}
+
+fn run_training(tag: &str, representation: &str) -> (Vec<Value>, Value, String) {
+    let dir = Scratch::new(tag);
+    let name = unique_name(tag);
+    let config = dir.write("run.toml", &tiny_config(&name, representation));
+    let run_dir = dir.path().join("run");
+    let out = run_in(
+        dir.path(),
+        "learner",
+        &["--config", config.to_str().unwrap(), "--run-dir", run_dir.to_str().unwrap()],
+    );
+    let log = stderr(&out);
+    assert!(out.status.success(), "learner failed:\n{log}");
+    assert!(run_dir.join("config.toml").is_file());
+    let summary: Value = serde_json::from_str(stdout(&out).trim()).expect("the summary line is JSON");
+    let lines = read_metrics(&run_dir);
+    assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
+    (lines, summary, log)
+}
+
+#[test]
+fn acr_td3_runs_both_stages_with_two_actors() {
+    let (lines, summary, log) = run_training("e2e-acr", "acr");
+
+    // Transitions flowed, and stage 1 gave way to stage 2.
+    let stages: BTreeSet<&str> = lines.iter().filter_map(|l| l["stage"].as_str()).collect();
+    for stage in ["random", "pretrain", "policy", "evaluate"] {
+        assert!(stages.contains(stage), "stage {stage} never appeared: {stages:?}\n{log}");
+    }
+    let last = lines.last().unwrap();
+    assert!(last["env_steps"].as_u64().unwrap() >= 3600, "{last}");
+    assert!(last["random_replay_size"].as_u64().unwrap() >= 200, "{last}");
+    assert!(last["replay_size"].as_u64().unwrap() > 1000, "{last}");
+
+    // The weights version rose and reached the actors.
+    assert!(max_u64(&lines, "policy_version") >= 10, "{last}");
+    assert!(max_u64(&lines, "actor_policy_version") >= 5, "{last}");
+    assert!(max_u64(&lines, "representation_version") >= 10, "periodic updates ran: {last}");
+
+    // Evaluations appeared, and the run ended with one.
+    let evals: Vec<f64> = lines.iter().filter_map(|l| l["eval_return"].as_f64()).collect();
+    assert!(evals.len() >= 2, "evaluations: {evals:?}");
+    assert_eq!(summary["eval_returns"].as_array().unwrap().len(), evals.len());
+    assert!(lines.iter().any(|l| l["episodic_return"].is_f64()), "no training episode reported");
+
+    // The replay ratio held: updates never ran ahead of the steps, nor fell far behind.
+    for line in &lines {
+        let ratio = line["replay_ratio"].as_f64().unwrap();
+        assert!(ratio <= 1.0 + 1e-9, "{line}");
+    }
+    let ratio = last["replay_ratio"].as_f64().unwrap();
+    assert!(ratio >= 0.85, "replay ratio at the end: {ratio}\n{last}");
+    assert_eq!(last["rejected_messages"].as_u64(), Some(0), "{last}");
+}
+
+#[test]
+fn plain_td3_on_raw_actions_runs_end_to_end() {
+    let (lines, summary, log) = run_training("e2e-td3", "identity");
+    let last = lines.last().unwrap();
+    assert!(last["env_steps"].as_u64().unwrap() >= 3600, "{last}\n{log}");
+    // The random start-up chunks are TD3 experience too: D holds them.
+    assert!(last["replay_size"].as_u64().unwrap() >= 3600 - 200, "{last}");
+    assert!(max_u64(&lines, "actor_policy_version") >= 5, "{last}");
+    assert_eq!(summary["representation"], "identity");
+    let ratio = last["replay_ratio"].as_f64().unwrap();
+    assert!((0.85..=1.0).contains(&ratio), "replay ratio at the end: {ratio}");
+}
