@@ -249,6 +249,32 @@ impl Acr {
         })
     }
 
+    /// `d̂(c_i, c_j | s_t)` of Eq. 3 per row, from the current encoder and models, without
+    /// autodiff: the target the encoder's L1 distances are trained towards. Rows `i` come from
+    /// `batch` (`s_t`, `c_i`, `R_i`); `chunks_j: [n, k, act_dim]`.
+    pub fn d_hat(&self, batch: &ChunkBatch, chunks_j: &[f32]) -> Result<Vec<f32>, ReprError> {
+        let (k, obs_dim, act_dim) = (self.cfg.k, self.env.obs_dim, self.env.act_dim);
+        check_batch(batch, k, obs_dim, act_dim)?;
+        let n = batch.n;
+        check_len("second chunk batch c_j length", chunks_j.len(), n * k * act_dim)?;
+        let c_i = self.encode(&batch.chunk, n)?;
+        let c_j = self.encode(chunks_j, n)?;
+        let device = self.device.clone().inner();
+        let models = self.models().valid();
+        let t2 = |v: Vec<f32>, d: usize| Tensor::<2>::from_data(TensorData::new(v, [n, d]), &device);
+        let s_t = t2(batch.s_t.clone(), obs_dim);
+        let s_ci = Tensor::cat(vec![s_t.clone(), t2(c_i, self.latent_dim)], 1);
+        let s_cj = Tensor::cat(vec![s_t, t2(c_j, self.latent_dim)], 1);
+        let w2 = (models.transition.forward(s_ci) - models.transition.forward(s_cj.clone()))
+            .square()
+            .sum_dim(1)
+            .sqrt(); // [n, 1]
+        let reward = t2(batch.reward_sum.clone(), 1);
+        let d = (reward - models.reward.forward(s_cj)).abs() + w2 * self.cfg.gamma; // [n, 1]
+        let d = d.into_data().convert::<f32>();
+        Ok(d.as_slice::<f32>().expect("f32 distances").to_vec())
+    }
+
     /// A frozen copy of the encoder for Eq. 4: no parameter gradients (dropout is off by the
     /// `train = false` argument of its forward).
     pub fn frozen_encoder(&self) -> ChunkEncoder {

@@ -1,0 +1,231 @@
+//! `cargo bench -p learner --bench acr_update`: one ACR encoder + model update step (Eq. 2–3
+//! and the model loss, with both optimiser steps) at batch 100, `k` 4 and 8, Pusher sizes
+//! (obs 23, act 7, latent 7), model width 128, feed-forward 512; one decoder step (Eq. 4); the
+//! floating-point operations of each and the floor they imply at this machine's measured
+//! matrix speed. One thread: burn-flex parallelises its GEMMs through rayon, so the global rayon
+//! pool is pinned to one thread (`RAYON_NUM_THREADS=1`, set before burn first runs) and the
+//! process's thread count is printed as a check.
+//!
+//! Prints a table, then one JSON line:
+//! `{"bench":"acr_update","k4_b100_ms":…,"k8_b100_ms":…,"decoder_b100_ms":…,"floor_k4_b100_ms":…}`.
+
+use std::time::Instant;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use learner::batch::ChunkBatch;
+use learner::repr::{Acr, AcrConfig, EnvDims, PairSource};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const OBS_DIM: usize = 23;
+const ACT_DIM: usize = 7;
+const BATCH: usize = 100;
+const WARMUP: usize = 15;
+const STEPS: usize = 60;
+const REPEATS: usize = 5;
+
+fn pusher_env() -> EnvDims {
+    EnvDims {
+        obs_dim: OBS_DIM,
+        act_dim: ACT_DIM,
+        act_low: vec![-2.0; ACT_DIM],
+        act_high: vec![2.0; ACT_DIM],
+    }
+}
+
+fn random_batch(n: usize, k: usize, rng: &mut ChaCha8Rng) -> ChunkBatch {
+    let mut u = |len: usize| (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
+    ChunkBatch {
+        n,
+        k,
+        obs_dim: OBS_DIM,
+        act_dim: ACT_DIM,
+        s_t: u(n * OBS_DIM),
+        chunk: u(n * k * ACT_DIM),
+        reward_sum: u(n),
+        s_tk: u(n * OBS_DIM),
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[v.len() / 2]
+}
+
+/// Median over `REPEATS` runs of the mean step time (ms) of `STEPS` steps, after a warm-up.
+fn time_ms(mut step: impl FnMut()) -> (f64, f64, f64) {
+    for _ in 0..WARMUP {
+        step();
+    }
+    let mut runs = Vec::with_capacity(REPEATS);
+    for _ in 0..REPEATS {
+        let t = Instant::now();
+        for _ in 0..STEPS {
+            step();
+        }
+        runs.push(t.elapsed().as_secs_f64() * 1e3 / STEPS as f64);
+    }
+    let min = runs.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = runs.iter().copied().fold(0.0, f64::max);
+    (median(&mut runs), min, max)
+}
+
+/// Forward matmul FLOPs of the encoder for one chunk. `pruned`: only the last token through
+/// the last block's query, output projection and feed-forward, as `CausalTransformer` computes.
+fn encoder_forward_flops(cfg: &AcrConfig, latent: usize, pruned: bool) -> f64 {
+    let (k, d, ff) = (cfg.k as f64, cfg.d_model as f64, cfg.d_ff as f64);
+    let mut f = 2.0 * k * ACT_DIM as f64 * d; // token embedding
+    for layer in 0..cfg.n_layers {
+        let q_rows = if pruned && layer + 1 == cfg.n_layers { 1.0 } else { k };
+        f += 2.0 * k * d * 3.0 * d; // fused QKV (computed for all tokens)
+        f += 2.0 * q_rows * k * d * 2.0; // scores and context
+        f += 2.0 * q_rows * d * d; // output projection
+        f += 2.0 * q_rows * d * ff * 2.0; // feed-forward
+    }
+    f + 2.0 * d * latent as f64 // head
+}
+
+/// Forward FLOPs of `P̂` and `R̂` for one row.
+fn models_forward_flops(cfg: &AcrConfig, latent: usize) -> f64 {
+    let (i, h) = ((OBS_DIM + latent) as f64, cfg.model_hidden as f64);
+    2.0 * (i * h + h * OBS_DIM as f64) + 2.0 * (i * h + h * h + h)
+}
+
+/// FLOPs of one encoder + model step: forward, and backward at twice the forward.
+fn encoder_step_flops(cfg: &AcrConfig, latent: usize, pruned: bool) -> f64 {
+    let chunks = match cfg.pair_source {
+        PairSource::Shuffled => BATCH,
+        PairSource::Independent => 2 * BATCH,
+    } as f64;
+    3.0 * (chunks * encoder_forward_flops(cfg, latent, pruned)
+        + 2.0 * BATCH as f64 * models_forward_flops(cfg, latent))
+}
+
+/// FLOPs of one decoder step: `E(c)` forward (no grad), `D` forward + backward, `E(c*)`
+/// forward + input backward (no weight gradients: about twice the forward).
+fn decoder_step_flops(cfg: &AcrConfig, latent: usize) -> f64 {
+    let e = encoder_forward_flops(cfg, latent, true);
+    let mut dims = vec![latent];
+    dims.extend(std::iter::repeat_n(cfg.decoder_hidden, cfg.decoder_layers - 1));
+    dims.push(cfg.k * ACT_DIM);
+    let dec: f64 = dims.windows(2).map(|w| 2.0 * (w[0] * w[1]) as f64).sum();
+    BATCH as f64 * (e + 3.0 * dec + 3.0 * e)
+}
+
+/// Best burn-flex GEMM rate (GFLOP/s) over the encoder's main shapes, on one thread.
+fn matmul_gflops(device: &Device) -> Vec<(String, f64)> {
+    let shapes = [(400, 128, 384), (400, 128, 512), (400, 512, 128), (512, 400, 128)];
+    let mut out = Vec::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for (m, kk, n) in shapes {
+        let a: Vec<f32> = (0..m * kk).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let b: Vec<f32> = (0..kk * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let a = Tensor::<2>::from_data(TensorData::new(a, [m, kk]), device);
+        let b = Tensor::<2>::from_data(TensorData::new(b, [kk, n]), device);
+        let (ms, _, _) = time_ms(|| {
+            let c = a.clone().matmul(b.clone());
+            std::hint::black_box(c.into_data());
+        });
+        out.push((format!("{m}x{kk}x{n}"), 2.0 * (m * kk * n) as f64 / (ms * 1e6)));
+    }
+    out
+}
+
+fn threads() -> String {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("Threads:"))
+                .map(|l| l.trim_start_matches("Threads:").trim().to_string())
+        })
+        .unwrap_or_else(|| "?".into())
+}
+
+fn encoder_case(cfg: &AcrConfig, device: &Device) -> (f64, f64, f64) {
+    let mut acr = Acr::new(cfg.clone(), pusher_env(), device, 7).expect("valid bench config");
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let batch = random_batch(BATCH, cfg.k, &mut rng);
+    let second = random_batch(BATCH, cfg.k, &mut rng);
+    time_ms(|| {
+        let j = match cfg.pair_source {
+            PairSource::Shuffled => None,
+            PairSource::Independent => Some(second.chunk.as_slice()),
+        };
+        std::hint::black_box(acr.encoder_model_step(&batch, j, &mut rng).expect("step"));
+    })
+}
+
+fn main() {
+    // Before burn or rayon run anything: one worker thread in rayon's global pool.
+    // SAFETY: no other thread exists yet.
+    unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    let device = Device::flex();
+
+    let gemm = matmul_gflops(&device);
+    let best_gflops = gemm.iter().map(|(_, g)| *g).fold(0.0, f64::max);
+
+    let base = AcrConfig::default();
+    let latent = ACT_DIM;
+    let k4 = AcrConfig { k: 4, ..base.clone() };
+    let k8 = AcrConfig { k: 8, ..base.clone() };
+    let k4_indep = AcrConfig {
+        pair_source: PairSource::Independent,
+        ..k4.clone()
+    };
+
+    let (k4_ms, k4_min, k4_max) = encoder_case(&k4, &device);
+    let (k8_ms, k8_min, k8_max) = encoder_case(&k8, &device);
+    let (ind_ms, ind_min, ind_max) = encoder_case(&k4_indep, &device);
+
+    let (dec_ms, dec_min, dec_max) = {
+        let mut acr = Acr::new(k4.clone(), pusher_env(), &device, 7).expect("valid bench config");
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let batch = random_batch(BATCH, 4, &mut rng);
+        let frozen = acr.frozen_encoder();
+        time_ms(|| {
+            std::hint::black_box(acr.decoder_step(&frozen, &batch.chunk, BATCH).expect("step"));
+        })
+    };
+
+    let floor = |flops: f64| flops / (best_gflops * 1e6);
+    let f_k4 = encoder_step_flops(&k4, latent, true);
+    let f_k4_full = encoder_step_flops(&k4, latent, false);
+    let f_k8 = encoder_step_flops(&k8, latent, true);
+    let f_ind = encoder_step_flops(&k4_indep, latent, true);
+    let f_dec = decoder_step_flops(&k4, latent);
+
+    println!("acr_update: burn-flex, one thread (process threads now: {})", threads());
+    println!("GEMM speed (burn-flex matmul, one thread):");
+    for (shape, g) in &gemm {
+        println!("  {shape:<14} {g:7.1} GFLOP/s");
+    }
+    println!(
+        "each step time: median of {REPEATS} runs of {STEPS} steps (min–max of the runs)\n"
+    );
+    println!(
+        "| case | ms/step (min–max) | GFLOP/step | floor ms @ {best_gflops:.0} GFLOP/s |"
+    );
+    println!("|---|---|---|---|");
+    let row = |name: &str, ms: f64, lo: f64, hi: f64, flops: f64| {
+        println!(
+            "| {name} | {ms:.2} ({lo:.2}–{hi:.2}) | {:.3} | {:.2} |",
+            flops / 1e9,
+            floor(flops)
+        );
+    };
+    row("encoder+model k4 b100 (c_j shuffled, default)", k4_ms, k4_min, k4_max, f_k4);
+    row("encoder+model k8 b100 (c_j shuffled)", k8_ms, k8_min, k8_max, f_k8);
+    row("encoder+model k4 b100 (c_j independent batch)", ind_ms, ind_min, ind_max, f_ind);
+    row("decoder k4 b100", dec_ms, dec_min, dec_max, f_dec);
+    println!(
+        "(unpruned network, all k tokens through every block: {:.3} GFLOP, floor {:.2} ms)",
+        f_k4_full / 1e9,
+        floor(f_k4_full)
+    );
+    println!(
+        "{{\"bench\":\"acr_update\",\"k4_b100_ms\":{k4_ms:.3},\"k8_b100_ms\":{k8_ms:.3},\"decoder_b100_ms\":{dec_ms:.3},\"floor_k4_b100_ms\":{:.3},\"floor_k4_b100_unpruned_ms\":{:.3},\"k4_b100_independent_ms\":{ind_ms:.3},\"gemm_gflops\":{best_gflops:.1}}}",
+        floor(f_k4),
+        floor(f_k4_full)
+    );
+}
