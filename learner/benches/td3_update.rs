@@ -67,8 +67,8 @@ fn update_flops(n: usize) -> f64 {
     target + critic + actor / 2.0
 }
 
-/// Single-thread matrix speed of burn-flex on the update's dominant shape,
-/// `[n, 256] × [256, 256]`, in FLOP/s.
+/// Single-thread matrix speed of burn-flex (its `gemm` kernels) on the update's dominant
+/// shape, `[n, 256] × [256, 256]`, in FLOP/s: the best of `3 × REPEATS` runs of 100 products.
 fn matmul_speed(n: usize) -> f64 {
     let device = Device::flex();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
@@ -78,39 +78,60 @@ fn matmul_speed(n: usize) -> f64 {
     };
     let a = rand_t(n, HIDDEN);
     let w = rand_t(HIDDEN, HIDDEN);
-    let reps = 200;
-    let mut times = Vec::new();
-    for _ in 0..REPEATS {
+    let reps = 100;
+    let mut best = f64::INFINITY;
+    for _ in 0..3 * REPEATS {
         let t0 = Instant::now();
-        let mut acc = 0.0f32;
         for _ in 0..reps {
-            let y = a.clone().matmul(w.clone());
-            acc += y.slice([0..1, 0..1]).into_scalar::<f32>();
+            std::hint::black_box(a.clone().matmul(w.clone()));
         }
-        std::hint::black_box(acc);
-        times.push(t0.elapsed().as_secs_f64() / reps as f64);
+        best = best.min(t0.elapsed().as_secs_f64() / reps as f64);
     }
-    2.0 * (n * HIDDEN * HIDDEN) as f64 / median(times)
+    // The best of the repeats: a floor should use the speed this machine can reach, not the
+    // speed it reached while others were compiling.
+    2.0 * (n * HIDDEN * HIDDEN) as f64 / best
 }
 
 /// Time of the Adam steps of one update (critics every update, the actor every second), as a
-/// tight plain-Rust loop over the parameters: the memory-bound part of the floor.
+/// tight plain-Rust loop over the parameters (compiled for AVX2+FMA where the CPU has them):
+/// the memory-bound part of the floor.
 fn adam_seconds() -> f64 {
-    let critic_params = 2 * ((OBS + LATENT + 1) * HIDDEN + HIDDEN + HIDDEN * HIDDEN + HIDDEN + HIDDEN + 1);
+    let critic_params =
+        2 * ((OBS + LATENT + 1) * HIDDEN + HIDDEN + HIDDEN * HIDDEN + HIDDEN + HIDDEN + 1);
     let actor_params = OBS * HIDDEN + HIDDEN + HIDDEN * HIDDEN + HIDDEN + HIDDEN * LATENT + LATENT;
     let n = critic_params + actor_params / 2;
     let mut p = vec![0.1f32; n];
     let g = vec![0.01f32; n];
     let mut m = vec![0.0f32; n];
     let mut v = vec![0.0f32; n];
+    #[inline(always)]
+    fn adam(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m = 0.9 * *m + 0.1 * g;
+            *v = 0.999 * *v + 0.001 * g * g;
+            *p -= 3e-4 * *m / (v.sqrt() + 1e-8);
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn adam_avx2(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        adam(p, g, m, v)
+    }
+    let fast = cfg!(target_arch = "x86_64")
+        && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma");
     let mut times = Vec::new();
     for _ in 0..REPEATS {
         let t0 = Instant::now();
         for _ in 0..50 {
-            for i in 0..n {
-                m[i] = 0.9 * m[i] + 0.1 * g[i];
-                v[i] = 0.999 * v[i] + 0.001 * g[i] * g[i];
-                p[i] -= 3e-4 * m[i] / (v[i].sqrt() + 1e-8);
+            if fast {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: the features were detected.
+                unsafe {
+                    adam_avx2(&mut p, &g, &mut m, &mut v)
+                };
+            } else {
+                adam(&mut p, &g, &mut m, &mut v);
             }
             std::hint::black_box(&mut p);
         }
@@ -128,9 +149,13 @@ fn filled_buffer(rng: &mut ChaCha8Rng) -> ChunkReplay {
     };
     let mut buf = ChunkReplay::new(dims, 10_000).unwrap();
     for _ in 0..10_000 {
-        let states: Vec<f32> = (0..(K + 1) * OBS).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let states: Vec<f32> = (0..(K + 1) * OBS)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let z: Vec<f32> = (0..LATENT).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let chunk: Vec<f32> = (0..K * LATENT).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let chunk: Vec<f32> = (0..K * LATENT)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let rewards: Vec<f32> = (0..K).map(|_| rng.random_range(-1.0..0.0)).collect();
         buf.push(ChunkRecord {
             states: &states,
@@ -162,7 +187,8 @@ fn time_update(n: usize, backend: Td3Backend, buf: &ChunkReplay, rng: &mut ChaCh
     let batches: Vec<TransitionBatch> = (0..8)
         .map(|_| {
             let mut b = TransitionBatch::default();
-            buf.sample_transitions(n, config.gamma, rng, &mut b).unwrap();
+            buf.sample_transitions(n, config.gamma, rng, &mut b)
+                .unwrap();
             b
         })
         .collect();
@@ -208,9 +234,18 @@ fn main() {
     let floor100 = (flops100 / speed + adam) * 1e3;
     let floor256 = (flops256 / speed + adam) * 1e3;
 
-    println!("td3_update: state {OBS}, latent {LATENT}, k {K}, hidden {HIDDEN}, one thread, median of {REPEATS}");
-    println!("matrix speed ([100,256]x[256,256], burn-flex matmul): {:.1} GFLOP/s", speed / 1e9);
-    println!("adam (critics + half the actor, plain loop): {:.3} ms", adam * 1e3);
+    println!(
+        "td3_update: state {OBS}, latent {LATENT}, k {K}, hidden {HIDDEN}, one thread, median of {REPEATS}"
+    );
+    println!(
+        "matrix speed ([100,256]x[256,256], burn-flex matmul, best of {}): {:.1} GFLOP/s",
+        3 * REPEATS,
+        speed / 1e9
+    );
+    println!(
+        "adam (critics + half the actor, plain loop): {:.3} ms",
+        adam * 1e3
+    );
     println!("| backend | batch | update ms | MFLOP/update | floor ms | update / floor |");
     println!("|---|---|---|---|---|---|");
     for (name, n, t, f, fl) in [
@@ -219,7 +254,11 @@ fn main() {
         ("burn", 100, burn100, flops100, floor100),
         ("burn", 256, burn256, flops256, floor256),
     ] {
-        println!("| {name} | {n} | {t:.3} | {:.1} | {fl:.3} | {:.2} |", f / 1e6, t / fl);
+        println!(
+            "| {name} | {n} | {t:.3} | {:.1} | {fl:.3} | {:.2} |",
+            f / 1e6,
+            t / fl
+        );
     }
     println!("os threads of this process: {}", os_threads());
     println!(

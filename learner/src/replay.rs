@@ -90,7 +90,9 @@ impl ChunkRecord<'_> {
 /// Errors of the replay buffer: bad records, impossible samples, damaged files.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
-    #[error("replay buffer dims: expected k, obs_dim, act_dim, latent_dim and capacity ≥ 1, found {dims:?} with capacity {capacity}")]
+    #[error(
+        "replay buffer dims: expected k, obs_dim, act_dim, latent_dim and capacity ≥ 1, found {dims:?} with capacity {capacity}"
+    )]
     InvalidDims { dims: ReplayDims, capacity: usize },
     #[error("chunk record field `{field}`: expected {expected}, found {found}")]
     Record {
@@ -102,11 +104,15 @@ pub enum ReplayError {
     CannotSample { expected: String, found: String },
     #[error("replay buffers of the β-mix: expected the same dims, found D_r {d_r:?} and D {d:?}")]
     MixDims { d_r: ReplayDims, d: ReplayDims },
-    #[error("replay buffer file: expected magic `ACRCHUNK`, found {found:?} (not a chunk replay buffer file)")]
+    #[error(
+        "replay buffer file: expected magic `ACRCHUNK`, found {found:?} (not a chunk replay buffer file)"
+    )]
     BadMagic { found: [u8; 8] },
     #[error("replay buffer file: expected format version {expected}, found {found}")]
     UnsupportedVersion { expected: u32, found: u32 },
-    #[error("replay buffer file: {part} checksum mismatch: expected {expected:#018x}, found {found:#018x} (the file is damaged)")]
+    #[error(
+        "replay buffer file: {part} checksum mismatch: expected {expected:#018x}, found {found:#018x} (the file is damaged)"
+    )]
     Checksum {
         part: &'static str,
         expected: u64,
@@ -156,13 +162,13 @@ pub struct ChunkReplay {
     n_full: usize,
     /// `Σ k_exec` over stored records: the number of `(chunk, i)` samples.
     n_transitions: usize,
-    states: Vec<f32>,          // [capacity, k+1, obs_dim]
-    z: Vec<f32>,               // [capacity, latent_dim]
-    chunk: Vec<f32>,           // [capacity, k, act_dim]
-    rewards: Vec<f32>,         // [capacity, k]
-    k_executed: Vec<u32>,      // [capacity]
-    flags: Vec<u8>,            // [capacity]
-    policy_version: Vec<u64>,  // [capacity]
+    states: Vec<f32>,         // [capacity, k+1, obs_dim]
+    z: Vec<f32>,              // [capacity, latent_dim]
+    chunk: Vec<f32>,          // [capacity, k, act_dim]
+    rewards: Vec<f32>,        // [capacity, k]
+    k_executed: Vec<u32>,     // [capacity]
+    flags: Vec<u8>,           // [capacity]
+    policy_version: Vec<u64>, // [capacity]
 }
 
 impl std::fmt::Debug for ChunkReplay {
@@ -257,9 +263,12 @@ impl ChunkReplay {
                 found: format!("{k_exec} rewards and neither flag set"),
             });
         }
-        check_len("states", record.states.len(), (k_exec + 1) * obs_dim, || {
-            format!("(k_exec + 1) × obs_dim = {} × {obs_dim}", k_exec + 1)
-        })?;
+        check_len(
+            "states",
+            record.states.len(),
+            (k_exec + 1) * obs_dim,
+            || format!("(k_exec + 1) × obs_dim = {} × {obs_dim}", k_exec + 1),
+        )?;
         check_len("z", record.z.len(), latent_dim, || "latent_dim".to_string())?;
         check_len("chunk", record.chunk.len(), k * act_dim, || {
             format!("k × act_dim = {k} × {act_dim}")
@@ -288,8 +297,8 @@ impl ChunkReplay {
         rewards[..k_exec].copy_from_slice(record.rewards);
         rewards[k_exec..].fill(0.0);
         self.k_executed[slot] = k_exec as u32;
-        self.flags[slot] = (record.terminated as u8 * FLAG_TERMINATED)
-            | (record.truncated as u8 * FLAG_TRUNCATED);
+        self.flags[slot] =
+            (record.terminated as u8 * FLAG_TERMINATED) | (record.truncated as u8 * FLAG_TRUNCATED);
         self.policy_version[slot] = record.policy_version;
 
         self.n_transitions += k_exec;
@@ -309,7 +318,11 @@ impl ChunkReplay {
     }
 
     fn oldest_slot(&self) -> usize {
-        if self.len < self.capacity { 0 } else { self.head }
+        if self.len < self.capacity {
+            0
+        } else {
+            self.head
+        }
     }
 
     fn slot_record(&self, slot: usize) -> ChunkRecord<'_> {
@@ -570,12 +583,8 @@ impl ChunkReplay {
             latent_dim: latent_dim as usize,
         };
         let mut buf = Self::new(dims, capacity as usize)?;
-        let (k, obs_dim, act_dim, latent_dim) = (
-            dims.k,
-            dims.obs_dim,
-            dims.act_dim,
-            dims.latent_dim,
-        );
+        let (k, obs_dim, act_dim, latent_dim) =
+            (dims.k, dims.obs_dim, dims.act_dim, dims.latent_dim);
         let row = (k + 1) * obs_dim;
         let rec_bytes = row_floats as usize * 4 + 4 + 1 + 8;
         let mut bytes = vec![0u8; rec_bytes];
@@ -672,7 +681,10 @@ pub fn sample_mixed_chunks<R: Rng + ?Sized>(
     rng: &mut R,
     out: &mut ChunkBatch,
 ) -> Result<(), ReplayError> {
-    if d_r.dims.k != d.dims.k || d_r.dims.obs_dim != d.dims.obs_dim || d_r.dims.act_dim != d.dims.act_dim {
+    if d_r.dims.k != d.dims.k
+        || d_r.dims.obs_dim != d.dims.obs_dim
+        || d_r.dims.act_dim != d.dims.act_dim
+    {
         return Err(ReplayError::MixDims {
             d_r: d_r.dims,
             d: d.dims,

@@ -34,7 +34,9 @@ impl Owned {
         Self {
             states,
             z: vec![id, -id],
-            chunk: (0..DIMS.k * DIMS.act_dim).map(|x| id + x as f32 * 0.01).collect(),
+            chunk: (0..DIMS.k * DIMS.act_dim)
+                .map(|x| id + x as f32 * 0.01)
+                .collect(),
             rewards: (0..k_exec).map(|j| 1.0 + j as f32 + id * 10.0).collect(),
             terminated,
             truncated,
@@ -108,7 +110,9 @@ fn the_ring_overwrites_the_oldest_and_keeps_its_counts() {
         buf.push(r.record()).unwrap();
     }
     assert_eq!(buf.len(), 3);
-    let versions: Vec<u64> = (0..3).map(|i| buf.record(i).unwrap().policy_version).collect();
+    let versions: Vec<u64> = (0..3)
+        .map(|i| buf.record(i).unwrap().policy_version)
+        .collect();
     assert_eq!(versions, [3, 4, 5]);
     assert_eq!(buf.record(1).unwrap(), recs[3].record());
     assert!(buf.record(3).is_none());
@@ -145,19 +149,33 @@ fn transition_samples_match_a_hand_computation_for_every_i() {
         buf.push(r.record()).unwrap();
     }
     let mut batch = TransitionBatch::default();
-    buf.sample_transitions(2000, GAMMA, &mut rng(), &mut batch).unwrap();
-    assert_eq!((batch.n, batch.k, batch.obs_dim, batch.latent_dim), (2000, 4, 3, 2));
+    buf.sample_transitions(2000, GAMMA, &mut rng(), &mut batch)
+        .unwrap();
+    assert_eq!(
+        (batch.n, batch.k, batch.obs_dim, batch.latent_dim),
+        (2000, 4, 3, 2)
+    );
 
     let mut seen = std::collections::HashSet::new();
     for b in 0..batch.n {
         let id = batch.s_t[b * 3];
         let rec = &recs[id as usize - 1];
         let i = batch.step[b] as usize;
-        assert!(i < rec.rewards.len(), "step {i} of a chunk that ran {}", rec.rewards.len());
+        assert!(
+            i < rec.rewards.len(),
+            "step {i} of a chunk that ran {}",
+            rec.rewards.len()
+        );
         seen.insert((id as usize, i));
         let (sum, discount) = expected_row(rec, i);
-        assert!((batch.reward_sum[b] - sum).abs() < 1e-5, "reward sum of ({id}, {i})");
-        assert!((batch.discount[b] - discount).abs() < 1e-6, "discount of ({id}, {i})");
+        assert!(
+            (batch.reward_sum[b] - sum).abs() < 1e-5,
+            "reward sum of ({id}, {i})"
+        );
+        assert!(
+            (batch.discount[b] - discount).abs() < 1e-6,
+            "discount of ({id}, {i})"
+        );
         let k_exec = rec.rewards.len() as f32;
         assert_eq!(&batch.s_i[b * 3..b * 3 + 3], &[id, i as f32, -1.0]);
         assert_eq!(&batch.s_next[b * 3..b * 3 + 3], &[id, k_exec, -1.0]);
@@ -180,11 +198,15 @@ fn transition_sampling_is_uniform_over_pairs() {
     buf.push(Owned::new(1.0, 4, false, false).record()).unwrap();
     buf.push(Owned::new(2.0, 1, true, false).record()).unwrap();
     let mut batch = TransitionBatch::default();
-    buf.sample_transitions(20_000, GAMMA, &mut rng(), &mut batch).unwrap();
+    buf.sample_transitions(20_000, GAMMA, &mut rng(), &mut batch)
+        .unwrap();
     let short = (0..batch.n).filter(|&b| batch.s_t[b * 3] == 2.0).count();
     let frac = short as f64 / batch.n as f64;
     // One pair out of five belongs to the short chunk.
-    assert!((frac - 0.2).abs() < 0.015, "fraction from the one-step chunk: {frac}");
+    assert!(
+        (frac - 0.2).abs() < 0.015,
+        "fraction from the one-step chunk: {frac}"
+    );
 }
 
 #[test]
@@ -193,12 +215,24 @@ fn sampling_reuses_the_batch_storage() {
     buf.push(Owned::new(1.0, 4, false, false).record()).unwrap();
     let mut rng = rng();
     let mut batch = TransitionBatch::default();
-    buf.sample_transitions(64, GAMMA, &mut rng, &mut batch).unwrap();
-    let ptrs = [batch.s_i.as_ptr(), batch.s_next.as_ptr(), batch.s_t.as_ptr(), batch.z.as_ptr()];
-    buf.sample_transitions(64, GAMMA, &mut rng, &mut batch).unwrap();
+    buf.sample_transitions(64, GAMMA, &mut rng, &mut batch)
+        .unwrap();
+    let ptrs = [
+        batch.s_i.as_ptr(),
+        batch.s_next.as_ptr(),
+        batch.s_t.as_ptr(),
+        batch.z.as_ptr(),
+    ];
+    buf.sample_transitions(64, GAMMA, &mut rng, &mut batch)
+        .unwrap();
     assert_eq!(
         ptrs,
-        [batch.s_i.as_ptr(), batch.s_next.as_ptr(), batch.s_t.as_ptr(), batch.z.as_ptr()]
+        [
+            batch.s_i.as_ptr(),
+            batch.s_next.as_ptr(),
+            batch.s_t.as_ptr(),
+            batch.z.as_ptr()
+        ]
     );
     let mut chunks = ChunkBatch::default();
     buf.sample_chunks(64, GAMMA, &mut rng, &mut chunks).unwrap();
@@ -213,13 +247,19 @@ fn chunk_batches_hold_only_full_chunks_with_their_discounted_sum() {
     let mut buf = ChunkReplay::new(DIMS, 8).unwrap();
     let mut batch = ChunkBatch::default();
     buf.push(Owned::new(2.0, 2, false, true).record()).unwrap();
-    let err = buf.sample_chunks(4, GAMMA, &mut rng(), &mut batch).unwrap_err();
+    let err = buf
+        .sample_chunks(4, GAMMA, &mut rng(), &mut batch)
+        .unwrap_err();
     assert!(err.to_string().contains("full k = 4 steps"), "{err}");
 
     let full = Owned::new(1.0, 4, false, false);
     buf.push(full.record()).unwrap();
-    buf.sample_chunks(50, GAMMA, &mut rng(), &mut batch).unwrap();
-    assert_eq!((batch.n, batch.k, batch.obs_dim, batch.act_dim), (50, 4, 3, 2));
+    buf.sample_chunks(50, GAMMA, &mut rng(), &mut batch)
+        .unwrap();
+    assert_eq!(
+        (batch.n, batch.k, batch.obs_dim, batch.act_dim),
+        (50, 4, 3, 2)
+    );
     let r = 11.0 + 0.9 * 12.0 + 0.81 * 13.0 + 0.729 * 14.0;
     for b in 0..50 {
         assert_eq!(&batch.s_t[b * 3..b * 3 + 3], &[1.0, 0.0, -1.0]);
@@ -281,7 +321,8 @@ fn a_written_buffer_reads_back_record_for_record() {
     }
     // The ring goes on where it stopped: the next push replaces the oldest.
     let mut back = back;
-    back.push(Owned::new(9.0, 4, false, false).record()).unwrap();
+    back.push(Owned::new(9.0, 4, false, false).record())
+        .unwrap();
     assert_eq!(back.record(0).unwrap().policy_version, 5);
     assert_eq!(back.record(4).unwrap().policy_version, 9);
 
@@ -299,12 +340,18 @@ fn a_damaged_or_foreign_file_is_a_clear_error() {
     let mid = flipped.len() / 2;
     flipped[mid] ^= 0x10;
     let err = ChunkReplay::read_from(&flipped[..]).unwrap_err();
-    assert!(matches!(err, ReplayError::Checksum { part: "body", .. }), "{err}");
+    assert!(
+        matches!(err, ReplayError::Checksum { part: "body", .. }),
+        "{err}"
+    );
 
     let mut header = bytes.clone();
     header[20] ^= 1;
     let err = ChunkReplay::read_from(&header[..]).unwrap_err();
-    assert!(matches!(err, ReplayError::Checksum { part: "header", .. }), "{err}");
+    assert!(
+        matches!(err, ReplayError::Checksum { part: "header", .. }),
+        "{err}"
+    );
 
     let err = ChunkReplay::read_from(&bytes[..bytes.len() - 3]).unwrap_err();
     assert!(matches!(err, ReplayError::Truncated { .. }), "{err}");
@@ -314,12 +361,18 @@ fn a_damaged_or_foreign_file_is_a_clear_error() {
     assert!(ChunkReplay::read_from(&longer[..]).is_err());
 
     let err = ChunkReplay::read_from(&b"{\"not\": \"a replay buffer\"}"[..]).unwrap_err();
-    assert!(err.to_string().contains("expected magic `ACRCHUNK`"), "{err}");
+    assert!(
+        err.to_string().contains("expected magic `ACRCHUNK`"),
+        "{err}"
+    );
 
     let mut version = bytes.clone();
     version[8] = 9;
     let err = ChunkReplay::read_from(&version[..]).unwrap_err();
-    assert!(matches!(err, ReplayError::UnsupportedVersion { found: 9, .. }), "{err}");
+    assert!(
+        matches!(err, ReplayError::UnsupportedVersion { found: 9, .. }),
+        "{err}"
+    );
 
     let other = ReplayDims { obs_dim: 5, ..DIMS };
     let err = ChunkReplay::read_matching(&bytes[..], other).unwrap_err();

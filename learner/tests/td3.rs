@@ -84,8 +84,11 @@ fn the_exported_policy_matches_the_training_forward_and_the_snapshot_forward() {
     }
 }
 
+/// A stored chunk as the hand computations see it: states, rewards, terminated.
+type RawChunk = (Vec<f32>, Vec<f32>, bool);
+
 /// Fills a batch from a buffer of three chunks: full, cut short by a time limit, terminal.
-fn three_chunk_batch(gamma: f32, n: usize) -> (TransitionBatch, Vec<(Vec<f32>, Vec<f32>, bool)>) {
+fn three_chunk_batch(gamma: f32, n: usize) -> (TransitionBatch, Vec<RawChunk>) {
     let dims = ReplayDims {
         k: 4,
         obs_dim: 3,
@@ -96,9 +99,13 @@ fn three_chunk_batch(gamma: f32, n: usize) -> (TransitionBatch, Vec<(Vec<f32>, V
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let mut chunks = Vec::new();
     for (id, (k_exec, terminated, truncated)) in
-        [(4, false, false), (2, false, true), (3, true, false)].into_iter().enumerate()
+        [(4, false, false), (2, false, true), (3, true, false)]
+            .into_iter()
+            .enumerate()
     {
-        let mut states: Vec<f32> = (0..(k_exec + 1) * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut states: Vec<f32> = (0..(k_exec + 1) * 3)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         states[0] = id as f32; // tag
         let rewards: Vec<f32> = (0..k_exec).map(|_| rng.random_range(-1.0..1.0)).collect();
         let z = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
@@ -115,7 +122,8 @@ fn three_chunk_batch(gamma: f32, n: usize) -> (TransitionBatch, Vec<(Vec<f32>, V
         chunks.push((states, rewards, terminated));
     }
     let mut batch = TransitionBatch::default();
-    buf.sample_transitions(n, gamma, &mut rng, &mut batch).unwrap();
+    buf.sample_transitions(n, gamma, &mut rng, &mut batch)
+        .unwrap();
     (batch, chunks)
 }
 
@@ -145,10 +153,18 @@ fn the_critic_target_matches_a_hand_computation_for_every_i() {
             let i = batch.step[r] as usize;
             seen.insert((id, i));
             let k_exec = rewards.len();
-            let mut y: f32 = (0..k_exec - i).map(|j| gamma.powi(j as i32) * rewards[i + j]).sum();
+            let mut y: f32 = (0..k_exec - i)
+                .map(|j| gamma.powi(j as i32) * rewards[i + j])
+                .sum();
             let s_next = &states[k_exec * 3..(k_exec + 1) * 3];
             let z_next = policy(&actor_t, s_next, b);
-            let q_min = q(&critics_t[0], s_next, &z_next, 0.0, 4).min(q(&critics_t[1], s_next, &z_next, 0.0, 4));
+            let q_min = q(&critics_t[0], s_next, &z_next, 0.0, 4).min(q(
+                &critics_t[1],
+                s_next,
+                &z_next,
+                0.0,
+                4,
+            ));
             if !terminated {
                 y += gamma.powi((k_exec - i) as i32) * q_min;
             }
@@ -195,9 +211,17 @@ fn a_truncated_chunk_bootstraps_and_a_terminal_one_does_not() {
         };
         let state = Td3State::with_backend(config.clone(), DIMS, b, 9, backend).unwrap();
         let z_next = policy(&state.policy_target_flat(), &s_next, b);
-        let q_min = q(&state.critic_target_flat(0), &s_next, &z_next, 0.0, 4)
-            .min(q(&state.critic_target_flat(1), &s_next, &z_next, 0.0, 4));
-        assert!(q_min.abs() > 1e-3, "a bootstrap value that can be told from zero");
+        let q_min = q(&state.critic_target_flat(0), &s_next, &z_next, 0.0, 4).min(q(
+            &state.critic_target_flat(1),
+            &s_next,
+            &z_next,
+            0.0,
+            4,
+        ));
+        assert!(
+            q_min.abs() > 1e-3,
+            "a bootstrap value that can be told from zero"
+        );
 
         let mut truncated = Td3State::with_backend(config.clone(), DIMS, b, 9, backend).unwrap();
         let m = update(&mut truncated, &one(0.99f32.powi(2))).unwrap();
@@ -224,9 +248,21 @@ fn the_actor_moves_only_every_second_update_and_tau_one_copies() {
 
         let m1 = update(&mut state, &batch).unwrap();
         assert!(m1.actor_loss.is_none());
-        assert_eq!(state.policy_flat(), actor0, "the actor must not move on update 1");
-        assert_ne!(state.critic_flat(0), critic0, "the critic moves on every update");
-        assert_eq!(state.policy_target_flat(), target0, "targets move only with the actor");
+        assert_eq!(
+            state.policy_flat(),
+            actor0,
+            "the actor must not move on update 1"
+        );
+        assert_ne!(
+            state.critic_flat(0),
+            critic0,
+            "the critic moves on every update"
+        );
+        assert_eq!(
+            state.policy_target_flat(),
+            target0,
+            "targets move only with the actor"
+        );
 
         let m2 = update(&mut state, &batch).unwrap();
         assert!(m2.actor_loss.is_some());
@@ -240,7 +276,11 @@ fn the_actor_moves_only_every_second_update_and_tau_one_copies() {
 
         let m3 = update(&mut state, &batch).unwrap();
         assert!(m3.actor_loss.is_none());
-        assert_eq!(state.policy_flat(), actor2, "the actor must not move on update 3");
+        assert_eq!(
+            state.policy_flat(),
+            actor2,
+            "the actor must not move on update 3"
+        );
         update(&mut state, &batch).unwrap();
         assert_ne!(state.policy_flat(), actor2, "the actor moves on update 4");
         assert_eq!(state.n_updates(), 4);
@@ -285,9 +325,18 @@ fn bad_batches_and_configs_are_clear_errors() {
 
     // The official TD3 values, and the config file's strictness.
     let d = Td3Config::default();
-    assert_eq!((d.actor_lr, d.critic_lr, d.gamma, d.tau), (3e-4, 3e-4, 0.99, 0.005));
-    assert_eq!((d.policy_noise, d.noise_clip, d.policy_frequency), (0.2, 0.5, 2));
-    assert_eq!((d.exploration_noise, d.hidden, d.batch_size, d.buffer_size), (0.1, 256, 100, 100_000));
+    assert_eq!(
+        (d.actor_lr, d.critic_lr, d.gamma, d.tau),
+        (3e-4, 3e-4, 0.99, 0.005)
+    );
+    assert_eq!(
+        (d.policy_noise, d.noise_clip, d.policy_frequency),
+        (0.2, 0.5, 2)
+    );
+    assert_eq!(
+        (d.exploration_noise, d.hidden, d.batch_size, d.buffer_size),
+        (0.1, 256, 100, 100_000)
+    );
     assert_eq!(d.adam_epsilon, 1e-8);
     let parsed: Td3Config = toml::from_str("tau = 0.01").unwrap();
     assert_eq!(parsed.tau, 0.01);
@@ -399,7 +448,9 @@ fn the_fast_backend_computes_what_the_burn_backend_computes() {
             step: (0..n).map(|_| rng.random_range(0..4) as f32).collect(),
             reward_sum: (0..n).map(|_| rng.random_range(-2.0..2.0)).collect(),
             s_next: (0..n * 5).map(|_| rng.random_range(-1.0..1.0)).collect(),
-            discount: (0..n).map(|_| if rng.random_bool(0.2) { 0.0 } else { 0.97 }).collect(),
+            discount: (0..n)
+                .map(|_| if rng.random_bool(0.2) { 0.0 } else { 0.97 })
+                .collect(),
             s_t: Vec::new(),
         };
         batch.s_t = batch.s_i.clone();
@@ -407,9 +458,22 @@ fn the_fast_backend_computes_what_the_burn_backend_computes() {
         let mf = update(&mut fast, &batch).unwrap();
         let mb = update(&mut burn, &batch).unwrap();
         let rel = |a: f32, b: f32| (a - b).abs() <= 1e-4 * (1.0 + b.abs());
-        assert!(rel(mf.target_mean, mb.target_mean), "update {u}: target {} vs {}", mf.target_mean, mb.target_mean);
-        assert!(rel(mf.critic_loss, mb.critic_loss), "update {u}: loss {} vs {}", mf.critic_loss, mb.critic_loss);
-        assert!(rel(mf.q1_mean, mb.q1_mean) && rel(mf.q2_mean, mb.q2_mean), "update {u}: q means");
+        assert!(
+            rel(mf.target_mean, mb.target_mean),
+            "update {u}: target {} vs {}",
+            mf.target_mean,
+            mb.target_mean
+        );
+        assert!(
+            rel(mf.critic_loss, mb.critic_loss),
+            "update {u}: loss {} vs {}",
+            mf.critic_loss,
+            mb.critic_loss
+        );
+        assert!(
+            rel(mf.q1_mean, mb.q1_mean) && rel(mf.q2_mean, mb.q2_mean),
+            "update {u}: q means"
+        );
         assert_eq!(mf.actor_loss.is_some(), mb.actor_loss.is_some());
         if let (Some(a), Some(c)) = (mf.actor_loss, mb.actor_loss) {
             assert!(rel(a, c), "update {u}: actor loss {a} vs {c}");
@@ -424,20 +488,36 @@ fn the_fast_backend_computes_what_the_burn_backend_computes() {
     assert!(max_moved > 2e-4, "the actor moved (by {max_moved})");
     let compare = |what: &str, a: &FlatMlp, c: &FlatMlp| {
         assert_eq!(a.dims, c.dims);
-        let worst = a.params.iter().zip(&c.params).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        let worst = a
+            .params
+            .iter()
+            .zip(&c.params)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
         assert!(worst < 2e-5, "{what}: the backends differ by up to {worst}");
     };
     compare("actor", &fast.policy_flat(), &burn.policy_flat());
-    compare("actor target", &fast.policy_target_flat(), &burn.policy_target_flat());
+    compare(
+        "actor target",
+        &fast.policy_target_flat(),
+        &burn.policy_target_flat(),
+    );
     for m in 0..2 {
         compare("critic", &fast.critic_flat(m), &burn.critic_flat(m));
-        compare("critic target", &fast.critic_target_flat(m), &burn.critic_target_flat(m));
+        compare(
+            "critic target",
+            &fast.critic_target_flat(m),
+            &burn.critic_target_flat(m),
+        );
     }
     let s = [0.1, 0.2, -0.3, 0.4, -0.5];
     let (pf, pb) = (fast.policy(&s, 1), burn.policy(&s, 1));
     for (x, y) in pf.iter().zip(&pb) {
         assert!((x - y).abs() < 1e-5);
     }
-    let (qf, qb) = (fast.q_values(1, &s, &pf, &[2.0]), burn.q_values(1, &s, &pf, &[2.0]));
+    let (qf, qb) = (
+        fast.q_values(1, &s, &pf, &[2.0]),
+        burn.q_values(1, &s, &pf, &[2.0]),
+    );
     assert!((qf[0] - qb[0]).abs() < 1e-4);
 }

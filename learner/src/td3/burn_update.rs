@@ -4,6 +4,9 @@
 //! `[in, 2·hidden]` matmul, the second and third layers as batched `[2, ·, ·]` matmuls, so the
 //! twin critic costs three matmuls instead of six. The targets are plain (non-autodiff) copies.
 
+// burn's `slice` takes one range per leading dimension: `[0..1]` selects critic 1.
+#![allow(clippy::single_range_in_vec_init)]
+
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::activation::relu;
@@ -29,7 +32,11 @@ fn to_vec<const D: usize>(t: &Param<Tensor<D>>) -> Vec<f32> {
 }
 
 /// `τ·online + (1 − τ)·target`, on the target's (plain) device.
-fn soft<const D: usize>(target: &Param<Tensor<D>>, online: &Param<Tensor<D>>, tau: f32) -> Param<Tensor<D>> {
+fn soft<const D: usize>(
+    target: &Param<Tensor<D>>,
+    online: &Param<Tensor<D>>,
+    tau: f32,
+) -> Param<Tensor<D>> {
     let online = online.val().inner();
     Param::from_tensor(online.mul_scalar(tau) + target.val().mul_scalar(1.0 - tau))
 }
@@ -50,7 +57,10 @@ impl Actor {
         let p = |l: usize| {
             let (w, b) = flat.layer(l);
             let (d_in, d_out) = (flat.dims[l], flat.dims[l + 1]);
-            (param(w.to_vec(), [d_in, d_out], device), param(b.to_vec(), [d_out], device))
+            (
+                param(w.to_vec(), [d_in, d_out], device),
+                param(b.to_vec(), [d_out], device),
+            )
         };
         let ((w1, b1), (w2, b2), (w3, b3)) = (p(0), p(1), p(2));
         Self {
@@ -67,7 +77,11 @@ impl Actor {
         let [obs_dim, hidden] = self.w1.dims();
         let [_, latent_dim] = self.w3.dims();
         let mut params = Vec::new();
-        for (w, b) in [(&self.w1, &self.b1), (&self.w2, &self.b2), (&self.w3, &self.b3)] {
+        for (w, b) in [
+            (&self.w1, &self.b1),
+            (&self.w2, &self.b2),
+            (&self.w3, &self.b3),
+        ] {
             params.extend(to_vec(w));
             params.extend(to_vec(b));
         }
@@ -118,7 +132,8 @@ impl TwinCritic {
         for (m, c) in critics.iter().enumerate() {
             let (w, b) = c.layer(0);
             for r in 0..d_in {
-                w1[r * 2 * h + m * h..r * 2 * h + (m + 1) * h].copy_from_slice(&w[r * h..(r + 1) * h]);
+                w1[r * 2 * h + m * h..r * 2 * h + (m + 1) * h]
+                    .copy_from_slice(&w[r * h..(r + 1) * h]);
             }
             b1.extend_from_slice(b);
             let (w, b) = c.layer(1);
@@ -227,11 +242,19 @@ impl BurnNets {
     }
 
     pub(super) fn actor_flat(&self, target: bool) -> FlatMlp {
-        if target { self.actor_target.to_flat() } else { self.actor.to_flat() }
+        if target {
+            self.actor_target.to_flat()
+        } else {
+            self.actor.to_flat()
+        }
     }
 
     pub(super) fn critic_flat(&self, m: usize, target: bool) -> FlatMlp {
-        if target { self.critic_target.to_flat(m) } else { self.critic.to_flat(m) }
+        if target {
+            self.critic_target.to_flat(m)
+        } else {
+            self.critic.to_flat(m)
+        }
     }
 
     pub(super) fn policy(&self, states: &[f32], rows: usize, b: f32) -> Vec<f32> {
@@ -247,8 +270,14 @@ impl BurnNets {
 
     pub(super) fn q_values(&self, m: usize, x: &[f32], rows: usize) -> Vec<f32> {
         let width = x.len() / rows.max(1);
-        let q = self.critic.valid().forward(tensor2(x, [rows, width], &self.plain)); // [2, n, 1]
-        q.slice([m..m + 1]).into_data().try_into_vec::<f32>().expect("f32 q values")
+        let q = self
+            .critic
+            .valid()
+            .forward(tensor2(x, [rows, width], &self.plain)); // [2, n, 1]
+        q.slice([m..m + 1])
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 q values")
     }
 
     pub(super) fn update(
@@ -269,8 +298,13 @@ impl BurnNets {
         // Eq. 5: y = R + γ^{k−i}·notdone·min_n Q̄_n(s_{t+k}, z', 0).  [n]
         let x_next = Tensor::cat(vec![s_next, z_next, Tensor::zeros([n, 1], plain)], 1);
         let q_next = self.critic_target.forward(x_next); // [2, n, 1]
-        let q_min = q_next.clone().slice([0..1]).min_pair(q_next.slice([1..2])).reshape([n]);
-        let reward_sum = Tensor::<1>::from_data(TensorData::new(batch.reward_sum.clone(), [n]), plain);
+        let q_min = q_next
+            .clone()
+            .slice([0..1])
+            .min_pair(q_next.slice([1..2]))
+            .reshape([n]);
+        let reward_sum =
+            Tensor::<1>::from_data(TensorData::new(batch.reward_sum.clone(), [n]), plain);
         let discount = Tensor::<1>::from_data(TensorData::new(batch.discount.clone(), [n]), plain);
         let y = reward_sum + discount * q_min; // [n]
 
@@ -281,7 +315,9 @@ impl BurnNets {
         let y_const = y.clone().reshape([1, n, 1]).autodiff(); // [1, n, 1], no gradient
         let critic_loss = (q.clone() - y_const).square().sum().div_scalar(n as f32);
         let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
-        self.critic = self.critic_optim.step(step.critic_lr, self.critic.clone(), grads);
+        self.critic = self
+            .critic_optim
+            .step(step.critic_lr, self.critic.clone(), grads);
 
         let q_plain = q.inner();
         let q1_mean = q_plain.clone().slice([0..1]).mean().into_scalar::<f32>();
@@ -302,7 +338,9 @@ impl BurnNets {
             let x = Tensor::cat(vec![s_t, z, Tensor::zeros([n, 1], &self.device)], 1);
             let actor_loss = self.critic.q1_constant_weights(x).mean().neg();
             let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-            self.actor = self.actor_optim.step(step.actor_lr, self.actor.clone(), grads);
+            self.actor = self
+                .actor_optim
+                .step(step.actor_lr, self.actor.clone(), grads);
             metrics.actor_loss = Some(actor_loss.inner().into_scalar::<f32>());
 
             // Soft target updates: θ̄ ← τ θ + (1 − τ) θ̄.

@@ -18,6 +18,7 @@ use super::{FlatMlp, Step, Td3Metrics};
 use crate::batch::TransitionBatch;
 
 /// `row += bias; row = max(row, 0)` for each of `n` rows of width `w` (row stride `ld`).
+#[inline(always)]
 fn bias_relu(x: &mut [f32], offset: usize, n: usize, w: usize, ld: usize, bias: &[f32]) {
     for r in 0..n {
         let row = &mut x[offset + r * ld..offset + r * ld + w];
@@ -28,16 +29,21 @@ fn bias_relu(x: &mut [f32], offset: usize, n: usize, w: usize, ld: usize, bias: 
 }
 
 /// Column sums of `n` rows of width `w` (row stride `ld`) into `out`.
+#[inline(always)]
 fn col_sum(x: &[f32], offset: usize, n: usize, w: usize, ld: usize, out: &mut [f32]) {
     out[..w].fill(0.0);
     for r in 0..n {
-        for (o, v) in out[..w].iter_mut().zip(&x[offset + r * ld..offset + r * ld + w]) {
+        for (o, v) in out[..w]
+            .iter_mut()
+            .zip(&x[offset + r * ld..offset + r * ld + w])
+        {
             *o += v;
         }
     }
 }
 
 /// `g ← g ⊙ [h > 0]` (the ReLU backward), elementwise over equal-length slices.
+#[inline(always)]
 fn relu_mask(g: &mut [f32], h: &[f32]) {
     for (g, &h) in g.iter_mut().zip(h) {
         if h <= 0.0 {
@@ -143,7 +149,9 @@ impl CriticLayout {
         let (cin, h) = (self.cin, self.h);
         let mut params = Vec::with_capacity(cin * h + h + h * h + h + h + 1);
         for r in 0..cin {
-            params.extend_from_slice(&p[self.w1 + r * 2 * h + m * h..self.w1 + r * 2 * h + (m + 1) * h]);
+            params.extend_from_slice(
+                &p[self.w1 + r * 2 * h + m * h..self.w1 + r * 2 * h + (m + 1) * h],
+            );
         }
         params.extend_from_slice(&p[self.b1 + m * h..self.b1 + (m + 1) * h]);
         params.extend_from_slice(&p[self.w2 + m * h * h..self.w2 + (m + 1) * h * h]);
@@ -179,16 +187,49 @@ impl Adam {
         }
     }
 
-    fn step(&mut self, lr: f64, params: &mut [f32], grads: &[f32]) {
+    /// One Adam step over a whole network; with `target = Some((θ̄, τ))` the soft target
+    /// update `θ̄ ← τ θ + (1 − τ) θ̄` of the new parameters rides along in the same pass.
+    #[inline(always)]
+    fn step(
+        &mut self,
+        lr: f64,
+        params: &mut [f32],
+        grads: &[f32],
+        target: Option<(&mut [f32], f32)>,
+    ) {
         self.t += 1;
         let (b1, b2) = (Self::BETA_1, Self::BETA_2);
         let bc2_sqrt = (1.0 - b2.powi(self.t)).sqrt();
         let factor = lr as f32 * bc2_sqrt / (1.0 - b1.powi(self.t));
         let eps = self.epsilon * bc2_sqrt;
-        for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(&mut self.m).zip(&mut self.v) {
+        let adam = |p: &mut f32, g: f32, m: &mut f32, v: &mut f32| {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
             *p -= factor * *m / (v.sqrt() + eps);
+        };
+        match target {
+            None => {
+                for (((p, &g), m), v) in params
+                    .iter_mut()
+                    .zip(grads)
+                    .zip(&mut self.m)
+                    .zip(&mut self.v)
+                {
+                    adam(p, g, m, v);
+                }
+            }
+            Some((target, tau)) => {
+                let iter = params
+                    .iter_mut()
+                    .zip(grads)
+                    .zip(&mut self.m)
+                    .zip(&mut self.v)
+                    .zip(target);
+                for ((((p, &g), m), v), t) in iter {
+                    adam(p, g, m, v);
+                    *t = tau * *p + (1.0 - tau) * *t;
+                }
+            }
         }
     }
 }
@@ -259,6 +300,7 @@ pub(super) struct FastNets {
 
 /// `π(s) = b·tanh(…)` over `n` rows: fills `a1`, `a2`, `u`, `z`.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn actor_forward(
     al: &ActorLayout,
     p: &[f32],
@@ -272,13 +314,34 @@ fn actor_forward(
 ) {
     let (obs, h, l) = (al.obs, al.h, al.latent);
     // [n, obs] · [obs, h] → [n, h]
-    matmul(a1, 0, h, false, View::rows(states, 0, n, obs, obs), View::rows(p, al.w1, obs, h, h));
+    matmul(
+        a1,
+        0,
+        h,
+        false,
+        View::rows(states, 0, n, obs, obs),
+        View::rows(p, al.w1, obs, h, h),
+    );
     bias_relu(a1, 0, n, h, h, &p[al.b1..al.b1 + h]);
     // [n, h] · [h, h] → [n, h]
-    matmul(a2, 0, h, false, View::rows(a1, 0, n, h, h), View::rows(p, al.w2, h, h, h));
+    matmul(
+        a2,
+        0,
+        h,
+        false,
+        View::rows(a1, 0, n, h, h),
+        View::rows(p, al.w2, h, h, h),
+    );
     bias_relu(a2, 0, n, h, h, &p[al.b2..al.b2 + h]);
     // [n, h] · [h, latent] → [n, latent]
-    matmul(u, 0, l, false, View::rows(a2, 0, n, h, h), View::rows(p, al.w3, h, l, l));
+    matmul(
+        u,
+        0,
+        l,
+        false,
+        View::rows(a2, 0, n, h, h),
+        View::rows(p, al.w3, h, l, l),
+    );
     let b3 = &p[al.b3..al.b3 + l];
     for r in 0..n {
         for j in 0..l {
@@ -290,10 +353,26 @@ fn actor_forward(
 }
 
 /// Both critics over `x` (`[n, cin]`): fills `h1`, `h2` (`[n, 2h]`) and `q` (`[2, n]`).
-fn critics_forward(cl: &CriticLayout, p: &[f32], x: &[f32], n: usize, h1: &mut [f32], h2: &mut [f32], q: &mut [f32]) {
+#[inline(always)]
+fn critics_forward(
+    cl: &CriticLayout,
+    p: &[f32],
+    x: &[f32],
+    n: usize,
+    h1: &mut [f32],
+    h2: &mut [f32],
+    q: &mut [f32],
+) {
     let (cin, h) = (cl.cin, cl.h);
     // Both first layers in one product: [n, cin] · [cin, 2h] → [n, 2h]
-    matmul(h1, 0, 2 * h, false, View::rows(x, 0, n, cin, cin), View::rows(p, cl.w1, cin, 2 * h, 2 * h));
+    matmul(
+        h1,
+        0,
+        2 * h,
+        false,
+        View::rows(x, 0, n, cin, cin),
+        View::rows(p, cl.w1, cin, 2 * h, 2 * h),
+    );
     bias_relu(h1, 0, n, 2 * h, 2 * h, &p[cl.b1..cl.b1 + 2 * h]);
     for m in 0..2 {
         // [n, h] · [h, h] → [n, h], critic m's columns of h2
@@ -305,7 +384,14 @@ fn critics_forward(cl: &CriticLayout, p: &[f32], x: &[f32], n: usize, h1: &mut [
             View::rows(h1, m * h, n, h, 2 * h),
             View::rows(p, cl.w2 + m * h * h, h, h, h),
         );
-        bias_relu(h2, m * h, n, h, 2 * h, &p[cl.b2 + m * h..cl.b2 + (m + 1) * h]);
+        bias_relu(
+            h2,
+            m * h,
+            n,
+            h,
+            2 * h,
+            &p[cl.b2 + m * h..cl.b2 + (m + 1) * h],
+        );
         let w3 = &p[cl.w3 + m * h..cl.w3 + (m + 1) * h];
         let b3 = p[cl.b3 + m];
         for r in 0..n {
@@ -316,6 +402,7 @@ fn critics_forward(cl: &CriticLayout, p: &[f32], x: &[f32], n: usize, h1: &mut [
 }
 
 /// `x[r] = (s[r], z[r], step)` for a chunk boundary (`step = 0`).
+#[inline(always)]
 fn boundary_input(x: &mut [f32], s: &[f32], z: &[f32], n: usize, obs: usize, l: usize) {
     let cin = obs + l + 1;
     for r in 0..n {
@@ -352,29 +439,96 @@ impl FastNets {
         let al = &self.al;
         FlatMlp {
             dims: vec![al.obs, al.h, al.h, al.latent],
-            params: if target { self.actor_target.clone() } else { self.actor.clone() },
+            params: if target {
+                self.actor_target.clone()
+            } else {
+                self.actor.clone()
+            },
         }
     }
 
     pub(super) fn critic_flat(&self, m: usize, target: bool) -> FlatMlp {
-        self.cl.unpack(if target { &self.critic_target } else { &self.critic }, m)
+        self.cl.unpack(
+            if target {
+                &self.critic_target
+            } else {
+                &self.critic
+            },
+            m,
+        )
     }
 
     pub(super) fn policy(&self, states: &[f32], rows: usize, b: f32) -> Vec<f32> {
         let (h, l) = (self.al.h, self.al.latent);
-        let (mut a1, mut a2, mut u, mut z) = (vec![0.0; rows * h], vec![0.0; rows * h], vec![0.0; rows * l], vec![0.0; rows * l]);
-        actor_forward(&self.al, &self.actor, states, rows, b, &mut a1, &mut a2, &mut u, &mut z);
+        let (mut a1, mut a2, mut u, mut z) = (
+            vec![0.0; rows * h],
+            vec![0.0; rows * h],
+            vec![0.0; rows * l],
+            vec![0.0; rows * l],
+        );
+        actor_forward(
+            &self.al,
+            &self.actor,
+            states,
+            rows,
+            b,
+            &mut a1,
+            &mut a2,
+            &mut u,
+            &mut z,
+        );
         z
     }
 
     pub(super) fn q_values(&self, m: usize, x: &[f32], rows: usize) -> Vec<f32> {
         let h = self.cl.h;
-        let (mut h1, mut h2, mut q) = (vec![0.0; rows * 2 * h], vec![0.0; rows * 2 * h], vec![0.0; 2 * rows]);
+        let (mut h1, mut h2, mut q) = (
+            vec![0.0; rows * 2 * h],
+            vec![0.0; rows * 2 * h],
+            vec![0.0; 2 * rows],
+        );
         critics_forward(&self.cl, &self.critic, x, rows, &mut h1, &mut h2, &mut q);
         q[m * rows..(m + 1) * rows].to_vec()
     }
 
-    pub(super) fn update(&mut self, step: &Step, critic_input: &[f32], batch: &TransitionBatch, noise: &[f32]) -> Td3Metrics {
+    pub(super) fn update(
+        &mut self,
+        step: &Step,
+        critic_input: &[f32],
+        batch: &TransitionBatch,
+        noise: &[f32],
+    ) -> Td3Metrics {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the features were detected on this CPU.
+            return unsafe { self.update_avx2(step, critic_input, batch, noise) };
+        }
+        self.update_impl(step, critic_input, batch, noise)
+    }
+
+    /// The same code compiled for AVX2+FMA, so that every elementwise pass (bias, ReLU and its
+    /// mask, the fused Adam) is vectorised 8 wide; the helpers are `inline(always)` into it.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn update_avx2(
+        &mut self,
+        step: &Step,
+        critic_input: &[f32],
+        batch: &TransitionBatch,
+        noise: &[f32],
+    ) -> Td3Metrics {
+        self.update_impl(step, critic_input, batch, noise)
+    }
+
+    #[inline(always)]
+    fn update_impl(
+        &mut self,
+        step: &Step,
+        critic_input: &[f32],
+        batch: &TransitionBatch,
+        noise: &[f32],
+    ) -> Td3Metrics {
         let (n, b) = (step.n, step.b);
         let (al, cl) = (self.al, self.cl);
         let (obs, h, l, cin) = (al.obs, al.h, al.latent, cl.cin);
@@ -382,19 +536,45 @@ impl FastNets {
         let s = &mut self.s;
 
         // Target action with clipped noise: z' = clip(π̄(s_{t+k}) + ε̃, −b, b).  [n, latent]
-        actor_forward(&al, &self.actor_target, &batch.s_next, n, b, &mut s.a1, &mut s.a2, &mut s.u, &mut s.z);
+        actor_forward(
+            &al,
+            &self.actor_target,
+            &batch.s_next,
+            n,
+            b,
+            &mut s.a1,
+            &mut s.a2,
+            &mut s.u,
+            &mut s.z,
+        );
         for (z, e) in s.z.iter_mut().zip(noise) {
             *z = (*z + e).clamp(-b, b);
         }
         // Eq. 5: y = R + γ^{k−i}·notdone·min_n Q̄_n(s_{t+k}, z', 0).  [n]
         boundary_input(&mut s.x, &batch.s_next, &s.z, n, obs, l);
-        critics_forward(&cl, &self.critic_target, &s.x, n, &mut s.h1, &mut s.h2, &mut s.q);
+        critics_forward(
+            &cl,
+            &self.critic_target,
+            &s.x,
+            n,
+            &mut s.h1,
+            &mut s.h2,
+            &mut s.q,
+        );
         for r in 0..n {
             s.y[r] = batch.reward_sum[r] + batch.discount[r] * s.q[r].min(s.q[n + r]);
         }
 
         // Critic loss (Eq. 6): Σ_m mean (Q_m(s_{t+i}, z, i) − y)².
-        critics_forward(&cl, &self.critic, critic_input, n, &mut s.h1, &mut s.h2, &mut s.q);
+        critics_forward(
+            &cl,
+            &self.critic,
+            critic_input,
+            n,
+            &mut s.h1,
+            &mut s.h2,
+            &mut s.q,
+        );
         let mut critic_loss = 0.0f32;
         for m in 0..2 {
             for r in 0..n {
@@ -436,7 +616,14 @@ impl FastNets {
                 View::transposed(&s.h1, m * h, h, n, 2 * h),
                 View::rows(&s.dh2, m * h, n, h, 2 * h),
             );
-            col_sum(&s.dh2, m * h, n, h, 2 * h, &mut g[cl.b2 + m * h..cl.b2 + (m + 1) * h]);
+            col_sum(
+                &s.dh2,
+                m * h,
+                n,
+                h,
+                2 * h,
+                &mut g[cl.b2 + m * h..cl.b2 + (m + 1) * h],
+            );
             matmul_nt(
                 &mut s.dh1,
                 m * h,
@@ -448,9 +635,26 @@ impl FastNets {
         }
         relu_mask(&mut s.dh1, &s.h1);
         // Layer 1, both critics at once: gW1 = xᵀ dh1 ([cin, n] · [n, 2h]), gb1 = Σ dh1.
-        matmul(g, cl.w1, 2 * h, false, View::transposed(critic_input, 0, cin, n, cin), View::rows(&s.dh1, 0, n, 2 * h, 2 * h));
+        matmul(
+            g,
+            cl.w1,
+            2 * h,
+            false,
+            View::transposed(critic_input, 0, cin, n, cin),
+            View::rows(&s.dh1, 0, n, 2 * h, 2 * h),
+        );
         col_sum(&s.dh1, 0, n, 2 * h, 2 * h, &mut g[cl.b1..cl.b1 + 2 * h]);
-        self.critic_adam.step(step.critic_lr, &mut self.critic, &self.critic_grad);
+        // On a delayed-policy step the critic's soft target update rides in its Adam pass (the
+        // actor step below reads the critic, never its target).
+        let critic_target = step
+            .update_actor
+            .then_some((&mut self.critic_target[..], step.tau));
+        self.critic_adam.step(
+            step.critic_lr,
+            &mut self.critic,
+            &self.critic_grad,
+            critic_target,
+        );
 
         let mut metrics = Td3Metrics {
             critic_loss,
@@ -466,13 +670,29 @@ impl FastNets {
 
         // Delayed policy update: maximise Q_1(s_t, π(s_t), 0), critic weights held constant.
         let p = &self.actor;
-        actor_forward(&al, p, &batch.s_t, n, b, &mut s.a1, &mut s.a2, &mut s.u, &mut s.z);
+        actor_forward(
+            &al, p, &batch.s_t, n, b, &mut s.a1, &mut s.a2, &mut s.u, &mut s.z,
+        );
         boundary_input(&mut s.x, &batch.s_t, &s.z, n, obs, l);
         let c = &self.critic;
         // Q_1 alone: its columns of the stacked first layer.  [n, cin] · [cin, h] → [n, h]
-        matmul(&mut s.h1, 0, h, false, View::rows(&s.x, 0, n, cin, cin), View::rows(c, cl.w1, cin, h, 2 * h));
+        matmul(
+            &mut s.h1,
+            0,
+            h,
+            false,
+            View::rows(&s.x, 0, n, cin, cin),
+            View::rows(c, cl.w1, cin, h, 2 * h),
+        );
         bias_relu(&mut s.h1, 0, n, h, h, &c[cl.b1..cl.b1 + h]);
-        matmul(&mut s.h2, 0, h, false, View::rows(&s.h1, 0, n, h, h), View::rows(c, cl.w2, h, h, h));
+        matmul(
+            &mut s.h2,
+            0,
+            h,
+            false,
+            View::rows(&s.h1, 0, n, h, h),
+            View::rows(c, cl.w2, h, h, h),
+        );
         bias_relu(&mut s.h2, 0, n, h, h, &c[cl.b2..cl.b2 + h]);
         let w3 = &c[cl.w3..cl.w3 + h];
         let mut q_sum = 0.0f32;
@@ -484,13 +704,19 @@ impl FastNets {
         // Backward to z: dq = −1/n; dh2 = dq w3 ⊙ [h2 > 0]; dh1 = dh2 W2ᵀ ⊙ [h1 > 0];
         // dz = dh1 · (W1's z rows)ᵀ.
         let dq = -1.0 / n as f32;
-        for r in 0..n {
-            for j in 0..h {
-                let a = s.h2[r * h + j];
-                s.dh2[r * h + j] = if a > 0.0 { dq * w3[j] } else { 0.0 };
+        for (dh2, h2) in s.dh2[..n * h].chunks_exact_mut(h).zip(s.h2.chunks_exact(h)) {
+            for ((d, &a), &w) in dh2.iter_mut().zip(h2).zip(w3) {
+                *d = if a > 0.0 { dq * w } else { 0.0 };
             }
         }
-        matmul_nt(&mut s.dh1, 0, h, false, View::rows(&s.dh2, 0, n, h, h), View::rows(c, cl.w2, h, h, h));
+        matmul_nt(
+            &mut s.dh1,
+            0,
+            h,
+            false,
+            View::rows(&s.dh2, 0, n, h, h),
+            View::rows(c, cl.w2, h, h, h),
+        );
         relu_mask(&mut s.dh1[..n * h], &s.h1[..n * h]);
         // [n, h] · [latent, h]ᵀ: the z rows of W1, critic 1's columns.
         matmul_nt(
@@ -508,27 +734,60 @@ impl FastNets {
         }
         // Actor backward.
         let g = &mut self.actor_grad;
-        matmul(g, al.w3, l, false, View::transposed(&s.a2, 0, h, n, h), View::rows(&s.dz, 0, n, l, l));
+        matmul(
+            g,
+            al.w3,
+            l,
+            false,
+            View::transposed(&s.a2, 0, h, n, h),
+            View::rows(&s.dz, 0, n, l, l),
+        );
         col_sum(&s.dz, 0, n, l, l, &mut g[al.b3..al.b3 + l]);
-        matmul_nt(&mut s.da2, 0, h, false, View::rows(&s.dz, 0, n, l, l), View::rows(p, al.w3, h, l, l));
+        matmul_nt(
+            &mut s.da2,
+            0,
+            h,
+            false,
+            View::rows(&s.dz, 0, n, l, l),
+            View::rows(p, al.w3, h, l, l),
+        );
         relu_mask(&mut s.da2, &s.a2);
-        matmul(g, al.w2, h, false, View::transposed(&s.a1, 0, h, n, h), View::rows(&s.da2, 0, n, h, h));
+        matmul(
+            g,
+            al.w2,
+            h,
+            false,
+            View::transposed(&s.a1, 0, h, n, h),
+            View::rows(&s.da2, 0, n, h, h),
+        );
         col_sum(&s.da2, 0, n, h, h, &mut g[al.b2..al.b2 + h]);
-        matmul_nt(&mut s.da1, 0, h, false, View::rows(&s.da2, 0, n, h, h), View::rows(p, al.w2, h, h, h));
+        matmul_nt(
+            &mut s.da1,
+            0,
+            h,
+            false,
+            View::rows(&s.da2, 0, n, h, h),
+            View::rows(p, al.w2, h, h, h),
+        );
         relu_mask(&mut s.da1, &s.a1);
-        matmul(g, al.w1, h, false, View::transposed(&batch.s_t, 0, obs, n, obs), View::rows(&s.da1, 0, n, h, h));
+        matmul(
+            g,
+            al.w1,
+            h,
+            false,
+            View::transposed(&batch.s_t, 0, obs, n, obs),
+            View::rows(&s.da1, 0, n, h, h),
+        );
         col_sum(&s.da1, 0, n, h, h, &mut g[al.b1..al.b1 + h]);
-        self.actor_adam.step(step.actor_lr, &mut self.actor, &self.actor_grad);
+        // Adam, and the soft target update θ̄ ← τ θ + (1 − τ) θ̄ in the same pass.
+        let actor_target = Some((&mut self.actor_target[..], step.tau));
+        self.actor_adam.step(
+            step.actor_lr,
+            &mut self.actor,
+            &self.actor_grad,
+            actor_target,
+        );
         metrics.actor_loss = Some(actor_loss);
-
-        // Soft target updates: θ̄ ← τ θ + (1 − τ) θ̄.
-        let tau = step.tau;
-        for (t, &o) in self.actor_target.iter_mut().zip(&self.actor) {
-            *t = tau * o + (1.0 - tau) * *t;
-        }
-        for (t, &o) in self.critic_target.iter_mut().zip(&self.critic) {
-            *t = tau * o + (1.0 - tau) * *t;
-        }
         metrics
     }
 }

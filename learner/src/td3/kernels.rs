@@ -38,7 +38,11 @@ impl<'a> View<'a> {
     fn new(data: &'a [f32], offset: usize, rows: usize, cols: usize, rs: usize, cs: usize) -> Self {
         assert!(rows > 0 && cols > 0, "empty matrix view");
         let last = offset + (rows - 1) * rs + (cols - 1) * cs;
-        assert!(last < data.len(), "matrix view out of bounds: element {last} of {}", data.len());
+        assert!(
+            last < data.len(),
+            "matrix view out of bounds: element {last} of {}",
+            data.len()
+        );
         Self {
             data,
             offset,
@@ -56,8 +60,14 @@ impl<'a> View<'a> {
 }
 
 fn check_dst(dst: &[f32], offset: usize, ld: usize, m: usize, n: usize) {
-    assert!(n <= ld || m == 1, "destination row stride {ld} below its width {n}");
-    assert!(offset + (m - 1) * ld + n <= dst.len(), "matmul destination out of bounds");
+    assert!(
+        n <= ld || m == 1,
+        "destination row stride {ld} below its width {n}"
+    );
+    assert!(
+        offset + (m - 1) * ld + n <= dst.len(),
+        "matmul destination out of bounds"
+    );
 }
 
 fn use_avx2() -> bool {
@@ -73,7 +83,14 @@ fn use_avx2() -> bool {
 
 /// `C[m, n] (row stride ld, from offset) = (accumulate ? C : 0) + A[m, k] · B[k, n]`;
 /// `B`'s rows must be contiguous (`b.cs == 1`).
-pub(super) fn matmul_nn(dst: &mut [f32], offset: usize, ld: usize, accumulate: bool, a: View<'_>, b: View<'_>) {
+pub(super) fn matmul_nn(
+    dst: &mut [f32],
+    offset: usize,
+    ld: usize,
+    accumulate: bool,
+    a: View<'_>,
+    b: View<'_>,
+) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     assert_eq!(b.rows, k, "matmul_nn inner dimensions");
     assert_eq!(b.cs, 1, "matmul_nn needs B's rows contiguous");
@@ -89,7 +106,14 @@ pub(super) fn matmul_nn(dst: &mut [f32], offset: usize, ld: usize, accumulate: b
 
 /// `C[m, n] = (accumulate ? C : 0) + A[m, k] · Bt[n, k]ᵀ`; both `A`'s and `Bt`'s rows must be
 /// contiguous.
-pub(super) fn matmul_nt(dst: &mut [f32], offset: usize, ld: usize, accumulate: bool, a: View<'_>, bt: View<'_>) {
+pub(super) fn matmul_nt(
+    dst: &mut [f32],
+    offset: usize,
+    ld: usize,
+    accumulate: bool,
+    a: View<'_>,
+    bt: View<'_>,
+) {
     let (m, k, n) = (a.rows, a.cols, bt.rows);
     assert_eq!(bt.cols, k, "matmul_nt inner dimensions");
     assert!(a.cs == 1 && bt.cs == 1, "matmul_nt needs rows contiguous");
@@ -104,7 +128,14 @@ pub(super) fn matmul_nt(dst: &mut [f32], offset: usize, ld: usize, accumulate: b
 }
 
 /// Portable `C = A · B` (the reference in the tests, and the path without AVX2).
-pub(super) fn reference_nn(dst: &mut [f32], offset: usize, ld: usize, accumulate: bool, a: View<'_>, b: View<'_>) {
+pub(super) fn reference_nn(
+    dst: &mut [f32],
+    offset: usize,
+    ld: usize,
+    accumulate: bool,
+    a: View<'_>,
+    b: View<'_>,
+) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     for i in 0..m {
         let row = &mut dst[offset + i * ld..offset + i * ld + n];
@@ -121,7 +152,14 @@ pub(super) fn reference_nn(dst: &mut [f32], offset: usize, ld: usize, accumulate
 }
 
 /// Portable `C = A · Btᵀ`.
-pub(super) fn reference_nt(dst: &mut [f32], offset: usize, ld: usize, accumulate: bool, a: View<'_>, bt: View<'_>) {
+pub(super) fn reference_nt(
+    dst: &mut [f32],
+    offset: usize,
+    ld: usize,
+    accumulate: bool,
+    a: View<'_>,
+    bt: View<'_>,
+) {
     let (m, k, n) = (a.rows, a.cols, bt.rows);
     for i in 0..m {
         for j in 0..n {
@@ -155,7 +193,14 @@ mod avx2 {
     }
 
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn nn(dst: &mut [f32], offset: usize, ld: usize, accumulate: bool, a: View<'_>, b: View<'_>) {
+    pub(super) unsafe fn nn(
+        dst: &mut [f32],
+        offset: usize,
+        ld: usize,
+        accumulate: bool,
+        a: View<'_>,
+        b: View<'_>,
+    ) {
         let (m, k, n) = (a.rows, a.cols, b.cols);
         let c = unsafe { dst.as_mut_ptr().add(offset) };
         let ap = unsafe { a.data.as_ptr().add(a.offset) };
@@ -225,7 +270,10 @@ mod avx2 {
             for p in 0..x.k {
                 let bp = x.b.add(p * x.b_rs);
                 let (b0, b1) = if MASKED {
-                    (_mm256_maskload_ps(bp, x.m0), _mm256_maskload_ps(bp.add(8), x.m1))
+                    (
+                        _mm256_maskload_ps(bp, x.m0),
+                        _mm256_maskload_ps(bp.add(8), x.m1),
+                    )
                 } else {
                     (_mm256_loadu_ps(bp), _mm256_loadu_ps(bp.add(8)))
                 };
@@ -260,7 +308,14 @@ mod avx2 {
     }
 
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn nt(dst: &mut [f32], offset: usize, ld: usize, accumulate: bool, a: View<'_>, bt: View<'_>) {
+    pub(super) unsafe fn nt(
+        dst: &mut [f32],
+        offset: usize,
+        ld: usize,
+        accumulate: bool,
+        a: View<'_>,
+        bt: View<'_>,
+    ) {
         let (m, k, n) = (a.rows, a.cols, bt.rows);
         let c = unsafe { dst.as_mut_ptr().add(offset) };
         let ap = unsafe { a.data.as_ptr().add(a.offset) };
@@ -388,13 +443,24 @@ mod tests {
 
     fn close(a: &[f32], b: &[f32]) {
         for (i, (x, y)) in a.iter().zip(b).enumerate() {
-            assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "element {i}: {x} against {y}");
+            assert!(
+                (x - y).abs() <= 1e-4 * (1.0 + y.abs()),
+                "element {i}: {x} against {y}"
+            );
         }
     }
 
     #[test]
     fn nn_matches_the_reference_on_every_edge_shape() {
-        for &(m, k, n) in &[(1, 1, 1), (7, 5, 3), (100, 23, 256), (13, 256, 7), (6, 31, 16), (100, 256, 17), (256, 100, 256)] {
+        for &(m, k, n) in &[
+            (1, 1, 1),
+            (7, 5, 3),
+            (100, 23, 256),
+            (13, 256, 7),
+            (6, 31, 16),
+            (100, 256, 17),
+            (256, 100, 256),
+        ] {
             let a = filled(m * k + 3, 1);
             let b = filled(k * (n + 2), 2);
             for accumulate in [false, true] {
@@ -419,7 +485,14 @@ mod tests {
 
     #[test]
     fn nt_matches_the_reference_on_every_edge_shape() {
-        for &(m, k, n) in &[(1, 1, 1), (5, 7, 4), (100, 256, 256), (100, 7, 256), (100, 256, 7), (3, 9, 2)] {
+        for &(m, k, n) in &[
+            (1, 1, 1),
+            (5, 7, 4),
+            (100, 256, 256),
+            (100, 7, 256),
+            (100, 256, 7),
+            (3, 9, 2),
+        ] {
             let a = filled(m * (k + 1), 5);
             let bt = filled(n * k, 6);
             for accumulate in [false, true] {

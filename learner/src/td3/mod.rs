@@ -249,8 +249,8 @@ struct Step {
 }
 
 enum Nets {
-    Fast(fast::FastNets),
-    Burn(burn_update::BurnNets),
+    Fast(Box<fast::FastNets>),
+    Burn(Box<burn_update::BurnNets>),
 }
 
 impl Nets {
@@ -282,7 +282,13 @@ impl Nets {
         }
     }
 
-    fn update(&mut self, step: &Step, critic_input: &[f32], batch: &TransitionBatch, noise: &[f32]) -> Td3Metrics {
+    fn update(
+        &mut self,
+        step: &Step,
+        critic_input: &[f32],
+        batch: &TransitionBatch,
+        noise: &[f32],
+    ) -> Td3Metrics {
         match self {
             Self::Fast(n) => n.update(step, critic_input, batch, noise),
             Self::Burn(n) => n.update(step, critic_input, batch, noise),
@@ -336,8 +342,14 @@ impl Td3State {
             FlatMlp::init(&critic_dims, &mut rng),
         ];
         let nets = match backend {
-            Td3Backend::Fast => Nets::Fast(fast::FastNets::new(config.adam_epsilon, &actor, &critics)),
-            Td3Backend::Burn => Nets::Burn(burn_update::BurnNets::new(&config, &actor, &critics)),
+            Td3Backend::Fast => Nets::Fast(Box::new(fast::FastNets::new(
+                config.adam_epsilon,
+                &actor,
+                &critics,
+            ))),
+            Td3Backend::Burn => Nets::Burn(Box::new(burn_update::BurnNets::new(
+                &config, &actor, &critics,
+            ))),
         };
         Ok(Self {
             config,
@@ -458,7 +470,7 @@ pub fn update(state: &mut Td3State, batch: &TransitionBatch) -> Result<Td3Metric
     }
 
     state.n_updates += 1;
-    let update_actor = state.n_updates % cfg.policy_frequency as u64 == 0;
+    let update_actor = state.n_updates.is_multiple_of(cfg.policy_frequency as u64);
     let step = Step {
         n,
         b,
@@ -467,12 +479,9 @@ pub fn update(state: &mut Td3State, batch: &TransitionBatch) -> Result<Td3Metric
         critic_lr: cfg.critic_lr,
         update_actor,
     };
-    let mut metrics = state.nets.update(
-        &step,
-        &state.critic_input,
-        batch,
-        &state.noise,
-    );
+    let mut metrics = state
+        .nets
+        .update(&step, &state.critic_input, batch, &state.noise);
     metrics.n_updates = state.n_updates;
     Ok(metrics)
 }
@@ -505,7 +514,11 @@ fn check_batch(dims: Td3Dims, batch: &TransitionBatch) -> Result<(), Td3Error> {
         return bad("n", "at least one sample".into(), "0".into());
     }
     if batch.obs_dim != dims.obs_dim {
-        return bad("obs_dim", dims.obs_dim.to_string(), batch.obs_dim.to_string());
+        return bad(
+            "obs_dim",
+            dims.obs_dim.to_string(),
+            batch.obs_dim.to_string(),
+        );
     }
     if batch.latent_dim != dims.latent_dim {
         return bad(
