@@ -32,7 +32,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
-use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -147,9 +146,8 @@ pub struct ActorEndpoint {
     report_pub: Publisher<Svc, EpisodeReportMessage, ()>,
     weights_sub: Subscriber<Svc, [f32], WeightsHeader>,
     control_sub: Subscriber<Svc, ControlMessage, ()>,
-    listener: Listener<Svc>,
+    waiter: wake::Waiter,
     notifier: Notifier<Svc>,
-    waitset: WaitSet<Svc>,
     _services: ActorServices,
     _node: Node<Svc>,
     // After the node: dropped after it (see `RunDomainGuard`).
@@ -324,10 +322,7 @@ impl ActorEndpoint {
             .notifier_builder()
             .create()
             .map_err(|e| ProtocolError::ipc(&names.to_learner, "notifier create", e))?;
-        let waitset = WaitSetBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<Svc>()
-            .map_err(|e| ProtocolError::ipc(&names.to_actors, "waitset create", e))?;
+        let waiter = wake::Waiter::new(listener, &names.to_actors)?;
 
         tracing::info!(run_id = %config.run_id, actor_id = %config.actor_id, "actor endpoint connected");
         Ok(Self {
@@ -344,9 +339,8 @@ impl ActorEndpoint {
             report_pub,
             weights_sub,
             control_sub,
-            listener,
+            waiter,
             notifier,
-            waitset,
             _services: ActorServices {
                 _chunks: chunks,
                 _reports: reports,
@@ -520,7 +514,7 @@ impl ActorEndpoint {
                 .liveness_interval
                 .saturating_sub(now.duration_since(self.last_liveness));
             let slice = (timeout - elapsed).min(until_liveness).max(Duration::from_micros(1));
-            let woken = wake::wait_on(&self.waitset, &self.listener, slice, &self.names.to_actors)?;
+            let woken = self.waiter.wait(slice)?;
             if woken.notifier_died {
                 self.check_learner()?;
             }

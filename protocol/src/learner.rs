@@ -27,7 +27,6 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
-use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -180,9 +179,8 @@ pub struct LearnerEndpoint {
     report_sub: Subscriber<Svc, EpisodeReportMessage, ()>,
     weights_pub: Publisher<Svc, [f32], WeightsHeader>,
     control_pub: Publisher<Svc, ControlMessage, ()>,
-    listener: Listener<Svc>,
+    waiter: wake::Waiter,
     notifier: Notifier<Svc>,
-    waitset: WaitSet<Svc>,
     _services: LearnerServices,
     node: Node<Svc>,
     // After the node: dropped after it (see `RunDomainGuard`).
@@ -326,10 +324,7 @@ impl LearnerEndpoint {
             .notifier_builder()
             .create()
             .map_err(|e| ProtocolError::ipc(&names.to_actors, "notifier create", e))?;
-        let waitset = WaitSetBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<Svc>()
-            .map_err(|e| ProtocolError::ipc(&names.to_learner, "waitset create", e))?;
+        let waiter = wake::Waiter::new(listener, &names.to_learner)?;
 
         tracing::info!(run_id = %config.run_id, dims = %config.dims, "learner endpoint created");
         Ok(Self {
@@ -344,9 +339,8 @@ impl LearnerEndpoint {
             report_sub,
             weights_pub,
             control_pub,
-            listener,
+            waiter,
             notifier,
-            waitset,
             _services: LearnerServices {
                 _chunks: chunks,
                 _reports: reports,
@@ -414,7 +408,7 @@ impl LearnerEndpoint {
                 .liveness_interval
                 .saturating_sub(now.duration_since(self.last_liveness));
             let slice = (timeout - elapsed).min(until_liveness).max(Duration::from_micros(1));
-            let woken = wake::wait_on(&self.waitset, &self.listener, slice, &self.names.to_learner)?;
+            let woken = self.waiter.wait(slice)?;
             wake.notified |= woken.notified;
             if woken.notifier_died {
                 // Somebody cleaned up a dead actor: look now rather than at the next tick.

@@ -3,9 +3,8 @@
 //! Each side has one event service it listens on (`to_learner`, `to_actors`). A sender
 //! publishes its sample, then notifies with the event id of the kind it sent. iceoryx2 folds
 //! notifications the listener has not drained yet into one, so a stream of chunks costs one
-//! wake-up per drain, not one per chunk. The listener is attached to a `WaitSet` for each wait
-//! (the guard borrows both, so it cannot live in the endpoint struct); attaching is one
-//! `epoll_ctl` each way.
+//! wake-up per drain, not one per chunk. The listener is attached once to a `WaitSet`
+//! ([`Waiter`]).
 
 use std::time::Duration;
 
@@ -43,21 +42,55 @@ pub(crate) struct Woken {
     pub notifier_died: bool,
 }
 
-/// Blocks on `listener` through `waitset` for at most `timeout`, then drains its events.
-pub(crate) fn wait_on(
-    waitset: &WaitSet<Svc>,
-    listener: &Listener<Svc>,
-    timeout: Duration,
-    service: &str,
-) -> Result<Woken, ProtocolError> {
-    let mut fired = false;
-    {
-        let guard = waitset
-            .attach_notification(listener)
+/// A listener attached once to its own `WaitSet`.
+///
+/// The attachment guard borrows both the wait-set and the listener, so the three live together
+/// here: the two are boxed (their addresses never change, even when the `Waiter` moves) and
+/// the guard is declared first, so it is dropped (detached) before either. Attaching once
+/// rather than per wait saves two `epoll_ctl` calls per wait (measured: see the bench).
+pub(crate) struct Waiter {
+    // Drop order is declaration order: the guard goes first.
+    guard: WaitSetGuard<'static, 'static, Svc>,
+    waitset: Box<WaitSet<Svc>>,
+    listener: Box<Listener<Svc>>,
+    service: String,
+}
+
+impl Waiter {
+    pub fn new(listener: Listener<Svc>, service: &str) -> Result<Self, ProtocolError> {
+        let waitset = Box::new(
+            WaitSetBuilder::new()
+                .signal_handling_mode(SignalHandlingMode::Disabled)
+                .create::<Svc>()
+                .map_err(|e| ProtocolError::ipc(service, "waitset create", e))?,
+        );
+        let listener = Box::new(listener);
+        // SAFETY: the references point into the two boxes, which are owned by the returned
+        // `Waiter`, never replaced and never handed out mutably; the guard is dropped before
+        // them (field order), so it never outlives what it borrows.
+        let (waitset_ref, listener_ref): (&'static WaitSet<Svc>, &'static Listener<Svc>) = unsafe {
+            (
+                &*(waitset.as_ref() as *const WaitSet<Svc>),
+                &*(listener.as_ref() as *const Listener<Svc>),
+            )
+        };
+        let guard = waitset_ref
+            .attach_notification(listener_ref)
             .map_err(|e| ProtocolError::ipc(service, "waitset attach", e))?;
-        let result = waitset.wait_and_process_once_with_timeout(
+        Ok(Self {
+            guard,
+            waitset,
+            listener,
+            service: service.to_string(),
+        })
+    }
+
+    /// Blocks for at most `timeout` until the listener is notified, then drains its events.
+    pub fn wait(&self, timeout: Duration) -> Result<Woken, ProtocolError> {
+        let mut fired = false;
+        let result = self.waitset.wait_and_process_once_with_timeout(
             |attachment| {
-                if attachment.has_event_from(&guard) {
+                if attachment.has_event_from(&self.guard) {
                     fired = true;
                 }
                 CallbackProgression::Continue
@@ -67,22 +100,22 @@ pub(crate) fn wait_on(
         // An interrupted wait (a signal such as SIGCHLD) comes back as `Ok(Interrupt)`: a
         // spurious wake-up that the callers' loops absorb.
         if let Err(e) = result {
-            return Err(ProtocolError::ipc(service, "waitset wait", e));
+            return Err(ProtocolError::ipc(&self.service, "waitset wait", e));
         }
+        let mut woken = Woken::default();
+        if fired {
+            self.listener
+                .try_wait(|event| {
+                    if event.id.as_value() == event_id::NOTIFIER_DEAD {
+                        woken.notifier_died = true;
+                    } else {
+                        woken.notified = true;
+                    }
+                })
+                .map_err(|e| ProtocolError::ipc(&self.service, "listener drain", e))?;
+        }
+        Ok(woken)
     }
-    let mut woken = Woken::default();
-    if fired {
-        listener
-            .try_wait(|event| {
-                if event.id.as_value() == event_id::NOTIFIER_DEAD {
-                    woken.notifier_died = true;
-                } else {
-                    woken.notified = true;
-                }
-            })
-            .map_err(|e| ProtocolError::ipc(service, "listener drain", e))?;
-    }
-    Ok(woken)
 }
 
 /// The nodes of a run, by name.
