@@ -5,15 +5,19 @@
 //!   Runs N episodes of the all-zero or uniform-random policy and prints one JSON line with
 //!   `env`, `policy`, `episodes`, `mean_return`, `std_return`, `mean_episode_length` and
 //!   `env_steps_per_second` (plus `seed` and every episode's `returns`).
-//! - `actor --env NAME -n N --run-id ID --actor-id K`: the learner-connected streaming mode
-//!   (issue 6). Not built yet: the binary says so and exits 2.
+//! - `actor --env NAME -n N --run-id ID --actor-id K --seed S [--k K] [--latent-dim L]
+//!   [--policy-hidden 256,256] [--decoder mlp|identity] [--decoder-hidden 256,256]
+//!   [--expl-noise 0.1] [--connect-timeout-s 30]`: the learner-connected streaming mode
+//!   (issue 6, [`actors::actor`]). Exits 0 on the learner's shutdown or on SIGINT/SIGTERM.
 //!
-//! Exit status: 0 on success, 2 on bad arguments or a failed run, with one line
-//! `error: a: b: c` on stderr. Logs go to stderr, filtered by `RUST_LOG` (default `info`).
+//! Exit status: 0 on success, 2 on bad arguments or a failed run (in streaming mode also: no
+//! learner, or the learner gone for --connect-timeout-s), with one line `error: a: b: c` on
+//! stderr. Logs go to stderr, filtered by `RUST_LOG` (default `info`).
 
 use std::io::IsTerminal;
 use std::process::ExitCode;
 
+use actors::actor::{self, ActorOptions, ActorPlan, DecoderKind, parse_widths};
 use actors::envs::{self, TASK_NAMES};
 use actors::rollout::{RolloutPolicy, run_rollout};
 use anyhow::{Context, bail};
@@ -24,8 +28,9 @@ use tracing_subscriber::EnvFilter;
 ///
 /// Check mode: `actor --env NAME --rollout zero|random --episodes N --seed S` prints one JSON
 /// line (env, policy, episodes, seed, mean_return, std_return, mean_episode_length,
-/// env_steps_per_second, returns). Streaming mode (`-n`, `--run-id`, `--actor-id`) is not built
-/// yet. Exit status 2 on bad arguments or a failed run. Logs go to stderr (RUST_LOG).
+/// env_steps_per_second, returns). Streaming mode (without --rollout; needs --run-id) connects to
+/// the learner of the run and acts as its control says until shutdown or SIGINT/SIGTERM. Exit
+/// status 2 on bad arguments or a failed run. Logs go to stderr (RUST_LOG).
 #[derive(Debug, Parser)]
 #[command(name = "actor", version)]
 struct Cli {
@@ -36,7 +41,7 @@ struct Cli {
 
     /// Check mode, no learner needed: run --episodes episodes of the all-zero (`zero`) or
     /// uniform-random (`random`) policy and print one JSON line of statistics. Without this
-    /// option the actor streams to a learner (not built yet).
+    /// option the actor streams to the learner of --run-id.
     #[arg(long, value_name = "POLICY")]
     rollout: Option<RolloutPolicy>,
 
@@ -63,7 +68,41 @@ struct Cli {
     /// Index of this actor among the run's actors; it offsets the env seeds (streaming mode).
     #[arg(long, value_name = "N", default_value_t = 0)]
     actor_id: u32,
+
+    /// Chunk length k (streaming mode). Default: 4, 8 on thrower, 1 with --decoder identity.
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u32).range(1..))]
+    k: Option<u32>,
+
+    /// Dimension of the latent action z (streaming mode). Default: the task's act_dim.
+    #[arg(long, value_name = "L", value_parser = clap::value_parser!(u32).range(1..))]
+    latent_dim: Option<u32>,
+
+    /// Hidden widths of the latent policy, as in the learner's snapshot (streaming mode).
+    #[arg(long, value_name = "W,W", default_value = "256,256", value_parser = parse_widths)]
+    policy_hidden: Widths,
+
+    /// The chunk decoder: `mlp` (ACR) or `identity` (plain TD3 on raw actions: k 1,
+    /// latent_dim = act_dim) (streaming mode).
+    #[arg(long, value_name = "KIND", default_value = "mlp")]
+    decoder: DecoderKind,
+
+    /// Hidden widths of the decoder MLP (streaming mode).
+    #[arg(long, value_name = "W,W", default_value = "256,256", value_parser = parse_widths)]
+    decoder_hidden: Widths,
+
+    /// Exploration noise σ_expl, relative to the latent bound b (streaming mode).
+    #[arg(long, value_name = "SIGMA", default_value_t = 0.1)]
+    expl_noise: f32,
+
+    /// Seconds to wait for the learner's services, and for a vanished learner to come back,
+    /// before exiting with an error (streaming mode).
+    #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
+    connect_timeout_s: f64,
 }
+
+/// Layer widths, one option value (`256,256`): an alias so that clap does not read a `Vec` as
+/// a repeated option.
+type Widths = Vec<usize>;
 
 fn parse_env_name(name: &str) -> Result<String, String> {
     envs::spec(name).map(|spec| spec.name).map_err(|e| e.to_string())
@@ -111,16 +150,46 @@ fn one_line_clap_error(e: &clap::Error) -> String {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     let Some(policy) = cli.rollout else {
-        bail!(
-            "the learner-connected streaming mode (issue 6) is not built yet: use --rollout zero|random \
-             to check an env without a learner (envs: {})",
-            TASK_NAMES.join(", ")
-        );
+        return run_streaming(cli);
     };
     tracing::info!(env = %cli.env, policy = policy.name(), episodes = cli.episodes, seed = cli.seed, "rollout");
     let report = run_rollout(&cli.env, policy, cli.episodes, cli.seed)
         .with_context(|| format!("rollout of {} with the {} policy", cli.env, policy.name()))?;
     let line = serde_json::to_string(&report).context("serialising the rollout report")?;
     println!("{line}");
+    Ok(())
+}
+
+/// The learner-connected mode: resolve the options, install the signal flag, run the loop.
+fn run_streaming(cli: Cli) -> anyhow::Result<()> {
+    let Some(run_id) = cli.run_id.as_deref() else {
+        bail!(
+            "streaming mode needs --run-id (the learner's run), or use --rollout zero|random to check \
+             an env without a learner (envs: {})",
+            TASK_NAMES.join(", ")
+        );
+    };
+    let run_id = protocol::RunId::new(run_id).context("--run-id")?;
+    if !(cli.connect_timeout_s.is_finite() && cli.connect_timeout_s > 0.0 && cli.connect_timeout_s <= 86_400.0) {
+        bail!("invalid --connect-timeout-s: expected seconds in (0, 86400], found {}", cli.connect_timeout_s);
+    }
+    let mut options = ActorOptions::new(
+        &cli.env,
+        cli.num_envs as usize,
+        run_id.clone(),
+        protocol::ActorId(cli.actor_id),
+        cli.seed,
+    );
+    options.k = cli.k.map(|k| k as usize);
+    options.latent_dim = cli.latent_dim.map(|l| l as usize);
+    options.policy_hidden = cli.policy_hidden;
+    options.decoder = cli.decoder;
+    options.decoder_hidden = cli.decoder_hidden;
+    options.expl_noise = cli.expl_noise;
+    options.connect_timeout = std::time::Duration::from_secs_f64(cli.connect_timeout_s);
+    let plan = ActorPlan::new(options).with_context(|| format!("actor options for {}", cli.env))?;
+    let stop = actor::signals::install().context("installing the SIGINT/SIGTERM handler")?;
+    actor::run_actor(&plan, stop)
+        .with_context(|| format!("actor {} of run {run_id} on {}", cli.actor_id, cli.env))?;
     Ok(())
 }
