@@ -35,6 +35,9 @@ fn steps_per_round(frame_skip: u32) -> usize {
     }
 }
 
+/// An env's initial state: qpos, qvel, mocap positions.
+type InitialState = (Vec<f64>, Vec<f64>, Vec<[f64; 3]>);
+
 /// Nanoseconds this thread has run on a CPU (Linux schedstat), if available.
 fn thread_cpu_ns() -> Option<u64> {
     let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
@@ -72,7 +75,7 @@ fn main() {
         let episode = spec.max_episode_steps as usize;
         let mut steps = ((steps_per_round(spec.frame_skip) as f64) * scale).max(episode as f64) as usize;
         // End mid-episode, so that the final states of the two loops can be compared.
-        if steps % episode == 0 {
+        if steps.is_multiple_of(episode) {
             steps += episode / 2;
         }
         let mut rng = ChaCha8Rng::seed_from_u64(1);
@@ -91,7 +94,7 @@ fn main() {
         for round in 0..rounds {
             // The initial states the env loop below will reset to (resets draw only from the
             // env's RNG, so this replays them exactly). Untimed.
-            let initial_states: Vec<(Vec<f64>, Vec<f64>, Vec<[f64; 3]>)> = (0..steps.div_ceil(episode))
+            let initial_states: Vec<InitialState> = (0..steps.div_ceil(episode))
                 .map(|e| {
                     env.reset(if e == 0 { Some(round as u64) } else { None });
                     let d = env.sim().data();

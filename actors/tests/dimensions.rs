@@ -117,6 +117,8 @@ fn masses_are_the_facts_sheets_verified_values() {
         ("reacher-turn", "spinner", 2.45882),
         ("reacher-push", "box0", 0.512),
         ("pusher", "r_shoulder_pan_link", 7.29352),
+        // The capsule of radius .1 and length .2 at density 300 weighs π; the sheet prints 3.14159.
+        #[allow(clippy::approx_constant)]
         ("pusher", "r_shoulder_lift_link", 3.14159),
         ("pusher", "r_upper_arm_roll_link", 0.0854513),
         ("pusher", "r_upper_arm_link", 1.6286),

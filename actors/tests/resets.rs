@@ -119,6 +119,8 @@ fn striker_resets_draw_the_goal_and_face_it_to_the_ball() {
         assert!(within(goal[0], 0.15, 0.7) && within(goal[1], 0.1, 1.0), "{goal:?}");
         assert!(((0.5 - goal[0]).powi(2) + (-0.175 - goal[1]).powi(2)).sqrt() > 0.17);
         assert_eq!(qpos[11], -0.323);
+        // The original divides by 3.14, not π.
+        #[allow(clippy::approx_constant)]
         let expected_qz = -((0.5 - goal[0]) / (-0.175 - goal[1] + 1e-8)).atan() / 3.14;
         assert_eq!((qpos[12], qpos[13], qpos[14], qpos[15]), (1.0, 0.0, 0.0, expected_qz));
         assert!(qvel[..7].iter().all(|&v| within(v, -0.1, 0.1)));

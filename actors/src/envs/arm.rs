@@ -17,7 +17,7 @@
 //! In the originals `strike_pos` and `hit_loc` alias live MuJoCo memory, so they follow the tip
 //! and the ball at every step and the latch has no effect. By default we implement the evident
 //! intent, a copy of the position at the moment of the strike or hit;
-//! [`Arm::with_live_view_latch`] restores the original behaviour.
+//! [`ArmEnv::with_live_view_latch`] restores the original behaviour.
 
 use mujoco_rs::prelude::MjModel;
 use rand_chacha::ChaCha8Rng;
@@ -247,7 +247,10 @@ impl Task for Arm {
                 // normalises it where it uses it).
                 let diff = [ball[0] - goal[0], ball[1] - goal[1]];
                 let angle = -(diff[0] / (diff[1] + 1e-8)).atan();
-                self.qpos_buf[15] = angle / 3.14;
+                // The original divides by 3.14, not π; kept.
+                #[allow(clippy::approx_constant)]
+                let original_pi = 3.14;
+                self.qpos_buf[15] = angle / original_pi;
                 qvel_noise = 0.1;
             }
             ArmKind::Thrower => {

@@ -28,7 +28,7 @@
 //!   than pay for an extra `mj_kinematics` per step. Right after a reset everything is current.
 //! - **Latches (Striker, Thrower).** The originals keep a live numpy view of `xpos`, so their
 //!   "strike position" and "hit location" are never latched. We implement the evident intent and
-//!   copy the position at the moment of the strike or hit. [`arm::Arm::with_live_view_latch`]
+//!   copy the position at the moment of the strike or hit. [`arm::ArmEnv::with_live_view_latch`]
 //!   reproduces the original (unlatched) behaviour.
 //! - **The reachers' target** is a mocap body instead of a static body moved by editing
 //!   `model.body_pos`: it has no mass, no joint and no collision, so physics and observations
@@ -317,7 +317,7 @@ impl StaticSpec {
             .ok_or_else(|| EnvError::UnknownEnv { name: name.to_string() })
     }
 
-    fn to_spec(&self) -> EnvSpec {
+    fn to_spec(self) -> EnvSpec {
         EnvSpec {
             name: self.name.to_string(),
             obs_dim: self.obs_dim,
