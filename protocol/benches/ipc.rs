@@ -6,7 +6,9 @@
 //! - **throughput** (`Phase::Random`): the actor writes `N` Pusher-sized chunk transitions
 //!   (obs 23, act 7, latent 7, k 4: 154 floats) in place and sends them as fast as it can;
 //!   the learner receives, validates and copies each into a replay-like ring. Timed from the
-//!   control publish to the `N`-th chunk received.
+//!   control publish to the `N`-th chunk received. Each side also measures the CPU time it
+//!   spent (/proc/self/schedstat), per chunk: on a loaded machine the wall-clock rate falls
+//!   with the share of the cores the two processes get, the CPU time per chunk much less.
 //! - **round trip** (`Phase::Evaluate`): the learner publishes a control message, the actor
 //!   answers with one chunk; both sides block in their wait-sets (no spinning).
 //! - **weights** (`Phase::Policy`): the learner publishes a 300,000-float snapshot; the actor
@@ -51,6 +53,14 @@ fn main() -> BenchResult<()> {
     }
 }
 
+/// CPU time this process has run for, from /proc/self/schedstat (ns resolution, Linux).
+fn cpu_seconds() -> f64 {
+    std::fs::read_to_string("/proc/self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse::<u64>().ok()))
+        .map_or(f64::NAN, |ns| ns as f64 * 1e-9)
+}
+
 fn median(values: &mut [f64]) -> f64 {
     values.sort_by(|a, b| a.partial_cmp(b).unwrap());
     values[values.len() / 2]
@@ -66,6 +76,9 @@ fn learner() -> BenchResult<()> {
     let mut config = LearnerConfig::new(run.clone(), DIMS);
     config.max_weights_len = WEIGHTS_LEN;
     config.max_actors = 2;
+    if let Ok(buffer) = std::env::var("ACR_IPC_BENCH_BUFFER") {
+        config.chunk_buffer = buffer.parse()?;
+    }
     let mut learner = LearnerEndpoint::create(config)?;
     let mut child = Command::new(std::env::current_exe()?)
         .env(ROLE_ENV, "actor")
@@ -89,9 +102,13 @@ fn learner() -> BenchResult<()> {
     let mut ring = vec![0.0f32; 4096 * DIMS.chunk_payload_len()];
     let mut ring_slot = 0usize;
     let mut rates = Vec::new();
-    println!("\n{:<28} {:>14} {:>12}", "throughput repetition", "chunks/s", "seconds");
+    println!(
+        "\n{:<28} {:>12} {:>9} {:>16} {:>16}",
+        "throughput repetition", "chunks/s", "seconds", "learner cpu µs/c", "actor cpu µs/c"
+    );
     for rep in 0..THROUGHPUT_REPS {
         let start = Instant::now();
+        let cpu_start = cpu_seconds();
         learner.publish_control(Phase::Random, false, false)?;
         let mut received = 0u64;
         while received < CHUNKS_PER_REP {
@@ -106,8 +123,23 @@ fn learner() -> BenchResult<()> {
             }
         }
         let secs = start.elapsed().as_secs_f64();
+        let learner_cpu = cpu_seconds() - cpu_start;
+        // The actor reports the CPU time it spent on the repetition.
+        let actor_cpu = loop {
+            learner.wait(Duration::from_secs(5))?;
+            if let Some(report) = learner.try_recv_report()? {
+                break report.episode_return;
+            }
+        };
         let rate = received as f64 / secs;
-        println!("{:<28} {:>14.0} {:>12.3}", format!("#{rep} ({received} chunks)"), rate, secs);
+        println!(
+            "{:<28} {:>12.0} {:>9.3} {:>16.3} {:>16.3}",
+            format!("#{rep} ({received} chunks)"),
+            rate,
+            secs,
+            learner_cpu * 1e6 / received as f64,
+            actor_cpu * 1e6 / received as f64
+        );
         rates.push(rate);
     }
     let chunks_per_s = median(&mut rates);
@@ -251,6 +283,7 @@ fn actor(run: RunId) -> BenchResult<()> {
             Phase::Evaluate => 1,
             Phase::Policy => 0,
         };
+        let cpu_start = cpu_seconds();
         for _ in 0..count {
             // In the round trip the episode id carries the control's sequence number back.
             let episode_id = if control.phase == Phase::Evaluate { control.seq } else { episode };
@@ -265,6 +298,17 @@ fn actor(run: RunId) -> BenchResult<()> {
             loan.writer().payload_mut().copy_from_slice(&template);
             loan.send()?;
             episode += 1;
+        }
+        if control.phase == Phase::Random {
+            actor.send_report(&EpisodeReport {
+                actor_id: ActorId(0),
+                env_idx: 0,
+                episode_id: EpisodeId(episode),
+                policy_version: PolicyVersion::RANDOM,
+                episode_return: cpu_seconds() - cpu_start,
+                length: count,
+                evaluation: false,
+            })?;
         }
     }
 }
