@@ -333,7 +333,7 @@ impl StaticSpec {
 }
 
 /// The simulation an env wraps: the compiled model and its `MjData`, with the few accessors the
-/// tasks use. Positions are read as MuJoCo left them (see the module docs on the one-substep lag).
+/// tasks use. Positions are read as the last `mj_step` left them (see the module docs).
 pub struct Sim {
     data: MjData<Arc<MjModel>>,
     env: &'static str,
