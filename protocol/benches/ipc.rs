@@ -57,7 +57,11 @@ fn main() -> BenchResult<()> {
 fn cpu_seconds() -> f64 {
     std::fs::read_to_string("/proc/self/schedstat")
         .ok()
-        .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse::<u64>().ok()))
+        .and_then(|s| {
+            s.split_whitespace()
+                .next()
+                .and_then(|v| v.parse::<u64>().ok())
+        })
         .map_or(f64::NAN, |ns| ns as f64 * 1e-9)
 }
 
@@ -96,7 +100,10 @@ fn learner() -> BenchResult<()> {
     }
 
     let cpus = std::thread::available_parallelism().map_or(0, |n| n.get());
-    println!("protocol ipc bench: run {run}, two processes, {cpus} cpus, Pusher dims ({DIMS}), {} floats per chunk", DIMS.chunk_payload_len());
+    println!(
+        "protocol ipc bench: run {run}, two processes, {cpus} cpus, Pusher dims ({DIMS}), {} floats per chunk",
+        DIMS.chunk_payload_len()
+    );
 
     // Throughput.
     let mut ring = vec![0.0f32; 4096 * DIMS.chunk_payload_len()];
@@ -158,7 +165,11 @@ fn learner() -> BenchResult<()> {
         };
         let rtt = start.elapsed();
         if answered != control.seq {
-            return Err(format!("round trip {i}: expected the answer to control {}, found {answered}", control.seq).into());
+            return Err(format!(
+                "round trip {i}: expected the answer to control {}, found {answered}",
+                control.seq
+            )
+            .into());
         }
         if i >= RTT_WARMUP {
             rtts.push(rtt.as_secs_f64() * 1e6);
@@ -166,7 +177,10 @@ fn learner() -> BenchResult<()> {
     }
     rtts.sort_by(|a, b| a.partial_cmp(b).unwrap());
     let (rtt_p50, rtt_p99) = (percentile(&rtts, 0.5), percentile(&rtts, 0.99));
-    println!("\n{:<28} {:>10} {:>10} {:>10} {:>10}", "round trip (µs)", "p50", "p90", "p99", "max");
+    println!(
+        "\n{:<28} {:>10} {:>10} {:>10} {:>10}",
+        "round trip (µs)", "p50", "p90", "p99", "max"
+    );
     println!(
         "{:<28} {:>10.2} {:>10.2} {:>10.2} {:>10.2}",
         format!("control → chunk, n={RTT_SAMPLES}"),
@@ -177,7 +191,9 @@ fn learner() -> BenchResult<()> {
     );
 
     // Weights.
-    let values: Vec<f32> = (0..WEIGHTS_LEN).map(|i| ((i % 1000) as f32) * 1e-3).collect();
+    let values: Vec<f32> = (0..WEIGHTS_LEN)
+        .map(|i| ((i % 1000) as f32) * 1e-3)
+        .collect();
     let mut times_ms = Vec::with_capacity(WEIGHTS_SAMPLES);
     for i in 0..WEIGHTS_WARMUP + WEIGHTS_SAMPLES {
         let version = WeightsVersion(i as u64 + 1);
@@ -198,7 +214,10 @@ fn learner() -> BenchResult<()> {
         };
         let took = start.elapsed();
         if acked != PolicyVersion::from(version) {
-            return Err(format!("weights {i}: expected the ack of version {version}, found {acked}").into());
+            return Err(format!(
+                "weights {i}: expected the ack of version {version}, found {acked}"
+            )
+            .into());
         }
         if i >= WEIGHTS_WARMUP {
             times_ms.push(took.as_secs_f64() * 1e3);
@@ -206,7 +225,10 @@ fn learner() -> BenchResult<()> {
     }
     times_ms.sort_by(|a, b| a.partial_cmp(b).unwrap());
     let weights_ms = percentile(&times_ms, 0.5);
-    println!("\n{:<28} {:>10} {:>10} {:>10}", "weights 300k floats (ms)", "p50", "p90", "max");
+    println!(
+        "\n{:<28} {:>10} {:>10} {:>10}",
+        "weights 300k floats (ms)", "p50", "p90", "max"
+    );
     println!(
         "{:<28} {:>10.3} {:>10.3} {:>10.3}",
         format!("publish → ack, n={WEIGHTS_SAMPLES}"),
@@ -218,7 +240,10 @@ fn learner() -> BenchResult<()> {
     learner.publish_control(Phase::Random, false, true)?;
     let status = child.wait()?;
     let raw = raw_round_trip(&run)?;
-    println!("\n{:<28} {:>10} {:>10} {:>10} {:>10}", "baseline round trip (µs)", "p50", "p90", "p99", "max");
+    println!(
+        "\n{:<28} {:>10} {:>10} {:>10} {:>10}",
+        "baseline round trip (µs)", "p50", "p90", "p99", "max"
+    );
     println!(
         "{:<28} {:>10.2} {:>10.2} {:>10.2} {:>10.2}",
         format!("bare event ping, n={RTT_SAMPLES}"),
@@ -227,14 +252,20 @@ fn learner() -> BenchResult<()> {
         percentile(&raw, 0.99),
         raw[raw.len() - 1]
     );
-    println!("(two bare iceoryx2 event services between two processes, Listener::timed_wait and notify:");
+    println!(
+        "(two bare iceoryx2 event services between two processes, Listener::timed_wait and notify:"
+    );
     println!(" no payload, no validation; what the protocol's round trip adds to is this floor)");
     if !status.success() {
         return Err(format!("the actor process failed: {status}").into());
     }
     let stats = learner.stats().clone();
     if stats.seq_gaps != 0 || learner.rejections().total() != 0 {
-        return Err(format!("lost or rejected chunks: {stats:?} {:?}", learner.rejections().nonzero()).into());
+        return Err(format!(
+            "lost or rejected chunks: {stats:?} {:?}",
+            learner.rejections().nonzero()
+        )
+        .into());
     }
     println!(
         "\nchecked: {} chunks received, 0 sequence gaps, 0 rejections",
@@ -254,7 +285,9 @@ fn actor(run: RunId) -> BenchResult<()> {
     };
     let mut actor = ActorEndpoint::connect(ActorConfig::new(run, ActorId(0), DIMS, spec))?;
     // An actor copies its observations, latent and rewards into the loan: one template here.
-    let template: Vec<f32> = (0..DIMS.chunk_payload_len()).map(|i| (i as f32) * 0.01).collect();
+    let template: Vec<f32> = (0..DIMS.chunk_payload_len())
+        .map(|i| (i as f32) * 0.01)
+        .collect();
     let mut held: Option<Weights>;
     let mut episode = 0u64;
     loop {
@@ -267,7 +300,9 @@ fn actor(run: RunId) -> BenchResult<()> {
                 env_idx: 0,
                 episode_id: EpisodeId(version.0),
                 policy_version: PolicyVersion::from(version),
-                episode_return: held.as_ref().map_or(0.0, |w| w.values()[WEIGHTS_LEN - 1] as f64),
+                episode_return: held
+                    .as_ref()
+                    .map_or(0.0, |w| w.values()[WEIGHTS_LEN - 1] as f64),
                 length: 1,
                 evaluation: false,
             })?;
@@ -286,7 +321,11 @@ fn actor(run: RunId) -> BenchResult<()> {
         let cpu_start = cpu_seconds();
         for _ in 0..count {
             // In the round trip the episode id carries the control's sequence number back.
-            let episode_id = if control.phase == Phase::Evaluate { control.seq } else { episode };
+            let episode_id = if control.phase == Phase::Evaluate {
+                control.seq
+            } else {
+                episode
+            };
             let mut loan = actor.loan_chunk(ChunkMeta {
                 env_idx: 0,
                 episode_id: EpisodeId(episode_id),

@@ -201,7 +201,10 @@ fn open_with_retry<T, E: core::fmt::Debug>(
 }
 
 /// The backpressure handler of the chunk and report publishers (module docs).
-fn learner_watch(config: Config, grace: Duration) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send + 'static {
+fn learner_watch(
+    config: Config,
+    grace: Duration,
+) -> impl Fn(&BackpressureInfo) -> BackpressureAction + Send + 'static {
     const CHECK_EVERY_MS: u64 = 50;
     const NEVER: u64 = u64::MAX;
     let last_check_ms = Arc::new(AtomicU64::new(0));
@@ -253,44 +256,77 @@ impl ActorEndpoint {
 
         use iceoryx2::service::builder::event::EventOpenError;
         use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
-        let ps_missing = |e: &PublishSubscribeOpenError| matches!(e, PublishSubscribeOpenError::DoesNotExist);
+        let ps_missing =
+            |e: &PublishSubscribeOpenError| matches!(e, PublishSubscribeOpenError::DoesNotExist);
         let ev_missing = |e: &EventOpenError| matches!(e, EventOpenError::DoesNotExist);
 
         // The learner creates the event services last, so once they exist all services do.
         let to_learner_name = names::service_name(&names.to_learner)?;
-        let to_learner = open_with_retry(&names.to_learner, run_id, timeout, || {
-            node.service_builder(&to_learner_name).event().open()
-        }, ev_missing)?;
+        let to_learner = open_with_retry(
+            &names.to_learner,
+            run_id,
+            timeout,
+            || node.service_builder(&to_learner_name).event().open(),
+            ev_missing,
+        )?;
         let to_actors_name = names::service_name(&names.to_actors)?;
-        let to_actors = open_with_retry(&names.to_actors, run_id, timeout, || {
-            node.service_builder(&to_actors_name).event().open()
-        }, ev_missing)?;
+        let to_actors = open_with_retry(
+            &names.to_actors,
+            run_id,
+            timeout,
+            || node.service_builder(&to_actors_name).event().open(),
+            ev_missing,
+        )?;
         let chunks_name = names::service_name(&names.chunks)?;
-        let chunks = open_with_retry(&names.chunks, run_id, timeout, || {
-            node.service_builder(&chunks_name)
-                .publish_subscribe::<[f32]>()
-                .user_header::<ChunkHeader>()
-                .open()
-        }, ps_missing)?;
+        let chunks = open_with_retry(
+            &names.chunks,
+            run_id,
+            timeout,
+            || {
+                node.service_builder(&chunks_name)
+                    .publish_subscribe::<[f32]>()
+                    .user_header::<ChunkHeader>()
+                    .open()
+            },
+            ps_missing,
+        )?;
         let reports_name = names::service_name(&names.reports)?;
-        let reports = open_with_retry(&names.reports, run_id, timeout, || {
-            node.service_builder(&reports_name)
-                .publish_subscribe::<EpisodeReportMessage>()
-                .open()
-        }, ps_missing)?;
+        let reports = open_with_retry(
+            &names.reports,
+            run_id,
+            timeout,
+            || {
+                node.service_builder(&reports_name)
+                    .publish_subscribe::<EpisodeReportMessage>()
+                    .open()
+            },
+            ps_missing,
+        )?;
         let weights_name = names::service_name(&names.weights)?;
-        let weights = open_with_retry(&names.weights, run_id, timeout, || {
-            node.service_builder(&weights_name)
-                .publish_subscribe::<[f32]>()
-                .user_header::<WeightsHeader>()
-                .open()
-        }, ps_missing)?;
+        let weights = open_with_retry(
+            &names.weights,
+            run_id,
+            timeout,
+            || {
+                node.service_builder(&weights_name)
+                    .publish_subscribe::<[f32]>()
+                    .user_header::<WeightsHeader>()
+                    .open()
+            },
+            ps_missing,
+        )?;
         let control_name = names::service_name(&names.control)?;
-        let control = open_with_retry(&names.control, run_id, timeout, || {
-            node.service_builder(&control_name)
-                .publish_subscribe::<ControlMessage>()
-                .open()
-        }, ps_missing)?;
+        let control = open_with_retry(
+            &names.control,
+            run_id,
+            timeout,
+            || {
+                node.service_builder(&control_name)
+                    .publish_subscribe::<ControlMessage>()
+                    .open()
+            },
+            ps_missing,
+        )?;
 
         let chunk_pub = chunks
             .publisher_builder()
@@ -381,7 +417,13 @@ impl ActorEndpoint {
     /// Loans a zeroed chunk in shared memory; write it through [`ChunkLoan::writer`] and
     /// [`ChunkLoan::send`] it. One loan at a time.
     pub fn loan_chunk(&mut self, meta: ChunkMeta) -> Result<ChunkLoan<'_>, ProtocolError> {
-        let header = outgoing_header(&meta, &self.dims, self.run_tag, self.actor_id, self.next_seq)?;
+        let header = outgoing_header(
+            &meta,
+            &self.dims,
+            self.run_tag,
+            self.actor_id,
+            self.next_seq,
+        )?;
         let mut sample = self
             .chunk_pub
             .loan_slice(self.dims.chunk_payload_len())
@@ -395,7 +437,11 @@ impl ActorEndpoint {
 
     /// Loans a chunk and sends it with the raw `header` as given: no checks, no sequence
     /// number. For tests and tools that must produce what a buggy or foreign sender would.
-    pub fn send_raw_chunk(&mut self, header: ChunkHeader, payload: &[f32]) -> Result<(), ProtocolError> {
+    pub fn send_raw_chunk(
+        &mut self,
+        header: ChunkHeader,
+        payload: &[f32],
+    ) -> Result<(), ProtocolError> {
         let mut sample = self
             .chunk_pub
             .loan_slice_uninit(payload.len())
@@ -405,7 +451,10 @@ impl ActorEndpoint {
         self.finish_chunk(sample)
     }
 
-    fn finish_chunk(&mut self, sample: SampleMut<Svc, [f32], ChunkHeader>) -> Result<(), ProtocolError> {
+    fn finish_chunk(
+        &mut self,
+        sample: SampleMut<Svc, [f32], ChunkHeader>,
+    ) -> Result<(), ProtocolError> {
         // A copy to send again if nobody took it (module docs, "Not yet connected").
         let header = *sample.user_header();
         self.resend_copy.clear();
@@ -430,7 +479,9 @@ impl ActorEndpoint {
                     self.pause_before_resend(&mut pause)?;
                 }
                 Ok(_) => break,
-                Err(SendError::UnableToDeliver) => return Err(self.learner_gone_after_backpressure()),
+                Err(SendError::UnableToDeliver) => {
+                    return Err(self.learner_gone_after_backpressure());
+                }
                 Err(e) => return Err(ProtocolError::ipc(&self.names.chunks, "send", e)),
             }
         }
@@ -450,7 +501,9 @@ impl ActorEndpoint {
                     self.pause_before_resend(&mut pause)?;
                 }
                 Ok(_) => break,
-                Err(SendError::UnableToDeliver) => return Err(self.learner_gone_after_backpressure()),
+                Err(SendError::UnableToDeliver) => {
+                    return Err(self.learner_gone_after_backpressure());
+                }
                 Err(e) => return Err(ProtocolError::ipc(&self.names.reports, "send", e)),
             }
         }
@@ -494,14 +547,13 @@ impl ActorEndpoint {
             let now = Instant::now();
             if now.duration_since(self.last_liveness) >= self.liveness_interval {
                 self.check_learner()?;
-                let pending = self
-                    .weights_sub
-                    .has_samples()
-                    .map_err(|e| ProtocolError::ipc(&self.names.weights, "has samples", e))?
-                    || self
-                        .control_sub
+                let pending =
+                    self.weights_sub
                         .has_samples()
-                        .map_err(|e| ProtocolError::ipc(&self.names.control, "has samples", e))?;
+                        .map_err(|e| ProtocolError::ipc(&self.names.weights, "has samples", e))?
+                        || self.control_sub.has_samples().map_err(|e| {
+                            ProtocolError::ipc(&self.names.control, "has samples", e)
+                        })?;
                 if pending {
                     return Ok(ActorWake { notified: true });
                 }
@@ -513,7 +565,9 @@ impl ActorEndpoint {
             let until_liveness = self
                 .liveness_interval
                 .saturating_sub(now.duration_since(self.last_liveness));
-            let slice = (timeout - elapsed).min(until_liveness).max(Duration::from_micros(1));
+            let slice = (timeout - elapsed)
+                .min(until_liveness)
+                .max(Duration::from_micros(1));
             let woken = self.waiter.wait(slice)?;
             if woken.notifier_died {
                 self.check_learner()?;
@@ -533,8 +587,12 @@ impl ActorEndpoint {
         for (name, view) in scan.dead {
             if name.as_deref() == Some(LEARNER_NODE_NAME) {
                 match view.try_remove_stale_resources() {
-                    Ok(()) => tracing::warn!(run_id = %self.run_id, "the learner's node is dead; its resources were cleaned up"),
-                    Err(e) => tracing::warn!(run_id = %self.run_id, error = ?e, "the learner's node is dead; clean-up failed"),
+                    Ok(()) => {
+                        tracing::warn!(run_id = %self.run_id, "the learner's node is dead; its resources were cleaned up")
+                    }
+                    Err(e) => {
+                        tracing::warn!(run_id = %self.run_id, error = ?e, "the learner's node is dead; clean-up failed")
+                    }
                 }
             }
         }

@@ -37,10 +37,10 @@ use core::ops::{BitOr, BitOrAssign, Range};
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
+use crate::PROTOCOL_VERSION;
 use crate::error::ProtocolError;
 use crate::ids::{ActorId, EpisodeId, PolicyVersion};
 use crate::validate::{RejectReason, Rejection, all_finite, first_non_finite};
-use crate::PROTOCOL_VERSION;
 
 /// The sizes that fix a chunk's payload layout. Part of every chunk header, so a learner and an
 /// actor configured for different tasks reject each other's messages.
@@ -313,7 +313,10 @@ pub fn validate_chunk(
     if header.k_executed == 0 || header.k_executed > k {
         return Err(Rejection::new(
             RejectReason::KExecuted,
-            format!("expected k_executed in 1..={k}, found {}", header.k_executed),
+            format!(
+                "expected k_executed in 1..={k}, found {}",
+                header.k_executed
+            ),
         ));
     }
     if header.k_executed < k && !flags.episode_ended() {
@@ -545,12 +548,13 @@ pub(crate) fn outgoing_header(
     actor_id: ActorId,
     seq: u64,
 ) -> Result<ChunkHeader, ProtocolError> {
-    let invalid = |field: &'static str, expected: String, found: String| ProtocolError::InvalidOutgoing {
-        message: "chunk",
-        field,
-        expected,
-        found,
-    };
+    let invalid =
+        |field: &'static str, expected: String, found: String| ProtocolError::InvalidOutgoing {
+            message: "chunk",
+            field,
+            expected,
+            found,
+        };
     if meta.k_executed == 0 || meta.k_executed > dims.k {
         return Err(invalid(
             "k_executed",
@@ -565,7 +569,8 @@ pub(crate) fn outgoing_header(
             meta.k_executed.to_string(),
         ));
     }
-    if meta.flags.contains(ChunkFlags::RANDOM_PHASE) && meta.flags.contains(ChunkFlags::EVALUATION) {
+    if meta.flags.contains(ChunkFlags::RANDOM_PHASE) && meta.flags.contains(ChunkFlags::EVALUATION)
+    {
         return Err(invalid(
             "flags",
             "at most one of random_phase and evaluation".into(),
@@ -621,7 +626,10 @@ mod tests {
         for (i, v) in w.actions_mut().iter_mut().enumerate() {
             *v = 0.01 * i as f32;
         }
-        for (i, v) in w.rewards_mut()[..k_executed as usize].iter_mut().enumerate() {
+        for (i, v) in w.rewards_mut()[..k_executed as usize]
+            .iter_mut()
+            .enumerate()
+        {
             *v = 1000.0 + i as f32;
         }
         (header, payload)
@@ -642,7 +650,10 @@ mod tests {
     #[test]
     fn dims_out_of_range_are_errors_naming_the_field() {
         let err = Dims::new(23, 0, 7, 4).unwrap_err().to_string();
-        assert!(err.contains("dims.act_dim") && err.contains("found 0"), "{err}");
+        assert!(
+            err.contains("dims.act_dim") && err.contains("found 0"),
+            "{err}"
+        );
         assert!(Dims::new(23, 7, 7, Dims::MAX_K + 1).is_err());
     }
 
@@ -684,7 +695,9 @@ mod tests {
     }
 
     fn reason(header: &ChunkHeader, payload: &[f32], dims: &Dims) -> RejectReason {
-        validate_chunk(header, payload, dims, RUN_TAG).unwrap_err().reason
+        validate_chunk(header, payload, dims, RUN_TAG)
+            .unwrap_err()
+            .reason
     }
 
     #[test]
@@ -704,7 +717,10 @@ mod tests {
         h.dims.obs_dim = 17;
         assert_eq!(reason(&h, &payload, &d), RejectReason::Dims);
 
-        assert_eq!(reason(&good, &payload[..153], &d), RejectReason::PayloadLength);
+        assert_eq!(
+            reason(&good, &payload[..153], &d),
+            RejectReason::PayloadLength
+        );
 
         let mut h = good;
         h.flags = 1 << 7;
@@ -723,11 +739,18 @@ mod tests {
         for idx in [0, 116, 130, 153] {
             let mut bad = payload.clone();
             bad[idx] = f32::NAN;
-            assert_eq!(reason(&good, &bad, &d), RejectReason::NonFinite, "index {idx}");
+            assert_eq!(
+                reason(&good, &bad, &d),
+                RejectReason::NonFinite,
+                "index {idx}"
+            );
             bad[idx] = f32::NEG_INFINITY;
             let rejection = validate_chunk(&good, &bad, &d, RUN_TAG).unwrap_err();
             assert_eq!(rejection.reason, RejectReason::NonFinite);
-            assert!(rejection.detail.contains(&format!("index {idx}")), "{rejection}");
+            assert!(
+                rejection.detail.contains(&format!("index {idx}")),
+                "{rejection}"
+            );
         }
 
         // A short chunk whose padding is not zero.
@@ -751,7 +774,9 @@ mod tests {
             k_executed: 3,
             flags: ChunkFlags::NONE,
         };
-        let err = outgoing_header(&meta, &d, 1, ActorId(0), 0).unwrap_err().to_string();
+        let err = outgoing_header(&meta, &d, 1, ActorId(0), 0)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("k_executed"), "{err}");
         meta.flags = ChunkFlags::TERMINATED;
         assert!(outgoing_header(&meta, &d, 1, ActorId(0), 0).is_ok());

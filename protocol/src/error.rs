@@ -7,9 +7,7 @@ use std::time::Duration;
 #[derive(Debug, thiserror::Error)]
 pub enum ProtocolError {
     /// A run id with characters or a length that cannot be part of a service name.
-    #[error(
-        "invalid run id {found:?}: expected 1 to {max_len} characters from a-z, 0-9, '-', '_'"
-    )]
+    #[error("invalid run id {found:?}: expected 1 to {max_len} characters from a-z, 0-9, '-', '_'")]
     InvalidRunId { found: String, max_len: usize },
 
     /// A configuration value out of its range (dims, buffer sizes, timeouts).
@@ -63,11 +61,19 @@ pub enum ProtocolError {
     #[error(
         "weights snapshot of {len} floats exceeds max_weights_len {max} set when the service acr/{run_id}/weights was created"
     )]
-    WeightsTooLong { len: usize, max: usize, run_id: String },
+    WeightsTooLong {
+        len: usize,
+        max: usize,
+        run_id: String,
+    },
 }
 
 impl ProtocolError {
-    pub(crate) fn ipc(service: impl Into<String>, op: &'static str, err: impl core::fmt::Debug) -> Self {
+    pub(crate) fn ipc(
+        service: impl Into<String>,
+        op: &'static str,
+        err: impl core::fmt::Debug,
+    ) -> Self {
         ProtocolError::Ipc {
             service: service.into(),
             op,

@@ -54,7 +54,11 @@ impl RunId {
             .map(|d| d.as_micros() as u64)
             .unwrap_or(0);
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let tag = if tag.is_empty() { "run".to_string() } else { tag };
+        let tag = if tag.is_empty() {
+            "run".to_string()
+        } else {
+            tag
+        };
         // 16 + 1 + up to 7 (pid, base 36) + 1 + 4 (micros, base 36, last 4 digits) + 1 + n.
         let value = format!(
             "{tag}-{}-{}-{}",

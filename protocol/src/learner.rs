@@ -36,6 +36,7 @@ use iceoryx2::sample::Sample;
 use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::port_factory::{event as event_factory, publish_subscribe};
 
+use crate::PROTOCOL_VERSION;
 use crate::chunk::{ChunkHeader, ChunkRef, Dims, validate_chunk};
 use crate::error::ProtocolError;
 use crate::ids::{ActorId, RunId, WeightsVersion};
@@ -44,7 +45,6 @@ use crate::names::{self, LEARNER_NODE_NAME, ServiceNames, Side};
 use crate::validate::{MessageKind, RejectionCounts};
 use crate::wake::{self, Svc, event_id};
 use crate::weights::{WeightsHeader, WeightsMeta};
-use crate::PROTOCOL_VERSION;
 
 /// The learner side's settings. [`LearnerConfig::new`] gives the defaults.
 #[derive(Debug, Clone, PartialEq)]
@@ -407,7 +407,9 @@ impl LearnerEndpoint {
             let until_liveness = self
                 .liveness_interval
                 .saturating_sub(now.duration_since(self.last_liveness));
-            let slice = (timeout - elapsed).min(until_liveness).max(Duration::from_micros(1));
+            let slice = (timeout - elapsed)
+                .min(until_liveness)
+                .max(Duration::from_micros(1));
             let woken = self.waiter.wait(slice)?;
             wake.notified |= woken.notified;
             if woken.notifier_died {
@@ -437,7 +439,8 @@ impl LearnerEndpoint {
                 }
                 Err(rejection) => {
                     let source = format!("actor {} on {}", header.actor_id, self.names.chunks);
-                    self.rejections.record(MessageKind::Chunk, &rejection, &source);
+                    self.rejections
+                        .record(MessageKind::Chunk, &rejection, &source);
                 }
             }
         }
@@ -470,7 +473,11 @@ impl LearnerEndpoint {
     }
 
     /// Publishes a snapshot by copying `values` into shared memory once.
-    pub fn publish_weights(&mut self, meta: &WeightsMeta, values: &[f32]) -> Result<(), ProtocolError> {
+    pub fn publish_weights(
+        &mut self,
+        meta: &WeightsMeta,
+        values: &[f32],
+    ) -> Result<(), ProtocolError> {
         let header = self.outgoing_weights_header(meta, values.len())?;
         let mut sample = self
             .weights_pub
@@ -483,7 +490,11 @@ impl LearnerEndpoint {
 
     /// Loans a zeroed snapshot of `len` floats to be written in place (zero-copy from the
     /// flattening code), then [`WeightsLoan::send`].
-    pub fn loan_weights(&mut self, meta: &WeightsMeta, len: usize) -> Result<WeightsLoan<'_>, ProtocolError> {
+    pub fn loan_weights(
+        &mut self,
+        meta: &WeightsMeta,
+        len: usize,
+    ) -> Result<WeightsLoan<'_>, ProtocolError> {
         let header = self.outgoing_weights_header(meta, len)?;
         let mut sample = self
             .weights_pub
@@ -497,13 +508,18 @@ impl LearnerEndpoint {
         })
     }
 
-    fn outgoing_weights_header(&self, meta: &WeightsMeta, len: usize) -> Result<WeightsHeader, ProtocolError> {
-        let invalid = |field: &'static str, expected: String, found: String| ProtocolError::InvalidOutgoing {
-            message: "weights",
-            field,
-            expected,
-            found,
-        };
+    fn outgoing_weights_header(
+        &self,
+        meta: &WeightsMeta,
+        len: usize,
+    ) -> Result<WeightsHeader, ProtocolError> {
+        let invalid =
+            |field: &'static str, expected: String, found: String| ProtocolError::InvalidOutgoing {
+                message: "weights",
+                field,
+                expected,
+                found,
+            };
         if len > self.max_weights_len {
             return Err(ProtocolError::WeightsTooLong {
                 len,
@@ -512,7 +528,9 @@ impl LearnerEndpoint {
             });
         }
         if meta.weights_version.0 == 0
-            || self.last_weights_version.is_some_and(|v| meta.weights_version <= v)
+            || self
+                .last_weights_version
+                .is_some_and(|v| meta.weights_version <= v)
         {
             return Err(invalid(
                 "weights_version",
@@ -563,7 +581,12 @@ impl LearnerEndpoint {
     }
 
     /// Publishes the control state; returns it with the sequence number it was given.
-    pub fn publish_control(&mut self, phase: Phase, paused: bool, shutdown: bool) -> Result<Control, ProtocolError> {
+    pub fn publish_control(
+        &mut self,
+        phase: Phase,
+        paused: bool,
+        shutdown: bool,
+    ) -> Result<Control, ProtocolError> {
         self.control_seq += 1;
         let control = Control {
             seq: self.control_seq,

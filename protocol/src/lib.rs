@@ -56,8 +56,8 @@ pub mod messages;
 pub mod names;
 pub mod snapshot;
 pub mod validate;
-pub mod weights;
 mod wake;
+pub mod weights;
 
 pub use actor::{ActorConfig, ActorEndpoint, ActorStats, ActorWake, ChunkLoan, Weights};
 pub use chunk::{ChunkFlags, ChunkHeader, ChunkMeta, ChunkMut, ChunkRef, Dims, validate_chunk};

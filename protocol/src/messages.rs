@@ -11,10 +11,10 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+use crate::PROTOCOL_VERSION;
 use crate::error::ProtocolError;
 use crate::ids::{ActorId, EpisodeId, PolicyVersion};
 use crate::validate::{RejectReason, Rejection};
-use crate::PROTOCOL_VERSION;
 
 /// What the actors should be doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -90,7 +90,10 @@ impl ControlMessage {
         let Some(phase) = Phase::from_wire(self.phase) else {
             return Err(Rejection::new(
                 RejectReason::Value,
-                format!("expected phase 0 (random), 1 (policy) or 2 (evaluate), found {}", self.phase),
+                format!(
+                    "expected phase 0 (random), 1 (policy) or 2 (evaluate), found {}",
+                    self.phase
+                ),
             ));
         };
         let paused = wire_bool("paused", self.paused)?;
@@ -150,12 +153,14 @@ impl EpisodeReportMessage {
             env_idx: report.env_idx,
             evaluation: report.evaluation as u32,
         };
-        message.to_report(run_tag).map_err(|r| ProtocolError::InvalidOutgoing {
-            message: "episode report",
-            field: r.reason.name(),
-            expected: "a report the learner accepts".into(),
-            found: r.detail,
-        })?;
+        message
+            .to_report(run_tag)
+            .map_err(|r| ProtocolError::InvalidOutgoing {
+                message: "episode report",
+                field: r.reason.name(),
+                expected: "a report the learner accepts".into(),
+                found: r.detail,
+            })?;
         Ok(message)
     }
 
@@ -165,7 +170,10 @@ impl EpisodeReportMessage {
         if !self.episode_return.is_finite() {
             return Err(Rejection::new(
                 RejectReason::NonFinite,
-                format!("expected a finite episode_return, found {}", self.episode_return),
+                format!(
+                    "expected a finite episode_return, found {}",
+                    self.episode_return
+                ),
             ));
         }
         if self.length == 0 {
@@ -240,7 +248,10 @@ mod tests {
         assert_eq!(bad.to_control(9).unwrap_err().reason, RejectReason::Flags);
         let mut bad = wire;
         bad.protocol_version = 0;
-        assert_eq!(bad.to_control(9).unwrap_err().reason, RejectReason::ProtocolVersion);
+        assert_eq!(
+            bad.to_control(9).unwrap_err().reason,
+            RejectReason::ProtocolVersion
+        );
         assert_eq!(core::mem::size_of::<ControlMessage>(), 32);
     }
 
@@ -259,13 +270,18 @@ mod tests {
         assert_eq!(wire.to_report(3).unwrap(), report);
         let mut bad = wire;
         bad.episode_return = f64::NAN;
-        assert_eq!(bad.to_report(3).unwrap_err().reason, RejectReason::NonFinite);
+        assert_eq!(
+            bad.to_report(3).unwrap_err().reason,
+            RejectReason::NonFinite
+        );
         let mut bad = wire;
         bad.length = 0;
         assert_eq!(bad.to_report(3).unwrap_err().reason, RejectReason::Value);
         let mut outgoing = report;
         outgoing.episode_return = f64::INFINITY;
-        let err = EpisodeReportMessage::from_report(&outgoing, 3).unwrap_err().to_string();
+        let err = EpisodeReportMessage::from_report(&outgoing, 3)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("episode_return"), "{err}");
         assert_eq!(core::mem::size_of::<EpisodeReportMessage>(), 56);
     }

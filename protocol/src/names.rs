@@ -75,11 +75,12 @@ pub(crate) enum Side {
 pub(crate) fn iceoryx_config(run_id: &RunId, side: Side) -> Result<Config, ProtocolError> {
     let mut config = Config::default();
     let prefix = file_prefix(run_id);
-    config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| ProtocolError::InvalidConfig {
-        field: "run_id",
-        expected: "a run id usable as an iceoryx2 file prefix".into(),
-        found: format!("{prefix:?} ({e:?})"),
-    })?;
+    config.global.prefix =
+        FileName::new(prefix.as_bytes()).map_err(|e| ProtocolError::InvalidConfig {
+            field: "run_id",
+            expected: "a run id usable as an iceoryx2 file prefix".into(),
+            found: format!("{prefix:?} ({e:?})"),
+        })?;
     let learner = side == Side::Learner;
     config.global.node.cleanup_dead_nodes_on_creation = learner;
     config.global.service.cleanup_dead_nodes_on_open = learner;
@@ -112,7 +113,10 @@ mod tests {
 
     #[test]
     fn actor_node_names_round_trip() {
-        assert_eq!(parse_actor_node_name(&actor_node_name(ActorId(17))), Some(ActorId(17)));
+        assert_eq!(
+            parse_actor_node_name(&actor_node_name(ActorId(17))),
+            Some(ActorId(17))
+        );
         assert_eq!(parse_actor_node_name("learner"), None);
         assert_eq!(parse_actor_node_name("actor-x"), None);
     }

@@ -234,7 +234,13 @@ mod tests {
                 values[idx] = 1.0;
             }
         }
-        assert!(all_finite(&[f32::MAX, f32::MIN, f32::MIN_POSITIVE, -0.0, 1e-45]));
+        assert!(all_finite(&[
+            f32::MAX,
+            f32::MIN,
+            f32::MIN_POSITIVE,
+            -0.0,
+            1e-45
+        ]));
     }
 
     #[test]

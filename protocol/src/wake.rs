@@ -140,7 +140,10 @@ pub(crate) fn scan_nodes(config: &Config) -> Result<NodeScan, ProtocolError> {
                 }
             }
             NodeState::Dead(view) => {
-                let name = view.details().as_ref().map(|d| d.name().as_str().to_string());
+                let name = view
+                    .details()
+                    .as_ref()
+                    .map(|d| d.name().as_str().to_string());
                 scan.dead.push((name, view));
             }
             NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
@@ -187,7 +190,8 @@ impl Drop for RunDomainGuard {
         if listed.is_ok() && !any_node {
             // SAFETY: no node of this run (this file prefix) exists any more, so no process
             // uses the segment; a node created from now on creates a new one.
-            let removed = unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&self.config) };
+            let removed =
+                unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&self.config) };
             if let Err(e) = removed {
                 tracing::debug!(error = ?e, "could not remove the run's global management segment");
             }

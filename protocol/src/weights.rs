@@ -7,9 +7,9 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+use crate::PROTOCOL_VERSION;
 use crate::ids::{LayoutId, RepresentationVersion, WeightsVersion};
 use crate::validate::{RejectReason, Rejection, all_finite, first_non_finite};
-use crate::PROTOCOL_VERSION;
 
 /// The header of a weights snapshot (the iceoryx2 user header of the weights service).
 /// 56 bytes, no implicit padding.

@@ -74,7 +74,10 @@ impl Peer {
         if self.seen.iter().any(|l| l == line) {
             return;
         }
-        while let Ok(next) = self.lines.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+        while let Ok(next) = self
+            .lines
+            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+        {
             let found = next == line;
             self.seen.push(next);
             if found {
@@ -82,7 +85,10 @@ impl Peer {
             }
         }
         self.child.kill().ok();
-        panic!("peer did not print {line:?} within {timeout:?}; printed {:?}", self.seen);
+        panic!(
+            "peer did not print {line:?} within {timeout:?}; printed {:?}",
+            self.seen
+        );
     }
 
     /// Waits for the exit (kills and panics after `timeout`); returns status, stdout, stderr.
@@ -96,7 +102,10 @@ impl Peer {
                 self.child.kill().ok();
                 self.child.wait().ok();
                 let stderr = self.stderr.take().unwrap().join().unwrap();
-                panic!("peer still running after {timeout:?}; stdout {:?}, stderr {stderr}", self.seen);
+                panic!(
+                    "peer still running after {timeout:?}; stdout {:?}, stderr {stderr}",
+                    self.seen
+                );
             }
             std::thread::sleep(Duration::from_millis(10));
         };
@@ -199,7 +208,10 @@ fn receive_roundtrip(learner: &mut LearnerEndpoint, timeout: Duration) -> Episod
     let mut next_seq = 0;
     let mut report = None;
     while next_seq < N_CHUNKS || report.is_none() {
-        assert!(Instant::now() < deadline, "only {next_seq} chunks and report {report:?} within {timeout:?}");
+        assert!(
+            Instant::now() < deadline,
+            "only {next_seq} chunks and report {report:?} within {timeout:?}"
+        );
         learner.wait(Duration::from_millis(100)).unwrap();
         while let Some(chunk) = learner.try_recv_chunk().unwrap() {
             let view = chunk.view();
@@ -212,11 +224,22 @@ fn receive_roundtrip(learner: &mut LearnerEndpoint, timeout: Duration) -> Episod
             let short = next_seq == N_CHUNKS - 1;
             let kx = if short { 2 } else { 4 };
             assert_eq!(view.k_executed(), kx);
-            assert_eq!(view.flags(), if short { ChunkFlags::TERMINATED } else { ChunkFlags::NONE });
+            assert_eq!(
+                view.flags(),
+                if short {
+                    ChunkFlags::TERMINATED
+                } else {
+                    ChunkFlags::NONE
+                }
+            );
             for (i, v) in view.payload().iter().enumerate() {
                 let padding = (i >= (kx as usize + 1) * 23 && i < DIMS.states_range().end)
                     || i >= DIMS.rewards_range().start + kx as usize;
-                let expected = if padding { 0.0 } else { chunk_value(next_seq, i) };
+                let expected = if padding {
+                    0.0
+                } else {
+                    chunk_value(next_seq, i)
+                };
                 assert_eq!(*v, expected, "chunk {next_seq} entry {i}");
             }
             assert_eq!(view.executed_rewards().len(), kx as usize);
@@ -238,15 +261,26 @@ fn two_processes_exchange_all_four_kinds() {
     let run = RunId::unique("roundtrip");
     let mut learner = learner(&run);
     let mut peer = Peer::spawn("actor-roundtrip", &run, 0);
-    await_membership(&mut learner, Membership::Joined(ActorId(0)), Duration::from_secs(20));
+    await_membership(
+        &mut learner,
+        Membership::Joined(ActorId(0)),
+        Duration::from_secs(20),
+    );
 
-    learner.publish_control(Phase::Policy, false, false).unwrap();
+    learner
+        .publish_control(Phase::Policy, false, false)
+        .unwrap();
     let values = pattern_weights(0.37);
-    learner.publish_weights(&weights_meta(1, LAYOUT, 1.5), &values).unwrap();
+    learner
+        .publish_weights(&weights_meta(1, LAYOUT, 1.5), &values)
+        .unwrap();
 
     let report = receive_roundtrip(&mut learner, Duration::from_secs(30));
     let expected_sum: f64 = values.iter().map(|v| *v as f64).sum();
-    assert_eq!(report.episode_return, expected_sum, "weights arrived changed");
+    assert_eq!(
+        report.episode_return, expected_sum,
+        "weights arrived changed"
+    );
     assert_eq!(report.length, WEIGHTS_LEN as u64);
     assert_eq!(report.actor_id, ActorId(0));
     assert_eq!(report.episode_id, EpisodeId(77));
@@ -254,17 +288,37 @@ fn two_processes_exchange_all_four_kinds() {
     assert!(!report.evaluation);
 
     let shutdown = learner.publish_control(Phase::Policy, false, true).unwrap();
-    peer.expect_line(&format!("shutdown_seq={}", shutdown.seq), Duration::from_secs(20));
+    peer.expect_line(
+        &format!("shutdown_seq={}", shutdown.seq),
+        Duration::from_secs(20),
+    );
     let (status, stdout, stderr) = peer.finish(Duration::from_secs(20));
     assert!(status.success(), "peer failed: {status} {stderr}");
-    for line in ["control_phase=Policy", "weights_version=1", "weights_b=1.5", "rejections=0"] {
-        assert!(stdout.iter().any(|l| l == line), "missing {line} in {stdout:?}");
+    for line in [
+        "control_phase=Policy",
+        "weights_version=1",
+        "weights_b=1.5",
+        "rejections=0",
+    ] {
+        assert!(
+            stdout.iter().any(|l| l == line),
+            "missing {line} in {stdout:?}"
+        );
     }
-    await_membership(&mut learner, Membership::Left(ActorId(0)), Duration::from_secs(10));
+    await_membership(
+        &mut learner,
+        Membership::Left(ActorId(0)),
+        Duration::from_secs(10),
+    );
     assert_eq!(learner.stats().chunks, N_CHUNKS);
     assert_eq!(learner.stats().reports, 1);
     assert_eq!(learner.stats().seq_gaps, 0);
-    assert_eq!(learner.rejections().total(), 0, "{:?}", learner.rejections().nonzero());
+    assert_eq!(
+        learner.rejections().total(),
+        0,
+        "{:?}",
+        learner.rejections().nonzero()
+    );
     drop(learner);
     assert_no_files_left(&run);
 }
@@ -276,7 +330,11 @@ fn sigkilled_actor_is_noticed_and_cleaned_up() {
     let files_before = run_files(&run);
     let mut peer = Peer::spawn("actor-idle", &run, 5);
     peer.expect_line("ready=1", Duration::from_secs(20));
-    await_membership(&mut learner, Membership::Joined(ActorId(5)), Duration::from_secs(10));
+    await_membership(
+        &mut learner,
+        Membership::Joined(ActorId(5)),
+        Duration::from_secs(10),
+    );
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
         learner.wait(Duration::from_millis(50)).unwrap();
@@ -292,10 +350,18 @@ fn sigkilled_actor_is_noticed_and_cleaned_up() {
     );
 
     peer.sigkill();
-    await_membership(&mut learner, Membership::Died(ActorId(5)), Duration::from_secs(10));
+    await_membership(
+        &mut learner,
+        Membership::Died(ActorId(5)),
+        Duration::from_secs(10),
+    );
     assert!(learner.stats().dead_nodes_cleaned >= 1);
     assert!(!learner.alive_actors().contains(&ActorId(5)));
-    assert_eq!(run_files(&run), files_before, "the dead actor's files were not all removed");
+    assert_eq!(
+        run_files(&run),
+        files_before,
+        "the dead actor's files were not all removed"
+    );
     drop(learner);
     assert_no_files_left(&run);
 }
@@ -309,13 +375,21 @@ fn wrong_version_dims_run_nan_and_layout_are_rejected() {
     let deadline = Instant::now() + Duration::from_secs(20);
     let mut valid = Vec::new();
     while valid.is_empty() || learner.rejections().of_kind(MessageKind::Chunk) < 4 {
-        assert!(Instant::now() < deadline, "got {valid:?}, rejections {:?}", learner.rejections().nonzero());
+        assert!(
+            Instant::now() < deadline,
+            "got {valid:?}, rejections {:?}",
+            learner.rejections().nonzero()
+        );
         learner.wait(Duration::from_millis(100)).unwrap();
         while let Some(chunk) = learner.try_recv_chunk().unwrap() {
             valid.push((chunk.view().actor_id(), chunk.view().seq()));
         }
     }
-    assert_eq!(valid, vec![(ActorId(1), 0)], "only the valid chunk may pass");
+    assert_eq!(
+        valid,
+        vec![(ActorId(1), 0)],
+        "only the valid chunk may pass"
+    );
     let r = learner.rejections();
     assert_eq!(r.get(MessageKind::Chunk, RejectReason::ProtocolVersion), 1);
     assert_eq!(r.get(MessageKind::Chunk, RejectReason::NonFinite), 1);
@@ -324,27 +398,40 @@ fn wrong_version_dims_run_nan_and_layout_are_rejected() {
     assert_eq!(r.total(), 4);
 
     // The actor side: a snapshot of the wrong layout is rejected, then a good one accepted.
-    learner.publish_control(Phase::Policy, false, false).unwrap();
     learner
-        .publish_weights(&weights_meta(1, LayoutId(0xbad), 1.0), &pattern_weights(0.1))
+        .publish_control(Phase::Policy, false, false)
+        .unwrap();
+    learner
+        .publish_weights(
+            &weights_meta(1, LayoutId(0xbad), 1.0),
+            &pattern_weights(0.1),
+        )
         .unwrap();
     // The actor reports (episode 999) once it has rejected it; only then the good one.
     let mut peer = peer;
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
-        assert!(Instant::now() < deadline, "the actor did not report the rejected snapshot");
+        assert!(
+            Instant::now() < deadline,
+            "the actor did not report the rejected snapshot"
+        );
         learner.wait(Duration::from_millis(100)).unwrap();
         if let Some(report) = learner.try_recv_report().unwrap() {
             assert_eq!(report.episode_id, EpisodeId(999));
             break;
         }
     }
-    learner.publish_weights(&weights_meta(2, LAYOUT, 1.0), &pattern_weights(0.1)).unwrap();
+    learner
+        .publish_weights(&weights_meta(2, LAYOUT, 1.0), &pattern_weights(0.1))
+        .unwrap();
     peer.expect_line("weights_version=2", Duration::from_secs(20));
     learner.publish_control(Phase::Policy, false, true).unwrap();
     let (status, stdout, stderr) = peer.finish(Duration::from_secs(20));
     assert!(status.success(), "peer failed: {status} {stderr}");
-    assert!(stdout.iter().any(|l| l == "weights_rejected_layout=1"), "{stdout:?}");
+    assert!(
+        stdout.iter().any(|l| l == "weights_rejected_layout=1"),
+        "{stdout:?}"
+    );
     assert_eq!(learner.stats().seq_gaps, 0);
     drop(learner);
     assert_no_files_left(&run);
@@ -357,20 +444,28 @@ fn two_runs_in_parallel_do_not_collide() {
     let weights = [pattern_weights(0.11), pattern_weights(0.29)];
     // Published before the actors exist: they get it as history (late joiners).
     for (i, learner) in learners.iter_mut().enumerate() {
-        learner.publish_control(Phase::Policy, false, false).unwrap();
+        learner
+            .publish_control(Phase::Policy, false, false)
+            .unwrap();
         learner
             .publish_weights(&weights_meta(1, LAYOUT, 1.0 + i as f32), &weights[i])
             .unwrap();
     }
     // The same actor id in both runs.
-    let peers: Vec<Peer> = runs.iter().map(|run| Peer::spawn("actor-roundtrip", run, 0)).collect();
+    let peers: Vec<Peer> = runs
+        .iter()
+        .map(|run| Peer::spawn("actor-roundtrip", run, 0))
+        .collect();
     let reports: Vec<EpisodeReport> = learners
         .iter_mut()
         .map(|learner| receive_roundtrip(learner, Duration::from_secs(40)))
         .collect();
     for (i, report) in reports.iter().enumerate() {
         let expected: f64 = weights[i].iter().map(|v| *v as f64).sum();
-        assert_eq!(report.episode_return, expected, "run {i} got another run's weights");
+        assert_eq!(
+            report.episode_return, expected,
+            "run {i} got another run's weights"
+        );
     }
     for learner in &mut learners {
         learner.publish_control(Phase::Policy, false, true).unwrap();
@@ -379,10 +474,14 @@ fn two_runs_in_parallel_do_not_collide() {
         let (status, stdout, stderr) = peer.finish(Duration::from_secs(20));
         assert!(status.success(), "peer {i} failed: {status} {stderr}");
         let b = format!("weights_b={}", 1.0 + i as f32);
-        assert!(stdout.iter().any(|l| *l == b), "peer {i}: {stdout:?}");
+        assert!(stdout.contains(&b), "peer {i}: {stdout:?}");
     }
     for learner in &learners {
-        assert_eq!(learner.stats().chunks, N_CHUNKS, "a run saw chunks of the other");
+        assert_eq!(
+            learner.stats().chunks,
+            N_CHUNKS,
+            "a run saw chunks of the other"
+        );
         assert_eq!(learner.rejections().total(), 0);
     }
     drop(learners);
@@ -393,7 +492,11 @@ fn two_runs_in_parallel_do_not_collide() {
 
 /// The learner process is killed; the actor notices within its grace (1 s in the peer) and
 /// exits with a clear message, having cleaned up the dead learner's files.
-fn actor_exits_after_learner_dies(learner_role: &str, actor_role: &str, actor_marker: &str) -> Vec<String> {
+fn actor_exits_after_learner_dies(
+    learner_role: &str,
+    actor_role: &str,
+    actor_marker: &str,
+) -> Vec<String> {
     let run = RunId::unique(actor_role);
     let mut learner = Peer::spawn(learner_role, &run, 0);
     learner.expect_line("ready=1", Duration::from_secs(20));
@@ -405,8 +508,15 @@ fn actor_exits_after_learner_dies(learner_role: &str, actor_role: &str, actor_ma
     let killed_at = Instant::now();
     let (status, stdout, stderr) = actor.finish(Duration::from_secs(15));
     let took = killed_at.elapsed();
-    assert_eq!(status.code(), Some(3), "expected exit code 3; stdout {stdout:?} stderr {stderr}");
-    assert!(stdout.iter().any(|l| l == "error=learner_gone"), "{stdout:?}");
+    assert_eq!(
+        status.code(),
+        Some(3),
+        "expected exit code 3; stdout {stdout:?} stderr {stderr}"
+    );
+    assert!(
+        stdout.iter().any(|l| l == "error=learner_gone"),
+        "{stdout:?}"
+    );
     assert!(
         stderr.contains(&format!("the learner of run {run} is gone")),
         "unclear message: {stderr}"
@@ -427,7 +537,10 @@ fn actor_blocked_by_backpressure_exits_when_the_learner_dies() {
     let stdout = actor_exits_after_learner_dies("learner-idle-small", "actor-flood", "sent=1");
     // The learner's buffer holds 8 chunks and it never reads: the actor got no further.
     assert!(stdout.iter().any(|l| l == "sent=8"), "{stdout:?}");
-    assert!(!stdout.iter().any(|l| l == "sent=16"), "not blocked by backpressure: {stdout:?}");
+    assert!(
+        !stdout.iter().any(|l| l == "sent=16"),
+        "not blocked by backpressure: {stdout:?}"
+    );
 }
 
 #[test]
@@ -447,7 +560,10 @@ fn actor_without_learner_fails_with_a_clear_error() {
         Ok(_) => panic!("connected without a learner"),
         Err(e) => e.to_string(),
     };
-    assert!(err.contains(&format!("acr/{run}/to_learner does not exist")), "{err}");
+    assert!(
+        err.contains(&format!("acr/{run}/to_learner does not exist")),
+        "{err}"
+    );
     assert!(err.contains("is the learner of run"), "{err}");
     assert_no_files_left(&run);
 }

@@ -27,7 +27,10 @@ const N_CHUNKS: u64 = 500;
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().collect();
     if args.len() != 4 {
-        eprintln!("usage: protocol-peer ROLE RUN_ID ACTOR_ID (found {} arguments)", args.len() - 1);
+        eprintln!(
+            "usage: protocol-peer ROLE RUN_ID ACTOR_ID (found {} arguments)",
+            args.len() - 1
+        );
         return ExitCode::from(2);
     }
     let result = (|| -> Result<(), ProtocolError> {
@@ -108,7 +111,12 @@ fn await_control_and_weights(
     })
 }
 
-fn send_pattern_chunk(actor: &mut ActorEndpoint, seq: u64, k_executed: u32, flags: ChunkFlags) -> Result<(), ProtocolError> {
+fn send_pattern_chunk(
+    actor: &mut ActorEndpoint,
+    seq: u64,
+    k_executed: u32,
+    flags: ChunkFlags,
+) -> Result<(), ProtocolError> {
     let mut loan = actor.loan_chunk(ChunkMeta {
         env_idx: (seq % 3) as u32,
         episode_id: EpisodeId(seq / 10),
@@ -250,7 +258,12 @@ fn actor_bad(run: RunId, actor_id: ActorId) -> Result<(), ProtocolError> {
         if let Some(w) = actor.try_recv_weights()? {
             break w;
         }
-        if !told && actor.rejections().get(MessageKind::Weights, RejectReason::Layout) > 0 {
+        if !told
+            && actor
+                .rejections()
+                .get(MessageKind::Weights, RejectReason::Layout)
+                > 0
+        {
             actor.send_report(&EpisodeReport {
                 actor_id,
                 env_idx: 0,
@@ -265,8 +278,14 @@ fn actor_bad(run: RunId, actor_id: ActorId) -> Result<(), ProtocolError> {
     };
     println!("weights_version={}", weights.version());
     let r = actor.rejections();
-    println!("weights_rejected_layout={}", r.get(MessageKind::Weights, RejectReason::Layout));
-    println!("weights_rejected_non_finite={}", r.get(MessageKind::Weights, RejectReason::NonFinite));
+    println!(
+        "weights_rejected_layout={}",
+        r.get(MessageKind::Weights, RejectReason::Layout)
+    );
+    println!(
+        "weights_rejected_non_finite={}",
+        r.get(MessageKind::Weights, RejectReason::NonFinite)
+    );
     await_control_and_weights(&mut actor, true)?;
     Ok(())
 }
