@@ -19,6 +19,9 @@
 //! - [`snapshot`]: the flat `[f32]` weights layout (policy, decoder, `μ`, `σ`) and a plain-Rust
 //!   forward over it, which actors run without autodiff.
 //!
+//! Both endpoints are `!Send`: iceoryx2's `ipc` service is single-threaded, so create each
+//! endpoint in the thread that uses it (and hand data to other threads by value).
+//!
 //! # A round trip
 //! ```no_run
 //! use std::time::Duration;
