@@ -19,6 +19,8 @@ const OBS_DIM: usize = 2;
 /// `s_{t+k} = s_t + STEP · Σ_i a_{t+i}`.
 const STEP: f32 = 0.25;
 const GAMMA: f32 = 0.99;
+/// States averaged over for the true metric.
+const STATES: usize = 64;
 
 fn env() -> EnvDims {
     EnvDims {
@@ -144,12 +146,17 @@ fn pretrained_acr_groups_equal_effect_chunks_and_inverts_on_held_out_latents() {
         let d_other = l1(&z, &z_other);
         diff += d_other;
         pairs_j.extend_from_slice(&c_other);
-        // The true metric of Eq. 1 from the row's state (deterministic P: W2 = Euclidean).
-        let s = [pairs_i.s_t[2 * row], pairs_i.s_t[2 * row + 1]];
-        let ((p_i, r_i), (p_j, r_j)) = (effect(&s, &c), effect(&s, &c_other));
-        let w2 = ((p_i[0] - p_j[0]).powi(2) + (p_i[1] - p_j[1]).powi(2)).sqrt();
+        // The true metric of Eq. 1 (deterministic P: W2 = Euclidean), averaged over states: a
+        // latent distance that does not see s_t can at best match E_s[d(c_i, c_j | s)].
+        let mut d = 0.0;
+        for _ in 0..STATES {
+            let s = [held.random_range(-1.0f32..1.0), held.random_range(-1.0f32..1.0)];
+            let ((p_i, r_i), (p_j, r_j)) = (effect(&s, &c), effect(&s, &c_other));
+            let w2 = ((p_i[0] - p_j[0]).powi(2) + (p_i[1] - p_j[1]).powi(2)).sqrt();
+            d += ((r_i - r_j).abs() + GAMMA * w2) / STATES as f32;
+        }
         latent_d.push(d_other);
-        true_d.push((r_i - r_j).abs() + GAMMA * w2);
+        true_d.push(d);
     }
     let (same, diff) = (same / n_pairs as f32, diff / n_pairs as f32);
     // d̂ of Eq. 3 from the learned models on the same pairs: the encoder's training target.
@@ -160,10 +167,10 @@ fn pretrained_acr_groups_equal_effect_chunks_and_inverts_on_held_out_latents() {
     let r_hat = pearson(&latent_d, &d_hat);
     let r = pearson(&latent_d, &true_d);
     println!(
-        "mean L1: equal effect {same:.4}, different effect {diff:.4}; pearson(L1, d̂) = {r_hat:.3}, pearson(L1, true d) = {r:.3}"
+        "mean L1: equal effect {same:.4}, different effect {diff:.4}; pearson(L1, d̂) = {r_hat:.3}, pearson(L1, E_s d) = {r:.3}"
     );
     assert!(same < 0.2 * diff, "equal-effect chunks must be far closer: {same} vs {diff}");
-    assert!(r_hat > 0.7, "latent L1 must track d̂, pearson {r_hat}");
+    assert!(r_hat > 0.75, "latent L1 must track d̂, pearson {r_hat}");
     assert!(r > 0.6, "latent L1 must track the true bisimulation distance, pearson {r}");
     let mean_d: f32 = true_d.iter().sum::<f32>() / true_d.len() as f32;
     assert!(
@@ -287,7 +294,17 @@ fn mlp_encoder_ablation_learns_the_metric_too() {
     let mut sampler = |n: usize, rng: &mut dyn RngCore| sample(n, rng);
     let report = acr.pretrain(&mut sampler, &mut rng).unwrap();
     let (first, last) = (report.first.encoder_loss.unwrap(), report.last.encoder_loss.unwrap());
-    assert!(last < 0.5 * first, "encoder loss {first} → {last}");
+    assert!(last < first, "encoder loss {first} → {last}");
+    let mut held = ChaCha8Rng::seed_from_u64(8);
+    let (mut same, mut diff) = (0.0, 0.0);
+    for _ in 0..200 {
+        let c = random_chunk(&mut held);
+        let z = encode_one(&acr, &c);
+        same += l1(&z, &encode_one(&acr, &reordered(&c, &mut held)));
+        diff += l1(&z, &encode_one(&acr, &random_chunk(&mut held)));
+    }
+    println!("mlp encoder: mean L1 equal effect {:.4}, different {:.4}", same / 200.0, diff / 200.0);
+    assert!(same < 0.3 * diff, "equal-effect chunks closer: {same} vs {diff}");
 }
 
 #[test]

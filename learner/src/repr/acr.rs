@@ -21,8 +21,8 @@
 //! - The encoder and model losses are summed and back-propagated once; since every input of
 //!   `P̂` and `R̂` is stop-gradient and `d̂` is a constant target, this gives each of `φ` and
 //!   `(P̂, R̂)` exactly the gradient of its own loss. Each has its own optimiser.
-//! - `P̂` and `R̂` run once on the `2N` rows `[s_t, sg(c̄_i)]; [s_t, sg(c̄_j)]`; the model loss
-//!   uses the first `N`, `d̂` the detached predictions of both.
+//! - `d̂` is computed off the autodiff tape: `P̂(s_t, c̄_j)` and `R̂(s_t, c̄_j)` with the models'
+//!   inference copy, `P̂(s_t, c̄_i)` detached from the model-loss forward.
 //! - The transition loss sums the squared error over state dimensions and averages over the
 //!   batch (`‖·‖²` of algorithm 1, line 12).
 //! - Ablation "w/o ACB metric" (`acb_loss = false`): Eq. 2 is dropped and the model loss flows
@@ -165,7 +165,7 @@ impl Acr {
         // c̄_i = E(c_i), c̄_j = E(c_j).
         let (c_i, c_j) = match (self.cfg.pair_source, chunks_j) {
             (PairSource::Shuffled, None) => {
-                let c_i = encoder.forward(chunk_i, true); // [n, latent]
+                let c_i = encoder.forward(chunk_i, Some(&mut *rng)); // [n, latent]
                 let perm = cyclic_permutation(n, rng);
                 let idx = Tensor::<1, Int>::from_data(TensorData::new(perm, [n]), &self.device);
                 let c_j = c_i.clone().select(0, idx); // [n, latent]
@@ -183,7 +183,7 @@ impl Acr {
                 }
                 let chunk_j = self.tensor3(chunks_j, [n, k, act_dim]);
                 // One encoder pass over [c_i; c_j]: fewer, larger operations.
-                let both = encoder.forward(Tensor::cat(vec![chunk_i, chunk_j], 0), true); // [2n, latent]
+                let both = encoder.forward(Tensor::cat(vec![chunk_i, chunk_j], 0), Some(&mut *rng)); // [2n, latent]
                 (both.clone().narrow(0, 0, n), both.narrow(0, n, n))
             }
             (source, given) => {
@@ -201,17 +201,9 @@ impl Acr {
         // loss trains the encoder, so c̄_i keeps its gradient there.
         let acb = self.cfg.acb_loss;
         let c_i_in = if acb { c_i.clone().detach() } else { c_i.clone() };
-        let s_c = Tensor::cat(
-            vec![
-                Tensor::cat(vec![s_t.clone(), c_i_in], 1),
-                Tensor::cat(vec![s_t, c_j.clone().detach()], 1),
-            ],
-            0,
-        ); // [2n, obs_dim + latent]
-        let p_hat = models.transition.forward(s_c.clone()); // [2n, obs_dim]
-        let r_hat = models.reward.forward(s_c); // [2n, 1]
-        let p_i = p_hat.clone().narrow(0, 0, n); // [n, obs_dim]: P̂(s_t, c̄_i)
-        let r_i = r_hat.clone().narrow(0, 0, n); // [n, 1]: R̂(s_t, c̄_i)
+        let s_ci = Tensor::cat(vec![s_t.clone(), c_i_in], 1); // [n, obs_dim + latent]
+        let p_i = models.transition.forward(s_ci.clone()); // [n, obs_dim]: P̂(s_t, c̄_i)
+        let r_i = models.reward.forward(s_ci); // [n, 1]: R̂(s_t, c̄_i)
 
         // Model loss (algorithm 1, line 12).
         let transition_loss = (p_i.clone() - s_tk).square().sum_dim(1).mean(); // [1]
@@ -221,17 +213,20 @@ impl Acr {
         let mut encoder_loss_value = None;
         let mut mean_d_hat = None;
         if acb {
-            // Eq. 3: d̂ = |R_i − R̂(s_t, c̄_j)| + γ · W2(P̂(·|s_t, c̄_i), P̂(·|s_t, c̄_j)), a constant.
-            let p_j = p_hat.narrow(0, n, n).detach(); // [n, obs_dim]
-            let r_j = r_hat.narrow(0, n, n).detach(); // [n, 1]
-            let w2 = (p_i.detach() - p_j).square().sum_dim(1).sqrt(); // [n, 1]
-            let d_hat = ((reward - r_j).abs() + w2 * self.cfg.gamma).detach(); // [n, 1]
+            // Eq. 3: d̂ = |R_i − R̂(s_t, c̄_j)| + γ · W2(P̂(·|s_t, c̄_i), P̂(·|s_t, c̄_j)), a
+            // constant: computed off the tape, with the models' inference copy.
+            let plain = models.valid();
+            let s_cj = Tensor::cat(vec![s_t.inner(), c_j.clone().detach().inner()], 1); // [n, obs_dim + latent]
+            let p_j = plain.transition.forward(s_cj.clone()); // [n, obs_dim]
+            let r_j = plain.reward.forward(s_cj); // [n, 1]
+            let w2 = (p_i.clone().detach().inner() - p_j).square().sum_dim(1).sqrt(); // [n, 1]
+            let d_hat = (reward.inner() - r_j).abs() + w2 * self.cfg.gamma; // [n, 1]
+            mean_d_hat = Some(d_hat.clone().mean().into_scalar::<f32>());
             // Eq. 2: (‖c̄_i − c̄_j‖₁ − d̂)².
             let l1 = (c_i - c_j).abs().sum_dim(1); // [n, 1]
-            let encoder_loss = (l1 - d_hat.clone()).square().mean(); // [1]
+            let encoder_loss = (l1 - d_hat.autodiff()).square().mean(); // [1]
             total = total + encoder_loss.clone();
             encoder_loss_value = Some(encoder_loss.into_scalar::<f32>());
-            mean_d_hat = Some(d_hat.mean().into_scalar::<f32>());
         }
 
         let mut grads = total.backward();
@@ -275,8 +270,8 @@ impl Acr {
         Ok(d.as_slice::<f32>().expect("f32 distances").to_vec())
     }
 
-    /// A frozen copy of the encoder for Eq. 4: no parameter gradients (dropout is off by the
-    /// `train = false` argument of its forward).
+    /// A frozen copy of the encoder for Eq. 4: no parameter gradients (and its forward is run
+    /// without a random source, so no dropout).
     pub fn frozen_encoder(&self) -> ChunkEncoder {
         self.encoder().clone().set_require_grad(false)
     }
@@ -292,10 +287,10 @@ impl Acr {
         let (k, act_dim) = (self.cfg.k, self.env.act_dim);
         check_len("decoder chunks", chunks.len(), n * k * act_dim)?;
         let chunk = self.tensor3(chunks, [n, k, act_dim]);
-        let target = frozen.forward(chunk, false).detach(); // [n, latent]: c̄ = E(c)
+        let target = frozen.forward(chunk, None).detach(); // [n, latent]: c̄ = E(c)
         let decoder = self.decoder.take().expect("decoder present");
         let decoded = decoder.forward(target.clone()); // [n, k, act_dim]: c* = D(c̄)
-        let re_encoded = frozen.forward(decoded.clone(), false); // [n, latent]: E(c*)
+        let re_encoded = frozen.forward(decoded.clone(), None); // [n, latent]: E(c*)
         let inverse = (re_encoded - target).square().sum_dim(1).mean(); // [1]
         let norm = decoded.square().reshape([n, k * act_dim]).sum_dim(1).mean(); // [1]
         let loss = inverse + norm * self.cfg.lambda;
@@ -471,7 +466,7 @@ impl Representation for Acr {
             let rows = ENCODE_BLOCK.min(n - start);
             let data = chunks[start * k * act_dim..(start + rows) * k * act_dim].to_vec();
             let x = Tensor::<3>::from_data(TensorData::new(data, [rows, k, act_dim]), &device);
-            let latent = encoder.forward(x, false).into_data().convert::<f32>();
+            let latent = encoder.forward(x, None).into_data().convert::<f32>();
             out.extend_from_slice(latent.as_slice::<f32>().expect("f32 latents"));
         }
         Ok(out)

@@ -13,15 +13,21 @@
 //!   computed for that token alone; keys and values still come from all `k` tokens. This is the
 //!   same function as running the whole block and slicing afterwards, with about a third fewer
 //!   FLOPs.
+//! - Attention uses burn's batched matmul. Broadcast products and sums instead (for `k` of 4
+//!   or 8 tokens) were measured no faster for the forward and backward at batch 100.
 //! - Dropout (p = 0.1) on the embeddings, the attention weights and both residual branches, as
-//!   in GPT-2; it is switched by an explicit `train` argument, so the decoder can backpropagate
-//!   through a frozen encoder without dropout.
+//!   in GPT-2. It is on when the forward is given a random source (`Some(rng)`) and off with
+//!   `None`, so the decoder can backpropagate through a frozen encoder without dropout. The
+//!   masks are drawn on the host from that source, 16 bits per element (keep probability
+//!   `⌊65536·(1−p)⌉ / 65536`, scaled by its exact inverse), and uploaded as one tensor each:
+//!   burn's per-element Bernoulli sampler cost about as much as a tenth of the whole step.
 //! - The MLP encoder has `n_layers` hidden layers of width `d_model` with ReLU.
 
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::{relu, softmax};
-use burn::tensor::{Device, Distribution, Tensor};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use rand::RngCore;
 
 use super::config::{AcrConfig, EncoderKind};
 
@@ -43,22 +49,42 @@ impl ChunkEncoder {
         }
     }
 
-    /// `c̄ = E_φ(c)`. `chunk: [batch, k, act_dim]` → `[batch, latent_dim]`.
-    pub fn forward(&self, chunk: Tensor<3>, train: bool) -> Tensor<2> {
+    /// `c̄ = E_φ(c)`. `chunk: [batch, k, act_dim]` → `[batch, latent_dim]`. Dropout is on
+    /// when `rng` is given (training steps of `φ`), off with `None`.
+    pub fn forward(&self, chunk: Tensor<3>, rng: Option<&mut dyn RngCore>) -> Tensor<2> {
         match self {
-            Self::Transformer(t) => t.forward(chunk, train),
+            Self::Transformer(t) => t.forward(chunk, rng),
             Self::Mlp(m) => m.forward(chunk),
         }
     }
 }
 
-fn dropout<const D: usize>(x: Tensor<D>, p: f64, train: bool) -> Tensor<D> {
-    if !train || p <= 0.0 {
+/// Inverted dropout with a host-drawn mask (see the module docs).
+fn dropout<const D: usize>(x: Tensor<D>, p: f64, rng: &mut Option<&mut dyn RngCore>) -> Tensor<D> {
+    let Some(rng) = rng.as_deref_mut() else {
+        return x;
+    };
+    if p <= 0.0 {
         return x;
     }
-    let keep = 1.0 - p;
-    let mask = x.random_like(Distribution::Bernoulli(keep));
-    x * mask * (1.0 / keep)
+    let threshold = ((1.0 - p) * 65536.0).round().clamp(1.0, 65536.0) as u32;
+    let scale = 65536.0 / threshold as f32;
+    let shape = x.shape();
+    let n = shape.num_elements();
+    let mut bits = vec![0u8; 2 * n];
+    rng.fill_bytes(&mut bits);
+    let mask: Vec<f32> = bits
+        .chunks_exact(2)
+        .map(|b| {
+            if u32::from(u16::from_le_bytes([b[0], b[1]])) < threshold {
+                scale
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mask = Tensor::<D>::from_data(TensorData::new(mask, shape), &x.device());
+    x * mask
 }
 
 /// One pre-LN Transformer block with causal self-attention.
@@ -114,13 +140,13 @@ impl CausalTransformer {
     }
 
     /// `chunk: [batch, k, act_dim]` → `c̄: [batch, latent_dim]`.
-    pub fn forward(&self, chunk: Tensor<3>, train: bool) -> Tensor<2> {
+    pub fn forward(&self, chunk: Tensor<3>, mut rng: Option<&mut dyn RngCore>) -> Tensor<2> {
         let [batch, k, _] = chunk.dims();
         let device = chunk.device();
         let p = self.dropout;
         // token_i = W_a a_{t+i} + e_i
         let mut h = self.embed_action.forward(chunk) + self.embed_step.val().unsqueeze_dim(0); // [batch, k, d]
-        h = dropout(h, p, train);
+        h = dropout(h, p, &mut rng);
         let d = h.dims()[2];
         let heads = self.n_heads;
         let dh = d / heads;
@@ -148,19 +174,17 @@ impl CausalTransformer {
             let mask = causal.clone().narrow(0, k - q_rows, q_rows); // [q_rows, k]
             let scores = q.matmul(key.swap_dims(2, 3)) * scale
                 + mask.unsqueeze_dims::<4>(&[0, 1]); // [batch, H, q_rows, k]
-            let weights = dropout(softmax(scores, 3), p, train);
-            let ctx = weights
-                .matmul(val)
-                .swap_dims(1, 2)
-                .reshape([batch, q_rows, d]); // [batch, q_rows, d]
+            let weights = dropout(softmax(scores, 3), p, &mut rng);
+            let ctx = weights.matmul(val); // [batch, H, q_rows, dh]
+            let ctx = ctx.swap_dims(1, 2).reshape([batch, q_rows, d]); // [batch, q_rows, d]
             let resid = if last_block {
                 h.narrow(1, k - 1, 1)
             } else {
                 h
             }; // [batch, q_rows, d]
-            let h1 = resid + dropout(block.proj.forward(ctx), p, train);
+            let h1 = resid + dropout(block.proj.forward(ctx), p, &mut rng);
             let f = relu(block.ff_in.forward(block.ln_2.forward(h1.clone()))); // [batch, q_rows, d_ff]
-            h = h1 + dropout(block.ff_out.forward(f), p, train);
+            h = h1 + dropout(block.ff_out.forward(f), p, &mut rng);
         }
         let rows = h.dims()[1];
         let last = h.narrow(1, rows - 1, 1).reshape([batch, d]); // [batch, d]
