@@ -50,7 +50,9 @@ fn timed(f: impl FnOnce()) -> (f64, Option<f64>) {
     let start = Instant::now();
     f();
     let wall = start.elapsed().as_secs_f64();
-    let cpu = cpu0.zip(thread_cpu_ns()).map(|(a, b)| (b - a) as f64 * 1e-9);
+    let cpu = cpu0
+        .zip(thread_cpu_ns())
+        .map(|(a, b)| (b - a) as f64 * 1e-9);
     (wall, cpu)
 }
 
@@ -61,10 +63,18 @@ fn median(values: &mut [f64]) -> f64 {
 
 fn main() {
     // MuJoCo runs on the calling thread (no thread pool is set up), and so does everything here.
-    let rounds: usize = std::env::var("ENVS_BENCH_ROUNDS").ok().and_then(|v| v.parse().ok()).unwrap_or(9);
-    let scale: f64 = std::env::var("ENVS_BENCH_SCALE").ok().and_then(|v| v.parse().ok()).unwrap_or(1.0);
+    let rounds: usize = std::env::var("ENVS_BENCH_ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(9);
+    let scale: f64 = std::env::var("ENVS_BENCH_SCALE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1.0);
     let mut results = Vec::new();
-    println!("medians of {rounds} alternating rounds, one thread; overhead = env time / raw time − 1");
+    println!(
+        "medians of {rounds} alternating rounds, one thread; overhead = env time / raw time − 1"
+    );
     println!(
         "{:<18} {:>12} {:>12} {:>14} {:>14} {:>6}",
         "env", "env steps/s", "raw steps/s", "overhead wall", "overhead cpu", "same"
@@ -73,17 +83,26 @@ fn main() {
         let mut env = envs::make(name).expect("env builds");
         let spec = env.spec().clone();
         let episode = spec.max_episode_steps as usize;
-        let mut steps = ((steps_per_round(spec.frame_skip) as f64) * scale).max(episode as f64) as usize;
+        let mut steps =
+            ((steps_per_round(spec.frame_skip) as f64) * scale).max(episode as f64) as usize;
         // End mid-episode, so that the final states of the two loops can be compared.
         if steps.is_multiple_of(episode) {
             steps += episode / 2;
         }
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let actions: Vec<Vec<f32>> = (0..steps)
-            .map(|_| spec.act_low.iter().zip(&spec.act_high).map(|(&l, &h)| rng.random_range(l..=h)).collect())
+            .map(|_| {
+                spec.act_low
+                    .iter()
+                    .zip(&spec.act_high)
+                    .map(|(&l, &h)| rng.random_range(l..=h))
+                    .collect()
+            })
             .collect();
-        let actions_f64: Vec<Vec<f64>> =
-            actions.iter().map(|a| a.iter().map(|&x| x as f64).collect()).collect();
+        let actions_f64: Vec<Vec<f64>> = actions
+            .iter()
+            .map(|a| a.iter().map(|&x| x as f64).collect())
+            .collect();
 
         let model = env.sim().model().clone();
         let mut data = MjData::new(&model);
@@ -148,7 +167,8 @@ fn main() {
         let env_rate = median(&mut env_rates);
         let raw_rate = median(&mut raw_rates);
         let overhead_wall = 100.0 * (median(&mut wall_ratios) - 1.0);
-        let overhead_cpu = (cpu_ratios.len() == rounds).then(|| 100.0 * (median(&mut cpu_ratios) - 1.0));
+        let overhead_cpu =
+            (cpu_ratios.len() == rounds).then(|| 100.0 * (median(&mut cpu_ratios) - 1.0));
         let cpu_text = overhead_cpu.map_or("n/a".to_string(), |o| format!("{o:.1}%"));
         let same = if same_trajectory { "yes" } else { "NO" };
         println!(
@@ -164,5 +184,8 @@ fn main() {
             "same_trajectory": same_trajectory,
         }));
     }
-    println!("{}", serde_json::json!({ "bench": "envs", "results": results }));
+    println!(
+        "{}",
+        serde_json::json!({ "bench": "envs", "results": results })
+    );
 }

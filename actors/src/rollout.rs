@@ -49,7 +49,9 @@ impl FromStr for RolloutPolicy {
         match s {
             "zero" => Ok(RolloutPolicy::Zero),
             "random" => Ok(RolloutPolicy::Random),
-            other => Err(format!("unknown rollout policy '{other}': expected zero or random")),
+            other => Err(format!(
+                "unknown rollout policy '{other}': expected zero or random"
+            )),
         }
     }
 }
@@ -91,7 +93,10 @@ pub fn run_rollout(
         let mut length = 0u32;
         loop {
             if policy == RolloutPolicy::Random {
-                for (a, (&low, &high)) in action.iter_mut().zip(spec.act_low.iter().zip(&spec.act_high)) {
+                for (a, (&low, &high)) in action
+                    .iter_mut()
+                    .zip(spec.act_low.iter().zip(&spec.act_high))
+                {
                     *a = policy_rng.random_range(low..=high);
                 }
             }
@@ -118,7 +123,11 @@ pub fn run_rollout(
         mean_return,
         std_return,
         mean_episode_length,
-        env_steps_per_second: if elapsed > 0.0 { total_steps as f64 / elapsed } else { 0.0 },
+        env_steps_per_second: if elapsed > 0.0 {
+            total_steps as f64 / elapsed
+        } else {
+            0.0
+        },
         returns,
     })
 }

@@ -13,9 +13,16 @@ fn trajectory(env: &mut dyn Env, seed: u64, episodes: u32, steps_per_episode: u3
     let mut bits = Vec::new();
     let mut action = vec![0.0f32; spec.act_dim];
     for episode in 0..episodes {
-        bits.extend(env.reset(if episode == 0 { Some(seed) } else { None }).iter().map(|x| x.to_bits()));
+        bits.extend(
+            env.reset(if episode == 0 { Some(seed) } else { None })
+                .iter()
+                .map(|x| x.to_bits()),
+        );
         for _ in 0..steps_per_episode.min(spec.max_episode_steps) {
-            for (a, (&l, &h)) in action.iter_mut().zip(spec.act_low.iter().zip(&spec.act_high)) {
+            for (a, (&l, &h)) in action
+                .iter_mut()
+                .zip(spec.act_low.iter().zip(&spec.act_high))
+            {
                 *a = policy.random_range(l..=h);
             }
             let step = env.step(&action).unwrap();
@@ -39,7 +46,10 @@ fn two_envs_with_one_seed_agree_bit_for_bit() {
         assert_eq!(ta, again, "{name}: reseeding did not replay");
         // Another seed gives another trajectory.
         let other = trajectory(b.as_mut(), 43, 3, 200);
-        assert_ne!(ta, other, "{name}: seeds 42 and 43 gave the same trajectory");
+        assert_ne!(
+            ta, other,
+            "{name}: seeds 42 and 43 gave the same trajectory"
+        );
     }
 }
 
@@ -49,7 +59,10 @@ fn reset_without_a_seed_continues_the_stream() {
         let mut env = envs::make(name).unwrap();
         let first = env.reset(Some(5)).to_vec();
         let second = env.reset(None).to_vec();
-        assert_ne!(first, second, "{name}: reset(None) repeated the seeded reset");
+        assert_ne!(
+            first, second,
+            "{name}: reset(None) repeated the seeded reset"
+        );
         // Seeding again restarts the stream: the same two initial states.
         assert_eq!(env.reset(Some(5)), &first[..], "{name}");
         assert_eq!(env.reset(None), &second[..], "{name}");
@@ -60,15 +73,39 @@ fn reset_without_a_seed_continues_the_stream() {
 /// default float parser may be one ulp off, Rust's `str::parse` is correctly rounded.
 fn rollout_line(env: &str, seed: &str) -> (serde_json::Value, Vec<f64>) {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_actor"))
-        .args(["--env", env, "--rollout", "random", "--episodes", "2", "--seed", seed])
+        .args([
+            "--env",
+            env,
+            "--rollout",
+            "random",
+            "--episodes",
+            "2",
+            "--seed",
+            seed,
+        ])
         .env("RUST_LOG", "warn")
         .output()
         .expect("actor binary runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8(out.stdout).unwrap();
-    assert_eq!(stdout.lines().count(), 1, "one JSON line expected: {stdout}");
-    let returns_text = stdout.split("\"returns\":[").nth(1).and_then(|r| r.split(']').next()).unwrap();
-    let returns = returns_text.split(',').map(|r| r.parse::<f64>().unwrap()).collect();
+    assert_eq!(
+        stdout.lines().count(),
+        1,
+        "one JSON line expected: {stdout}"
+    );
+    let returns_text = stdout
+        .split("\"returns\":[")
+        .nth(1)
+        .and_then(|r| r.split(']').next())
+        .unwrap();
+    let returns = returns_text
+        .split(',')
+        .map(|r| r.parse::<f64>().unwrap())
+        .collect();
     (serde_json::from_str(stdout.trim()).unwrap(), returns)
 }
 
@@ -78,9 +115,15 @@ fn rollouts_agree_across_processes() {
         let (first, there) = rollout_line(name, "17");
         let (second, there_again) = rollout_line(name, "17");
         for key in ["mean_return", "std_return", "mean_episode_length"] {
-            assert_eq!(first[key], second[key], "{name}: {key} differs between two processes");
+            assert_eq!(
+                first[key], second[key],
+                "{name}: {key} differs between two processes"
+            );
         }
-        assert_eq!(there, there_again, "{name}: returns differ between two processes");
+        assert_eq!(
+            there, there_again,
+            "{name}: returns differ between two processes"
+        );
         // And this process computes the very same returns.
         let here = run_rollout(name, RolloutPolicy::Random, 2, 17).unwrap();
         assert_eq!(
@@ -95,7 +138,15 @@ fn rollouts_agree_across_processes() {
 fn rollout_line_has_the_documented_fields() {
     let (line, returns) = rollout_line("reacher-turn", "3");
     assert_eq!(returns.len(), 2);
-    for key in ["env", "policy", "episodes", "mean_return", "std_return", "mean_episode_length", "env_steps_per_second"] {
+    for key in [
+        "env",
+        "policy",
+        "episodes",
+        "mean_return",
+        "std_return",
+        "mean_episode_length",
+        "env_steps_per_second",
+    ] {
         assert!(line.get(key).is_some(), "missing {key}: {line}");
     }
     assert_eq!(line["env"], "reacher-turn");

@@ -13,7 +13,11 @@ fn episodes_truncate_at_the_time_limit_and_never_terminate() {
             for t in 1..=spec.max_episode_steps {
                 let step = env.step(&zero).unwrap();
                 assert!(!step.terminated, "{name}: terminated at step {t}");
-                assert_eq!(step.truncated, t == spec.max_episode_steps, "{name}: step {t}");
+                assert_eq!(
+                    step.truncated,
+                    t == spec.max_episode_steps,
+                    "{name}: step {t}"
+                );
                 assert_eq!(env.elapsed_steps(), t);
             }
             // The episode is over: a further step is an error until reset.
@@ -31,7 +35,10 @@ fn a_step_before_reset_is_an_error() {
         let mut env = envs::make(name).unwrap();
         let act_dim = env.spec().act_dim;
         let err = env.step(&vec![0.0; act_dim]).unwrap_err();
-        assert!(matches!(err, EnvError::StepBeforeReset { .. }), "{name}: {err}");
+        assert!(
+            matches!(err, EnvError::StepBeforeReset { .. }),
+            "{name}: {err}"
+        );
         assert!(err.to_string().contains("before reset"), "{err}");
     }
 }
@@ -47,17 +54,28 @@ fn nan_infinite_and_wrong_length_actions_are_rejected() {
             action[act_dim - 1] = bad;
             let err = env.step(&action).unwrap_err();
             let msg = err.to_string();
-            assert!(matches!(err, EnvError::NonFiniteAction { .. }), "{name}: {msg}");
             assert!(
-                msg.contains(name) && msg.contains(&format!("index {}", act_dim - 1)) && msg.contains("expected finite"),
+                matches!(err, EnvError::NonFiniteAction { .. }),
+                "{name}: {msg}"
+            );
+            assert!(
+                msg.contains(name)
+                    && msg.contains(&format!("index {}", act_dim - 1))
+                    && msg.contains("expected finite"),
                 "{msg}"
             );
         }
         for len in [0, act_dim - 1, act_dim + 1] {
             let err = env.step(&vec![0.0; len]).unwrap_err();
             let msg = err.to_string();
-            assert!(matches!(err, EnvError::ActionLength { .. }), "{name}: {msg}");
-            assert!(msg.contains(&format!("has {len} values: expected {act_dim}")), "{msg}");
+            assert!(
+                matches!(err, EnvError::ActionLength { .. }),
+                "{name}: {msg}"
+            );
+            assert!(
+                msg.contains(&format!("has {len} values: expected {act_dim}")),
+                "{msg}"
+            );
         }
         // Rejected actions change nothing.
         assert_eq!(env.elapsed_steps(), 0);
@@ -78,5 +96,10 @@ fn out_of_range_actions_are_clamped_by_mujoco() {
     let (obs_a, reward_a) = (sa.obs.to_vec(), sa.reward);
     let sb = b.step(&[1.0, -1.0]).unwrap();
     assert_eq!(obs_a, sb.obs);
-    assert!((sb.reward - reward_a - 198.0).abs() < 1e-3, "{} vs {}", sb.reward, reward_a);
+    assert!(
+        (sb.reward - reward_a - 198.0).abs() < 1e-3,
+        "{} vs {}",
+        sb.reward,
+        reward_a
+    );
 }

@@ -25,7 +25,11 @@ fn maze_velocity_clip_equals_the_originals_set_state_path() {
     data.forward();
     let mut clipped = 0;
     for t in 0..300 {
-        let action = if t % 50 < 25 { [0.3f32, 1.5] } else { [-1.0, -0.7] };
+        let action = if t % 50 < 25 {
+            [0.3f32, 1.5]
+        } else {
+            [-1.0, -0.7]
+        };
         let obs = env.step(&action).unwrap().obs.to_vec();
         if data.qvel().iter().any(|v| v.abs() > 5.0) {
             clipped += 1;
@@ -37,11 +41,24 @@ fn maze_velocity_clip_equals_the_originals_set_state_path() {
             *c = a.clamp(-1.0, 1.0) as f64;
         }
         data.step();
-        let reference = [data.qpos()[0], data.qpos()[1], data.qvel()[0], data.qvel()[1]];
+        let reference = [
+            data.qpos()[0],
+            data.qpos()[1],
+            data.qvel()[0],
+            data.qvel()[1],
+        ];
         let reference: Vec<u32> = reference.iter().map(|&x| (x as f32).to_bits()).collect();
-        assert_eq!(obs.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), reference, "step {t}");
+        assert_eq!(
+            obs.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+            reference,
+            "step {t}"
+        );
         let qpos_bits: Vec<u64> = env.sim().qpos().iter().map(|x| x.to_bits()).collect();
-        assert_eq!(qpos_bits, data.qpos().iter().map(|x| x.to_bits()).collect::<Vec<_>>(), "step {t}");
+        assert_eq!(
+            qpos_bits,
+            data.qpos().iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+            "step {t}"
+        );
     }
     assert!(clipped > 0, "the clip never acted; the test proves nothing");
 }
@@ -58,7 +75,9 @@ fn mocap_target_equals_a_static_target_moved_through_body_pos() {
     let xml = ReacherKind::Vertical.xml().replace(r#" mocap="true""#, "");
     let mut model = MjModel::from_xml_string(&xml).unwrap();
     let target_id = model.name_to_id(MjtObjBase::mjOBJ_BODY, "target").unwrap();
-    let tip_id = model.name_to_id(MjtObjBase::mjOBJ_BODY, "fingertip").unwrap();
+    let tip_id = model
+        .name_to_id(MjtObjBase::mjOBJ_BODY, "fingertip")
+        .unwrap();
     model.body_pos_mut()[target_id] = target;
     let mut data = MjData::new(&model);
     data.qpos_mut().copy_from_slice(&qpos0);
@@ -72,7 +91,9 @@ fn mocap_target_equals_a_static_target_moved_through_body_pos() {
         // Pre-step reward of the original, from xpos.
         let tip = data.xpos()[tip_id];
         let tgt = data.xpos()[target_id];
-        let dist = ((tip[0] - tgt[0]).powi(2) + (tip[1] - tgt[1]).powi(2) + (tip[2] - tgt[2]).powi(2)).sqrt();
+        let dist =
+            ((tip[0] - tgt[0]).powi(2) + (tip[1] - tgt[1]).powi(2) + (tip[2] - tgt[2]).powi(2))
+                .sqrt();
         let ctrl: f64 = action.iter().map(|&a| (a as f64).powi(2)).sum();
         let expected = (-dist - ctrl) as f32;
         for (c, a) in data.ctrl_mut().iter_mut().zip(action) {
@@ -84,7 +105,12 @@ fn mocap_target_equals_a_static_target_moved_through_body_pos() {
         let tip = data.xpos()[tip_id];
         let tgt = data.xpos()[target_id];
         for i in 0..3 {
-            assert_eq!(obs[8 + i].to_bits(), ((tip[i] - tgt[i]) as f32).to_bits(), "step {t}: obs[{}]", 8 + i);
+            assert_eq!(
+                obs[8 + i].to_bits(),
+                ((tip[i] - tgt[i]) as f32).to_bits(),
+                "step {t}: obs[{}]",
+                8 + i
+            );
         }
         let bits = |q: &[f64]| q.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(env.sim().qpos()), bits(data.qpos()), "step {t}: qpos");

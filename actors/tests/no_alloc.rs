@@ -42,10 +42,18 @@ fn step_and_reset_do_not_allocate() {
         let at_make = allocations();
         let mut env = envs::make(name).unwrap();
         // The counter sees allocations: building an env makes some (its buffers, its spec).
-        assert!(allocations() > at_make, "{name}: the counting allocator counted nothing");
+        assert!(
+            allocations() > at_make,
+            "{name}: the counting allocator counted nothing"
+        );
         let spec = env.spec().clone();
         let actions: Vec<Vec<f32>> = (0..spec.max_episode_steps * 2)
-            .map(|t| spec.act_high.iter().map(|&h| h * ((t as f32) * 0.7).sin()).collect())
+            .map(|t| {
+                spec.act_high
+                    .iter()
+                    .map(|&h| h * ((t as f32) * 0.7).sin())
+                    .collect()
+            })
             .collect();
         env.reset(Some(0));
         let before = allocations();
@@ -59,7 +67,13 @@ fn step_and_reset_do_not_allocate() {
         }
         env.reset(Some(1));
         let after = allocations();
-        assert_eq!(after - before, 0, "{name}: {} allocations in {} steps", after - before, actions.len());
+        assert_eq!(
+            after - before,
+            0,
+            "{name}: {} allocations in {} steps",
+            after - before,
+            actions.len()
+        );
         assert!(reward.is_finite());
     }
 }

@@ -69,7 +69,10 @@ fn reacher_push_rejects_boxes_in_the_floor() {
         let (box_x, box_z, angle) = (qpos[2], qpos[3], qpos[4]);
         assert!(within(box_x, -0.2, 0.2) && within(box_z, 0.03, 0.05) && within(angle, -PI, PI));
         // Accepted boxes clear the floor: z > 0.04 (|cos θ| + |sin θ|).
-        assert!(box_z > 0.04 * (angle.cos().abs() + angle.sin().abs()), "z {box_z} angle {angle}");
+        assert!(
+            box_z > 0.04 * (angle.cos().abs() + angle.sin().abs()),
+            "z {box_z} angle {angle}"
+        );
         let tilt = (angle.rem_euclid(PI / 2.0)).min(PI / 2.0 - angle.rem_euclid(PI / 2.0));
         max_tilt = max_tilt.max(tilt);
         assert!(qvel[2..].iter().all(|&v| v == 0.0), "{qvel:?}");
@@ -116,13 +119,19 @@ fn striker_resets_draw_the_goal_and_face_it_to_the_ball() {
         assert!(qpos[..7].iter().all(|&q| q == 0.0));
         assert_eq!(&qpos[7..9], &[-0.175, 0.5]);
         let goal = [qpos[9], qpos[10]];
-        assert!(within(goal[0], 0.15, 0.7) && within(goal[1], 0.1, 1.0), "{goal:?}");
+        assert!(
+            within(goal[0], 0.15, 0.7) && within(goal[1], 0.1, 1.0),
+            "{goal:?}"
+        );
         assert!(((0.5 - goal[0]).powi(2) + (-0.175 - goal[1]).powi(2)).sqrt() > 0.17);
         assert_eq!(qpos[11], -0.323);
         // The original divides by 3.14, not π.
         #[allow(clippy::approx_constant)]
         let expected_qz = -((0.5 - goal[0]) / (-0.175 - goal[1] + 1e-8)).atan() / 3.14;
-        assert_eq!((qpos[12], qpos[13], qpos[14], qpos[15]), (1.0, 0.0, 0.0, expected_qz));
+        assert_eq!(
+            (qpos[12], qpos[13], qpos[14], qpos[15]),
+            (1.0, 0.0, 0.0, expected_qz)
+        );
         assert!(qvel[..7].iter().all(|&v| within(v, -0.1, 0.1)));
         assert!(qvel[7..].iter().all(|&v| v == 0.0));
         let s = env.task().strike_state();
@@ -158,17 +167,34 @@ fn maze_resets_start_near_every_open_cell() {
             env.reset(if i == 0 { Some(3) } else { None });
             let (qpos, qvel) = (env.sim().qpos(), env.sim().qvel());
             let cell = (qpos[0].round() as usize, qpos[1].round() as usize);
-            let idx = cells.iter().position(|&c| c == cell).unwrap_or_else(|| panic!("{kind:?}: {qpos:?} is no reset cell"));
-            assert!((qpos[0] - cell.0 as f64).abs() <= 0.1 && (qpos[1] - cell.1 as f64).abs() <= 0.1);
+            let idx = cells
+                .iter()
+                .position(|&c| c == cell)
+                .unwrap_or_else(|| panic!("{kind:?}: {qpos:?} is no reset cell"));
+            assert!(
+                (qpos[0] - cell.0 as f64).abs() <= 0.1 && (qpos[1] - cell.1 as f64).abs() <= 0.1
+            );
             seen[idx] = true;
             velocities.extend_from_slice(qvel);
         }
-        assert!(seen.iter().all(|&s| s), "{kind:?}: some reset cells never drawn");
+        assert!(
+            seen.iter().all(|&s| s),
+            "{kind:?}: some reset cells never drawn"
+        );
         // qvel ~ N(0, 0.1²): sample mean near 0, standard deviation near 0.1.
         let n = velocities.len() as f64;
         let mean = velocities.iter().sum::<f64>() / n;
         let std = (velocities.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
-        assert!(mean.abs() < 0.01 && (std - 0.1).abs() < 0.005, "{kind:?}: mean {mean} std {std}");
-        assert_eq!(env.task().target(), [cells.last().unwrap().0 as f64, cells.last().unwrap().1 as f64]);
+        assert!(
+            mean.abs() < 0.01 && (std - 0.1).abs() < 0.005,
+            "{kind:?}: mean {mean} std {std}"
+        );
+        assert_eq!(
+            env.task().target(),
+            [
+                cells.last().unwrap().0 as f64,
+                cells.last().unwrap().1 as f64
+            ]
+        );
     }
 }

@@ -48,7 +48,11 @@ fn reacher_vertical_reward_is_minus_distance_minus_control() {
     // joint0 = π/2 about −y turns the arm straight up: the tip is at (0, 0, 0.25 + 0.41).
     env.set_state(&[FRAC_PI_2, 0.0], &[0.0, 0.0]).unwrap();
     let r = env.step(&[0.0, 0.0]).unwrap().reward;
-    assert_reward(r, -norm(&sub([0.0, 0.0, 0.66], target)), "arm up, zero action");
+    assert_reward(
+        r,
+        -norm(&sub([0.0, 0.0, 0.66], target)),
+        "arm up, zero action",
+    );
 
     // joint1 = π/2 folds the second link up: the tip is at (0.2, 0, 0.25 + 0.21).
     env.set_state(&[0.0, FRAC_PI_2], &[0.0, 0.0]).unwrap();
@@ -69,13 +73,25 @@ fn reacher_turn_reward_uses_the_spinner_tip() {
     let obs = env.set_target(target[0], target[2]).to_vec();
     let tip = [0.35, 0.0, 0.39];
     let r = env.step(&action).unwrap().reward;
-    assert_reward(r, -10.0 * norm(&sub(tip, target)) - 0.5 * ctrl, "spinner at 0");
-    assert!((obs[9] as f64 - 0.35).abs() < 1e-6 && (obs[10] as f64 - 0.39).abs() < 1e-6, "{obs:?}");
+    assert_reward(
+        r,
+        -10.0 * norm(&sub(tip, target)) - 0.5 * ctrl,
+        "spinner at 0",
+    );
+    assert!(
+        (obs[9] as f64 - 0.35).abs() < 1e-6 && (obs[10] as f64 - 0.39).abs() < 1e-6,
+        "{obs:?}"
+    );
 
     // Spinner at π/2 about −y: its local z points to −x, so the tip is at (0.21, 0, 0.25).
-    env.set_state(&[FRAC_PI_2, 0.0, FRAC_PI_2], &[0.0; 3]).unwrap();
+    env.set_state(&[FRAC_PI_2, 0.0, FRAC_PI_2], &[0.0; 3])
+        .unwrap();
     let r = env.step(&action).unwrap().reward;
-    assert_reward(r, -10.0 * norm(&sub([0.21, 0.0, 0.25], target)) - 0.5 * ctrl, "spinner at π/2");
+    assert_reward(
+        r,
+        -10.0 * norm(&sub([0.21, 0.0, 0.25], target)) - 0.5 * ctrl,
+        "spinner at π/2",
+    );
 }
 
 #[test]
@@ -83,7 +99,8 @@ fn reacher_push_reward_weighs_box_to_target_and_tip_to_box() {
     let mut env = ReacherEnv::new(ReacherKind::Push).unwrap();
     env.reset(Some(0));
     // Arm up; box at x 0.1, z 0.04, angle 0.
-    env.set_state(&[FRAC_PI_2, 0.0, 0.1, 0.04, 0.0], &[0.0; 5]).unwrap();
+    env.set_state(&[FRAC_PI_2, 0.0, 0.1, 0.04, 0.0], &[0.0; 5])
+        .unwrap();
     env.set_target(-0.1, 0.03);
     let (tip, box_pos, target) = ([0.0, 0.0, 0.66], [0.1, 0.0, 0.04], [-0.1, 0.0, 0.03]);
     let action = [-0.3f32, 0.4];
@@ -111,8 +128,7 @@ fn pusher_reward_is_distance_control_and_near_terms() {
     let action = [1.0f32, -1.0, 0.5, 0.0, 0.0, 2.0, -2.0];
     let ctrl: f64 = action.iter().map(|&a| (a as f64).powi(2)).sum();
     let r = env.step(&action).unwrap().reward;
-    let expected =
-        -norm(&sub(obj, goal)) - 0.1 * ctrl - 0.5 * norm(&sub(obj, ARM3D_TIP_AT_ZERO));
+    let expected = -norm(&sub(obj, goal)) - 0.1 * ctrl - 0.5 * norm(&sub(obj, ARM3D_TIP_AT_ZERO));
     assert_reward(r, expected, "pusher");
 }
 
@@ -147,7 +163,8 @@ fn striker_rewards(live_view: bool) -> (Vec<f32>, Vec<f64>) {
 
     // 1. Arm at 0, ball at its start (0.5, −0.175): far from the paddle, not striked.
     let ball1 = [0.5, -0.175, -0.27];
-    env.set_state(&striker_qpos(0.0, [ball1[0], ball1[1]], goal), &[0.0; 15]).unwrap();
+    env.set_state(&striker_qpos(0.0, [ball1[0], ball1[1]], goal), &[0.0; 15])
+        .unwrap();
     found.push(env.step(&[0.0; 7]).unwrap().reward);
     let d_goal1 = norm(&sub(ball1, goal3));
     let mut min_dist = d_goal1;
@@ -158,7 +175,8 @@ fn striker_rewards(live_view: bool) -> (Vec<f32>, Vec<f64>) {
     let lift = (0.27f64 / 0.721).asin();
     let tip2 = striker_tip(lift);
     let ball2 = [tip2[0] + 0.05, tip2[1] + 0.02, -0.27];
-    env.set_state(&striker_qpos(lift, [ball2[0], ball2[1]], goal), &[0.0; 15]).unwrap();
+    env.set_state(&striker_qpos(lift, [ball2[0], ball2[1]], goal), &[0.0; 15])
+        .unwrap();
     let action = [0.5f32, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0];
     found.push(env.step(&action).unwrap().reward);
     min_dist = min_dist.min(norm(&sub(ball2, goal3)));
@@ -167,7 +185,8 @@ fn striker_rewards(live_view: bool) -> (Vec<f32>, Vec<f64>) {
 
     // 3. Arm back at 0; the ball stays. Latched: the near term measures from the strike
     // position; live view: from the current tip.
-    env.set_state(&striker_qpos(0.0, [ball2[0], ball2[1]], goal), &[0.0; 15]).unwrap();
+    env.set_state(&striker_qpos(0.0, [ball2[0], ball2[1]], goal), &[0.0; 15])
+        .unwrap();
     found.push(env.step(&[0.0; 7]).unwrap().reward);
     let from = if live_view { ARM3D_TIP_AT_ZERO } else { tip2 };
     expected.push(-3.0 * min_dist + 0.5 * -norm(&sub(ball2, from)));
@@ -218,7 +237,8 @@ fn thrower_rewards(live_view: bool) -> (Vec<f32>, Vec<f64>) {
 
     // 1. Ball in the air: the current ball position counts.
     let ball1 = [0.3, 0.2, 0.1];
-    env.set_state(&thrower_qpos(slides, ball1), &[0.0; 15]).unwrap();
+    env.set_state(&thrower_qpos(slides, ball1), &[0.0; 15])
+        .unwrap();
     let action = [10.0f32, 0.0, 0.0, 0.0, 0.0, 0.0, -15.0];
     found.push(env.step(&action).unwrap().reward);
     expected.push(-dist_xy(ball1) - 0.002 * 325.0);
@@ -226,14 +246,16 @@ fn thrower_rewards(live_view: bool) -> (Vec<f32>, Vec<f64>) {
 
     // 2. Ball below z = −0.25: it hits here.
     let ball2 = [0.4, 0.55, -0.26];
-    env.set_state(&thrower_qpos(slides, ball2), &[0.0; 15]).unwrap();
+    env.set_state(&thrower_qpos(slides, ball2), &[0.0; 15])
+        .unwrap();
     found.push(env.step(&[0.0; 7]).unwrap().reward);
     expected.push(-dist_xy(ball2));
     assert!(env.task().throw_state().hit);
 
     // 3. Ball elsewhere: latched, the hit location still counts; live view, the ball does.
     let ball3 = [0.9, 0.1, -0.3];
-    env.set_state(&thrower_qpos(slides, ball3), &[0.0; 15]).unwrap();
+    env.set_state(&thrower_qpos(slides, ball3), &[0.0; 15])
+        .unwrap();
     found.push(env.step(&[0.0; 7]).unwrap().reward);
     expected.push(-dist_xy(if live_view { ball3 } else { ball2 }));
     (found, expected)
@@ -266,17 +288,21 @@ fn maze_reward_is_sparse_and_computed_after_the_step() {
     env.set_state(&goal, &[0.0, 0.0]).unwrap();
     assert_eq!(env.step(&[0.0, 0.0]).unwrap().reward, 1.0);
     // 0.45 away: inside; 0.6 away: outside.
-    env.set_state(&[goal[0] - 0.45, goal[1]], &[0.0, 0.0]).unwrap();
+    env.set_state(&[goal[0] - 0.45, goal[1]], &[0.0, 0.0])
+        .unwrap();
     assert_eq!(env.step(&[0.0, 0.0]).unwrap().reward, 1.0);
-    env.set_state(&[goal[0] - 0.6, goal[1]], &[0.0, 0.0]).unwrap();
+    env.set_state(&[goal[0] - 0.6, goal[1]], &[0.0, 0.0])
+        .unwrap();
     assert_eq!(env.step(&[0.0, 0.0]).unwrap().reward, 0.0);
 
     // After the step, not before: 0.502 away moving toward the goal at 1 m/s arrives within
     // 0.5 during the step (0.01 m), so the post-step reward is 1 while the pre-step state is out.
-    env.set_state(&[goal[0] - 0.502, goal[1]], &[1.0, 0.0]).unwrap();
+    env.set_state(&[goal[0] - 0.502, goal[1]], &[1.0, 0.0])
+        .unwrap();
     assert_eq!(env.step(&[0.0, 0.0]).unwrap().reward, 1.0);
     // And the reverse: 0.498 away moving off at 1 m/s leaves during the step.
-    env.set_state(&[goal[0] - 0.498, goal[1]], &[-1.0, 0.0]).unwrap();
+    env.set_state(&[goal[0] - 0.498, goal[1]], &[-1.0, 0.0])
+        .unwrap();
     assert_eq!(env.step(&[0.0, 0.0]).unwrap().reward, 0.0);
 }
 
@@ -290,7 +316,10 @@ fn maze_dynamics_clip_velocity_and_damp_implicitly() {
     env.set_state(&[1.0, 1.0], &[0.0, 0.0]).unwrap();
     let obs = env.step(&[1.0, 0.0]).unwrap().obs.to_vec();
     let v = 100.0 * 0.01 / (mass + 0.01);
-    assert!((obs[2] as f64 - v).abs() < 1e-6 && (v - 0.23816).abs() < 1e-5, "{obs:?} vs {v}");
+    assert!(
+        (obs[2] as f64 - v).abs() < 1e-6 && (v - 0.23816).abs() < 1e-5,
+        "{obs:?} vs {v}"
+    );
     // Actions beyond ±1 are clipped to ±1 (D4RL clips before the step).
     env.set_state(&[1.0, 1.0], &[0.0, 0.0]).unwrap();
     let obs2 = env.step(&[7.0, 0.0]).unwrap().obs.to_vec();
@@ -299,5 +328,8 @@ fn maze_dynamics_clip_velocity_and_damp_implicitly() {
     env.set_state(&[3.0, 3.0], &[10.0, -10.0]).unwrap();
     let obs = env.step(&[0.0, 0.0]).unwrap().obs.to_vec();
     let v = 5.0 * mass / (mass + 0.01);
-    assert!((obs[2] as f64 - v).abs() < 1e-5 && (obs[3] as f64 + v).abs() < 1e-5, "{obs:?} vs {v}");
+    assert!(
+        (obs[2] as f64 - v).abs() < 1e-5 && (obs[3] as f64 + v).abs() < 1e-5,
+        "{obs:?} vs {v}"
+    );
 }

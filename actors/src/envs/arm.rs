@@ -112,8 +112,10 @@ impl ArmEnv {
     /// Compiles the model of `kind` and builds the env.
     pub fn new(kind: ArmKind) -> Result<Self, EnvError> {
         let static_spec = StaticSpec::find(kind.name())?;
-        let model = MjModel::from_xml_string(kind.xml())
-            .map_err(|source| EnvError::Model { env: kind.name(), source })?;
+        let model = MjModel::from_xml_string(kind.xml()).map_err(|source| EnvError::Model {
+            env: kind.name(),
+            source,
+        })?;
         let (nq, nv) = kind.sizes();
         MujocoEnv::build(static_spec, model, nq, nv, |sim| {
             let [tip, object, goal] = kind.body_names();
@@ -141,13 +143,20 @@ impl ArmEnv {
 
 impl StrikeState {
     fn fresh() -> Self {
-        StrikeState { min_strike_dist: f64::INFINITY, striked: false, strike_pos: [0.0; 3] }
+        StrikeState {
+            min_strike_dist: f64::INFINITY,
+            striked: false,
+            strike_pos: [0.0; 3],
+        }
     }
 }
 
 impl ThrowState {
     fn fresh() -> Self {
-        ThrowState { hit: false, hit_loc: [0.0; 3] }
+        ThrowState {
+            hit: false,
+            hit_loc: [0.0; 3],
+        }
     }
 }
 
@@ -184,7 +193,11 @@ impl Arm {
                     self.strike.strike_pos = tip;
                 }
                 let reward_near = if self.strike.striked {
-                    let strike_pos = if self.live_view_latch { tip } else { self.strike.strike_pos };
+                    let strike_pos = if self.live_view_latch {
+                        tip
+                    } else {
+                        self.strike.strike_pos
+                    };
                     -dist3(obj, strike_pos)
                 } else {
                     -dist_tip
@@ -198,7 +211,11 @@ impl Arm {
                     self.throw.hit = true;
                     self.throw.hit_loc = ball;
                 }
-                let at = if self.throw.hit && !self.live_view_latch { self.throw.hit_loc } else { ball };
+                let at = if self.throw.hit && !self.live_view_latch {
+                    self.throw.hit_loc
+                } else {
+                    ball
+                };
                 let reward_dist = -((at[0] - goal[0]).powi(2) + (at[1] - goal[1]).powi(2)).sqrt();
                 reward_dist - 0.002 * ctrl_cost
             }

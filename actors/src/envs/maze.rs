@@ -137,13 +137,22 @@ impl MazeLayout {
             }
         }
         if goals.len() != 1 {
-            return Err(bad(format!("{} goal cells 'G': expected exactly 1", goals.len())));
+            return Err(bad(format!(
+                "{} goal cells 'G': expected exactly 1",
+                goals.len()
+            )));
         }
         empty.sort();
         let goal = goals[0];
         let mut reset_cells = empty;
         reset_cells.push(goal);
-        Ok(MazeLayout { rows: lines.len(), cols, walls, reset_cells, goal })
+        Ok(MazeLayout {
+            rows: lines.len(),
+            cols,
+            walls,
+            reset_cells,
+            goal,
+        })
     }
 }
 
@@ -211,8 +220,11 @@ impl MazeEnv {
     pub fn new(kind: MazeKind) -> Result<Self, EnvError> {
         let static_spec = StaticSpec::find(kind.name())?;
         let layout = kind.layout()?;
-        let model = MjModel::from_xml_string(&maze_xml(&layout))
-            .map_err(|source| EnvError::Model { env: kind.name(), source })?;
+        let model =
+            MjModel::from_xml_string(&maze_xml(&layout)).map_err(|source| EnvError::Model {
+                env: kind.name(),
+                source,
+            })?;
         MujocoEnv::build(static_spec, model, 2, 2, |_sim| {
             let target = [layout.goal.0 as f64, layout.goal.1 as f64];
             Ok(Maze {
@@ -241,7 +253,10 @@ impl Task for Maze {
     fn reset_model(&mut self, sim: &mut Sim, rng: &mut ChaCha8Rng) {
         let cells = &self.layout.reset_cells;
         let (r, c) = cells[rng.random_range(0..cells.len())];
-        self.qpos_buf = [r as f64 + uniform(rng, -0.1, 0.1), c as f64 + uniform(rng, -0.1, 0.1)];
+        self.qpos_buf = [
+            r as f64 + uniform(rng, -0.1, 0.1),
+            c as f64 + uniform(rng, -0.1, 0.1),
+        ];
         self.qvel_buf = [0.1 * standard_normal(rng), 0.1 * standard_normal(rng)];
         sim.set_state(&self.qpos_buf, &self.qvel_buf)
             .expect("maze state has two positions and two velocities");

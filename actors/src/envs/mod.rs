@@ -102,10 +102,18 @@ pub enum EnvError {
     UnknownEnv { name: String },
     /// The action does not have `act_dim` values.
     #[error("action for {env} has {found} values: expected {expected}")]
-    ActionLength { env: &'static str, expected: usize, found: usize },
+    ActionLength {
+        env: &'static str,
+        expected: usize,
+        found: usize,
+    },
     /// The action holds a NaN or an infinity.
     #[error("action for {env} has {value} at index {index}: expected finite values")]
-    NonFiniteAction { env: &'static str, index: usize, value: f32 },
+    NonFiniteAction {
+        env: &'static str,
+        index: usize,
+        value: f32,
+    },
     /// `step` before the first `reset`.
     #[error("step called on {env} before reset: call reset first")]
     StepBeforeReset { env: &'static str },
@@ -126,8 +134,16 @@ pub enum EnvError {
     #[error("maze layout of {maze} is malformed: {detail}")]
     MazeLayout { maze: &'static str, detail: String },
     /// `set_state` got vectors of the wrong length.
-    #[error("set_state on {env} got {found_qpos} qpos and {found_qvel} qvel values: expected {nq} and {nv}")]
-    StateLength { env: &'static str, nq: usize, nv: usize, found_qpos: usize, found_qvel: usize },
+    #[error(
+        "set_state on {env} got {found_qpos} qpos and {found_qvel} qvel values: expected {nq} and {nv}"
+    )]
+    StateLength {
+        env: &'static str,
+        nq: usize,
+        nv: usize,
+        found_qpos: usize,
+        found_qvel: usize,
+    },
 }
 
 /// One transition, borrowing the env's observation buffer (no allocation per step).
@@ -314,7 +330,9 @@ impl StaticSpec {
         STATIC_SPECS
             .iter()
             .find(|s| s.name == name)
-            .ok_or_else(|| EnvError::UnknownEnv { name: name.to_string() })
+            .ok_or_else(|| EnvError::UnknownEnv {
+                name: name.to_string(),
+            })
     }
 
     fn to_spec(self) -> EnvSpec {
@@ -342,7 +360,11 @@ pub struct Sim {
 
 impl Sim {
     fn new(env: &'static str, model: MjModel, frame_skip: u32) -> Self {
-        Sim { data: MjData::new(Arc::new(model)), env, frame_skip }
+        Sim {
+            data: MjData::new(Arc::new(model)),
+            env,
+            frame_skip,
+        }
     }
 
     /// The compiled model.
@@ -425,15 +447,21 @@ impl Sim {
     }
 
     fn body_id(&self, name: &str) -> Result<usize, EnvError> {
-        self.model().name_to_id(MjtObjBase::mjOBJ_BODY, name).ok_or_else(|| {
-            EnvError::ModelMismatch { env: self.env, detail: format!("no body named '{name}'") }
-        })
+        self.model()
+            .name_to_id(MjtObjBase::mjOBJ_BODY, name)
+            .ok_or_else(|| EnvError::ModelMismatch {
+                env: self.env,
+                detail: format!("no body named '{name}'"),
+            })
     }
 
     fn site_id(&self, name: &str) -> Result<usize, EnvError> {
-        self.model().name_to_id(MjtObjBase::mjOBJ_SITE, name).ok_or_else(|| {
-            EnvError::ModelMismatch { env: self.env, detail: format!("no site named '{name}'") }
-        })
+        self.model()
+            .name_to_id(MjtObjBase::mjOBJ_SITE, name)
+            .ok_or_else(|| EnvError::ModelMismatch {
+                env: self.env,
+                detail: format!("no site named '{name}'"),
+            })
     }
 
     /// The mocap slot of a mocap body.
@@ -457,7 +485,10 @@ impl Sim {
     /// construction instead of producing wrong-sized observations.
     fn check_against(&self, spec: &StaticSpec, nq: usize, nv: usize) -> Result<(), EnvError> {
         let model = self.model().ffi();
-        let mismatch = |detail: String| EnvError::ModelMismatch { env: spec.name, detail };
+        let mismatch = |detail: String| EnvError::ModelMismatch {
+            env: spec.name,
+            detail,
+        };
         if model.nq as usize != nq || model.nv as usize != nv {
             return Err(mismatch(format!(
                 "nq {} and nv {}: expected {nq} and {nv}",
@@ -565,7 +596,10 @@ impl<T: Task> MujocoEnv<T> {
     fn validate(&self, action: &[f32]) -> Result<(), EnvError> {
         if !self.episode_open {
             return Err(if self.has_been_reset {
-                EnvError::EpisodeOver { env: self.name, steps: self.elapsed_steps }
+                EnvError::EpisodeOver {
+                    env: self.name,
+                    steps: self.elapsed_steps,
+                }
             } else {
                 EnvError::StepBeforeReset { env: self.name }
             });
@@ -578,7 +612,11 @@ impl<T: Task> MujocoEnv<T> {
             });
         }
         if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
-            return Err(EnvError::NonFiniteAction { env: self.name, index, value });
+            return Err(EnvError::NonFiniteAction {
+                env: self.name,
+                index,
+                value,
+            });
         }
         Ok(())
     }
@@ -611,7 +649,12 @@ impl<T: Task> Env for MujocoEnv<T> {
         if truncated {
             self.episode_open = false;
         }
-        Ok(Step { obs: &self.obs, reward, terminated: false, truncated })
+        Ok(Step {
+            obs: &self.obs,
+            reward,
+            terminated: false,
+            truncated,
+        })
     }
 
     fn obs(&self) -> &[f32] {

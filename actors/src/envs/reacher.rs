@@ -13,9 +13,7 @@
 
 use rand_chacha::ChaCha8Rng;
 
-use super::{
-    EnvError, MujocoEnv, Sim, StaticSpec, Task, dist3, sum_sq, uniform,
-};
+use super::{EnvError, MujocoEnv, Sim, StaticSpec, Task, dist3, sum_sq, uniform};
 use mujoco_rs::prelude::MjModel;
 
 use std::f64::consts::PI;
@@ -83,8 +81,10 @@ impl ReacherEnv {
     /// Compiles the model of `kind` and builds the env.
     pub fn new(kind: ReacherKind) -> Result<Self, EnvError> {
         let static_spec = StaticSpec::find(kind.name())?;
-        let model = MjModel::from_xml_string(kind.xml())
-            .map_err(|source| EnvError::Model { env: kind.name(), source })?;
+        let model = MjModel::from_xml_string(kind.xml()).map_err(|source| EnvError::Model {
+            env: kind.name(),
+            source,
+        })?;
         let nq = kind.nq();
         MujocoEnv::build(static_spec, model, nq, nq, |sim| {
             let target = sim.body_id("target")?;
