@@ -442,13 +442,17 @@ fn two_runs_in_parallel_do_not_collide() {
     let runs = [RunId::unique("par-a"), RunId::unique("par-b")];
     let mut learners: Vec<LearnerEndpoint> = runs.iter().map(learner).collect();
     let weights = [pattern_weights(0.11), pattern_weights(0.29)];
-    // Published before the actors exist: they get it as history (late joiners).
+    // Published before the actors exist: they get the newest as history (late joiners), and
+    // never the older snapshot (history 1).
     for (i, learner) in learners.iter_mut().enumerate() {
         learner
             .publish_control(Phase::Policy, false, false)
             .unwrap();
         learner
-            .publish_weights(&weights_meta(1, LAYOUT, 1.0 + i as f32), &weights[i])
+            .publish_weights(&weights_meta(1, LAYOUT, 9.0), &pattern_weights(0.5))
+            .unwrap();
+        learner
+            .publish_weights(&weights_meta(2, LAYOUT, 1.0 + i as f32), &weights[i])
             .unwrap();
     }
     // The same actor id in both runs.
@@ -475,6 +479,10 @@ fn two_runs_in_parallel_do_not_collide() {
         assert!(status.success(), "peer {i} failed: {status} {stderr}");
         let b = format!("weights_b={}", 1.0 + i as f32);
         assert!(stdout.contains(&b), "peer {i}: {stdout:?}");
+        assert!(
+            stdout.contains(&"weights_version=2".to_string()),
+            "peer {i}: {stdout:?}"
+        );
     }
     for learner in &learners {
         assert_eq!(
