@@ -521,3 +521,30 @@ fn the_fast_backend_computes_what_the_burn_backend_computes() {
     );
     assert!((qf[0] - qb[0]).abs() < 1e-4);
 }
+
+#[test]
+fn exploration_noise_is_scaled_by_b_and_clipped_to_the_box() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let b = 2.5;
+    // Far from the bounds: the noise has std σ_expl·b.
+    let n = 20_000;
+    let mut z = vec![0.0f32; n];
+    learner::td3::explore(&mut z, b, 0.1, &mut rng);
+    let mean = z.iter().sum::<f32>() / n as f32;
+    let std = (z.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / n as f32).sqrt();
+    assert!(mean.abs() < 0.01, "mean {mean}");
+    assert!((std - 0.25).abs() < 0.01, "std {std}, expected 0.1 · 2.5");
+    // At the bound: clipped into [-b, b].
+    let mut z = vec![b; 1000];
+    learner::td3::explore(&mut z, b, 0.1, &mut rng);
+    assert!(z.iter().all(|v| (-b..=b).contains(v)));
+    assert!(z.iter().any(|&v| v < b));
+
+    // A new range moves the policy's box with it.
+    let mut state = Td3State::new(small_config(), DIMS, 1.0, 4).unwrap();
+    state.set_range(0.3).unwrap();
+    assert_eq!(state.range(), 0.3);
+    let out = state.policy(&[5.0, -5.0, 5.0, -3.0, 3.0, 9.0], 2);
+    assert!(out.iter().all(|v| v.abs() <= 0.3));
+    assert!(state.set_range(0.0).is_err());
+}

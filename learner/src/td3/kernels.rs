@@ -183,6 +183,8 @@ mod avx2 {
     const NN_NR: usize = 16;
     const NT_MR: usize = 4;
     const NT_NR: usize = 3;
+    /// Bytes of Bt kept hot per tile: most of a 32 KiB L1 data cache.
+    const NT_TILE_BYTES: usize = 24 * 1024;
 
     /// Lane mask for the first `n` (0..=8) lanes.
     #[inline]
@@ -321,42 +323,50 @@ mod avx2 {
         let ap = unsafe { a.data.as_ptr().add(a.offset) };
         let bp = unsafe { bt.data.as_ptr().add(bt.offset) };
         let tail = unsafe { mask(k % 8) };
-        let mut i = 0;
-        while i < m {
-            let rows = (m - i).min(NT_MR);
-            let mut j = 0;
-            while j < n {
-                let cols = (n - j).min(NT_NR);
-                let args = NtArgs {
-                    k,
-                    a: unsafe { ap.add(i * a.rs) },
-                    a_rs: a.rs,
-                    b: unsafe { bp.add(j * bt.rs) },
-                    b_rs: bt.rs,
-                    c: unsafe { c.add(i * ld + j) },
-                    ldc: ld,
-                    accumulate,
-                    tail,
-                };
-                unsafe {
-                    match (rows, cols) {
-                        (4, 3) => nt_block::<4, 3>(&args),
-                        (4, 2) => nt_block::<4, 2>(&args),
-                        (4, _) => nt_block::<4, 1>(&args),
-                        (3, 3) => nt_block::<3, 3>(&args),
-                        (3, 2) => nt_block::<3, 2>(&args),
-                        (3, _) => nt_block::<3, 1>(&args),
-                        (2, 3) => nt_block::<2, 3>(&args),
-                        (2, 2) => nt_block::<2, 2>(&args),
-                        (2, _) => nt_block::<2, 1>(&args),
-                        (_, 3) => nt_block::<1, 3>(&args),
-                        (_, 2) => nt_block::<1, 2>(&args),
-                        _ => nt_block::<1, 1>(&args),
+        // Tile Bt's rows so that a tile (NT_TILE rows of k floats) stays in L1 while every
+        // block of A's rows streams past it, instead of streaming all of Bt per block of A.
+        let tile = (NT_TILE_BYTES / (4 * k.max(1))).max(NT_NR) / NT_NR * NT_NR;
+        let mut j0 = 0;
+        while j0 < n {
+            let j1 = (j0 + tile).min(n);
+            let mut i = 0;
+            while i < m {
+                let rows = (m - i).min(NT_MR);
+                let mut j = j0;
+                while j < j1 {
+                    let cols = (j1 - j).min(NT_NR);
+                    let args = NtArgs {
+                        k,
+                        a: unsafe { ap.add(i * a.rs) },
+                        a_rs: a.rs,
+                        b: unsafe { bp.add(j * bt.rs) },
+                        b_rs: bt.rs,
+                        c: unsafe { c.add(i * ld + j) },
+                        ldc: ld,
+                        accumulate,
+                        tail,
+                    };
+                    unsafe {
+                        match (rows, cols) {
+                            (4, 3) => nt_block::<4, 3>(&args),
+                            (4, 2) => nt_block::<4, 2>(&args),
+                            (4, _) => nt_block::<4, 1>(&args),
+                            (3, 3) => nt_block::<3, 3>(&args),
+                            (3, 2) => nt_block::<3, 2>(&args),
+                            (3, _) => nt_block::<3, 1>(&args),
+                            (2, 3) => nt_block::<2, 3>(&args),
+                            (2, 2) => nt_block::<2, 2>(&args),
+                            (2, _) => nt_block::<2, 1>(&args),
+                            (_, 3) => nt_block::<1, 3>(&args),
+                            (_, 2) => nt_block::<1, 2>(&args),
+                            _ => nt_block::<1, 1>(&args),
+                        }
                     }
+                    j += cols;
                 }
-                j += cols;
+                i += rows;
             }
-            i += rows;
+            j0 = j1;
         }
     }
 
