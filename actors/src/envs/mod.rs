@@ -45,7 +45,14 @@
 //!   within a reset) but come from ChaCha8, so no trajectory matches numpy's draws. An env that
 //!   was never reset with a seed uses seed 0, so every run is reproducible.
 //! - **The maze's velocity clip** writes `qvel` directly; the original goes through
-//!   `set_state`, whose extra `mj_forward` is recomputed by `mj_step` anyway.
+//!   `set_state`, whose extra `mj_forward` is recomputed by `mj_step` anyway. This and the mocap
+//!   target are checked bit for bit against the originals' paths in `tests/fidelity.rs`.
+//! - **Small omissions.** ReacherPush's `box_pos` draw, which the original never uses, is not
+//!   made; visual-only elements (lights, materials, the maze's target marker) are left out.
+//! - **MuJoCo version.** The originals ran on MuJoCo 1.5/2.0; we run 3.17 with its default solver
+//!   settings, as the facts sheet's verified values were read from a modern MuJoCo. The reset
+//!   statistics match the sheet (ReacherVertical about 1.2 tries, ReacherPush about 16 tries,
+//!   accepted box tilt up to 0.29 rad; `tests/resets.rs` prints them).
 
 pub mod arm;
 pub mod maze;
