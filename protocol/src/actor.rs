@@ -105,7 +105,7 @@ impl Weights {
         WeightsVersion(self.sample.user_header().weights_version)
     }
 
-    /// The flat floats, laid out as [`crate::snapshot`] defines. // [len]
+    /// The flat floats, laid out as [`crate::snapshot`] defines. Shape `[len]`.
     pub fn values(&self) -> &[f32] {
         self.sample.payload()
     }

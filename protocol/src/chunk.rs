@@ -112,24 +112,24 @@ impl Dims {
         (k + 1) * obs + latent + k * act + k
     }
 
-    /// Where `s_t … s_{t+k}` lie in the payload. // [k+1, obs_dim]
+    /// Where `s_t … s_{t+k}` lie in the payload. Shape `[k+1, obs_dim]`.
     pub const fn states_range(&self) -> Range<usize> {
         0..(self.k as usize + 1) * self.obs_dim as usize
     }
 
-    /// Where `z` lies in the payload. // [latent_dim]
+    /// Where `z` lies in the payload. Shape `[latent_dim]`.
     pub const fn latent_range(&self) -> Range<usize> {
         let start = self.states_range().end;
         start..start + self.latent_dim as usize
     }
 
-    /// Where the chunk `c` lies in the payload. // [k, act_dim]
+    /// Where the chunk `c` lies in the payload. Shape `[k, act_dim]`.
     pub const fn actions_range(&self) -> Range<usize> {
         let start = self.latent_range().end;
         start..start + self.k as usize * self.act_dim as usize
     }
 
-    /// Where `r_t … r_{t+k−1}` lie in the payload. // [k]
+    /// Where `r_t … r_{t+k−1}` lie in the payload. Shape `[k]`.
     pub const fn rewards_range(&self) -> Range<usize> {
         let start = self.actions_range().end;
         start..start + self.k as usize
@@ -406,7 +406,7 @@ impl<'a> ChunkRef<'a> {
         self.header
     }
 
-    /// The whole payload. // [chunk_payload_len]
+    /// The whole payload. Shape `[chunk_payload_len]`.
     pub fn payload(&self) -> &'a [f32] {
         self.payload
     }
@@ -447,39 +447,39 @@ impl<'a> ChunkRef<'a> {
         self.header.chunk_flags()
     }
 
-    /// `s_t … s_{t+k}`; rows after `k_executed` are zero. // [k+1, obs_dim]
+    /// `s_t … s_{t+k}`; rows after `k_executed` are zero. Shape `[k+1, obs_dim]`.
     pub fn states(&self) -> &'a [f32] {
         &self.payload[self.header.dims.states_range()]
     }
 
-    /// `s_{t+j}` for `j ≤ k_executed`. // [obs_dim]
+    /// `s_{t+j}` for `j ≤ k_executed`. Shape `[obs_dim]`.
     pub fn state(&self, j: usize) -> &'a [f32] {
         let obs = self.header.dims.obs_dim as usize;
         &self.states()[j * obs..(j + 1) * obs]
     }
 
-    /// `s_{t+k_executed}`, the state after the executed part. // [obs_dim]
+    /// `s_{t+k_executed}`, the state after the executed part. Shape `[obs_dim]`.
     pub fn last_state(&self) -> &'a [f32] {
         self.state(self.header.k_executed as usize)
     }
 
-    /// The latent action `z`. // [latent_dim]
+    /// The latent action `z`. Shape `[latent_dim]`.
     pub fn latent(&self) -> &'a [f32] {
         &self.payload[self.header.dims.latent_range()]
     }
 
     /// The whole chunk `c` (all `k` actions; the first `k_executed` were executed).
-    /// // [k, act_dim]
+    /// Shape `[k, act_dim]`.
     pub fn actions(&self) -> &'a [f32] {
         &self.payload[self.header.dims.actions_range()]
     }
 
-    /// `r_t … r_{t+k−1}`; entries from `k_executed` on are zero. // [k]
+    /// `r_t … r_{t+k−1}`; entries from `k_executed` on are zero. Shape `[k]`.
     pub fn rewards(&self) -> &'a [f32] {
         &self.payload[self.header.dims.rewards_range()]
     }
 
-    /// The rewards of the executed steps. // [k_executed]
+    /// The rewards of the executed steps. Shape `[k_executed]`.
     pub fn executed_rewards(&self) -> &'a [f32] {
         &self.rewards()[..self.header.k_executed as usize]
     }
@@ -507,33 +507,33 @@ impl<'a> ChunkMut<'a> {
         Ok(Self { dims, payload })
     }
 
-    /// The whole payload. // [chunk_payload_len]
+    /// The whole payload. Shape `[chunk_payload_len]`.
     pub fn payload_mut(&mut self) -> &mut [f32] {
         self.payload
     }
 
-    /// `s_t … s_{t+k}`. // [k+1, obs_dim]
+    /// `s_t … s_{t+k}`. Shape `[k+1, obs_dim]`.
     pub fn states_mut(&mut self) -> &mut [f32] {
         &mut self.payload[self.dims.states_range()]
     }
 
-    /// `s_{t+j}`. // [obs_dim]
+    /// `s_{t+j}`. Shape `[obs_dim]`.
     pub fn state_mut(&mut self, j: usize) -> &mut [f32] {
         let obs = self.dims.obs_dim as usize;
         &mut self.states_mut()[j * obs..(j + 1) * obs]
     }
 
-    /// `z`. // [latent_dim]
+    /// `z`. Shape `[latent_dim]`.
     pub fn latent_mut(&mut self) -> &mut [f32] {
         &mut self.payload[self.dims.latent_range()]
     }
 
-    /// `c`. // [k, act_dim]
+    /// `c`. Shape `[k, act_dim]`.
     pub fn actions_mut(&mut self) -> &mut [f32] {
         &mut self.payload[self.dims.actions_range()]
     }
 
-    /// `r_t … r_{t+k−1}`. // [k]
+    /// `r_t … r_{t+k−1}`. Shape `[k]`.
     pub fn rewards_mut(&mut self) -> &mut [f32] {
         &mut self.payload[self.dims.rewards_range()]
     }

@@ -704,7 +704,7 @@ pub struct WeightsLoan<'a> {
 }
 
 impl WeightsLoan<'_> {
-    /// The snapshot's floats, zeroed. // [len]
+    /// The snapshot's floats, zeroed. Shape `[len]`.
     pub fn values_mut(&mut self) -> &mut [f32] {
         self.sample.payload_mut()
     }
