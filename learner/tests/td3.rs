@@ -548,3 +548,42 @@ fn exploration_noise_is_scaled_by_b_and_clipped_to_the_box() {
     assert!(out.iter().all(|v| v.abs() <= 0.3));
     assert!(state.set_range(0.0).is_err());
 }
+
+#[test]
+fn a_checkpointed_state_continues_exactly_where_it_stopped() {
+    let config = small_config();
+    let mut state = Td3State::new(config.clone(), DIMS, 1.2, 21).unwrap();
+    let (batch, _) = three_chunk_batch(config.gamma, 16);
+    for _ in 0..3 {
+        update(&mut state, &batch).unwrap();
+    }
+    let bytes = state.to_bytes().unwrap();
+    let mut restored = Td3State::from_bytes(&bytes).unwrap();
+    assert_eq!(restored.n_updates(), 3);
+    assert_eq!(restored.range(), 1.2);
+    assert_eq!(restored.config(), state.config());
+    // The next updates (one with the actor, one without) are bit for bit the same: parameters,
+    // Adam moments, counters and the noise RNG all came back.
+    for _ in 0..2 {
+        let a = update(&mut state, &batch).unwrap();
+        let b = update(&mut restored, &batch).unwrap();
+        assert_eq!(a, b);
+    }
+    assert_eq!(state.policy_flat(), restored.policy_flat());
+    assert_eq!(state.critic_target_flat(1), restored.critic_target_flat(1));
+    assert_eq!(state.to_bytes().unwrap(), restored.to_bytes().unwrap());
+
+    // Damage and foreign bytes are errors that say so.
+    let mut flipped = bytes.clone();
+    let mid = flipped.len() / 2;
+    flipped[mid] ^= 4;
+    let err = Td3State::from_bytes(&flipped).err().unwrap();
+    assert!(err.to_string().contains("damaged"), "{err}");
+    assert!(Td3State::from_bytes(&bytes[..bytes.len() - 1]).is_err());
+    let err = Td3State::from_bytes(b"ACRCHUNK and more bytes")
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("magic"), "{err}");
+    let burn = Td3State::with_backend(config, DIMS, 1.0, 0, Td3Backend::Burn).unwrap();
+    assert!(burn.to_bytes().is_err());
+}

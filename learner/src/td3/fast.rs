@@ -435,6 +435,45 @@ impl FastNets {
         }
     }
 
+    /// Every trained number, in a fixed order, for checkpoints: parameters, targets and both
+    /// Adam moments of the actor, then of the critics.
+    pub(super) fn buffers(&self) -> [&[f32]; 8] {
+        [
+            &self.actor,
+            &self.actor_target,
+            &self.actor_adam.m,
+            &self.actor_adam.v,
+            &self.critic,
+            &self.critic_target,
+            &self.critic_adam.m,
+            &self.critic_adam.v,
+        ]
+    }
+
+    /// [`FastNets::buffers`], writable (same order).
+    pub(super) fn buffers_mut(&mut self) -> [&mut Vec<f32>; 8] {
+        [
+            &mut self.actor,
+            &mut self.actor_target,
+            &mut self.actor_adam.m,
+            &mut self.actor_adam.v,
+            &mut self.critic,
+            &mut self.critic_target,
+            &mut self.critic_adam.m,
+            &mut self.critic_adam.v,
+        ]
+    }
+
+    /// Adam's step counters `(actor, critic)`.
+    pub(super) fn adam_steps(&self) -> (i32, i32) {
+        (self.actor_adam.t, self.critic_adam.t)
+    }
+
+    pub(super) fn set_adam_steps(&mut self, actor: i32, critic: i32) {
+        self.actor_adam.t = actor;
+        self.critic_adam.t = critic;
+    }
+
     pub(super) fn actor_flat(&self, target: bool) -> FlatMlp {
         let al = &self.al;
         FlatMlp {
