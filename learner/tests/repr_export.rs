@@ -177,3 +177,35 @@ fn config_defaults_are_the_paper_and_errors_name_the_field() {
     assert_eq!(cfg.beta(125, 1000), 0.5);
     assert_eq!(cfg.beta(400, 1000), 0.0);
 }
+
+#[test]
+fn fused_adamw_matches_burns_adamw() {
+    use burn::module::Module;
+    use burn::optim::{AdamWConfig, GradientsParams};
+    use learner::repr::adam::FusedAdam;
+
+    let device = Device::flex().autodiff();
+    device.seed(9);
+    let mut a = LinearConfig::new(5, 3).init(&device);
+    let mut b = a.clone();
+    let mut burn_opt = AdamWConfig::new()
+        .with_beta_1(0.9)
+        .with_beta_2(0.99)
+        .with_epsilon(1e-8)
+        .with_weight_decay(1e-2)
+        .init();
+    let mut fused = FusedAdam::adamw(0.9, 0.99, 1e-8, 1e-2);
+    let x = Tensor::<2>::from_data(TensorData::new(pseudo_random(4 * 5, 3), [4, 5]), &device);
+    for _ in 0..4 {
+        let ga = GradientsParams::from_grads(a.forward(x.clone()).square().sum().backward(), &a);
+        a = burn_opt.step(1e-2, a, ga);
+        let gb = GradientsParams::from_grads(b.forward(x.clone()).square().sum().backward(), &b);
+        b = fused.step(1e-2, b, gb);
+    }
+    let (mut pa, mut pb) = (Vec::new(), Vec::new());
+    push_mlp([&a.valid()], &mut pa);
+    push_mlp([&b.valid()], &mut pb);
+    let max_err = pa.iter().zip(&pb).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
+    assert!(max_err < 1e-6, "fused vs burn AdamW after 4 steps: {max_err}");
+    assert!(b.weight.is_require_grad(), "parameters stay trainable");
+}

@@ -34,17 +34,19 @@
 //!   decoder steps, all on batches from the caller's `β`-mixed sampler, then the range is
 //!   recomputed on `range_batch_size` chunks from the same sampler.
 //! - Optimiser epsilon is PyTorch's 1e-8 for all three optimisers (burn's default is 1e-5);
-//!   the decoder uses Adam with lr 1e-4 (the paper gives no decoder optimiser).
+//!   the decoder uses Adam with lr 1e-4 (the paper gives no decoder optimiser). The optimisers
+//!   are [`FusedAdam`], the same arithmetic as burn's `AdamW`/`Adam` in one host pass per
+//!   parameter (see `adam.rs` for why).
 //! - The burn device's global RNG (dropout, initialisation) is seeded from the `seed` given to
 //!   [`Acr::new`]; batches and pairings come from the caller's `rng`.
 
 use burn::module::Module;
-use burn::optim::ModuleOptimizer;
-use burn::optim::{AdamConfig, AdamWConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use protocol::snapshot::{DecoderLayout, SnapshotLayout};
 use rand::{Rng, RngCore};
 
+use super::adam::FusedAdam;
 use super::config::{AcrConfig, PairSource};
 use super::decoder::ChunkDecoder;
 use super::encoder::ChunkEncoder;
@@ -68,9 +70,9 @@ pub struct Acr {
     encoder: Option<ChunkEncoder>,
     models: Option<BisimModels>,
     decoder: Option<ChunkDecoder>,
-    encoder_optim: ModuleOptimizer,
-    model_optim: ModuleOptimizer,
-    decoder_optim: ModuleOptimizer,
+    encoder_optim: FusedAdam,
+    model_optim: FusedAdam,
+    decoder_optim: FusedAdam,
     range: LatentRange,
 }
 
@@ -94,14 +96,15 @@ impl Acr {
             &env.act_high,
             &device,
         );
-        let encoder_optim = AdamWConfig::new()
-            .with_beta_1(cfg.encoder_betas[0])
-            .with_beta_2(cfg.encoder_betas[1])
-            .with_weight_decay(cfg.encoder_weight_decay)
-            .with_epsilon(cfg.adam_eps)
-            .init();
-        let model_optim = AdamConfig::new().with_epsilon(cfg.adam_eps).init();
-        let decoder_optim = AdamConfig::new().with_epsilon(cfg.adam_eps).init();
+        let encoder_optim = FusedAdam::adamw(
+            cfg.encoder_betas[0],
+            cfg.encoder_betas[1],
+            cfg.adam_eps,
+            cfg.encoder_weight_decay,
+        );
+        // Adam with PyTorch's default betas.
+        let model_optim = FusedAdam::adam(0.9, 0.999, cfg.adam_eps);
+        let decoder_optim = FusedAdam::adam(0.9, 0.999, cfg.adam_eps);
         let range = LatentRange::fixed(latent_dim, cfg.fixed_b);
         Ok(Self {
             cfg,

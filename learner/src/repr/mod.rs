@@ -14,10 +14,12 @@
 //! - [`decoder`]: `D_ψ`, the one-sided inverse, squashed into the action bounds.
 //! - [`range`]: the adaptive range `(μ, σ, b)`.
 //! - [`acr`]: the losses (Eq. 2–4), stage-1 pre-training, the periodic update.
+//! - [`adam`]: a fused Adam/AdamW (burn's arithmetic, one host pass per parameter).
 //! - [`identity`]: `k = 1`, `c̄ = a`.
 //! - [`export`]: burn layers → the flat layout of [`protocol::snapshot`].
 
 pub mod acr;
+pub mod adam;
 pub mod config;
 pub mod decoder;
 pub mod encoder;

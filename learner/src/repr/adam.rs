@@ -1,0 +1,119 @@
+//! A fused Adam / AdamW: one host loop per parameter instead of burn's dozen tensor operations.
+//!
+//! burn's `Adam`/`AdamW` run about fifteen element-wise tensor operations per parameter, each
+//! allocating a parameter-sized buffer; for the encoder's 0.4 M parameters this was a
+//! noticeable part of the update step. Here each parameter's weight and gradient are read to
+//! the host once, `m`, `v` and the weight are updated in one pass, and the weight is uploaded
+//! once. The arithmetic is PyTorch's (and burn's):
+//!
+//! `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
+//! `w ← w·(1 − lr·λ) − lr · (m / (1−β₁ᵗ)) / (√(v / (1−β₂ᵗ)) + ε)` with `λ = 0` for Adam.
+//!
+//! The moments live on the host, keyed by parameter id; a parameter without a gradient in a
+//! step keeps its value and moments, as in burn.
+
+use std::collections::HashMap;
+
+use burn::module::{Module, ModuleMapper, Param, ParamId};
+use burn::optim::GradientsParams;
+use burn::tensor::{Tensor, TensorData};
+
+/// Adam (`weight_decay = 0`) or AdamW (decoupled weight decay).
+#[derive(Debug, Clone)]
+pub struct FusedAdam {
+    pub beta_1: f32,
+    pub beta_2: f32,
+    pub epsilon: f32,
+    /// Decoupled (AdamW) weight decay `λ`; 0 for Adam.
+    pub weight_decay: f32,
+    states: HashMap<ParamId, Moments>,
+}
+
+#[derive(Debug, Clone)]
+struct Moments {
+    m: Vec<f32>,
+    v: Vec<f32>,
+    t: i32,
+}
+
+impl FusedAdam {
+    pub fn adam(beta_1: f32, beta_2: f32, epsilon: f32) -> Self {
+        Self::adamw(beta_1, beta_2, epsilon, 0.0)
+    }
+
+    pub fn adamw(beta_1: f32, beta_2: f32, epsilon: f32, weight_decay: f32) -> Self {
+        Self {
+            beta_1,
+            beta_2,
+            epsilon,
+            weight_decay,
+            states: HashMap::new(),
+        }
+    }
+
+    /// One optimiser step over every parameter of `module` that has a gradient in `grads`.
+    pub fn step<M: Module>(&mut self, lr: f64, module: M, grads: GradientsParams) -> M {
+        let mut mapper = StepMapper {
+            optim: self,
+            grads,
+            lr: lr as f32,
+        };
+        module.map(&mut mapper)
+    }
+}
+
+struct StepMapper<'a> {
+    optim: &'a mut FusedAdam,
+    grads: GradientsParams,
+    lr: f32,
+}
+
+impl ModuleMapper for StepMapper<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, mapper) = param.consume();
+        let Some(grad) = self.grads.remove::<D>(id) else {
+            return Param::from_mapped_value(id, tensor, mapper);
+        };
+        let require_grad = tensor.is_require_grad();
+        let autodiff = tensor.is_autodiff();
+        let shape = tensor.shape();
+        let plain = tensor.inner();
+        let device = plain.device();
+        let mut w = plain
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("f32 parameter");
+        let g = grad.inner().into_data().convert::<f32>();
+        let g = g.as_slice::<f32>().expect("f32 gradient");
+
+        let o = &mut *self.optim;
+        let n = w.len();
+        let state = o.states.entry(id).or_insert_with(|| Moments {
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            t: 0,
+        });
+        state.t += 1;
+        let (b1, b2) = (o.beta_1, o.beta_2);
+        let bc1 = 1.0 - b1.powi(state.t);
+        let bc2_sqrt = (1.0 - b2.powi(state.t)).sqrt();
+        let step = self.lr / bc1;
+        let decay = 1.0 - self.lr * o.weight_decay;
+        for (((wi, &gi), mi), vi) in w.iter_mut().zip(g).zip(&mut state.m).zip(&mut state.v) {
+            *mi = b1 * *mi + (1.0 - b1) * gi;
+            *vi = b2 * *vi + (1.0 - b2) * gi * gi;
+            let denom = vi.sqrt() / bc2_sqrt + o.epsilon;
+            *wi = *wi * decay - step * *mi / denom;
+        }
+
+        let mut updated = Tensor::<D>::from_data(TensorData::new(w, shape), &device);
+        if autodiff {
+            updated = Tensor::from_inner(updated);
+        }
+        if require_grad {
+            updated = updated.require_grad();
+        }
+        Param::from_mapped_value(id, updated, mapper)
+    }
+}
