@@ -8,10 +8,16 @@
 //! 4. `c = D_ψ(c̄)`, squashed into the action box    // [n, k, act_dim]
 //!
 //! The arithmetic is exactly that of `protocol::snapshot::Snapshot::{policy, latent_from_z,
-//! decode}` (the same `mlp_forward`, the same output maps, in the same order), so a chunk an
-//! actor sends can be recomputed bit for bit from its state and the snapshot. What differs is
-//! that the layouts and section ranges are computed once here: `Snapshot`'s accessors rebuild
-//! the `MlpLayout`s (small `Vec`s) on every call, which would allocate at every chunk boundary.
+//! decode}`: every output of a linear layer is `y_j = b_j`, then `y_j ← y_j + x_i · W_ij` for
+//! `i = 0, 1, …` in order (a rounded product, then a rounded sum; never a fused multiply-add),
+//! then the same output maps. So a chunk an actor sends can be recomputed bit for bit from its
+//! state and the snapshot, on any x86-64 or other CPU. What differs is speed and allocation:
+//! - [`linear`] blocks the batch: 4 rows × 16 outputs are accumulated in registers while each
+//!   weight row is loaded once, instead of one row at a time through memory; on x86-64 with AVX
+//!   it runs on explicit 8-lane vectors, chosen at run time (the order of operations per output
+//!   is unchanged, so the bits are too). `mlp_forward` was the actor's main cost.
+//! - The layouts and section ranges are computed once here: `Snapshot`'s accessors rebuild the
+//!   `MlpLayout`s (small `Vec`s) on every call, which would allocate at every chunk boundary.
 //!
 //! # Deviations and decisions
 //! - The Gaussian noise is drawn with the Box–Muller transform in `f64` (one pair of uniforms
@@ -21,8 +27,7 @@
 //!   value the policy's `b · tanh` used.
 
 use protocol::snapshot::{
-    DecoderLayout, ForwardScratch, MlpLayout, SnapshotError, SnapshotLayout, SnapshotSections,
-    mlp_forward, squash_to_bounds,
+    DecoderLayout, MlpLayout, SnapshotError, SnapshotLayout, SnapshotSections, squash_to_bounds,
 };
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -55,6 +60,242 @@ pub fn random_chunk(actions: &mut [f32], low: &[f32], high: &[f32], rng: &mut Ch
     }
 }
 
+/// Outputs per register block of [`linear`].
+const COLS: usize = 16;
+
+/// One block of `R` rows × [`COLS`] outputs: `y[r, j0..j0+COLS] = b + Σ_i x[r, i] W[i, j]`,
+/// accumulated in `i` order, with ReLU if `relu`. `#[inline(always)]` so that each caller below
+/// is compiled with its own target features.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn block<const R: usize>(
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    d_in: usize,
+    d_out: usize,
+    r0: usize,
+    j0: usize,
+    y: &mut [f32],
+    relu: bool,
+) {
+    let mut acc = [[0.0f32; COLS]; R];
+    for row in acc.iter_mut() {
+        row.copy_from_slice(&bias[j0..j0 + COLS]);
+    }
+    for i in 0..d_in {
+        let w_row: &[f32; COLS] = w[i * d_out + j0..i * d_out + j0 + COLS].try_into().unwrap();
+        for (r, row) in acc.iter_mut().enumerate() {
+            let xi = x[(r0 + r) * d_in + i];
+            for (a, &wij) in row.iter_mut().zip(w_row) {
+                *a += xi * wij;
+            }
+        }
+    }
+    for (r, row) in acc.iter().enumerate() {
+        let out = &mut y[(r0 + r) * d_out + j0..(r0 + r) * d_out + j0 + COLS];
+        for (o, &a) in out.iter_mut().zip(row) {
+            *o = if relu { a.max(0.0) } else { a };
+        }
+    }
+}
+
+/// `y = x W + b` (then ReLU if `relu`) for `rows` rows: `x: [rows, d_in]`, `w: [d_in, d_out]`
+/// row-major, `b: [d_out]`, `y: [rows, d_out]`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn linear_generic(x: &[f32], w: &[f32], bias: &[f32], rows: usize, d_in: usize, d_out: usize, y: &mut [f32], relu: bool) {
+    let full = d_out / COLS * COLS;
+    for j0 in (0..full).step_by(COLS) {
+        let mut r0 = 0;
+        while r0 + 4 <= rows {
+            block::<4>(x, w, bias, d_in, d_out, r0, j0, y, relu);
+            r0 += 4;
+        }
+        if r0 + 2 <= rows {
+            block::<2>(x, w, bias, d_in, d_out, r0, j0, y, relu);
+            r0 += 2;
+        }
+        if r0 < rows {
+            block::<1>(x, w, bias, d_in, d_out, r0, j0, y, relu);
+        }
+    }
+    // The last outputs (d_out not a multiple of COLS), one at a time in the same order.
+    for r in 0..rows {
+        for j in full..d_out {
+            let mut a = bias[j];
+            for i in 0..d_in {
+                a += x[r * d_in + i] * w[i * d_out + j];
+            }
+            y[r * d_out + j] = if relu { a.max(0.0) } else { a };
+        }
+    }
+}
+
+/// The same layer with explicit AVX vectors (8 lanes): blocks of 4/2/1 rows × 16 outputs, then
+/// 8 outputs, then the rest one by one, accumulating every output in the order of
+/// [`linear_generic`] (`_mm256_mul_ps` then `_mm256_add_ps`: a rounded product, a rounded sum).
+#[cfg(target_arch = "x86_64")]
+mod avx {
+    use std::arch::x86_64::*;
+
+    /// `R` rows × `8·V` outputs starting at `(r0, j0)`.
+    ///
+    /// # Safety
+    /// AVX must be available; `x`, `w`, `bias`, `y` must hold `[rows ≥ r0+R, d_in]`,
+    /// `[d_in, d_out]`, `[d_out]` and `[rows, d_out]` floats, with `j0 + 8·V ≤ d_out`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn block<const R: usize, const V: usize>(
+        x: *const f32,
+        w: *const f32,
+        bias: *const f32,
+        d_in: usize,
+        d_out: usize,
+        r0: usize,
+        j0: usize,
+        y: *mut f32,
+        relu: bool,
+    ) {
+        // SAFETY (whole body): every offset stays inside the extents promised by the caller.
+        unsafe {
+            let mut acc = [[_mm256_setzero_ps(); V]; R];
+            for row in acc.iter_mut() {
+                for (v, a) in row.iter_mut().enumerate() {
+                    *a = _mm256_loadu_ps(bias.add(j0 + 8 * v));
+                }
+            }
+            for i in 0..d_in {
+                let w_row = w.add(i * d_out + j0);
+                let mut wv = [_mm256_setzero_ps(); V];
+                for (v, slot) in wv.iter_mut().enumerate() {
+                    *slot = _mm256_loadu_ps(w_row.add(8 * v));
+                }
+                for (r, row) in acc.iter_mut().enumerate() {
+                    let xi = _mm256_broadcast_ss(&*x.add((r0 + r) * d_in + i));
+                    for (a, &wj) in row.iter_mut().zip(&wv) {
+                        *a = _mm256_add_ps(*a, _mm256_mul_ps(xi, wj));
+                    }
+                }
+            }
+            let zero = _mm256_setzero_ps();
+            for (r, row) in acc.iter().enumerate() {
+                for (v, &a) in row.iter().enumerate() {
+                    let a = if relu { _mm256_max_ps(a, zero) } else { a };
+                    _mm256_storeu_ps(y.add((r0 + r) * d_out + j0 + 8 * v), a);
+                }
+            }
+        }
+    }
+
+    /// All rows for the outputs `j0 .. j0 + 8·V`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn columns<const V: usize>(
+        x: *const f32,
+        w: *const f32,
+        bias: *const f32,
+        rows: usize,
+        d_in: usize,
+        d_out: usize,
+        j0: usize,
+        y: *mut f32,
+        relu: bool,
+    ) {
+        // SAFETY: forwarded from the caller's contract.
+        unsafe {
+            let mut r0 = 0;
+            while r0 + 4 <= rows {
+                block::<4, V>(x, w, bias, d_in, d_out, r0, j0, y, relu);
+                r0 += 4;
+            }
+            if r0 + 2 <= rows {
+                block::<2, V>(x, w, bias, d_in, d_out, r0, j0, y, relu);
+                r0 += 2;
+            }
+            if r0 < rows {
+                block::<1, V>(x, w, bias, d_in, d_out, r0, j0, y, relu);
+            }
+        }
+    }
+
+    /// # Safety
+    /// AVX must be available and the buffers sized as [`super::linear`] checks.
+    #[target_feature(enable = "avx")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn linear(
+        x: &[f32],
+        w: &[f32],
+        bias: &[f32],
+        rows: usize,
+        d_in: usize,
+        d_out: usize,
+        y: &mut [f32],
+        relu: bool,
+    ) {
+        let (xp, wp, bp, yp) = (x.as_ptr(), w.as_ptr(), bias.as_ptr(), y.as_mut_ptr());
+        let mut j0 = 0;
+        // SAFETY: j0 + 16 (or + 8) ≤ d_out in each call; the caller checked the buffer sizes.
+        unsafe {
+            while j0 + 16 <= d_out {
+                columns::<2>(xp, wp, bp, rows, d_in, d_out, j0, yp, relu);
+                j0 += 16;
+            }
+            if j0 + 8 <= d_out {
+                columns::<1>(xp, wp, bp, rows, d_in, d_out, j0, yp, relu);
+                j0 += 8;
+            }
+        }
+        for r in 0..rows {
+            for j in j0..d_out {
+                let mut a = bias[j];
+                for i in 0..d_in {
+                    a += x[r * d_in + i] * w[i * d_out + j];
+                }
+                y[r * d_out + j] = if relu { a.max(0.0) } else { a };
+            }
+        }
+    }
+}
+
+/// One linear layer over a batch (see [`linear_generic`]); explicit AVX vectors when the CPU has
+/// them (every x86-64 CPU of the last decade), the portable loop otherwise.
+#[allow(clippy::too_many_arguments)]
+pub fn linear(x: &[f32], w: &[f32], bias: &[f32], rows: usize, d_in: usize, d_out: usize, y: &mut [f32], relu: bool) {
+    assert!(
+        x.len() >= rows * d_in && w.len() == d_in * d_out && bias.len() == d_out && y.len() >= rows * d_out,
+        "linear layer buffers do not match [{rows}, {d_in}] x [{d_in}, {d_out}]"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU supports AVX (checked just above) and the sizes were checked.
+        unsafe { avx::linear(x, w, bias, rows, d_in, d_out, y, relu) };
+        return;
+    }
+    linear_generic(x, w, bias, rows, d_in, d_out, y, relu)
+}
+
+/// An MLP in the snapshot's layer convention over `rows` rows; the last layer's pre-activation
+/// goes to `out` (`[rows, d_L]`). `a` and `b` are ping-pong buffers of the widest hidden layer.
+fn mlp_batched(mlp: &MlpLayout, params: &[f32], input: &[f32], rows: usize, a: &mut [f32], b: &mut [f32], out: &mut [f32]) {
+    let n_layers = mlp.dims.len() - 1;
+    let mut offset = 0;
+    let (mut cur, mut next) = (a, b);
+    for layer in 0..n_layers {
+        let (d_in, d_out) = (mlp.dims[layer], mlp.dims[layer + 1]);
+        let w = &params[offset..offset + d_in * d_out]; // [d_in, d_out]
+        let bias = &params[offset + d_in * d_out..offset + d_in * d_out + d_out]; // [d_out]
+        offset += d_in * d_out + d_out;
+        let x: &[f32] = if layer == 0 { input } else { &cur[..rows * d_in] };
+        if layer + 1 == n_layers {
+            linear(x, w, bias, rows, d_in, d_out, out, false);
+        } else {
+            linear(x, w, bias, rows, d_in, d_out, &mut next[..rows * d_out], true);
+            std::mem::swap(&mut cur, &mut next);
+        }
+    }
+}
+
 /// The buffers and cached layout of batched inference for up to `max_rows` envs.
 #[derive(Debug, Clone)]
 pub struct BatchedPolicy {
@@ -62,7 +303,9 @@ pub struct BatchedPolicy {
     sections: SnapshotSections,
     policy_mlp: MlpLayout,
     decoder_mlp: Option<MlpLayout>,
-    scratch: ForwardScratch,
+    /// Ping-pong activations. // [max_rows, widest hidden layer]
+    hidden_a: Vec<f32>,
+    hidden_b: Vec<f32>,
     max_rows: usize,
     /// States `s_t`, written by the caller. // [max_rows, obs_dim]
     obs: Vec<f32>,
@@ -82,7 +325,8 @@ impl BatchedPolicy {
             sections: layout.sections(),
             policy_mlp: layout.policy_mlp(),
             decoder_mlp: layout.decoder_mlp(),
-            scratch: ForwardScratch::new(layout, max_rows),
+            hidden_a: vec![0.0; max_rows * max_hidden(layout)],
+            hidden_b: vec![0.0; max_rows * max_hidden(layout)],
             max_rows,
             obs: vec![0.0; max_rows * layout.obs_dim],
             z: vec![0.0; max_rows * layout.latent_dim],
@@ -146,14 +390,15 @@ impl BatchedPolicy {
         self.check(snapshot, rows)?;
         let (obs_dim, latent_dim) = (self.layout.obs_dim, self.layout.latent_dim);
         let z = &mut self.z[..rows * latent_dim]; // [rows, latent_dim]
-        mlp_forward(
+        mlp_batched(
             &self.policy_mlp,
             &snapshot[self.sections.policy.clone()],
             &self.obs[..rows * obs_dim],
             rows,
-            &mut self.scratch,
+            &mut self.hidden_a,
+            &mut self.hidden_b,
             z,
-        )?;
+        );
         let b = snapshot[self.sections.b];
         for v in z.iter_mut() {
             *v = b * v.tanh();
@@ -178,7 +423,7 @@ impl BatchedPolicy {
         let chunks = &mut self.chunks[..rows * self.layout.k * act_dim]; // [rows, k, act_dim]
         match (&self.layout.decoder, &self.decoder_mlp) {
             (DecoderLayout::Mlp { .. }, Some(mlp)) => {
-                mlp_forward(mlp, &snapshot[s.decoder.clone()], latent, rows, &mut self.scratch, chunks)?;
+                mlp_batched(mlp, &snapshot[s.decoder.clone()], latent, rows, &mut self.hidden_a, &mut self.hidden_b, chunks);
                 squash_to_bounds(chunks, low, high);
             }
             _ => {
@@ -194,10 +439,19 @@ impl BatchedPolicy {
     }
 }
 
+/// The widest hidden layer of the policy and the decoder (at least 1).
+fn max_hidden(layout: &SnapshotLayout) -> usize {
+    let decoder = match &layout.decoder {
+        DecoderLayout::Mlp { hidden } => hidden.iter().copied().max().unwrap_or(0),
+        DecoderLayout::Identity => 0,
+    };
+    layout.policy_hidden.iter().copied().max().unwrap_or(0).max(decoder).max(1)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use protocol::snapshot::Snapshot;
+    use protocol::snapshot::{ForwardScratch, Snapshot, mlp_forward};
     use rand::SeedableRng;
 
     fn layout(decoder: DecoderLayout, k: usize) -> SnapshotLayout {
@@ -206,7 +460,7 @@ mod tests {
             act_dim: 3,
             k,
             latent_dim: 3,
-            policy_hidden: vec![16, 8],
+            policy_hidden: vec![37, 16],
             decoder,
         }
     }
@@ -229,8 +483,8 @@ mod tests {
             let l = layout(decoder, k);
             let data = values(&l, 3);
             let snap = Snapshot::new(&l, &data).unwrap();
-            let rows = 3;
-            let mut batched = BatchedPolicy::new(&l, 4).unwrap();
+            let rows = 7;
+            let mut batched = BatchedPolicy::new(&l, 8).unwrap();
             let obs: Vec<f32> = (0..rows * 5).map(|i| (i as f32 * 0.37).sin() * 3.0).collect();
             for r in 0..rows {
                 batched.obs_row_mut(r).copy_from_slice(&obs[r * 5..(r + 1) * 5]);
@@ -247,6 +501,32 @@ mod tests {
                 snap.decode(&z, 1, &mut scratch, &mut chunk).unwrap();
                 assert_eq!(batched.chunk_row(r), &chunk[..]);
             }
+        }
+    }
+
+    /// Every row-block path (4, 2, 1 rows; full and partial column blocks) equals `mlp_forward`.
+    #[test]
+    fn linear_blocks_equal_mlp_forward_bit_for_bit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        for (dims, rows) in [(vec![9, 48, 33, 5], 7), (vec![23, 256, 256, 7], 4), (vec![3, 16], 1), (vec![4, 17, 2], 6), (vec![6, 28, 24, 12], 3)] {
+            let mlp = MlpLayout { dims };
+            let params: Vec<f32> = (0..mlp.n_params()).map(|_| rng.random_range(-0.3..0.3)).collect();
+            let input: Vec<f32> = (0..rows * mlp.input_dim()).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let mut expected = vec![0.0; rows * mlp.output_dim()];
+            let mut scratch = ForwardScratch::for_mlp(&mlp, rows);
+            mlp_forward(&mlp, &params, &input, rows, &mut scratch, &mut expected).unwrap();
+            let width = mlp.dims.iter().copied().max().unwrap();
+            let (mut a, mut b) = (vec![0.0; rows * width], vec![0.0; rows * width]);
+            let mut out = vec![0.0; rows * mlp.output_dim()];
+            mlp_batched(&mlp, &params, &input, rows, &mut a, &mut b, &mut out);
+            assert_eq!(out, expected, "{:?} with {rows} rows", mlp.dims);
+            // The portable path too (the run-time choice above may have taken AVX2).
+            let (d_in, d_out) = (mlp.dims[0], mlp.dims[1]);
+            let mut y = vec![0.0; rows * d_out];
+            linear_generic(&input, &params[..d_in * d_out], &params[d_in * d_out..d_in * d_out + d_out], rows, d_in, d_out, &mut y, true);
+            let mut z = vec![0.0; rows * d_out];
+            linear(&input, &params[..d_in * d_out], &params[d_in * d_out..d_in * d_out + d_out], rows, d_in, d_out, &mut z, true);
+            assert_eq!(y, z);
         }
     }
 
