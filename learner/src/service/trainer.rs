@@ -200,6 +200,8 @@ struct Loop {
     next_eval_at: u64,
     next_repr_update_at: u64,
     eval: Option<EvalRound>,
+    /// The budget is spent: the actors are stopped and the run is finishing.
+    finishing: bool,
     eval_returns: Vec<f64>,
     interval: Interval,
     last_line: (Instant, u64, u64),
@@ -230,6 +232,7 @@ impl Loop {
             representation_version: 0,
             published: VecDeque::new(),
             eval: None,
+            finishing: false,
             eval_returns: Vec::new(),
             interval: Interval::default(),
             last_line: (now, 0, 0),
@@ -285,10 +288,12 @@ impl Loop {
         self.stage2_budget = self.t.cfg.run.total_env_steps.saturating_sub(self.env_steps).max(1);
         self.next_eval_at = self.env_steps + self.t.cfg.schedule.eval_interval;
 
-        // Stage 1, continued: pre-train the representation and compute its range.
-        self.stage = "pretrain";
+        // The state at the end of collection, then stage 1, continued: pre-train the
+        // representation and compute its range (the "pretrain" line carries its losses).
         self.emit_line(None);
+        self.stage = "pretrain";
         self.pretrain()?;
+        self.emit_line(None);
         self.publish_weights()?;
         self.stage = "policy";
         self.control(Phase::Policy, false, false);
@@ -299,15 +304,24 @@ impl Loop {
             if self.stopped() {
                 return Ok(true);
             }
+            self.hold_replay_ratio();
             if let Some(done) = self.step_evaluation()? {
-                if done && self.env_steps >= self.t.cfg.run.total_env_steps {
+                if done && self.finishing {
                     return Ok(false);
                 }
                 continue;
             }
             if self.env_steps >= self.t.cfg.run.total_env_steps {
-                // A final evaluation, so that every run ends with one.
-                self.start_evaluation()?;
+                // The budget is spent: stop the actors, do the updates the replay ratio still
+                // owes (so the run ends at its ratio), then a final evaluation.
+                if !self.finishing {
+                    self.finishing = true;
+                    self.paused = true;
+                    self.control(Phase::Policy, true, false);
+                }
+                if !self.maybe_update_td3()? {
+                    self.start_evaluation()?;
+                }
                 continue;
             }
             if self.env_steps >= self.next_eval_at {
@@ -317,7 +331,6 @@ impl Loop {
             }
             self.maybe_update_representation()?;
             let trained = self.maybe_update_td3()?;
-            self.hold_replay_ratio();
             if !trained {
                 self.wait_for_event(Duration::from_millis(20))?;
             }
@@ -377,32 +390,35 @@ impl Loop {
         Ok(())
     }
 
+    /// The periodic update (appendix A.1): one per `acr.update_interval` stage-2 environment
+    /// steps, however the steps arrived (chunks come in bursts from several actors).
     fn maybe_update_representation(&mut self) -> anyhow::Result<()> {
         let interval = self.t.cfg.acr.update_interval as u64;
-        if self.stage2_env_steps < self.next_repr_update_at {
-            return Ok(());
-        }
-        // One update per interval crossed since the last one (normally exactly one).
+        let periodic = self.t.cfg.acr.periodic_update && self.t.cfg.run.representation == RepresentationKind::Acr;
         while self.next_repr_update_at <= self.stage2_env_steps {
             self.next_repr_update_at += interval;
+            if !periodic {
+                continue;
+            }
+            let beta = if self.t.d.n_full_chunks() == 0 { 1.0 } else { self.beta() as f32 };
+            let gamma = self.t.cfg.acr.gamma;
+            let (d_r, d) = (&self.t.d_r, &self.t.d);
+            let mut sampler = |n: usize, rng: &mut dyn rand::RngCore| {
+                let mut batch = ChunkBatch::default();
+                sample_mixed_chunks(d_r, d, beta, n, gamma, rng, &mut batch)
+                    .expect("both buffers hold full chunks (checked above)");
+                batch
+            };
+            self.last_repr = self
+                .t
+                .repr
+                .periodic_update(&mut sampler, &mut self.t.rng)
+                .context("periodic representation update failed")?;
+            self.representation_version += 1;
+            self.t.td3.set_range(self.t.repr.range().b)?;
+            self.publish_weights()?;
         }
-        if !self.t.cfg.acr.periodic_update || self.t.cfg.run.representation != RepresentationKind::Acr {
-            return Ok(());
-        }
-        let beta = if self.t.d.n_full_chunks() == 0 { 1.0 } else { self.beta() as f32 };
-        let gamma = self.t.cfg.acr.gamma;
-        let (d_r, d) = (&self.t.d_r, &self.t.d);
-        let mut sampler = |n: usize, rng: &mut dyn rand::RngCore| {
-            let mut batch = ChunkBatch::default();
-            sample_mixed_chunks(d_r, d, beta, n, gamma, rng, &mut batch)
-                .expect("both buffers hold full chunks (checked above)");
-            batch
-        };
-        self.last_repr =
-            self.t.repr.periodic_update(&mut sampler, &mut self.t.rng).context("periodic representation update failed")?;
-        self.representation_version += 1;
-        self.t.td3.set_range(self.t.repr.range().b)?;
-        self.publish_weights()
+        Ok(())
     }
 
     /// One TD3 update if the replay ratio allows one; `true` if it ran.
@@ -431,6 +447,10 @@ impl Loop {
     /// Pauses the actors when they run too far ahead of the updates, and lets them go again
     /// once the learner has caught up half-way.
     fn hold_replay_ratio(&mut self) {
+        // Evaluation episodes make no chunks, and at the end the actors stay stopped.
+        if self.phase != Phase::Policy || self.finishing {
+            return;
+        }
         let ratio = self.t.cfg.schedule.replay_ratio;
         let steps_covered = (self.updates as f64 / ratio) as u64;
         let lead = self.stage2_env_steps.saturating_sub(steps_covered);
@@ -476,9 +496,7 @@ impl Loop {
         self.emit_line(Some((mean, std)));
         self.stage = "policy";
         self.phase = Phase::Policy;
-        if self.env_steps < self.t.cfg.run.total_env_steps {
-            self.control(Phase::Policy, self.paused, false);
-        }
+        self.control(Phase::Policy, self.paused, false);
         Ok(Some(true))
     }
 
