@@ -247,6 +247,14 @@ impl LearnerConfig {
         check_range("actors.connect_timeout_s", self.actors.connect_timeout_s, 1..=3600)?;
         self.acr.validate()?;
         self.td3.validate()?;
+        // Until `D` holds one batch no update can run, so the actors must be allowed that far.
+        if (s.max_lead_steps as usize) < self.td3.batch_size {
+            return Err(RangeError {
+                field: "schedule.max_lead_steps".into(),
+                expected: format!("at least td3.batch_size ({})", self.td3.batch_size),
+                found: s.max_lead_steps.to_string(),
+            });
+        }
         Ok(())
     }
 

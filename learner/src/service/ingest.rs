@@ -3,6 +3,13 @@
 //! It waits on the endpoint (wait-set, bounded timeout), copies each valid chunk out of shared
 //! memory into an [`OwnedChunk`] for the training thread, forwards episode reports and actor
 //! membership changes, and publishes what the training thread asks for (weights, control).
+//!
+//! It also holds the replay ratio on the actors' side: it counts the policy-phase environment
+//! steps as they arrive and pauses the actors as soon as they are more than
+//! `max_lead_steps` ahead of `updates / replay_ratio` (the training thread publishes its update
+//! count in [`IngestCounters::updates`]), letting them go again once the learner has caught up
+//! half-way. Here, and not in the training thread, because this thread sees every chunk the
+//! moment it arrives, even while the training thread is busy with a long representation update.
 //! Validation and rejection counting happen inside the endpoint; rejected messages never reach
 //! this thread's output.
 
@@ -62,6 +69,17 @@ pub enum Command {
 pub struct IngestCounters {
     pub rejected: AtomicU64,
     pub actors_alive: AtomicU64,
+    /// TD3 updates done, written by the training thread.
+    pub updates: AtomicU64,
+}
+
+/// The replay ratio the ingest thread holds the actors to.
+#[derive(Debug, Clone, Copy)]
+pub struct FlowLimit {
+    /// Updates per policy-phase environment step.
+    pub replay_ratio: f64,
+    /// Steps the actors may run ahead of `updates / replay_ratio`.
+    pub max_lead_steps: u64,
 }
 
 /// A running ingest thread.
@@ -73,7 +91,7 @@ pub struct Ingest {
 
 impl Ingest {
     /// Creates the endpoint on a new thread and returns once its services exist.
-    pub fn start(config: LearnerConfig, events: mpsc::Sender<Event>) -> anyhow::Result<Self> {
+    pub fn start(config: LearnerConfig, limit: FlowLimit, events: mpsc::Sender<Event>) -> anyhow::Result<Self> {
         let (command_tx, command_rx) = mpsc::channel();
         let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
         let counters = Arc::new(IngestCounters::default());
@@ -90,7 +108,7 @@ impl Ingest {
                     return;
                 }
             };
-            if let Err(e) = ingest_loop(endpoint, command_rx, &events, &shared) {
+            if let Err(e) = ingest_loop(endpoint, limit, command_rx, &events, &shared) {
                 tracing::error!("ingest failed: {e}");
                 let _ = events.send(Event::Failed(e));
             }
@@ -109,8 +127,48 @@ impl Ingest {
     }
 }
 
+/// The control state the actors see: the training thread's wish, plus the flow pause.
+struct ControlState {
+    phase: Phase,
+    /// Paused by the training thread (pre-training, the end of the run).
+    held: bool,
+    shutdown: bool,
+    /// Paused by the replay ratio: the actors are too far ahead.
+    flow_paused: bool,
+    /// Policy-phase environment steps received.
+    policy_steps: u64,
+    /// What was last published, so that nothing is published twice.
+    published: Option<(Phase, bool, bool)>,
+}
+
+impl ControlState {
+    fn publish(&mut self, endpoint: &mut LearnerEndpoint) -> Result<(), String> {
+        // Evaluation makes no chunks: the replay ratio never holds it back.
+        let paused = self.held || (self.flow_paused && self.phase == Phase::Policy);
+        let wanted = (self.phase, paused, self.shutdown);
+        if self.published != Some(wanted) {
+            endpoint.publish_control(self.phase, paused, self.shutdown).map_err(|e| e.to_string())?;
+            self.published = Some(wanted);
+        }
+        Ok(())
+    }
+
+    /// Pauses or releases the actors after new steps or new updates.
+    fn hold_ratio(&mut self, limit: FlowLimit, updates: u64, endpoint: &mut LearnerEndpoint) -> Result<(), String> {
+        let covered = (updates as f64 / limit.replay_ratio) as u64;
+        let lead = self.policy_steps.saturating_sub(covered);
+        if !self.flow_paused && lead > limit.max_lead_steps {
+            self.flow_paused = true;
+        } else if self.flow_paused && lead <= limit.max_lead_steps / 2 {
+            self.flow_paused = false;
+        }
+        self.publish(endpoint)
+    }
+}
+
 fn ingest_loop(
     mut endpoint: LearnerEndpoint,
+    limit: FlowLimit,
     commands: mpsc::Receiver<Command>,
     events: &mpsc::Sender<Event>,
     counters: &IngestCounters,
@@ -118,6 +176,14 @@ fn ingest_loop(
     // Short enough that a weights snapshot or a control message the training thread asks for
     // goes out within a few milliseconds; the wait itself sleeps on the wait-set.
     const WAIT: Duration = Duration::from_millis(5);
+    let mut control = ControlState {
+        phase: Phase::Random,
+        held: true,
+        shutdown: false,
+        flow_paused: false,
+        policy_steps: 0,
+        published: None,
+    };
     loop {
         loop {
             match commands.try_recv() {
@@ -125,7 +191,10 @@ fn ingest_loop(
                     endpoint.publish_weights(&meta, &values).map_err(|e| e.to_string())?
                 }
                 Ok(Command::Control { phase, paused, shutdown }) => {
-                    endpoint.publish_control(phase, paused, shutdown).map_err(|e| e.to_string())?;
+                    control.phase = phase;
+                    control.held = paused;
+                    control.shutdown = shutdown;
+                    control.publish(&mut endpoint)?;
                 }
                 Ok(Command::Stop) | Err(TryRecvError::Disconnected) => return Ok(()),
                 Err(TryRecvError::Empty) => break,
@@ -145,6 +214,10 @@ fn ingest_loop(
             let dims = view.dims();
             let k_exec = view.k_executed() as usize;
             let obs_dim = dims.obs_dim as usize;
+            let flags = view.flags();
+            if !flags.contains(ChunkFlags::RANDOM_PHASE) && !flags.contains(ChunkFlags::EVALUATION) {
+                control.policy_steps += k_exec as u64;
+            }
             let chunk = OwnedChunk {
                 actor_id: view.actor_id().0,
                 policy_version: view.policy_version().0,
@@ -161,6 +234,7 @@ fn ingest_loop(
         while let Some(report) = endpoint.try_recv_report().map_err(|e| e.to_string())? {
             let _ = events.send(Event::Report(report));
         }
+        control.hold_ratio(limit, counters.updates.load(Ordering::Relaxed), &mut endpoint)?;
         counters.rejected.store(endpoint.rejections().total(), Ordering::Relaxed);
         counters.actors_alive.store(endpoint.alive_actors().len() as u64, Ordering::Relaxed);
     }

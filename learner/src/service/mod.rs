@@ -58,7 +58,11 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf) -> anyhow::Result<Summary> {
     endpoint_config.max_weights_len = trainer.layout().len();
     endpoint_config.max_actors = (config.actors.processes as usize).max(16);
     let (event_tx, event_rx) = mpsc::channel();
-    let ingest = Ingest::start(endpoint_config, event_tx)?;
+    let limit = ingest::FlowLimit {
+        replay_ratio: config.schedule.replay_ratio,
+        max_lead_steps: config.schedule.max_lead_steps,
+    };
+    let ingest = Ingest::start(endpoint_config, limit, event_tx)?;
     tracing::info!(
         run_id = %run_id,
         env = %env.name,

@@ -10,8 +10,8 @@
 //!    they are paused; the representation is pre-trained (`T_E`, `T_D`) and its range
 //!    computed; weights version 1 is published and the actors switch to the policy phase.
 //! 2. **Stage 2.** Chunks go into `D`. TD3 updates run at `schedule.replay_ratio` updates per
-//!    stage-2 environment step: when the learner is ahead it waits for data, when the actors are
-//!    more than `schedule.max_lead_steps` ahead they are paused. Every `acr.update_interval`
+//!    stage-2 environment step: when the learner is ahead it waits for data; when the actors are
+//!    more than `schedule.max_lead_steps` ahead the ingest thread pauses them. Every `acr.update_interval`
 //!    stage-2 environment steps the representation gets its periodic update on a `β`-mixed
 //!    batch and its range is recomputed; every `schedule.publish_interval` updates (and after
 //!    each representation update) a new snapshot is published; every
@@ -304,7 +304,6 @@ impl Loop {
             if self.stopped() {
                 return Ok(true);
             }
-            self.hold_replay_ratio();
             if let Some(done) = self.step_evaluation()? {
                 if done && self.finishing {
                     return Ok(false);
@@ -431,6 +430,8 @@ impl Loop {
         self.t.d.sample_transitions(batch_size, self.t.cfg.td3.gamma, &mut self.t.rng, &mut self.transitions)?;
         let m = td3::update(&mut self.t.td3, &self.transitions)?;
         self.updates += 1;
+        // The ingest thread lets the actors go on as the updates catch up.
+        self.io.counters.updates.store(self.updates, Ordering::Relaxed);
         self.interval.critic_loss += m.critic_loss as f64;
         self.interval.q1_mean += m.q1_mean as f64;
         self.interval.critic_n += 1;
@@ -442,28 +443,6 @@ impl Loop {
             self.publish_weights()?;
         }
         Ok(true)
-    }
-
-    /// Pauses the actors when they run too far ahead of the updates, and lets them go again
-    /// once the learner has caught up half-way.
-    fn hold_replay_ratio(&mut self) {
-        // Evaluation episodes make no chunks, and at the end the actors stay stopped.
-        if self.phase != Phase::Policy || self.finishing {
-            return;
-        }
-        let ratio = self.t.cfg.schedule.replay_ratio;
-        let steps_covered = (self.updates as f64 / ratio) as u64;
-        let lead = self.stage2_env_steps.saturating_sub(steps_covered);
-        // Until D holds one batch no update can run, so the lead is not the learner's fault.
-        let warming_up = self.t.d.n_transitions() < self.t.cfg.td3.batch_size;
-        let max_lead = self.t.cfg.schedule.max_lead_steps;
-        if !self.paused && !warming_up && lead > max_lead {
-            self.paused = true;
-            self.control(self.phase, true, false);
-        } else if self.paused && lead <= max_lead / 2 {
-            self.paused = false;
-            self.control(self.phase, false, false);
-        }
     }
 
     fn start_evaluation(&mut self) -> anyhow::Result<()> {
