@@ -219,7 +219,17 @@ fn os_threads() -> String {
         .unwrap_or_else(|| "unknown".to_string())
 }
 
+/// The 1-minute load average, printed beside the figures: on this 2-core machine other
+/// builds running at the same time slow every number down.
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().map(str::to_string))
+        .unwrap_or_else(|| "unknown".to_string())
+}
+
 fn main() {
+    let load_before = load_average();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let buf = filled_buffer(&mut rng);
 
@@ -261,6 +271,11 @@ fn main() {
         );
     }
     println!("os threads of this process: {}", os_threads());
+    println!(
+        "load average (1 min) before / after: {load_before} / {} on {} cores",
+        load_average(),
+        std::thread::available_parallelism().map_or(0, |n| n.get())
+    );
     println!(
         "{{\"bench\":\"td3_update\",\"b100_ms\":{b100:.3},\"b256_ms\":{b256:.3},\"floor_b100_ms\":{floor100:.3},\"burn_b100_ms\":{burn100:.3},\"burn_b256_ms\":{burn256:.3}}}"
     );
