@@ -288,67 +288,68 @@ fn actor(run: RunId) -> BenchResult<()> {
     let template: Vec<f32> = (0..DIMS.chunk_payload_len())
         .map(|i| (i as f32) * 0.01)
         .collect();
-    let mut held: Option<Weights>;
+    let mut held: Option<Weights> = None;
     let mut episode = 0u64;
     loop {
         actor.wait(Duration::from_secs(1))?;
+        // Control first: it is what the round trip waits for.
+        if let Some(control) = actor.try_recv_control()? {
+            if control.shutdown {
+                return Ok(());
+            }
+            let count = match control.phase {
+                Phase::Random => CHUNKS_PER_REP,
+                Phase::Evaluate => 1,
+                Phase::Policy => 0,
+            };
+            let cpu_start = cpu_seconds();
+            for _ in 0..count {
+                // In the round trip the episode id carries the control's sequence number back.
+                let episode_id = if control.phase == Phase::Evaluate {
+                    control.seq
+                } else {
+                    episode
+                };
+                let mut loan = actor.loan_chunk(ChunkMeta {
+                    env_idx: 0,
+                    episode_id: EpisodeId(episode_id),
+                    chunk_idx: 0,
+                    policy_version: PolicyVersion::RANDOM,
+                    k_executed: DIMS.k,
+                    flags: ChunkFlags::RANDOM_PHASE,
+                })?;
+                loan.writer().payload_mut().copy_from_slice(&template);
+                loan.send()?;
+                episode += 1;
+            }
+            if control.phase == Phase::Random {
+                actor.send_report(&EpisodeReport {
+                    actor_id: ActorId(0),
+                    env_idx: 0,
+                    episode_id: EpisodeId(episode),
+                    policy_version: PolicyVersion::RANDOM,
+                    episode_return: cpu_seconds() - cpu_start,
+                    length: count,
+                    evaluation: false,
+                })?;
+            }
+        }
         if let Some(weights) = actor.try_recv_weights()? {
             let version = weights.version();
+            let last = weights.values()[WEIGHTS_LEN - 1] as f64;
+            // Held like a policy would hold it, until the next one replaces it.
             held = Some(weights);
             actor.send_report(&EpisodeReport {
                 actor_id: ActorId(0),
                 env_idx: 0,
                 episode_id: EpisodeId(version.0),
                 policy_version: PolicyVersion::from(version),
-                episode_return: held
-                    .as_ref()
-                    .map_or(0.0, |w| w.values()[WEIGHTS_LEN - 1] as f64),
+                episode_return: last,
                 length: 1,
                 evaluation: false,
             })?;
         }
-        let Some(control) = actor.try_recv_control()? else {
-            continue;
-        };
-        if control.shutdown {
-            return Ok(());
-        }
-        let count = match control.phase {
-            Phase::Random => CHUNKS_PER_REP,
-            Phase::Evaluate => 1,
-            Phase::Policy => 0,
-        };
-        let cpu_start = cpu_seconds();
-        for _ in 0..count {
-            // In the round trip the episode id carries the control's sequence number back.
-            let episode_id = if control.phase == Phase::Evaluate {
-                control.seq
-            } else {
-                episode
-            };
-            let mut loan = actor.loan_chunk(ChunkMeta {
-                env_idx: 0,
-                episode_id: EpisodeId(episode_id),
-                chunk_idx: 0,
-                policy_version: PolicyVersion::RANDOM,
-                k_executed: DIMS.k,
-                flags: ChunkFlags::RANDOM_PHASE,
-            })?;
-            loan.writer().payload_mut().copy_from_slice(&template);
-            loan.send()?;
-            episode += 1;
-        }
-        if control.phase == Phase::Random {
-            actor.send_report(&EpisodeReport {
-                actor_id: ActorId(0),
-                env_idx: 0,
-                episode_id: EpisodeId(episode),
-                policy_version: PolicyVersion::RANDOM,
-                episode_return: cpu_seconds() - cpu_start,
-                length: count,
-                evaluation: false,
-            })?;
-        }
+        std::hint::black_box(&held);
     }
 }
 
