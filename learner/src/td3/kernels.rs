@@ -8,7 +8,7 @@
 //!   (12 accumulators), so each loaded `B` vector serves six FMAs.
 //! - [`matmul_nt`]: `C = A · Bᵀ` with both `A`'s and `B`'s rows contiguous (dot products). Input
 //!   gradients (`dY Wᵀ`) use it, so no weight is ever transposed in memory. Register block:
-//!   4 × 3 (12 accumulators of 8 lanes), reduced at the end.
+//!   2 × 4 (8 accumulators of 8 lanes), reduced together by a tree of horizontal adds.
 //!
 //! Neither allocates. `accumulate` adds to `C` instead of overwriting it.
 
@@ -181,7 +181,6 @@ mod avx2 {
 
     const NN_MR: usize = 6;
     const NN_NR: usize = 16;
-    const NT_MR: usize = 4;
     const NT_NR: usize = 3;
     /// Bytes of Bt kept hot per tile: most of a 32 KiB L1 data cache.
     const NT_TILE_BYTES: usize = 24 * 1024;
@@ -325,15 +324,33 @@ mod avx2 {
         let tail = unsafe { mask(k % 8) };
         // Tile Bt's rows so that a tile (NT_TILE rows of k floats) stays in L1 while every
         // block of A's rows streams past it, instead of streaming all of Bt per block of A.
-        let tile = (NT_TILE_BYTES / (4 * k.max(1))).max(NT_NR) / NT_NR * NT_NR;
+        let tile = (NT_TILE_BYTES / (4 * k.max(1))).max(12) / 12 * 12;
         let mut j0 = 0;
         while j0 < n {
             let j1 = (j0 + tile).min(n);
             let mut i = 0;
             while i < m {
-                let rows = (m - i).min(NT_MR);
+                // Main blocks: 2 rows × 4 columns, reduced with horizontal adds in one go.
+                // Edges (fewer than 2 rows or 4 columns left): the generic blocks.
+                let rows = (m - i).min(2);
                 let mut j = j0;
                 while j < j1 {
+                    if rows == 2 && j1 - j >= 4 {
+                        let args = NtArgs {
+                            k,
+                            a: unsafe { ap.add(i * a.rs) },
+                            a_rs: a.rs,
+                            b: unsafe { bp.add(j * bt.rs) },
+                            b_rs: bt.rs,
+                            c: unsafe { c.add(i * ld + j) },
+                            ldc: ld,
+                            accumulate,
+                            tail,
+                        };
+                        unsafe { nt_block_2x4(&args) };
+                        j += 4;
+                        continue;
+                    }
                     let cols = (j1 - j).min(NT_NR);
                     let args = NtArgs {
                         k,
@@ -348,12 +365,6 @@ mod avx2 {
                     };
                     unsafe {
                         match (rows, cols) {
-                            (4, 3) => nt_block::<4, 3>(&args),
-                            (4, 2) => nt_block::<4, 2>(&args),
-                            (4, _) => nt_block::<4, 1>(&args),
-                            (3, 3) => nt_block::<3, 3>(&args),
-                            (3, 2) => nt_block::<3, 2>(&args),
-                            (3, _) => nt_block::<3, 1>(&args),
                             (2, 3) => nt_block::<2, 3>(&args),
                             (2, 2) => nt_block::<2, 2>(&args),
                             (2, _) => nt_block::<2, 1>(&args),
@@ -380,6 +391,76 @@ mod avx2 {
         ldc: usize,
         accumulate: bool,
         tail: __m256i,
+    }
+
+    /// A `2 × 4` block of dot products: eight accumulators, reduced together by a tree of
+    /// horizontal adds (seven instructions for all eight sums, not seven for each).
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn nt_block_2x4(x: &NtArgs) {
+        unsafe {
+            let mut acc = [_mm256_setzero_ps(); 8]; // [row · 4 + col]
+            let full = x.k / 8 * 8;
+            let mut p = 0;
+            while p <= x.k {
+                let (a, b) = if p < full {
+                    (
+                        [
+                            _mm256_loadu_ps(x.a.add(p)),
+                            _mm256_loadu_ps(x.a.add(x.a_rs + p)),
+                        ],
+                        [
+                            _mm256_loadu_ps(x.b.add(p)),
+                            _mm256_loadu_ps(x.b.add(x.b_rs + p)),
+                            _mm256_loadu_ps(x.b.add(2 * x.b_rs + p)),
+                            _mm256_loadu_ps(x.b.add(3 * x.b_rs + p)),
+                        ],
+                    )
+                } else if full < x.k {
+                    let t = x.tail;
+                    (
+                        [
+                            _mm256_maskload_ps(x.a.add(p), t),
+                            _mm256_maskload_ps(x.a.add(x.a_rs + p), t),
+                        ],
+                        [
+                            _mm256_maskload_ps(x.b.add(p), t),
+                            _mm256_maskload_ps(x.b.add(x.b_rs + p), t),
+                            _mm256_maskload_ps(x.b.add(2 * x.b_rs + p), t),
+                            _mm256_maskload_ps(x.b.add(3 * x.b_rs + p), t),
+                        ],
+                    )
+                } else {
+                    break;
+                };
+                for i in 0..2 {
+                    for j in 0..4 {
+                        acc[i * 4 + j] = _mm256_fmadd_ps(a[i], b[j], acc[i * 4 + j]);
+                    }
+                }
+                p += 8;
+            }
+            // hadd(hadd(a0, a1), hadd(a2, a3)) holds the four sums split over the two halves.
+            let r0 = _mm256_hadd_ps(
+                _mm256_hadd_ps(acc[0], acc[1]),
+                _mm256_hadd_ps(acc[2], acc[3]),
+            );
+            let r1 = _mm256_hadd_ps(
+                _mm256_hadd_ps(acc[4], acc[5]),
+                _mm256_hadd_ps(acc[6], acc[7]),
+            );
+            let sums = _mm256_add_ps(
+                _mm256_permute2f128_ps(r0, r1, 0x20),
+                _mm256_permute2f128_ps(r0, r1, 0x31),
+            ); // [row 0, cols 0..4 | row 1, cols 0..4]
+            let (mut s0, mut s1) = (_mm256_castps256_ps128(sums), _mm256_extractf128_ps(sums, 1));
+            let (c0, c1) = (x.c, x.c.add(x.ldc));
+            if x.accumulate {
+                s0 = _mm_add_ps(s0, _mm_loadu_ps(c0));
+                s1 = _mm_add_ps(s1, _mm_loadu_ps(c1));
+            }
+            _mm_storeu_ps(c0, s0);
+            _mm_storeu_ps(c1, s1);
+        }
     }
 
     #[inline]
