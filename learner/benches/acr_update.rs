@@ -6,6 +6,10 @@
 //! pool is pinned to one thread (`RAYON_NUM_THREADS=1`, set before burn first runs) and the
 //! process's thread count is printed as a check.
 //!
+//! Times are per step, median of 5 runs of 60 steps. The machine is shared (2 cores, other
+//! builds), so both the process CPU time (what the one thread actually ran; the headline
+//! figures) and the wall time are reported, with the load average.
+//!
 //! Prints a table, then one JSON line:
 //! `{"bench":"acr_update","k4_b100_ms":…,"k8_b100_ms":…,"decoder_b100_ms":…,"floor_k4_b100_ms":…}`.
 
@@ -52,22 +56,48 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
-/// Median over `REPEATS` runs of the mean step time (ms) of `STEPS` steps, after a warm-up.
-fn time_ms(mut step: impl FnMut()) -> (f64, f64, f64) {
+#[repr(C)]
+struct Timespec {
+    tv_sec: i64,
+    tv_nsec: i64,
+}
+
+unsafe extern "C" {
+    fn clock_gettime(clock_id: i32, tp: *mut Timespec) -> i32;
+}
+
+/// CPU time of this process in seconds (`CLOCK_PROCESS_CPUTIME_ID`): the time its one thread
+/// actually ran, which other work on the shared cores does not inflate as it does wall time.
+fn cpu_seconds() -> f64 {
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a valid out-pointer; clock 2 is CLOCK_PROCESS_CPUTIME_ID on Linux.
+    let rc = unsafe { clock_gettime(2, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_PROCESS_CPUTIME_ID) failed");
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+/// Per-step times in ms: (wall median, wall min, wall max, CPU-time median) over `REPEATS`
+/// runs of `STEPS` steps each, after a warm-up.
+fn time_ms(mut step: impl FnMut()) -> (f64, f64, f64, f64) {
     for _ in 0..WARMUP {
         step();
     }
     let mut runs = Vec::with_capacity(REPEATS);
+    let mut cpu = Vec::with_capacity(REPEATS);
     for _ in 0..REPEATS {
-        let t = Instant::now();
+        let (t, c) = (Instant::now(), cpu_seconds());
         for _ in 0..STEPS {
             step();
         }
         runs.push(t.elapsed().as_secs_f64() * 1e3 / STEPS as f64);
+        cpu.push((cpu_seconds() - c) * 1e3 / STEPS as f64);
     }
     let min = runs.iter().copied().fold(f64::INFINITY, f64::min);
     let max = runs.iter().copied().fold(0.0, f64::max);
-    (median(&mut runs), min, max)
+    (median(&mut runs), min, max, median(&mut cpu))
 }
 
 /// Forward matmul FLOPs of the encoder for one chunk. `pruned`: only the last token through
@@ -91,14 +121,15 @@ fn models_forward_flops(cfg: &AcrConfig, latent: usize) -> f64 {
     2.0 * (i * h + h * OBS_DIM as f64) + 2.0 * (i * h + h * h + h)
 }
 
-/// FLOPs of one encoder + model step: forward, and backward at twice the forward.
+/// FLOPs of one encoder + model step: forward, and backward at twice the forward; the models
+/// run with gradients on the `c̄_i` rows and, for `d̂`, without on the `c̄_j` rows.
 fn encoder_step_flops(cfg: &AcrConfig, latent: usize, pruned: bool) -> f64 {
     let chunks = match cfg.pair_source {
         PairSource::Shuffled => BATCH,
         PairSource::Independent => 2 * BATCH,
     } as f64;
-    3.0 * (chunks * encoder_forward_flops(cfg, latent, pruned)
-        + 2.0 * BATCH as f64 * models_forward_flops(cfg, latent))
+    3.0 * chunks * encoder_forward_flops(cfg, latent, pruned)
+        + 4.0 * BATCH as f64 * models_forward_flops(cfg, latent)
 }
 
 /// FLOPs of one decoder step: `E(c)` forward (no grad), `D` forward + backward, `E(c*)`
@@ -122,13 +153,19 @@ fn matmul_gflops(device: &Device) -> Vec<(String, f64)> {
         let b: Vec<f32> = (0..kk * n).map(|_| rng.random_range(-1.0..1.0)).collect();
         let a = Tensor::<2>::from_data(TensorData::new(a, [m, kk]), device);
         let b = Tensor::<2>::from_data(TensorData::new(b, [kk, n]), device);
-        let (ms, _, _) = time_ms(|| {
+        let (_, _, _, ms) = time_ms(|| {
             let c = a.clone().matmul(b.clone());
             std::hint::black_box(c.into_data());
         });
         out.push((format!("{m}x{kk}x{n}"), 2.0 * (m * kk * n) as f64 / (ms * 1e6)));
     }
     out
+}
+
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "?".into())
 }
 
 fn threads() -> String {
@@ -142,7 +179,7 @@ fn threads() -> String {
         .unwrap_or_else(|| "?".into())
 }
 
-fn encoder_case(cfg: &AcrConfig, device: &Device) -> (f64, f64, f64) {
+fn encoder_case(cfg: &AcrConfig, device: &Device) -> (f64, f64, f64, f64) {
     let mut acr = Acr::new(cfg.clone(), pusher_env(), device, 7).expect("valid bench config");
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let batch = random_batch(BATCH, cfg.k, &mut rng);
@@ -161,6 +198,7 @@ fn main() {
     // SAFETY: no other thread exists yet.
     unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     let device = Device::flex();
+    let load_before = load_average();
 
     let gemm = matmul_gflops(&device);
     let best_gflops = gemm.iter().map(|(_, g)| *g).fold(0.0, f64::max);
@@ -174,11 +212,11 @@ fn main() {
         ..k4.clone()
     };
 
-    let (k4_ms, k4_min, k4_max) = encoder_case(&k4, &device);
-    let (k8_ms, k8_min, k8_max) = encoder_case(&k8, &device);
-    let (ind_ms, ind_min, ind_max) = encoder_case(&k4_indep, &device);
+    let k4_t = encoder_case(&k4, &device);
+    let k8_t = encoder_case(&k8, &device);
+    let ind_t = encoder_case(&k4_indep, &device);
 
-    let (dec_ms, dec_min, dec_max) = {
+    let dec_t = {
         let mut acr = Acr::new(k4.clone(), pusher_env(), &device, 7).expect("valid bench config");
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let batch = random_batch(BATCH, 4, &mut rng);
@@ -196,36 +234,50 @@ fn main() {
     let f_dec = decoder_step_flops(&k4, latent);
 
     println!("acr_update: burn-flex, one thread (process threads now: {})", threads());
-    println!("GEMM speed (burn-flex matmul, one thread):");
+    println!(
+        "load average before / after: {load_before} / {} (above ~1, other work shares the cores)",
+        load_average()
+    );
+    println!("GEMM speed (burn-flex matmul, one thread, from CPU time):");
     for (shape, g) in &gemm {
         println!("  {shape:<14} {g:7.1} GFLOP/s");
     }
     println!(
-        "each step time: median of {REPEATS} runs of {STEPS} steps (min–max of the runs)\n"
+        "per step: median of {REPEATS} runs of {STEPS} steps; CPU time (what the one thread ran) and wall time (min–max of the runs)\n"
     );
     println!(
-        "| case | ms/step (min–max) | GFLOP/step | floor ms @ {best_gflops:.0} GFLOP/s |"
+        "| case | CPU ms/step | wall ms/step (min–max) | GFLOP/step | floor ms @ {best_gflops:.0} GFLOP/s |"
     );
-    println!("|---|---|---|---|");
-    let row = |name: &str, ms: f64, lo: f64, hi: f64, flops: f64| {
+    println!("|---|---|---|---|---|");
+    let row = |name: &str, t: (f64, f64, f64, f64), flops: f64| {
         println!(
-            "| {name} | {ms:.2} ({lo:.2}–{hi:.2}) | {:.3} | {:.2} |",
+            "| {name} | {:.2} | {:.2} ({:.2}–{:.2}) | {:.3} | {:.2} |",
+            t.3,
+            t.0,
+            t.1,
+            t.2,
             flops / 1e9,
             floor(flops)
         );
     };
-    row("encoder+model k4 b100 (c_j shuffled, default)", k4_ms, k4_min, k4_max, f_k4);
-    row("encoder+model k8 b100 (c_j shuffled)", k8_ms, k8_min, k8_max, f_k8);
-    row("encoder+model k4 b100 (c_j independent batch)", ind_ms, ind_min, ind_max, f_ind);
-    row("decoder k4 b100", dec_ms, dec_min, dec_max, f_dec);
+    row("encoder+model k4 b100 (c_j shuffled, default)", k4_t, f_k4);
+    row("encoder+model k8 b100 (c_j shuffled)", k8_t, f_k8);
+    row("encoder+model k4 b100 (c_j independent batch)", ind_t, f_ind);
+    row("decoder k4 b100", dec_t, f_dec);
     println!(
         "(unpruned network, all k tokens through every block: {:.3} GFLOP, floor {:.2} ms)",
         f_k4_full / 1e9,
         floor(f_k4_full)
     );
+    // The headline figures are CPU time per step (see the module docs); wall medians follow.
     println!(
-        "{{\"bench\":\"acr_update\",\"k4_b100_ms\":{k4_ms:.3},\"k8_b100_ms\":{k8_ms:.3},\"decoder_b100_ms\":{dec_ms:.3},\"floor_k4_b100_ms\":{:.3},\"floor_k4_b100_unpruned_ms\":{:.3},\"k4_b100_independent_ms\":{ind_ms:.3},\"gemm_gflops\":{best_gflops:.1}}}",
+        "{{\"bench\":\"acr_update\",\"k4_b100_ms\":{:.3},\"k8_b100_ms\":{:.3},\"decoder_b100_ms\":{:.3},\"floor_k4_b100_ms\":{:.3},\"floor_k4_b100_unpruned_ms\":{:.3},\"k4_b100_independent_ms\":{:.3},\"k4_b100_wall_ms\":{:.3},\"gemm_gflops\":{best_gflops:.1},\"load_before\":\"{load_before}\"}}",
+        k4_t.3,
+        k8_t.3,
+        dec_t.3,
         floor(f_k4),
-        floor(f_k4_full)
+        floor(f_k4_full),
+        ind_t.3,
+        k4_t.0
     );
 }

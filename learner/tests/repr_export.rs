@@ -156,6 +156,12 @@ fn identity_range_maps_the_unit_box_onto_the_bounds() {
     snap.decode(&[5.0, -5.0, 0.5, 0.0, 0.0, 0.0, 1.5], 1, &mut scratch, &mut a)
         .unwrap();
     assert_eq!(a, vec![2.0, -2.0, 0.5, 0.0, 0.0, 0.0, 1.0]);
+
+    // Both sit behind the one interface, as trait objects.
+    let acr = Acr::new(small_cfg(), env.clone(), &Device::flex(), 1).unwrap();
+    let reps: Vec<Box<dyn Representation>> = vec![Box::new(id), Box::new(acr)];
+    let names: Vec<_> = reps.iter().map(|r| (r.name(), r.k(), r.latent_dim())).collect();
+    assert_eq!(names, vec![("identity", 1, 7), ("acr", 4, 7)]);
 }
 
 #[test]
