@@ -119,11 +119,11 @@ fn inference_us(spec: &EnvSpec, n: usize) -> f64 {
     for _ in 0..200 {
         let start = Instant::now();
         for _ in 0..10 {
-            policy.policy(&values, n).unwrap();
+            policy.policy(&values, 1, n).unwrap();
             for r in 0..n {
                 explore(policy.z_row_mut(r), 1.5, 0.1, &mut rng);
             }
-            policy.decode(&values, n).unwrap();
+            policy.decode(&values, 1, n).unwrap();
         }
         times.push(start.elapsed().as_secs_f64() * 1e6 / 10.0);
         black_box(policy.chunk_row(0)[0]);

@@ -148,7 +148,8 @@ mod avx {
     #[allow(clippy::too_many_arguments)]
     unsafe fn block<const R: usize, const V: usize>(
         x: *const f32,
-        w: *const f32,
+        w_base: *const f32,
+        w_stride: usize,
         bias: *const f32,
         d_in: usize,
         d_out: usize,
@@ -166,7 +167,7 @@ mod avx {
                 }
             }
             for i in 0..d_in {
-                let w_row = w.add(i * d_out + j0);
+                let w_row = w_base.add(i * w_stride);
                 let mut wv = [_mm256_setzero_ps(); V];
                 for (v, slot) in wv.iter_mut().enumerate() {
                     *slot = _mm256_loadu_ps(w_row.add(8 * v));
@@ -193,7 +194,8 @@ mod avx {
     #[allow(clippy::too_many_arguments)]
     unsafe fn columns<const V: usize>(
         x: *const f32,
-        w: *const f32,
+        w_base: *const f32,
+        w_stride: usize,
         bias: *const f32,
         rows: usize,
         d_in: usize,
@@ -206,15 +208,15 @@ mod avx {
         unsafe {
             let mut r0 = 0;
             while r0 + 4 <= rows {
-                block::<4, V>(x, w, bias, d_in, d_out, r0, j0, y, relu);
+                block::<4, V>(x, w_base, w_stride, bias, d_in, d_out, r0, j0, y, relu);
                 r0 += 4;
             }
             if r0 + 2 <= rows {
-                block::<2, V>(x, w, bias, d_in, d_out, r0, j0, y, relu);
+                block::<2, V>(x, w_base, w_stride, bias, d_in, d_out, r0, j0, y, relu);
                 r0 += 2;
             }
             if r0 < rows {
-                block::<1, V>(x, w, bias, d_in, d_out, r0, j0, y, relu);
+                block::<1, V>(x, w_base, w_stride, bias, d_in, d_out, r0, j0, y, relu);
             }
         }
     }
@@ -226,6 +228,7 @@ mod avx {
     pub(super) unsafe fn linear(
         x: &[f32],
         w: &[f32],
+        packed: Option<&[f32]>,
         bias: &[f32],
         rows: usize,
         d_in: usize,
@@ -237,12 +240,19 @@ mod avx {
         let mut j0 = 0;
         // SAFETY: j0 + 16 (or + 8) ≤ d_out in each call; the caller checked the buffer sizes.
         unsafe {
+            // A panel of `width` columns from `j0`: contiguous in the packed copy, strided in `w`.
+            let panel = |j0: usize, width: usize| match packed {
+                Some(p) => (p.as_ptr().add(j0 * d_in), width),
+                None => (wp.add(j0), d_out),
+            };
             while j0 + 16 <= d_out {
-                columns::<2>(xp, wp, bp, rows, d_in, d_out, j0, yp, relu);
+                let (base, stride) = panel(j0, 16);
+                columns::<2>(xp, base, stride, bp, rows, d_in, d_out, j0, yp, relu);
                 j0 += 16;
             }
             if j0 + 8 <= d_out {
-                columns::<1>(xp, wp, bp, rows, d_in, d_out, j0, yp, relu);
+                let (base, stride) = panel(j0, 8);
+                columns::<1>(xp, base, stride, bp, rows, d_in, d_out, j0, yp, relu);
                 j0 += 8;
             }
         }
@@ -261,36 +271,83 @@ mod avx {
 /// One linear layer over a batch (see [`linear_generic`]); explicit AVX vectors when the CPU has
 /// them (every x86-64 CPU of the last decade), the portable loop otherwise.
 #[allow(clippy::too_many_arguments)]
-pub fn linear(x: &[f32], w: &[f32], bias: &[f32], rows: usize, d_in: usize, d_out: usize, y: &mut [f32], relu: bool) {
+pub fn linear(
+    x: &[f32],
+    w: &[f32],
+    packed: Option<&[f32]>,
+    bias: &[f32],
+    rows: usize,
+    d_in: usize,
+    d_out: usize,
+    y: &mut [f32],
+    relu: bool,
+) {
     assert!(
-        x.len() >= rows * d_in && w.len() == d_in * d_out && bias.len() == d_out && y.len() >= rows * d_out,
+        x.len() >= rows * d_in
+            && w.len() == d_in * d_out
+            && packed.is_none_or(|p| p.len() >= d_in * d_out)
+            && bias.len() == d_out
+            && y.len() >= rows * d_out,
         "linear layer buffers do not match [{rows}, {d_in}] x [{d_in}, {d_out}]"
     );
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx") {
         // SAFETY: the CPU supports AVX (checked just above) and the sizes were checked.
-        unsafe { avx::linear(x, w, bias, rows, d_in, d_out, y, relu) };
+        unsafe { avx::linear(x, w, packed, bias, rows, d_in, d_out, y, relu) };
         return;
     }
     linear_generic(x, w, bias, rows, d_in, d_out, y, relu)
 }
 
+/// Copies `w` (`[d_in, d_out]` row-major) into panels for the AVX path of [`linear`]: for each
+/// block of 16 columns (then one of 8), its `[d_in, width]` rows contiguous, at offset
+/// `j0 · d_in`. The last `d_out mod 8` columns are read from `w` itself. Only the addresses the
+/// kernel reads change, not the arithmetic.
+pub fn pack_panels(w: &[f32], d_in: usize, d_out: usize, packed: &mut [f32]) {
+    let mut j0 = 0;
+    for width in [16, 8] {
+        while j0 + width <= d_out {
+            for i in 0..d_in {
+                let dst = j0 * d_in + i * width;
+                packed[dst..dst + width].copy_from_slice(&w[i * d_out + j0..i * d_out + j0 + width]);
+            }
+            j0 += width;
+            if width == 8 {
+                break;
+            }
+        }
+    }
+}
+
 /// An MLP in the snapshot's layer convention over `rows` rows; the last layer's pre-activation
 /// goes to `out` (`[rows, d_L]`). `a` and `b` are ping-pong buffers of the widest hidden layer.
-fn mlp_batched(mlp: &MlpLayout, params: &[f32], input: &[f32], rows: usize, a: &mut [f32], b: &mut [f32], out: &mut [f32]) {
+/// `packed`, if given, holds [`pack_panels`] of each layer's weight at the layer's offset in
+/// `params`.
+#[allow(clippy::too_many_arguments)]
+fn mlp_batched(
+    mlp: &MlpLayout,
+    params: &[f32],
+    packed: Option<&[f32]>,
+    input: &[f32],
+    rows: usize,
+    a: &mut [f32],
+    b: &mut [f32],
+    out: &mut [f32],
+) {
     let n_layers = mlp.dims.len() - 1;
     let mut offset = 0;
     let (mut cur, mut next) = (a, b);
     for layer in 0..n_layers {
         let (d_in, d_out) = (mlp.dims[layer], mlp.dims[layer + 1]);
         let w = &params[offset..offset + d_in * d_out]; // [d_in, d_out]
+        let p = packed.map(|p| &p[offset..offset + d_in * d_out]);
         let bias = &params[offset + d_in * d_out..offset + d_in * d_out + d_out]; // [d_out]
         offset += d_in * d_out + d_out;
         let x: &[f32] = if layer == 0 { input } else { &cur[..rows * d_in] };
         if layer + 1 == n_layers {
-            linear(x, w, bias, rows, d_in, d_out, out, false);
+            linear(x, w, p, bias, rows, d_in, d_out, out, false);
         } else {
-            linear(x, w, bias, rows, d_in, d_out, &mut next[..rows * d_out], true);
+            linear(x, w, p, bias, rows, d_in, d_out, &mut next[..rows * d_out], true);
             std::mem::swap(&mut cur, &mut next);
         }
     }
@@ -303,6 +360,10 @@ pub struct BatchedPolicy {
     sections: SnapshotSections,
     policy_mlp: MlpLayout,
     decoder_mlp: Option<MlpLayout>,
+    /// [`pack_panels`] of every weight of the policy and decoder sections, at their offsets
+    /// (laid out like `snapshot[..decoder.end]`), for the snapshot of version `packed_for`.
+    packed: Vec<f32>,
+    packed_for: Option<u64>,
     /// Ping-pong activations. // [max_rows, widest hidden layer]
     hidden_a: Vec<f32>,
     hidden_b: Vec<f32>,
@@ -325,6 +386,8 @@ impl BatchedPolicy {
             sections: layout.sections(),
             policy_mlp: layout.policy_mlp(),
             decoder_mlp: layout.decoder_mlp(),
+            packed: vec![0.0; layout.sections().decoder.end],
+            packed_for: None,
             hidden_a: vec![0.0; max_rows * max_hidden(layout)],
             hidden_b: vec![0.0; max_rows * max_hidden(layout)],
             max_rows,
@@ -385,14 +448,41 @@ impl BatchedPolicy {
         &self.chunks[row * d..(row + 1) * d]
     }
 
-    /// Step 1: `z = b · tanh(π_ω(s))` for the first `rows` states.
-    pub fn policy(&mut self, snapshot: &[f32], rows: usize) -> Result<(), SnapshotError> {
+    /// Repacks the weights of `snapshot` for the kernel unless version `version` is already
+    /// packed (once per new snapshot; no allocation). A version must name one set of values.
+    fn prepare(&mut self, snapshot: &[f32], version: u64) {
+        if self.packed_for == Some(version) {
+            return;
+        }
+        let regions = [
+            (&self.policy_mlp, self.sections.policy.start),
+            (self.decoder_mlp.as_ref().unwrap_or(&self.policy_mlp), self.sections.decoder.start),
+        ];
+        let n_regions = if self.decoder_mlp.is_some() { 2 } else { 1 };
+        for (mlp, start) in regions.into_iter().take(n_regions) {
+            let mut offset = start;
+            for layer in mlp.dims.windows(2) {
+                let (d_in, d_out) = (layer[0], layer[1]);
+                let w = &snapshot[offset..offset + d_in * d_out];
+                pack_panels(w, d_in, d_out, &mut self.packed[offset..offset + d_in * d_out]);
+                offset += d_in * d_out + d_out;
+            }
+        }
+        self.packed_for = Some(version);
+    }
+
+    /// Step 1: `z = b · tanh(π_ω(s))` for the first `rows` states, with the snapshot of
+    /// `version` (its weights are repacked once per version).
+    pub fn policy(&mut self, snapshot: &[f32], version: u64, rows: usize) -> Result<(), SnapshotError> {
         self.check(snapshot, rows)?;
+        self.prepare(snapshot, version);
         let (obs_dim, latent_dim) = (self.layout.obs_dim, self.layout.latent_dim);
         let z = &mut self.z[..rows * latent_dim]; // [rows, latent_dim]
+        let policy = self.sections.policy.clone();
         mlp_batched(
             &self.policy_mlp,
-            &snapshot[self.sections.policy.clone()],
+            &snapshot[policy.clone()],
+            Some(&self.packed[policy]),
             &self.obs[..rows * obs_dim],
             rows,
             &mut self.hidden_a,
@@ -407,8 +497,9 @@ impl BatchedPolicy {
     }
 
     /// Steps 3 and 4: `c = D_ψ(μ + σ ⊙ z)` for the first `rows` rows of `z` (left unchanged).
-    pub fn decode(&mut self, snapshot: &[f32], rows: usize) -> Result<(), SnapshotError> {
+    pub fn decode(&mut self, snapshot: &[f32], version: u64, rows: usize) -> Result<(), SnapshotError> {
         self.check(snapshot, rows)?;
+        self.prepare(snapshot, version);
         let s = &self.sections;
         let (latent_dim, act_dim) = (self.layout.latent_dim, self.layout.act_dim);
         let latent = &mut self.latent[..rows * latent_dim]; // [rows, latent_dim]
@@ -423,7 +514,8 @@ impl BatchedPolicy {
         let chunks = &mut self.chunks[..rows * self.layout.k * act_dim]; // [rows, k, act_dim]
         match (&self.layout.decoder, &self.decoder_mlp) {
             (DecoderLayout::Mlp { .. }, Some(mlp)) => {
-                mlp_batched(mlp, &snapshot[s.decoder.clone()], latent, rows, &mut self.hidden_a, &mut self.hidden_b, chunks);
+                let packed = Some(&self.packed[s.decoder.clone()]);
+                mlp_batched(mlp, &snapshot[s.decoder.clone()], packed, latent, rows, &mut self.hidden_a, &mut self.hidden_b, chunks);
                 squash_to_bounds(chunks, low, high);
             }
             _ => {
@@ -489,8 +581,8 @@ mod tests {
             for r in 0..rows {
                 batched.obs_row_mut(r).copy_from_slice(&obs[r * 5..(r + 1) * 5]);
             }
-            batched.policy(&data, rows).unwrap();
-            batched.decode(&data, rows).unwrap();
+            batched.policy(&data, 1, rows).unwrap();
+            batched.decode(&data, 1, rows).unwrap();
             let mut scratch = ForwardScratch::new(&l, 1);
             for r in 0..rows {
                 let mut z = vec![0.0; 3];
@@ -518,14 +610,25 @@ mod tests {
             let width = mlp.dims.iter().copied().max().unwrap();
             let (mut a, mut b) = (vec![0.0; rows * width], vec![0.0; rows * width]);
             let mut out = vec![0.0; rows * mlp.output_dim()];
-            mlp_batched(&mlp, &params, &input, rows, &mut a, &mut b, &mut out);
+            mlp_batched(&mlp, &params, None, &input, rows, &mut a, &mut b, &mut out);
             assert_eq!(out, expected, "{:?} with {rows} rows", mlp.dims);
+            // With the weights packed into panels.
+            let mut packed = vec![0.0; params.len()];
+            let mut offset = 0;
+            for layer in mlp.dims.windows(2) {
+                let (d_in, d_out) = (layer[0], layer[1]);
+                pack_panels(&params[offset..offset + d_in * d_out], d_in, d_out, &mut packed[offset..offset + d_in * d_out]);
+                offset += d_in * d_out + d_out;
+            }
+            out.fill(0.0);
+            mlp_batched(&mlp, &params, Some(&packed), &input, rows, &mut a, &mut b, &mut out);
+            assert_eq!(out, expected, "{:?} with {rows} rows, packed", mlp.dims);
             // The portable path too (the run-time choice above may have taken AVX2).
             let (d_in, d_out) = (mlp.dims[0], mlp.dims[1]);
             let mut y = vec![0.0; rows * d_out];
             linear_generic(&input, &params[..d_in * d_out], &params[d_in * d_out..d_in * d_out + d_out], rows, d_in, d_out, &mut y, true);
             let mut z = vec![0.0; rows * d_out];
-            linear(&input, &params[..d_in * d_out], &params[d_in * d_out..d_in * d_out + d_out], rows, d_in, d_out, &mut z, true);
+            linear(&input, &params[..d_in * d_out], None, &params[d_in * d_out..d_in * d_out + d_out], rows, d_in, d_out, &mut z, true);
             assert_eq!(y, z);
         }
     }

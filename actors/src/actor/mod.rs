@@ -276,6 +276,7 @@ pub enum TrainMode<'a> {
     /// Uniform random chunks (stage 1).
     Random,
     /// The latent policy of `snapshot` (laid out by the plan's layout) with exploration noise.
+    /// `version` must name one set of values (the core caches a repacked copy per version).
     Policy {
         snapshot: &'a [f32],
         version: PolicyVersion,
@@ -453,12 +454,12 @@ impl ActorCore {
                 for (e, t) in self.train.iter().enumerate() {
                     self.policy.obs_row_mut(e).copy_from_slice(t.env.obs());
                 }
-                self.policy.policy(snapshot, n)?;
+                self.policy.policy(snapshot, version.0, n)?;
                 let b = self.policy.b(snapshot);
                 for (e, t) in self.train.iter_mut().enumerate() {
                     explore(self.policy.z_row_mut(e), b, self.expl_noise, &mut t.rng);
                 }
-                self.policy.decode(snapshot, n)?;
+                self.policy.decode(snapshot, version.0, n)?;
                 (ChunkFlags::NONE, version)
             }
         };
@@ -562,8 +563,8 @@ impl ActorCore {
             }
             self.policy.obs_row_mut(e).copy_from_slice(ev.env.obs());
         }
-        self.policy.policy(snapshot, self.n_envs)?;
-        self.policy.decode(snapshot, self.n_envs)?;
+        self.policy.policy(snapshot, version.0, self.n_envs)?;
+        self.policy.decode(snapshot, version.0, self.n_envs)?;
         let act_dim = self.dims.act_dim as usize;
         for (e, ev) in self.eval.iter_mut().enumerate() {
             let Some(episode) = ev.episode.as_mut() else { continue };
