@@ -10,7 +10,9 @@
 //!   spent (/proc/self/schedstat), per chunk: on a loaded machine the wall-clock rate falls
 //!   with the share of the cores the two processes get, the CPU time per chunk much less.
 //! - **round trip** (`Phase::Evaluate`): the learner publishes a control message, the actor
-//!   answers with one chunk; both sides block in their wait-sets (no spinning).
+//!   answers with one chunk; both sides block in their wait-sets (no spinning). The CPU time
+//!   each side spends per round trip is printed too (the `paused` flag of the first measured
+//!   control, a bench-only convention, marks where the actor starts counting).
 //! - **weights** (`Phase::Policy`): the learner publishes a 300,000-float snapshot; the actor
 //!   receives and validates it (every float checked finite, zero-copy) and answers with an
 //!   episode report. Timed from the start of the publish to the answer: it includes one small
@@ -154,9 +156,13 @@ fn learner() -> BenchResult<()> {
 
     // Round trip.
     let mut rtts = Vec::with_capacity(RTT_SAMPLES);
+    let mut rtt_cpu_start = 0.0;
     for i in 0..RTT_WARMUP + RTT_SAMPLES {
+        if i == RTT_WARMUP {
+            rtt_cpu_start = cpu_seconds();
+        }
         let start = Instant::now();
-        let control = learner.publish_control(Phase::Evaluate, false, false)?;
+        let control = learner.publish_control(Phase::Evaluate, i == RTT_WARMUP, false)?;
         let answered = loop {
             learner.wait(Duration::from_secs(5))?;
             if let Some(chunk) = learner.try_recv_chunk()? {
@@ -175,6 +181,15 @@ fn learner() -> BenchResult<()> {
             rtts.push(rtt.as_secs_f64() * 1e6);
         }
     }
+    let learner_rtt_cpu_us = (cpu_seconds() - rtt_cpu_start) * 1e6 / RTT_SAMPLES as f64;
+    // The actor reports the CPU time it spent since the first measured round trip.
+    learner.publish_control(Phase::Policy, false, false)?;
+    let actor_rtt_cpu_us = loop {
+        learner.wait(Duration::from_secs(5))?;
+        if let Some(report) = learner.try_recv_report()? {
+            break report.episode_return * 1e6 / RTT_SAMPLES as f64;
+        }
+    };
     rtts.sort_by(|a, b| a.partial_cmp(b).unwrap());
     let (rtt_p50, rtt_p99) = (percentile(&rtts, 0.5), percentile(&rtts, 0.99));
     println!(
@@ -188,6 +203,9 @@ fn learner() -> BenchResult<()> {
         percentile(&rtts, 0.9),
         rtt_p99,
         rtts[rtts.len() - 1]
+    );
+    println!(
+        "cpu per round trip: learner {learner_rtt_cpu_us:.2} µs, actor {actor_rtt_cpu_us:.2} µs (schedstat)"
     );
 
     // Weights.
@@ -290,6 +308,8 @@ fn actor(run: RunId) -> BenchResult<()> {
         .collect();
     let mut held: Option<Weights> = None;
     let mut episode = 0u64;
+    // Set by the control that starts the measured round trips (its `paused` flag marks it).
+    let mut rtt_cpu_start: Option<f64> = None;
     loop {
         actor.wait(Duration::from_secs(1))?;
         // Control first: it is what the round trip waits for.
@@ -297,12 +317,34 @@ fn actor(run: RunId) -> BenchResult<()> {
             if control.shutdown {
                 return Ok(());
             }
+            if control.phase == Phase::Evaluate && control.paused {
+                rtt_cpu_start = Some(cpu_seconds());
+            }
+            if control.phase == Phase::Policy
+                && let Some(start) = rtt_cpu_start.take()
+            {
+                actor.send_report(&EpisodeReport {
+                    actor_id: ActorId(0),
+                    env_idx: 0,
+                    episode_id: EpisodeId(episode),
+                    policy_version: PolicyVersion::RANDOM,
+                    episode_return: cpu_seconds() - start,
+                    length: 1,
+                    evaluation: false,
+                })?;
+            }
             let count = match control.phase {
                 Phase::Random => CHUNKS_PER_REP,
                 Phase::Evaluate => 1,
                 Phase::Policy => 0,
             };
-            let cpu_start = cpu_seconds();
+            // Only for the throughput: reading /proc costs microseconds, which a round trip
+            // would measure.
+            let cpu_start = if control.phase == Phase::Random {
+                cpu_seconds()
+            } else {
+                0.0
+            };
             for _ in 0..count {
                 // In the round trip the episode id carries the control's sequence number back.
                 let episode_id = if control.phase == Phase::Evaluate {

@@ -404,6 +404,13 @@ impl LearnerEndpoint {
             if wake.notified || !wake.membership.is_empty() || elapsed >= timeout {
                 return Ok(wake);
             }
+            // Data already waiting: return without touching the event. Its pending
+            // notification stays pending, so actors' notifies stay cheap (no syscall) while
+            // the learner keeps up; the event is drained only when the learner goes to sleep.
+            if self.data_pending()? {
+                wake.notified = true;
+                return Ok(wake);
+            }
             let until_liveness = self
                 .liveness_interval
                 .saturating_sub(now.duration_since(self.last_liveness));
@@ -417,6 +424,17 @@ impl LearnerEndpoint {
                 wake.membership.extend(self.check_liveness()?);
             }
         }
+    }
+
+    fn data_pending(&self) -> Result<bool, ProtocolError> {
+        Ok(self
+            .chunk_sub
+            .has_samples()
+            .map_err(|e| ProtocolError::ipc(&self.names.chunks, "has samples", e))?
+            || self
+                .report_sub
+                .has_samples()
+                .map_err(|e| ProtocolError::ipc(&self.names.reports, "has samples", e))?)
     }
 
     /// The next valid chunk, or `None` when none is waiting. Invalid chunks are counted in
