@@ -145,7 +145,16 @@ async fn supervise(
                 stop.store(true, Ordering::Relaxed);
                 tokio::select! {
                     _ = &mut training_done => break,
-                    _ = sigint.recv() => anyhow::bail!("interrupted twice: stopped without a clean shutdown"),
+                    _ = sigint.recv() => {
+                        // Forced: the training thread may be deep in a long update; do not
+                        // wait for it. The run's services are cleaned up as a dead node's by
+                        // the next learner of the same run.
+                        for child in &mut children {
+                            let _ = child.child.start_kill();
+                        }
+                        eprintln!("error: interrupted twice: stopped without a clean shutdown");
+                        std::process::exit(130);
+                    }
                 }
             }
             _ = sigterm.recv() => {
