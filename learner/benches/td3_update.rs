@@ -5,7 +5,11 @@
 //! matrix speed. Prints a table, then one JSON line.
 //!
 //! Both backends are timed: the default plain-Rust one (`b100_ms`, `b256_ms`) and the burn
-//! reference (`burn_b100_ms`, `burn_b256_ms`).
+//! reference (`burn_b100_ms`, `burn_b256_ms`). Each figure is the median over repeats of the
+//! wall clock; beside it, the median on-CPU time of the benchmark thread (from
+//! `/proc/thread-self/schedstat`: `b100_cpu_ms`, `b256_cpu_ms`), which leaves out the time
+//! other processes held the core. On this 2-core machine, shared with other builds, the two
+//! can differ a lot; the load average is printed too.
 //!
 //! One thread: burn-flex is built without its `rayon` feature here (the workspace enables only
 //! `std`, `flex`, `autodiff`, `optim`), so its matmuls run on the calling thread, and the
@@ -67,8 +71,21 @@ fn update_flops(n: usize) -> f64 {
     target + critic + actor / 2.0
 }
 
+/// Seconds `f` took on this thread's CPU (wall clock where the kernel does not say).
+fn cpu_seconds(mut f: impl FnMut()) -> f64 {
+    let c0 = thread_cpu_ns();
+    let t0 = Instant::now();
+    f();
+    let wall = t0.elapsed().as_secs_f64();
+    match (c0, thread_cpu_ns()) {
+        (Some(a), Some(b)) => (b - a) as f64 * 1e-9,
+        _ => wall,
+    }
+}
+
 /// Single-thread matrix speed of burn-flex (its `gemm` kernels) on the update's dominant
-/// shape, `[n, 256] × [256, 256]`, in FLOP/s: the best of `3 × REPEATS` runs of 100 products.
+/// shape, `[n, 256] × [256, 256]`, in FLOP/s: the best of `3 × REPEATS` runs of 100 products,
+/// timed on this thread's CPU (so that other processes on the core do not lower it).
 fn matmul_speed(n: usize) -> f64 {
     let device = Device::flex();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
@@ -81,11 +98,12 @@ fn matmul_speed(n: usize) -> f64 {
     let reps = 100;
     let mut best = f64::INFINITY;
     for _ in 0..3 * REPEATS {
-        let t0 = Instant::now();
-        for _ in 0..reps {
-            std::hint::black_box(a.clone().matmul(w.clone()));
-        }
-        best = best.min(t0.elapsed().as_secs_f64() / reps as f64);
+        let t = cpu_seconds(|| {
+            for _ in 0..reps {
+                std::hint::black_box(a.clone().matmul(w.clone()));
+            }
+        });
+        best = best.min(t / reps as f64);
     }
     // The best of the repeats: a floor should use the speed this machine can reach, not the
     // speed it reached while others were compiling.
@@ -94,7 +112,7 @@ fn matmul_speed(n: usize) -> f64 {
 
 /// Time of the Adam steps of one update (critics every update, the actor every second), as a
 /// tight plain-Rust loop over the parameters (compiled for AVX2+FMA where the CPU has them):
-/// the memory-bound part of the floor.
+/// the memory-bound part of the floor. On-CPU time, median.
 fn adam_seconds() -> f64 {
     let critic_params =
         2 * ((OBS + LATENT + 1) * HIDDEN + HIDDEN + HIDDEN * HIDDEN + HIDDEN + HIDDEN + 1);
@@ -122,20 +140,21 @@ fn adam_seconds() -> f64 {
         && std::arch::is_x86_feature_detected!("fma");
     let mut times = Vec::new();
     for _ in 0..REPEATS {
-        let t0 = Instant::now();
-        for _ in 0..50 {
-            if fast {
-                #[cfg(target_arch = "x86_64")]
-                // SAFETY: the features were detected.
-                unsafe {
-                    adam_avx2(&mut p, &g, &mut m, &mut v)
-                };
-            } else {
-                adam(&mut p, &g, &mut m, &mut v);
+        let t = cpu_seconds(|| {
+            for _ in 0..50 {
+                if fast {
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: the features were detected.
+                    unsafe {
+                        adam_avx2(&mut p, &g, &mut m, &mut v)
+                    };
+                } else {
+                    adam(&mut p, &g, &mut m, &mut v);
+                }
+                std::hint::black_box(&mut p);
             }
-            std::hint::black_box(&mut p);
-        }
-        times.push(t0.elapsed().as_secs_f64() / 50.0);
+        });
+        times.push(t / 50.0);
     }
     median(times)
 }
@@ -171,8 +190,26 @@ fn filled_buffer(rng: &mut ChaCha8Rng) -> ChunkReplay {
     buf
 }
 
-/// Median milliseconds of one update at batch `n`, over the actor/no-actor cycle.
-fn time_update(n: usize, backend: Td3Backend, buf: &ChunkReplay, rng: &mut ChaCha8Rng) -> f64 {
+/// Nanoseconds this thread has spent on a CPU (`/proc/thread-self/schedstat`, first field),
+/// or `None` where the kernel does not say.
+fn thread_cpu_ns() -> Option<u64> {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// Median milliseconds of one update at batch `n`, over the actor/no-actor cycle: wall clock,
+/// and on-CPU time of this thread (which leaves out the time other processes held the core;
+/// NaN where unavailable).
+fn time_update(
+    n: usize,
+    backend: Td3Backend,
+    buf: &ChunkReplay,
+    rng: &mut ChaCha8Rng,
+) -> (f64, f64) {
     let config = Td3Config {
         batch_size: n,
         ..Td3Config::default()
@@ -196,16 +233,21 @@ fn time_update(n: usize, backend: Td3Backend, buf: &ChunkReplay, rng: &mut ChaCh
         update(&mut state, &batches[i % batches.len()]).unwrap();
     }
     let per_repeat = 100; // even: 50 actor updates and 50 without
-    let mut times = Vec::new();
+    let (mut wall, mut cpu) = (Vec::new(), Vec::new());
     for _ in 0..REPEATS {
+        let c0 = thread_cpu_ns();
         let t0 = Instant::now();
         for i in 0..per_repeat {
             let m = update(&mut state, &batches[i % batches.len()]).unwrap();
             std::hint::black_box(m);
         }
-        times.push(t0.elapsed().as_secs_f64() * 1e3 / per_repeat as f64);
+        wall.push(t0.elapsed().as_secs_f64() * 1e3 / per_repeat as f64);
+        cpu.push(match (c0, thread_cpu_ns()) {
+            (Some(a), Some(b)) => (b - a) as f64 * 1e-6 / per_repeat as f64,
+            _ => f64::NAN,
+        });
     }
-    median(times)
+    (median(wall), median(cpu))
 }
 
 fn os_threads() -> String {
@@ -235,10 +277,10 @@ fn main() {
 
     let speed = matmul_speed(100);
     let adam = adam_seconds();
-    let b100 = time_update(100, Td3Backend::Fast, &buf, &mut rng);
-    let b256 = time_update(256, Td3Backend::Fast, &buf, &mut rng);
-    let burn100 = time_update(100, Td3Backend::Burn, &buf, &mut rng);
-    let burn256 = time_update(256, Td3Backend::Burn, &buf, &mut rng);
+    let (b100, c100) = time_update(100, Td3Backend::Fast, &buf, &mut rng);
+    let (b256, c256) = time_update(256, Td3Backend::Fast, &buf, &mut rng);
+    let (burn100, burn_c100) = time_update(100, Td3Backend::Burn, &buf, &mut rng);
+    let (burn256, burn_c256) = time_update(256, Td3Backend::Burn, &buf, &mut rng);
     let flops100 = update_flops(100);
     let flops256 = update_flops(256);
     let floor100 = (flops100 / speed + adam) * 1e3;
@@ -256,18 +298,20 @@ fn main() {
         "adam (critics + half the actor, plain loop): {:.3} ms",
         adam * 1e3
     );
-    println!("| backend | batch | update ms | MFLOP/update | floor ms | update / floor |");
-    println!("|---|---|---|---|---|---|");
-    for (name, n, t, f, fl) in [
-        ("fast (default)", 100, b100, flops100, floor100),
-        ("fast (default)", 256, b256, flops256, floor256),
-        ("burn", 100, burn100, flops100, floor100),
-        ("burn", 256, burn256, flops256, floor256),
+    println!(
+        "| backend | batch | update ms (wall) | on-CPU ms | MFLOP/update | floor ms | on-CPU / floor |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for (name, n, t, c, f, fl) in [
+        ("fast (default)", 100, b100, c100, flops100, floor100),
+        ("fast (default)", 256, b256, c256, flops256, floor256),
+        ("burn", 100, burn100, burn_c100, flops100, floor100),
+        ("burn", 256, burn256, burn_c256, flops256, floor256),
     ] {
         println!(
-            "| {name} | {n} | {t:.3} | {:.1} | {fl:.3} | {:.2} |",
+            "| {name} | {n} | {t:.3} | {c:.3} | {:.1} | {fl:.3} | {:.2} |",
             f / 1e6,
-            t / fl
+            c / fl
         );
     }
     println!("os threads of this process: {}", os_threads());
@@ -277,6 +321,6 @@ fn main() {
         std::thread::available_parallelism().map_or(0, |n| n.get())
     );
     println!(
-        "{{\"bench\":\"td3_update\",\"b100_ms\":{b100:.3},\"b256_ms\":{b256:.3},\"floor_b100_ms\":{floor100:.3},\"burn_b100_ms\":{burn100:.3},\"burn_b256_ms\":{burn256:.3}}}"
+        "{{\"bench\":\"td3_update\",\"b100_ms\":{b100:.3},\"b256_ms\":{b256:.3},\"floor_b100_ms\":{floor100:.3},\"burn_b100_ms\":{burn100:.3},\"burn_b256_ms\":{burn256:.3},\"b100_cpu_ms\":{c100:.3},\"b256_cpu_ms\":{c256:.3}}}"
     );
 }
