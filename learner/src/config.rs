@@ -296,6 +296,18 @@ mod tests {
 
     const MINIMAL: &str = "[run]\nenv = \"pusher\"\n";
 
+    /// The error with its sources, as the binary prints it (`a: b: c`).
+    fn chain(err: ConfigError) -> String {
+        let mut text = err.to_string();
+        let mut source = std::error::Error::source(&err);
+        while let Some(e) = source {
+            text.push_str(": ");
+            text.push_str(&e.to_string());
+            source = e.source();
+        }
+        text
+    }
+
     fn parse(text: &str, overrides: &[&str]) -> Result<LearnerConfig, ConfigError> {
         let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
         LearnerConfig::from_toml(text, &overrides, Path::new("test.toml"))
@@ -344,9 +356,9 @@ mod tests {
 
     #[test]
     fn out_of_range_values_name_field_expected_and_found() {
-        let err = parse(MINIMAL, &["schedule.eval_episodes=0"]).unwrap_err().to_string();
+        let err = chain(parse(MINIMAL, &["schedule.eval_episodes=0"]).unwrap_err());
         assert!(err.contains("schedule.eval_episodes") && err.contains("1..=1000") && err.contains("found 0"), "{err}");
-        let err = parse(MINIMAL, &["run.name=\"Has Spaces\""]).unwrap_err().to_string();
+        let err = chain(parse(MINIMAL, &["run.name=\"Has Spaces\""]).unwrap_err());
         assert!(err.contains("run.name"), "{err}");
     }
 
