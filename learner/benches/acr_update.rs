@@ -17,6 +17,7 @@ use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use learner::batch::ChunkBatch;
+use learner::repr::alloc::retain_freed_memory;
 use learner::repr::{Acr, AcrConfig, EnvDims, PairSource};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -193,6 +194,25 @@ fn encoder_case(cfg: &AcrConfig, device: &Device) -> (f64, f64, f64, f64) {
     })
 }
 
+/// (k4, k8, k4 with an independent `c_j` batch, decoder) step times.
+type CaseTimes = [(f64, f64, f64, f64); 4];
+
+fn run_cases(k4: &AcrConfig, k8: &AcrConfig, k4_indep: &AcrConfig, device: &Device) -> CaseTimes {
+    let k4_t = encoder_case(k4, device);
+    let k8_t = encoder_case(k8, device);
+    let ind_t = encoder_case(k4_indep, device);
+    let dec_t = {
+        let mut acr = Acr::new(k4.clone(), pusher_env(), device, 7).expect("valid bench config");
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let batch = random_batch(BATCH, 4, &mut rng);
+        let frozen = acr.frozen_encoder();
+        time_ms(|| {
+            std::hint::black_box(acr.decoder_step(&frozen, &batch.chunk, BATCH).expect("step"));
+        })
+    };
+    [k4_t, k8_t, ind_t, dec_t]
+}
+
 fn main() {
     // Before burn or rayon run anything: one worker thread in rayon's global pool.
     // SAFETY: no other thread exists yet.
@@ -201,7 +221,6 @@ fn main() {
     let load_before = load_average();
 
     let gemm = matmul_gflops(&device);
-    let best_gflops = gemm.iter().map(|(_, g)| *g).fold(0.0, f64::max);
 
     let base = AcrConfig::default();
     let latent = ACT_DIM;
@@ -212,19 +231,17 @@ fn main() {
         ..k4.clone()
     };
 
-    let k4_t = encoder_case(&k4, &device);
-    let k8_t = encoder_case(&k8, &device);
-    let ind_t = encoder_case(&k4_indep, &device);
-
-    let dec_t = {
-        let mut acr = Acr::new(k4.clone(), pusher_env(), &device, 7).expect("valid bench config");
-        let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let batch = random_batch(BATCH, 4, &mut rng);
-        let frozen = acr.frozen_encoder();
-        time_ms(|| {
-            std::hint::black_box(acr.decoder_step(&frozen, &batch.chunk, BATCH).expect("step"));
-        })
-    };
+    // First with glibc's default allocator policy, then with freed memory retained (what a
+    // training binary gets from `learner::repr::alloc::retain_freed_memory`).
+    let default_alloc = run_cases(&k4, &k8, &k4_indep, &device);
+    let retained = retain_freed_memory();
+    let gemm_retained = matmul_gflops(&device);
+    let retained_alloc = run_cases(&k4, &k8, &k4_indep, &device);
+    let best_gflops = gemm
+        .iter()
+        .chain(&gemm_retained)
+        .map(|(_, g)| *g)
+        .fold(0.0, f64::max);
 
     let floor = |flops: f64| flops / (best_gflops * 1e6);
     let f_k4 = encoder_step_flops(&k4, latent, true);
@@ -238,9 +255,9 @@ fn main() {
         "load average before / after: {load_before} / {} (above ~1, other work shares the cores)",
         load_average()
     );
-    println!("GEMM speed (burn-flex matmul, one thread, from CPU time):");
-    for (shape, g) in &gemm {
-        println!("  {shape:<14} {g:7.1} GFLOP/s");
+    println!("GEMM speed (burn-flex matmul, one thread, from CPU time): default allocator / freed memory retained ({retained}):");
+    for ((shape, g), (_, g2)) in gemm.iter().zip(&gemm_retained) {
+        println!("  {shape:<14} {g:7.1} / {g2:7.1} GFLOP/s");
     }
     println!(
         "per step: median of {REPEATS} runs of {STEPS} steps; CPU time (what the one thread ran) and wall time (min–max of the runs)\n"
@@ -260,24 +277,30 @@ fn main() {
             floor(flops)
         );
     };
-    row("encoder+model k4 b100 (c_j shuffled, default)", k4_t, f_k4);
-    row("encoder+model k8 b100 (c_j shuffled)", k8_t, f_k8);
-    row("encoder+model k4 b100 (c_j independent batch)", ind_t, f_ind);
-    row("decoder k4 b100", dec_t, f_dec);
+    for (label, t) in [("default alloc", &default_alloc), ("memory retained", &retained_alloc)] {
+        row(&format!("encoder+model k4 b100, c_j shuffled (default) [{label}]"), t[0], f_k4);
+        row(&format!("encoder+model k8 b100, c_j shuffled [{label}]"), t[1], f_k8);
+        row(&format!("encoder+model k4 b100, c_j independent batch [{label}]"), t[2], f_ind);
+        row(&format!("decoder k4 b100 [{label}]"), t[3], f_dec);
+    }
     println!(
         "(unpruned network, all k tokens through every block: {:.3} GFLOP, floor {:.2} ms)",
         f_k4_full / 1e9,
         floor(f_k4_full)
     );
-    // The headline figures are CPU time per step (see the module docs); wall medians follow.
+    // The keys: CPU time per step with the default allocator policy (conservative);
+    // `_retained` keys: with freed memory retained; wall time of k4 for reference.
     println!(
-        "{{\"bench\":\"acr_update\",\"k4_b100_ms\":{:.3},\"k8_b100_ms\":{:.3},\"decoder_b100_ms\":{:.3},\"floor_k4_b100_ms\":{:.3},\"floor_k4_b100_unpruned_ms\":{:.3},\"k4_b100_independent_ms\":{:.3},\"k4_b100_wall_ms\":{:.3},\"gemm_gflops\":{best_gflops:.1},\"load_before\":\"{load_before}\"}}",
-        k4_t.3,
-        k8_t.3,
-        dec_t.3,
+        "{{\"bench\":\"acr_update\",\"k4_b100_ms\":{:.3},\"k8_b100_ms\":{:.3},\"decoder_b100_ms\":{:.3},\"floor_k4_b100_ms\":{:.3},\"floor_k4_b100_unpruned_ms\":{:.3},\"k4_b100_independent_ms\":{:.3},\"k4_b100_wall_ms\":{:.3},\"k4_b100_retained_ms\":{:.3},\"k8_b100_retained_ms\":{:.3},\"decoder_b100_retained_ms\":{:.3},\"gemm_gflops\":{best_gflops:.1},\"load_before\":\"{load_before}\"}}",
+        default_alloc[0].3,
+        default_alloc[1].3,
+        default_alloc[3].3,
         floor(f_k4),
         floor(f_k4_full),
-        ind_t.3,
-        k4_t.0
+        default_alloc[2].3,
+        default_alloc[0].0,
+        retained_alloc[0].3,
+        retained_alloc[1].3,
+        retained_alloc[3].3
     );
 }

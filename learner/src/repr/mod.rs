@@ -15,11 +15,13 @@
 //! - [`range`]: the adaptive range `(μ, σ, b)`.
 //! - [`acr`]: the losses (Eq. 2–4), stage-1 pre-training, the periodic update.
 //! - [`adam`]: a fused Adam/AdamW (burn's arithmetic, one host pass per parameter).
+//! - [`alloc`]: a process-wide allocator setting for training binaries (keeps freed memory).
 //! - [`identity`]: `k = 1`, `c̄ = a`.
 //! - [`export`]: burn layers → the flat layout of [`protocol::snapshot`].
 
 pub mod acr;
 pub mod adam;
+pub mod alloc;
 pub mod config;
 pub mod decoder;
 pub mod encoder;
