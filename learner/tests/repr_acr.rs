@@ -230,8 +230,8 @@ fn adaptive_range_matches_a_direct_computation() {
     }
     let mut b = 0.0f32;
     for z in latents.chunks(d) {
-        for i in 0..d {
-            b = b.max(((z[i] - range.mu[i]) / range.sigma[i]).abs());
+        for ((v, m), s) in z.iter().zip(&range.mu).zip(&range.sigma) {
+            b = b.max(((v - m) / s).abs());
         }
     }
     assert!((range.b - b).abs() < 1e-4 * b, "b {} vs direct {b}", range.b);

@@ -165,7 +165,7 @@ impl AcrConfig {
         check_range("acr.d_ff", self.d_ff, 1..=65536)?;
         check_range("acr.n_layers", self.n_layers, 1..=64)?;
         check_range("acr.n_heads", self.n_heads, 1..=self.d_model.max(1))?;
-        if self.d_model % self.n_heads != 0 {
+        if !self.d_model.is_multiple_of(self.n_heads) {
             return Err(RangeError {
                 field: "acr.n_heads".into(),
                 expected: format!("a divisor of acr.d_model ({})", self.d_model),

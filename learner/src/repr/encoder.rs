@@ -31,7 +31,9 @@ use rand::RngCore;
 
 use super::config::{AcrConfig, EncoderKind};
 
-/// `E_φ`: either network, behind one forward.
+/// `E_φ`: either network, behind one forward. (One value per representation, so the size
+/// difference between the variants does not matter.)
+#[allow(clippy::large_enum_variant)]
 #[derive(Module, Debug)]
 pub enum ChunkEncoder {
     Transformer(CausalTransformer),
@@ -71,18 +73,15 @@ fn dropout<const D: usize>(x: Tensor<D>, p: f64, rng: &mut Option<&mut dyn RngCo
     let scale = 65536.0 / threshold as f32;
     let shape = x.shape();
     let n = shape.num_elements();
-    let mut bits = vec![0u8; 2 * n];
-    rng.fill_bytes(&mut bits);
-    let mask: Vec<f32> = bits
-        .chunks_exact(2)
-        .map(|b| {
-            if u32::from(u16::from_le_bytes([b[0], b[1]])) < threshold {
-                scale
-            } else {
-                0.0
-            }
-        })
-        .collect();
+    // Four 16-bit draws per 64-bit word.
+    let mut mask = Vec::with_capacity(n);
+    while mask.len() < n {
+        let word = rng.next_u64();
+        for j in 0..4.min(n - mask.len()) {
+            let u = u32::from((word >> (16 * j)) as u16);
+            mask.push(if u < threshold { scale } else { 0.0 });
+        }
+    }
     let mask = Tensor::<D>::from_data(TensorData::new(mask, shape), &x.device());
     x * mask
 }
@@ -140,7 +139,17 @@ impl CausalTransformer {
     }
 
     /// `chunk: [batch, k, act_dim]` → `c̄: [batch, latent_dim]`.
-    pub fn forward(&self, chunk: Tensor<3>, mut rng: Option<&mut dyn RngCore>) -> Tensor<2> {
+    pub fn forward(&self, chunk: Tensor<3>, rng: Option<&mut dyn RngCore>) -> Tensor<2> {
+        self.forward_impl(chunk, rng, true)
+    }
+
+    /// `prune_last`: run the last block for the last token only (the same function).
+    fn forward_impl(
+        &self,
+        chunk: Tensor<3>,
+        mut rng: Option<&mut dyn RngCore>,
+        prune_last: bool,
+    ) -> Tensor<2> {
         let [batch, k, _] = chunk.dims();
         let device = chunk.device();
         let p = self.dropout;
@@ -161,7 +170,7 @@ impl CausalTransformer {
         ); // [k, k]
         let n_blocks = self.blocks.len();
         for (idx, block) in self.blocks.iter().enumerate() {
-            let last_block = idx + 1 == n_blocks;
+            let last_block = prune_last && idx + 1 == n_blocks;
             let a = block.ln_1.forward(h.clone());
             let qkv = block.qkv.forward(a); // [batch, k, 3d]
             let q_rows = if last_block { 1 } else { k };
@@ -222,5 +231,48 @@ impl MlpEncoder {
             }
         }
         x
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn pruned_last_block_is_the_same_function() {
+        let device = Device::flex();
+        let cfg = AcrConfig {
+            d_model: 16,
+            d_ff: 32,
+            n_layers: 3,
+            n_heads: 2,
+            ..AcrConfig::default()
+        };
+        let enc = CausalTransformer::new(&cfg, 3, 5, &device);
+        let data: Vec<f32> = (0..6 * 4 * 3).map(|i| ((i * 37 % 17) as f32 / 8.0) - 1.0).collect();
+        let x = Tensor::<3>::from_data(TensorData::new(data, [6, 4, 3]), &device);
+        let a = enc.forward_impl(x.clone(), None, true).into_data().convert::<f32>();
+        let b = enc.forward_impl(x, None, false).into_data().convert::<f32>();
+        let (a, b) = (a.as_slice::<f32>().unwrap(), b.as_slice::<f32>().unwrap());
+        let err = a.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
+        assert!(err < 1e-5, "pruned vs full last block: {err}");
+    }
+
+    #[test]
+    fn host_dropout_keeps_the_expected_fraction_and_mean() {
+        let device = Device::flex();
+        let x = Tensor::<2>::ones([200, 500], &device);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut some: Option<&mut dyn RngCore> = Some(&mut rng);
+        let y = dropout(x.clone(), 0.1, &mut some).into_data().convert::<f32>();
+        let y = y.as_slice::<f32>().unwrap();
+        let zeros = y.iter().filter(|v| **v == 0.0).count() as f64 / y.len() as f64;
+        let mean = y.iter().map(|v| f64::from(*v)).sum::<f64>() / y.len() as f64;
+        assert!((zeros - 0.1).abs() < 0.005, "dropped fraction {zeros}");
+        assert!((mean - 1.0).abs() < 0.01, "mean {mean}");
+        let mut none: Option<&mut dyn RngCore> = None;
+        let same = dropout(x, 0.1, &mut none).into_data().convert::<f32>();
+        assert!(same.as_slice::<f32>().unwrap().iter().all(|v| *v == 1.0));
     }
 }
