@@ -17,7 +17,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, TryRecvError};
 use std::sync::Arc;
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
+
+/// How often an unchanged control state is published again.
+const CONTROL_REPEAT: Duration = Duration::from_millis(500);
 
 use protocol::{
     ChunkFlags, EpisodeReport, LearnerConfig, LearnerEndpoint, Membership, Phase, WeightsMeta,
@@ -137,8 +140,9 @@ struct ControlState {
     flow_paused: bool,
     /// Policy-phase environment steps received.
     policy_steps: u64,
-    /// What was last published, so that nothing is published twice.
+    /// What was last published, and when.
     published: Option<(Phase, bool, bool)>,
+    published_at: Instant,
 }
 
 impl ControlState {
@@ -146,9 +150,12 @@ impl ControlState {
         // Evaluation makes no chunks: the replay ratio never holds it back.
         let paused = self.held || (self.flow_paused && self.phase == Phase::Policy);
         let wanted = (self.phase, paused, self.shutdown);
-        if self.published != Some(wanted) {
+        // A change goes out at once; an unchanged state is repeated now and then, so that an
+        // actor that missed a message (or joined late) is set right within a second.
+        if self.published != Some(wanted) || self.published_at.elapsed() >= CONTROL_REPEAT {
             endpoint.publish_control(self.phase, paused, self.shutdown).map_err(|e| e.to_string())?;
             self.published = Some(wanted);
+            self.published_at = Instant::now();
         }
         Ok(())
     }
@@ -183,6 +190,7 @@ fn ingest_loop(
         flow_paused: false,
         policy_steps: 0,
         published: None,
+        published_at: Instant::now(),
     };
     loop {
         loop {
