@@ -140,8 +140,8 @@ fn plain_td3_on_raw_actions_runs_end_to_end() {
     let (lines, summary, log) = run_training("e2e-td3", "identity");
     let last = lines.last().unwrap();
     assert!(last["env_steps"].as_u64().unwrap() >= 3600, "{last}\n{log}");
-    // The random start-up chunks are TD3 experience too: D holds them.
-    assert!(last["replay_size"].as_u64().unwrap() >= 3600 - 200, "{last}");
+    // The random start-up chunks are TD3 experience too: D holds every step.
+    assert_eq!(last["replay_size"], last["env_steps"], "{last}");
     assert!(max_u64(&lines, "actor_policy_version") >= 5, "{last}");
     assert_eq!(summary["representation"], "identity");
     let ratio = last["replay_ratio"].as_f64().unwrap();

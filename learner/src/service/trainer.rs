@@ -207,6 +207,8 @@ struct Loop {
     last_line: (Instant, u64, u64),
     last_repr: ReprMetrics,
     transitions: TransitionBatch,
+    /// Scratch for the `z` of a random chunk (plain TD3). `[latent_dim]`
+    random_z: Vec<f32>,
     /// Chunks that came in flagged as evaluation (the contract says actors send none).
     stray_eval_chunks: u64,
 }
@@ -214,6 +216,7 @@ struct Loop {
 impl Loop {
     fn new(t: Trainer, io: TrainerIo) -> Self {
         let now = Instant::now();
+        let latent_dim = t.latent_dim;
         Self {
             next_eval_at: t.cfg.schedule.eval_interval,
             next_repr_update_at: t.cfg.acr.update_interval as u64,
@@ -238,6 +241,7 @@ impl Loop {
             last_line: (now, 0, 0),
             last_repr: ReprMetrics::default(),
             transitions: TransitionBatch::default(),
+            random_z: vec![0.0; latent_dim],
             stray_eval_chunks: 0,
         }
     }
@@ -367,25 +371,6 @@ impl Loop {
             seconds = started.elapsed().as_secs_f64(),
             "stage 1: representation pre-trained"
         );
-        if self.t.cfg.run.representation == RepresentationKind::Identity {
-            // Plain TD3 learns from its random start-up steps too (the official implementation
-            // fills its buffer with them); with the identity representation z is the action in
-            // standardised coordinates, so the random chunks are valid experience for D.
-            self.copy_random_chunks_into_d()?;
-        }
-        Ok(())
-    }
-
-    fn copy_random_chunks_into_d(&mut self) -> anyhow::Result<()> {
-        let range = self.t.repr.range().clone();
-        let mut z = vec![0.0f32; self.t.latent_dim];
-        for idx in 0..self.t.d_r.len() {
-            let record = self.t.d_r.record(idx).expect("index below len");
-            for (j, zj) in z.iter_mut().enumerate() {
-                *zj = ((record.chunk[j] - range.mu[j]) / range.sigma[j]).clamp(-range.b, range.b);
-            }
-            self.t.d.push(ChunkRecord { z: &z, ..record })?;
-        }
         Ok(())
     }
 
@@ -569,6 +554,17 @@ impl Loop {
         if chunk.flags.contains(ChunkFlags::RANDOM_PHASE) {
             // Late random chunks (sent before an actor saw the switch) still belong in D_r.
             self.t.d_r.push(record)?;
+            if self.t.cfg.run.representation == RepresentationKind::Identity {
+                // Plain TD3 learns from its random start-up steps too (the official
+                // implementation fills its buffer with them). With the identity representation
+                // `z` is the action in standardised coordinates, so the chunk is valid
+                // experience for D once its z is written.
+                let range = self.t.repr.range();
+                for (j, zj) in self.random_z.iter_mut().enumerate() {
+                    *zj = ((chunk.chunk[j] - range.mu[j]) / range.sigma[j]).clamp(-range.b, range.b);
+                }
+                self.t.d.push(ChunkRecord { z: &self.random_z, ..record })?;
+            }
         } else {
             self.t.d.push(record)?;
             self.stage2_env_steps += k_exec;
