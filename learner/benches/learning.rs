@@ -152,6 +152,12 @@ struct RunResult {
 }
 
 fn run_learner(learner: &Path, config: &Path, run_dir: &Path, sets: &[String]) -> anyhow::Result<RunResult> {
+    // The learner appends to an existing metrics.jsonl: start every run in an empty folder
+    // (this folder is the benchmark's own, under ACR_LEARN_OUT/runs/).
+    if run_dir.exists() {
+        std::fs::remove_dir_all(run_dir)
+            .map_err(|e| anyhow::anyhow!("cannot clear the previous run folder {}: {e}", run_dir.display()))?;
+    }
     std::fs::create_dir_all(run_dir)?;
     let log_path = run_dir.join("learner.log");
     let log = std::fs::File::create(&log_path)?;
