@@ -160,3 +160,17 @@ fn every_task_config_in_deploy_is_valid() {
     }
     assert!(seen >= 10, "expected the nine task configs and the quickstart, found {seen}");
 }
+
+#[test]
+fn learner_refuses_a_run_folder_that_holds_a_run() {
+    let dir = Scratch::new("occupied");
+    let path = dir.write("good.toml", GOOD);
+    let run_dir = dir.path().join("old-run");
+    std::fs::create_dir_all(&run_dir).unwrap();
+    std::fs::write(run_dir.join("metrics.jsonl"), "{\"env_steps\":1}\n").unwrap();
+    let out = run_in(dir.path(), "learner", &["--config", path.to_str().unwrap(), "--run-dir", run_dir.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("already holds a run"), "{}", stderr(&out));
+    // Nothing already stored was touched.
+    assert_eq!(std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap(), "{\"env_steps\":1}\n");
+}

@@ -147,3 +147,45 @@ fn plain_td3_on_raw_actions_runs_end_to_end() {
     let ratio = last["replay_ratio"].as_f64().unwrap();
     assert!((0.85..=1.0).contains(&ratio), "replay ratio at the end: {ratio}");
 }
+
+#[test]
+fn ctrl_c_during_pretraining_stops_the_run_cleanly() {
+    let dir = Scratch::new("e2e-sigint");
+    let name = unique_name("e2e-int");
+    // Pre-training long enough that only an interruption ends it within the test.
+    let config = tiny_config(&name, "acr").replace("pretrain_encoder_steps = 40", "pretrain_encoder_steps = 1000000");
+    let config = dir.write("run.toml", &config);
+    let run_dir = dir.path().join("run");
+    let mut child = std::process::Command::new(acr_tests::bin("learner"))
+        .args(["--config", config.to_str().unwrap(), "--run-dir", run_dir.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the learner starts");
+    // Wait for the end of stage 1's collection (the "random" line), then interrupt.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        let text = std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap_or_default();
+        if text.contains("\"stage\":\"random\"") {
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "stage 1 never finished");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let interrupted = std::time::Instant::now();
+    // SAFETY: kill(2) on the child we started and have not reaped.
+    unsafe { kill(child.id() as i32, 2) };
+    let out = child.wait_with_output().unwrap();
+    let waited = interrupted.elapsed();
+    let log = stderr(&out);
+    assert!(out.status.success(), "{:?}\n{log}", out.status);
+    assert!(waited < std::time::Duration::from_secs(20), "took {waited:?} to stop\n{log}");
+    let summary: Value = serde_json::from_str(stdout(&out).trim()).expect("the summary line is JSON");
+    assert_eq!(summary["stopped_early"], true, "{summary}");
+    assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
+}
+
+unsafe extern "C" {
+    fn kill(pid: i32, sig: i32) -> i32;
+}

@@ -323,7 +323,7 @@ impl Acr {
         n: usize,
         rng: &mut dyn RngCore,
     ) -> Result<ChunkBatch, ReprError> {
-        let batch = sampler(n, rng);
+        let batch = sampler(n, rng).ok_or(ReprError::Interrupted)?;
         check_batch(&batch, self.cfg.k, self.env.obs_dim, self.env.act_dim)?;
         if batch.n != n {
             return Err(ReprError::Shape {

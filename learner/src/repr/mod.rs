@@ -42,7 +42,9 @@ use crate::batch::ChunkBatch;
 
 /// Draws a batch of `n` whole chunks. Stage 1 passes one over `D_r`; the periodic update one
 /// over the `β`-mix of `D_r` and `D` (the caller owns `β`, see [`AcrConfig::beta`]).
-pub type ChunkSampler<'a> = dyn FnMut(usize, &mut dyn RngCore) -> ChunkBatch + 'a;
+/// Returning `None` asks the representation to stop where it is ([`ReprError::Interrupted`]):
+/// how a caller interrupts a long pre-training, e.g. on Ctrl-C.
+pub type ChunkSampler<'a> = dyn FnMut(usize, &mut dyn RngCore) -> Option<ChunkBatch> + 'a;
 
 /// What a representation needs to know about the environment.
 #[derive(Debug, Clone, PartialEq)]
@@ -70,6 +72,8 @@ pub enum ReprError {
     Bounds { expected: usize, found: String },
     #[error(transparent)]
     Snapshot(#[from] SnapshotError),
+    #[error("interrupted: the chunk sampler asked to stop")]
+    Interrupted,
 }
 
 /// Losses of one update step (means over the batch). Absent parts are `None`.

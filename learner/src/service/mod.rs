@@ -39,10 +39,18 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf) -> anyhow::Result<Summary> {
     let env = actors::envs::spec(&config.run.env).context("unknown task")?;
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("cannot create the run folder {}", run_dir.display()))?;
+    let metrics_path = run_dir.join("metrics.jsonl");
+    if metrics_path.exists() {
+        // A new run never writes over an old one's record.
+        anyhow::bail!(
+            "the run folder {} already holds a run ({} exists): choose another --run-dir or run.name, or remove it",
+            run_dir.display(),
+            metrics_path.display()
+        );
+    }
     let config_path = run_dir.join("config.toml");
     std::fs::write(&config_path, config.to_toml())
         .with_context(|| format!("cannot write {}", config_path.display()))?;
-    let metrics_path = run_dir.join("metrics.jsonl");
     let metrics = MetricsWriter::open(&metrics_path, config.run.total_env_steps)
         .with_context(|| format!("cannot open {}", metrics_path.display()))?;
 

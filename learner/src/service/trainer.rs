@@ -35,7 +35,7 @@ use super::metrics::MetricsLine;
 use crate::batch::{ChunkBatch, TransitionBatch};
 use crate::config::{LearnerConfig, RepresentationKind};
 use crate::replay::{ChunkRecord, ChunkReplay, ReplayDims, sample_mixed_chunks};
-use crate::repr::{Acr, EnvDims, Identity, ReprMetrics, Representation};
+use crate::repr::{Acr, EnvDims, Identity, ReprError, ReprMetrics, Representation};
 use crate::td3::{self, Td3Dims, Td3State};
 
 /// How the run ended, for the closing summary line.
@@ -296,7 +296,9 @@ impl Loop {
         // representation and compute its range (the "pretrain" line carries its losses).
         self.emit_line(None);
         self.stage = "pretrain";
-        self.pretrain()?;
+        if !self.pretrain()? {
+            return Ok(true);
+        }
         self.emit_line(None);
         self.publish_weights()?;
         self.stage = "policy";
@@ -341,7 +343,8 @@ impl Loop {
         }
     }
 
-    fn pretrain(&mut self) -> anyhow::Result<()> {
+    /// Stage 1's pre-training; `Ok(false)` when a stop interrupted it.
+    fn pretrain(&mut self) -> anyhow::Result<bool> {
         if self.t.d_r.n_full_chunks() == 0 {
             bail!(
                 "stage 1: none of the {} random chunks ran its full k = {} steps; the representation cannot be trained",
@@ -352,13 +355,22 @@ impl Loop {
         let started = Instant::now();
         let gamma = self.t.cfg.acr.gamma;
         let d_r = &self.t.d_r;
+        let stop = &self.io.stop;
+        // Pre-training runs for minutes; asking the sampler is how a Ctrl-C reaches it.
         let mut sampler = |n: usize, rng: &mut dyn rand::RngCore| {
+            if stop.load(Ordering::Relaxed) {
+                return None;
+            }
             let mut batch = ChunkBatch::default();
             d_r.sample_chunks(n, gamma, rng, &mut batch)
                 .expect("D_r holds full chunks (checked above)");
-            batch
+            Some(batch)
         };
-        let report = self.t.repr.pretrain(&mut sampler, &mut self.t.rng).context("stage 1 pre-training failed")?;
+        let report = match self.t.repr.pretrain(&mut sampler, &mut self.t.rng) {
+            Ok(report) => report,
+            Err(ReprError::Interrupted) => return Ok(false),
+            Err(e) => return Err(anyhow::Error::new(e).context("stage 1 pre-training failed")),
+        };
         self.last_repr = report.last.clone();
         self.representation_version = 1;
         self.t.td3.set_range(self.t.repr.range().b)?;
@@ -371,7 +383,7 @@ impl Loop {
             seconds = started.elapsed().as_secs_f64(),
             "stage 1: representation pre-trained"
         );
-        Ok(())
+        Ok(true)
     }
 
     /// The periodic update (appendix A.1): one per `acr.update_interval` stage-2 environment
@@ -391,7 +403,7 @@ impl Loop {
                 let mut batch = ChunkBatch::default();
                 sample_mixed_chunks(d_r, d, beta, n, gamma, rng, &mut batch)
                     .expect("both buffers hold full chunks (checked above)");
-                batch
+                Some(batch)
             };
             self.last_repr = self
                 .t
