@@ -118,7 +118,7 @@ fn encode_one(acr: &Acr, chunk: &[f32]) -> Vec<f32> {
 fn pretrained_acr_groups_equal_effect_chunks_and_inverts_on_held_out_latents() {
     let mut acr = Acr::new(test_cfg(), env(), &Device::flex(), 11).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(42);
-    let mut sampler = |n: usize, rng: &mut dyn RngCore| sample(n, rng);
+    let mut sampler = |n: usize, rng: &mut dyn RngCore| Some(sample(n, rng));
     let report = acr.pretrain(&mut sampler, &mut rng).unwrap();
     let (first, last) = (report.first.encoder_loss.unwrap(), report.last.encoder_loss.unwrap());
     let (tf, tl) = (report.first.transition_loss.unwrap(), report.last.transition_loss.unwrap());
@@ -247,7 +247,7 @@ fn periodic_update_recomputes_the_range_and_ablations_switch_it_off() {
         ..test_cfg()
     };
     let mut rng = ChaCha8Rng::seed_from_u64(9);
-    let mut sampler = |n: usize, rng: &mut dyn RngCore| sample(n, rng);
+    let mut sampler = |n: usize, rng: &mut dyn RngCore| Some(sample(n, rng));
     let sampler: &mut ChunkSampler<'_> = &mut sampler;
 
     let mut acr = Acr::new(cfg.clone(), env(), &Device::flex(), 1).unwrap();
@@ -291,7 +291,7 @@ fn mlp_encoder_ablation_learns_the_metric_too() {
     };
     let mut acr = Acr::new(cfg, env(), &Device::flex(), 2).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(4);
-    let mut sampler = |n: usize, rng: &mut dyn RngCore| sample(n, rng);
+    let mut sampler = |n: usize, rng: &mut dyn RngCore| Some(sample(n, rng));
     let report = acr.pretrain(&mut sampler, &mut rng).unwrap();
     let (first, last) = (report.first.encoder_loss.unwrap(), report.last.encoder_loss.unwrap());
     assert!(last < first, "encoder loss {first} → {last}");
