@@ -8,7 +8,9 @@
 
 use burn::tensor::Device;
 use learner::batch::ChunkBatch;
-use learner::repr::{Acr, AcrConfig, ChunkSampler, EncoderKind, EnvDims, LatentRange, Representation};
+use learner::repr::{
+    Acr, AcrConfig, ChunkSampler, EncoderKind, EnvDims, LatentRange, RangeSource, Representation,
+};
 use rand::seq::SliceRandom;
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -278,6 +280,60 @@ fn periodic_update_recomputes_the_range_and_ablations_switch_it_off() {
     let mut no_acb = Acr::new(no_acb, env(), &Device::flex(), 1).unwrap();
     let m = no_acb.periodic_update(sampler, &mut rng).unwrap();
     assert!(m.encoder_loss.is_none() && m.transition_loss.is_some());
+}
+
+/// `range_source = "reference"` (default): the range after a periodic update is computed on the
+/// chunks drawn for it at the end of pre-training, whatever the update's sampler returns now;
+/// `sampled` follows the sampler.
+#[test]
+fn the_reference_range_is_recomputed_on_the_chunks_of_stage_1() {
+    let cfg = AcrConfig {
+        pretrain_encoder_steps: 5,
+        pretrain_decoder_steps: 5,
+        range_batch_size: 300,
+        ..test_cfg()
+    };
+    assert_eq!(cfg.range_source, RangeSource::Reference);
+    // Pre-training draws its range batch last: record every chunk batch of that size.
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let mut last_big: Option<Vec<f32>> = None;
+    let mut acr = Acr::new(cfg.clone(), env(), &Device::flex(), 1).unwrap();
+    {
+        let mut recording = |n: usize, rng: &mut dyn RngCore| {
+            let b = sample(n, rng);
+            if n == 300 {
+                last_big = Some(b.chunk.clone());
+            }
+            Some(b)
+        };
+        acr.pretrain(&mut recording, &mut rng).unwrap();
+    }
+    let reference = last_big.expect("pre-training drew a range batch");
+    // Stage 2's batches: every action pushed to one corner (a policy that has converged).
+    let mut corner = |n: usize, rng: &mut dyn RngCore| {
+        let mut b = sample(n, rng);
+        b.chunk.iter_mut().for_each(|a| *a = 0.9 + 0.1 * *a);
+        Some(b)
+    };
+    acr.periodic_update(&mut corner, &mut rng).unwrap();
+    let direct = LatentRange::from_latents(
+        &acr.encode(&reference, 300).unwrap(),
+        ACT_DIM,
+        cfg.sigma_floor,
+    );
+    assert_eq!(acr.range(), &direct, "recomputed on the stage-1 reference chunks");
+
+    let sampled_cfg = AcrConfig { range_source: RangeSource::Sampled, ..cfg };
+    let mut sampled = Acr::new(sampled_cfg, env(), &Device::flex(), 1).unwrap();
+    let mut plain = |n: usize, rng: &mut dyn RngCore| Some(sample(n, rng));
+    sampled.pretrain(&mut plain, &mut rng).unwrap();
+    let wide = sampled.range().sigma.clone();
+    sampled.periodic_update(&mut corner, &mut rng).unwrap();
+    let narrow = &sampled.range().sigma;
+    assert!(
+        narrow.iter().zip(&wide).all(|(n, w)| n < w),
+        "a sampled range follows the corner batches: σ {narrow:?} vs {wide:?} before"
+    );
 }
 
 #[test]

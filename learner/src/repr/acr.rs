@@ -28,11 +28,28 @@
 //! - Ablation "w/o ACB metric" (`acb_loss = false`): Eq. 2 is dropped and the model loss flows
 //!   into `φ` (no stop-gradient), i.e. the encoder learns by forward prediction like
 //!   CVAE/LASER. The decoder and range are unchanged.
+//! - `encoder_prediction_loss` (off by default, as algorithm 1): the model loss
+//!   also trains `φ` (no stop-gradient into `c̄_i`), beside Eq. 2. Algorithm 1 trains `φ` with
+//!   Eq. 2 alone; on ReacherVertical that gave a representation whose decoded chunks have
+//!   nothing left of their effect: from one state, `s_{t+k}` after a random `c` and after
+//!   `D(E(c))` were 7.6 apart (latent 4, 3000 steps) and 8.1 (latent 2, 10^4 steps, the
+//!   paper's `T_E`), while another random chunk lands 7.0 and 7.4 away; the reward part of
+//!   `d̂` was kept (|ΔR| 0.14–0.20 against 0.9–1.0). The stop-gradient leaves a self-consistent
+//!   collapse: latents that do not tell effects apart let `P̂` predict alike, which keeps the
+//!   transition part of `d̂` small. With the prediction loss flowing into `φ` too, the same
+//!   probe gave 1.6 (latent 4, 3000 steps), the ACB metric still shaping the space. Measured
+//!   by `examples/probe_repr.rs`.
 //! - The decoder is trained through a copy of the encoder whose parameters do not require
 //!   gradients, with dropout off (`E` is frozen in Eq. 4); `E(c)` itself is a constant target.
 //! - A periodic update runs `periodic_steps` (default 1) encoder/model steps and as many
 //!   decoder steps, all on batches from the caller's `β`-mixed sampler, then the range is
-//!   recomputed on `range_batch_size` chunks from the same sampler.
+//!   recomputed. By default ([`RangeSource::Reference`]) it is recomputed on one fixed set of
+//!   `range_batch_size` random chunks drawn from `D_r` when stage 1 computes the first range:
+//!   the paper's "large batch of action chunks" names no buffer, and a fresh batch from the
+//!   `β`-mix made `b` (a maximum) jump between updates (3 → 7 on ReacherVertical) and, once
+//!   `β` reached 0, made `(μ, σ)` follow the policy's own chunks, rescaling the latent policy's
+//!   `b · tanh` output and the meaning of every stored `z` at each update.
+//!   `range_source = "sampled"` keeps the fresh batch.
 //! - Optimiser epsilon is PyTorch's 1e-8 for all three optimisers (burn's default is 1e-5);
 //!   the decoder uses Adam with lr 1e-4 (the paper gives no decoder optimiser). The optimisers
 //!   are [`FusedAdam`], the same arithmetic as burn's `AdamW`/`Adam` in one host pass per
@@ -47,7 +64,7 @@ use protocol::snapshot::{DecoderLayout, SnapshotLayout};
 use rand::{Rng, RngCore};
 
 use super::adam::FusedAdam;
-use super::config::{AcrConfig, PairSource};
+use super::config::{AcrConfig, PairSource, RangeSource};
 use super::decoder::ChunkDecoder;
 use super::encoder::ChunkEncoder;
 use super::models::BisimModels;
@@ -74,6 +91,8 @@ pub struct Acr {
     model_optim: FusedAdam,
     decoder_optim: FusedAdam,
     range: LatentRange,
+    /// The reference chunks of [`RangeSource::Reference`] (`[n, k, act_dim]`), drawn once.
+    range_reference: Option<Vec<f32>>,
 }
 
 impl Acr {
@@ -118,6 +137,7 @@ impl Acr {
             model_optim,
             decoder_optim,
             range,
+            range_reference: None,
         })
     }
 
@@ -200,10 +220,11 @@ impl Acr {
             }
         };
 
-        // Model inputs [s_t, sg(c̄)] (all stop-gradient, Eq. 3); without the ACB loss the model
-        // loss trains the encoder, so c̄_i keeps its gradient there.
+        // Model inputs [s_t, sg(c̄)] (all stop-gradient, Eq. 3); without the ACB loss, or with
+        // `encoder_prediction_loss`, the model loss trains the encoder too, so c̄_i keeps its
+        // gradient there.
         let acb = self.cfg.acb_loss;
-        let c_i_in = if acb { c_i.clone().detach() } else { c_i.clone() };
+        let c_i_in = if acb && !self.cfg.encoder_prediction_loss { c_i.clone().detach() } else { c_i.clone() };
         let s_ci = Tensor::cat(vec![s_t.clone(), c_i_in], 1); // [n, obs_dim + latent]
         let p_i = models.transition.forward(s_ci.clone()); // [n, obs_dim]: P̂(s_t, c̄_i)
         let r_i = models.reward.forward(s_ci); // [n, 1]: R̂(s_t, c̄_i)
@@ -353,11 +374,26 @@ impl Acr {
         Ok((metrics, batch))
     }
 
+    /// The range after pre-training or a periodic update: on the reference set (drawn from
+    /// `sampler` the first time) or on a fresh batch, as `range_source` says.
     fn sampled_range(&mut self, sampler: &mut ChunkSampler<'_>, rng: &mut dyn RngCore) -> Result<(), ReprError> {
         if self.cfg.adaptive_range {
             let n = self.cfg.range_batch_size;
-            let batch = self.draw(sampler, n, rng)?;
-            self.update_range(&batch.chunk, n)?;
+            match self.cfg.range_source {
+                RangeSource::Sampled => {
+                    let batch = self.draw(sampler, n, rng)?;
+                    self.update_range(&batch.chunk, n)?;
+                }
+                RangeSource::Reference => {
+                    let chunks = match self.range_reference.take() {
+                        Some(chunks) => chunks,
+                        None => self.draw(sampler, n, rng)?.chunk,
+                    };
+                    let result = self.update_range(&chunks, n).map(|_| ());
+                    self.range_reference = Some(chunks);
+                    result?;
+                }
+            }
         } else {
             self.range = LatentRange::fixed(self.latent_dim, self.cfg.fixed_b);
         }

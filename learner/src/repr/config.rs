@@ -28,6 +28,20 @@ pub enum PairSource {
     Shuffled,
 }
 
+/// Which chunks the adaptive range `(μ, σ, b)` is computed on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RangeSource {
+    /// One fixed reference set of `range_batch_size` random chunks, drawn from `D_r` once at
+    /// the end of stage 1 and re-encoded after every periodic update: the range then moves only
+    /// as the encoder moves, not with the sampling noise of a fresh batch or with the policy's
+    /// own chunk distribution.
+    Reference,
+    /// A fresh batch from the update's sampler each time (the `β`-mix in stage 2), so that as
+    /// `β` falls the range follows the policy's chunks.
+    Sampled,
+}
+
 /// The ACR hyperparameters. Defaults are the paper's (table 7) unless a field says otherwise.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -77,6 +91,9 @@ pub struct AcrConfig {
     pub batch_size: usize,
     /// Chunks encoded to compute the adaptive range `(μ, σ, b)` (10^4).
     pub range_batch_size: usize,
+    /// Which chunks the range is computed on; see [`RangeSource`]. The paper says "a large
+    /// batch of action chunks" without naming the buffer: `reference` (default).
+    pub range_source: RangeSource,
     /// Discount `γ` of Eq. 3 and of `R_{s_t}^c` (0.99).
     pub gamma: f32,
     /// Where `c_j` comes from; see [`PairSource`].
@@ -84,6 +101,9 @@ pub struct AcrConfig {
     /// `false`: ablation "w/o ACB metric": the encoder is trained by forward prediction (the
     /// model loss flows into `φ`, no stop-gradient), the structure of a conditional VAE.
     pub acb_loss: bool,
+    /// `true`: the model loss (`P̂`, `R̂` prediction) also flows into `φ`, beside Eq. 2, instead
+    /// of the stop-gradient of algorithm 1. Not in the paper; see `acr.rs` for why it exists.
+    pub encoder_prediction_loss: bool,
     /// `false`: ablation "w/o periodic update": the representation is frozen after stage 1.
     pub periodic_update: bool,
     /// Environment steps between periodic updates, `I` (100). Scheduling is the learner loop's.
@@ -125,9 +145,11 @@ impl Default for AcrConfig {
             pretrain_decoder_steps: 10_000,
             batch_size: 100,
             range_batch_size: 10_000,
+            range_source: RangeSource::Reference,
             gamma: 0.99,
             pair_source: PairSource::Shuffled,
             acb_loss: true,
+            encoder_prediction_loss: false,
             periodic_update: true,
             update_interval: 100,
             periodic_steps: 1,

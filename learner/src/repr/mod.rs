@@ -31,7 +31,7 @@ pub mod models;
 pub mod range;
 
 pub use acr::Acr;
-pub use config::{AcrConfig, EncoderKind, PairSource};
+pub use config::{AcrConfig, EncoderKind, PairSource, RangeSource};
 pub use identity::Identity;
 pub use range::LatentRange;
 
