@@ -14,6 +14,7 @@ SECTIONS = [
     ("schedule", "learner/src/config.rs", "ScheduleConfig"),
     ("acr", "learner/src/repr/config.rs", "AcrConfig"),
     ("td3", "learner/src/td3/mod.rs", "Td3Config"),
+    ("checkpoint", "learner/src/config.rs", "CheckpointConfig"),
 ]
 
 

@@ -7,8 +7,9 @@
 //!   `env_steps_per_second` (plus `seed` and every episode's `returns`).
 //! - `actor --env NAME -n N --run-id ID --actor-id K --seed S [--k K] [--latent-dim L]
 //!   [--policy-hidden 256,256] [--decoder mlp|identity] [--decoder-hidden 256,256]
-//!   [--expl-noise 0.1] [--connect-timeout-s 30]`: the learner-connected streaming mode
-//!   (issue 6, [`actors::actor`]). Exits 0 on the learner's shutdown or on SIGINT/SIGTERM.
+//!   [--expl-noise 0.1] [--connect-timeout-s 30] [--reconnect-timeout-s 600] [--incarnation 0]`:
+//!   the learner-connected streaming mode (issue 6, [`actors::actor`]). Exits 0 on the
+//!   learner's shutdown or on SIGINT/SIGTERM; waits for a lost learner to come back.
 //!
 //! Exit status: 0 on success, 2 on bad arguments or a failed run (in streaming mode also: no
 //! learner, or the learner gone for --connect-timeout-s), with one line `error: a: b: c` on
@@ -98,6 +99,17 @@ struct Cli {
     /// before exiting with an error (streaming mode).
     #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
     connect_timeout_s: f64,
+
+    /// Once the learner has been gone for --connect-timeout-s: seconds to wait for a learner
+    /// of the same run to come back (`learner --resume`) and carry on with it. 0 exits with
+    /// an error at once (the learner's own child actors run so).
+    #[arg(long, value_name = "SECONDS", default_value_t = 600.0)]
+    reconnect_timeout_s: f64,
+
+    /// Which life of this actor this is: 0 for the first start; the learner counts restarts and
+    /// resumed launches here so that each gets fresh seed streams (see actors::actor::seeds).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    incarnation: u64,
 }
 
 /// Layer widths, one option value (`256,256`): an alias so that clap does not read a `Vec` as
@@ -173,13 +185,17 @@ fn run_streaming(cli: Cli) -> anyhow::Result<()> {
     if !(cli.connect_timeout_s.is_finite() && cli.connect_timeout_s > 0.0 && cli.connect_timeout_s <= 86_400.0) {
         bail!("invalid --connect-timeout-s: expected seconds in (0, 86400], found {}", cli.connect_timeout_s);
     }
+    if !(cli.reconnect_timeout_s.is_finite() && (0.0..=86_400.0).contains(&cli.reconnect_timeout_s)) {
+        bail!("invalid --reconnect-timeout-s: expected seconds in [0, 86400], found {}", cli.reconnect_timeout_s);
+    }
     let mut options = ActorOptions::new(
         &cli.env,
         cli.num_envs as usize,
         run_id.clone(),
         protocol::ActorId(cli.actor_id),
-        cli.seed,
+        actor::seeds::incarnation_seed(cli.seed, cli.incarnation),
     );
+    options.reconnect_timeout = std::time::Duration::from_secs_f64(cli.reconnect_timeout_s);
     options.k = cli.k.map(|k| k as usize);
     options.latent_dim = cli.latent_dim.map(|l| l as usize);
     options.policy_hidden = cli.policy_hidden;

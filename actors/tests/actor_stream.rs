@@ -567,7 +567,7 @@ fn actor_exits_with_a_clear_error_when_the_learner_dies() {
     let dims = Dims::new(spec.obs_dim as u32, spec.act_dim as u32, spec.act_dim as u32, 4).unwrap();
     let mut h = Harness::new("actor-orphan", dims);
     h.control(Phase::Random, false, false);
-    let mut actor = ActorProc::spawn(&h.run, &["--env", "reacher-turn", "-n", "2", "--connect-timeout-s", "1"]);
+    let mut actor = ActorProc::spawn(&h.run, &["--env", "reacher-turn", "-n", "2", "--connect-timeout-s", "1", "--reconnect-timeout-s", "0"]);
     h.pump_until("5 chunks", LONG, &actor, |h| h.chunks.len() >= 5);
     let run = h.run.clone();
     drop(h);

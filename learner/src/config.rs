@@ -77,6 +77,27 @@ pub struct LearnerConfig {
     /// TD3 in the latent space (or on raw actions with the identity representation).
     #[serde(default)]
     pub td3: crate::td3::Td3Config,
+    /// Checkpoints of the whole run (what `--resume` continues from).
+    #[serde(default)]
+    pub checkpoint: CheckpointConfig,
+}
+
+/// `[checkpoint]`: when the run's state is saved to `runs/<name>/checkpoints/`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CheckpointConfig {
+    /// `C`: TD3 updates between two checkpoints. Checkpoints are also taken at the end of
+    /// stage 1's collection, after pre-training, and when the run ends or is stopped.
+    /// 1..=10^9.
+    pub interval_updates: u64,
+    /// How many of the newest checkpoints are kept. 1..=1000.
+    pub keep: u32,
+}
+
+impl Default for CheckpointConfig {
+    fn default() -> Self {
+        Self { interval_updates: 10_000, keep: 3 }
+    }
 }
 
 /// Which action representation the policy acts through.
@@ -137,11 +158,24 @@ pub struct ActorsConfig {
     pub binary: Option<PathBuf>,
     /// Seconds an actor waits for a missing learner before it exits. 1..=3600.
     pub connect_timeout_s: u64,
+    /// Restarts of one local actor (after a crash, a kill, an env error) before the run stops
+    /// with an error. 0..=10^6; 0 stops the run at the first actor that dies.
+    pub max_restarts: u32,
+    /// Seconds before the first restart of an actor that died; doubled for each further death
+    /// within a minute of its start, up to 30 s. 0..=60.
+    pub restart_backoff_s: f64,
 }
 
 impl Default for ActorsConfig {
     fn default() -> Self {
-        Self { processes: 2, envs_per_actor: 1, binary: None, connect_timeout_s: 30 }
+        Self {
+            processes: 2,
+            envs_per_actor: 1,
+            binary: None,
+            connect_timeout_s: 30,
+            max_restarts: 10,
+            restart_backoff_s: 1.0,
+        }
     }
 }
 
@@ -245,6 +279,10 @@ impl LearnerConfig {
         check_range("schedule.max_lead_steps", s.max_lead_steps, 1..=10_000_000)?;
         check_range("schedule.metrics_interval_s", s.metrics_interval_s, 0.1..=3600.0)?;
         check_range("actors.connect_timeout_s", self.actors.connect_timeout_s, 1..=3600)?;
+        check_range("actors.max_restarts", self.actors.max_restarts, 0..=1_000_000)?;
+        check_range("actors.restart_backoff_s", self.actors.restart_backoff_s, 0.0..=60.0)?;
+        check_range("checkpoint.interval_updates", self.checkpoint.interval_updates, 1..=1_000_000_000)?;
+        check_range("checkpoint.keep", self.checkpoint.keep, 1..=1000)?;
         self.acr.validate()?;
         self.td3.validate()?;
         // Until `D` holds one batch no update can run, so the actors must be allowed that far.
@@ -256,6 +294,44 @@ impl LearnerConfig {
             });
         }
         Ok(())
+    }
+
+    /// The fields that must be the same for `--resume` to continue a run: everything but
+    /// `[actors]`, `[checkpoint]`, `run.total_env_steps` (a run may be extended) and
+    /// `schedule.metrics_interval_s`. Returns the first field that differs, with both values
+    /// (`self` is the checkpoint's config).
+    pub fn resume_mismatch(&self, config: &LearnerConfig) -> Option<(String, String, String)> {
+        fn flatten(prefix: &str, value: &toml::Value, out: &mut std::collections::BTreeMap<String, String>) {
+            match value {
+                toml::Value::Table(t) => {
+                    for (k, v) in t {
+                        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                        flatten(&key, v, out);
+                    }
+                }
+                other => {
+                    out.insert(prefix.to_string(), other.to_string());
+                }
+            }
+        }
+        let table = |c: &LearnerConfig| {
+            let mut out = std::collections::BTreeMap::new();
+            flatten("", &toml::Value::try_from(c).expect("the config serialises"), &mut out);
+            out.retain(|k, _| {
+                !(k.starts_with("actors.")
+                    || k.starts_with("checkpoint.")
+                    || k == "run.total_env_steps"
+                    || k == "schedule.metrics_interval_s")
+            });
+            out
+        };
+        let (ours, theirs) = (table(self), table(config));
+        let keys: std::collections::BTreeSet<&String> = ours.keys().chain(theirs.keys()).collect();
+        let none = || "(not set)".to_string();
+        keys.into_iter().find_map(|k| {
+            let (a, b) = (ours.get(k), theirs.get(k));
+            (a != b).then(|| (k.clone(), a.cloned().unwrap_or_else(none), b.cloned().unwrap_or_else(none)))
+        })
     }
 
     /// The resolved configuration as TOML, every default written out.
@@ -366,6 +442,19 @@ mod tests {
     fn a_syntax_error_names_the_file() {
         let err = parse("[run\nenv = 1", &[]).unwrap_err().to_string();
         assert!(err.starts_with("config file test.toml"), "{err}");
+    }
+
+    #[test]
+    fn resume_allows_a_longer_budget_but_not_another_task() {
+        let config = parse(MINIMAL, &[]).unwrap();
+        let longer = parse(MINIMAL, &["run.total_env_steps=5000000", "actors.processes=0", "checkpoint.keep=9"]).unwrap();
+        assert_eq!(config.resume_mismatch(&longer), None);
+        let other = parse(MINIMAL, &["run.env=thrower"]).unwrap();
+        let (field, ours, theirs) = config.resume_mismatch(&other).unwrap();
+        assert_eq!(field, "run.env");
+        assert!(ours.contains("pusher") && theirs.contains("thrower"), "{ours} {theirs}");
+        let narrower = parse(MINIMAL, &["td3.hidden=64"]).unwrap();
+        assert_eq!(config.resume_mismatch(&narrower).unwrap().0, "td3.hidden");
     }
 
     #[test]

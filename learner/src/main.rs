@@ -16,13 +16,21 @@ use learner::config::LearnerConfig;
 #[command(name = "learner", version, about, long_about)]
 struct Args {
     /// The run configuration (TOML). Every field is documented in deploy/configs/README.md
-    /// and range-checked; unknown fields are errors.
-    #[arg(long, value_name = "FILE")]
-    config: PathBuf,
+    /// and range-checked; unknown fields are errors. With --resume, default: the run
+    /// folder's config.toml.
+    #[arg(long, value_name = "FILE", required_unless_present = "resume")]
+    config: Option<PathBuf>,
 
     /// The run folder (resolved config, metrics.jsonl, checkpoints). Default: runs/<run.name>.
-    #[arg(long, value_name = "DIR")]
+    #[arg(long, value_name = "DIR", conflicts_with = "resume")]
     run_dir: Option<PathBuf>,
+
+    /// Continue the killed or stopped run in DIR (e.g. runs/<name>) from its newest usable
+    /// checkpoint: counters, replay buffers, networks and optimisers as they were;
+    /// metrics.jsonl is appended to. The config must match the checkpoint's except for
+    /// [actors], [checkpoint], run.total_env_steps and schedule.metrics_interval_s.
+    #[arg(long, value_name = "DIR")]
+    resume: Option<PathBuf>,
 
     /// Override one config field, e.g. `--set td3.batch_size=256` or
     /// `--set run.env=thrower`. May be given many times; applied in order, after the file.
@@ -65,13 +73,22 @@ fn init_tracing() {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let config = LearnerConfig::load(&args.config, &args.overrides).context("bad config")?;
+    let config_path = match (&args.config, &args.resume) {
+        (Some(path), _) => path.clone(),
+        (None, Some(dir)) => dir.join("config.toml"),
+        (None, None) => unreachable!("clap requires --config without --resume"),
+    };
+    let config = LearnerConfig::load(&config_path, &args.overrides).context("bad config")?;
     if args.check {
         print!("{}", config.to_toml());
         return Ok(());
     }
-    let run_dir = args.run_dir.unwrap_or_else(|| PathBuf::from("runs").join(&config.run.name));
-    let summary = learner::service::run(config, run_dir)?;
+    let resume = args.resume.is_some();
+    let run_dir = args
+        .resume
+        .or(args.run_dir)
+        .unwrap_or_else(|| PathBuf::from("runs").join(&config.run.name));
+    let summary = learner::service::run(config, run_dir, resume)?;
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())
 }

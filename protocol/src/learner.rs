@@ -366,6 +366,25 @@ impl LearnerEndpoint {
         &self.run_id
     }
 
+    /// Removes what the dead nodes of run `run_id` left behind (a killed learner, killed
+    /// actors), so that a new learner of the run (a resumed one) can create its services.
+    /// Returns how many dead nodes were cleaned up.
+    pub fn clean_dead_nodes(run_id: &RunId) -> Result<usize, ProtocolError> {
+        let iox_config = names::iceoryx_config(run_id, Side::Learner)?;
+        let scan = wake::scan_nodes(&iox_config)?;
+        let mut cleaned = 0;
+        for (name, view) in scan.dead {
+            match view.try_remove_stale_resources() {
+                Ok(_) => {
+                    cleaned += 1;
+                    tracing::warn!(node = ?name, run_id = %run_id, "dead node of an earlier process; its resources were cleaned up");
+                }
+                Err(e) => tracing::warn!(node = ?name, run_id = %run_id, error = ?e, "dead node of an earlier process; clean-up failed"),
+            }
+        }
+        Ok(cleaned)
+    }
+
     pub fn dims(&self) -> Dims {
         self.dims
     }

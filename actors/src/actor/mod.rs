@@ -26,7 +26,11 @@
 //!   steps, the version of its last chunk). A chunk cut short by the episode's end is sent with
 //!   its real `k_executed` and the truncated/terminated flag; the env is then reset.
 //! - The learner's death: the endpoint's waits and blocked sends notice it; after
-//!   `--connect-timeout-s` without it the actor fails with a one-line error (exit 2).
+//!   `--connect-timeout-s` without it the actor lets go of the run's services and waits up to
+//!   `--reconnect-timeout-s` for a learner of the same run (a resumed one) to connect to, then
+//!   carries on with fresh envs (seeded from a stream of their own); without one (or with 0, as the learner's own children
+//!   run) it fails with a one-line error (exit 2). A chunk whose send the loss interrupted is
+//!   dropped.
 //!
 //! # Deviations and decisions
 //! - **Lockstep rounds.** All `n` envs reach a chunk boundary together (a chunk ends after `k`
@@ -143,6 +147,9 @@ pub struct ActorOptions {
     pub expl_noise: f32,
     /// How long to wait for the learner when connecting, and for a missing learner to return.
     pub connect_timeout: Duration,
+    /// After the learner was lost for `connect_timeout`: how long to wait for a learner of the
+    /// same run (a resumed one) to come back and reconnect to it. Zero: exit with an error.
+    pub reconnect_timeout: Duration,
 }
 
 impl ActorOptions {
@@ -161,6 +168,7 @@ impl ActorOptions {
             decoder_hidden: vec![256, 256],
             expl_noise: 0.1,
             connect_timeout: Duration::from_secs(30),
+            reconnect_timeout: Duration::ZERO,
         }
     }
 }
@@ -632,17 +640,44 @@ fn check_snapshot(plan: &ActorPlan, weights: &Weights) -> Result<(), String> {
 }
 
 /// The process loop: connects, then acts as the learner's control says until shutdown, a
-/// signal (`stop`), or an error (the learner gone, an env or IPC failure).
+/// signal (`stop`), or an error (the learner gone for good, an env or IPC failure). A learner
+/// lost for `connect_timeout` is waited for again, up to `reconnect_timeout`.
 pub fn run_actor(plan: &ActorPlan, stop: &AtomicBool) -> Result<Stopped, ActorError> {
     let opts = &plan.options;
     // Build the envs before connecting: compiling models is the slow part of starting.
     let mut core = ActorCore::new(plan)?;
+    let mut connect_timeout = opts.connect_timeout;
+    let mut reconnects = 0u64;
+    loop {
+        match serve(plan, &mut core, stop, connect_timeout) {
+            Err(ActorError::Protocol(e @ ProtocolError::LearnerGone { .. })) if !opts.reconnect_timeout.is_zero() => {
+                tracing::warn!(
+                    "{e}; waiting up to {:.0}s (--reconnect-timeout-s) for a learner of run {} to come back (e.g. `learner --resume`)",
+                    opts.reconnect_timeout.as_secs_f64(),
+                    opts.run_id
+                );
+                // The loss may have cut a round short (an episode's end not yet reset): start
+                // over with fresh envs, on seed streams of their own.
+                reconnects += 1;
+                let mut fresh = plan.clone();
+                fresh.options.seed = seeds::incarnation_seed(opts.seed, (1 << 63) | reconnects);
+                core = ActorCore::new(&fresh)?;
+                connect_timeout = opts.reconnect_timeout;
+            }
+            other => return other,
+        }
+    }
+}
+
+/// One connection to the learner: connect within `connect_timeout`, then the loop.
+fn serve(plan: &ActorPlan, core: &mut ActorCore, stop: &AtomicBool, connect_timeout: Duration) -> Result<Stopped, ActorError> {
+    let opts = &plan.options;
     let mut config = ActorConfig::new(opts.run_id.clone(), opts.actor_id, plan.dims, plan.weights);
-    config.connect_timeout = opts.connect_timeout;
+    config.connect_timeout = connect_timeout;
     config.learner_grace = opts.connect_timeout;
     tracing::info!(
         run_id = %opts.run_id, actor_id = %opts.actor_id,
-        timeout_s = opts.connect_timeout.as_secs_f64(), "waiting for the learner's services"
+        timeout_s = connect_timeout.as_secs_f64(), "waiting for the learner's services"
     );
     let mut endpoint = ActorEndpoint::connect(config)?;
     tracing::info!(

@@ -53,6 +53,19 @@ impl Stream {
     }
 }
 
+/// The run seed an actor process derives its streams from in incarnation `incarnation`: the
+/// run seed itself for incarnation 0 (a run's first start), otherwise
+/// `mix(mix(S) ^ mix(incarnation ^ "restart"))`, so that an actor restarted after a crash, or
+/// started by a resumed learner, does not replay the trajectories of its earlier life.
+pub const fn incarnation_seed(run_seed: u64, incarnation: u64) -> u64 {
+    if incarnation == 0 {
+        return run_seed;
+    }
+    // "restart" as little-endian ASCII.
+    const TAG: u64 = 0x0074_7261_7473_6572;
+    splitmix64(splitmix64(run_seed) ^ splitmix64(incarnation ^ TAG))
+}
+
 /// The seed of `stream` for env `env_idx` of actor `actor_id` in a run seeded `run_seed`.
 pub const fn derive(run_seed: u64, actor_id: u32, env_idx: u32, stream: Stream) -> u64 {
     let h = splitmix64(run_seed);
@@ -90,5 +103,16 @@ mod tests {
             assert_ne!(base, *other, "coordinate {i}");
         }
         assert_eq!(Stream::TrainEnv.tag(), 0x766e65);
+    }
+
+    #[test]
+    fn incarnations_give_fresh_streams() {
+        assert_eq!(incarnation_seed(7, 0), 7);
+        let seeds = [7, incarnation_seed(7, 1), incarnation_seed(7, 2), incarnation_seed(7, 1 << 32), incarnation_seed(8, 1)];
+        for i in 0..seeds.len() {
+            for j in i + 1..seeds.len() {
+                assert_ne!(seeds[i], seeds[j], "{i} {j}");
+            }
+        }
     }
 }

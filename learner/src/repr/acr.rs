@@ -40,7 +40,7 @@
 //! - The burn device's global RNG (dropout, initialisation) is seeded from the `seed` given to
 //!   [`Acr::new`]; batches and pairings come from the caller's `rng`.
 
-use burn::module::Module;
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use protocol::snapshot::{DecoderLayout, SnapshotLayout};
@@ -558,5 +558,170 @@ impl Representation for Acr {
         super::export::push_mlp(&self.decoder().layers, &mut params);
         snapshot[layout.sections().decoder].copy_from_slice(&params);
         Ok(())
+    }
+
+    fn state_to_bytes(&self) -> Vec<u8> {
+        let mut w = super::state::StateWriter::new(&ACR_STATE_MAGIC, ACR_STATE_VERSION);
+        self.write_state(&mut w);
+        w.finish()
+    }
+
+    fn load_state(&mut self, bytes: &[u8]) -> Result<(), ReprError> {
+        self.read_state(bytes)
+    }
+}
+
+const ACR_STATE_MAGIC: [u8; 8] = *b"ACRREPR\0";
+const ACR_STATE_VERSION: u32 = 1;
+
+/// One parameter of a saved state: its values and, if it has had a step, its Adam moments.
+type SavedParam = (Vec<f32>, Option<(i32, Vec<f32>, Vec<f32>)>);
+
+/// Checkpoints ([`Representation::state_to_bytes`], [`Representation::load_state`]): the
+/// config as JSON, the env, the range, then per network (encoder, models, decoder) every
+/// parameter in the module's visit order with its optimiser moments.
+impl Acr {
+    fn write_state(&self, w: &mut super::state::StateWriter) {
+        w.bytes(&serde_json::to_vec(&self.cfg).expect("a config always serialises"));
+        w.u64(self.env.obs_dim as u64);
+        w.u64(self.env.act_dim as u64);
+        w.f32s(&self.env.act_low);
+        w.f32s(&self.env.act_high);
+        w.f32s(&self.range.mu);
+        w.f32s(&self.range.sigma);
+        w.f32s(&[self.range.b]);
+        let nets: [(Vec<(ParamId, Vec<f32>)>, &FusedAdam); 3] = [
+            (collect_params(self.encoder()), &self.encoder_optim),
+            (collect_params(self.models()), &self.model_optim),
+            (collect_params(self.decoder()), &self.decoder_optim),
+        ];
+        for (params, optim) in nets {
+            w.u64(params.len() as u64);
+            for (id, values) in params {
+                w.f32s(&values);
+                match optim.moments(id) {
+                    Some((m, v, t)) => {
+                        w.u64(1);
+                        w.i32(t);
+                        w.f32s(m);
+                        w.f32s(v);
+                    }
+                    None => w.u64(0),
+                }
+            }
+        }
+    }
+
+    fn read_state(&mut self, bytes: &[u8]) -> Result<(), ReprError> {
+        use super::state::{StateReader, bad};
+        let mut r = StateReader::open(bytes, &ACR_STATE_MAGIC, ACR_STATE_VERSION, "an ACR representation state")?;
+        let cfg: AcrConfig = serde_json::from_slice(r.bytes("config")?)
+            .map_err(|e| bad("config", "an ACR config as JSON", e.to_string()))?;
+        if cfg != self.cfg {
+            return Err(bad("config", format!("{:?}", self.cfg), format!("{cfg:?}")));
+        }
+        let env = (r.u64("obs_dim")? as usize, r.u64("act_dim")? as usize, r.f32s("act_low")?, r.f32s("act_high")?);
+        let expected = (self.env.obs_dim, self.env.act_dim, self.env.act_low.clone(), self.env.act_high.clone());
+        if env != expected {
+            return Err(bad("env (obs_dim, act_dim, low, high)", format!("{expected:?}"), format!("{env:?}")));
+        }
+        let (mu, sigma, b) = (r.f32s("range mu")?, r.f32s("range sigma")?, r.f32s("range b")?);
+        if mu.len() != self.latent_dim || sigma.len() != self.latent_dim || b.len() != 1 {
+            return Err(bad("range", format!("{} values of mu and sigma, one b", self.latent_dim), format!("{}, {}, {}", mu.len(), sigma.len(), b.len())));
+        }
+        // Read and check all three networks before changing anything.
+        let current = [
+            collect_params(self.encoder()),
+            collect_params(self.models()),
+            collect_params(self.decoder()),
+        ];
+        let mut saved: Vec<Vec<SavedParam>> = Vec::new();
+        for params in &current {
+            let n = r.u64("parameter count")? as usize;
+            if n != params.len() {
+                return Err(bad("parameter count", params.len().to_string(), n.to_string()));
+            }
+            let mut net = Vec::with_capacity(n);
+            for (_, values) in params {
+                let v = r.f32s("parameter")?;
+                if v.len() != values.len() {
+                    return Err(bad("parameter length", values.len().to_string(), v.len().to_string()));
+                }
+                let moments = match r.u64("moments flag")? {
+                    0 => None,
+                    1 => {
+                        let t = r.i32("adam step")?;
+                        let (m, mv) = (r.f32s("adam m")?, r.f32s("adam v")?);
+                        if m.len() != v.len() || mv.len() != v.len() || t < 1 {
+                            return Err(bad("adam moments", format!("{} values each, t ≥ 1", v.len()), format!("{}, {}, t = {t}", m.len(), mv.len())));
+                        }
+                        Some((t, m, mv))
+                    }
+                    other => return Err(bad("moments flag", "0 or 1", other.to_string())),
+                };
+                net.push((v, moments));
+            }
+            saved.push(net);
+        }
+        r.end()?;
+
+        let mut saved = saved.into_iter();
+        let restore = |optim: &mut FusedAdam, ids: Vec<ParamId>, net: Vec<SavedParam>| {
+            let mut values = Vec::with_capacity(net.len());
+            let mut moments = Vec::new();
+            for (id, (v, m)) in ids.into_iter().zip(net) {
+                values.push(v);
+                if let Some((t, m, mv)) = m {
+                    moments.push((id, m, mv, t));
+                }
+            }
+            optim.set_moments(moments);
+            LoadParams { values: values.into_iter() }
+        };
+        let [enc_ids, model_ids, dec_ids] = current.map(|p| p.into_iter().map(|(id, _)| id).collect::<Vec<_>>());
+        let mut load = restore(&mut self.encoder_optim, enc_ids, saved.next().expect("three nets"));
+        self.encoder = self.encoder.take().map(|m| m.map(&mut load));
+        let mut load = restore(&mut self.model_optim, model_ids, saved.next().expect("three nets"));
+        self.models = self.models.take().map(|m| m.map(&mut load));
+        let mut load = restore(&mut self.decoder_optim, dec_ids, saved.next().expect("three nets"));
+        self.decoder = self.decoder.take().map(|m| m.map(&mut load));
+        self.range = LatentRange { mu, sigma, b: b[0] };
+        Ok(())
+    }
+}
+
+/// Every float parameter of `module`, in visit order.
+fn collect_params<M: Module>(module: &M) -> Vec<(ParamId, Vec<f32>)> {
+    struct Collect(Vec<(ParamId, Vec<f32>)>);
+    impl ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let values = param.val().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 parameter");
+            self.0.push((param.id, values));
+        }
+    }
+    let mut c = Collect(Vec::new());
+    module.visit(&mut c);
+    c.0
+}
+
+/// Replaces every float parameter's values, in visit order (ids, shapes and flags kept).
+struct LoadParams {
+    values: std::vec::IntoIter<Vec<f32>>,
+}
+
+impl ModuleMapper for LoadParams {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, mapper) = param.consume();
+        let values = self.values.next().expect("counted before loading");
+        let (require_grad, autodiff, shape) = (tensor.is_require_grad(), tensor.is_autodiff(), tensor.shape());
+        let device = tensor.inner().device();
+        let mut updated = Tensor::<D>::from_data(TensorData::new(values, shape), &device);
+        if autodiff {
+            updated = Tensor::from_inner(updated);
+        }
+        if require_grad {
+            updated = updated.require_grad();
+        }
+        Param::from_mapped_value(id, updated, mapper)
     }
 }

@@ -117,3 +117,16 @@ impl ModuleMapper for StepMapper<'_> {
         Param::from_mapped_value(id, updated, mapper)
     }
 }
+
+/// Checkpoints: the moments are read and restored by parameter, in the module's visit order.
+impl FusedAdam {
+    /// `(m, v, t)` of parameter `id`, or `None` if it has had no step yet.
+    pub(crate) fn moments(&self, id: ParamId) -> Option<(&[f32], &[f32], i32)> {
+        self.states.get(&id).map(|s| (&s.m[..], &s.v[..], s.t))
+    }
+
+    /// Replaces every moment: `(parameter, m, v, t)`.
+    pub(crate) fn set_moments(&mut self, moments: Vec<(ParamId, Vec<f32>, Vec<f32>, i32)>) {
+        self.states = moments.into_iter().map(|(id, m, v, t)| (id, Moments { m, v, t })).collect();
+    }
+}

@@ -14,6 +14,7 @@ use protocol::snapshot::{DecoderLayout, SnapshotLayout};
 use rand::RngCore;
 
 use super::range::LatentRange;
+use super::state::{self, StateReader, StateWriter};
 use super::{
     ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_env,
     write_range_and_bounds,
@@ -126,4 +127,28 @@ impl Representation for Identity {
         }
         write_range_and_bounds(layout, snapshot, &self.range, &self.env)
     }
+
+    /// Nothing is learnt: the state is the env's dims and bounds, checked on load.
+    fn state_to_bytes(&self) -> Vec<u8> {
+        let mut w = StateWriter::new(&IDENTITY_MAGIC, IDENTITY_STATE_VERSION);
+        w.u64(self.env.obs_dim as u64);
+        w.u64(self.env.act_dim as u64);
+        w.f32s(&self.env.act_low);
+        w.f32s(&self.env.act_high);
+        w.finish()
+    }
+
+    fn load_state(&mut self, bytes: &[u8]) -> Result<(), ReprError> {
+        let mut r = StateReader::open(bytes, &IDENTITY_MAGIC, IDENTITY_STATE_VERSION, "an identity representation state")?;
+        let found = (r.u64("obs_dim")? as usize, r.u64("act_dim")? as usize, r.f32s("act_low")?, r.f32s("act_high")?);
+        r.end()?;
+        let expected = (self.env.obs_dim, self.env.act_dim, self.env.act_low.clone(), self.env.act_high.clone());
+        if found != expected {
+            return Err(state::bad("env (obs_dim, act_dim, low, high)", format!("{expected:?}"), format!("{found:?}")));
+        }
+        Ok(())
+    }
 }
+
+const IDENTITY_MAGIC: [u8; 8] = *b"IDREPR\0\0";
+const IDENTITY_STATE_VERSION: u32 = 1;

@@ -18,6 +18,7 @@
 //! - [`alloc`]: a process-wide allocator setting for training binaries (keeps freed memory).
 //! - [`identity`]: `k = 1`, `c̄ = a`.
 //! - [`export`]: burn layers → the flat layout of [`protocol::snapshot`].
+//! - `state`: the byte format of [`Representation::state_to_bytes`] (checkpoints).
 
 pub mod acr;
 pub mod adam;
@@ -29,6 +30,7 @@ pub mod export;
 pub mod identity;
 pub mod models;
 pub mod range;
+pub(crate) mod state;
 
 pub use acr::Acr;
 pub use config::{AcrConfig, EncoderKind, PairSource};
@@ -74,6 +76,12 @@ pub enum ReprError {
     Snapshot(#[from] SnapshotError),
     #[error("interrupted: the chunk sampler asked to stop")]
     Interrupted,
+    #[error("representation state: {what}: expected {expected}, found {found}")]
+    State {
+        what: &'static str,
+        expected: String,
+        found: String,
+    },
 }
 
 /// Losses of one update step (means over the batch). Absent parts are `None`.
@@ -169,6 +177,15 @@ pub trait Representation {
     /// Writes the decoder, `μ`, `σ`, `b` and the action bounds into their sections of
     /// `snapshot` (laid out by `layout`); the policy section is left to the RL algorithm.
     fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError>;
+
+    /// The whole training state as bytes, for checkpoints: every parameter, the optimisers'
+    /// moments and step counts, and the range (versioned and checksummed, see `state`).
+    fn state_to_bytes(&self) -> Vec<u8>;
+
+    /// Restores a state written by [`Representation::state_to_bytes`] of a representation
+    /// built with the same config and env: the next update is then bit-identical to the
+    /// original's. A damaged, foreign or mismatched state is an error and changes nothing.
+    fn load_state(&mut self, bytes: &[u8]) -> Result<(), ReprError>;
 }
 
 /// Shared by the implementations: fills the range and bounds sections of a snapshot.

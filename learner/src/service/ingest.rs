@@ -94,24 +94,49 @@ pub struct Ingest {
 
 impl Ingest {
     /// Creates the endpoint on a new thread and returns once its services exist.
-    pub fn start(config: LearnerConfig, limit: FlowLimit, events: mpsc::Sender<Event>) -> anyhow::Result<Self> {
+    /// `policy_steps`: policy-phase environment steps already taken (a resumed run's), for the
+    /// flow limit. While the run's services still exist (held by the actors of a learner that
+    /// died), creating them is retried for up to `create_wait`.
+    pub fn start(
+        config: LearnerConfig,
+        limit: FlowLimit,
+        policy_steps: u64,
+        create_wait: Duration,
+        events: mpsc::Sender<Event>,
+    ) -> anyhow::Result<Self> {
         let (command_tx, command_rx) = mpsc::channel();
         let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
         let counters = Arc::new(IngestCounters::default());
         let shared = counters.clone();
         let run_id = config.run_id.clone();
         let thread = std::thread::Builder::new().name("ingest".into()).spawn(move || {
-            let endpoint = match LearnerEndpoint::create(config) {
-                Ok(endpoint) => {
-                    let _ = ready_tx.send(Ok(()));
-                    endpoint
+            let started = Instant::now();
+            let endpoint = loop {
+                if !create_wait.is_zero() {
+                    // A resumed run: what the killed learner (and its actors) left behind.
+                    if let Err(e) = LearnerEndpoint::clean_dead_nodes(&config.run_id) {
+                        tracing::warn!("cannot clean up the dead nodes of run `{}`: {e}", config.run_id);
+                    }
                 }
-                Err(e) => {
-                    let _ = ready_tx.send(Err(format!("{e}")));
-                    return;
+                match LearnerEndpoint::create(config.clone()) {
+                    Ok(endpoint) => {
+                        let _ = ready_tx.send(Ok(()));
+                        break endpoint;
+                    }
+                    Err(e) if started.elapsed() < create_wait => {
+                        tracing::warn!(
+                            "cannot create the run's services yet ({e}); the actors of the previous learner may still hold them: retrying for up to {:.0}s",
+                            (create_wait - started.elapsed()).as_secs_f64()
+                        );
+                        std::thread::sleep(Duration::from_secs(1));
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(format!("{e}")));
+                        return;
+                    }
                 }
             };
-            if let Err(e) = ingest_loop(endpoint, limit, command_rx, &events, &shared) {
+            if let Err(e) = ingest_loop(endpoint, limit, policy_steps, command_rx, &events, &shared) {
                 tracing::error!("ingest failed: {e}");
                 let _ = events.send(Event::Failed(e));
             }
@@ -176,6 +201,7 @@ impl ControlState {
 fn ingest_loop(
     mut endpoint: LearnerEndpoint,
     limit: FlowLimit,
+    policy_steps: u64,
     commands: mpsc::Receiver<Command>,
     events: &mpsc::Sender<Event>,
     counters: &IngestCounters,
@@ -188,7 +214,7 @@ fn ingest_loop(
         held: true,
         shutdown: false,
         flow_paused: false,
-        policy_steps: 0,
+        policy_steps,
         published: None,
         published_at: Instant::now(),
     };

@@ -14,7 +14,8 @@ use serde::Serialize;
 pub struct MetricsLine {
     /// Seconds since the learner started.
     pub wall_s: f64,
-    /// `random` (stage 1), `pretrain`, `policy` or `evaluate`.
+    /// `random` (stage 1), `pretrain`, `policy` or `evaluate`; `resume` for the first line of
+    /// a resumed run (the state as restored from its checkpoint).
     pub stage: &'static str,
     /// Environment steps received so far, stage 1 included.
     pub env_steps: u64,
@@ -76,6 +77,11 @@ pub struct MetricsLine {
     pub rejected_messages: u64,
     /// Actor processes alive.
     pub actors_alive: u64,
+    /// Restarts of local actor processes so far over the run (resumes included).
+    pub actor_restarts: u64,
+    /// Checkpoints written, and writes that failed, by this learner process.
+    pub checkpoints_written: u64,
+    pub checkpoint_failures: u64,
 }
 
 /// Writes metric lines to `metrics.jsonl` from its own thread.

@@ -30,6 +30,7 @@ use protocol::{ChunkFlags, LayoutId, Phase, RepresentationVersion, WeightsMeta, 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use super::checkpoint::{Checkpoint, CheckpointMeta, CheckpointSender};
 use super::ingest::{Command, Event, IngestCounters, OwnedChunk};
 use super::metrics::MetricsLine;
 use crate::batch::{ChunkBatch, TransitionBatch};
@@ -142,10 +143,71 @@ impl Trainer {
         &self.layout
     }
 
-    /// Runs both stages to the end of the run (or until `stop` is raised).
-    pub fn run(self, io: TrainerIo) -> anyhow::Result<Summary> {
-        Loop::new(self, io).run()
+    /// Runs both stages to the end of the run (or until `stop` is raised). With `resume`, the
+    /// run continues from that checkpoint (see [`Trainer::restore`]).
+    pub fn run(self, io: TrainerIo, resume: Option<Resumed>) -> anyhow::Result<Summary> {
+        let mut l = Loop::new(self, io);
+        if let Some(resumed) = resume {
+            l.resume_from(resumed);
+        }
+        l.run()
     }
+
+    /// Takes the state of `checkpoint` (written by a run of the same config: the caller checks
+    /// [`LearnerConfig::resume_mismatch`]): the buffers, the representation, TD3 and the RNG.
+    /// Checks everything before changing anything; an error leaves the trainer as it was.
+    /// Returns the counters for [`Trainer::run`].
+    pub fn restore(&mut self, checkpoint: Checkpoint) -> anyhow::Result<Resumed> {
+        let m = &checkpoint.meta;
+        let ours = (self.env.name.as_str(), self.repr.name(), self.env.obs_dim, self.env.act_dim, self.k, self.latent_dim);
+        let theirs = (m.env.as_str(), m.representation.as_str(), m.obs_dim, m.act_dim, m.k, m.latent_dim);
+        if ours != theirs {
+            bail!(
+                "the checkpoint is of another run: (task, representation, obs_dim, act_dim, k, latent_dim) is {theirs:?} in the checkpoint, {ours:?} in the config"
+            );
+        }
+        for (name, ours, theirs) in [("D_r", &self.d_r, &checkpoint.d_r), ("D", &self.d, &checkpoint.d)] {
+            if (ours.dims(), ours.capacity()) != (theirs.dims(), theirs.capacity()) {
+                bail!(
+                    "the checkpoint's {name} has dims {:?} and capacity {}, the config's {:?} and {}",
+                    theirs.dims(),
+                    theirs.capacity(),
+                    ours.dims(),
+                    ours.capacity()
+                );
+            }
+        }
+        let td3 = match (&checkpoint.td3, m.stage1_done) {
+            (Some(bytes), true) => {
+                let td3 = Td3State::from_bytes(bytes).context("the checkpoint's TD3 state")?;
+                if td3.config() != &self.cfg.td3 {
+                    bail!("the checkpoint's TD3 config differs from the config's: {:?} vs {:?}", td3.config(), self.cfg.td3);
+                }
+                Some(td3)
+            }
+            (None, false) => None,
+            _ => bail!("the checkpoint is inconsistent: stage 1 done = {}, TD3 state present = {}", m.stage1_done, checkpoint.td3.is_some()),
+        };
+        if m.stage1_done {
+            let bytes = checkpoint.repr.as_deref().context("the checkpoint has no representation state after stage 1")?;
+            // The last check: it changes the representation only when it succeeds.
+            self.repr.load_state(bytes).context("the checkpoint's representation state")?;
+        }
+        if let Some(td3) = td3 {
+            self.td3 = td3;
+        }
+        self.d_r = checkpoint.d_r;
+        self.d = checkpoint.d;
+        self.rng = ChaCha8Rng::from_seed(m.rng_seed);
+        self.rng.set_stream(m.rng_stream);
+        self.rng.set_word_pos(m.rng_word_pos[0] as u128 | (m.rng_word_pos[1] as u128) << 64);
+        Ok(Resumed { meta: checkpoint.meta })
+    }
+}
+
+/// The counters of the checkpoint a run resumes from.
+pub struct Resumed {
+    pub meta: CheckpointMeta,
 }
 
 /// The channels and flags the training thread works through.
@@ -156,6 +218,12 @@ pub struct TrainerIo {
     pub counters: Arc<IngestCounters>,
     /// Raised by the supervisor on a signal or when no actor is left.
     pub stop: Arc<AtomicBool>,
+    /// The checkpoint writer; `None` writes no checkpoints.
+    pub checkpoints: Option<CheckpointSender>,
+    /// Actor restarts over the run, counted by the supervisor.
+    pub actor_restarts: Arc<std::sync::atomic::AtomicU64>,
+    /// Learner processes of this run so far, this one included (1 for a fresh run).
+    pub launches: u64,
 }
 
 /// Sums over the interval since the last metrics line.
@@ -211,6 +279,18 @@ struct Loop {
     random_z: Vec<f32>,
     /// Chunks that came in flagged as evaluation (the contract says actors send none).
     stray_eval_chunks: u64,
+    /// Stage 1 (collection, pre-training, weights version 1) is over.
+    stage1_done: bool,
+    /// Environment steps when stage 1's collection ended.
+    stage1_env_steps: u64,
+    /// Sequence number of the newest checkpoint taken.
+    checkpoint_seq: u64,
+    /// Training seconds of earlier learner processes of this run.
+    wall_offset: f64,
+    /// The run was resumed with an evaluation in progress: start it again.
+    eval_pending: bool,
+    /// The run reached its end (budget spent, final evaluation done).
+    complete: bool,
 }
 
 impl Loop {
@@ -243,7 +323,114 @@ impl Loop {
             transitions: TransitionBatch::default(),
             random_z: vec![0.0; latent_dim],
             stray_eval_chunks: 0,
+            stage1_done: false,
+            stage1_env_steps: 0,
+            checkpoint_seq: 0,
+            wall_offset: 0.0,
+            eval_pending: false,
+            complete: false,
         }
+    }
+
+    /// Takes the counters and schedule of the checkpoint the trainer was restored from.
+    fn resume_from(&mut self, resumed: Resumed) {
+        let m = resumed.meta;
+        self.env_steps = m.env_steps;
+        self.stage1_env_steps = m.stage1_env_steps;
+        self.stage2_env_steps = m.stage2_env_steps;
+        self.updates = m.updates;
+        self.io.counters.updates.store(m.updates, Ordering::Relaxed);
+        self.weights_version = m.weights_version;
+        self.actor_policy_version = m.actor_policy_version;
+        self.representation_version = m.representation_version;
+        self.published = m.published.into_iter().collect();
+        self.next_eval_at = m.next_eval_at;
+        self.next_repr_update_at = m.next_repr_update_at;
+        self.eval_pending = m.eval_pending;
+        self.eval_returns = m.eval_returns;
+        self.stage1_done = m.stage1_done;
+        self.checkpoint_seq = m.seq;
+        self.wall_offset = m.wall_s;
+        if self.stage1_done {
+            self.stage2_budget = self.t.cfg.run.total_env_steps.saturating_sub(self.stage1_env_steps).max(1);
+        }
+        self.last_line = (Instant::now(), self.env_steps, self.updates);
+        // The first line of the resumed run: the state as restored.
+        self.stage = "resume";
+        self.emit_line(None);
+        self.stage = if self.stage1_done { "policy" } else { "random" };
+    }
+
+    /// Hands a checkpoint of the whole state to the writer thread. The training thread only
+    /// copies (the buffers, the networks' bytes); the writer does the file IO. A periodic
+    /// checkpoint (`wait = false`) is skipped while the one before is still being written.
+    fn checkpoint(&mut self, wait: bool) {
+        let Some(sender) = self.io.checkpoints.clone() else { return };
+        if !wait && !sender.idle() {
+            sender.stats.skipped.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!(updates = self.updates, "the previous checkpoint is still being written; this one is skipped");
+            return;
+        }
+        let started = Instant::now();
+        let td3 = if self.stage1_done {
+            match self.t.td3.to_bytes() {
+                Ok(bytes) => Some(bytes),
+                Err(e) => {
+                    sender.stats.failed.fetch_add(1, Ordering::Relaxed);
+                    tracing::error!("cannot checkpoint the TD3 state: {e}");
+                    return;
+                }
+            }
+        } else {
+            None
+        };
+        self.checkpoint_seq += 1;
+        let word_pos = self.t.rng.get_word_pos();
+        let meta = CheckpointMeta {
+            seq: self.checkpoint_seq,
+            env: self.t.env.name.clone(),
+            representation: self.t.repr.name().to_string(),
+            obs_dim: self.t.env.obs_dim,
+            act_dim: self.t.env.act_dim,
+            k: self.t.k,
+            latent_dim: self.t.latent_dim,
+            stage1_done: self.stage1_done,
+            env_steps: self.env_steps,
+            stage1_env_steps: self.stage1_env_steps,
+            stage2_env_steps: self.stage2_env_steps,
+            updates: self.updates,
+            weights_version: self.weights_version,
+            actor_policy_version: self.actor_policy_version,
+            representation_version: self.representation_version,
+            next_eval_at: self.next_eval_at,
+            next_repr_update_at: self.next_repr_update_at,
+            eval_pending: self.eval.is_some() || self.eval_pending,
+            eval_returns: self.eval_returns.clone(),
+            published: self.published.iter().copied().collect(),
+            rng_seed: self.t.rng.get_seed(),
+            rng_stream: self.t.rng.get_stream(),
+            rng_word_pos: [word_pos as u64, (word_pos >> 64) as u64],
+            replay_size: self.t.d.n_transitions() as u64,
+            random_replay_size: self.t.d_r.len() as u64,
+            launches: self.io.launches,
+            actor_restarts: self.io.actor_restarts.load(Ordering::Relaxed),
+            wall_s: self.wall_s(),
+            complete: self.complete,
+        };
+        let checkpoint = Checkpoint {
+            meta,
+            config: self.t.cfg.to_toml(),
+            repr: self.stage1_done.then(|| self.t.repr.state_to_bytes()),
+            td3,
+            d_r: self.t.d_r.clone(),
+            d: self.t.d.clone(),
+        };
+        sender.stats.last_build_ms.store(started.elapsed().as_millis() as u64, Ordering::Relaxed);
+        sender.submit(checkpoint);
+    }
+
+    fn wall_s(&self) -> f64 {
+        self.wall_offset + self.start.elapsed().as_secs_f64()
     }
 
     fn stopped(&self) -> bool {
@@ -258,6 +445,9 @@ impl Loop {
             Ok(stopped_early) => stopped_early,
             Err(e) => return Err(e),
         };
+        // The last checkpoint: what `--resume` continues from (a finished run is marked so).
+        self.complete = !stopped_early;
+        self.checkpoint(true);
         self.emit_line(None);
         if self.stray_eval_chunks > 0 {
             tracing::warn!(chunks = self.stray_eval_chunks, "evaluation chunks were received and ignored");
@@ -277,32 +467,22 @@ impl Loop {
 
     /// Both stages; `Ok(true)` when stopped early.
     fn stages(&mut self) -> anyhow::Result<bool> {
-        // Stage 1: random chunks into D_r.
-        self.control(Phase::Random, false, false);
-        let wanted = self.t.cfg.schedule.random_chunks as usize;
-        tracing::info!(chunks = wanted, "stage 1: collecting random chunks into D_r");
-        while self.t.d_r.len() < wanted {
-            if self.stopped() {
-                return Ok(true);
+        if self.stage1_done {
+            // Resumed in stage 2: the actors get the restored policy as a new version, and an
+            // interrupted evaluation starts again.
+            tracing::info!(
+                env_steps = self.env_steps, updates = self.updates, replay_size = self.t.d.n_transitions(),
+                "resumed in stage 2"
+            );
+            self.publish_weights()?;
+            self.stage = "policy";
+            self.control(Phase::Policy, false, false);
+            if std::mem::take(&mut self.eval_pending) {
+                self.start_evaluation()?;
             }
-            self.wait_for_event(Duration::from_millis(100))?;
-            self.maybe_emit_line();
-        }
-        self.control(Phase::Random, true, false);
-        self.stage2_budget = self.t.cfg.run.total_env_steps.saturating_sub(self.env_steps).max(1);
-        self.next_eval_at = self.env_steps + self.t.cfg.schedule.eval_interval;
-
-        // The state at the end of collection, then stage 1, continued: pre-train the
-        // representation and compute its range (the "pretrain" line carries its losses).
-        self.emit_line(None);
-        self.stage = "pretrain";
-        if !self.pretrain()? {
+        } else if !self.stage1()? {
             return Ok(true);
         }
-        self.emit_line(None);
-        self.publish_weights()?;
-        self.stage = "policy";
-        self.control(Phase::Policy, false, false);
 
         // Stage 2.
         loop {
@@ -341,6 +521,45 @@ impl Loop {
             }
             self.maybe_emit_line();
         }
+    }
+
+    /// Stage 1: random chunks into `D_r` (continuing a resumed collection), pre-training, the
+    /// range, weights version 1, the switch to the policy phase. `Ok(false)` when stopped.
+    fn stage1(&mut self) -> anyhow::Result<bool> {
+        self.control(Phase::Random, false, false);
+        let wanted = self.t.cfg.schedule.random_chunks as usize;
+        tracing::info!(chunks = wanted, have = self.t.d_r.len(), "stage 1: collecting random chunks into D_r");
+        while self.t.d_r.len() < wanted {
+            if self.stopped() {
+                return Ok(false);
+            }
+            self.wait_for_event(Duration::from_millis(100))?;
+            self.maybe_emit_line();
+        }
+        self.control(Phase::Random, true, false);
+        if self.stage1_env_steps == 0 {
+            self.stage1_env_steps = self.env_steps;
+        }
+        self.stage2_budget = self.t.cfg.run.total_env_steps.saturating_sub(self.stage1_env_steps).max(1);
+        self.next_eval_at = self.stage1_env_steps + self.t.cfg.schedule.eval_interval;
+
+        // The state at the end of collection (checkpointed: pre-training takes minutes), then
+        // stage 1, continued: pre-train the representation and compute its range (the
+        // "pretrain" line carries its losses).
+        self.stage = "random";
+        self.emit_line(None);
+        self.checkpoint(false);
+        self.stage = "pretrain";
+        if !self.pretrain()? {
+            return Ok(false);
+        }
+        self.emit_line(None);
+        self.publish_weights()?;
+        self.stage1_done = true;
+        self.checkpoint(false);
+        self.stage = "policy";
+        self.control(Phase::Policy, false, false);
+        Ok(true)
     }
 
     /// Stage 1's pre-training; `Ok(false)` when a stop interrupted it.
@@ -438,6 +657,9 @@ impl Loop {
         }
         if self.updates % self.t.cfg.schedule.publish_interval == 0 {
             self.publish_weights()?;
+        }
+        if self.updates % self.t.cfg.checkpoint.interval_updates == 0 {
+            self.checkpoint(false);
         }
         Ok(true)
     }
@@ -621,7 +843,7 @@ impl Loop {
         let i = std::mem::take(&mut self.interval);
         let mean = |sum: f64, n: u64| if n > 0 { Some(sum / n as f64) } else { None };
         let line = MetricsLine {
-            wall_s: self.start.elapsed().as_secs_f64(),
+            wall_s: self.wall_s(),
             stage: self.stage,
             env_steps: self.env_steps,
             stage2_env_steps: self.stage2_env_steps,
@@ -644,13 +866,16 @@ impl Loop {
             repr_reward_loss: self.last_repr.reward_loss.map(f64::from),
             repr_decoder_loss: self.last_repr.decoder_loss.map(f64::from),
             b: self.t.repr.range().b as f64,
-            beta: if self.stage == "random" || self.stage == "pretrain" { 1.0 } else { self.beta() },
+            beta: if self.stage1_done { self.beta() } else { 1.0 },
             episodic_return: mean(i.return_sum, i.episodes),
             episodes: i.episodes,
             eval_return: eval.map(|(m, _)| m),
             eval_return_std: eval.map(|(_, s)| s),
             rejected_messages: self.io.counters.rejected.load(Ordering::Relaxed),
             actors_alive: self.io.counters.actors_alive.load(Ordering::Relaxed),
+            actor_restarts: self.io.actor_restarts.load(Ordering::Relaxed),
+            checkpoints_written: self.io.checkpoints.as_ref().map_or(0, |c| c.stats.written.load(Ordering::Relaxed)),
+            checkpoint_failures: self.io.checkpoints.as_ref().map_or(0, |c| c.stats.failed.load(Ordering::Relaxed)),
         };
         self.last_line = (now, self.env_steps, self.updates);
         let _ = self.io.metrics.send(line);
