@@ -101,8 +101,9 @@ impl Proc {
             .expect("the binary starts");
         Self { child, log }
     }
+    /// The log so far, without the colour codes tracing writes.
     fn log(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
+        strip_ansi(&std::fs::read_to_string(&self.log).unwrap_or_default())
     }
     fn wait(&mut self, limit: Duration) -> std::process::ExitStatus {
         let deadline = Instant::now() + limit;
@@ -123,6 +124,24 @@ impl Drop for Proc {
             let _ = self.child.wait();
         }
     }
+}
+
+fn strip_ansi(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            // CSI: ESC [ parameters, ended by a letter.
+            for d in chars.by_ref() {
+                if d.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
 }
 
 fn wait_until(what: &str, limit: Duration, mut ok: impl FnMut() -> bool, log: impl Fn() -> String) {
@@ -163,7 +182,7 @@ fn a_killed_actor_is_restarted_and_the_run_finishes() {
     let dir = Scratch::new("fault-actor");
     let name = unique_name("f-actor");
     let extra = "processes = 2\nmax_restarts = 3\nrestart_backoff_s = 0.2";
-    let config = dir.write("run.toml", &config(&name, extra, 3000));
+    let config = dir.write("run.toml", &config(&name, extra, 30_000));
     let run_dir = dir.path().join("run");
     let args = vec!["--config".into(), config.display().to_string(), "--run-dir".into(), run_dir.display().to_string()];
     let mut learner = Proc::start("learner", &args, dir.path(), dir.path().join("learner.log"));
@@ -194,7 +213,7 @@ fn a_killed_actor_is_restarted_and_the_run_finishes() {
     let lines = read_lines(&metrics);
     let last = lines.last().unwrap();
     assert!(last["actor_restarts"].as_u64().unwrap() >= 1, "{last}");
-    assert!(last["env_steps"].as_u64().unwrap() >= 3000, "{last}");
+    assert!(last["env_steps"].as_u64().unwrap() >= 30_000, "{last}");
     assert_eq!(last["rejected_messages"].as_u64(), Some(0), "{last}");
     assert!(last["replay_ratio"].as_f64().unwrap() <= 1.0 + 1e-9, "{last}");
     assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
@@ -204,7 +223,7 @@ fn a_killed_actor_is_restarted_and_the_run_finishes() {
 fn a_killed_learner_resumes_past_a_truncated_checkpoint_and_a_hand_started_actor_rejoins() {
     let dir = Scratch::new("fault-learner");
     let name = unique_name("f-learner");
-    let total = 4000;
+    let total = 20_000;
     let config = dir.write("run.toml", &config(&name, "processes = 0", total));
     let run_dir = dir.path().join("run");
     let args = vec!["--config".into(), config.display().to_string(), "--run-dir".into(), run_dir.display().to_string()];

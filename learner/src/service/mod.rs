@@ -320,9 +320,9 @@ async fn supervise(
                         // reaches the learner only once it is completely written.
                         if slot.restarts >= max_restarts {
                             failure = Some(format!(
-                                "actor {} died {} times (the last: {how}); actors.max_restarts = {max_restarts}: stopping the run",
+                                "actor {} died and had been restarted {} times already (actors.max_restarts = {max_restarts}); the last death: {how}: stopping the run",
                                 slot.idx,
-                                slot.restarts + 1
+                                slot.restarts
                             ));
                             tracing::error!("{}", failure.as_deref().unwrap_or_default());
                             stop.store(true, Ordering::Relaxed);
