@@ -28,9 +28,9 @@
 //! - The learner's death: the endpoint's waits and blocked sends notice it; after
 //!   `--connect-timeout-s` without it the actor lets go of the run's services and waits up to
 //!   `--reconnect-timeout-s` for a learner of the same run (a resumed one) to connect to, then
-//!   carries on with fresh envs (seeded from a stream of their own); without one (or with 0, as the learner's own children
-//!   run) it fails with a one-line error (exit 2). A chunk whose send the loss interrupted is
-//!   dropped.
+//!   carries on with fresh envs (seeded from a stream of their own); without one (or with 0,
+//!   as the learner's own children run) it fails with a one-line error (exit 2). A chunk whose
+//!   send the loss interrupted is dropped.
 //!
 //! # Deviations and decisions
 //! - **Lockstep rounds.** All `n` envs reach a chunk boundary together (a chunk ends after `k`
