@@ -626,6 +626,8 @@ impl Acr {
         w.f32s(&self.range.mu);
         w.f32s(&self.range.sigma);
         w.f32s(&[self.range.b]);
+        // The reference chunks of `range_source = "reference"`: empty before the first range.
+        w.f32s(self.range_reference.as_deref().unwrap_or(&[]));
         let nets: [(Vec<(ParamId, Vec<f32>)>, &FusedAdam); 3] = [
             (collect_params(self.encoder()), &self.encoder_optim),
             (collect_params(self.models()), &self.model_optim),
@@ -664,6 +666,15 @@ impl Acr {
         let (mu, sigma, b) = (r.f32s("range mu")?, r.f32s("range sigma")?, r.f32s("range b")?);
         if mu.len() != self.latent_dim || sigma.len() != self.latent_dim || b.len() != 1 {
             return Err(bad("range", format!("{} values of mu and sigma, one b", self.latent_dim), format!("{}, {}, {}", mu.len(), sigma.len(), b.len())));
+        }
+        let reference = r.f32s("range reference chunks")?;
+        let chunk_len = self.cfg.k * self.env.act_dim;
+        if !reference.is_empty() && reference.len() != self.cfg.range_batch_size * chunk_len {
+            return Err(bad(
+                "range reference chunks",
+                format!("none or {} chunks of {chunk_len} values", self.cfg.range_batch_size),
+                format!("{} values", reference.len()),
+            ));
         }
         // Read and check all three networks before changing anything.
         let current = [
@@ -722,6 +733,7 @@ impl Acr {
         let mut load = restore(&mut self.decoder_optim, dec_ids, saved.next().expect("three nets"));
         self.decoder = self.decoder.take().map(|m| m.map(&mut load));
         self.range = LatentRange { mu, sigma, b: b[0] };
+        self.range_reference = (!reference.is_empty()).then_some(reference);
         Ok(())
     }
 }
