@@ -6,6 +6,11 @@
 //! pool is pinned to one thread (`RAYON_NUM_THREADS=1`, set before burn first runs) and the
 //! process's thread count is printed as a check.
 //!
+//! The encoder + model step is timed on the default path (`learner::repr::fast`, the plain-Rust
+//! forward and backward, whose matrix products call the `gemm` crate on one thread) and, for
+//! `k` 4, on the burn reference (`StepBackend::Burn`) in the same run. The decoder step is
+//! burn's.
+//!
 //! Times are per step, median of 5 runs of 60 steps. The machine is shared (2 cores, other
 //! builds), so both the process CPU time (what the one thread actually ran; the headline
 //! figures) and the wall time are reported, with the load average.
@@ -18,7 +23,7 @@ use std::time::Instant;
 use burn::tensor::{Device, Tensor, TensorData};
 use learner::batch::ChunkBatch;
 use learner::repr::alloc::retain_freed_memory;
-use learner::repr::{Acr, AcrConfig, EnvDims, PairSource};
+use learner::repr::{Acr, AcrConfig, EnvDims, PairSource, StepBackend};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -39,7 +44,11 @@ fn pusher_env() -> EnvDims {
 }
 
 fn random_batch(n: usize, k: usize, rng: &mut ChaCha8Rng) -> ChunkBatch {
-    let mut u = |len: usize| (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
+    let mut u = |len: usize| {
+        (0..len)
+            .map(|_| rng.random_range(-1.0f32..1.0))
+            .collect::<Vec<_>>()
+    };
     ChunkBatch {
         n,
         k,
@@ -102,13 +111,18 @@ fn time_ms(mut step: impl FnMut()) -> (f64, f64, f64, f64) {
 }
 
 /// Forward matmul FLOPs of the encoder for one chunk. `pruned`: only the last token through
-/// the last block's query, output projection and feed-forward, as `CausalTransformer` computes.
+/// the last block's query, output projection and feed-forward, as the plain-Rust step
+/// computes (burn's `CausalTransformer` computes the query of every token).
 fn encoder_forward_flops(cfg: &AcrConfig, latent: usize, pruned: bool) -> f64 {
     let (k, d, ff) = (cfg.k as f64, cfg.d_model as f64, cfg.d_ff as f64);
     let mut f = 2.0 * k * ACT_DIM as f64 * d; // token embedding
     for layer in 0..cfg.n_layers {
-        let q_rows = if pruned && layer + 1 == cfg.n_layers { 1.0 } else { k };
-        f += 2.0 * k * d * 3.0 * d; // fused QKV (computed for all tokens)
+        let q_rows = if pruned && layer + 1 == cfg.n_layers {
+            1.0
+        } else {
+            k
+        };
+        f += 2.0 * k * d * 2.0 * d + 2.0 * q_rows * d * d; // K, V for all tokens, Q for the query rows
         f += 2.0 * q_rows * k * d * 2.0; // scores and context
         f += 2.0 * q_rows * d * d; // output projection
         f += 2.0 * q_rows * d * ff * 2.0; // feed-forward
@@ -138,7 +152,10 @@ fn encoder_step_flops(cfg: &AcrConfig, latent: usize, pruned: bool) -> f64 {
 fn decoder_step_flops(cfg: &AcrConfig, latent: usize) -> f64 {
     let e = encoder_forward_flops(cfg, latent, true);
     let mut dims = vec![latent];
-    dims.extend(std::iter::repeat_n(cfg.decoder_hidden, cfg.decoder_layers - 1));
+    dims.extend(std::iter::repeat_n(
+        cfg.decoder_hidden,
+        cfg.decoder_layers - 1,
+    ));
     dims.push(cfg.k * ACT_DIM);
     let dec: f64 = dims.windows(2).map(|w| 2.0 * (w[0] * w[1]) as f64).sum();
     BATCH as f64 * (e + 3.0 * dec + 3.0 * e)
@@ -146,7 +163,12 @@ fn decoder_step_flops(cfg: &AcrConfig, latent: usize) -> f64 {
 
 /// Best burn-flex GEMM rate (GFLOP/s) over the encoder's main shapes, on one thread.
 fn matmul_gflops(device: &Device) -> Vec<(String, f64)> {
-    let shapes = [(400, 128, 384), (400, 128, 512), (400, 512, 128), (512, 400, 128)];
+    let shapes = [
+        (400, 128, 384),
+        (400, 128, 512),
+        (400, 512, 128),
+        (512, 400, 128),
+    ];
     let mut out = Vec::new();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     for (m, kk, n) in shapes {
@@ -158,7 +180,10 @@ fn matmul_gflops(device: &Device) -> Vec<(String, f64)> {
             let c = a.clone().matmul(b.clone());
             std::hint::black_box(c.into_data());
         });
-        out.push((format!("{m}x{kk}x{n}"), 2.0 * (m * kk * n) as f64 / (ms * 1e6)));
+        out.push((
+            format!("{m}x{kk}x{n}"),
+            2.0 * (m * kk * n) as f64 / (ms * 1e6),
+        ));
     }
     out
 }
@@ -180,8 +205,9 @@ fn threads() -> String {
         .unwrap_or_else(|| "?".into())
 }
 
-fn encoder_case(cfg: &AcrConfig, device: &Device) -> (f64, f64, f64, f64) {
+fn encoder_case(cfg: &AcrConfig, device: &Device, backend: StepBackend) -> (f64, f64, f64, f64) {
     let mut acr = Acr::new(cfg.clone(), pusher_env(), device, 7).expect("valid bench config");
+    acr.set_step_backend(backend);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let batch = random_batch(BATCH, cfg.k, &mut rng);
     let second = random_batch(BATCH, cfg.k, &mut rng);
@@ -194,23 +220,28 @@ fn encoder_case(cfg: &AcrConfig, device: &Device) -> (f64, f64, f64, f64) {
     })
 }
 
-/// (k4, k8, k4 with an independent `c_j` batch, decoder) step times.
-type CaseTimes = [(f64, f64, f64, f64); 4];
+/// (k4, k8, k4 with an independent `c_j` batch, decoder, k4 with the burn reference step)
+/// step times.
+type CaseTimes = [(f64, f64, f64, f64); 5];
 
 fn run_cases(k4: &AcrConfig, k8: &AcrConfig, k4_indep: &AcrConfig, device: &Device) -> CaseTimes {
-    let k4_t = encoder_case(k4, device);
-    let k8_t = encoder_case(k8, device);
-    let ind_t = encoder_case(k4_indep, device);
+    let k4_t = encoder_case(k4, device, StepBackend::Fast);
+    let k8_t = encoder_case(k8, device, StepBackend::Fast);
+    let ind_t = encoder_case(k4_indep, device, StepBackend::Fast);
+    let burn_t = encoder_case(k4, device, StepBackend::Burn);
     let dec_t = {
         let mut acr = Acr::new(k4.clone(), pusher_env(), device, 7).expect("valid bench config");
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let batch = random_batch(BATCH, 4, &mut rng);
         let frozen = acr.frozen_encoder();
         time_ms(|| {
-            std::hint::black_box(acr.decoder_step(&frozen, &batch.chunk, BATCH).expect("step"));
+            std::hint::black_box(
+                acr.decoder_step(&frozen, &batch.chunk, BATCH)
+                    .expect("step"),
+            );
         })
     };
-    [k4_t, k8_t, ind_t, dec_t]
+    [k4_t, k8_t, ind_t, dec_t, burn_t]
 }
 
 fn main() {
@@ -224,8 +255,14 @@ fn main() {
 
     let base = AcrConfig::default();
     let latent = ACT_DIM;
-    let k4 = AcrConfig { k: 4, ..base.clone() };
-    let k8 = AcrConfig { k: 8, ..base.clone() };
+    let k4 = AcrConfig {
+        k: 4,
+        ..base.clone()
+    };
+    let k8 = AcrConfig {
+        k: 8,
+        ..base.clone()
+    };
     let k4_indep = AcrConfig {
         pair_source: PairSource::Independent,
         ..k4.clone()
@@ -250,12 +287,17 @@ fn main() {
     let f_ind = encoder_step_flops(&k4_indep, latent, true);
     let f_dec = decoder_step_flops(&k4, latent);
 
-    println!("acr_update: burn-flex, one thread (process threads now: {})", threads());
+    println!(
+        "acr_update: encoder+model steps by the plain-Rust path (the default; gemm crate, one thread), the burn-flex reference for comparison; decoder step by burn-flex (process threads now: {})",
+        threads()
+    );
     println!(
         "load average before / after: {load_before} / {} (above ~1, other work shares the cores)",
         load_average()
     );
-    println!("GEMM speed (burn-flex matmul, one thread, from CPU time): default allocator / freed memory retained ({retained}):");
+    println!(
+        "GEMM speed (burn-flex matmul, one thread, from CPU time): default allocator / freed memory retained ({retained}):"
+    );
     for ((shape, g), (_, g2)) in gemm.iter().zip(&gemm_retained) {
         println!("  {shape:<14} {g:7.1} / {g2:7.1} GFLOP/s");
     }
@@ -277,11 +319,31 @@ fn main() {
             floor(flops)
         );
     };
-    for (label, t) in [("default alloc", &default_alloc), ("memory retained", &retained_alloc)] {
-        row(&format!("encoder+model k4 b100, c_j shuffled (default) [{label}]"), t[0], f_k4);
-        row(&format!("encoder+model k8 b100, c_j shuffled [{label}]"), t[1], f_k8);
-        row(&format!("encoder+model k4 b100, c_j independent batch [{label}]"), t[2], f_ind);
+    for (label, t) in [
+        ("default alloc", &default_alloc),
+        ("memory retained", &retained_alloc),
+    ] {
+        row(
+            &format!("encoder+model k4 b100, c_j shuffled (default) [{label}]"),
+            t[0],
+            f_k4,
+        );
+        row(
+            &format!("encoder+model k8 b100, c_j shuffled [{label}]"),
+            t[1],
+            f_k8,
+        );
+        row(
+            &format!("encoder+model k4 b100, c_j independent batch [{label}]"),
+            t[2],
+            f_ind,
+        );
         row(&format!("decoder k4 b100 [{label}]"), t[3], f_dec);
+        row(
+            &format!("encoder+model k4 b100, burn reference step [{label}]"),
+            t[4],
+            f_k4,
+        );
     }
     println!(
         "(unpruned network, all k tokens through every block: {:.3} GFLOP, floor {:.2} ms)",
@@ -291,7 +353,7 @@ fn main() {
     // The keys: CPU time per step with the default allocator policy (conservative);
     // `_retained` keys: with freed memory retained; wall time of k4 for reference.
     println!(
-        "{{\"bench\":\"acr_update\",\"k4_b100_ms\":{:.3},\"k8_b100_ms\":{:.3},\"decoder_b100_ms\":{:.3},\"floor_k4_b100_ms\":{:.3},\"floor_k4_b100_unpruned_ms\":{:.3},\"k4_b100_independent_ms\":{:.3},\"k4_b100_wall_ms\":{:.3},\"k4_b100_retained_ms\":{:.3},\"k8_b100_retained_ms\":{:.3},\"decoder_b100_retained_ms\":{:.3},\"gemm_gflops\":{best_gflops:.1},\"load_before\":\"{load_before}\"}}",
+        "{{\"bench\":\"acr_update\",\"k4_b100_ms\":{:.3},\"k8_b100_ms\":{:.3},\"decoder_b100_ms\":{:.3},\"floor_k4_b100_ms\":{:.3},\"floor_k4_b100_unpruned_ms\":{:.3},\"k4_b100_independent_ms\":{:.3},\"k4_b100_wall_ms\":{:.3},\"k4_b100_retained_ms\":{:.3},\"k8_b100_retained_ms\":{:.3},\"decoder_b100_retained_ms\":{:.3},\"k4_b100_burn_ms\":{:.3},\"k4_b100_burn_retained_ms\":{:.3},\"gemm_gflops\":{best_gflops:.1},\"load_before\":\"{load_before}\"}}",
         default_alloc[0].3,
         default_alloc[1].3,
         default_alloc[3].3,
@@ -301,6 +363,8 @@ fn main() {
         default_alloc[0].0,
         retained_alloc[0].3,
         retained_alloc[1].3,
-        retained_alloc[3].3
+        retained_alloc[3].3,
+        default_alloc[4].3,
+        retained_alloc[4].3
     );
 }

@@ -37,6 +37,11 @@
 //!   the decoder uses Adam with lr 1e-4 (the paper gives no decoder optimiser). The optimisers
 //!   are [`FusedAdam`], the same arithmetic as burn's `AdamW`/`Adam` in one host pass per
 //!   parameter (see `adam.rs` for why).
+//! - The encoder + model step of the Transformer encoder runs on the plain-Rust path of
+//!   `fast.rs` by default ([`StepBackend::Fast`]); burn's forward and `backward()`
+//!   ([`StepBackend::Burn`]) is the reference it is tested against. Both draw the dropout
+//!   masks and the pairing from the caller's `rng` in the same order and update the same burn
+//!   parameters and `FusedAdam` moments. The MLP encoder and the decoder step use burn.
 //! - The burn device's global RNG (dropout, initialisation) is seeded from the `seed` given to
 //!   [`Acr::new`]; batches and pairings come from the caller's `rng`.
 
@@ -44,12 +49,15 @@ use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use protocol::snapshot::{DecoderLayout, SnapshotLayout};
-use rand::{Rng, RngCore};
+use rand::RngCore;
+
+use std::collections::HashMap;
 
 use super::adam::FusedAdam;
 use super::config::{AcrConfig, PairSource};
 use super::decoder::ChunkDecoder;
 use super::encoder::ChunkEncoder;
+use super::fast::{self, HostParams};
 use super::models::BisimModels;
 use super::range::LatentRange;
 use super::{
@@ -74,12 +82,32 @@ pub struct Acr {
     model_optim: FusedAdam,
     decoder_optim: FusedAdam,
     range: LatentRange,
+    step_backend: StepBackend,
+    /// The plain-Rust step's activation buffers, reused from step to step.
+    workspace: fast::Workspace,
+}
+
+/// Which implementation computes the encoder + model step of a Transformer encoder. Both
+/// compute the same gradients from the same state, batch and random source, and update the
+/// same parameters with the same optimisers; `learner/tests/repr_fast.rs` holds them to each
+/// other. The MLP encoder of the ablation always uses burn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepBackend {
+    /// The plain-Rust forward and hand-written backward of `fast.rs` (the default).
+    Fast,
+    /// burn's forward and autodiff `backward()`: the reference.
+    Burn,
 }
 
 impl Acr {
     /// Builds fresh networks on `device` (autodiff is enabled on it here). The range starts as
     /// the fixed `(0, 1, fixed_b)` until the first pre-training or periodic update.
-    pub fn new(cfg: AcrConfig, env: EnvDims, device: &Device, seed: u64) -> Result<Self, ReprError> {
+    pub fn new(
+        cfg: AcrConfig,
+        env: EnvDims,
+        device: &Device,
+        seed: u64,
+    ) -> Result<Self, ReprError> {
         cfg.validate()?;
         check_env(&env)?;
         let device = device.clone().autodiff();
@@ -118,6 +146,8 @@ impl Acr {
             model_optim,
             decoder_optim,
             range,
+            step_backend: StepBackend::Fast,
+            workspace: fast::Workspace::default(),
         })
     }
 
@@ -126,7 +156,9 @@ impl Acr {
     }
 
     pub fn encoder(&self) -> &ChunkEncoder {
-        self.encoder.as_ref().expect("encoder present between steps")
+        self.encoder
+            .as_ref()
+            .expect("encoder present between steps")
     }
 
     pub fn models(&self) -> &BisimModels {
@@ -134,7 +166,9 @@ impl Acr {
     }
 
     pub fn decoder(&self) -> &ChunkDecoder {
-        self.decoder.as_ref().expect("decoder present between steps")
+        self.decoder
+            .as_ref()
+            .expect("decoder present between steps")
     }
 
     fn tensor2(&self, data: &[f32], shape: [usize; 2]) -> Tensor<2> {
@@ -143,6 +177,17 @@ impl Acr {
 
     fn tensor3(&self, data: &[f32], shape: [usize; 3]) -> Tensor<3> {
         Tensor::from_data(TensorData::new(data.to_vec(), shape), &self.device)
+    }
+
+    /// Which implementation computes the encoder + model step (see [`StepBackend`]).
+    pub fn step_backend(&self) -> StepBackend {
+        self.step_backend
+    }
+
+    /// Chooses the implementation of the encoder + model step; both update the same
+    /// parameters and optimiser moments, so this can change between steps.
+    pub fn set_step_backend(&mut self, backend: StepBackend) {
+        self.step_backend = backend;
     }
 
     /// One step of Eq. 2–3 for `E_φ` and of the prediction loss for `P̂`, `R̂` (algorithm 1,
@@ -154,56 +199,234 @@ impl Acr {
         chunks_j: Option<&[f32]>,
         rng: &mut dyn RngCore,
     ) -> Result<ReprMetrics, ReprError> {
+        self.check_step_input(batch, chunks_j)?;
+        let encoder = self.encoder.take().expect("encoder present");
+        let models = self.models.take().expect("models present");
+        let (metrics, encoder, models) = match &encoder {
+            ChunkEncoder::Transformer(t) => {
+                let host = HostParams::extract(t, &models);
+                let (metrics, grads) = match self.step_backend {
+                    StepBackend::Fast => {
+                        let mut grads = host.zero_grads();
+                        let mut ws = std::mem::take(&mut self.workspace);
+                        let m = self.fast_grads(&host, batch, chunks_j, &mut grads, &mut ws, rng);
+                        self.workspace = ws;
+                        (m, grads)
+                    }
+                    StepBackend::Burn => {
+                        let (m, mut ge, mut gm) =
+                            self.burn_grads(&encoder, &models, batch, chunks_j, rng);
+                        (m, host.grads_from_burn(&mut ge, &mut gm))
+                    }
+                };
+                let (encoder, models) = self.apply_host(host, grads, encoder, models);
+                (metrics, encoder, models)
+            }
+            ChunkEncoder::Mlp(_) => {
+                let (m, ge, gm) = self.burn_grads(&encoder, &models, batch, chunks_j, rng);
+                let encoder = self.encoder_optim.step(self.cfg.encoder_lr, encoder, ge);
+                let models = self.model_optim.step(self.cfg.model_lr, models, gm);
+                (m, encoder, models)
+            }
+        };
+        self.encoder = Some(encoder);
+        self.models = Some(models);
+        Ok(metrics)
+    }
+
+    /// The gradients of one encoder + model step, by `backend`, without applying them: the
+    /// encoder's and the models' parameters by name (`encoder.blocks.0.qkv.weight`, …), for
+    /// holding the two implementations to each other. Transformer encoder only.
+    #[allow(clippy::type_complexity)]
+    pub fn encoder_model_gradients(
+        &self,
+        batch: &ChunkBatch,
+        chunks_j: Option<&[f32]>,
+        rng: &mut dyn RngCore,
+        backend: StepBackend,
+    ) -> Result<(ReprMetrics, Vec<(String, Vec<f32>)>), ReprError> {
+        self.check_step_input(batch, chunks_j)?;
+        let ChunkEncoder::Transformer(t) = self.encoder() else {
+            return Err(ReprError::Shape {
+                what: "encoder for named gradients",
+                expected: "transformer".into(),
+                found: "mlp".into(),
+            });
+        };
+        let host = HostParams::extract(t, self.models());
+        let (metrics, grads) = match backend {
+            StepBackend::Fast => {
+                let mut grads = host.zero_grads();
+                let mut ws = fast::Workspace::default();
+                let m = self.fast_grads(&host, batch, chunks_j, &mut grads, &mut ws, rng);
+                (m, grads)
+            }
+            StepBackend::Burn => {
+                let (m, mut ge, mut gm) =
+                    self.burn_grads(self.encoder(), self.models(), batch, chunks_j, rng);
+                (m, host.grads_from_burn(&mut ge, &mut gm))
+            }
+        };
+        let named = host
+            .params
+            .into_iter()
+            .zip(grads)
+            .map(|(p, g)| (p.name, g))
+            .collect();
+        Ok((metrics, named))
+    }
+
+    /// The encoder's and the models' parameters by name (Transformer encoder only; empty for
+    /// the MLP encoder).
+    pub fn named_parameters(&self) -> Vec<(String, Vec<f32>)> {
+        match self.encoder() {
+            ChunkEncoder::Transformer(t) => HostParams::extract(t, self.models())
+                .params
+                .into_iter()
+                .map(|p| (p.name, p.data))
+                .collect(),
+            ChunkEncoder::Mlp(_) => Vec::new(),
+        }
+    }
+
+    fn check_step_input(
+        &self,
+        batch: &ChunkBatch,
+        chunks_j: Option<&[f32]>,
+    ) -> Result<(), ReprError> {
         let (k, obs_dim, act_dim) = (self.cfg.k, self.env.obs_dim, self.env.act_dim);
         check_batch(batch, k, obs_dim, act_dim)?;
+        let n = batch.n;
+        match (self.cfg.pair_source, chunks_j) {
+            (PairSource::Shuffled, None) => Ok(()),
+            (PairSource::Independent, Some(cj)) => {
+                check_len("second chunk batch c_j length", cj.len(), n * k * act_dim)
+            }
+            (source, given) => Err(ReprError::Shape {
+                what: "second chunk batch c_j",
+                expected: format!(
+                    "{} for pair_source {source:?}",
+                    if matches!(source, PairSource::Independent) {
+                        "a batch"
+                    } else {
+                        "none"
+                    }
+                ),
+                found: if given.is_some() {
+                    "a batch".into()
+                } else {
+                    "none".into()
+                },
+            }),
+        }
+    }
+
+    /// The plain-Rust gradients (`fast.rs`).
+    fn fast_grads(
+        &self,
+        host: &HostParams,
+        batch: &ChunkBatch,
+        chunks_j: Option<&[f32]>,
+        grads: &mut [Vec<f32>],
+        ws: &mut fast::Workspace,
+        rng: &mut dyn RngCore,
+    ) -> ReprMetrics {
+        let input = fast::StepInput {
+            n: batch.n,
+            k: self.cfg.k,
+            obs_dim: self.env.obs_dim,
+            act_dim: self.env.act_dim,
+            s_t: &batch.s_t,
+            s_tk: &batch.s_tk,
+            reward: &batch.reward_sum,
+            chunk: &batch.chunk,
+            chunk_j: chunks_j,
+            gamma: self.cfg.gamma,
+            acb: self.cfg.acb_loss,
+        };
+        let l = fast::step_grads(host, &input, grads, ws, rng);
+        ReprMetrics {
+            encoder_loss: l.encoder_loss,
+            transition_loss: Some(l.transition_loss),
+            reward_loss: Some(l.reward_loss),
+            decoder_loss: None,
+            mean_d_hat: l.mean_d_hat,
+        }
+    }
+
+    /// The fused Adam/AdamW on the host copies, then the new values into the modules.
+    fn apply_host(
+        &mut self,
+        host: HostParams,
+        grads: Vec<Vec<f32>>,
+        encoder: ChunkEncoder,
+        models: BisimModels,
+    ) -> (ChunkEncoder, BisimModels) {
+        let mut enc_values = HashMap::new();
+        let mut model_values = HashMap::new();
+        for (p, g) in host.params.into_iter().zip(grads) {
+            let mut data = p.data;
+            if p.encoder {
+                self.encoder_optim
+                    .step_host(self.cfg.encoder_lr, p.id, &mut data, &g);
+                enc_values.insert(p.id, data);
+            } else {
+                self.model_optim
+                    .step_host(self.cfg.model_lr, p.id, &mut data, &g);
+                model_values.insert(p.id, data);
+            }
+        }
+        (
+            fast::write_back(encoder, &mut enc_values),
+            fast::write_back(models, &mut model_values),
+        )
+    }
+
+    /// The burn reference: forward on the autodiff device, `backward()`, and the gradients of
+    /// `φ` and of `(P̂, R̂)`. The input was checked by [`Self::check_step_input`].
+    fn burn_grads(
+        &self,
+        encoder: &ChunkEncoder,
+        models: &BisimModels,
+        batch: &ChunkBatch,
+        chunks_j: Option<&[f32]>,
+        rng: &mut dyn RngCore,
+    ) -> (ReprMetrics, GradientsParams, GradientsParams) {
+        let (k, obs_dim, act_dim) = (self.cfg.k, self.env.obs_dim, self.env.act_dim);
         let n = batch.n;
         let s_t = self.tensor2(&batch.s_t, [n, obs_dim]); // [n, obs_dim]
         let s_tk = self.tensor2(&batch.s_tk, [n, obs_dim]); // [n, obs_dim]
         let reward = self.tensor2(&batch.reward_sum, [n, 1]); // [n, 1]: R_i = R_{s_t}^{c_i}
         let chunk_i = self.tensor3(&batch.chunk, [n, k, act_dim]); // [n, k, act_dim]
 
-        let encoder = self.encoder.take().expect("encoder present");
-        let models = self.models.take().expect("models present");
-
         // c̄_i = E(c_i), c̄_j = E(c_j).
-        let (c_i, c_j) = match (self.cfg.pair_source, chunks_j) {
-            (PairSource::Shuffled, None) => {
+        let (c_i, c_j) = match chunks_j {
+            None => {
                 let c_i = encoder.forward(chunk_i, Some(&mut *rng)); // [n, latent]
-                let perm = cyclic_permutation(n, rng);
+                let perm: Vec<i64> = fast::cyclic_permutation(n, rng)
+                    .into_iter()
+                    .map(|v| v as i64)
+                    .collect();
                 let idx = Tensor::<1, Int>::from_data(TensorData::new(perm, [n]), &self.device);
                 let c_j = c_i.clone().select(0, idx); // [n, latent]
                 (c_i, c_j)
             }
-            (PairSource::Independent, Some(chunks_j)) => {
-                if chunks_j.len() != n * k * act_dim {
-                    self.encoder = Some(encoder);
-                    self.models = Some(models);
-                    return Err(ReprError::Shape {
-                        what: "second chunk batch c_j length",
-                        expected: (n * k * act_dim).to_string(),
-                        found: chunks_j.len().to_string(),
-                    });
-                }
+            Some(chunks_j) => {
                 let chunk_j = self.tensor3(chunks_j, [n, k, act_dim]);
                 // One encoder pass over [c_i; c_j]: fewer, larger operations.
                 let both = encoder.forward(Tensor::cat(vec![chunk_i, chunk_j], 0), Some(&mut *rng)); // [2n, latent]
                 (both.clone().narrow(0, 0, n), both.narrow(0, n, n))
-            }
-            (source, given) => {
-                self.encoder = Some(encoder);
-                self.models = Some(models);
-                return Err(ReprError::Shape {
-                    what: "second chunk batch c_j",
-                    expected: format!("{} for pair_source {source:?}", if matches!(source, PairSource::Independent) { "a batch" } else { "none" }),
-                    found: if given.is_some() { "a batch".into() } else { "none".into() },
-                });
             }
         };
 
         // Model inputs [s_t, sg(c̄)] (all stop-gradient, Eq. 3); without the ACB loss the model
         // loss trains the encoder, so c̄_i keeps its gradient there.
         let acb = self.cfg.acb_loss;
-        let c_i_in = if acb { c_i.clone().detach() } else { c_i.clone() };
+        let c_i_in = if acb {
+            c_i.clone().detach()
+        } else {
+            c_i.clone()
+        };
         let s_ci = Tensor::cat(vec![s_t.clone(), c_i_in], 1); // [n, obs_dim + latent]
         let p_i = models.transition.forward(s_ci.clone()); // [n, obs_dim]: P̂(s_t, c̄_i)
         let r_i = models.reward.forward(s_ci); // [n, 1]: R̂(s_t, c̄_i)
@@ -222,7 +445,10 @@ impl Acr {
             let s_cj = Tensor::cat(vec![s_t.inner(), c_j.clone().detach().inner()], 1); // [n, obs_dim + latent]
             let p_j = plain.transition.forward(s_cj.clone()); // [n, obs_dim]
             let r_j = plain.reward.forward(s_cj); // [n, 1]
-            let w2 = (p_i.clone().detach().inner() - p_j).square().sum_dim(1).sqrt(); // [n, 1]
+            let w2 = (p_i.clone().detach().inner() - p_j)
+                .square()
+                .sum_dim(1)
+                .sqrt(); // [n, 1]
             let d_hat = (reward.inner() - r_j).abs() + w2 * self.cfg.gamma; // [n, 1]
             mean_d_hat = Some(d_hat.clone().mean().into_scalar::<f32>());
             // Eq. 2: (‖c̄_i − c̄_j‖₁ − d̂)².
@@ -233,18 +459,16 @@ impl Acr {
         }
 
         let mut grads = total.backward();
-        let encoder_grads = GradientsParams::from_module(&mut grads, &encoder);
-        let model_grads = GradientsParams::from_grads(grads, &models);
-        self.encoder = Some(self.encoder_optim.step(self.cfg.encoder_lr, encoder, encoder_grads));
-        self.models = Some(self.model_optim.step(self.cfg.model_lr, models, model_grads));
-
-        Ok(ReprMetrics {
+        let encoder_grads = GradientsParams::from_module(&mut grads, encoder);
+        let model_grads = GradientsParams::from_grads(grads, models);
+        let metrics = ReprMetrics {
             encoder_loss: encoder_loss_value,
             transition_loss: Some(transition_loss.into_scalar::<f32>()),
             reward_loss: Some(reward_loss.into_scalar::<f32>()),
             decoder_loss: None,
             mean_d_hat,
-        })
+        };
+        (metrics, encoder_grads, model_grads)
     }
 
     /// `d̂(c_i, c_j | s_t)` of Eq. 3 per row, from the current encoder and models, without
@@ -254,12 +478,17 @@ impl Acr {
         let (k, obs_dim, act_dim) = (self.cfg.k, self.env.obs_dim, self.env.act_dim);
         check_batch(batch, k, obs_dim, act_dim)?;
         let n = batch.n;
-        check_len("second chunk batch c_j length", chunks_j.len(), n * k * act_dim)?;
+        check_len(
+            "second chunk batch c_j length",
+            chunks_j.len(),
+            n * k * act_dim,
+        )?;
         let c_i = self.encode(&batch.chunk, n)?;
         let c_j = self.encode(chunks_j, n)?;
         let device = self.device.clone().inner();
         let models = self.models().valid();
-        let t2 = |v: Vec<f32>, d: usize| Tensor::<2>::from_data(TensorData::new(v, [n, d]), &device);
+        let t2 =
+            |v: Vec<f32>, d: usize| Tensor::<2>::from_data(TensorData::new(v, [n, d]), &device);
         let s_t = t2(batch.s_t.clone(), obs_dim);
         let s_ci = Tensor::cat(vec![s_t.clone(), t2(c_i, self.latent_dim)], 1);
         let s_cj = Tensor::cat(vec![s_t, t2(c_j, self.latent_dim)], 1);
@@ -353,7 +582,11 @@ impl Acr {
         Ok((metrics, batch))
     }
 
-    fn sampled_range(&mut self, sampler: &mut ChunkSampler<'_>, rng: &mut dyn RngCore) -> Result<(), ReprError> {
+    fn sampled_range(
+        &mut self,
+        sampler: &mut ChunkSampler<'_>,
+        rng: &mut dyn RngCore,
+    ) -> Result<(), ReprError> {
         if self.cfg.adaptive_range {
             let n = self.cfg.range_batch_size;
             let batch = self.draw(sampler, n, rng)?;
@@ -363,16 +596,6 @@ impl Acr {
         }
         Ok(())
     }
-}
-
-/// A uniformly random cyclic permutation (Sattolo's algorithm): `perm[r] ≠ r` for every row.
-fn cyclic_permutation(n: usize, rng: &mut dyn RngCore) -> Vec<i64> {
-    let mut perm: Vec<i64> = (0..n as i64).collect();
-    for i in (1..n).rev() {
-        let j = rng.random_range(0..i);
-        perm.swap(i, j);
-    }
-    perm
 }
 
 fn check_len(what: &'static str, found: usize, expected: usize) -> Result<(), ReprError> {
@@ -479,7 +702,10 @@ impl Representation for Acr {
         check_len("latents to decode", latents.len(), n * self.latent_dim)?;
         let decoder = self.decoder().valid();
         let device = self.device.clone().inner();
-        let x = Tensor::<2>::from_data(TensorData::new(latents.to_vec(), [n, self.latent_dim]), &device);
+        let x = Tensor::<2>::from_data(
+            TensorData::new(latents.to_vec(), [n, self.latent_dim]),
+            &device,
+        );
         let chunks = decoder.forward(x).into_data().convert::<f32>();
         Ok(chunks.as_slice::<f32>().expect("f32 chunks").to_vec())
     }

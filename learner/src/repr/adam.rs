@@ -60,6 +60,35 @@ impl FusedAdam {
         };
         module.map(&mut mapper)
     }
+
+    /// One step for one parameter held on the host (the plain-Rust encoder step): `w` is
+    /// updated in place from its gradient `g`, with the moments kept under `id`.
+    pub fn step_host(&mut self, lr: f64, id: ParamId, w: &mut [f32], g: &[f32]) {
+        assert_eq!(w.len(), g.len(), "parameter and gradient lengths");
+        self.update(lr as f32, id, w, g);
+    }
+
+    fn update(&mut self, lr: f32, id: ParamId, w: &mut [f32], g: &[f32]) {
+        let n = w.len();
+        let state = self.states.entry(id).or_insert_with(|| Moments {
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            t: 0,
+        });
+        state.t += 1;
+        let (b1, b2) = (self.beta_1, self.beta_2);
+        let bc1 = 1.0 - b1.powi(state.t);
+        let bc2_sqrt = (1.0 - b2.powi(state.t)).sqrt();
+        let step = lr / bc1;
+        let decay = 1.0 - lr * self.weight_decay;
+        let eps = self.epsilon;
+        for (((wi, &gi), mi), vi) in w.iter_mut().zip(g).zip(&mut state.m).zip(&mut state.v) {
+            *mi = b1 * *mi + (1.0 - b1) * gi;
+            *vi = b2 * *vi + (1.0 - b2) * gi * gi;
+            let denom = vi.sqrt() / bc2_sqrt + eps;
+            *wi = *wi * decay - step * *mi / denom;
+        }
+    }
 }
 
 struct StepMapper<'a> {
@@ -87,25 +116,7 @@ impl ModuleMapper for StepMapper<'_> {
         let g = grad.inner().into_data().convert::<f32>();
         let g = g.as_slice::<f32>().expect("f32 gradient");
 
-        let o = &mut *self.optim;
-        let n = w.len();
-        let state = o.states.entry(id).or_insert_with(|| Moments {
-            m: vec![0.0; n],
-            v: vec![0.0; n],
-            t: 0,
-        });
-        state.t += 1;
-        let (b1, b2) = (o.beta_1, o.beta_2);
-        let bc1 = 1.0 - b1.powi(state.t);
-        let bc2_sqrt = (1.0 - b2.powi(state.t)).sqrt();
-        let step = self.lr / bc1;
-        let decay = 1.0 - self.lr * o.weight_decay;
-        for (((wi, &gi), mi), vi) in w.iter_mut().zip(g).zip(&mut state.m).zip(&mut state.v) {
-            *mi = b1 * *mi + (1.0 - b1) * gi;
-            *vi = b2 * *vi + (1.0 - b2) * gi * gi;
-            let denom = vi.sqrt() / bc2_sqrt + o.epsilon;
-            *wi = *wi * decay - step * *mi / denom;
-        }
+        self.optim.update(self.lr, id, &mut w, g);
 
         let mut updated = Tensor::<D>::from_data(TensorData::new(w, shape), &device);
         if autodiff {

@@ -66,13 +66,23 @@ fn dropout<const D: usize>(x: Tensor<D>, p: f64, rng: &mut Option<&mut dyn RngCo
     let Some(rng) = rng.as_deref_mut() else {
         return x;
     };
-    if p <= 0.0 {
+    let shape = x.shape();
+    let Some(mask) = dropout_mask(shape.num_elements(), p, rng) else {
         return x;
+    };
+    let mask = Tensor::<D>::from_data(TensorData::new(mask, shape), &x.device());
+    x * mask
+}
+
+/// The inverted-dropout mask of `n` elements (row-major), or `None` when `p ≤ 0` (nothing is
+/// drawn then). Shared with the plain-Rust step (`fast.rs`), which draws the same masks in the
+/// same order.
+pub(crate) fn dropout_mask(n: usize, p: f64, rng: &mut dyn RngCore) -> Option<Vec<f32>> {
+    if p <= 0.0 {
+        return None;
     }
     let threshold = ((1.0 - p) * 65536.0).round().clamp(1.0, 65536.0) as u32;
     let scale = 65536.0 / threshold as f32;
-    let shape = x.shape();
-    let n = shape.num_elements();
     // Four 16-bit draws per 64-bit word.
     let mut mask = Vec::with_capacity(n);
     while mask.len() < n {
@@ -82,8 +92,7 @@ fn dropout<const D: usize>(x: Tensor<D>, p: f64, rng: &mut Option<&mut dyn RngCo
             mask.push(if u < threshold { scale } else { 0.0 });
         }
     }
-    let mask = Tensor::<D>::from_data(TensorData::new(mask, shape), &x.device());
-    x * mask
+    Some(mask)
 }
 
 /// One pre-LN Transformer block with causal self-attention.
@@ -164,10 +173,8 @@ impl CausalTransformer {
         let mask_rows: Vec<f32> = (0..k * k)
             .map(|ij| if ij % k > ij / k { -1.0e9 } else { 0.0 })
             .collect();
-        let causal = Tensor::<2>::from_data(
-            burn::tensor::TensorData::new(mask_rows, [k, k]),
-            &device,
-        ); // [k, k]
+        let causal =
+            Tensor::<2>::from_data(burn::tensor::TensorData::new(mask_rows, [k, k]), &device); // [k, k]
         let n_blocks = self.blocks.len();
         for (idx, block) in self.blocks.iter().enumerate() {
             let last_block = prune_last && idx + 1 == n_blocks;
@@ -181,16 +188,11 @@ impl CausalTransformer {
             let key = key.reshape([batch, k, heads, dh]).swap_dims(1, 2); // [batch, H, k, dh]
             let val = val.reshape([batch, k, heads, dh]).swap_dims(1, 2); // [batch, H, k, dh]
             let mask = causal.clone().narrow(0, k - q_rows, q_rows); // [q_rows, k]
-            let scores = q.matmul(key.swap_dims(2, 3)) * scale
-                + mask.unsqueeze_dims::<4>(&[0, 1]); // [batch, H, q_rows, k]
+            let scores = q.matmul(key.swap_dims(2, 3)) * scale + mask.unsqueeze_dims::<4>(&[0, 1]); // [batch, H, q_rows, k]
             let weights = dropout(softmax(scores, 3), p, &mut rng);
             let ctx = weights.matmul(val); // [batch, H, q_rows, dh]
             let ctx = ctx.swap_dims(1, 2).reshape([batch, q_rows, d]); // [batch, q_rows, d]
-            let resid = if last_block {
-                h.narrow(1, k - 1, 1)
-            } else {
-                h
-            }; // [batch, q_rows, d]
+            let resid = if last_block { h.narrow(1, k - 1, 1) } else { h }; // [batch, q_rows, d]
             let h1 = resid + dropout(block.proj.forward(ctx), p, &mut rng);
             let f = relu(block.ff_in.forward(block.ln_2.forward(h1.clone()))); // [batch, q_rows, d_ff]
             h = h1 + dropout(block.ff_out.forward(f), p, &mut rng);
@@ -250,12 +252,24 @@ mod tests {
             ..AcrConfig::default()
         };
         let enc = CausalTransformer::new(&cfg, 3, 5, &device);
-        let data: Vec<f32> = (0..6 * 4 * 3).map(|i| ((i * 37 % 17) as f32 / 8.0) - 1.0).collect();
+        let data: Vec<f32> = (0..6 * 4 * 3)
+            .map(|i| ((i * 37 % 17) as f32 / 8.0) - 1.0)
+            .collect();
         let x = Tensor::<3>::from_data(TensorData::new(data, [6, 4, 3]), &device);
-        let a = enc.forward_impl(x.clone(), None, true).into_data().convert::<f32>();
-        let b = enc.forward_impl(x, None, false).into_data().convert::<f32>();
+        let a = enc
+            .forward_impl(x.clone(), None, true)
+            .into_data()
+            .convert::<f32>();
+        let b = enc
+            .forward_impl(x, None, false)
+            .into_data()
+            .convert::<f32>();
         let (a, b) = (a.as_slice::<f32>().unwrap(), b.as_slice::<f32>().unwrap());
-        let err = a.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
+        let err = a
+            .iter()
+            .zip(b)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0f32, f32::max);
         assert!(err < 1e-5, "pruned vs full last block: {err}");
     }
 
@@ -265,7 +279,9 @@ mod tests {
         let x = Tensor::<2>::ones([200, 500], &device);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let mut some: Option<&mut dyn RngCore> = Some(&mut rng);
-        let y = dropout(x.clone(), 0.1, &mut some).into_data().convert::<f32>();
+        let y = dropout(x.clone(), 0.1, &mut some)
+            .into_data()
+            .convert::<f32>();
         let y = y.as_slice::<f32>().unwrap();
         let zeros = y.iter().filter(|v| **v == 0.0).count() as f64 / y.len() as f64;
         let mean = y.iter().map(|v| f64::from(*v)).sum::<f64>() / y.len() as f64;

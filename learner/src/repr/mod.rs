@@ -14,6 +14,8 @@
 //! - [`decoder`]: `D_ψ`, the one-sided inverse, squashed into the action bounds.
 //! - [`range`]: the adaptive range `(μ, σ, b)`.
 //! - [`acr`]: the losses (Eq. 2–4), stage-1 pre-training, the periodic update.
+//! - [`fast`]: the plain-Rust forward and backward of the encoder + model step (the default;
+//!   burn's autodiff is the reference it is tested against).
 //! - [`adam`]: a fused Adam/AdamW (burn's arithmetic, one host pass per parameter).
 //! - [`alloc`]: a process-wide allocator setting for training binaries (keeps freed memory).
 //! - [`identity`]: `k = 1`, `c̄ = a`.
@@ -26,11 +28,12 @@ pub mod config;
 pub mod decoder;
 pub mod encoder;
 pub mod export;
+pub mod fast;
 pub mod identity;
 pub mod models;
 pub mod range;
 
-pub use acr::Acr;
+pub use acr::{Acr, StepBackend};
 pub use config::{AcrConfig, EncoderKind, PairSource};
 pub use identity::Identity;
 pub use range::LatentRange;
@@ -216,9 +219,21 @@ pub(crate) fn check_batch(
     shape("chunk batch obs_dim", obs_dim, batch.obs_dim)?;
     shape("chunk batch act_dim", act_dim, batch.act_dim)?;
     shape("chunk batch s_t length", batch.n * obs_dim, batch.s_t.len())?;
-    shape("chunk batch chunk length", batch.n * k * act_dim, batch.chunk.len())?;
-    shape("chunk batch reward_sum length", batch.n, batch.reward_sum.len())?;
-    shape("chunk batch s_tk length", batch.n * obs_dim, batch.s_tk.len())?;
+    shape(
+        "chunk batch chunk length",
+        batch.n * k * act_dim,
+        batch.chunk.len(),
+    )?;
+    shape(
+        "chunk batch reward_sum length",
+        batch.n,
+        batch.reward_sum.len(),
+    )?;
+    shape(
+        "chunk batch s_tk length",
+        batch.n * obs_dim,
+        batch.s_tk.len(),
+    )?;
     if batch.n < 2 {
         return Err(ReprError::Shape {
             what: "chunk batch n",

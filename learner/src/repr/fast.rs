@@ -1,0 +1,1294 @@
+//! The plain-Rust encoder + model step: the forward and hand-written backward of Eq. 2–3 and
+//! the model loss for the causal Transformer `E_φ` and `P̂`, `R̂`, on the host, with the matrix
+//! products done by the `gemm` crate (the library burn-flex's own matmul calls) on one thread.
+//!
+//! The same function as [`super::acr::Acr`]'s burn forward and `backward()` (the reference,
+//! which `learner/tests/repr_fast.rs` holds this one to): the same dropout masks drawn from the
+//! same random source in the same order, the same pairing, the same losses and gradients. What
+//! burn spends on its per-operation copies, allocations and autodiff bookkeeping is gone: the
+//! activations live in a reused [`Workspace`], and each element-wise pass (layer norm, softmax,
+//! ReLU, dropout, residuals and their backward) is one loop.
+//!
+//! Parameters and optimiser moments stay where they are (the burn modules and
+//! [`super::adam::FusedAdam`], keyed by parameter id): a step copies the parameters out
+//! ([`HostParams::extract`]), computes the gradients here, runs the fused Adam on the host and
+//! writes the parameters back ([`write_back`]). So `encode`, `decode`, `export_into` and any
+//! save/load of the burn state see exactly what was trained.
+//!
+//! # Deviations and decisions
+//! - Layer norms use burn's `ε = 1e-5` and the biased variance, as `burn::nn::LayerNorm`.
+//! - ReLU's derivative at 0 is 0 and `|x|`'s is `sign(x)` with `sign(0) = 0`, as burn's.
+//! - Sums (layer-norm statistics, losses, column sums) are in `f32` in a fixed order; the
+//!   result differs from burn's in the last bits, which the tests' tolerance covers.
+
+use std::collections::HashMap;
+
+use burn::module::{Module, ModuleMapper, Param, ParamId};
+use burn::nn::{LayerNorm, Linear};
+use burn::optim::GradientsParams;
+use burn::tensor::{Tensor, TensorData};
+use rand::{Rng, RngCore};
+
+use super::encoder::{CausalTransformer, dropout_mask};
+use super::models::BisimModels;
+
+/// burn's `LayerNormConfig` default.
+const LN_EPS: f32 = 1e-5;
+
+/// One parameter copied to the host.
+#[derive(Debug, Clone)]
+pub struct HostParam {
+    /// A path like `encoder.blocks.0.qkv.weight`.
+    pub name: String,
+    pub id: ParamId,
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+    /// Part of `E_φ` (the encoder's optimiser) rather than of `P̂`, `R̂`.
+    pub encoder: bool,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Lin {
+    w: usize,
+    b: usize,
+    din: usize,
+    dout: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Ln {
+    g: usize,
+    b: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct BlockIdx {
+    ln_1: Ln,
+    qkv: Lin,
+    proj: Lin,
+    ln_2: Ln,
+    ff_in: Lin,
+    ff_out: Lin,
+}
+
+#[derive(Debug, Clone)]
+struct Layout {
+    embed: Lin,
+    step: usize,
+    blocks: Vec<BlockIdx>,
+    ln_f: Ln,
+    head: Lin,
+    p_in: Lin,
+    p_norm: Ln,
+    p_out: Lin,
+    r_1: Lin,
+    r_2: Lin,
+    r_3: Lin,
+}
+
+/// The encoder's and the models' parameters on the host, with where each one sits.
+#[derive(Debug, Clone)]
+pub struct HostParams {
+    pub params: Vec<HostParam>,
+    layout: Layout,
+    heads: usize,
+    dropout: f64,
+}
+
+fn host_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.inner()
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("f32 parameter")
+}
+
+#[derive(Default)]
+struct Builder {
+    params: Vec<HostParam>,
+}
+
+impl Builder {
+    fn param<const D: usize>(
+        &mut self,
+        name: String,
+        p: &Param<Tensor<D>>,
+        encoder: bool,
+    ) -> usize {
+        let t = p.val();
+        self.params.push(HostParam {
+            name,
+            id: p.id,
+            shape: t.dims().to_vec(),
+            data: host_vec(t),
+            encoder,
+        });
+        self.params.len() - 1
+    }
+
+    fn lin(&mut self, name: &str, l: &Linear, encoder: bool) -> Lin {
+        let [din, dout] = l.weight.val().dims();
+        let w = self.param(format!("{name}.weight"), &l.weight, encoder);
+        let bias = l.bias.as_ref().expect("linear layers have a bias");
+        let b = self.param(format!("{name}.bias"), bias, encoder);
+        Lin { w, b, din, dout }
+    }
+
+    fn ln(&mut self, name: &str, l: &LayerNorm, encoder: bool) -> Ln {
+        let g = self.param(format!("{name}.gamma"), &l.gamma, encoder);
+        let beta = l.beta.as_ref().expect("layer norms have a bias");
+        let b = self.param(format!("{name}.beta"), beta, encoder);
+        Ln { g, b }
+    }
+}
+
+impl HostParams {
+    /// Copies the parameters of a Transformer encoder and the models to the host.
+    pub fn extract(enc: &CausalTransformer, models: &BisimModels) -> Self {
+        let mut b = Builder::default();
+        let embed = b.lin("encoder.embed_action", &enc.embed_action, true);
+        let step = b.param("encoder.embed_step".into(), &enc.embed_step, true);
+        let blocks = enc
+            .blocks
+            .iter()
+            .enumerate()
+            .map(|(i, blk)| {
+                let p = format!("encoder.blocks.{i}");
+                BlockIdx {
+                    ln_1: b.ln(&format!("{p}.ln_1"), &blk.ln_1, true),
+                    qkv: b.lin(&format!("{p}.qkv"), &blk.qkv, true),
+                    proj: b.lin(&format!("{p}.proj"), &blk.proj, true),
+                    ln_2: b.ln(&format!("{p}.ln_2"), &blk.ln_2, true),
+                    ff_in: b.lin(&format!("{p}.ff_in"), &blk.ff_in, true),
+                    ff_out: b.lin(&format!("{p}.ff_out"), &blk.ff_out, true),
+                }
+            })
+            .collect();
+        let ln_f = b.ln("encoder.ln_f", &enc.ln_f, true);
+        let head = b.lin("encoder.head", &enc.head, true);
+        let (t, r) = (&models.transition, &models.reward);
+        let layout = Layout {
+            embed,
+            step,
+            blocks,
+            ln_f,
+            head,
+            p_in: b.lin("models.transition.fc_in", &t.fc_in, false),
+            p_norm: b.ln("models.transition.norm", &t.norm, false),
+            p_out: b.lin("models.transition.fc_out", &t.fc_out, false),
+            r_1: b.lin("models.reward.fc_1", &r.fc_1, false),
+            r_2: b.lin("models.reward.fc_2", &r.fc_2, false),
+            r_3: b.lin("models.reward.fc_3", &r.fc_3, false),
+        };
+        Self {
+            params: b.params,
+            layout,
+            heads: enc.n_heads,
+            dropout: enc.dropout,
+        }
+    }
+
+    /// Zeroed gradients, one per parameter.
+    pub fn zero_grads(&self) -> Vec<Vec<f32>> {
+        self.params
+            .iter()
+            .map(|p| vec![0.0; p.data.len()])
+            .collect()
+    }
+
+    /// Gradients from burn's `backward()` (for the reference path), in this list's order.
+    pub fn grads_from_burn(
+        &self,
+        enc: &mut GradientsParams,
+        models: &mut GradientsParams,
+    ) -> Vec<Vec<f32>> {
+        self.params
+            .iter()
+            .map(|p| {
+                let g = if p.encoder { &mut *enc } else { &mut *models };
+                let v = match p.shape.len() {
+                    1 => g.remove::<1>(p.id).map(host_vec),
+                    2 => g.remove::<2>(p.id).map(host_vec),
+                    r => unreachable!("rank-{r} parameter"),
+                };
+                v.unwrap_or_else(|| vec![0.0; p.data.len()])
+            })
+            .collect()
+    }
+
+    fn data(&self, i: usize) -> &[f32] {
+        &self.params[i].data
+    }
+}
+
+/// Replaces the values of the parameters whose ids are in `values` (same shapes), keeping
+/// their ids and autodiff settings.
+pub fn write_back<M: Module>(module: M, values: &mut HashMap<ParamId, Vec<f32>>) -> M {
+    module.map(&mut Replace { values })
+}
+
+struct Replace<'a> {
+    values: &'a mut HashMap<ParamId, Vec<f32>>,
+}
+
+impl ModuleMapper for Replace<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, mapper) = param.consume();
+        let Some(v) = self.values.remove(&id) else {
+            return Param::from_mapped_value(id, tensor, mapper);
+        };
+        let require_grad = tensor.is_require_grad();
+        let autodiff = tensor.is_autodiff();
+        let shape = tensor.shape();
+        let device = tensor.inner().device();
+        let mut updated = Tensor::<D>::from_data(TensorData::new(v, shape), &device);
+        if autodiff {
+            updated = Tensor::from_inner(updated);
+        }
+        if require_grad {
+            updated = updated.require_grad();
+        }
+        Param::from_mapped_value(id, updated, mapper)
+    }
+}
+
+/// One step's batch and settings.
+pub struct StepInput<'a> {
+    pub n: usize,
+    pub k: usize,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// `[n, obs_dim]`
+    pub s_t: &'a [f32],
+    /// `[n, obs_dim]`
+    pub s_tk: &'a [f32],
+    /// `[n]`
+    pub reward: &'a [f32],
+    /// `[n, k, act_dim]`
+    pub chunk: &'a [f32],
+    /// `[n, k, act_dim]` for an independent `c_j` batch; `None`: a cyclic permutation of the
+    /// batch, drawn after the encoder's forward (as the burn path does).
+    pub chunk_j: Option<&'a [f32]>,
+    pub gamma: f32,
+    /// Eq. 2 on, models stop-gradient (`acb_loss`).
+    pub acb: bool,
+}
+
+/// What the step reports.
+#[derive(Debug, Clone, Default)]
+pub struct StepLosses {
+    pub encoder_loss: Option<f32>,
+    pub transition_loss: f32,
+    pub reward_loss: f32,
+    pub mean_d_hat: Option<f32>,
+}
+
+/// Reused activation buffers, pooled by length: after the first step at a shape, a step
+/// allocates nothing here. A buffer comes back with the contents it was returned with; every
+/// user overwrites (or explicitly clears) what it takes.
+#[derive(Default)]
+pub struct Workspace {
+    free: HashMap<usize, Vec<Vec<f32>>>,
+}
+
+impl Workspace {
+    fn get(&mut self, len: usize) -> Vec<f32> {
+        self.free
+            .get_mut(&len)
+            .and_then(Vec::pop)
+            .unwrap_or_else(|| vec![0.0; len])
+    }
+
+    fn put(&mut self, v: Vec<f32>) {
+        self.free.entry(v.len()).or_default().push(v);
+    }
+}
+
+/// `C[m, n] (row stride c_rs) = (acc ? C : 0) + A · B`, `A[i, p] = a[i·a_rs + p·a_cs]`,
+/// `B[p, j] = b[p·b_rs + j·b_cs]`, on one thread.
+#[allow(clippy::too_many_arguments)]
+fn gemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    c: &mut [f32],
+    c_rs: usize,
+    acc: bool,
+    a: &[f32],
+    a_rs: usize,
+    a_cs: usize,
+    b: &[f32],
+    b_rs: usize,
+    b_cs: usize,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(
+        (m - 1) * c_rs + n <= c.len(),
+        "gemm destination out of bounds"
+    );
+    if k == 0 {
+        if !acc {
+            for i in 0..m {
+                c[i * c_rs..i * c_rs + n].fill(0.0);
+            }
+        }
+        return;
+    }
+    assert!(
+        (m - 1) * a_rs + (k - 1) * a_cs < a.len(),
+        "gemm lhs out of bounds"
+    );
+    assert!(
+        (k - 1) * b_rs + (n - 1) * b_cs < b.len(),
+        "gemm rhs out of bounds"
+    );
+    // SAFETY: every index the product touches was bounds-checked above; `c` does not alias
+    // `a` or `b` (it is borrowed mutably).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            c_rs as isize,
+            acc,
+            a.as_ptr(),
+            a_cs as isize,
+            a_rs as isize,
+            b.as_ptr(),
+            b_cs as isize,
+            b_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// `y[rows, dout] = x[rows, din] · W + b` (burn's `[din, dout]` weight).
+fn linear_fwd(x: &[f32], rows: usize, l: Lin, p: &HostParams, y: &mut [f32]) {
+    let b = p.data(l.b);
+    for row in y[..rows * l.dout].chunks_exact_mut(l.dout) {
+        row.copy_from_slice(b);
+    }
+    gemm(
+        rows,
+        l.dout,
+        l.din,
+        y,
+        l.dout,
+        true,
+        x,
+        l.din,
+        1,
+        p.data(l.w),
+        l.dout,
+        1,
+    );
+}
+
+/// `dW = xᵀ dy`, `db = Σ_rows dy` (both overwritten), and `dx = dy Wᵀ` when asked
+/// (overwritten, or added with `acc_dx`).
+#[allow(clippy::too_many_arguments)]
+fn linear_bwd(
+    x: &[f32],
+    dy: &[f32],
+    rows: usize,
+    l: Lin,
+    p: &HostParams,
+    grads: &mut [Vec<f32>],
+    dx: Option<&mut [f32]>,
+    acc_dx: bool,
+) {
+    gemm(
+        l.din,
+        l.dout,
+        rows,
+        &mut grads[l.w],
+        l.dout,
+        false,
+        x,
+        1,
+        l.din,
+        dy,
+        l.dout,
+        1,
+    );
+    let db = &mut grads[l.b];
+    db.copy_from_slice(&dy[..l.dout]);
+    for row in dy[l.dout..rows * l.dout].chunks_exact(l.dout) {
+        for (d, v) in db.iter_mut().zip(row) {
+            *d += v;
+        }
+    }
+    if let Some(dx) = dx {
+        gemm(
+            rows,
+            l.din,
+            l.dout,
+            dx,
+            l.din,
+            acc_dx,
+            dy,
+            l.dout,
+            1,
+            p.data(l.w),
+            1,
+            l.dout,
+        );
+    }
+}
+
+/// The fused QKV layer of the pruned last block: `K`, `V` for all `rows·k` tokens, `Q` for
+/// each sample's last token only (the other rows' `Q` columns are left as they were and never
+/// read).
+fn qkv_last_fwd(a: &[f32], rows: usize, k: usize, l: Lin, p: &HostParams, qkv: &mut [f32]) {
+    let d = l.din;
+    let (w, b) = (p.data(l.w), p.data(l.b));
+    for (r, row) in qkv[..rows * k * 3 * d].chunks_exact_mut(3 * d).enumerate() {
+        let from = if r % k == k - 1 { 0 } else { d };
+        row[from..].copy_from_slice(&b[from..]);
+    }
+    gemm(
+        rows * k,
+        2 * d,
+        d,
+        &mut qkv[d..],
+        3 * d,
+        true,
+        a,
+        d,
+        1,
+        &w[d..],
+        3 * d,
+        1,
+    );
+    let last = (k - 1) * 3 * d;
+    gemm(
+        rows,
+        d,
+        d,
+        &mut qkv[last..],
+        k * 3 * d,
+        true,
+        &a[(k - 1) * d..],
+        k * d,
+        1,
+        w,
+        3 * d,
+        1,
+    );
+}
+
+/// Backward of [`qkv_last_fwd`]: `dW`, `db` overwritten, `da` overwritten. `dqkv`'s `Q`
+/// columns are zero outside the last tokens.
+#[allow(clippy::too_many_arguments)]
+fn qkv_last_bwd(
+    a: &[f32],
+    dqkv: &[f32],
+    rows: usize,
+    k: usize,
+    l: Lin,
+    p: &HostParams,
+    grads: &mut [Vec<f32>],
+    da: &mut [f32],
+) {
+    let d = l.din;
+    let nt = rows * k;
+    let w = p.data(l.w);
+    let dw = &mut grads[l.w];
+    gemm(
+        d,
+        2 * d,
+        nt,
+        &mut dw[d..],
+        3 * d,
+        false,
+        a,
+        1,
+        d,
+        &dqkv[d..],
+        3 * d,
+        1,
+    );
+    let (la, lq) = ((k - 1) * d, (k - 1) * 3 * d);
+    gemm(
+        d,
+        d,
+        rows,
+        dw,
+        3 * d,
+        false,
+        &a[la..],
+        1,
+        k * d,
+        &dqkv[lq..],
+        k * 3 * d,
+        1,
+    );
+    let db = &mut grads[l.b];
+    db.fill(0.0);
+    for row in dqkv[..nt * 3 * d].chunks_exact(3 * d) {
+        for (g, v) in db.iter_mut().zip(row) {
+            *g += v;
+        }
+    }
+    gemm(
+        nt,
+        d,
+        2 * d,
+        da,
+        d,
+        false,
+        &dqkv[d..],
+        3 * d,
+        1,
+        &w[d..],
+        1,
+        3 * d,
+    );
+    gemm(
+        rows,
+        d,
+        d,
+        &mut da[la..],
+        k * d,
+        true,
+        &dqkv[lq..],
+        k * 3 * d,
+        1,
+        w,
+        1,
+        3 * d,
+    );
+}
+
+/// Layer norm over rows of width `d`: saves `x̂` and `1/σ` for the backward.
+#[allow(clippy::too_many_arguments)]
+fn ln_fwd(
+    x: &[f32],
+    rows: usize,
+    d: usize,
+    l: Ln,
+    p: &HostParams,
+    xhat: &mut [f32],
+    rstd: &mut [f32],
+    y: &mut [f32],
+) {
+    let (g, b) = (p.data(l.g), p.data(l.b));
+    for r in 0..rows {
+        let xr = &x[r * d..(r + 1) * d];
+        let mean = xr.iter().sum::<f32>() / d as f32;
+        let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+        let rs = 1.0 / (var + LN_EPS).sqrt();
+        rstd[r] = rs;
+        let xh = &mut xhat[r * d..(r + 1) * d];
+        let yr = &mut y[r * d..(r + 1) * d];
+        for j in 0..d {
+            let h = (xr[j] - mean) * rs;
+            xh[j] = h;
+            yr[j] = h * g[j] + b[j];
+        }
+    }
+}
+
+/// Layer-norm backward: `dx` (overwritten, or added with `acc`), `dγ`, `dβ` (overwritten).
+#[allow(clippy::too_many_arguments)]
+fn ln_bwd(
+    dy: &[f32],
+    xhat: &[f32],
+    rstd: &[f32],
+    rows: usize,
+    d: usize,
+    l: Ln,
+    p: &HostParams,
+    grads: &mut [Vec<f32>],
+    dx: &mut [f32],
+    acc: bool,
+) {
+    let g = p.data(l.g);
+    let mut dg = std::mem::take(&mut grads[l.g]);
+    let mut db = std::mem::take(&mut grads[l.b]);
+    dg.fill(0.0);
+    db.fill(0.0);
+    let inv_d = 1.0 / d as f32;
+    for r in 0..rows {
+        let dyr = &dy[r * d..(r + 1) * d];
+        let xh = &xhat[r * d..(r + 1) * d];
+        let (mut m1, mut m2) = (0.0f32, 0.0f32);
+        for j in 0..d {
+            let dxh = dyr[j] * g[j];
+            m1 += dxh;
+            m2 += dxh * xh[j];
+            dg[j] += dyr[j] * xh[j];
+            db[j] += dyr[j];
+        }
+        let (m1, m2) = (m1 * inv_d, m2 * inv_d);
+        let rs = rstd[r];
+        let dxr = &mut dx[r * d..(r + 1) * d];
+        for j in 0..d {
+            let v = rs * (dyr[j] * g[j] - m1 - xh[j] * m2);
+            dxr[j] = if acc { dxr[j] + v } else { v };
+        }
+    }
+    grads[l.g] = dg;
+    grads[l.b] = db;
+}
+
+fn relu_inplace(x: &mut [f32]) {
+    for v in x {
+        *v = v.max(0.0);
+    }
+}
+
+/// `dx ⊙= (y > 0)`.
+fn relu_bwd(dx: &mut [f32], y: &[f32]) {
+    for (d, &v) in dx.iter_mut().zip(y) {
+        if v <= 0.0 {
+            *d = 0.0;
+        }
+    }
+}
+
+fn mul_inplace(x: &mut [f32], m: Option<&Vec<f32>>) {
+    if let Some(m) = m {
+        for (v, s) in x.iter_mut().zip(m) {
+            *v *= s;
+        }
+    }
+}
+
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s = acc.iter().sum::<f32>();
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+#[inline]
+fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
+    for (v, &u) in y.iter_mut().zip(x) {
+        *v += alpha * u;
+    }
+}
+
+/// What the backward of one block needs.
+struct BlockCache {
+    /// Query rows per sample (`k`, or 1 in the pruned last block).
+    q: usize,
+    h_in: Vec<f32>,
+    xhat_1: Vec<f32>,
+    rstd_1: Vec<f32>,
+    a: Vec<f32>,
+    qkv: Vec<f32>,
+    /// Softmax weights before dropout, `[n, H, q, k]`.
+    att: Vec<f32>,
+    att_mask: Option<Vec<f32>>,
+    /// After dropout.
+    att_d: Vec<f32>,
+    ctx: Vec<f32>,
+    proj_mask: Option<Vec<f32>>,
+    h1: Vec<f32>,
+    xhat_2: Vec<f32>,
+    rstd_2: Vec<f32>,
+    c: Vec<f32>,
+    f: Vec<f32>,
+    ff_mask: Option<Vec<f32>>,
+}
+
+/// The encoder forward with its saved activations.
+struct EncoderCache {
+    rows: usize,
+    x: Vec<f32>,
+    emb_mask: Option<Vec<f32>>,
+    blocks: Vec<BlockCache>,
+    /// Output of the last block: `[rows, d]` (its last token only).
+    last: Vec<f32>,
+    xhat_f: Vec<f32>,
+    rstd_f: Vec<f32>,
+    y_f: Vec<f32>,
+    latent: Vec<f32>,
+}
+
+fn masks(len: usize, p: f64, rng: &mut dyn RngCore) -> Option<Vec<f32>> {
+    dropout_mask(len, p, rng)
+}
+
+/// `E_φ` over `rows` chunks `x: [rows, k, act_dim]`, dropout on (the training forward).
+fn encoder_fwd(
+    p: &HostParams,
+    x: &[f32],
+    rows: usize,
+    k: usize,
+    ws: &mut Workspace,
+    rng: &mut dyn RngCore,
+) -> EncoderCache {
+    let lay = &p.layout;
+    let d = lay.embed.dout;
+    let heads = p.heads;
+    let dh = d / heads;
+    let scale = 1.0 / (dh as f32).sqrt();
+    let pdrop = p.dropout;
+    let nt = rows * k;
+    let mut xv = ws.get(x.len());
+    xv.copy_from_slice(x);
+    // token_i = W_a a_{t+i} + e_i, then dropout.
+    let mut h = ws.get(nt * d);
+    linear_fwd(&xv, nt, lay.embed, p, &mut h);
+    let step = p.data(lay.step);
+    for tok in h.chunks_exact_mut(k * d) {
+        for (v, e) in tok.iter_mut().zip(step) {
+            *v += e;
+        }
+    }
+    let emb_mask = masks(nt * d, pdrop, rng);
+    mul_inplace(&mut h, emb_mask.as_ref());
+
+    let n_blocks = lay.blocks.len();
+    let mut blocks = Vec::with_capacity(n_blocks);
+    for (bi, b) in lay.blocks.iter().enumerate() {
+        let q = if bi + 1 == n_blocks { 1 } else { k };
+        let nq = rows * q;
+        let h_in = h;
+        let mut xhat_1 = ws.get(nt * d);
+        let mut rstd_1 = ws.get(nt);
+        let mut a = ws.get(nt * d);
+        ln_fwd(&h_in, nt, d, b.ln_1, p, &mut xhat_1, &mut rstd_1, &mut a);
+        let mut qkv = ws.get(nt * 3 * d);
+        if q == k {
+            linear_fwd(&a, nt, b.qkv, p, &mut qkv);
+        } else {
+            qkv_last_fwd(&a, rows, k, b.qkv, p, &mut qkv);
+        }
+        // Causal attention, per sample and head; query rows are the last q tokens.
+        let mut att = ws.get(rows * heads * q * k);
+        for s in 0..rows {
+            for hh in 0..heads {
+                for qi in 0..q {
+                    let i = k - q + qi;
+                    let qrow = &qkv[(s * k + i) * 3 * d + hh * dh..][..dh];
+                    let w = &mut att[((s * heads + hh) * q + qi) * k..][..k];
+                    let mut max = f32::NEG_INFINITY;
+                    for (j, wj) in w.iter_mut().enumerate().take(i + 1) {
+                        let krow = &qkv[(s * k + j) * 3 * d + d + hh * dh..][..dh];
+                        *wj = dot(qrow, krow) * scale;
+                        max = max.max(*wj);
+                    }
+                    let mut sum = 0.0;
+                    for wj in w.iter_mut().take(i + 1) {
+                        *wj = (*wj - max).exp();
+                        sum += *wj;
+                    }
+                    for (j, wj) in w.iter_mut().enumerate() {
+                        *wj = if j <= i { *wj / sum } else { 0.0 };
+                    }
+                }
+            }
+        }
+        let att_mask = masks(att.len(), pdrop, rng);
+        let mut att_d = ws.get(att.len());
+        att_d.copy_from_slice(&att);
+        mul_inplace(&mut att_d, att_mask.as_ref());
+        let mut ctx = ws.get(nq * d);
+        ctx.fill(0.0);
+        for s in 0..rows {
+            for hh in 0..heads {
+                for qi in 0..q {
+                    let i = k - q + qi;
+                    let w = &att_d[((s * heads + hh) * q + qi) * k..][..k];
+                    let out = &mut ctx[(s * q + qi) * d + hh * dh..][..dh];
+                    for (j, &wj) in w.iter().enumerate().take(i + 1) {
+                        let vrow = &qkv[(s * k + j) * 3 * d + 2 * d + hh * dh..][..dh];
+                        axpy(wj, vrow, out);
+                    }
+                }
+            }
+        }
+        // h1 = resid + dropout(proj(ctx))
+        let mut h1 = ws.get(nq * d);
+        linear_fwd(&ctx, nq, b.proj, p, &mut h1);
+        let proj_mask = masks(nq * d, pdrop, rng);
+        mul_inplace(&mut h1, proj_mask.as_ref());
+        for s in 0..rows {
+            for qi in 0..q {
+                let i = k - q + qi;
+                let r = &h_in[(s * k + i) * d..][..d];
+                for (v, u) in h1[(s * q + qi) * d..][..d].iter_mut().zip(r) {
+                    *v += u;
+                }
+            }
+        }
+        let mut xhat_2 = ws.get(nq * d);
+        let mut rstd_2 = ws.get(nq);
+        let mut c = ws.get(nq * d);
+        ln_fwd(&h1, nq, d, b.ln_2, p, &mut xhat_2, &mut rstd_2, &mut c);
+        let ff = b.ff_in.dout;
+        let mut f = ws.get(nq * ff);
+        linear_fwd(&c, nq, b.ff_in, p, &mut f);
+        relu_inplace(&mut f);
+        let mut out = ws.get(nq * d);
+        linear_fwd(&f, nq, b.ff_out, p, &mut out);
+        let ff_mask = masks(nq * d, pdrop, rng);
+        mul_inplace(&mut out, ff_mask.as_ref());
+        for (v, u) in out.iter_mut().zip(&h1) {
+            *v += u;
+        }
+        h = out;
+        blocks.push(BlockCache {
+            q,
+            h_in,
+            xhat_1,
+            rstd_1,
+            a,
+            qkv,
+            att,
+            att_mask,
+            att_d,
+            ctx,
+            proj_mask,
+            h1,
+            xhat_2,
+            rstd_2,
+            c,
+            f,
+            ff_mask,
+        });
+    }
+    // The last block ran for the last token only: h is [rows, d].
+    let mut xhat_f = ws.get(rows * d);
+    let mut rstd_f = ws.get(rows);
+    let mut y_f = ws.get(rows * d);
+    ln_fwd(&h, rows, d, lay.ln_f, p, &mut xhat_f, &mut rstd_f, &mut y_f);
+    let mut latent = ws.get(rows * lay.head.dout);
+    linear_fwd(&y_f, rows, lay.head, p, &mut latent);
+    EncoderCache {
+        rows,
+        x: xv,
+        emb_mask,
+        blocks,
+        last: h,
+        xhat_f,
+        rstd_f,
+        y_f,
+        latent,
+    }
+}
+
+/// Backward of the encoder from `dlatent: [rows, latent]`; writes every encoder gradient.
+fn encoder_bwd(
+    p: &HostParams,
+    cache: EncoderCache,
+    dlatent: &[f32],
+    k: usize,
+    grads: &mut [Vec<f32>],
+    ws: &mut Workspace,
+) {
+    let lay = &p.layout;
+    let d = lay.embed.dout;
+    let heads = p.heads;
+    let dh = d / heads;
+    let scale = 1.0 / (dh as f32).sqrt();
+    let rows = cache.rows;
+    let nt = rows * k;
+    let mut dy_f = ws.get(rows * d);
+    linear_bwd(
+        &cache.y_f,
+        dlatent,
+        rows,
+        lay.head,
+        p,
+        grads,
+        Some(&mut dy_f),
+        false,
+    );
+    let mut dh_out = ws.get(rows * d);
+    ln_bwd(
+        &dy_f,
+        &cache.xhat_f,
+        &cache.rstd_f,
+        rows,
+        d,
+        lay.ln_f,
+        p,
+        grads,
+        &mut dh_out,
+        false,
+    );
+    ws.put(dy_f);
+    for buf in [
+        cache.last,
+        cache.xhat_f,
+        cache.rstd_f,
+        cache.y_f,
+        cache.latent,
+    ] {
+        ws.put(buf);
+    }
+
+    for (b, bc) in lay.blocks.iter().zip(cache.blocks).rev() {
+        let q = bc.q;
+        let nq = rows * q;
+        let ff = b.ff_in.dout;
+        // h_out = h1 + dropout(ff_out(relu(ff_in(ln_2(h1)))))
+        let mut dg = ws.get(nq * d);
+        dg.copy_from_slice(&dh_out);
+        mul_inplace(&mut dg, bc.ff_mask.as_ref());
+        let mut df = ws.get(nq * ff);
+        linear_bwd(&bc.f, &dg, nq, b.ff_out, p, grads, Some(&mut df), false);
+        relu_bwd(&mut df, &bc.f);
+        let mut dc = ws.get(nq * d);
+        linear_bwd(&bc.c, &df, nq, b.ff_in, p, grads, Some(&mut dc), false);
+        let mut dh1 = dh_out;
+        ln_bwd(
+            &dc, &bc.xhat_2, &bc.rstd_2, nq, d, b.ln_2, p, grads, &mut dh1, true,
+        );
+        // h1 = resid + dropout(proj(ctx))
+        let mut du = dg;
+        du.copy_from_slice(&dh1);
+        mul_inplace(&mut du, bc.proj_mask.as_ref());
+        let mut dctx = dc;
+        linear_bwd(&bc.ctx, &du, nq, b.proj, p, grads, Some(&mut dctx), false);
+        // Attention backward.
+        let mut dqkv = ws.get(nt * 3 * d);
+        dqkv.fill(0.0);
+        let mut dw = vec![0.0f32; k];
+        let mut dq = vec![0.0f32; dh];
+        for s in 0..rows {
+            for hh in 0..heads {
+                for qi in 0..q {
+                    let i = k - q + qi;
+                    let base = ((s * heads + hh) * q + qi) * k;
+                    let dc_row = &dctx[(s * q + qi) * d + hh * dh..][..dh];
+                    // dP' and dV
+                    for j in 0..=i {
+                        let voff = (s * k + j) * 3 * d + 2 * d + hh * dh;
+                        let dpd = dot(dc_row, &bc.qkv[voff..voff + dh]);
+                        axpy(bc.att_d[base + j], dc_row, &mut dqkv[voff..voff + dh]);
+                        let m = bc.att_mask.as_ref().map_or(1.0, |m| m[base + j]);
+                        dw[j] = dpd * m;
+                    }
+                    let att = &bc.att[base..base + k];
+                    let dsum: f32 = (0..=i).map(|j| att[j] * dw[j]).sum();
+                    let qoff = (s * k + i) * 3 * d + hh * dh;
+                    dq.fill(0.0);
+                    for j in 0..=i {
+                        let ds = att[j] * (dw[j] - dsum) * scale;
+                        let koff = (s * k + j) * 3 * d + d + hh * dh;
+                        // dq_i += ds · k_j ; dk_j += ds · q_i
+                        axpy(ds, &bc.qkv[koff..koff + dh], &mut dq);
+                        axpy(ds, &bc.qkv[qoff..qoff + dh], &mut dqkv[koff..koff + dh]);
+                    }
+                    axpy(1.0, &dq, &mut dqkv[qoff..qoff + dh]);
+                }
+            }
+        }
+        let mut da = ws.get(nt * d);
+        if q == k {
+            linear_bwd(&bc.a, &dqkv, nt, b.qkv, p, grads, Some(&mut da), false);
+        } else {
+            qkv_last_bwd(&bc.a, &dqkv, rows, k, b.qkv, p, grads, &mut da);
+        }
+        let mut dh_in = ws.get(nt * d);
+        ln_bwd(
+            &da, &bc.xhat_1, &bc.rstd_1, nt, d, b.ln_1, p, grads, &mut dh_in, false,
+        );
+        for s in 0..rows {
+            for qi in 0..q {
+                let i = k - q + qi;
+                let dst = &mut dh_in[(s * k + i) * d..][..d];
+                for (v, u) in dst.iter_mut().zip(&dh1[(s * q + qi) * d..][..d]) {
+                    *v += u;
+                }
+            }
+        }
+        for buf in [dh1, du, dctx, df, dqkv, da] {
+            ws.put(buf);
+        }
+        for buf in [
+            bc.h_in, bc.xhat_1, bc.rstd_1, bc.a, bc.qkv, bc.att, bc.att_d, bc.ctx, bc.h1,
+            bc.xhat_2, bc.rstd_2, bc.c, bc.f,
+        ] {
+            ws.put(buf);
+        }
+        dh_out = dh_in;
+    }
+    // Embedding: h0 = dropout(x W_a + b_a + e_i)
+    mul_inplace(&mut dh_out, cache.emb_mask.as_ref());
+    linear_bwd(&cache.x, &dh_out, nt, lay.embed, p, grads, None, false);
+    let dstep = &mut grads[lay.step];
+    dstep.fill(0.0);
+    for tok in dh_out.chunks_exact(k * d) {
+        for (g, v) in dstep.iter_mut().zip(tok) {
+            *g += v;
+        }
+    }
+    ws.put(dh_out);
+    ws.put(cache.x);
+}
+
+/// Saved activations of `P̂` and `R̂` on one input.
+struct ModelCache {
+    xin: Vec<f32>,
+    xhat: Vec<f32>,
+    rstd: Vec<f32>,
+    /// relu(LN(fc_in(x)))
+    r: Vec<f32>,
+    pred: Vec<f32>,
+    y1: Vec<f32>,
+    y2: Vec<f32>,
+    rew: Vec<f32>,
+}
+
+/// `P̂(s_t, c̄)` and `R̂(s_t, c̄)` for `xin = [s_t, c̄]` rows.
+fn models_fwd(p: &HostParams, xin: Vec<f32>, n: usize, ws: &mut Workspace) -> ModelCache {
+    let lay = &p.layout;
+    let hdim = lay.p_in.dout;
+    let mut z = ws.get(n * hdim);
+    linear_fwd(&xin, n, lay.p_in, p, &mut z);
+    let mut xhat = ws.get(n * hdim);
+    let mut rstd = ws.get(n);
+    let mut r = ws.get(n * hdim);
+    ln_fwd(&z, n, hdim, lay.p_norm, p, &mut xhat, &mut rstd, &mut r);
+    ws.put(z);
+    relu_inplace(&mut r);
+    let mut pred = ws.get(n * lay.p_out.dout);
+    linear_fwd(&r, n, lay.p_out, p, &mut pred);
+    let mut y1 = ws.get(n * lay.r_1.dout);
+    linear_fwd(&xin, n, lay.r_1, p, &mut y1);
+    relu_inplace(&mut y1);
+    let mut y2 = ws.get(n * lay.r_2.dout);
+    linear_fwd(&y1, n, lay.r_2, p, &mut y2);
+    relu_inplace(&mut y2);
+    let mut rew = ws.get(n);
+    linear_fwd(&y2, n, lay.r_3, p, &mut rew);
+    ModelCache {
+        xin,
+        xhat,
+        rstd,
+        r,
+        pred,
+        y1,
+        y2,
+        rew,
+    }
+}
+
+fn model_input(
+    s_t: &[f32],
+    latent: &[f32],
+    rows: impl Iterator<Item = usize>,
+    obs: usize,
+    lat: usize,
+    ws: &mut Workspace,
+) -> Vec<f32> {
+    let mut xin = ws.get(s_t.len() / obs * (obs + lat));
+    for (s, src) in rows.enumerate() {
+        let dst = &mut xin[s * (obs + lat)..(s + 1) * (obs + lat)];
+        dst[..obs].copy_from_slice(&s_t[s * obs..(s + 1) * obs]);
+        dst[obs..].copy_from_slice(&latent[src * lat..(src + 1) * lat]);
+    }
+    xin
+}
+
+/// The gradients of one encoder + model step (the sum of the encoder loss and the model loss,
+/// as the burn path back-propagates it), into `grads` (one per parameter of `p`), and the
+/// losses. Dropout masks and the cyclic permutation come from `rng` in the burn path's order.
+pub fn step_grads(
+    p: &HostParams,
+    inp: &StepInput<'_>,
+    grads: &mut [Vec<f32>],
+    ws: &mut Workspace,
+    rng: &mut dyn RngCore,
+) -> StepLosses {
+    let lay = &p.layout;
+    let (n, k, obs) = (inp.n, inp.k, inp.obs_dim);
+    let lat = lay.head.dout;
+    // c̄_i = E(c_i), c̄_j = E(c_j): one encoder pass over n or 2n chunks.
+    let (enc, perm) = match inp.chunk_j {
+        None => {
+            let enc = encoder_fwd(p, inp.chunk, n, k, ws, rng);
+            (enc, cyclic_permutation(n, rng))
+        }
+        Some(cj) => {
+            let mut both = ws.get(2 * inp.chunk.len());
+            both[..inp.chunk.len()].copy_from_slice(inp.chunk);
+            both[inp.chunk.len()..].copy_from_slice(cj);
+            let enc = encoder_fwd(p, &both, 2 * n, k, ws, rng);
+            ws.put(both);
+            (enc, (n..2 * n).collect())
+        }
+    };
+    let latent = &enc.latent;
+
+    // Model loss on [s_t, sg(c̄_i)] (without the ACB loss, c̄_i keeps its gradient).
+    let xin = model_input(inp.s_t, latent, 0..n, obs, lat, ws);
+    let mc = models_fwd(p, xin, n, ws);
+    let mut dpred = ws.get(n * obs);
+    let mut transition_loss = 0.0f32;
+    for ((dp, &pr), &t) in dpred.iter_mut().zip(&mc.pred).zip(inp.s_tk) {
+        let e = pr - t;
+        transition_loss += e * e;
+        *dp = 2.0 * e / n as f32;
+    }
+    transition_loss /= n as f32;
+    let mut drew = ws.get(n);
+    let mut reward_loss = 0.0f32;
+    for ((dr, &r), &t) in drew.iter_mut().zip(&mc.rew).zip(inp.reward) {
+        let e = r - t;
+        reward_loss += e * e;
+        *dr = 2.0 * e / n as f32;
+    }
+    reward_loss /= n as f32;
+
+    let mut dlatent = ws.get(enc.rows * lat);
+    dlatent.fill(0.0);
+    let mut encoder_loss = None;
+    let mut mean_d_hat = None;
+    if inp.acb {
+        // Eq. 3: d̂ = |R_i − R̂(s_t, c̄_j)| + γ ‖P̂(s_t, c̄_i) − P̂(s_t, c̄_j)‖₂, a constant.
+        let xj = model_input(inp.s_t, latent, perm.iter().copied(), obs, lat, ws);
+        let mj = models_fwd(p, xj, n, ws);
+        let mut loss = 0.0f32;
+        let mut dsum = 0.0f32;
+        for s in 0..n {
+            let pi = &mc.pred[s * obs..(s + 1) * obs];
+            let pj = &mj.pred[s * obs..(s + 1) * obs];
+            let w2 = pi
+                .iter()
+                .zip(pj)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f32>()
+                .sqrt();
+            let d_hat = (inp.reward[s] - mj.rew[s]).abs() + w2 * inp.gamma;
+            dsum += d_hat;
+            // Eq. 2: (‖c̄_i − c̄_j‖₁ − d̂)²
+            let (ri, rj) = (s, perm[s]);
+            let l1: f32 = (0..lat)
+                .map(|l| (latent[ri * lat + l] - latent[rj * lat + l]).abs())
+                .sum();
+            let e = l1 - d_hat;
+            loss += e * e;
+            let g = 2.0 * e / n as f32;
+            for l in 0..lat {
+                let diff = latent[ri * lat + l] - latent[rj * lat + l];
+                let sg = if diff > 0.0 {
+                    g
+                } else if diff < 0.0 {
+                    -g
+                } else {
+                    0.0
+                };
+                dlatent[ri * lat + l] += sg;
+                dlatent[rj * lat + l] -= sg;
+            }
+        }
+        encoder_loss = Some(loss / n as f32);
+        mean_d_hat = Some(dsum / n as f32);
+        release_models(mj, ws);
+    }
+
+    // Backward of the models.
+    let xdim = obs + lat;
+    let mut dxin = if inp.acb {
+        None
+    } else {
+        Some(ws.get(n * xdim))
+    };
+    let mut dr = ws.get(n * lay.p_out.din);
+    linear_bwd(&mc.r, &dpred, n, lay.p_out, p, grads, Some(&mut dr), false);
+    relu_bwd(&mut dr, &mc.r);
+    let mut dz = ws.get(n * lay.p_in.dout);
+    ln_bwd(
+        &dr,
+        &mc.xhat,
+        &mc.rstd,
+        n,
+        lay.p_in.dout,
+        lay.p_norm,
+        p,
+        grads,
+        &mut dz,
+        false,
+    );
+    linear_bwd(
+        &mc.xin,
+        &dz,
+        n,
+        lay.p_in,
+        p,
+        grads,
+        dxin.as_deref_mut(),
+        false,
+    );
+    let mut dy2 = ws.get(n * lay.r_3.din);
+    linear_bwd(&mc.y2, &drew, n, lay.r_3, p, grads, Some(&mut dy2), false);
+    relu_bwd(&mut dy2, &mc.y2);
+    let mut dy1 = ws.get(n * lay.r_2.din);
+    linear_bwd(&mc.y1, &dy2, n, lay.r_2, p, grads, Some(&mut dy1), false);
+    relu_bwd(&mut dy1, &mc.y1);
+    linear_bwd(
+        &mc.xin,
+        &dy1,
+        n,
+        lay.r_1,
+        p,
+        grads,
+        dxin.as_deref_mut(),
+        true,
+    );
+    if let Some(dx) = dxin {
+        for s in 0..n {
+            axpy(
+                1.0,
+                &dx[s * xdim + obs..(s + 1) * xdim],
+                &mut dlatent[s * lat..(s + 1) * lat],
+            );
+        }
+        ws.put(dx);
+    }
+    for buf in [dpred, drew, dr, dz, dy2, dy1] {
+        ws.put(buf);
+    }
+    release_models(mc, ws);
+
+    encoder_bwd(p, enc, &dlatent, k, grads, ws);
+    ws.put(dlatent);
+    StepLosses {
+        encoder_loss,
+        transition_loss,
+        reward_loss,
+        mean_d_hat,
+    }
+}
+
+fn release_models(m: ModelCache, ws: &mut Workspace) {
+    for buf in [m.xin, m.xhat, m.rstd, m.r, m.pred, m.y1, m.y2, m.rew] {
+        ws.put(buf);
+    }
+}
+
+/// A uniformly random cyclic permutation (Sattolo's algorithm): `perm[r] ≠ r` for every row.
+pub(crate) fn cyclic_permutation(n: usize, rng: &mut dyn RngCore) -> Vec<usize> {
+    let mut perm: Vec<usize> = (0..n).collect();
+    for i in (1..n).rev() {
+        let j = rng.random_range(0..i);
+        perm.swap(i, j);
+    }
+    perm
+}
