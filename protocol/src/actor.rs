@@ -18,6 +18,17 @@
 //! until `send` reports a receiver, and sends it again (after 1 ms, doubling to 10 ms,
 //! checking the learner is alive) when it reports none.
 //!
+//! # Waking the learner once per batch
+//! [`ChunkLoan::send`] and [`ActorEndpoint::send_report`] publish and then notify the learner.
+//! An actor that sends several messages at once (one chunk per env at each chunk boundary) uses
+//! [`ChunkLoan::send_batched`] and [`ActorEndpoint::send_report_batched`] instead, which publish
+//! only, and then [`ActorEndpoint::wake_learner`], which notifies once for all of them: one
+//! event (a `sendto` when the learner is asleep) and one wake-up of the learner per batch
+//! instead of per message. So that the learner never sleeps on a buffer it was not told about,
+//! a batched send also notifies once the messages published since the last notification reach
+//! the subscriber's buffer size (read from the service), and dropping the endpoint notifies
+//! for what is left.
+//!
 //! # Deviations and decisions
 //! - Opening waits for the learner's services for up to `connect_timeout`, polling every
 //!   20 ms: the only poll in this crate, bounded, before any service exists to wait on.
@@ -157,6 +168,12 @@ pub struct ActorEndpoint {
     stats: ActorStats,
     next_seq: u64,
     resend_copy: Vec<f32>,
+    /// Messages published but not yet announced (module docs, "Waking the learner once per
+    /// batch"), and the subscriber buffer sizes at which a batched send announces them anyway.
+    unannounced_chunks: usize,
+    unannounced_reports: usize,
+    chunk_buffer: usize,
+    report_buffer: usize,
     held_weights: Option<WeightsVersion>,
     last_control_seq: Option<u64>,
     last_liveness: Instant,
@@ -359,6 +376,8 @@ impl ActorEndpoint {
             .create()
             .map_err(|e| ProtocolError::ipc(&names.to_learner, "notifier create", e))?;
         let waiter = wake::Waiter::new(listener, &names.to_actors)?;
+        let chunk_buffer = chunks.static_config().subscriber_max_buffer_size().max(1);
+        let report_buffer = reports.static_config().subscriber_max_buffer_size().max(1);
 
         tracing::info!(run_id = %config.run_id, actor_id = %config.actor_id, "actor endpoint connected");
         Ok(Self {
@@ -391,6 +410,10 @@ impl ActorEndpoint {
             stats: ActorStats::default(),
             next_seq: 0,
             resend_copy: Vec::with_capacity(config.dims.chunk_payload_len()),
+            unannounced_chunks: 0,
+            unannounced_reports: 0,
+            chunk_buffer,
+            report_buffer,
             held_weights: None,
             last_control_seq: None,
             last_liveness: Instant::now(),
@@ -448,12 +471,13 @@ impl ActorEndpoint {
             .map_err(|e| ProtocolError::ipc(&self.names.chunks, "loan", e))?;
         *sample.user_header_mut() = header;
         let sample = sample.write_from_slice(payload);
-        self.finish_chunk(sample)
+        self.finish_chunk(sample, Announce::Now)
     }
 
     fn finish_chunk(
         &mut self,
         sample: SampleMut<Svc, [f32], ChunkHeader>,
+        announce: Announce,
     ) -> Result<(), ProtocolError> {
         // A copy to send again if nobody took it (module docs, "Not yet connected").
         let header = *sample.user_header();
@@ -487,11 +511,43 @@ impl ActorEndpoint {
         }
         self.next_seq += 1;
         self.stats.chunks_sent += 1;
-        self.notify_learner(event_id::CHUNK)
+        self.unannounced_chunks += 1;
+        if announce == Announce::Now || self.unannounced_chunks >= self.chunk_buffer {
+            self.wake_learner()?;
+        }
+        Ok(())
     }
 
-    /// Publishes an episode report (blocking under backpressure like chunks).
+    /// Publishes an episode report (blocking under backpressure like chunks) and wakes the
+    /// learner.
     pub fn send_report(&mut self, report: &EpisodeReport) -> Result<(), ProtocolError> {
+        self.publish_report(report, Announce::Now)
+    }
+
+    /// Publishes an episode report without waking the learner: call
+    /// [`ActorEndpoint::wake_learner`] after the batch (module docs).
+    pub fn send_report_batched(&mut self, report: &EpisodeReport) -> Result<(), ProtocolError> {
+        self.publish_report(report, Announce::Later)
+    }
+
+    /// Wakes the learner for every message published since the last notification: one event,
+    /// whatever their number and kind. Does nothing if there are none.
+    pub fn wake_learner(&mut self) -> Result<(), ProtocolError> {
+        if self.unannounced_chunks > 0 {
+            self.notify_learner(event_id::CHUNK)?;
+        } else if self.unannounced_reports > 0 {
+            self.notify_learner(event_id::REPORT)?;
+        }
+        self.unannounced_chunks = 0;
+        self.unannounced_reports = 0;
+        Ok(())
+    }
+
+    fn publish_report(
+        &mut self,
+        report: &EpisodeReport,
+        announce: Announce,
+    ) -> Result<(), ProtocolError> {
         let message = EpisodeReportMessage::from_report(report, self.run_tag)?;
         let mut pause = RESEND_PAUSE_MIN;
         loop {
@@ -508,7 +564,11 @@ impl ActorEndpoint {
             }
         }
         self.stats.reports_sent += 1;
-        self.notify_learner(event_id::REPORT)
+        self.unannounced_reports += 1;
+        if announce == Announce::Now || self.unannounced_reports >= self.report_buffer {
+            self.wake_learner()?;
+        }
+        Ok(())
     }
 
     /// Nobody received the last send: the learner has not connected to this actor's publisher
@@ -716,6 +776,27 @@ impl ChunkLoan<'_> {
 
     /// Publishes the chunk and wakes the learner; blocks under backpressure (module docs).
     pub fn send(self) -> Result<(), ProtocolError> {
-        self.endpoint.finish_chunk(self.sample)
+        self.endpoint.finish_chunk(self.sample, Announce::Now)
+    }
+
+    /// Publishes the chunk without waking the learner: call [`ActorEndpoint::wake_learner`]
+    /// after the batch (module docs, "Waking the learner once per batch"). Blocks under
+    /// backpressure like [`ChunkLoan::send`].
+    pub fn send_batched(self) -> Result<(), ProtocolError> {
+        self.endpoint.finish_chunk(self.sample, Announce::Later)
+    }
+}
+
+/// Whether a send notifies the learner at once or leaves it to [`ActorEndpoint::wake_learner`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Announce {
+    Now,
+    Later,
+}
+
+impl Drop for ActorEndpoint {
+    fn drop(&mut self) {
+        // Best effort: the learner's liveness tick would find the messages anyway.
+        let _ = self.wake_learner();
     }
 }

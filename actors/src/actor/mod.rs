@@ -33,6 +33,10 @@
 //!   steps or at the episode's end, and the reset starts the next one), so one round = one
 //!   batched forward + one chunk per env. Control and weights are read between rounds only:
 //!   new weights never apply inside a chunk, and a signal never splits one.
+//! - **One wake-up of the learner per round.** The round's chunks and reports are published as
+//!   they are made and the learner is notified once, when the round is over
+//!   ([`ChunkSink::end_round`]): at `n` = 4 that is a quarter of the events (`sendto` calls) and
+//!   of the learner's wake-ups of one notification per chunk.
 //! - **Staging copy.** The endpoint fixes a chunk's header (`k_executed`, flags) when the chunk is
 //!   loaned, which is known only after stepping; each chunk is therefore assembled in a
 //!   preallocated staging buffer and copied into the loan (about 150 floats on Pusher).
@@ -256,17 +260,28 @@ pub trait ChunkSink {
     /// Sends one whole chunk: `payload` is laid out by the dims ([`protocol::chunk`]).
     fn send_chunk(&mut self, meta: &ChunkMeta, payload: &[f32]) -> Result<(), ProtocolError>;
     fn send_report(&mut self, report: &EpisodeReport) -> Result<(), ProtocolError>;
+    /// The end of a round: everything of the round has been sent. The endpoint wakes the
+    /// learner here, once per round.
+    fn end_round(&mut self) -> Result<(), ProtocolError> {
+        Ok(())
+    }
 }
 
+/// Publishes without waking the learner per message, and wakes it once at the end of the round
+/// (`protocol::actor`, "Waking the learner once per batch").
 impl ChunkSink for ActorEndpoint {
     fn send_chunk(&mut self, meta: &ChunkMeta, payload: &[f32]) -> Result<(), ProtocolError> {
         let mut loan = self.loan_chunk(*meta)?;
         loan.writer().payload_mut().copy_from_slice(payload);
-        loan.send()
+        loan.send_batched()
     }
 
     fn send_report(&mut self, report: &EpisodeReport) -> Result<(), ProtocolError> {
-        ActorEndpoint::send_report(self, report)
+        self.send_report_batched(report)
+    }
+
+    fn end_round(&mut self) -> Result<(), ProtocolError> {
+        self.wake_learner()
     }
 }
 
@@ -512,6 +527,7 @@ impl ActorCore {
                 t.episode = Episode::new(id, version);
             }
         }
+        sink.end_round()?;
         Ok(())
     }
 
@@ -594,6 +610,7 @@ impl ActorCore {
                 ev.episode = None;
             }
         }
+        sink.end_round()?;
         Ok(())
     }
 }
