@@ -139,6 +139,9 @@ pub struct ActorStats {
     pub controls_received: u64,
     /// Sends that reached nobody and were repeated (module docs, "Not yet connected").
     pub resends: u64,
+    /// Notifications of the learner (events; iceoryx2 makes a `sendto` only when the learner
+    /// has drained the previous one).
+    pub notifications: u64,
 }
 
 /// The actor's endpoint of one run.
@@ -584,6 +587,7 @@ impl ActorEndpoint {
         self.notifier
             .notify_with_custom_event_id(EventId::new(id))
             .map_err(|e| ProtocolError::ipc(&self.names.to_learner, "notify", e))?;
+        self.stats.notifications += 1;
         Ok(())
     }
 
