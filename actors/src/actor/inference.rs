@@ -16,6 +16,10 @@
 //!   weight row is loaded once, instead of one row at a time through memory; on x86-64 with AVX
 //!   it runs on explicit 8-lane vectors, chosen at run time (the order of operations per output
 //!   is unchanged, so the bits are too). `mlp_forward` was the actor's main cost.
+//! - The last `d_out mod 8` outputs of a layer (7 of the policy's output layer, 4 of the
+//!   decoder's on Pusher) run as masked 8-lane vectors, one per row, instead of one scalar
+//!   chain per output, each add waiting for the one before: the default networks' forward for
+//!   4 envs went from about 25 to 16 µs (CPU time, in-process, weights in cache).
 //! - The layouts and section ranges are computed once here: `Snapshot`'s accessors rebuild the
 //!   `MlpLayout`s (small `Vec`s) on every call, which would allocate at every chunk boundary.
 //!
@@ -133,7 +137,8 @@ fn linear_generic(x: &[f32], w: &[f32], bias: &[f32], rows: usize, d_in: usize, 
 }
 
 /// The same layer with explicit AVX vectors (8 lanes): blocks of 4/2/1 rows × 16 outputs, then
-/// 8 outputs, then the rest one by one, accumulating every output in the order of
+/// 8 outputs, then the last `d_out mod 8` with masked loads, accumulating every output in the
+/// order of
 /// [`linear_generic`] (`_mm256_mul_ps` then `_mm256_add_ps`: a rounded product, a rounded sum).
 #[cfg(target_arch = "x86_64")]
 mod avx {
@@ -221,6 +226,45 @@ mod avx {
         }
     }
 
+    /// `R` rows × the last `d_out − j0 < 8` outputs, read straight from `w` with masked loads
+    /// (lanes past `d_out` load and store nothing): every output is still `b_j`, then
+    /// `+ x_i · W_ij` for `i` in order, but the `R × (d_out − j0)` accumulations run side by
+    /// side in one vector per row instead of one dependent scalar chain after another.
+    ///
+    /// # Safety
+    /// AVX must be available; the buffers as for [`block`], with `j0 < d_out < j0 + 8`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn tail_block<const R: usize>(
+        x: *const f32,
+        w: *const f32,
+        bias: *const f32,
+        mask: __m256i,
+        d_in: usize,
+        d_out: usize,
+        r0: usize,
+        j0: usize,
+        y: *mut f32,
+        relu: bool,
+    ) {
+        // SAFETY (whole body): masked loads and stores touch only the lanes `j0..d_out`.
+        unsafe {
+            let mut acc = [_mm256_maskload_ps(bias.add(j0), mask); R];
+            for i in 0..d_in {
+                let wv = _mm256_maskload_ps(w.add(i * d_out + j0), mask);
+                for (r, a) in acc.iter_mut().enumerate() {
+                    let xi = _mm256_broadcast_ss(&*x.add((r0 + r) * d_in + i));
+                    *a = _mm256_add_ps(*a, _mm256_mul_ps(xi, wv));
+                }
+            }
+            let zero = _mm256_setzero_ps();
+            for (r, &a) in acc.iter().enumerate() {
+                let a = if relu { _mm256_max_ps(a, zero) } else { a };
+                _mm256_maskstore_ps(y.add((r0 + r) * d_out + j0), mask, a);
+            }
+        }
+    }
+
     /// # Safety
     /// AVX must be available and the buffers sized as [`super::linear`] checks.
     #[target_feature(enable = "avx")]
@@ -256,13 +300,33 @@ mod avx {
                 j0 += 8;
             }
         }
-        for r in 0..rows {
-            for j in j0..d_out {
-                let mut a = bias[j];
-                for i in 0..d_in {
-                    a += x[r * d_in + i] * w[i * d_out + j];
+        if j0 < d_out {
+            let rem = (d_out - j0) as i32;
+            // SAFETY: AVX is enabled here; lanes `< rem` lie inside `bias`, each row of `w`
+            // and of `y`.
+            unsafe {
+                let mask = _mm256_setr_epi32(
+                    if rem > 0 { -1 } else { 0 },
+                    if rem > 1 { -1 } else { 0 },
+                    if rem > 2 { -1 } else { 0 },
+                    if rem > 3 { -1 } else { 0 },
+                    if rem > 4 { -1 } else { 0 },
+                    if rem > 5 { -1 } else { 0 },
+                    if rem > 6 { -1 } else { 0 },
+                    0,
+                );
+                let mut r0 = 0;
+                while r0 + 4 <= rows {
+                    tail_block::<4>(xp, wp, bp, mask, d_in, d_out, r0, j0, yp, relu);
+                    r0 += 4;
                 }
-                y[r * d_out + j] = if relu { a.max(0.0) } else { a };
+                if r0 + 2 <= rows {
+                    tail_block::<2>(xp, wp, bp, mask, d_in, d_out, r0, j0, yp, relu);
+                    r0 += 2;
+                }
+                if r0 < rows {
+                    tail_block::<1>(xp, wp, bp, mask, d_in, d_out, r0, j0, yp, relu);
+                }
             }
         }
     }
