@@ -53,6 +53,67 @@ fn two_envs_with_one_seed_agree_bit_for_bit() {
     }
 }
 
+/// Envs sharing one compiled model (`make_many`, what an actor builds) step exactly as envs
+/// with a model each, also when stepped interleaved (nothing of one leaks into another).
+#[test]
+fn envs_on_one_shared_model_agree_with_envs_of_their_own() {
+    for name in TASK_NAMES {
+        let mut own = envs::make(name).unwrap();
+        let expected = trajectory(own.as_mut(), 42, 2, 150);
+        let other = trajectory(own.as_mut(), 7, 2, 150);
+        let mut shared = envs::make_many(name, 3).unwrap();
+        assert_eq!(shared.len(), 3);
+        assert_eq!(
+            trajectory(shared[0].as_mut(), 42, 2, 150),
+            expected,
+            "{name}"
+        );
+        // Interleaved: env 1 and env 2 run episode by episode in turns on the same model.
+        let (a, b) = shared.split_at_mut(2);
+        let mut ta = Vec::new();
+        let mut tb = Vec::new();
+        for episode in 0..2 {
+            ta.extend(trajectory_from(a[1].as_mut(), 42, episode, 150));
+            tb.extend(trajectory_from(b[0].as_mut(), 7, episode, 150));
+        }
+        assert_eq!(ta, expected, "{name}: interleaved env 1");
+        assert_eq!(tb, other, "{name}: interleaved env 2");
+    }
+}
+
+/// Episode `episode` of [`trajectory`] alone (its seeded reset for 0, a continued reset
+/// after), with the action stream that [`trajectory`] would have reached by then.
+fn trajectory_from(env: &mut dyn Env, seed: u64, episode: u32, steps_per_episode: u32) -> Vec<u32> {
+    let spec = env.spec().clone();
+    let steps = steps_per_episode.min(spec.max_episode_steps);
+    let mut policy = ChaCha8Rng::seed_from_u64(seed ^ 0xA5A5);
+    let mut action = vec![0.0f32; spec.act_dim];
+    let draw = |policy: &mut ChaCha8Rng, action: &mut [f32]| {
+        for (a, (&l, &h)) in action
+            .iter_mut()
+            .zip(spec.act_low.iter().zip(&spec.act_high))
+        {
+            *a = policy.random_range(l..=h);
+        }
+    };
+    // Skip the draws of the earlier episodes.
+    for _ in 0..episode * steps {
+        draw(&mut policy, &mut action);
+    }
+    let mut bits: Vec<u32> = env
+        .reset(if episode == 0 { Some(seed) } else { None })
+        .iter()
+        .map(|x| x.to_bits())
+        .collect();
+    for _ in 0..steps {
+        draw(&mut policy, &mut action);
+        let step = env.step(&action).unwrap();
+        bits.extend(step.obs.iter().map(|x| x.to_bits()));
+        bits.push(step.reward.to_bits());
+    }
+    bits
+}
+
 #[test]
 fn reset_without_a_seed_continues_the_stream() {
     for name in TASK_NAMES {

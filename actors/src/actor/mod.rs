@@ -418,8 +418,7 @@ impl ActorCore {
         let n = plan.options.n_envs;
         let (seed, actor) = (plan.options.seed, plan.options.actor_id.0);
         let mut train = Vec::with_capacity(n);
-        for e in 0..n {
-            let mut env = envs::make(&plan.spec.name)?;
+        for (e, mut env) in envs::make_many(&plan.spec.name, n)?.into_iter().enumerate() {
             env.reset(Some(derive(seed, actor, e as u32, Stream::TrainEnv)));
             train.push(TrainEnv {
                 env,
@@ -534,9 +533,9 @@ impl ActorCore {
     /// Builds the evaluation envs on first use, seeded from `(S, a, e, eval)`.
     fn ensure_eval_envs(&mut self) -> Result<(), ActorError> {
         if self.eval.is_empty() {
-            for e in 0..self.n_envs {
+            for (e, env) in envs::make_many(&self.spec.name, self.n_envs)?.into_iter().enumerate() {
                 self.eval.push(EvalEnv {
-                    env: envs::make(&self.spec.name)?,
+                    env,
                     seed: derive(self.run_seed, self.actor_id.0, e as u32, Stream::EvalEnv),
                     seeded: false,
                     episode: None,

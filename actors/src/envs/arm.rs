@@ -19,6 +19,8 @@
 //! intent, a copy of the position at the moment of the strike or hit;
 //! [`ArmEnv::with_live_view_latch`] restores the original behaviour.
 
+use std::sync::Arc;
+
 use mujoco_rs::prelude::MjModel;
 use rand_chacha::ChaCha8Rng;
 
@@ -111,11 +113,16 @@ pub type ArmEnv = MujocoEnv<Arm>;
 impl ArmEnv {
     /// Compiles the model of `kind` and builds the env.
     pub fn new(kind: ArmKind) -> Result<Self, EnvError> {
-        let static_spec = StaticSpec::find(kind.name())?;
         let model = MjModel::from_xml_string(kind.xml()).map_err(|source| EnvError::Model {
             env: kind.name(),
             source,
         })?;
+        Self::with_model(kind, Arc::new(model))
+    }
+
+    /// Builds the env on `model`, compiled from `kind`'s MJCF (shared with other envs).
+    pub fn with_model(kind: ArmKind, model: Arc<MjModel>) -> Result<Self, EnvError> {
+        let static_spec = StaticSpec::find(kind.name())?;
         let (nq, nv) = kind.sizes();
         MujocoEnv::build(static_spec, model, nq, nv, |sim| {
             let [tip, object, goal] = kind.body_names();

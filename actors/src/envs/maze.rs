@@ -16,6 +16,7 @@
 //! `qpos = cell + U(−0.1, 0.1)²`, `qvel = N(0, 0.1²)²`. The target stays at the goal cell.
 
 use std::fmt::Write as _;
+use std::sync::Arc;
 
 use mujoco_rs::prelude::MjModel;
 use rand::Rng;
@@ -218,13 +219,20 @@ pub const MAX_SPEED: f64 = 5.0;
 impl MazeEnv {
     /// Generates and compiles the model of `kind` and builds the env.
     pub fn new(kind: MazeKind) -> Result<Self, EnvError> {
-        let static_spec = StaticSpec::find(kind.name())?;
         let layout = kind.layout()?;
         let model =
             MjModel::from_xml_string(&maze_xml(&layout)).map_err(|source| EnvError::Model {
                 env: kind.name(),
                 source,
             })?;
+        Self::with_model(kind, Arc::new(model))
+    }
+
+    /// Builds the env on `model`, generated and compiled from `kind`'s layout (shared with
+    /// other envs).
+    pub fn with_model(kind: MazeKind, model: Arc<MjModel>) -> Result<Self, EnvError> {
+        let static_spec = StaticSpec::find(kind.name())?;
+        let layout = kind.layout()?;
         MujocoEnv::build(static_spec, model, 2, 2, |_sim| {
             let target = [layout.goal.0 as f64, layout.goal.1 as f64];
             Ok(Maze {

@@ -12,6 +12,8 @@
 //! # The interface
 //! - [`spec`] gives a task's [`EnvSpec`] without touching MuJoCo (the learner sizes its networks
 //!   from it); [`make`] builds a runnable [`Env`].
+//!   [`make_many`] builds `n` of them on one compiled `MjModel` (each its own `MjData` and RNG),
+//!   as an actor does: one copy of the model in the cache instead of `n`.
 //! - [`Env::reset`]`(seed)` returns the first observation. `Some(seed)` reseeds the env's own RNG
 //!   (ChaCha8, `seed_from_u64`); `None` continues the current stream, as in gymnasium.
 //! - [`Env::step`]`(action)` returns a [`Step`] (`obs`, `reward`, `terminated`, `truncated`).
@@ -201,6 +203,24 @@ pub fn make(name: &str) -> Result<Box<dyn Env>, EnvError> {
     })
 }
 
+/// Builds `n` envs of the task called `name` on one compiled model: each has its own `MjData`
+/// and RNG, and all read the same immutable `MjModel` (compiled once; one copy in the cache
+/// instead of `n`). Each env behaves exactly as one from [`make`].
+pub fn make_many(name: &str, n: usize) -> Result<Vec<Box<dyn Env>>, EnvError> {
+    let static_spec = StaticSpec::find(name)?;
+    let model = Arc::new(compile_model(name)?);
+    (0..n)
+        .map(|_| -> Result<Box<dyn Env>, EnvError> {
+            let model = Arc::clone(&model);
+            Ok(match static_spec.family {
+                Family::Reacher(kind) => Box::new(reacher::ReacherEnv::with_model(kind, model)?),
+                Family::Arm(kind) => Box::new(arm::ArmEnv::with_model(kind, model)?),
+                Family::Maze(kind) => Box::new(maze::MazeEnv::with_model(kind, model)?),
+            })
+        })
+        .collect()
+}
+
 /// Compiles the MuJoCo model the task called `name` steps, the very one [`make`] uses (for the
 /// raw `mj_step` baseline of the benchmark, and for tests that read the model).
 pub fn compile_model(name: &str) -> Result<MjModel, EnvError> {
@@ -366,9 +386,9 @@ pub struct Sim {
 }
 
 impl Sim {
-    fn new(env: &'static str, model: MjModel, frame_skip: u32) -> Self {
+    fn new(env: &'static str, model: Arc<MjModel>, frame_skip: u32) -> Self {
         Sim {
-            data: MjData::new(Arc::new(model)),
+            data: MjData::new(model),
             env,
             frame_skip,
         }
@@ -561,7 +581,7 @@ pub const DEFAULT_SEED: u64 = 0;
 impl<T: Task> MujocoEnv<T> {
     fn build(
         static_spec: &'static StaticSpec,
-        model: MjModel,
+        model: Arc<MjModel>,
         nq: usize,
         nv: usize,
         make_task: impl FnOnce(&Sim) -> Result<T, EnvError>,

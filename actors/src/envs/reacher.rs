@@ -15,6 +15,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::{EnvError, MujocoEnv, Sim, StaticSpec, Task, dist3, sum_sq, uniform};
 use mujoco_rs::prelude::MjModel;
+use std::sync::Arc;
 
 use std::f64::consts::PI;
 
@@ -80,11 +81,16 @@ pub type ReacherEnv = MujocoEnv<Reacher>;
 impl ReacherEnv {
     /// Compiles the model of `kind` and builds the env.
     pub fn new(kind: ReacherKind) -> Result<Self, EnvError> {
-        let static_spec = StaticSpec::find(kind.name())?;
         let model = MjModel::from_xml_string(kind.xml()).map_err(|source| EnvError::Model {
             env: kind.name(),
             source,
         })?;
+        Self::with_model(kind, Arc::new(model))
+    }
+
+    /// Builds the env on `model`, compiled from `kind`'s MJCF (shared with other envs).
+    pub fn with_model(kind: ReacherKind, model: Arc<MjModel>) -> Result<Self, EnvError> {
+        let static_spec = StaticSpec::find(kind.name())?;
         let nq = kind.nq();
         MujocoEnv::build(static_spec, model, nq, nq, |sim| {
             let target = sim.body_id("target")?;
