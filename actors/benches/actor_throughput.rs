@@ -20,8 +20,10 @@
 //!   and the control, and drains the chunks on its own thread, counting the executed env steps
 //!   that arrive in a timed window after a warm-up.
 //!
-//! Rounds alternate bare, 1, 2, 4, bare (uniform) and the medians are reported (the machine is
-//! shared). Prints a table, then one JSON line (`bare_steps_per_s` is the baseline):
+//! A round measures bare, 1, bare, 2, bare, 4, bare (uniform); the steps/s columns are medians
+//! over the rounds, and an actor row's "vs bare" is the median of its ratios to the bare
+//! measurement just before it, so that the shared machine's changing load cancels out pair by
+//! pair. Prints a table, then one JSON line (`bare_steps_per_s` is the baseline):
 //! `{"bench":"actor_throughput","bare_steps_per_s":…,"n1_steps_per_s":…,"n2_steps_per_s":…,"n4_steps_per_s":…}`.
 //! Environment: `ACTOR_BENCH_ROUNDS` (default 5), `ACTOR_BENCH_SECONDS` (window per
 //! measurement, default 2.0), `ACTOR_BENCH_BIN` (the `actor` binary to measure, default this
@@ -401,19 +403,26 @@ fn main() {
     let mut bare_rates: Vec<Rate> = Vec::new();
     let mut bare_random_rates: Vec<Rate> = Vec::new();
     let mut actor_rates: [Vec<Rate>; 3] = Default::default();
+    // Each actor measurement right after its own bare one: the ratios are taken pair by pair,
+    // so that a change of the machine's load between measurements cancels out.
+    let mut ratios: [Vec<Rate>; 3] = Default::default();
     for round in 0..rounds {
-        bare_rates.push(bare(&spec, &policy_stream, seconds));
+        let r = |x: &Rate| format!("{:.0} ({:.0}/cpu-s)", x.wall, x.cpu);
+        let mut line = format!("round {round}:");
         for (i, n) in [1, 2, 4].into_iter().enumerate() {
-            actor_rates[i].push(actor(&spec, n, seconds));
+            let b = bare(&spec, &policy_stream, seconds);
+            let a = actor(&spec, n, seconds);
+            line += &format!(" bare {}, n{n} {};", r(&b), r(&a));
+            ratios[i].push(Rate {
+                wall: a.wall / b.wall,
+                cpu: a.cpu / b.cpu,
+            });
+            bare_rates.push(b);
+            actor_rates[i].push(a);
         }
         bare_random_rates.push(bare(&spec, &random_stream, seconds));
-        let r = |x: &Rate| format!("{:.0} ({:.0}/cpu-s)", x.wall, x.cpu);
         eprintln!(
-            "round {round}: bare {}, n1 {}, n2 {}, n4 {}, bare (uniform actions) {} env steps/s",
-            r(&bare_rates[round]),
-            r(&actor_rates[0][round]),
-            r(&actor_rates[1][round]),
-            r(&actor_rates[2][round]),
+            "{line} bare (uniform actions) {} env steps/s",
             r(&bare_random_rates[round])
         );
     }
@@ -446,15 +455,16 @@ fn main() {
         bare_random_m.cpu / bare_m.cpu,
         "-"
     );
-    for (n, rate) in [1usize, 2, 4].iter().zip(&medians) {
+    for ((n, rate), ratio) in [1usize, 2, 4].iter().zip(&medians).zip(&ratios) {
         let us = inference_us(&spec, *n);
+        let ratio = med(ratio);
         println!(
             "{:<34} {:>12.0} {:>9.3} {:>16.0} {:>9.3} {:>16}",
             format!("actor process, n = {n}"),
             rate.wall,
-            rate.wall / bare_m.wall,
+            ratio.wall,
             rate.cpu,
-            rate.cpu / bare_m.cpu,
+            ratio.cpu,
             format!("{us:.1} per round")
         );
     }
@@ -486,6 +496,7 @@ fn main() {
     }
     println!(
         "(steps/s: wall clock at the learner; steps/cpu-s: per CPU second of the stepping process; \
+         actor rows' vs bare: median over the rounds of each measurement over the bare one just before it; \
          inference: policy + noise + decoder for the n envs of one chunk boundary, in-process; \
          core rows: per CPU second, against the bare env with the same phase's actions)"
     );
