@@ -27,7 +27,8 @@
 //! `{"bench":"actor_throughput","bare_steps_per_s":…,"n1_steps_per_s":…,"n2_steps_per_s":…,"n4_steps_per_s":…}`.
 //! Environment: `ACTOR_BENCH_ROUNDS` (default 5), `ACTOR_BENCH_SECONDS` (window per
 //! measurement, default 2.0), `ACTOR_BENCH_BIN` (the `actor` binary to measure, default this
-//! build's; for comparing two builds under the same load).
+//! build's; for comparing two builds under the same load: only the actor rows measure it, the
+//! inference column and the core rows are always this build's).
 
 use std::hint::black_box;
 use std::process::{Command, Stdio};
