@@ -37,6 +37,10 @@
 //!   steps or at the episode's end, and the reset starts the next one), so one round = one
 //!   batched forward + one chunk per env. Control and weights are read between rounds only:
 //!   new weights never apply inside a chunk, and a signal never splits one.
+//! - **One wake-up of the learner per round.** The round's chunks and reports are published as
+//!   they are made and the learner is notified once, when the round is over
+//!   ([`ChunkSink::end_round`]): at `n` = 4 that is a quarter of the events (`sendto` calls) and
+//!   of the learner's wake-ups of one notification per chunk.
 //! - **Staging copy.** The endpoint fixes a chunk's header (`k_executed`, flags) when the chunk is
 //!   loaned, which is known only after stepping; each chunk is therefore assembled in a
 //!   preallocated staging buffer and copied into the loan (about 150 floats on Pusher).
@@ -264,17 +268,28 @@ pub trait ChunkSink {
     /// Sends one whole chunk: `payload` is laid out by the dims ([`protocol::chunk`]).
     fn send_chunk(&mut self, meta: &ChunkMeta, payload: &[f32]) -> Result<(), ProtocolError>;
     fn send_report(&mut self, report: &EpisodeReport) -> Result<(), ProtocolError>;
+    /// The end of a round: everything of the round has been sent. The endpoint wakes the
+    /// learner here, once per round.
+    fn end_round(&mut self) -> Result<(), ProtocolError> {
+        Ok(())
+    }
 }
 
+/// Publishes without waking the learner per message, and wakes it once at the end of the round
+/// (`protocol::actor`, "Waking the learner once per batch").
 impl ChunkSink for ActorEndpoint {
     fn send_chunk(&mut self, meta: &ChunkMeta, payload: &[f32]) -> Result<(), ProtocolError> {
         let mut loan = self.loan_chunk(*meta)?;
         loan.writer().payload_mut().copy_from_slice(payload);
-        loan.send()
+        loan.send_batched()
     }
 
     fn send_report(&mut self, report: &EpisodeReport) -> Result<(), ProtocolError> {
-        ActorEndpoint::send_report(self, report)
+        self.send_report_batched(report)
+    }
+
+    fn end_round(&mut self) -> Result<(), ProtocolError> {
+        self.wake_learner()
     }
 }
 
@@ -411,8 +426,7 @@ impl ActorCore {
         let n = plan.options.n_envs;
         let (seed, actor) = (plan.options.seed, plan.options.actor_id.0);
         let mut train = Vec::with_capacity(n);
-        for e in 0..n {
-            let mut env = envs::make(&plan.spec.name)?;
+        for (e, mut env) in envs::make_many(&plan.spec.name, n)?.into_iter().enumerate() {
             env.reset(Some(derive(seed, actor, e as u32, Stream::TrainEnv)));
             train.push(TrainEnv {
                 env,
@@ -520,15 +534,16 @@ impl ActorCore {
                 t.episode = Episode::new(id, version);
             }
         }
+        sink.end_round()?;
         Ok(())
     }
 
     /// Builds the evaluation envs on first use, seeded from `(S, a, e, eval)`.
     fn ensure_eval_envs(&mut self) -> Result<(), ActorError> {
         if self.eval.is_empty() {
-            for e in 0..self.n_envs {
+            for (e, env) in envs::make_many(&self.spec.name, self.n_envs)?.into_iter().enumerate() {
                 self.eval.push(EvalEnv {
-                    env: envs::make(&self.spec.name)?,
+                    env,
                     seed: derive(self.run_seed, self.actor_id.0, e as u32, Stream::EvalEnv),
                     seeded: false,
                     episode: None,
@@ -602,6 +617,7 @@ impl ActorCore {
                 ev.episode = None;
             }
         }
+        sink.end_round()?;
         Ok(())
     }
 }
