@@ -68,3 +68,26 @@ pub fn stderr(out: &Output) -> String {
 pub fn stdout(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
+
+/// A run id that no other test (or run) on this machine uses.
+pub fn unique_name(tag: &str) -> String {
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
+    format!("{tag}-{}-{}", std::process::id(), nanos % 1_000_000)
+}
+
+/// The iceoryx2 files of run `run` still present (its per-run prefix `acr_<run>_`).
+pub fn shm_files_of(run: &str) -> Vec<String> {
+    let prefix = format!("acr_{run}_");
+    let mut left = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for entry in entries.flatten() {
+                let name = entry.file_name().to_string_lossy().into_owned();
+                if name.contains(&prefix) {
+                    left.push(format!("{dir}/{name}"));
+                }
+            }
+        }
+    }
+    left
+}

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use acr_tests::{Scratch, bin};
+use acr_tests::{Scratch, bin, shm_files_of, unique_name};
 use serde_json::Value;
 
 fn config(name: &str, extra_actors: &str, total_env_steps: u64) -> String {
@@ -54,28 +54,6 @@ keep = 5
 "#
     )
 }
-
-fn unique_name(tag: &str) -> String {
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
-    format!("{tag}-{}-{}", std::process::id(), nanos % 1_000_000)
-}
-
-fn shm_files_of(run: &str) -> Vec<String> {
-    let prefix = format!("acr_{run}_");
-    let mut left = Vec::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
-        if let Ok(entries) = std::fs::read_dir(dir) {
-            for entry in entries.flatten() {
-                let name = entry.file_name().to_string_lossy().into_owned();
-                if name.contains(&prefix) {
-                    left.push(format!("{dir}/{name}"));
-                }
-            }
-        }
-    }
-    left
-}
-
 fn read_lines(path: &Path) -> Vec<Value> {
     std::fs::read_to_string(path)
         .unwrap_or_default()

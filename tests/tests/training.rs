@@ -4,7 +4,7 @@
 
 use std::collections::BTreeSet;
 
-use acr_tests::{Scratch, run_in, stderr, stdout};
+use acr_tests::{Scratch, run_in, shm_files_of, stderr, stdout, unique_name};
 use serde_json::Value;
 
 /// A run small enough for CI: a few thousand environment steps of reacher-vertical, narrow
@@ -48,28 +48,6 @@ batch_size = 32
 buffer_size = 10000
 "#
     )
-}
-
-/// A run id that no other test (or run) on this machine uses.
-fn unique_name(tag: &str) -> String {
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
-    format!("{tag}-{}-{}", std::process::id(), nanos % 1_000_000)
-}
-
-fn shm_files_of(run: &str) -> Vec<String> {
-    let prefix = format!("acr_{run}_");
-    let mut left = Vec::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
-        if let Ok(entries) = std::fs::read_dir(dir) {
-            for entry in entries.flatten() {
-                let name = entry.file_name().to_string_lossy().into_owned();
-                if name.contains(&prefix) {
-                    left.push(format!("{dir}/{name}"));
-                }
-            }
-        }
-    }
-    left
 }
 
 fn read_metrics(dir: &std::path::Path) -> Vec<Value> {
@@ -156,7 +134,7 @@ fn ctrl_c_during_pretraining_stops_the_run_cleanly() {
     let config = tiny_config(&name, "acr").replace("pretrain_encoder_steps = 40", "pretrain_encoder_steps = 1000000");
     let config = dir.write("run.toml", &config);
     let run_dir = dir.path().join("run");
-    let mut child = std::process::Command::new(acr_tests::bin("learner"))
+    let child = std::process::Command::new(acr_tests::bin("learner"))
         .args(["--config", config.to_str().unwrap(), "--run-dir", run_dir.to_str().unwrap()])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
