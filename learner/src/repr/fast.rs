@@ -652,10 +652,10 @@ fn relu_inplace(x: &mut [f32]) {
 
 /// `dx ⊙= (y > 0)`.
 fn relu_bwd(dx: &mut [f32], y: &[f32]) {
+    // A select rather than a branch: the sign of `y` is as good as random, and a branch on
+    // it mispredicts half the time.
     for (d, &v) in dx.iter_mut().zip(y) {
-        if v <= 0.0 {
-            *d = 0.0;
-        }
+        *d = if v > 0.0 { *d } else { 0.0 };
     }
 }
 
@@ -1110,8 +1110,8 @@ fn model_input(
 }
 
 /// The gradients of one encoder + model step (the sum of the encoder loss and the model loss,
-/// as the burn path back-propagates it), into `grads` (one per parameter of `p`), and the
-/// losses. Dropout masks and the cyclic permutation come from `rng` in the burn path's order.
+/// as the burn path back-propagates it), into `grads` (one per parameter of `p`; every one is
+/// overwritten, so the buffers can be reused from step to step), and the losses. Dropout masks and the cyclic permutation come from `rng` in the burn path's order.
 pub fn step_grads(
     p: &HostParams,
     inp: &StepInput<'_>,
