@@ -81,14 +81,50 @@ impl FusedAdam {
         let bc2_sqrt = (1.0 - b2.powi(state.t)).sqrt();
         let step = lr / bc1;
         let decay = 1.0 - lr * self.weight_decay;
-        let eps = self.epsilon;
-        for (((wi, &gi), mi), vi) in w.iter_mut().zip(g).zip(&mut state.m).zip(&mut state.v) {
-            *mi = b1 * *mi + (1.0 - b1) * gi;
-            *vi = b2 * *vi + (1.0 - b2) * gi * gi;
-            let denom = vi.sqrt() / bc2_sqrt + eps;
-            *wi = *wi * decay - step * *mi / denom;
+        let c = Coeffs {
+            b1,
+            b2,
+            bc2_sqrt,
+            step,
+            decay,
+            eps: self.epsilon,
+        };
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            unsafe { adam_pass_avx2(&c, w, g, &mut state.m, &mut state.v) };
+            return;
         }
+        adam_pass(&c, w, g, &mut state.m, &mut state.v);
     }
+}
+
+/// The scalars of one Adam step.
+struct Coeffs {
+    b1: f32,
+    b2: f32,
+    bc2_sqrt: f32,
+    step: f32,
+    decay: f32,
+    eps: f32,
+}
+
+/// The element-wise pass: the same arithmetic in the same order with or without AVX2 (no
+/// fused multiply-adds), so both give the same bits.
+#[inline(always)]
+fn adam_pass(c: &Coeffs, w: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    for (((wi, &gi), mi), vi) in w.iter_mut().zip(g).zip(m).zip(v) {
+        *mi = c.b1 * *mi + (1.0 - c.b1) * gi;
+        *vi = c.b2 * *vi + (1.0 - c.b2) * gi * gi;
+        let denom = vi.sqrt() / c.bc2_sqrt + c.eps;
+        *wi = *wi * c.decay - c.step * *mi / denom;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn adam_pass_avx2(c: &Coeffs, w: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    adam_pass(c, w, g, m, v);
 }
 
 struct StepMapper<'a> {

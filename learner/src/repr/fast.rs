@@ -29,7 +29,7 @@ use burn::optim::GradientsParams;
 use burn::tensor::{Tensor, TensorData};
 use rand::{Rng, RngCore};
 
-use super::encoder::{CausalTransformer, dropout_mask};
+use super::encoder::{CausalTransformer, dropout_mask_into};
 use super::models::BisimModels;
 
 /// burn's `LayerNormConfig` default.
@@ -375,6 +375,7 @@ fn gemm(
 }
 
 /// `y[rows, dout] = x[rows, din] · W + b` (burn's `[din, dout]` weight).
+#[inline(always)]
 fn linear_fwd(x: &[f32], rows: usize, l: Lin, p: &HostParams, y: &mut [f32]) {
     let b = p.data(l.b);
     for row in y[..rows * l.dout].chunks_exact_mut(l.dout) {
@@ -399,6 +400,7 @@ fn linear_fwd(x: &[f32], rows: usize, l: Lin, p: &HostParams, y: &mut [f32]) {
 /// `dW = xᵀ dy`, `db = Σ_rows dy` (both overwritten), and `dx = dy Wᵀ` when asked
 /// (overwritten, or added with `acc_dx`).
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn linear_bwd(
     x: &[f32],
     dy: &[f32],
@@ -451,6 +453,7 @@ fn linear_bwd(
 /// The fused QKV layer of the pruned last block: `K`, `V` for all `rows·k` tokens, `Q` for
 /// each sample's last token only (the other rows' `Q` columns are left as they were and never
 /// read).
+#[inline(always)]
 fn qkv_last_fwd(a: &[f32], rows: usize, k: usize, l: Lin, p: &HostParams, qkv: &mut [f32]) {
     let d = l.din;
     let (w, b) = (p.data(l.w), p.data(l.b));
@@ -492,6 +495,7 @@ fn qkv_last_fwd(a: &[f32], rows: usize, k: usize, l: Lin, p: &HostParams, qkv: &
 /// Backward of [`qkv_last_fwd`]: `dW`, `db` overwritten, `da` overwritten. `dqkv`'s `Q`
 /// columns are zero outside the last tokens.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn qkv_last_bwd(
     a: &[f32],
     dqkv: &[f32],
@@ -574,6 +578,7 @@ fn qkv_last_bwd(
 
 /// Layer norm over rows of width `d`: saves `x̂` and `1/σ` for the backward.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn ln_fwd(
     x: &[f32],
     rows: usize,
@@ -587,8 +592,8 @@ fn ln_fwd(
     let (g, b) = (p.data(l.g), p.data(l.b));
     for r in 0..rows {
         let xr = &x[r * d..(r + 1) * d];
-        let mean = xr.iter().sum::<f32>() / d as f32;
-        let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+        let mean = lanes(xr, |v| v) / d as f32;
+        let var = lanes(xr, |v| (v - mean) * (v - mean)) / d as f32;
         let rs = 1.0 / (var + LN_EPS).sqrt();
         rstd[r] = rs;
         let xh = &mut xhat[r * d..(r + 1) * d];
@@ -603,6 +608,7 @@ fn ln_fwd(
 
 /// Layer-norm backward: `dx` (overwritten, or added with `acc`), `dγ`, `dβ` (overwritten).
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn ln_bwd(
     dy: &[f32],
     xhat: &[f32],
@@ -624,15 +630,12 @@ fn ln_bwd(
     for r in 0..rows {
         let dyr = &dy[r * d..(r + 1) * d];
         let xh = &xhat[r * d..(r + 1) * d];
-        let (mut m1, mut m2) = (0.0f32, 0.0f32);
         for j in 0..d {
-            let dxh = dyr[j] * g[j];
-            m1 += dxh;
-            m2 += dxh * xh[j];
             dg[j] += dyr[j] * xh[j];
             db[j] += dyr[j];
         }
-        let (m1, m2) = (m1 * inv_d, m2 * inv_d);
+        let m1 = dot(dyr, g) * inv_d;
+        let m2 = dot3(dyr, g, xh) * inv_d;
         let rs = rstd[r];
         let dxr = &mut dx[r * d..(r + 1) * d];
         for j in 0..d {
@@ -644,6 +647,7 @@ fn ln_bwd(
     grads[l.b] = db;
 }
 
+#[inline(always)]
 fn relu_inplace(x: &mut [f32]) {
     for v in x {
         *v = v.max(0.0);
@@ -651,14 +655,18 @@ fn relu_inplace(x: &mut [f32]) {
 }
 
 /// `dx ⊙= (y > 0)`.
+#[inline(always)]
 fn relu_bwd(dx: &mut [f32], y: &[f32]) {
-    // A select rather than a branch: the sign of `y` is as good as random, and a branch on
-    // it mispredicts half the time.
+    // A bit mask rather than a branch (the sign of `y` is as good as random, and a branch on
+    // it mispredicts half the time) or a select (which compiles to masked stores, slow on
+    // some CPUs).
     for (d, &v) in dx.iter_mut().zip(y) {
-        *d = if v > 0.0 { *d } else { 0.0 };
+        let keep = if v > 0.0 { u32::MAX } else { 0 };
+        *d = f32::from_bits(d.to_bits() & keep);
     }
 }
 
+#[inline(always)]
 fn mul_inplace(x: &mut [f32], m: Option<&Vec<f32>>) {
     if let Some(m) = m {
         for (v, s) in x.iter_mut().zip(m) {
@@ -667,7 +675,47 @@ fn mul_inplace(x: &mut [f32], m: Option<&Vec<f32>>) {
     }
 }
 
-#[inline]
+// The reductions below keep eight partial sums (element `i` into lane `i mod 8`, the tail
+// after the last full eight added in order) and add them up at the end: a fixed order, so the
+// result does not depend on the vector width, that vectorises where a running sum cannot.
+
+/// `Σ f(x_i)`.
+#[inline(always)]
+fn lanes(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let c = x.chunks_exact(8);
+    let rest = c.remainder();
+    for v in c {
+        for l in 0..8 {
+            acc[l] += f(v[l]);
+        }
+    }
+    let mut s = acc.iter().sum::<f32>();
+    for &v in rest {
+        s += f(v);
+    }
+    s
+}
+
+/// `Σ a_i b_i c_i`.
+#[inline(always)]
+fn dot3(a: &[f32], b: &[f32], c: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb, cc) = (a.chunks_exact(8), b.chunks_exact(8), c.chunks_exact(8));
+    let (ra, rb, rc) = (ca.remainder(), cb.remainder(), cc.remainder());
+    for ((x, y), z) in ca.zip(cb).zip(cc) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l] * z[l];
+        }
+    }
+    let mut s = acc.iter().sum::<f32>();
+    for ((x, y), z) in ra.iter().zip(rb).zip(rc) {
+        s += x * y * z;
+    }
+    s
+}
+
+#[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
@@ -684,7 +732,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     s
 }
 
-#[inline]
+#[inline(always)]
 fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
     for (v, &u) in y.iter_mut().zip(x) {
         *v += alpha * u;
@@ -729,11 +777,20 @@ struct EncoderCache {
     latent: Vec<f32>,
 }
 
-fn masks(len: usize, p: f64, rng: &mut dyn RngCore) -> Option<Vec<f32>> {
-    dropout_mask(len, p, rng)
+/// A dropout mask of `len` elements in a workspace buffer (the same draws as the burn path's
+/// `dropout_mask`), or `None` when dropout is off.
+#[inline(always)]
+fn masks(len: usize, p: f64, rng: &mut dyn RngCore, ws: &mut Workspace) -> Option<Vec<f32>> {
+    if p <= 0.0 {
+        return None;
+    }
+    let mut m = ws.get(len);
+    dropout_mask_into(&mut m, p, rng);
+    Some(m)
 }
 
 /// `E_φ` over `rows` chunks `x: [rows, k, act_dim]`, dropout on (the training forward).
+#[inline(always)]
 fn encoder_fwd(
     p: &HostParams,
     x: &[f32],
@@ -760,7 +817,7 @@ fn encoder_fwd(
             *v += e;
         }
     }
-    let emb_mask = masks(nt * d, pdrop, rng);
+    let emb_mask = masks(nt * d, pdrop, rng, ws);
     mul_inplace(&mut h, emb_mask.as_ref());
 
     let n_blocks = lay.blocks.len();
@@ -804,7 +861,7 @@ fn encoder_fwd(
                 }
             }
         }
-        let att_mask = masks(att.len(), pdrop, rng);
+        let att_mask = masks(att.len(), pdrop, rng, ws);
         let mut att_d = ws.get(att.len());
         att_d.copy_from_slice(&att);
         mul_inplace(&mut att_d, att_mask.as_ref());
@@ -826,7 +883,7 @@ fn encoder_fwd(
         // h1 = resid + dropout(proj(ctx))
         let mut h1 = ws.get(nq * d);
         linear_fwd(&ctx, nq, b.proj, p, &mut h1);
-        let proj_mask = masks(nq * d, pdrop, rng);
+        let proj_mask = masks(nq * d, pdrop, rng, ws);
         mul_inplace(&mut h1, proj_mask.as_ref());
         for s in 0..rows {
             for qi in 0..q {
@@ -847,7 +904,7 @@ fn encoder_fwd(
         relu_inplace(&mut f);
         let mut out = ws.get(nq * d);
         linear_fwd(&f, nq, b.ff_out, p, &mut out);
-        let ff_mask = masks(nq * d, pdrop, rng);
+        let ff_mask = masks(nq * d, pdrop, rng, ws);
         mul_inplace(&mut out, ff_mask.as_ref());
         for (v, u) in out.iter_mut().zip(&h1) {
             *v += u;
@@ -894,6 +951,7 @@ fn encoder_fwd(
 }
 
 /// Backward of the encoder from `dlatent: [rows, latent]`; writes every encoder gradient.
+#[inline(always)]
 fn encoder_bwd(
     p: &HostParams,
     cache: EncoderCache,
@@ -1023,6 +1081,12 @@ fn encoder_bwd(
         for buf in [dh1, du, dctx, df, dqkv, da] {
             ws.put(buf);
         }
+        for buf in [bc.att_mask, bc.proj_mask, bc.ff_mask]
+            .into_iter()
+            .flatten()
+        {
+            ws.put(buf);
+        }
         for buf in [
             bc.h_in, bc.xhat_1, bc.rstd_1, bc.a, bc.qkv, bc.att, bc.att_d, bc.ctx, bc.h1,
             bc.xhat_2, bc.rstd_2, bc.c, bc.f,
@@ -1043,6 +1107,9 @@ fn encoder_bwd(
     }
     ws.put(dh_out);
     ws.put(cache.x);
+    if let Some(m) = cache.emb_mask {
+        ws.put(m);
+    }
 }
 
 /// Saved activations of `P̂` and `R̂` on one input.
@@ -1059,6 +1126,7 @@ struct ModelCache {
 }
 
 /// `P̂(s_t, c̄)` and `R̂(s_t, c̄)` for `xin = [s_t, c̄]` rows.
+#[inline(always)]
 fn models_fwd(p: &HostParams, xin: Vec<f32>, n: usize, ws: &mut Workspace) -> ModelCache {
     let lay = &p.layout;
     let hdim = lay.p_in.dout;
@@ -1092,6 +1160,7 @@ fn models_fwd(p: &HostParams, xin: Vec<f32>, n: usize, ws: &mut Workspace) -> Mo
     }
 }
 
+#[inline(always)]
 fn model_input(
     s_t: &[f32],
     latent: &[f32],
@@ -1112,7 +1181,40 @@ fn model_input(
 /// The gradients of one encoder + model step (the sum of the encoder loss and the model loss,
 /// as the burn path back-propagates it), into `grads` (one per parameter of `p`; every one is
 /// overwritten, so the buffers can be reused from step to step), and the losses. Dropout masks and the cyclic permutation come from `rng` in the burn path's order.
+///
+/// On an x86-64 CPU with AVX2 the whole step (everything but the `gemm` calls, which choose
+/// their own kernels) is compiled a second time for AVX2 and chosen at run time; the
+/// arithmetic is the same, in the same order (no fused multiply-adds), so both give the same
+/// bits.
 pub fn step_grads(
+    p: &HostParams,
+    inp: &StepInput<'_>,
+    grads: &mut [Vec<f32>],
+    ws: &mut Workspace,
+    rng: &mut dyn RngCore,
+) -> StepLosses {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { step_grads_avx2(p, inp, grads, ws, rng) };
+    }
+    step_grads_impl(p, inp, grads, ws, rng)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn step_grads_avx2(
+    p: &HostParams,
+    inp: &StepInput<'_>,
+    grads: &mut [Vec<f32>],
+    ws: &mut Workspace,
+    rng: &mut dyn RngCore,
+) -> StepLosses {
+    step_grads_impl(p, inp, grads, ws, rng)
+}
+
+#[inline(always)]
+fn step_grads_impl(
     p: &HostParams,
     inp: &StepInput<'_>,
     grads: &mut [Vec<f32>],
@@ -1280,6 +1382,7 @@ pub fn step_grads(
     }
 }
 
+#[inline(always)]
 fn release_models(m: ModelCache, ws: &mut Workspace) {
     for buf in [m.xin, m.xhat, m.rstd, m.r, m.pred, m.y1, m.y2, m.rew] {
         ws.put(buf);
@@ -1294,4 +1397,119 @@ pub(crate) fn cyclic_permutation(n: usize, rng: &mut dyn RngCore) -> Vec<usize> 
         perm.swap(i, j);
     }
     perm
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::Device;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::repr::config::AcrConfig;
+
+    /// Widths that are not multiples of 8, so every reduction has a tail.
+    fn setup() -> (HostParams, Vec<Vec<f32>>) {
+        let device = Device::flex();
+        let cfg = AcrConfig {
+            k: 3,
+            d_model: 20,
+            d_ff: 36,
+            n_layers: 2,
+            n_heads: 2,
+            dropout: 0.1,
+            model_hidden: 24,
+            ..AcrConfig::default()
+        };
+        let enc = CausalTransformer::new(&cfg, 3, 3, &device);
+        let models = BisimModels::new(5, 3, cfg.model_hidden, &device);
+        let host = HostParams::extract(&enc, &models);
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let n = 7;
+        let data = [n * 5, n * 5, n, n * 3 * 3]
+            .map(|len| (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect());
+        (host, data.into())
+    }
+
+    fn run(
+        host: &HostParams,
+        data: &[Vec<f32>],
+        grads: &mut [Vec<f32>],
+        ws: &mut Workspace,
+        avx2: bool,
+    ) -> (StepLosses, Vec<u64>) {
+        let inp = StepInput {
+            n: 7,
+            k: 3,
+            obs_dim: 5,
+            act_dim: 3,
+            s_t: &data[0],
+            s_tk: &data[1],
+            reward: &data[2],
+            chunk: &data[3],
+            chunk_j: None,
+            gamma: 0.99,
+            acb: true,
+            model_grad_into_encoder: true,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let losses = if avx2 {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: only called where the CPU has AVX2.
+            unsafe {
+                step_grads_avx2(host, &inp, grads, ws, &mut rng)
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            unreachable!()
+        } else {
+            step_grads_impl(host, &inp, grads, ws, &mut rng)
+        };
+        // Where the random stream ended: both must draw the same amount.
+        (losses, vec![rng.next_u64()])
+    }
+
+    fn bits(losses: &StepLosses, grads: &[Vec<f32>]) -> Vec<u32> {
+        let mut out = vec![
+            losses.encoder_loss.unwrap().to_bits(),
+            losses.transition_loss.to_bits(),
+            losses.reward_loss.to_bits(),
+            losses.mean_d_hat.unwrap().to_bits(),
+        ];
+        out.extend(grads.iter().flatten().map(|g| g.to_bits()));
+        out
+    }
+
+    /// Reused (dirty) workspace buffers and gradient buffers full of NaN give the bits of a
+    /// fresh workspace and zeroed gradients, and the AVX2 build of the step gives the bits of
+    /// the plain one.
+    #[test]
+    fn reused_buffers_and_the_avx2_build_give_the_same_bits() {
+        let (host, data) = setup();
+        let mut ws = Workspace::default();
+        let mut grads = host.zero_grads();
+        let (l, end) = run(&host, &data, &mut grads, &mut ws, false);
+        let reference = bits(&l, &grads);
+        assert!(grads.iter().flatten().all(|g| g.is_finite()));
+        assert!(grads.iter().flatten().any(|g| *g != 0.0));
+
+        for g in &mut grads {
+            g.fill(f32::NAN);
+        }
+        let (l, end_again) = run(&host, &data, &mut grads, &mut ws, false);
+        assert_eq!(end, end_again);
+        assert!(
+            bits(&l, &grads) == reference,
+            "reused buffers changed the step"
+        );
+
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            for g in &mut grads {
+                g.fill(f32::NAN);
+            }
+            let (l, end_avx2) = run(&host, &data, &mut grads, &mut ws, true);
+            assert_eq!(end, end_avx2);
+            assert!(bits(&l, &grads) == reference, "the AVX2 build differs");
+        }
+    }
 }
