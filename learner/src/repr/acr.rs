@@ -68,8 +68,6 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 use protocol::snapshot::{DecoderLayout, SnapshotLayout};
 use rand::RngCore;
 
-use std::collections::HashMap;
-
 use super::adam::FusedAdam;
 use super::config::{AcrConfig, PairSource, RangeSource};
 use super::decoder::ChunkDecoder;
@@ -104,6 +102,8 @@ pub struct Acr {
     step_backend: StepBackend,
     /// The plain-Rust step's activation buffers, reused from step to step.
     workspace: fast::Workspace,
+    /// The plain-Rust step's gradient buffers (every one overwritten by a step), reused.
+    grads: Vec<Vec<f32>>,
 }
 
 /// Which implementation computes the encoder + model step of a Transformer encoder. Both
@@ -168,6 +168,7 @@ impl Acr {
             range_reference: None,
             step_backend: StepBackend::Fast,
             workspace: fast::Workspace::default(),
+            grads: Vec::new(),
         })
     }
 
@@ -222,27 +223,30 @@ impl Acr {
         self.check_step_input(batch, chunks_j)?;
         let encoder = self.encoder.take().expect("encoder present");
         let models = self.models.take().expect("models present");
-        let (metrics, encoder, models) = match &encoder {
-            ChunkEncoder::Transformer(t) => {
-                let host = HostParams::extract(t, &models);
-                let (metrics, grads) = match self.step_backend {
-                    StepBackend::Fast => {
-                        let mut grads = host.zero_grads();
-                        let mut ws = std::mem::take(&mut self.workspace);
-                        let m = self.fast_grads(&host, batch, chunks_j, &mut grads, &mut ws, rng);
-                        self.workspace = ws;
-                        (m, grads)
-                    }
-                    StepBackend::Burn => {
-                        let (m, mut ge, mut gm) =
-                            self.burn_grads(&encoder, &models, batch, chunks_j, rng);
-                        (m, host.grads_from_burn(&mut ge, &mut gm))
-                    }
-                };
-                let (encoder, models) = self.apply_host(host, grads, encoder, models);
-                (metrics, encoder, models)
+        let (metrics, encoder, models) = match (encoder, self.step_backend) {
+            (ChunkEncoder::Transformer(t), StepBackend::Fast) => {
+                let (mut host, t, models) = HostParams::take(t, models);
+                let mut grads = std::mem::take(&mut self.grads);
+                if grads.len() != host.params.len() {
+                    grads = host.zero_grads();
+                }
+                let mut ws = std::mem::take(&mut self.workspace);
+                let m = self.fast_grads(&host, batch, chunks_j, &mut grads, &mut ws, rng);
+                self.workspace = ws;
+                self.adam_host(&mut host, &grads);
+                self.grads = grads;
+                let encoder = ChunkEncoder::Transformer(host.put_back(t));
+                (m, encoder, host.put_back(models))
             }
-            ChunkEncoder::Mlp(_) => {
+            (ChunkEncoder::Transformer(t), StepBackend::Burn) => {
+                let mut host = HostParams::extract(&t, &models);
+                let encoder = ChunkEncoder::Transformer(t);
+                let (m, mut ge, mut gm) = self.burn_grads(&encoder, &models, batch, chunks_j, rng);
+                let grads = host.grads_from_burn(&mut ge, &mut gm);
+                self.adam_host(&mut host, &grads);
+                (m, host.put_back(encoder), host.put_back(models))
+            }
+            (encoder @ ChunkEncoder::Mlp(_), _) => {
                 let (m, ge, gm) = self.burn_grads(&encoder, &models, batch, chunks_j, rng);
                 let encoder = self.encoder_optim.step(self.cfg.encoder_lr, encoder, ge);
                 let models = self.model_optim.step(self.cfg.model_lr, models, gm);
@@ -375,32 +379,16 @@ impl Acr {
         }
     }
 
-    /// The fused Adam/AdamW on the host copies, then the new values into the modules.
-    fn apply_host(
-        &mut self,
-        host: HostParams,
-        grads: Vec<Vec<f32>>,
-        encoder: ChunkEncoder,
-        models: BisimModels,
-    ) -> (ChunkEncoder, BisimModels) {
-        let mut enc_values = HashMap::new();
-        let mut model_values = HashMap::new();
-        for (p, g) in host.params.into_iter().zip(grads) {
-            let mut data = p.data;
-            if p.encoder {
-                self.encoder_optim
-                    .step_host(self.cfg.encoder_lr, p.id, &mut data, &g);
-                enc_values.insert(p.id, data);
+    /// The fused Adam/AdamW on the host copies, in place.
+    fn adam_host(&mut self, host: &mut HostParams, grads: &[Vec<f32>]) {
+        for (p, g) in host.params.iter_mut().zip(grads) {
+            let (optim, lr) = if p.encoder {
+                (&mut self.encoder_optim, self.cfg.encoder_lr)
             } else {
-                self.model_optim
-                    .step_host(self.cfg.model_lr, p.id, &mut data, &g);
-                model_values.insert(p.id, data);
-            }
+                (&mut self.model_optim, self.cfg.model_lr)
+            };
+            optim.step_host(lr, p.id, &mut p.data, g);
         }
-        (
-            fast::write_back(encoder, &mut enc_values),
-            fast::write_back(models, &mut model_values),
-        )
     }
 
     /// The burn reference: forward on the autodiff device, `backward()`, and the gradients of

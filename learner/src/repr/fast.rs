@@ -10,10 +10,12 @@
 //! ReLU, dropout, residuals and their backward) is one loop.
 //!
 //! Parameters and optimiser moments stay where they are (the burn modules and
-//! [`super::adam::FusedAdam`], keyed by parameter id): a step copies the parameters out
-//! ([`HostParams::extract`]), computes the gradients here, runs the fused Adam on the host and
-//! writes the parameters back ([`write_back`]). So `encode`, `decode`, `export_into` and any
-//! save/load of the burn state see exactly what was trained.
+//! [`super::adam::FusedAdam`], keyed by parameter id): a step moves the parameters out of the
+//! modules ([`HostParams::take`]; burn hands over its buffers without a copy when nothing else
+//! holds them), computes the gradients here, runs the fused Adam on the host in place and moves
+//! the buffers back ([`HostParams::put_back`]). So `encode`, `decode`, `export_into` and any
+//! save/load of the burn state see exactly what was trained, and a step neither copies nor
+//! allocates the parameters.
 //!
 //! # Deviations and decisions
 //! - Layer norms use burn's `ε = 1e-5` and the biased variance, as `burn::nn::LayerNorm`.
@@ -26,7 +28,7 @@ use std::collections::HashMap;
 use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::nn::{LayerNorm, Linear};
 use burn::optim::GradientsParams;
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 use rand::{Rng, RngCore};
 
 use super::encoder::{CausalTransformer, dropout_mask_into};
@@ -45,6 +47,9 @@ pub struct HostParam {
     pub data: Vec<f32>,
     /// Part of `E_φ` (the encoder's optimiser) rather than of `P̂`, `R̂`.
     pub encoder: bool,
+    /// How the tensor is rebuilt by [`HostParams::put_back`].
+    require_grad: bool,
+    autodiff: bool,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -93,6 +98,8 @@ pub struct HostParams {
     layout: Layout,
     heads: usize,
     dropout: f64,
+    /// The modules' device without autodiff (where `put_back` builds the tensors).
+    device: Device,
 }
 
 fn host_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
@@ -103,9 +110,11 @@ fn host_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
         .expect("f32 parameter")
 }
 
-#[derive(Default)]
 struct Builder {
     params: Vec<HostParam>,
+    /// Copy the values (`extract`), or leave them empty for `take` to move in.
+    copy: bool,
+    device: Option<Device>,
 }
 
 impl Builder {
@@ -116,11 +125,15 @@ impl Builder {
         encoder: bool,
     ) -> usize {
         let t = p.val();
+        self.device
+            .get_or_insert_with(|| t.clone().inner().device());
         self.params.push(HostParam {
             name,
             id: p.id,
             shape: t.dims().to_vec(),
-            data: host_vec(t),
+            require_grad: t.is_require_grad(),
+            autodiff: t.is_autodiff(),
+            data: if self.copy { host_vec(t) } else { Vec::new() },
             encoder,
         });
         self.params.len() - 1
@@ -145,7 +158,56 @@ impl Builder {
 impl HostParams {
     /// Copies the parameters of a Transformer encoder and the models to the host.
     pub fn extract(enc: &CausalTransformer, models: &BisimModels) -> Self {
-        let mut b = Builder::default();
+        Self::build(enc, models, true)
+    }
+
+    /// Moves the parameters out of the modules (burn's buffers without a copy where nothing
+    /// else holds them), leaving empty placeholders in their place: the modules are unusable
+    /// until [`Self::put_back`] returns the values to them.
+    pub fn take(
+        enc: CausalTransformer,
+        models: BisimModels,
+    ) -> (Self, CausalTransformer, BisimModels) {
+        let mut host = Self::build(&enc, &models, false);
+        let index: HashMap<ParamId, usize> = host
+            .params
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p.id, i))
+            .collect();
+        let mut take = Take {
+            index: &index,
+            params: &mut host.params,
+            device: &host.device,
+        };
+        let enc = enc.map(&mut take);
+        let models = models.map(&mut take);
+        (host, enc, models)
+    }
+
+    /// Gives every parameter's values back to `module` (the modules [`Self::take`] emptied, or
+    /// any with the same parameter ids, whose values it replaces), keeping ids, shapes and
+    /// autodiff settings. The values move: this copy's `data` is empty afterwards.
+    pub fn put_back<M: Module>(&mut self, module: M) -> M {
+        let index: HashMap<ParamId, usize> = self
+            .params
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p.id, i))
+            .collect();
+        module.map(&mut PutBack {
+            index: &index,
+            params: &mut self.params,
+            device: &self.device,
+        })
+    }
+
+    fn build(enc: &CausalTransformer, models: &BisimModels, copy: bool) -> Self {
+        let mut b = Builder {
+            params: Vec::new(),
+            copy,
+            device: None,
+        };
         let embed = b.lin("encoder.embed_action", &enc.embed_action, true);
         let step = b.param("encoder.embed_step".into(), &enc.embed_step, true);
         let blocks = enc
@@ -185,6 +247,7 @@ impl HostParams {
             layout,
             heads: enc.n_heads,
             dropout: enc.dropout,
+            device: b.device.expect("the encoder has parameters"),
         }
     }
 
@@ -221,31 +284,43 @@ impl HostParams {
     }
 }
 
-/// Replaces the values of the parameters whose ids are in `values` (same shapes), keeping
-/// their ids and autodiff settings.
-pub fn write_back<M: Module>(module: M, values: &mut HashMap<ParamId, Vec<f32>>) -> M {
-    module.map(&mut Replace { values })
+struct Take<'a> {
+    index: &'a HashMap<ParamId, usize>,
+    params: &'a mut [HostParam],
+    device: &'a Device,
 }
 
-struct Replace<'a> {
-    values: &'a mut HashMap<ParamId, Vec<f32>>,
-}
-
-impl ModuleMapper for Replace<'_> {
+impl ModuleMapper for Take<'_> {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let (id, tensor, mapper) = param.consume();
-        let Some(v) = self.values.remove(&id) else {
+        let Some(&i) = self.index.get(&id) else {
             return Param::from_mapped_value(id, tensor, mapper);
         };
-        let require_grad = tensor.is_require_grad();
-        let autodiff = tensor.is_autodiff();
-        let shape = tensor.shape();
-        let device = tensor.inner().device();
-        let mut updated = Tensor::<D>::from_data(TensorData::new(v, shape), &device);
-        if autodiff {
+        self.params[i].data = host_vec(tensor);
+        let empty = Tensor::<D>::from_data(TensorData::new(Vec::<f32>::new(), [0; D]), self.device);
+        Param::from_mapped_value(id, empty, mapper)
+    }
+}
+
+struct PutBack<'a> {
+    index: &'a HashMap<ParamId, usize>,
+    params: &'a mut [HostParam],
+    device: &'a Device,
+}
+
+impl ModuleMapper for PutBack<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, mapper) = param.consume();
+        let Some(&i) = self.index.get(&id) else {
+            return Param::from_mapped_value(id, tensor, mapper);
+        };
+        let p = &mut self.params[i];
+        let data = TensorData::new(std::mem::take(&mut p.data), p.shape.clone());
+        let mut updated = Tensor::<D>::from_data(data, self.device);
+        if p.autodiff {
             updated = Tensor::from_inner(updated);
         }
-        if require_grad {
+        if p.require_grad {
             updated = updated.require_grad();
         }
         Param::from_mapped_value(id, updated, mapper)
