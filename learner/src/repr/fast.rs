@@ -1255,7 +1255,8 @@ fn model_input(
 
 /// The gradients of one encoder + model step (the sum of the encoder loss and the model loss,
 /// as the burn path back-propagates it), into `grads` (one per parameter of `p`; every one is
-/// overwritten, so the buffers can be reused from step to step), and the losses. Dropout masks and the cyclic permutation come from `rng` in the burn path's order.
+/// overwritten, so the buffers can be reused from step to step), and the losses. Dropout masks
+/// and the cyclic permutation come from `rng` in the burn path's order.
 ///
 /// On an x86-64 CPU with AVX2 the whole step (everything but the `gemm` calls, which choose
 /// their own kernels) is compiled a second time for AVX2 and chosen at run time; the
