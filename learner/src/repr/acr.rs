@@ -227,7 +227,7 @@ impl Acr {
             (ChunkEncoder::Transformer(t), StepBackend::Fast) => {
                 let (mut host, t, models) = HostParams::take(t, models);
                 let mut grads = std::mem::take(&mut self.grads);
-                if grads.len() != host.params.len() {
+                if !grads.iter().map(Vec::len).eq(host.params.iter().map(|p| p.data.len())) {
                     grads = host.zero_grads();
                 }
                 let mut ws = std::mem::take(&mut self.workspace);
@@ -379,7 +379,7 @@ impl Acr {
         }
     }
 
-    /// The fused Adam/AdamW on the host copies, in place.
+    /// The fused Adam/AdamW on the parameters moved out to the host, in place.
     fn adam_host(&mut self, host: &mut HostParams, grads: &[Vec<f32>]) {
         for (p, g) in host.params.iter_mut().zip(grads) {
             let (optim, lr) = if p.encoder {

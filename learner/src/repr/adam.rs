@@ -177,3 +177,45 @@ impl FusedAdam {
         self.states = moments.into_iter().map(|(id, m, v, t)| (id, Moments { m, v, t })).collect();
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The AVX2 build of the pass gives the plain build's bits (lengths with a tail after
+    /// the last full vector, AdamW decay on, gradients of both signs and of zero).
+    #[test]
+    fn avx2_pass_gives_the_plain_bits() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            let c = Coeffs {
+                b1: 0.9,
+                b2: 0.999,
+                bc2_sqrt: (1.0f32 - 0.999f32.powi(3)).sqrt(),
+                step: 1e-3 / (1.0 - 0.9f32.powi(3)),
+                decay: 1.0 - 1e-3 * 0.01,
+                eps: 1e-8,
+            };
+            let n = 1003;
+            let val = |i: usize, k: usize| ((i * k % 97) as f32 - 48.0) * 0.013;
+            let g: Vec<f32> = (0..n)
+                .map(|i| if i % 11 == 0 { 0.0 } else { val(i, 31) })
+                .collect();
+            let start: [Vec<f32>; 3] = [
+                (0..n).map(|i| val(i, 7)).collect(),
+                (0..n).map(|i| val(i, 13) * 0.1).collect(),
+                (0..n).map(|i| val(i, 17).abs() * 0.01).collect(),
+            ];
+            let [mut w, mut m, mut v] = start.clone();
+            adam_pass(&c, &mut w, &g, &mut m, &mut v);
+            let [mut w2, mut m2, mut v2] = start;
+            // SAFETY: the CPU has AVX2, checked above.
+            unsafe { adam_pass_avx2(&c, &mut w2, &g, &mut m2, &mut v2) };
+            let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&w), bits(&w2));
+            assert_eq!(bits(&m), bits(&m2));
+            assert_eq!(bits(&v), bits(&v2));
+            assert!(w.iter().all(|x| x.is_finite()));
+        }
+    }
+}

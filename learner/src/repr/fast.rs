@@ -751,8 +751,8 @@ fn mul_inplace(x: &mut [f32], m: Option<&Vec<f32>>) {
 }
 
 // The reductions below keep eight partial sums (element `i` into lane `i mod 8`, the tail
-// after the last full eight added in order) and add them up at the end: a fixed order, so the
-// result does not depend on the vector width, that vectorises where a running sum cannot.
+// after the last full eight added in order) and add them up at the end: an order the compiler
+// can vectorise, where a running sum (which Rust never reorders) stays one add at a time.
 
 /// `Σ f(x_i)`.
 #[inline(always)]
@@ -1258,10 +1258,11 @@ fn model_input(
 /// overwritten, so the buffers can be reused from step to step), and the losses. Dropout masks
 /// and the cyclic permutation come from `rng` in the burn path's order.
 ///
-/// On an x86-64 CPU with AVX2 the whole step (everything but the `gemm` calls, which choose
-/// their own kernels) is compiled a second time for AVX2 and chosen at run time; the
-/// arithmetic is the same, in the same order (no fused multiply-adds), so both give the same
-/// bits.
+/// On an x86-64 CPU with AVX2 the step's own loops (not the `gemm` calls, which choose their
+/// own kernels, nor the few helpers that stay out of line, such as the dropout draws) are
+/// compiled a second time for AVX2 and chosen at run time. Rust neither reorders nor fuses
+/// floating-point operations, so both builds do the same arithmetic in the same order and give
+/// the same bits.
 pub fn step_grads(
     p: &HostParams,
     inp: &StepInput<'_>,
@@ -1571,6 +1572,11 @@ mod tests {
         for g in &mut grads {
             g.fill(f32::NAN);
         }
+        // Every pooled buffer comes back full of NaN: a read before a write would show.
+        assert!(!ws.free.is_empty());
+        for buf in ws.free.values_mut().flatten() {
+            buf.fill(f32::NAN);
+        }
         let (l, end_again) = run(&host, &data, &mut grads, &mut ws, false);
         assert_eq!(end, end_again);
         assert!(
@@ -1582,6 +1588,9 @@ mod tests {
         if std::arch::is_x86_feature_detected!("avx2") {
             for g in &mut grads {
                 g.fill(f32::NAN);
+            }
+            for buf in ws.free.values_mut().flatten() {
+                buf.fill(f32::NAN);
             }
             let (l, end_avx2) = run(&host, &data, &mut grads, &mut ws, true);
             assert_eq!(end, end_avx2);
