@@ -100,6 +100,8 @@ pub struct HostParams {
     dropout: f64,
     /// The modules' device without autodiff (where `put_back` builds the tensors).
     device: Device,
+    /// Where each parameter id sits in `params`.
+    index: HashMap<ParamId, usize>,
 }
 
 fn host_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
@@ -169,19 +171,8 @@ impl HostParams {
         models: BisimModels,
     ) -> (Self, CausalTransformer, BisimModels) {
         let mut host = Self::build(&enc, &models, false);
-        let index: HashMap<ParamId, usize> = host
-            .params
-            .iter()
-            .enumerate()
-            .map(|(i, p)| (p.id, i))
-            .collect();
-        let mut take = Take {
-            index: &index,
-            params: &mut host.params,
-            device: &host.device,
-        };
-        let enc = enc.map(&mut take);
-        let models = models.map(&mut take);
+        let enc = host.move_values(enc, Direction::Out);
+        let models = host.move_values(models, Direction::Out);
         (host, enc, models)
     }
 
@@ -189,16 +180,13 @@ impl HostParams {
     /// any with the same parameter ids, whose values it replaces), keeping ids, shapes and
     /// autodiff settings. The values move: this copy's `data` is empty afterwards.
     pub fn put_back<M: Module>(&mut self, module: M) -> M {
-        let index: HashMap<ParamId, usize> = self
-            .params
-            .iter()
-            .enumerate()
-            .map(|(i, p)| (p.id, i))
-            .collect();
-        module.map(&mut PutBack {
-            index: &index,
-            params: &mut self.params,
-            device: &self.device,
+        self.move_values(module, Direction::In)
+    }
+
+    fn move_values<M: Module>(&mut self, module: M, direction: Direction) -> M {
+        module.map(&mut Mover {
+            host: self,
+            direction,
         })
     }
 
@@ -242,12 +230,19 @@ impl HostParams {
             r_2: b.lin("models.reward.fc_2", &r.fc_2, false),
             r_3: b.lin("models.reward.fc_3", &r.fc_3, false),
         };
+        let index = b
+            .params
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p.id, i))
+            .collect();
         Self {
             params: b.params,
             layout,
             heads: enc.n_heads,
             dropout: enc.dropout,
             device: b.device.expect("the encoder has parameters"),
+            index,
         }
     }
 
@@ -284,46 +279,45 @@ impl HostParams {
     }
 }
 
-struct Take<'a> {
-    index: &'a HashMap<ParamId, usize>,
-    params: &'a mut [HostParam],
-    device: &'a Device,
+/// Which way [`Mover`] moves the values of the parameters `HostParams` lists.
+#[derive(Clone, Copy)]
+enum Direction {
+    /// Into `HostParams`, leaving empty placeholder tensors.
+    Out,
+    /// Back into new tensors, with the recorded shapes and autodiff settings.
+    In,
 }
 
-impl ModuleMapper for Take<'_> {
+struct Mover<'a> {
+    host: &'a mut HostParams,
+    direction: Direction,
+}
+
+impl ModuleMapper for Mover<'_> {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let (id, tensor, mapper) = param.consume();
-        let Some(&i) = self.index.get(&id) else {
+        let Some(&i) = self.host.index.get(&id) else {
             return Param::from_mapped_value(id, tensor, mapper);
         };
-        self.params[i].data = host_vec(tensor);
-        let empty = Tensor::<D>::from_data(TensorData::new(Vec::<f32>::new(), [0; D]), self.device);
-        Param::from_mapped_value(id, empty, mapper)
-    }
-}
-
-struct PutBack<'a> {
-    index: &'a HashMap<ParamId, usize>,
-    params: &'a mut [HostParam],
-    device: &'a Device,
-}
-
-impl ModuleMapper for PutBack<'_> {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let (id, tensor, mapper) = param.consume();
-        let Some(&i) = self.index.get(&id) else {
-            return Param::from_mapped_value(id, tensor, mapper);
+        let (p, device) = (&mut self.host.params[i], &self.host.device);
+        let value = match self.direction {
+            Direction::Out => {
+                p.data = host_vec(tensor);
+                Tensor::<D>::from_data(TensorData::new(Vec::<f32>::new(), [0; D]), device)
+            }
+            Direction::In => {
+                let data = TensorData::new(std::mem::take(&mut p.data), p.shape.clone());
+                let mut t = Tensor::<D>::from_data(data, device);
+                if p.autodiff {
+                    t = Tensor::from_inner(t);
+                }
+                if p.require_grad {
+                    t = t.require_grad();
+                }
+                t
+            }
         };
-        let p = &mut self.params[i];
-        let data = TensorData::new(std::mem::take(&mut p.data), p.shape.clone());
-        let mut updated = Tensor::<D>::from_data(data, self.device);
-        if p.autodiff {
-            updated = Tensor::from_inner(updated);
-        }
-        if p.require_grad {
-            updated = updated.require_grad();
-        }
-        Param::from_mapped_value(id, updated, mapper)
+        Param::from_mapped_value(id, value, mapper)
     }
 }
 
