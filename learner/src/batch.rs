@@ -52,4 +52,7 @@ pub struct TransitionBatch {
     pub discount: Vec<f32>,
     /// `s_t`, the state at which the chunk was chosen, for the actor update. `[n, obs_dim]`
     pub s_t: Vec<f32>,
+    /// The buffer slot each sample was drawn from (for relabelling its `z`, see
+    /// [`crate::replay::ChunkReplay::relabel`]). `[n]`; empty for a batch built by hand.
+    pub slot: Vec<usize>,
 }

@@ -169,6 +169,11 @@ pub struct ChunkReplay {
     k_executed: Vec<u32>,     // [capacity]
     flags: Vec<u8>,           // [capacity]
     policy_version: Vec<u64>, // [capacity]
+    /// The raw latent `c̄ = E(c)` of each slot's chunk as [`ChunkReplay::relabel`] last
+    /// computed it, and the representation version it was computed under (0: none yet). Not
+    /// part of the file format: it is recomputed on demand.
+    latent_cache: Vec<f32>,   // [capacity, latent_dim]
+    latent_version: Vec<u64>, // [capacity]
 }
 
 impl std::fmt::Debug for ChunkReplay {
@@ -208,6 +213,8 @@ impl ChunkReplay {
             k_executed: vec![0; capacity],
             flags: vec![0; capacity],
             policy_version: vec![0; capacity],
+            latent_cache: vec![0.0; capacity * latent_dim],
+            latent_version: vec![0; capacity],
         })
     }
 
@@ -300,6 +307,7 @@ impl ChunkReplay {
         self.flags[slot] =
             (record.terminated as u8 * FLAG_TERMINATED) | (record.truncated as u8 * FLAG_TRUNCATED);
         self.policy_version[slot] = record.policy_version;
+        self.latent_version[slot] = 0;
 
         self.n_transitions += k_exec;
         if k_exec == k {
@@ -378,6 +386,7 @@ impl ChunkReplay {
         out.s_next.resize(n * obs_dim, 0.0);
         out.discount.resize(n, 0.0);
         out.s_t.resize(n * obs_dim, 0.0);
+        out.slot.resize(n, 0);
 
         let row = (k + 1) * obs_dim;
         for b in 0..n {
@@ -403,6 +412,7 @@ impl ChunkReplay {
             out.reward_sum[b] = sum;
             out.discount[b] = if terminated { 0.0 } else { g };
             out.step[b] = i as f32;
+            out.slot[b] = slot;
             out.s_i[b * obs_dim..(b + 1) * obs_dim]
                 .copy_from_slice(&states[i * obs_dim..(i + 1) * obs_dim]);
             out.s_next[b * obs_dim..(b + 1) * obs_dim]
@@ -412,6 +422,57 @@ impl ChunkReplay {
                 .copy_from_slice(&self.z[slot * latent_dim..(slot + 1) * latent_dim]);
         }
         Ok(())
+    }
+
+    /// Replaces each sample's stored `z` in `batch` (drawn from this buffer by
+    /// [`ChunkReplay::sample_transitions`]) with the raw latent `c̄ = E(c)` of its stored chunk
+    /// under the current representation (HyAR's representation-shift correction): the caller
+    /// then standardises it with the current range ([`crate::repr::LatentRange::standardise`]).
+    ///
+    /// `encode(chunks [m, k, act_dim], m) → [m, latent_dim]` is the current encoder; `version`
+    /// names the representation it belongs to (≥ 1, raised at every change). A slot's encoding
+    /// is cached with its version and recomputed when it is more than `max_age` versions old
+    /// (`max_age = 0`: always the current one), so each distinct stale chunk of the batch is
+    /// encoded once, all in one call. Returns the number of chunks encoded.
+    pub fn relabel<E>(
+        &mut self,
+        batch: &mut TransitionBatch,
+        version: u64,
+        max_age: u64,
+        encode: &mut dyn FnMut(&[f32], usize) -> Result<Vec<f32>, E>,
+    ) -> Result<usize, E> {
+        let ReplayDims { k, act_dim, latent_dim, .. } = self.dims;
+        assert_eq!(batch.slot.len(), batch.n, "relabel needs a batch drawn by sample_transitions");
+        assert_eq!(batch.latent_dim, latent_dim, "relabel: the batch is of another buffer");
+        let stale = |v: u64| v == 0 || version.saturating_sub(v) > max_age;
+        // The distinct stale slots of the batch, in order of first appearance.
+        let mut todo: Vec<usize> = Vec::new();
+        for &slot in &batch.slot {
+            if stale(self.latent_version[slot]) {
+                self.latent_version[slot] = 0;
+                if !todo.contains(&slot) {
+                    todo.push(slot);
+                }
+            }
+        }
+        if !todo.is_empty() {
+            let chunk_len = k * act_dim;
+            let mut chunks = Vec::with_capacity(todo.len() * chunk_len);
+            for &slot in &todo {
+                chunks.extend_from_slice(&self.chunk[slot * chunk_len..(slot + 1) * chunk_len]);
+            }
+            let latents = encode(&chunks, todo.len())?;
+            assert_eq!(latents.len(), todo.len() * latent_dim, "relabel: the encoder returned the wrong shape");
+            for (&slot, latent) in todo.iter().zip(latents.chunks_exact(latent_dim)) {
+                self.latent_cache[slot * latent_dim..(slot + 1) * latent_dim].copy_from_slice(latent);
+                self.latent_version[slot] = version;
+            }
+        }
+        for (b, &slot) in batch.slot.iter().enumerate() {
+            batch.z[b * latent_dim..(b + 1) * latent_dim]
+                .copy_from_slice(&self.latent_cache[slot * latent_dim..(slot + 1) * latent_dim]);
+        }
+        Ok(todo.len())
     }
 
     /// Fills `out` with `n` whole full-length chunks drawn uniformly among those with

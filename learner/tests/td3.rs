@@ -208,6 +208,7 @@ fn a_truncated_chunk_bootstraps_and_a_terminal_one_does_not() {
             s_next: s_next.to_vec(),
             discount: vec![discount],
             s_t: vec![0.0; 3],
+            slot: Vec::new(),
         };
         let state = Td3State::with_backend(config.clone(), DIMS, b, 9, backend).unwrap();
         let z_next = policy(&state.policy_target_flat(), &s_next, b);
@@ -382,6 +383,7 @@ fn td3_finds_the_known_optimal_action_on_a_tiny_problem() {
             s_next: vec![0.0; n * 2],
             discount: vec![0.0; n],
             s_t: vec![0.0; n * 2],
+            slot: Vec::new(),
         };
         let updates = 1500;
         for _ in 0..updates {
@@ -452,6 +454,7 @@ fn the_fast_backend_computes_what_the_burn_backend_computes() {
                 .map(|_| if rng.random_bool(0.2) { 0.0 } else { 0.97 })
                 .collect(),
             s_t: Vec::new(),
+            slot: Vec::new(),
         };
         batch.s_t = batch.s_i.clone();
         let before = fast.policy_flat();

@@ -111,6 +111,27 @@ fn acr_td3_runs_both_stages_with_two_actors() {
     let ratio = last["replay_ratio"].as_f64().unwrap();
     assert!(ratio >= 0.85, "replay ratio at the end: {ratio}\n{last}");
     assert_eq!(last["rejected_messages"].as_u64(), Some(0), "{last}");
+
+    // The critic trained on relabelled latents (acr.relabel, the default): stored chunks were
+    // re-encoded as the representation changed, and the time it took is reported.
+    let relabelled: u64 = lines.iter().filter_map(|l| l["relabel_chunks"].as_u64()).sum();
+    assert!(relabelled > 0, "no chunk was relabelled: {last}");
+    assert!(lines.iter().any(|l| l["relabel_ms"].as_f64().is_some_and(|ms| ms > 0.0)), "{last}");
+}
+
+#[test]
+fn td3_over_raw_chunks_runs_end_to_end() {
+    // The control of issue 14: the policy outputs whole raw chunks of acr.k = 4 actions.
+    let (lines, summary, log) = run_training("e2e-chunks", "chunks");
+    let last = lines.last().unwrap();
+    assert!(last["env_steps"].as_u64().unwrap() >= 3600, "{last}\n{log}");
+    assert_eq!(summary["representation"], "chunks");
+    assert_eq!(last["replay_size"], last["env_steps"], "{last}");
+    assert!(max_u64(&lines, "actor_policy_version") >= 5, "{last}");
+    let evals = summary["eval_returns"].as_array().unwrap();
+    assert!(evals.len() >= 2 && evals.iter().all(|r| r.as_f64().unwrap().is_finite()), "{summary}");
+    let relabelled: u64 = lines.iter().filter_map(|l| l["relabel_chunks"].as_u64()).sum();
+    assert_eq!(relabelled, 0, "nothing to relabel without a representation: {last}");
 }
 
 #[test]

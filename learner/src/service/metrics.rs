@@ -44,6 +44,11 @@ pub struct MetricsLine {
     pub env_steps_per_s: f64,
     /// Updates per second since the last line.
     pub updates_per_s: f64,
+    /// Chunks of `D` re-encoded for the critic (`acr.relabel`) since the last line.
+    pub relabel_chunks: u64,
+    /// Milliseconds the training thread spent relabelling (encoding, standardising) since the
+    /// last line.
+    pub relabel_ms: f64,
     /// Mean critic loss over the updates since the last line.
     #[serde(rename = "losses/critic")]
     pub critic_loss: Option<f64>,

@@ -97,6 +97,9 @@ impl Trainer {
             RepresentationKind::Identity => {
                 Box::new(Identity::new(env_dims).context("cannot build the identity representation")?)
             }
+            RepresentationKind::Chunks => Box::new(
+                Identity::over_chunks(env_dims, cfg.acr.k).context("cannot build the raw-chunk representation")?,
+            ),
         };
         let k = repr.k();
         let latent_dim = repr.latent_dim();
@@ -239,6 +242,8 @@ struct Interval {
     lag_max: u64,
     return_sum: f64,
     episodes: u64,
+    relabel_chunks: u64,
+    relabel_s: f64,
 }
 
 /// An evaluation in progress: the version it evaluates and the returns reported so far.
@@ -644,6 +649,7 @@ impl Loop {
             return Ok(false);
         }
         self.t.d.sample_transitions(batch_size, self.t.cfg.td3.gamma, &mut self.t.rng, &mut self.transitions)?;
+        self.relabel()?;
         let m = td3::update(&mut self.t.td3, &self.transitions)?;
         self.updates += 1;
         // The ingest thread lets the actors go on as the updates catch up.
@@ -662,6 +668,29 @@ impl Loop {
             self.checkpoint(false);
         }
         Ok(true)
+    }
+
+    /// `acr.relabel`: the sampled chunks' `z` become their latents under the current
+    /// representation (re-encoded when their cached encoding is too old), standardised with
+    /// the current range, so the critic learns `Q(s, z, i)` for the chunk that the current
+    /// decoder makes of `z`'s neighbourhood, not for a stale coordinate.
+    fn relabel(&mut self) -> anyhow::Result<()> {
+        let acr = &self.t.cfg.acr;
+        if !acr.relabel || self.t.cfg.run.representation != RepresentationKind::Acr || self.representation_version == 0 {
+            return Ok(());
+        }
+        let started = Instant::now();
+        let repr = &self.t.repr;
+        let mut encode = |chunks: &[f32], n: usize| repr.encode(chunks, n);
+        let encoded = self
+            .t
+            .d
+            .relabel(&mut self.transitions, self.representation_version, acr.relabel_max_age, &mut encode)
+            .context("relabelling the sampled chunks")?;
+        repr.range().standardise(&mut self.transitions.z);
+        self.interval.relabel_chunks += encoded as u64;
+        self.interval.relabel_s += started.elapsed().as_secs_f64();
+        Ok(())
     }
 
     fn start_evaluation(&mut self) -> anyhow::Result<()> {
@@ -788,7 +817,7 @@ impl Loop {
         if chunk.flags.contains(ChunkFlags::RANDOM_PHASE) {
             // Late random chunks (sent before an actor saw the switch) still belong in D_r.
             self.t.d_r.push(record)?;
-            if self.t.cfg.run.representation == RepresentationKind::Identity {
+            if matches!(self.t.cfg.run.representation, RepresentationKind::Identity | RepresentationKind::Chunks) {
                 // Plain TD3 learns from its random start-up steps too (the official
                 // implementation fills its buffer with them). With the identity representation
                 // `z` is the action in standardised coordinates, so the chunk is valid
@@ -858,6 +887,8 @@ impl Loop {
             policy_lag_max: (i.lag_n > 0).then_some(i.lag_max),
             env_steps_per_s: (self.env_steps - steps_then) as f64 / dt,
             updates_per_s: (self.updates - updates_then) as f64 / dt,
+            relabel_chunks: i.relabel_chunks,
+            relabel_ms: i.relabel_s * 1e3,
             critic_loss: mean(i.critic_loss, i.critic_n),
             actor_loss: mean(i.actor_loss, i.actor_n),
             q1_mean: mean(i.q1_mean, i.critic_n),
