@@ -236,7 +236,7 @@ fn run_cases(k4: &AcrConfig, k8: &AcrConfig, k4_indep: &AcrConfig, device: &Devi
         let frozen = acr.frozen_encoder();
         time_ms(|| {
             std::hint::black_box(
-                acr.decoder_step(&frozen, &batch.chunk, BATCH)
+                acr.decoder_step(&frozen, &batch.chunk, BATCH, &mut rng)
                     .expect("step"),
             );
         })

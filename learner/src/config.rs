@@ -108,6 +108,10 @@ pub enum RepresentationKind {
     Acr,
     /// None: plain TD3 on raw actions (`k = 1`), the RQ1 baseline.
     Identity,
+    /// None, over chunks: TD3 whose policy outputs a whole raw chunk of `acr.k` actions
+    /// (`latent_dim = k · act_dim`, no encoder or decoder), executed open-loop like ACR's. The
+    /// control that separates the cost of acting in open-loop chunks from the representation's.
+    Chunks,
 }
 
 /// `[run]`: what is trained and for how long.
@@ -128,7 +132,8 @@ pub struct RunConfig {
     /// 1..=10^10.
     #[serde(default = "RunConfig::default_total_env_steps")]
     pub total_env_steps: u64,
-    /// `acr` (the paper's method) or `identity` (plain TD3 on raw actions).
+    /// `acr` (the paper's method), `identity` (plain TD3 on raw actions) or `chunks` (TD3 on
+    /// raw `acr.k`-step chunks, no representation: a control).
     #[serde(default = "RunConfig::default_representation")]
     pub representation: RepresentationKind,
 }

@@ -45,7 +45,7 @@ pub enum SnapshotError {
     #[error("weights snapshot layout: field `{field}` must be at least 1, found 0")]
     ZeroDim { field: &'static str },
     #[error(
-        "weights snapshot layout: an identity decoder needs k = 1 and latent_dim = act_dim ({act_dim}), found k = {k}, latent_dim = {latent_dim}"
+        "weights snapshot layout: an identity decoder needs latent_dim = k · act_dim (k · {act_dim}), found k = {k}, latent_dim = {latent_dim}"
     )]
     Identity {
         k: usize,
@@ -91,7 +91,8 @@ impl MlpLayout {
 /// How an actor turns a latent chunk `c̄` into an action chunk.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum DecoderLayout {
-    /// No decoder (plain TD3, `k = 1`, `latent_dim = act_dim`): `c = clamp(c̄, low, high)`.
+    /// No decoder: `latent_dim = k · act_dim`, `c = clamp(c̄, low, high)` per action (plain TD3
+    /// with `k = 1`; TD3 over raw `k`-step chunks otherwise).
     Identity,
     /// `D_ψ`: MLP `latent_dim → hidden… → k·act_dim`, output `mid + half ⊙ tanh(·)`.
     Mlp { hidden: Vec<usize> },
@@ -144,7 +145,7 @@ impl SnapshotLayout {
         }
         match &self.decoder {
             DecoderLayout::Identity => {
-                if self.k != 1 || self.latent_dim != self.act_dim {
+                if self.latent_dim != self.k * self.act_dim {
                     return Err(SnapshotError::Identity {
                         k: self.k,
                         latent_dim: self.latent_dim,
@@ -451,14 +452,11 @@ impl<'a> Snapshot<'a> {
         match self.layout.decoder_mlp() {
             None => {
                 check_len("decoder input", latent.len(), rows * self.layout.latent_dim)?;
-                check_len("decoder output", chunk.len(), rows * self.layout.act_dim)?;
-                for (out_row, in_row) in chunk
-                    .chunks_mut(self.layout.act_dim)
-                    .zip(latent.chunks(self.layout.latent_dim))
-                {
-                    for (j, (o, &x)) in out_row.iter_mut().zip(in_row).enumerate() {
-                        *o = x.clamp(low[j], high[j]);
-                    }
+                check_len("decoder output", chunk.len(), rows * self.layout.k * self.layout.act_dim)?;
+                // latent_dim = k · act_dim: each latent value is one action component.
+                let act_dim = self.layout.act_dim;
+                for (j, (o, &x)) in chunk.iter_mut().zip(latent).enumerate() {
+                    *o = x.clamp(low[j % act_dim], high[j % act_dim]);
                 }
             }
             Some(mlp) => {

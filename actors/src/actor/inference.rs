@@ -583,11 +583,9 @@ impl BatchedPolicy {
                 squash_to_bounds(chunks, low, high);
             }
             _ => {
-                // Identity (k = 1, latent_dim = act_dim): clamp into the box.
-                for (out_row, in_row) in chunks.chunks_mut(act_dim).zip(latent.chunks(latent_dim)) {
-                    for (j, (o, &x)) in out_row.iter_mut().zip(in_row).enumerate() {
-                        *o = x.clamp(low[j], high[j]);
-                    }
+                // Identity (latent_dim = k · act_dim): each value one action, clamped into the box.
+                for (j, (o, &x)) in chunks.iter_mut().zip(latent.iter()).enumerate() {
+                    *o = x.clamp(low[j % act_dim], high[j % act_dim]);
                 }
             }
         }

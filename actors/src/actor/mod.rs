@@ -209,11 +209,11 @@ impl ActorPlan {
         let (k, latent_dim, decoder) = match options.decoder {
             DecoderKind::Identity => {
                 let k = options.k.unwrap_or(1);
-                let latent_dim = options.latent_dim.unwrap_or(spec.act_dim);
-                if k != 1 || latent_dim != spec.act_dim {
+                let latent_dim = options.latent_dim.unwrap_or(k * spec.act_dim);
+                if latent_dim != k * spec.act_dim {
                     return Err(invalid(
                         "--decoder identity",
-                        &format!("--k 1 and --latent-dim {} (the act_dim of {})", spec.act_dim, spec.name),
+                        &format!("--latent-dim = k · {} (k times the act_dim of {})", spec.act_dim, spec.name),
                         format!("--k {k} and --latent-dim {latent_dim}"),
                     ));
                 }

@@ -69,7 +69,7 @@ use protocol::snapshot::{DecoderLayout, SnapshotLayout};
 use rand::RngCore;
 
 use super::adam::FusedAdam;
-use super::config::{AcrConfig, PairSource, RangeSource};
+use super::config::{AcrConfig, PairSource, RangeSource, StateScale};
 use super::decoder::ChunkDecoder;
 use super::encoder::ChunkEncoder;
 use super::fast::{self, HostParams};
@@ -99,6 +99,9 @@ pub struct Acr {
     range: LatentRange,
     /// The reference chunks of [`RangeSource::Reference`] (`[n, k, act_dim]`), drawn once.
     range_reference: Option<Vec<f32>>,
+    /// `state_scale = "standardised"`: the per-dimension `(mean, std)` of `s_t` the models'
+    /// states are standardised with, computed once at the first encoder step.
+    state_norm: Option<(Vec<f32>, Vec<f32>)>,
     step_backend: StepBackend,
     /// The plain-Rust step's activation buffers, reused from step to step.
     workspace: fast::Workspace,
@@ -166,6 +169,7 @@ impl Acr {
             decoder_optim,
             range,
             range_reference: None,
+            state_norm: None,
             step_backend: StepBackend::Fast,
             workspace: fast::Workspace::default(),
             grads: Vec::new(),
@@ -514,18 +518,37 @@ impl Acr {
         self.encoder().clone().set_require_grad(false)
     }
 
-    /// One step of Eq. 4: `‖E(D(E(c))) − E(c)‖² + λ‖D(E(c))‖²`, updating `ψ` only.
-    /// `chunks: [n, k, act_dim]`.
+    /// One step of Eq. 4: `‖E(D(c̄)) − c̄‖² + λ‖D(c̄)‖²` with `c̄ = E(c)`, updating `ψ` only.
+    /// `chunks: [n, k, act_dim]`. With `decoder_box_fraction > 0`, that fraction of the rows
+    /// (the first ones) take `c̄ = μ + σ ⊙ u`, `u` uniform in `[−b, b]^latent_dim` drawn from
+    /// `rng`, under the current range, instead of `E(c)`.
     pub fn decoder_step(
         &mut self,
         frozen: &ChunkEncoder,
         chunks: &[f32],
         n: usize,
+        rng: &mut dyn RngCore,
     ) -> Result<ReprMetrics, ReprError> {
         let (k, act_dim) = (self.cfg.k, self.env.act_dim);
         check_len("decoder chunks", chunks.len(), n * k * act_dim)?;
-        let chunk = self.tensor3(chunks, [n, k, act_dim]);
-        let target = frozen.forward(chunk, None).detach(); // [n, latent]: c̄ = E(c)
+        let n_box = ((self.cfg.decoder_box_fraction * n as f64).round() as usize).min(n);
+        let encoded = (n_box < n).then(|| {
+            let chunk = self.tensor3(&chunks[n_box * k * act_dim..], [n - n_box, k, act_dim]);
+            frozen.forward(chunk, None).detach() // [n − n_box, latent]: c̄ = E(c)
+        });
+        let target = if n_box > 0 {
+            let b = self.range.b;
+            let u: Vec<f32> = (0..n_box * self.latent_dim)
+                .map(|_| (rng.next_u32() as f64 / u32::MAX as f64 * 2.0 - 1.0) as f32 * b)
+                .collect();
+            let boxed = self.tensor2(&self.range.latent_from_z(&u), [n_box, self.latent_dim]);
+            match encoded {
+                Some(e) => Tensor::cat(vec![boxed, e], 0),
+                None => boxed,
+            }
+        } else {
+            encoded.expect("n_box < n")
+        }; // [n, latent]
         let decoder = self.decoder.take().expect("decoder present");
         let decoded = decoder.forward(target.clone()); // [n, k, act_dim]: c* = D(c̄)
         let re_encoded = frozen.forward(decoded.clone(), None); // [n, latent]: E(c*)
@@ -545,7 +568,7 @@ impl Acr {
     pub fn update_range(&mut self, chunks: &[f32], n: usize) -> Result<&LatentRange, ReprError> {
         if self.cfg.adaptive_range {
             let latents = self.encode(chunks, n)?;
-            self.range = LatentRange::from_latents(&latents, self.latent_dim, self.cfg.sigma_floor);
+            self.range = LatentRange::from_latents_quantile(&latents, self.latent_dim, self.cfg.sigma_floor, self.cfg.range_quantile);
         } else {
             self.range = LatentRange::fixed(self.latent_dim, self.cfg.fixed_b);
         }
@@ -577,12 +600,31 @@ impl Acr {
         rng: &mut dyn RngCore,
     ) -> Result<(ReprMetrics, ChunkBatch), ReprError> {
         let n = self.cfg.batch_size;
+        if self.cfg.state_scale == StateScale::Standardised && self.state_norm.is_none() {
+            let reference = self.draw(sampler, self.cfg.range_batch_size, rng)?;
+            self.state_norm = Some(state_statistics(&reference.s_t, self.env.obs_dim));
+        }
         let batch = self.draw(sampler, n, rng)?;
+        let model_batch = match &self.state_norm {
+            Some((mean, std)) => {
+                let mut b = batch.clone();
+                for s in [&mut b.s_t, &mut b.s_tk] {
+                    for row in s.chunks_exact_mut(self.env.obs_dim) {
+                        for ((v, m), sd) in row.iter_mut().zip(mean).zip(std) {
+                            *v = (*v - m) / sd;
+                        }
+                    }
+                }
+                Some(b)
+            }
+            None => None,
+        };
+        let step_batch = model_batch.as_ref().unwrap_or(&batch);
         let metrics = match self.cfg.pair_source {
-            PairSource::Shuffled => self.encoder_model_step(&batch, None, rng)?,
+            PairSource::Shuffled => self.encoder_model_step(step_batch, None, rng)?,
             PairSource::Independent => {
                 let second = self.draw(sampler, n, rng)?;
-                self.encoder_model_step(&batch, Some(&second.chunk), rng)?
+                self.encoder_model_step(step_batch, Some(&second.chunk), rng)?
             }
         };
         Ok((metrics, batch))
@@ -617,6 +659,24 @@ impl Acr {
         }
         Ok(())
     }
+}
+
+/// Per-dimension mean and standard deviation (unbiased, floored at 1e-6) of `states: [n, d]`.
+fn state_statistics(states: &[f32], d: usize) -> (Vec<f32>, Vec<f32>) {
+    let n = (states.len() / d) as f64;
+    let mut mean = vec![0.0f64; d];
+    for row in states.chunks_exact(d) {
+        for (m, &v) in mean.iter_mut().zip(row) {
+            *m += f64::from(v) / n;
+        }
+    }
+    let mut var = vec![0.0f64; d];
+    for row in states.chunks_exact(d) {
+        for ((s, &v), m) in var.iter_mut().zip(row).zip(&mean) {
+            *s += (f64::from(v) - m).powi(2) / (n - 1.0).max(1.0);
+        }
+    }
+    (mean.iter().map(|&m| m as f32).collect(), var.iter().map(|&v| v.sqrt().max(1e-6) as f32).collect())
 }
 
 fn check_len(what: &'static str, found: usize, expected: usize) -> Result<(), ReprError> {
@@ -746,15 +806,17 @@ impl Representation for Acr {
             let (m, _) = self.sampled_encoder_step(sampler, rng)?;
             trace.push(&m);
         }
+        // Line 16: the range. It depends on the encoder alone, frozen from here on, so it is
+        // computed before the decoder is trained (a decoder trained over the policy's box
+        // needs it).
+        self.sampled_range(sampler, rng)?;
         // Lines 14–17: the decoder, encoder frozen.
         let frozen = self.frozen_encoder();
         for _ in 0..self.cfg.pretrain_decoder_steps {
             let batch = self.draw(sampler, self.cfg.batch_size, rng)?;
-            let m = self.decoder_step(&frozen, &batch.chunk, batch.n)?;
+            let m = self.decoder_step(&frozen, &batch.chunk, batch.n, rng)?;
             trace.push(&m);
         }
-        // Line 16: the range.
-        self.sampled_range(sampler, rng)?;
         Ok(PretrainReport {
             encoder_steps: self.cfg.pretrain_encoder_steps,
             decoder_steps: self.cfg.pretrain_decoder_steps,
@@ -775,7 +837,7 @@ impl Representation for Acr {
         for _ in 0..self.cfg.periodic_steps {
             let (m, batch) = self.sampled_encoder_step(sampler, rng)?;
             let frozen = self.frozen_encoder();
-            let d = self.decoder_step(&frozen, &batch.chunk, batch.n)?;
+            let d = self.decoder_step(&frozen, &batch.chunk, batch.n, rng)?;
             metrics = ReprMetrics {
                 decoder_loss: d.decoder_loss,
                 ..m
@@ -819,7 +881,8 @@ impl Representation for Acr {
 }
 
 const ACR_STATE_MAGIC: [u8; 8] = *b"ACRREPR\0";
-const ACR_STATE_VERSION: u32 = 1;
+/// 2: the state statistics (`state_scale`) follow the range's reference chunks.
+const ACR_STATE_VERSION: u32 = 2;
 
 /// One parameter of a saved state: its values and, if it has had a step, its Adam moments.
 type SavedParam = (Vec<f32>, Option<(i32, Vec<f32>, Vec<f32>)>);
@@ -839,6 +902,10 @@ impl Acr {
         w.f32s(&[self.range.b]);
         // The reference chunks of `range_source = "reference"`: empty before the first range.
         w.f32s(self.range_reference.as_deref().unwrap_or(&[]));
+        // The state statistics of `state_scale = "standardised"`: empty when not computed.
+        let (mean, std) = self.state_norm.clone().unwrap_or_default();
+        w.f32s(&mean);
+        w.f32s(&std);
         let nets: [(Vec<(ParamId, Vec<f32>)>, &FusedAdam); 3] = [
             (collect_params(self.encoder()), &self.encoder_optim),
             (collect_params(self.models()), &self.model_optim),
@@ -885,6 +952,15 @@ impl Acr {
                 "range reference chunks",
                 format!("none or {} chunks of {chunk_len} values", self.cfg.range_batch_size),
                 format!("{} values", reference.len()),
+            ));
+        }
+        let (norm_mean, norm_std) = (r.f32s("state statistics mean")?, r.f32s("state statistics std")?);
+        let obs_dim = self.env.obs_dim;
+        if !(norm_mean.is_empty() && norm_std.is_empty() || norm_mean.len() == obs_dim && norm_std.len() == obs_dim) {
+            return Err(bad(
+                "state statistics",
+                format!("none or {obs_dim} means and standard deviations"),
+                format!("{} and {}", norm_mean.len(), norm_std.len()),
             ));
         }
         // Read and check all three networks before changing anything.
@@ -945,6 +1021,7 @@ impl Acr {
         self.decoder = self.decoder.take().map(|m| m.map(&mut load));
         self.range = LatentRange { mu, sigma, b: b[0] };
         self.range_reference = (!reference.is_empty()).then_some(reference);
+        self.state_norm = (!norm_mean.is_empty()).then_some((norm_mean, norm_std));
         Ok(())
     }
 }

@@ -42,6 +42,19 @@ pub enum RangeSource {
     Sampled,
 }
 
+/// How the states enter the models `P̂`, `R̂` (and so the transition part of `d̂`, Eq. 3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StateScale {
+    /// The raw observation (the paper's): the distance is dominated by the dimensions of
+    /// largest spread, on the arms the joint velocities.
+    Raw,
+    /// Each dimension standardised with the mean and standard deviation of `s_t` over
+    /// `range_batch_size` chunks of `D_r`, drawn once at the start of pre-training; `s_t` and
+    /// `s_{t+k}` use the same statistics, so every state dimension weighs alike in `W2`.
+    Standardised,
+}
+
 /// The ACR hyperparameters. Defaults are the paper's (table 7) unless a field says otherwise.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -118,6 +131,27 @@ pub struct AcrConfig {
     pub fixed_b: f32,
     /// Floor on each `σ_d`, so that a collapsed latent dimension cannot divide by zero.
     pub sigma_floor: f32,
+    /// `b` is this quantile of `|z|` over the range's reference latents (all dimensions
+    /// pooled); 1 (default) is the paper's maximum. Below 1 the policy's box stays where the
+    /// decoder has seen latents (see `range.rs`).
+    pub range_quantile: f64,
+    /// Fraction of each decoder batch (Eq. 4) whose latents are drawn uniformly from the
+    /// policy's box `μ + σ ⊙ [−b, b]^latent_dim` instead of being `E(c)` of sampled chunks
+    /// (0, the paper's: only encoded chunks). The range used is the one in force at the step
+    /// (the fixed one during pre-training until the first range is computed, so the decoder
+    /// pre-training first computes a range on its sampler when this is above 0).
+    pub decoder_box_fraction: f64,
+    /// States as the models see them: `raw` (default, the paper's) or `standardised`.
+    pub state_scale: StateScale,
+    /// `true` (default): the critic trains on each sampled chunk's latent under the current
+    /// representation (its stored raw chunk re-encoded, then standardised with the current
+    /// `(μ, σ, b)`), not on the `z` the actor acted with. `false`: the stored `z` (the
+    /// behaviour before relabelling existed).
+    pub relabel: bool,
+    /// With `relabel`: a chunk's cached encoding is reused while it is at most this many
+    /// representation versions old (0: always the current encoder). The range is applied
+    /// fresh either way.
+    pub relabel_max_age: u64,
 }
 
 impl Default for AcrConfig {
@@ -157,6 +191,11 @@ impl Default for AcrConfig {
             adaptive_range: true,
             fixed_b: 2.0,
             sigma_floor: 1e-6,
+            range_quantile: 1.0,
+            decoder_box_fraction: 0.0,
+            state_scale: StateScale::Raw,
+            relabel: true,
+            relabel_max_age: 0,
         }
     }
 }
@@ -216,6 +255,9 @@ impl AcrConfig {
         check_range("acr.beta_decay_fraction", self.beta_decay_fraction, 0.0..=1.0)?;
         check_range("acr.fixed_b", self.fixed_b, 1e-6..=1e6)?;
         check_range("acr.sigma_floor", self.sigma_floor, 0.0..=1.0)?;
+        check_range("acr.range_quantile", self.range_quantile, 1e-3..=1.0)?;
+        check_range("acr.decoder_box_fraction", self.decoder_box_fraction, 0.0..=1.0)?;
+        check_range("acr.relabel_max_age", self.relabel_max_age, 0..=1_000_000_000)?;
         Ok(())
     }
 }

@@ -9,6 +9,10 @@
 //! - `decode` clamps to the bounds (exploration noise is added to `z` and clipped to `[−b, b]`
 //!   upstream, so the clamp only guards against rounding).
 //! - Pre-training and periodic updates do nothing and report no losses.
+//! - [`Identity::over_chunks`] is the same over raw chunks of `k` actions (`latent_dim = k ·
+//!   act_dim`, the range tiled over the `k` steps): TD3 whose policy outputs a whole chunk,
+//!   executed open-loop, with no representation (`run.representation = "chunks"`). Its state
+//!   has a magic of its own and holds `k`, so the identity state's format is unchanged.
 
 use protocol::snapshot::{DecoderLayout, SnapshotLayout};
 use rand::RngCore;
@@ -24,11 +28,21 @@ use super::{
 pub struct Identity {
     env: EnvDims,
     range: LatentRange,
+    /// Chunk length: 1 for plain TD3.
+    k: usize,
 }
 
 impl Identity {
     pub fn new(env: EnvDims) -> Result<Self, ReprError> {
+        Self::over_chunks(env, 1)
+    }
+
+    /// The identity over raw chunks of `k ≥ 1` actions: `c̄ = c`, `latent_dim = k · act_dim`.
+    pub fn over_chunks(env: EnvDims, k: usize) -> Result<Self, ReprError> {
         check_env(&env)?;
+        if k == 0 {
+            return Err(ReprError::Shape { what: "raw chunk length k", expected: "at least 1".into(), found: "0".into() });
+        }
         let mu = env
             .act_low
             .iter()
@@ -41,24 +55,26 @@ impl Identity {
             .zip(&env.act_high)
             .map(|(l, h)| 0.5 * (h - l))
             .collect();
+        let (mu, sigma): (Vec<f32>, Vec<f32>) = (mu, sigma);
         Ok(Self {
+            range: LatentRange { mu: mu.repeat(k), sigma: sigma.repeat(k), b: 1.0 },
             env,
-            range: LatentRange { mu, sigma, b: 1.0 },
+            k,
         })
     }
 }
 
 impl Representation for Identity {
     fn name(&self) -> &'static str {
-        "identity"
+        if self.k == 1 { "identity" } else { "chunks" }
     }
 
     fn k(&self) -> usize {
-        1
+        self.k
     }
 
     fn latent_dim(&self) -> usize {
-        self.env.act_dim
+        self.k * self.env.act_dim
     }
 
     fn env(&self) -> &EnvDims {
@@ -66,10 +82,10 @@ impl Representation for Identity {
     }
 
     fn encode(&self, chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
-        if chunks.len() != n * self.env.act_dim {
+        if chunks.len() != n * self.latent_dim() {
             return Err(ReprError::Shape {
                 what: "chunks to encode",
-                expected: (n * self.env.act_dim).to_string(),
+                expected: (n * self.latent_dim()).to_string(),
                 found: chunks.len().to_string(),
             });
         }
@@ -78,10 +94,10 @@ impl Representation for Identity {
 
     fn decode(&self, latents: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
         let act_dim = self.env.act_dim;
-        if latents.len() != n * act_dim {
+        if latents.len() != n * self.latent_dim() {
             return Err(ReprError::Shape {
                 what: "latents to decode",
-                expected: (n * act_dim).to_string(),
+                expected: (n * self.latent_dim()).to_string(),
                 found: latents.len().to_string(),
             });
         }
@@ -130,17 +146,32 @@ impl Representation for Identity {
 
     /// Nothing is learnt: the state is the env's dims and bounds, checked on load.
     fn state_to_bytes(&self) -> Vec<u8> {
-        let mut w = StateWriter::new(&IDENTITY_MAGIC, IDENTITY_STATE_VERSION);
+        let magic = if self.k == 1 { &IDENTITY_MAGIC } else { &CHUNKS_MAGIC };
+        let mut w = StateWriter::new(magic, IDENTITY_STATE_VERSION);
         w.u64(self.env.obs_dim as u64);
         w.u64(self.env.act_dim as u64);
         w.f32s(&self.env.act_low);
         w.f32s(&self.env.act_high);
+        if self.k != 1 {
+            w.u64(self.k as u64);
+        }
         w.finish()
     }
 
     fn load_state(&mut self, bytes: &[u8]) -> Result<(), ReprError> {
-        let mut r = StateReader::open(bytes, &IDENTITY_MAGIC, IDENTITY_STATE_VERSION, "an identity representation state")?;
+        let (magic, what) = if self.k == 1 {
+            (&IDENTITY_MAGIC, "an identity representation state")
+        } else {
+            (&CHUNKS_MAGIC, "a raw-chunk representation state")
+        };
+        let mut r = StateReader::open(bytes, magic, IDENTITY_STATE_VERSION, what)?;
         let found = (r.u64("obs_dim")? as usize, r.u64("act_dim")? as usize, r.f32s("act_low")?, r.f32s("act_high")?);
+        if self.k != 1 {
+            let k = r.u64("k")? as usize;
+            if k != self.k {
+                return Err(state::bad("k", self.k.to_string(), k.to_string()));
+            }
+        }
         r.end()?;
         let expected = (self.env.obs_dim, self.env.act_dim, self.env.act_low.clone(), self.env.act_high.clone());
         if found != expected {
@@ -151,4 +182,5 @@ impl Representation for Identity {
 }
 
 const IDENTITY_MAGIC: [u8; 8] = *b"IDREPR\0\0";
+const CHUNKS_MAGIC: [u8; 8] = *b"CHREPR\0\0";
 const IDENTITY_STATE_VERSION: u32 = 1;

@@ -20,6 +20,8 @@
 //! - [`alloc`]: a process-wide allocator setting for training binaries (keeps freed memory).
 //! - [`identity`]: `k = 1`, `c̄ = a`.
 //! - [`export`]: burn layers → the flat layout of [`protocol::snapshot`].
+//! - [`synthetic`]: a synthetic chunk MDP whose reward ignores the chunk, and the effect
+//!   fidelity of a representation on it (what its objective keeps of a chunk's effect).
 //! - `state`: the byte format of [`Representation::state_to_bytes`] (checkpoints).
 
 pub mod acr;
@@ -34,9 +36,10 @@ pub mod identity;
 pub mod models;
 pub mod range;
 pub(crate) mod state;
+pub mod synthetic;
 
 pub use acr::{Acr, StepBackend};
-pub use config::{AcrConfig, EncoderKind, PairSource, RangeSource};
+pub use config::{AcrConfig, EncoderKind, PairSource, RangeSource, StateScale};
 pub use identity::Identity;
 pub use range::LatentRange;
 

@@ -8,6 +8,11 @@
 //! # Deviations and decisions
 //! - `σ` is the unbiased (`n − 1`) standard deviation, PyTorch's `Tensor.std` default, floored
 //!   at `sigma_floor` so that a collapsed latent dimension cannot divide by zero.
+//! - `b` may be a quantile instead of the maximum (`acr.range_quantile < 1`): the `q`-quantile
+//!   of `|(c̄_{n,d} − μ_d) / σ_d|` over all `n · latent_dim` values (nearest rank). With the
+//!   maximum, most of the box `[−b, b]^latent_dim` lies where no reference chunk's latent
+//!   lies, and the decoder there extrapolates (measured on Striker: latents uniform over the box
+//!   decoded to chunks harsher than uniform random ones; see `examples/probe_repr.rs`).
 //! - Computed in `f64` on the host from the encoded batch: it is `O(n · latent_dim)`, negligible
 //!   beside the encoding itself.
 
@@ -35,8 +40,16 @@ impl LatentRange {
         self.mu.len()
     }
 
-    /// Computes `(μ, σ, b)` from encoded latents `[n, latent_dim]` (row-major), `n ≥ 2`.
+    /// Computes `(μ, σ, b)` from encoded latents `[n, latent_dim]` (row-major), `n ≥ 2`, with
+    /// `b` the maximum of `|z|` (the paper's), or its `quantile`-quantile when `quantile < 1`.
     pub fn from_latents(latents: &[f32], latent_dim: usize, sigma_floor: f32) -> Self {
+        Self::from_latents_quantile(latents, latent_dim, sigma_floor, 1.0)
+    }
+
+    /// [`LatentRange::from_latents`] with `b` the `quantile`-quantile (nearest rank, `0 <
+    /// quantile ≤ 1`; 1 is the maximum) of `|z|` over all `n · latent_dim` values.
+    pub fn from_latents_quantile(latents: &[f32], latent_dim: usize, sigma_floor: f32, quantile: f64) -> Self {
+        assert!(quantile > 0.0 && quantile <= 1.0, "range quantile {quantile} outside (0, 1]");
         let n = latents.len() / latent_dim;
         assert!(n >= 2, "the adaptive range needs at least 2 latents, found {n}");
         let mut mean = vec![0.0f64; latent_dim];
@@ -59,16 +72,35 @@ impl LatentRange {
             .iter()
             .map(|s| (s / (n - 1) as f64).sqrt().max(f64::from(sigma_floor)))
             .collect();
-        let mut b = 0.0f64;
+        let mut abs_z = Vec::with_capacity(latents.len());
         for row in latents.chunks_exact(latent_dim) {
             for ((&v, m), s) in row.iter().zip(&mean).zip(&sigma) {
-                b = b.max(((f64::from(v) - m) / s).abs());
+                abs_z.push(((f64::from(v) - m) / s).abs());
             }
         }
+        let b = if quantile >= 1.0 {
+            abs_z.iter().copied().fold(0.0f64, f64::max)
+        } else {
+            // Nearest rank: the smallest value with at least `quantile · len` values ≤ it.
+            let rank = ((quantile * abs_z.len() as f64).ceil() as usize).clamp(1, abs_z.len());
+            let (_, v, _) = abs_z.select_nth_unstable_by(rank - 1, f64::total_cmp);
+            *v
+        };
         Self {
             mu: mean.iter().map(|&m| m as f32).collect(),
             sigma: sigma.iter().map(|&s| s as f32).collect(),
             b: b as f32,
+        }
+    }
+
+    /// `z = clip((c̄ − μ) / σ, −b, b)` in place over rows `[n, latent_dim]`: the standardised
+    /// coordinates of raw latents, inside the box the policy acts in (a relabelled chunk whose
+    /// latent lies outside the box is given the nearest latent the policy can choose).
+    pub fn standardise(&self, latents: &mut [f32]) {
+        for row in latents.chunks_exact_mut(self.latent_dim()) {
+            for ((v, m), s) in row.iter_mut().zip(&self.mu).zip(&self.sigma) {
+                *v = ((*v - m) / s).clamp(-self.b, self.b);
+            }
         }
     }
 

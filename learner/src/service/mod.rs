@@ -200,6 +200,7 @@ fn trainer_name(config: &LearnerConfig) -> &'static str {
     match config.run.representation {
         crate::config::RepresentationKind::Acr => "acr",
         crate::config::RepresentationKind::Identity => "identity",
+        crate::config::RepresentationKind::Chunks => "chunks",
     }
 }
 
