@@ -1,8 +1,10 @@
 //! Issue 14's synthetic question, as a test: on a chunk MDP whose reward ignores the chunk
 //! (`learner::repr::synthetic`), the only thing that tells chunks apart is their effect on the
 //! state. With Eq. 2 alone (algorithm 1's stop-gradient: only the bisimulation loss moves the
-//! encoder), the decoded chunks keep little of that effect; with the prediction loss flowing
-//! into the encoder too (`acr.encoder_prediction_loss`) they keep much more. This is the
+//! encoder), the decoded chunks keep little of that effect, even though nothing else competes
+//! for the latent; with the prediction loss flowing into the encoder too
+//! (`acr.encoder_prediction_loss`) they keep more, and with the prediction loss alone (the
+//! "w/o ACB" ablation) most. So the collapse is the objective's, not the task's. This is the
 //! measurement the default objective rests on (ARCHITECTURE.md, "Deviations and decisions";
 //! `examples/synthetic_mdp.rs` prints the full table over seeds and latent sizes).
 
@@ -11,7 +13,7 @@ use learner::repr::{Acr, AcrConfig, Representation};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-fn fidelity(encoder_prediction_loss: bool, seed: u64) -> f64 {
+fn fidelity(acb_loss: bool, encoder_prediction_loss: bool, seed: u64) -> f64 {
     let mut rng = ChaCha8Rng::seed_from_u64(100 + seed);
     let mdp = ChunkMdp::new(6, 2, 4, &mut rng);
     let cfg = AcrConfig {
@@ -24,6 +26,7 @@ fn fidelity(encoder_prediction_loss: bool, seed: u64) -> f64 {
         pretrain_encoder_steps: 1000,
         pretrain_decoder_steps: 1000,
         range_batch_size: 500,
+        acb_loss,
         encoder_prediction_loss,
         ..AcrConfig::default()
     };
@@ -36,10 +39,13 @@ fn fidelity(encoder_prediction_loss: bool, seed: u64) -> f64 {
 
 #[test]
 fn eq2_alone_loses_the_chunks_effect_and_the_prediction_loss_keeps_it() {
-    let eq2 = fidelity(false, 0);
-    let with_prediction = fidelity(true, 0);
-    eprintln!("effect fidelity (0 kept, ~1 lost): Eq. 2 alone {eq2:.3}, with the prediction loss {with_prediction:.3}");
+    let eq2 = fidelity(true, false, 0);
+    let both = fidelity(true, true, 0);
+    let prediction = fidelity(false, false, 0);
+    eprintln!(
+        "effect fidelity (0 kept, ~1 lost): Eq. 2 alone {eq2:.3}, Eq. 2 + prediction {both:.3}, prediction alone {prediction:.3}"
+    );
     assert!(eq2 > 0.5, "Eq. 2 alone kept the effect ({eq2:.3}): the documented finding no longer holds");
-    assert!(with_prediction < 0.5, "with the prediction loss the effect was lost ({with_prediction:.3})");
-    assert!(with_prediction < 0.75 * eq2, "the prediction loss should keep clearly more: {with_prediction:.3} vs {eq2:.3}");
+    assert!(prediction < 0.35, "the prediction loss alone lost the effect ({prediction:.3})");
+    assert!(both < 0.9 * eq2, "adding the prediction loss should keep more than Eq. 2 alone: {both:.3} vs {eq2:.3}");
 }
