@@ -230,6 +230,29 @@ impl CellRecord {
         write_atomically(&Self::path(dir), serde_json::to_string_pretty(self)?.as_bytes())
     }
 
+    /// Closes a last launch left open by a runner that stopped (was killed) before its learner
+    /// ended; call it only with the cell's lock held or free (no learner alive). The launch
+    /// ends when `metrics.jsonl` was last written; `done` says whether the cell is done now.
+    /// Returns whether anything changed.
+    pub fn settle(&mut self, dir: &Path, done: bool) -> bool {
+        let Some(last) = self.launches.last_mut() else { return false };
+        if last.ended_at.is_some() {
+            return false;
+        }
+        let modified = std::fs::metadata(dir.join("metrics.jsonl"))
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map(|d| d.as_secs_f64());
+        last.ended_at = Some(modified.unwrap_or_else(now_unix).max(last.started_at));
+        last.outcome = Some(if done {
+            "done".into()
+        } else {
+            "ended unwatched: the runner stopped before this learner ended".into()
+        });
+        true
+    }
+
     /// Wall-clock seconds of the launches that ended.
     pub fn wall_s(&self) -> f64 {
         self.launches.iter().filter_map(|l| l.ended_at.map(|e| e - l.started_at)).sum()

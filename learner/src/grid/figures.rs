@@ -135,10 +135,10 @@ pub fn curves(report: &Report, path: &Path) -> anyhow::Result<()> {
     register_font()?;
     let tasks = &report.grid.file.tasks;
     let (cols, n_rows) = layout(tasks.len());
-    let size = ((cols * 640) as u32, (n_rows * 440 + 66) as u32);
+    let size = ((cols * 640).max(760) as u32, (n_rows * 440 + 66) as u32);
     let root = BitMapBackend::new(path, size).into_drawing_area();
     let subtitle = format!(
-        "grid {}: mean ± 1 std over the done seeds of {}; dashed: the zero-action and random policies",
+        "grid {}, {}: mean ± 1 std over seeds; dashed: zero-action and random policies",
         report.grid.file.name,
         seeds_text(report)
     );
@@ -252,10 +252,10 @@ pub fn finals(report: &Report, path: &Path) -> anyhow::Result<()> {
     let methods = &report.grid.file.methods;
     let (cols, n_rows) = layout(tasks.len());
     let panel_w = (200 + 110 * methods.len()).max(520);
-    let size = ((cols * panel_w) as u32, (n_rows * 440 + 66) as u32);
+    let size = ((cols * panel_w).max(760) as u32, (n_rows * 440 + 66) as u32);
     let root = BitMapBackend::new(path, size).into_drawing_area();
     let subtitle = format!(
-        "grid {}: dot and whisker: mean ± 1 std over the done seeds of {}; rings: each seed; dashed: zero-action and random policies",
+        "grid {}, {}: dot and whisker: mean ± 1 std over seeds; rings: each seed",
         report.grid.file.name,
         seeds_text(report)
     );
@@ -325,14 +325,18 @@ pub fn finals(report: &Report, path: &Path) -> anyhow::Result<()> {
                 chart.draw_series(std::iter::once(Circle::new((x, m), 6, color.filled())))?;
             }
         }
-        draw_baselines(&mut chart, zero, random, (-0.5, n as f64 - 0.5))?;
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()?;
+        for (name, value, color) in [("zero policy", zero, ZERO_COLOR), ("random policy", random, RANDOM_COLOR)] {
+            let Some(value) = value else { continue };
+            chart.draw_series(DashedLineSeries::new(
+                vec![(-0.5, value), (n as f64 - 0.5, value)],
+                8,
+                5,
+                color.stroke_width(2),
+            ))?;
+            chart.draw_series(std::iter::once(
+                EmptyElement::at((-0.5, value)) + Text::new(name, (6, -16), ("sans-serif", 13).into_font().color(&color)),
+            ))?;
+        }
     }
     root.present()?;
     Ok(())

@@ -320,7 +320,15 @@ pub fn run_cells(grid: &Grid, learner: &Learner, cells: &[ResolvedCell], opts: &
     for (i, rc) in cells.iter().enumerate() {
         let done = cell::state(&rc.cell.dir, rc.cell.budget) == CellState::Done;
         progress.done.push(done);
-        let wall = if done { CellRecord::read(&rc.cell.dir).ok().flatten().map(|r| r.wall_s()).filter(|w| *w > 0.0) } else { None };
+        let mut record = CellRecord::read(&rc.cell.dir)?;
+        if let Some(record) = &mut record {
+            // A launch a killed runner could not see end (done cells only: the others are
+            // settled when their lock is taken).
+            if done && !CellLock::is_held(&rc.cell.dir) && record.settle(&rc.cell.dir, true) {
+                record.write(&rc.cell.dir)?;
+            }
+        }
+        let wall = if done { record.map(|r| r.wall_s()).filter(|w| *w > 0.0) } else { None };
         progress.finished_wall.push(wall);
         if !done {
             queue.push_back(i);
@@ -432,7 +440,13 @@ pub fn run_cells(grid: &Grid, learner: &Learner, cells: &[ResolvedCell], opts: &
                 deferred.push(idx);
                 continue;
             };
-            let mode = match cell::state(&rc.cell.dir, rc.cell.budget) {
+            let state = cell::state(&rc.cell.dir, rc.cell.budget);
+            if let Some(mut record) = CellRecord::read(&rc.cell.dir)? {
+                if record.settle(&rc.cell.dir, state == CellState::Done) {
+                    record.write(&rc.cell.dir)?;
+                }
+            }
+            let mode = match state {
                 CellState::Done => {
                     progress.done[idx] = true;
                     eprintln!("[{}] {} was finished by another process", grid.file.name, rc.cell.id());
