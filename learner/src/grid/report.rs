@@ -307,6 +307,10 @@ fn check_eval_count(c: &CellResult, notes: &mut Vec<String>) {
     }
 }
 
+fn plural(n: usize, word: &str) -> String {
+    if n == 1 { format!("1 {word}") } else { format!("{n} {word}s") }
+}
+
 fn fmt_opt(x: Option<f64>, digits: usize) -> String {
     x.map_or_else(|| "–".into(), |v| format!("{v:.digits$}"))
 }
@@ -329,10 +333,10 @@ pub fn markdown(report: &Report, figures: &[(&str, &str)]) -> String {
     let seeds: Vec<String> = g.file.seeds.iter().map(|s| s.to_string()).collect();
     let _ = writeln!(
         md,
-        "Grid file `{}`: {} tasks × {} methods × seeds {} = {} cells, **{} done**. Written by acr-grid {}.\n",
+        "Grid file `{}`: {} × {} × seeds {} = {} cells, **{} done**. Written by acr-grid {}.\n",
         g.path.display(),
-        g.file.tasks.len(),
-        g.file.methods.len(),
+        plural(g.file.tasks.len(), "task"),
+        plural(g.file.methods.len(), "method"),
         seeds.join(", "),
         report.cells.len(),
         report.n_done(),

@@ -412,6 +412,7 @@ pub fn run_cells(grid: &Grid, learner: &Learner, cells: &[ResolvedCell], opts: &
             };
             let now: Vec<(usize, u64)> = running.iter().map(steps_of).collect();
             eprintln!("{}", progress.line(&now, cells, &event));
+            progress.last_print = Instant::now();
         }
 
         // Cells held by other processes: back in the queue once free.
@@ -495,6 +496,7 @@ pub fn run_cells(grid: &Grid, learner: &Learner, cells: &[ResolvedCell], opts: &
             running.push(Running { idx, child, _lock: lock, record, started: Instant::now() });
             let now: Vec<(usize, u64)> = running.iter().map(|r| (r.idx, 0)).collect();
             eprintln!("{}", progress.line(&now, cells, &event));
+            progress.last_print = Instant::now();
         }
 
         let waiting_only = running.is_empty() && queue.is_empty() && !deferred.is_empty();
