@@ -518,7 +518,8 @@ impl Acr {
         self.encoder().clone().set_require_grad(false)
     }
 
-    /// One step of Eq. 4: `‖E(D(c̄)) − c̄‖² + λ‖D(c̄)‖²` with `c̄ = E(c)`, updating `ψ` only.
+    /// One step of Eq. 4: `‖E(D(c̄)) − c̄‖² + λ‖D(c̄)‖²` with `c̄ = E(c)`, updating `ψ` only,
+    /// plus `decoder_reconstruction · ‖D(E(c)) − c‖²` when that weight is above 0.
     /// `chunks: [n, k, act_dim]`. With `decoder_box_fraction > 0`, that fraction of the rows
     /// (the first ones) take `c̄ = μ + σ ⊙ u`, `u` uniform in `[−b, b]^latent_dim` drawn from
     /// `rng`, under the current range, instead of `E(c)`.
@@ -553,8 +554,17 @@ impl Acr {
         let decoded = decoder.forward(target.clone()); // [n, k, act_dim]: c* = D(c̄)
         let re_encoded = frozen.forward(decoded.clone(), None); // [n, latent]: E(c*)
         let inverse = (re_encoded - target).square().sum_dim(1).mean(); // [1]
-        let norm = decoded.square().reshape([n, k * act_dim]).sum_dim(1).mean(); // [1]
-        let loss = inverse + norm * self.cfg.lambda;
+        let norm = decoded.clone().square().reshape([n, k * act_dim]).sum_dim(1).mean(); // [1]
+        let mut loss = inverse + norm * self.cfg.lambda;
+        if self.cfg.decoder_reconstruction > 0.0 && n_box < n {
+            // ‖D(E(c)) − c‖² on the encoded rows: the decoder reproduces the chunks it was
+            // trained on, so a gentle chunk's latent decodes to a gentle chunk.
+            let rows = n - n_box;
+            let own = decoded.narrow(0, n_box, rows); // [rows, k, act_dim]
+            let chunk = self.tensor3(&chunks[n_box * k * act_dim..], [rows, k, act_dim]);
+            let reconstruction = (own - chunk).square().reshape([rows, k * act_dim]).sum_dim(1).mean(); // [1]
+            loss = loss + reconstruction * self.cfg.decoder_reconstruction;
+        }
         let grads = GradientsParams::from_grads(loss.backward(), &decoder);
         self.decoder = Some(self.decoder_optim.step(self.cfg.decoder_lr, decoder, grads));
         Ok(ReprMetrics {

@@ -141,6 +141,10 @@ pub struct AcrConfig {
     /// (the fixed one during pre-training until the first range is computed, so the decoder
     /// pre-training first computes a range on its sampler when this is above 0).
     pub decoder_box_fraction: f64,
+    /// Weight of a reconstruction term `‖D(E(c)) − c‖²` added to Eq. 4 (0, the paper's: the
+    /// decoder is only a one-sided inverse, `E(D(c̄)) ≈ c̄`, and may decode a gentle chunk's
+    /// latent to a harsh chunk of the same encoding).
+    pub decoder_reconstruction: f32,
     /// States as the models see them: `raw` (default, the paper's) or `standardised`.
     pub state_scale: StateScale,
     /// `true` (default): the critic trains on each sampled chunk's latent under the current
@@ -150,7 +154,9 @@ pub struct AcrConfig {
     pub relabel: bool,
     /// With `relabel`: a chunk's cached encoding is reused while it is at most this many
     /// representation versions old (0: always the current encoder). The range is applied
-    /// fresh either way.
+    /// fresh either way. Default 4 (at most 400 environment steps of encoder drift at
+    /// `update_interval = 100`): measured at Pusher's sizes, 1.4 ms per environment step
+    /// against 3.1 ms for 0, beside a 3.4 ms TD3 update (`benches/relabel.rs`).
     pub relabel_max_age: u64,
 }
 
@@ -193,9 +199,10 @@ impl Default for AcrConfig {
             sigma_floor: 1e-6,
             range_quantile: 1.0,
             decoder_box_fraction: 0.0,
+            decoder_reconstruction: 0.0,
             state_scale: StateScale::Raw,
             relabel: true,
-            relabel_max_age: 0,
+            relabel_max_age: 4,
         }
     }
 }
@@ -257,6 +264,7 @@ impl AcrConfig {
         check_range("acr.sigma_floor", self.sigma_floor, 0.0..=1.0)?;
         check_range("acr.range_quantile", self.range_quantile, 1e-3..=1.0)?;
         check_range("acr.decoder_box_fraction", self.decoder_box_fraction, 0.0..=1.0)?;
+        check_range("acr.decoder_reconstruction", self.decoder_reconstruction, 0.0..=1e3)?;
         check_range("acr.relabel_max_age", self.relabel_max_age, 0..=1_000_000_000)?;
         Ok(())
     }
