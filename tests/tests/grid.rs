@@ -393,3 +393,45 @@ fn a_bad_override_is_refused_naming_the_cell_before_anything_runs() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("field `tasks[0].budget`"), "{err}");
 }
+
+#[test]
+fn a_runner_stopped_with_sigterm_stops_its_learners_cleanly_and_the_grid_continues() {
+    let scratch = Scratch::new("grid-term");
+    let dir = scratch.path();
+    scratch.write("task.toml", TASK);
+    let grid = "term";
+    scratch.write("grid.toml", &grid_text(grid, "").replace("name = \"acr-td3\"\noverrides = ['run.representation=\"acr\"']\n\n[[methods]]\n", ""));
+    let runs = dir.join("runs");
+    let cells: Vec<PathBuf> = cell_dirs(&runs, grid).into_iter().filter(|c| c.to_string_lossy().contains("/td3/")).collect();
+    let args = ["run", "grid.toml", "--runs-dir", "runs", "--jobs", "2"];
+    let mut runner = Runner::start(dir, &args, dir.join("runner-1.log"));
+    wait_until("both cells in stage 2", Duration::from_secs(240), &runner.log, || {
+        cells.iter().all(|c| running_pid(c).is_some() && in_stage_two_with_checkpoint(c))
+    });
+    let pids: Vec<u32> = cells.iter().map(|c| running_pid(c).unwrap()).collect();
+    // SAFETY: kill(2) on the runner this test started.
+    unsafe { kill(runner.child.id() as i32, 15) };
+    let status = runner.wait(Duration::from_secs(60));
+    assert_eq!(status.code(), Some(130), "{}", runner.log());
+    for (cell, pid) in cells.iter().zip(&pids) {
+        assert!(!alive(*pid), "the learner of {} outlived its runner", cell.display());
+        let summary = read_json(&cell.join("summary.json")).unwrap();
+        assert_eq!(summary["stopped_early"], true, "{summary}");
+        let record = read_json(&cell.join("cell.json")).unwrap();
+        assert_eq!(record["launches"][0]["outcome"], "stopped", "{record}");
+    }
+
+    let mut again = Runner::start(dir, &args, dir.join("runner-2.log"));
+    let status = again.wait(Duration::from_secs(300));
+    assert!(status.success(), "{status:?}\n{}", again.log());
+    for cell in &cells {
+        let summary = read_json(&cell.join("summary.json")).unwrap();
+        assert_eq!(summary["stopped_early"], false, "{summary}");
+        let lines = read_lines(&cell.join("metrics.jsonl"));
+        let resume = lines.iter().find(|l| l["stage"] == "resume").expect("a resume line");
+        assert!(resume["updates"].as_u64().unwrap() > 1000, "resumed from where it stopped: {resume}");
+        let record = read_json(&cell.join("cell.json")).unwrap();
+        assert_eq!(record["launches"].as_array().unwrap().len(), 2, "{record}");
+        assert!(shm_files_of(record["run_name"].as_str().unwrap()).is_empty());
+    }
+}

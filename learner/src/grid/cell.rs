@@ -368,6 +368,39 @@ pub fn folder_run_name(dir: &Path) -> Option<String> {
     config.get("run")?.get("name")?.as_str().map(String::from)
 }
 
+/// Where iceoryx2 keeps a run's files: shared memory, and its root folder (services, nodes).
+pub const IPC_DIRS: [&str; 2] = ["/dev/shm", "/tmp/iceoryx2"];
+
+/// Removes the iceoryx2 files of run `run_name` (those whose names start with the run's prefix,
+/// `protocol::names::file_prefix`) from `dirs` and the folders below them, and returns how many
+/// it removed. Call it only with the cell's lock held and no hand-started actors (every process
+/// of the run is then gone): a learner killed while it was creating its services (SIGKILL, or
+/// a signal before its handlers were installed) can leave a half-made service that no dead-node
+/// clean-up reaches, and the next learner of the run could never create its services again.
+pub fn remove_stale_ipc_files(run_name: &str, dirs: &[&Path]) -> usize {
+    let Ok(run_id) = protocol::RunId::new(run_name.to_string()) else { return 0 };
+    let prefix = protocol::names::file_prefix(&run_id);
+    fn walk(dir: &Path, prefix: &str, depth: usize, removed: &mut usize) {
+        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            let Ok(kind) = entry.file_type() else { continue };
+            if kind.is_dir() {
+                if depth < 3 {
+                    walk(&path, prefix, depth + 1, removed);
+                }
+            } else if entry.file_name().to_string_lossy().starts_with(prefix) && std::fs::remove_file(&path).is_ok() {
+                *removed += 1;
+            }
+        }
+    }
+    let mut removed = 0;
+    for dir in dirs {
+        walk(dir, &prefix, 0, &mut removed);
+    }
+    removed
+}
+
 /// The exclusive lock of a cell folder (see the module docs), released on drop.
 #[derive(Debug)]
 pub struct CellLock {
@@ -492,6 +525,19 @@ mod tests {
         assert_eq!(config_mismatch(&a, &b), None);
         let c: toml::Table = "[run]\nname = \"a\"\nseed = 0\n[td3]\nhidden = 64\n".parse().unwrap();
         assert_eq!(config_mismatch(&a, &c), Some(("td3.hidden".into(), "32".into(), "64".into())));
+    }
+
+    #[test]
+    fn stale_ipc_files_of_one_run_are_removed_and_no_others() {
+        let d = Dir::new("ipc");
+        std::fs::create_dir_all(d.0.join("services")).unwrap();
+        for name in ["acr_run-a_1.service", "services/acr_run-a_2.service", "acr_run-ab_3.service", "other"] {
+            std::fs::write(d.0.join(name), "").unwrap();
+        }
+        assert_eq!(remove_stale_ipc_files("run-a", &[&d.0]), 2);
+        assert!(!d.0.join("services/acr_run-a_2.service").exists());
+        assert!(d.0.join("acr_run-ab_3.service").exists(), "another run's files stay");
+        assert!(d.0.join("other").exists());
     }
 
     #[test]

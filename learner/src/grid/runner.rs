@@ -12,7 +12,9 @@
 //! the grid now gives it is an error naming the cell and the field.
 //!
 //! The learner's stdout and stderr are appended to `<cell>/learner.log`; each launch is
-//! recorded in `<cell>/cell.json` ([`super::cell::CellRecord`]). A learner that fails is
+//! recorded in `<cell>/cell.json` ([`super::cell::CellRecord`]). Before each launch, iceoryx2
+//! files a dead process of the cell's run left behind are removed
+//! ([`super::cell::remove_stale_ipc_files`]; the lock says none of its processes lives). A learner that fails is
 //! resumed up to `retries` more times, then the cell counts as failed and the others go on.
 //!
 //! # Stopping
@@ -185,6 +187,16 @@ fn launch(rc: &ResolvedCell, lock: &CellLock, mode: Mode, learner: &Path, attemp
         cell::now_unix(),
         cmd
     )?;
+    // With the cell's lock held no process of its run lives (unless actors are started by
+    // hand), so any iceoryx2 file of the run is a dead process's leftover.
+    let local_actors = rc.resolved.get("actors").and_then(|a| a.get("processes")).and_then(|p| p.as_integer()) != Some(0);
+    if local_actors {
+        let dirs: Vec<&Path> = cell::IPC_DIRS.iter().map(Path::new).collect();
+        let removed = cell::remove_stale_ipc_files(&rc.run_name, &dirs);
+        if removed > 0 {
+            writeln!(log, "=== acr-grid: removed {removed} iceoryx2 file(s) of run {} left by a process that died", rc.run_name)?;
+        }
+    }
     let parent = std::process::id() as libc::pid_t;
     let lock_fd = lock.raw_fd();
     // SAFETY: only async-signal-safe calls between fork and exec (setpgid, prctl, getppid,
