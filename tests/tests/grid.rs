@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use acr_tests::{Scratch, bin, shm_files_of};
+use acr_tests::{Scratch, bin};
 use serde_json::Value;
 
 /// A tiny ACR / TD3 run on reacher-vertical (the fault tests' sizes): 200 random chunks,
@@ -79,6 +79,26 @@ name = "td3"
 overrides = ['run.representation="identity"'{td3_extra}]
 "#
     )
+}
+
+/// The iceoryx2 files of run `run` still present, in /dev/shm and anywhere under
+/// /tmp/iceoryx2 (its services/ and nodes/ folders too).
+fn ipc_files_of(run: &str) -> Vec<String> {
+    fn walk(dir: &Path, prefix: &str, out: &mut Vec<String>) {
+        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                walk(&path, prefix, out);
+            } else if entry.file_name().to_string_lossy().starts_with(prefix) {
+                out.push(path.display().to_string());
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        walk(Path::new(dir), &format!("acr_{run}_"), &mut out);
+    }
+    out
 }
 
 unsafe extern "C" {
@@ -317,7 +337,7 @@ fn a_grid_killed_mid_way_runs_again_and_every_cell_finishes_exactly_once() {
     unique.dedup();
     assert_eq!(unique.len(), cells.len(), "{run_names:?}");
     for name in &run_names {
-        assert!(shm_files_of(name).is_empty(), "left behind: {:?}", shm_files_of(name));
+        assert!(ipc_files_of(name).is_empty(), "left behind: {:?}", ipc_files_of(name));
     }
 
     // The report lists every cell.
@@ -432,6 +452,7 @@ fn a_runner_stopped_with_sigterm_stops_its_learners_cleanly_and_the_grid_continu
         assert!(resume["updates"].as_u64().unwrap() > 1000, "resumed from where it stopped: {resume}");
         let record = read_json(&cell.join("cell.json")).unwrap();
         assert_eq!(record["launches"].as_array().unwrap().len(), 2, "{record}");
-        assert!(shm_files_of(record["run_name"].as_str().unwrap()).is_empty());
+        let name = record["run_name"].as_str().unwrap();
+        assert!(ipc_files_of(name).is_empty(), "left behind: {:?}", ipc_files_of(name));
     }
 }
