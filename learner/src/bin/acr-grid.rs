@@ -122,10 +122,11 @@ enum Cmd {
         /// Only the cells that are not done yet.
         #[arg(long)]
         pending: bool,
+        /// The SLURM partition (default: the cluster's default one).
         #[arg(long)]
         partition: Option<String>,
-        /// Time limit per cell (SLURM's format, e.g. 12:00:00); the learner gets SIGTERM two
-        /// minutes before it and checkpoints.
+        /// Time limit per cell (SLURM's format, e.g. 12:00:00); two minutes before it SLURM
+        /// signals run-cell, whose learner checkpoints and stops (resubmit to continue).
         #[arg(long)]
         time: Option<String>,
         /// CPUs per cell. Default: 1 + actors/2 (2 with the default two actors).

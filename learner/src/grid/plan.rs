@@ -231,7 +231,7 @@ pub fn resolve(
     let results: Vec<anyhow::Result<ResolvedCell>> = std::thread::scope(|scope| {
         let handles: Vec<_> = selected
             .chunks(chunk)
-            .map(|part| scope.spawn(move || part.iter().map(|c| resolve_one(c)).collect::<Vec<_>>()))
+            .map(|part| scope.spawn(move || part.iter().map(&resolve_one).collect::<Vec<_>>()))
             .collect();
         handles.into_iter().flat_map(|h| h.join().expect("a config check thread panicked")).collect()
     });

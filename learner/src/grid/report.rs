@@ -135,10 +135,10 @@ impl Report {
 /// `run.env` as written, else the task's name.
 fn task_env(cells: &[CellResult], task: &str, config: &Path) -> String {
     for c in cells.iter().filter(|c| c.cell.task == task) {
-        if let Ok(Some(config)) = cell::folder_config(&c.cell.dir) {
-            if let Some(env) = config.get("run").and_then(|r| r.get("env")).and_then(|e| e.as_str()) {
-                return env.to_string();
-            }
+        if let Ok(Some(config)) = cell::folder_config(&c.cell.dir)
+            && let Some(env) = config.get("run").and_then(|r| r.get("env")).and_then(|e| e.as_str())
+        {
+            return env.to_string();
         }
     }
     std::fs::read_to_string(config)

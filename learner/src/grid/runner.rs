@@ -111,14 +111,14 @@ pub fn prepare(grid: &Grid, learner: &Learner, selected: &[Cell]) -> anyhow::Res
     let resolved = plan::resolve(grid, learner, selected, |c| cell::folder_run_name(&c.dir))?;
     let mut stale = Vec::new();
     for rc in &resolved {
-        if let Some(folder) = cell::folder_config(&rc.cell.dir)? {
-            if let Some((field, ours, theirs)) = cell::config_mismatch(&rc.resolved, &folder) {
-                stale.push(format!(
-                    "cell {}: `{field}` is {ours} in the grid but {theirs} in {}",
-                    rc.cell.id(),
-                    rc.cell.dir.join("config.toml").display()
-                ));
-            }
+        if let Some(folder) = cell::folder_config(&rc.cell.dir)?
+            && let Some((field, ours, theirs)) = cell::config_mismatch(&rc.resolved, &folder)
+        {
+            stale.push(format!(
+                "cell {}: `{field}` is {ours} in the grid but {theirs} in {}",
+                rc.cell.id(),
+                rc.cell.dir.join("config.toml").display()
+            ));
         }
     }
     if !stale.is_empty() {
@@ -454,10 +454,10 @@ pub fn run_cells(grid: &Grid, learner: &Learner, cells: &[ResolvedCell], opts: &
                 continue;
             };
             let state = cell::state(&rc.cell.dir, rc.cell.budget);
-            if let Some(mut record) = CellRecord::read(&rc.cell.dir)? {
-                if record.settle(&rc.cell.dir, state == CellState::Done) {
-                    record.write(&rc.cell.dir)?;
-                }
+            if let Some(mut record) = CellRecord::read(&rc.cell.dir)?
+                && record.settle(&rc.cell.dir, state == CellState::Done)
+            {
+                record.write(&rc.cell.dir)?;
             }
             let mode = match state {
                 CellState::Done => {
