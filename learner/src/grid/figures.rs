@@ -121,6 +121,39 @@ fn header<'b>(
     Ok(body)
 }
 
+/// One entry of a figure-wide legend: a label, its colour, dashed or solid.
+struct LegendItem {
+    label: String,
+    color: RGBColor,
+    dashed: bool,
+}
+
+/// Draws `items` in one centred row across `area` (a figure-wide legend, so that no panel's
+/// curves are hidden under a legend box).
+fn legend_row(area: &DrawingArea<BitMapBackend<'_>, Shift>, items: &[LegendItem]) -> anyhow::Result<()> {
+    let font: TextStyle = ("sans-serif", 14).into();
+    let widths: Vec<i32> = items
+        .iter()
+        .map(|i| area.estimate_text_size(&i.label, &font).map(|(w, _)| w as i32 + 30 + 22))
+        .collect::<Result<_, _>>()?;
+    let total: i32 = widths.iter().sum();
+    let (w, h) = area.dim_in_pixel();
+    let mut x = ((w as i32 - total) / 2).max(8);
+    let y = h as i32 / 2;
+    for (item, width) in items.iter().zip(&widths) {
+        if item.dashed {
+            for k in 0..3 {
+                area.draw(&PathElement::new(vec![(x + k * 9, y), (x + k * 9 + 6, y)], item.color.stroke_width(3)))?;
+            }
+        } else {
+            area.draw(&PathElement::new(vec![(x, y), (x + 24, y)], item.color.stroke_width(3)))?;
+        }
+        area.draw(&Text::new(item.label.clone(), (x + 30, y - 8), font.clone()))?;
+        x += width;
+    }
+    Ok(())
+}
+
 fn rows_of<'a>(report: &'a Report, task: &str) -> Vec<&'a Row> {
     report.rows.iter().filter(|r| r.task == task).collect()
 }
@@ -135,7 +168,7 @@ pub fn curves(report: &Report, path: &Path) -> anyhow::Result<()> {
     register_font()?;
     let tasks = &report.grid.file.tasks;
     let (cols, n_rows) = layout(tasks.len());
-    let size = ((cols * 640).max(760) as u32, (n_rows * 440 + 66) as u32);
+    let size = ((cols * 640).max(760) as u32, (n_rows * 440 + 96) as u32);
     let root = BitMapBackend::new(path, size).into_drawing_area();
     let subtitle = format!(
         "grid {}, {}: mean ± 1 std over seeds; dashed: zero-action and random policies",
@@ -143,6 +176,17 @@ pub fn curves(report: &Report, path: &Path) -> anyhow::Result<()> {
         seeds_text(report)
     );
     let body = header(&root, "Evaluation return against environment steps", &subtitle)?;
+    let (legend, body) = body.split_vertically(30);
+    let mut items: Vec<LegendItem> = report
+        .grid
+        .file
+        .methods
+        .iter()
+        .map(|m| LegendItem { label: report.grid.label(m).to_string(), color: method_color(&m.name, m.color.as_deref()), dashed: false })
+        .collect();
+    items.push(LegendItem { label: "zero-action policy".into(), color: ZERO_COLOR, dashed: true });
+    items.push(LegendItem { label: "random policy".into(), color: RANDOM_COLOR, dashed: true });
+    legend_row(&legend, &items)?;
     let panels = body.split_evenly((n_rows, cols));
     for (panel, task) in panels.iter().zip(tasks) {
         let rows = rows_of(report, &task.name);
@@ -198,24 +242,9 @@ pub fn curves(report: &Report, path: &Path) -> anyhow::Result<()> {
             let mut band: Vec<(f64, f64)> = r.curve.iter().map(|p| (p.env_steps, p.mean + p.std)).collect();
             band.extend(r.curve.iter().rev().map(|p| (p.env_steps, p.mean - p.std)));
             chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.18).filled())))?;
-            let label = if r.seeds < r.seeds_expected {
-                format!("{} ({}/{} seeds)", r.label, r.seeds, r.seeds_expected)
-            } else {
-                r.label.clone()
-            };
-            chart
-                .draw_series(LineSeries::new(r.curve.iter().map(|p| (p.env_steps, p.mean)), color.stroke_width(2)))?
-                .label(label)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            chart.draw_series(LineSeries::new(r.curve.iter().map(|p| (p.env_steps, p.mean)), color.stroke_width(2)))?;
         }
         draw_baselines(&mut chart, zero, random, (0.0, x_max * 1.02))?;
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()?;
     }
     root.present()?;
     Ok(())
