@@ -456,3 +456,41 @@ fn a_runner_stopped_with_sigterm_stops_its_learners_cleanly_and_the_grid_continu
         assert!(ipc_files_of(name).is_empty(), "left behind: {:?}", ipc_files_of(name));
     }
 }
+
+#[test]
+fn a_cell_held_by_another_process_is_waited_for_and_run_once() {
+    let scratch = Scratch::new("grid-held");
+    let dir = scratch.path();
+    scratch.write("task.toml", TASK);
+    let text = grid_text("held", "")
+        .replace("seeds = [0, 1]", "seeds = [0]")
+        .replace("name = \"acr-td3\"\noverrides = ['run.representation=\"acr\"']\n\n[[methods]]\n", "")
+        .replace(&format!("budget = {BUDGET}"), "budget = 3000");
+    scratch.write("grid.toml", &text);
+    let cell = dir.join("runs/held/reacher-vertical/td3/seed-0");
+    std::fs::create_dir_all(&cell).unwrap();
+    // Another process (here flock(1), as a runner or a stopping learner would) holds the lock.
+    let mut holder = Command::new("flock")
+        .args(["-x", &cell.join(".lock").display().to_string(), "sleep", "4"])
+        .spawn()
+        .expect("flock(1) starts");
+    std::thread::sleep(Duration::from_millis(300));
+    let started = Instant::now();
+    let out = acr_grid(dir, &["run", "grid.toml", "--runs-dir", "runs", "--no-report"]);
+    let waited = started.elapsed();
+    let err = acr_tests::stderr(&out);
+    let _ = holder.wait();
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("reacher-vertical/td3/seed-0 is held by another process"), "{err}");
+    assert!(waited >= Duration::from_secs(3), "it did not wait for the lock: {waited:?}\n{err}");
+    let record = read_json(&cell.join("cell.json")).unwrap();
+    assert_eq!(record["launches"].as_array().unwrap().len(), 1, "{record}");
+
+    // status: one JSON object per cell.
+    let out = acr_grid(dir, &["status", "grid.toml", "--runs-dir", "runs", "--json"]);
+    assert!(out.status.success(), "{}", acr_tests::stderr(&out));
+    let line: Value = serde_json::from_str(acr_tests::stdout(&out).trim()).unwrap();
+    assert_eq!(line["state"], "done", "{line}");
+    assert_eq!(line["cell"], "reacher-vertical/td3/seed-0", "{line}");
+    assert!(line["env_steps"].as_u64().unwrap() >= 3000, "{line}");
+}
