@@ -39,8 +39,8 @@ enum Cmd {
         grid: GridArgs,
         #[command(flatten)]
         tools: Tools,
-        /// Learners at once. Default: what the cores hold (each cell needs 1 + actors/2 cores:
-        /// 2 with the default two actors).
+        /// Learners at once. Default: what the cores hold, a cell taking 1 + actors/4 cores
+        /// (1.5 with the default two actors: one cell on 2 cores).
         #[arg(long, value_name = "N")]
         jobs: Option<usize>,
         #[command(flatten)]
@@ -129,7 +129,7 @@ enum Cmd {
         /// signals run-cell, whose learner checkpoints and stops (resubmit to continue).
         #[arg(long)]
         time: Option<String>,
-        /// CPUs per cell. Default: 1 + actors/2 (2 with the default two actors).
+        /// CPUs per cell. Default: 1 + actors/4 rounded up (2 with the default two actors).
         #[arg(long, value_name = "N")]
         cpus_per_task: Option<u32>,
         /// Memory per cell (SLURM's format, e.g. 8G).

@@ -88,22 +88,27 @@ fn install_signal_handlers() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `--jobs` by default: a learner's training thread takes a core and each of its actor
-/// processes about half of one, so a cell needs `1 + processes / 2` cores (2 with the default
-/// two actors); the cores this process may use hold `cores / that` cells, at least one.
+/// `--jobs` by default: the cores this process may use divided by the cores one cell needs
+/// ([`cores_per_cell`]), at least one.
 pub fn default_jobs(cells: &[ResolvedCell]) -> usize {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     (cores as f64 / cores_per_cell(cells)).floor().max(1.0) as usize
 }
 
-/// The cores one cell needs (see [`default_jobs`]).
+/// The cores one cell needs: its learner's training thread takes a whole core, and a quarter
+/// of a core per actor process is kept free beside it for the actors, the learner's other
+/// threads and evaluation bursts (`1 + processes / 4`: 1.5 with the default two actors, so one
+/// cell on 2 cores, two on 4, ten on 16). Measured here (release build, replay ratio 1, the
+/// task configs' networks, 20k-step runs on ReacherVertical and Pusher): the learner process
+/// used 0.88–0.94 of a core over 40–80 s, each actor process under 0.02 (they wait for the learner
+/// most of the time).
 pub fn cores_per_cell(cells: &[ResolvedCell]) -> f64 {
     let actors = cells
         .iter()
         .filter_map(|c| c.resolved.get("actors")?.get("processes")?.as_integer())
         .max()
         .unwrap_or(2);
-    1.0 + 0.5 * actors as f64
+    1.0 + 0.25 * actors as f64
 }
 
 /// Resolves `selected` and refuses cell folders that were run with other settings.
