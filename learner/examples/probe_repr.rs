@@ -17,7 +17,12 @@
 //! - `box_a2`: mean `a²` of chunks decoded from `z` uniform over the policy's box `[−b, b]`,
 //!   `zero_a2`: mean `a²` of `D(E(0))`, `random_a2`: of uniform random chunks (for scale), and
 //!   `box_min_a2`: the gentlest decoded chunk of the box sample;
-//! - `b` and the quantiles of `|z|` over random chunks.
+//! - `b` and the quantiles of `|z|` over random chunks;
+//! - `box_inverse_rms`: the RMS of `E(D(μ + σz)) − z` in standardised coordinates over the box
+//!   sample (`box_rms` of `z` and `box_again_rms` of the re-encodings for scale): how well the
+//!   decoder's one-sided inverse holds where the policy acts. Relabelling re-encodes the
+//!   policy's own chunks, so where it does not hold, the critic's data land elsewhere than the
+//!   policy's choices.
 use learner::batch::ChunkBatch;
 use learner::replay::{ChunkRecord, ChunkReplay, ReplayDims};
 use learner::repr::{Acr, AcrConfig, EnvDims, Representation};
@@ -105,6 +110,15 @@ fn main() {
     let boxed = acr.decode(&r.latent_from_z(&zs), m).unwrap();
     let box_a2 = boxed.chunks(kd).map(sq).sum::<f64>() / m as f64;
     let box_min_a2 = boxed.chunks(kd).map(sq).fold(f64::MAX, f64::min);
+    // The one-sided inverse over the box: how far E(D(μ + σu)) lands from μ + σu, in the
+    // standardised coordinates the policy and (with relabelling) the critic use: RMS of
+    // z' − u per dimension, and the RMS of u itself for scale.
+    let mut z_again = acr.encode(&boxed, m).unwrap();
+    r.standardise(&mut z_again);
+    let rms = |v: &mut dyn Iterator<Item = f64>| { let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1)); (s / n as f64).sqrt() };
+    let box_inverse_rms = rms(&mut z_again.iter().zip(&zs).map(|(a, b)| f64::from(a - b)));
+    let box_rms = rms(&mut zs.iter().map(|&v| f64::from(v)));
+    let box_again_rms = rms(&mut z_again.iter().map(|&v| f64::from(v)));
     let zero = vec![0.0f32; kd];
     let zero_a2 = sq(&acr.decode(&acr.encode(&zero, 1).unwrap(), 1).unwrap());
     let random_a2 = sq(&c);
@@ -147,6 +161,7 @@ fn main() {
     let reward_fidelity = r_rec / r_alt;
     println!("{task} seed {seed} [{}]: b {:.2}, |z| p50 {:.2} p90 {:.2} p99 {:.2} max {:.2}", overrides, r.b, q(0.5), q(0.9), q(0.99), q(1.0));
     println!("  effect fidelity {fidelity:.3} (|Δs_k| {:.3} vs random c' {:.3}), reward fidelity {reward_fidelity:.3}", e_rec / trials as f64, e_alt / trials as f64);
+    println!("  box inverse: RMS of E(D(z)) − z {box_inverse_rms:.3} (z's RMS {box_rms:.3}, E(D(z))'s {box_again_rms:.3})");
     println!("  mean a²: box {box_a2:.3} (gentlest {box_min_a2:.3}), D(E(0)) {zero_a2:.3}, random chunks {random_a2:.3}; D(E(c)) mse {recon_mse:.3}");
     println!(
         "{}",
@@ -155,6 +170,7 @@ fn main() {
             "latent_dim": ld, "b": r.b, "abs_z_p50": q(0.5), "abs_z_p99": q(0.99), "abs_z_max": q(1.0),
             "fidelity": fidelity, "reward_fidelity": reward_fidelity, "box_a2": box_a2, "box_min_a2": box_min_a2,
             "zero_a2": zero_a2, "random_a2": random_a2, "recon_mse": recon_mse,
+            "box_inverse_rms": box_inverse_rms, "box_rms": box_rms, "box_again_rms": box_again_rms,
             "pretrain_s": t.elapsed().as_secs_f64(),
         })
     );

@@ -33,6 +33,7 @@ max_lead_steps = 200
 metrics_interval_s = 0.5
 
 [acr]
+relabel = true
 pretrain_encoder_steps = 40
 pretrain_decoder_steps = 40
 range_batch_size = 200
@@ -112,7 +113,7 @@ fn acr_td3_runs_both_stages_with_two_actors() {
     assert!(ratio >= 0.85, "replay ratio at the end: {ratio}\n{last}");
     assert_eq!(last["rejected_messages"].as_u64(), Some(0), "{last}");
 
-    // The critic trained on relabelled latents (acr.relabel, the default): stored chunks were
+    // The critic trained on relabelled latents (acr.relabel, set above): stored chunks were
     // re-encoded as the representation changed, and the time it took is reported.
     let relabelled: u64 = lines.iter().filter_map(|l| l["relabel_chunks"].as_u64()).sum();
     assert!(relabelled > 0, "no chunk was relabelled: {last}");

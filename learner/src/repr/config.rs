@@ -147,10 +147,11 @@ pub struct AcrConfig {
     pub decoder_reconstruction: f32,
     /// States as the models see them: `raw` (default, the paper's) or `standardised`.
     pub state_scale: StateScale,
-    /// `true` (default): the critic trains on each sampled chunk's latent under the current
+    /// `true`: the critic trains on each sampled chunk's latent under the current
     /// representation (its stored raw chunk re-encoded, then standardised with the current
-    /// `(μ, σ, b)`), not on the `z` the actor acted with. `false`: the stored `z` (the
-    /// behaviour before relabelling existed).
+    /// `(μ, σ, b)`), not on the `z` the actor acted with. `false` (default, by measurement: see
+    /// ARCHITECTURE.md): the stored `z`. Re-encoding moves the policy's own chunks to
+    /// `E(D(z))`, which over most of the box lies far from the `z` the policy chose.
     pub relabel: bool,
     /// With `relabel`: a chunk's cached encoding is reused while it is at most this many
     /// representation versions old (0: always the current encoder). The range is applied
@@ -201,7 +202,7 @@ impl Default for AcrConfig {
             decoder_box_fraction: 0.0,
             decoder_reconstruction: 0.0,
             state_scale: StateScale::Raw,
-            relabel: true,
+            relabel: false,
             relabel_max_age: 4,
         }
     }
