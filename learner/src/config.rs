@@ -18,6 +18,51 @@ pub struct RangeError {
 }
 
 /// Checks that `value` lies in `range`; `field` is the dotted path used in the error.
+/// The fields (dotted keys) a resumed run may change: `[actors]`, `[checkpoint]`,
+/// `run.total_env_steps` and `schedule.metrics_interval_s`.
+pub fn resume_may_change(key: &str) -> bool {
+    key.starts_with("actors.")
+        || key.starts_with("checkpoint.")
+        || key == "run.total_env_steps"
+        || key == "schedule.metrics_interval_s"
+}
+
+/// The first dotted key (in key order) whose value differs between the configs `a` and `b`
+/// (TOML tables), leaving out the keys `ignored` accepts, with both values (`(not set)` where
+/// one has none). `None` when they agree.
+pub fn first_difference(
+    a: &toml::Value,
+    b: &toml::Value,
+    ignored: impl Fn(&str) -> bool,
+) -> Option<(String, String, String)> {
+    fn flatten(prefix: &str, value: &toml::Value, out: &mut std::collections::BTreeMap<String, String>) {
+        match value {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                    flatten(&key, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix.to_string(), other.to_string());
+            }
+        }
+    }
+    let table = |v: &toml::Value| {
+        let mut out = std::collections::BTreeMap::new();
+        flatten("", v, &mut out);
+        out.retain(|k, _| !ignored(k));
+        out
+    };
+    let (ours, theirs) = (table(a), table(b));
+    let keys: std::collections::BTreeSet<&String> = ours.keys().chain(theirs.keys()).collect();
+    let none = || "(not set)".to_string();
+    keys.into_iter().find_map(|k| {
+        let (x, y) = (ours.get(k), theirs.get(k));
+        (x != y).then(|| (k.clone(), x.cloned().unwrap_or_else(none), y.cloned().unwrap_or_else(none)))
+    })
+}
+
 pub fn check_range<T: PartialOrd + Display>(
     field: &str,
     value: T,
@@ -306,37 +351,8 @@ impl LearnerConfig {
     /// `schedule.metrics_interval_s`. Returns the first field that differs, with both values
     /// (`self` is the checkpoint's config).
     pub fn resume_mismatch(&self, config: &LearnerConfig) -> Option<(String, String, String)> {
-        fn flatten(prefix: &str, value: &toml::Value, out: &mut std::collections::BTreeMap<String, String>) {
-            match value {
-                toml::Value::Table(t) => {
-                    for (k, v) in t {
-                        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
-                        flatten(&key, v, out);
-                    }
-                }
-                other => {
-                    out.insert(prefix.to_string(), other.to_string());
-                }
-            }
-        }
-        let table = |c: &LearnerConfig| {
-            let mut out = std::collections::BTreeMap::new();
-            flatten("", &toml::Value::try_from(c).expect("the config serialises"), &mut out);
-            out.retain(|k, _| {
-                !(k.starts_with("actors.")
-                    || k.starts_with("checkpoint.")
-                    || k == "run.total_env_steps"
-                    || k == "schedule.metrics_interval_s")
-            });
-            out
-        };
-        let (ours, theirs) = (table(self), table(config));
-        let keys: std::collections::BTreeSet<&String> = ours.keys().chain(theirs.keys()).collect();
-        let none = || "(not set)".to_string();
-        keys.into_iter().find_map(|k| {
-            let (a, b) = (ours.get(k), theirs.get(k));
-            (a != b).then(|| (k.clone(), a.cloned().unwrap_or_else(none), b.cloned().unwrap_or_else(none)))
-        })
+        let value = |c: &LearnerConfig| toml::Value::try_from(c).expect("the config serialises");
+        first_difference(&value(self), &value(config), resume_may_change)
     }
 
     /// The resolved configuration as TOML, every default written out.

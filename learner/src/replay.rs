@@ -61,6 +61,10 @@ pub struct ReplayDims {
     pub latent_dim: usize,
 }
 
+/// The current encoder as [`ChunkReplay::relabel`] calls it: `chunks [m, k, act_dim], m →
+/// latents [m, latent_dim]`.
+pub type Encoder<'a, E> = dyn FnMut(&[f32], usize) -> Result<Vec<f32>, E> + 'a;
+
 /// One executed chunk, borrowed: what an actor sends and what [`ChunkReplay::push`] copies in.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ChunkRecord<'a> {
@@ -439,7 +443,7 @@ impl ChunkReplay {
         batch: &mut TransitionBatch,
         version: u64,
         max_age: u64,
-        encode: &mut dyn FnMut(&[f32], usize) -> Result<Vec<f32>, E>,
+        encode: &mut Encoder<'_, E>,
     ) -> Result<usize, E> {
         let ReplayDims { k, act_dim, latent_dim, .. } = self.dims;
         assert_eq!(batch.slot.len(), batch.n, "relabel needs a batch drawn by sample_transitions");

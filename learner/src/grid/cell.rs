@@ -307,49 +307,18 @@ pub fn finish_from_checkpoint(dir: &Path, budget: u64) -> anyhow::Result<Option<
     Ok(Some(path))
 }
 
-/// The config fields a resumed run may change (the learner's rule) plus `run.name`, which the
-/// grid sets per cell: a cell's folder and the grid agree if everything else is equal.
-fn may_differ(key: &str) -> bool {
-    key.starts_with("actors.")
-        || key.starts_with("checkpoint.")
-        || key == "run.total_env_steps"
-        || key == "schedule.metrics_interval_s"
-        || key == "run.name"
-}
-
-fn flatten(prefix: &str, value: &toml::Value, out: &mut std::collections::BTreeMap<String, String>) {
-    match value {
-        toml::Value::Table(t) => {
-            for (k, v) in t {
-                let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
-                flatten(&key, v, out);
-            }
-        }
-        other => {
-            out.insert(prefix.to_string(), other.to_string());
-        }
-    }
-}
 
 /// The first field (with its value in the grid's config and in the cell folder's) where the
 /// config the grid gives a cell differs from the one its folder was run with (`config.toml`),
 /// apart from the fields a resume may change. `None` when they agree.
 pub fn config_mismatch(planned: &toml::Table, in_folder: &toml::Table) -> Option<(String, String, String)> {
-    let table = |t: &toml::Table| {
-        let mut out = std::collections::BTreeMap::new();
-        flatten("", &toml::Value::Table(t.clone()), &mut out);
-        out.retain(|k, _| !may_differ(k));
-        out
-    };
-    let (ours, theirs) = (table(planned), table(in_folder));
-    let keys: std::collections::BTreeSet<&String> = ours.keys().chain(theirs.keys()).collect();
-    keys.into_iter().find_map(|k| {
-        let (a, b) = (ours.get(k), theirs.get(k));
-        (a != b).then(|| {
-            let show = |v: Option<&String>| v.cloned().unwrap_or_else(|| "(not set)".into());
-            (k.clone(), show(a), show(b))
-        })
-    })
+    // The fields a resumed run may change (the learner's rule), and `run.name`, which the grid
+    // sets per cell.
+    crate::config::first_difference(
+        &toml::Value::Table(planned.clone()),
+        &toml::Value::Table(in_folder.clone()),
+        |k| crate::config::resume_may_change(k) || k == "run.name",
+    )
 }
 
 /// The cell folder's `config.toml` (the config its learner resolved), if it has one.
