@@ -670,10 +670,11 @@ impl Loop {
         Ok(true)
     }
 
-    /// `acr.relabel`: the sampled chunks' `z` become their latents under the current
-    /// representation (re-encoded when their cached encoding is too old), standardised with
-    /// the current range, so the critic learns `Q(s, z, i)` for the chunk that the current
-    /// decoder makes of `z`'s neighbourhood, not for a stale coordinate.
+    /// `acr.relabel` (off by default): the sampled chunks' `z` become their latents under the
+    /// current representation (re-encoded when their cached encoding is too old), standardised
+    /// with the current range, instead of the `z` the actors chose. Consistent with the policy
+    /// only where `E(D(z)) ≈ z`; ARCHITECTURE.md ("Relabelling") has why that fails over most
+    /// of the box and why the default is off.
     fn relabel(&mut self) -> anyhow::Result<()> {
         let acr = &self.t.cfg.acr;
         if !acr.relabel || self.t.cfg.run.representation != RepresentationKind::Acr || self.representation_version == 0 {
