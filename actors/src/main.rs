@@ -95,6 +95,11 @@ struct Cli {
     #[arg(long, value_name = "SIGMA", default_value_t = 0.1)]
     expl_noise: f32,
 
+    /// Stage 1's random chunks: each shrunk towards the action box's centre by a factor
+    /// log-uniform in [MIN, 1]. 1: the uniform random policy (the paper's).
+    #[arg(long, value_name = "MIN", default_value_t = 1.0)]
+    random_scale_min: f32,
+
     /// Seconds to wait for the learner's services, and for a vanished learner to come back,
     /// before exiting with an error (streaming mode).
     #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
@@ -202,6 +207,7 @@ fn run_streaming(cli: Cli) -> anyhow::Result<()> {
     options.decoder = cli.decoder;
     options.decoder_hidden = cli.decoder_hidden;
     options.expl_noise = cli.expl_noise;
+    options.random_scale_min = cli.random_scale_min;
     options.connect_timeout = std::time::Duration::from_secs_f64(cli.connect_timeout_s);
     let plan = ActorPlan::new(options).with_context(|| format!("actor options for {}", cli.env))?;
     let stop = actor::signals::install().context("installing the SIGINT/SIGTERM handler")?;

@@ -295,7 +295,7 @@ fn replay_training(setup: &ReplaySetup<'_>, chunks: &[Received], reports: &[Epis
                 assert_eq!(version, 0, "{at}: random chunks carry version 0");
                 let mut actions = vec![0.0; k * act_dim];
                 let spec = env.spec();
-                random_chunk(&mut actions, &spec.act_low, &spec.act_high, &mut rng);
+                random_chunk(&mut actions, &spec.act_low, &spec.act_high, 1.0, &mut rng);
                 (vec![0.0; layout.latent_dim], actions)
             } else {
                 assert!(version >= 1, "{at}: a policy chunk with version 0");

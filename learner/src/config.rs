@@ -250,6 +250,11 @@ pub struct ScheduleConfig {
     pub max_lead_steps: u64,
     /// Seconds between two lines of `metrics.jsonl` (and progress lines). 0.1..=3600.
     pub metrics_interval_s: f64,
+    /// Stage 1's random chunks (and plain TD3's random start-up steps): each chunk shrunk
+    /// towards the action box's centre by a factor log-uniform in `[random_scale_min, 1]`, so
+    /// that `D_r` holds gentle chunks as well as harsh ones. 1: the paper's uniform random
+    /// policy. 0.001..=1.
+    pub random_scale_min: f64,
 }
 
 impl Default for ScheduleConfig {
@@ -262,6 +267,7 @@ impl Default for ScheduleConfig {
             eval_episodes: 10,
             max_lead_steps: 1_000,
             metrics_interval_s: 2.0,
+            random_scale_min: 1.0,
         }
     }
 }
@@ -327,6 +333,7 @@ impl LearnerConfig {
         check_range("schedule.eval_interval", s.eval_interval, 1..=1_000_000_000)?;
         check_range("schedule.eval_episodes", s.eval_episodes, 1..=1000)?;
         check_range("schedule.max_lead_steps", s.max_lead_steps, 1..=10_000_000)?;
+        check_range("schedule.random_scale_min", s.random_scale_min, 0.001..=1.0)?;
         check_range("schedule.metrics_interval_s", s.metrics_interval_s, 0.1..=3600.0)?;
         check_range("actors.connect_timeout_s", self.actors.connect_timeout_s, 1..=3600)?;
         check_range("actors.max_restarts", self.actors.max_restarts, 0..=1_000_000)?;

@@ -54,12 +54,26 @@ pub fn explore(z: &mut [f32], b: f32, expl_noise: f32, rng: &mut ChaCha8Rng) {
     }
 }
 
-/// A uniform random chunk (stage 1, `D_r`): `k` independent actions, each entry uniform in
+/// A random chunk (stage 1, `D_r`): `k` independent actions, each entry uniform in
 /// `[low, high]`, drawn action by action. // actions: [k, act_dim]
-pub fn random_chunk(actions: &mut [f32], low: &[f32], high: &[f32], rng: &mut ChaCha8Rng) {
+///
+/// With `scale_min < 1` the whole chunk is then shrunk towards the box's centre by one factor
+/// `f = exp(U(ln scale_min, 0))` (log-uniform in `[scale_min, 1]`), drawn after its actions:
+/// gentle chunks as often per octave of scale as harsh ones. At `scale_min = 1` nothing more is
+/// drawn, so the stream is the uniform policy's exactly.
+pub fn random_chunk(actions: &mut [f32], low: &[f32], high: &[f32], scale_min: f32, rng: &mut ChaCha8Rng) {
     for action in actions.chunks_mut(low.len()) {
         for (a, (&lo, &hi)) in action.iter_mut().zip(low.iter().zip(high)) {
             *a = rng.random_range(lo..=hi);
+        }
+    }
+    if scale_min < 1.0 {
+        let f = rng.random_range(scale_min.ln()..=0.0).exp();
+        for action in actions.chunks_mut(low.len()) {
+            for (a, (&lo, &hi)) in action.iter_mut().zip(low.iter().zip(high)) {
+                let mid = 0.5 * (lo + hi);
+                *a = (mid + f * (*a - mid)).clamp(lo, hi);
+            }
         }
     }
 }
@@ -726,9 +740,46 @@ mod tests {
     fn random_chunks_stay_inside_the_bounds() {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let mut chunk = [0.0f32; 4 * 2];
-        random_chunk(&mut chunk, &[-1.0, 0.0], &[1.0, 3.0], &mut rng);
+        random_chunk(&mut chunk, &[-1.0, 0.0], &[1.0, 3.0], 1.0, &mut rng);
         for a in chunk.chunks(2) {
             assert!((-1.0..=1.0).contains(&a[0]) && (0.0..=3.0).contains(&a[1]));
         }
+    }
+
+    /// Log-uniform chunk scales: every chunk stays in the box, the uniform stream is untouched at
+    /// `scale_min = 1`, and the chunks' distances from the box's centre spread over the scales
+    /// (as many below the geometric middle of `[scale_min, 1]` as above it).
+    #[test]
+    fn scaled_random_chunks_stay_inside_and_spread_over_scales() {
+        let (low, high) = ([-1.0f32, 0.0], [1.0f32, 3.0]);
+        let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(3), ChaCha8Rng::seed_from_u64(3));
+        let (mut x, mut y) = ([0.0f32; 8], [0.0f32; 8]);
+        random_chunk(&mut x, &low, &high, 1.0, &mut a);
+        for row in y.chunks_mut(2) {
+            for (v, (&lo, &hi)) in row.iter_mut().zip(low.iter().zip(&high)) {
+                *v = b.random_range(lo..=hi);
+            }
+        }
+        assert_eq!(x, y, "scale_min = 1 is the uniform policy, draw for draw");
+
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let (n, scale_min) = (4000, 0.01f32);
+        let mut radii = Vec::with_capacity(n);
+        for _ in 0..n {
+            let mut chunk = [0.0f32; 8];
+            random_chunk(&mut chunk, &low, &high, scale_min, &mut rng);
+            let mut r = 0.0f32;
+            for a in chunk.chunks(2) {
+                assert!((-1.0..=1.0).contains(&a[0]) && (0.0..=3.0).contains(&a[1]), "{a:?}");
+                r = r.max((a[0] / 1.0).abs()).max(((a[1] - 1.5) / 1.5).abs());
+            }
+            radii.push(r);
+        }
+        // The chunk's largest normalised offset is f times that of a uniform chunk (about 0.9
+        // for 8 entries), so its median sits near 0.9 · sqrt(scale_min) = 0.09.
+        radii.sort_by(f32::total_cmp);
+        let median = radii[n / 2];
+        assert!((0.05..0.15).contains(&median), "median offset {median}");
+        assert!(radii[n / 50] < 0.02 && radii[n - n / 50] > 0.5, "{} {}", radii[n / 50], radii[n - n / 50]);
     }
 }

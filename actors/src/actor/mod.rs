@@ -149,6 +149,9 @@ pub struct ActorOptions {
     pub decoder_hidden: Vec<usize>,
     /// `σ_expl`, relative to `b`.
     pub expl_noise: f32,
+    /// Stage 1's random chunks are shrunk towards the action box's centre by a per-chunk factor
+    /// log-uniform in `[random_scale_min, 1]`; 1 (the default): the uniform random policy.
+    pub random_scale_min: f32,
     /// How long to wait for the learner when connecting, and for a missing learner to return.
     pub connect_timeout: Duration,
     /// After the learner was lost for `connect_timeout`: how long to wait for a learner of the
@@ -171,6 +174,7 @@ impl ActorOptions {
             decoder: DecoderKind::Mlp,
             decoder_hidden: vec![256, 256],
             expl_noise: 0.1,
+            random_scale_min: 1.0,
             connect_timeout: Duration::from_secs(30),
             reconnect_timeout: Duration::ZERO,
         }
@@ -202,6 +206,9 @@ impl ActorPlan {
         }
         if !(options.expl_noise.is_finite() && options.expl_noise >= 0.0) {
             return Err(invalid("--expl-noise", "a finite value ≥ 0", options.expl_noise.to_string()));
+        }
+        if !(options.random_scale_min > 0.0 && options.random_scale_min <= 1.0) {
+            return Err(invalid("--random-scale-min", "a value in (0, 1]", options.random_scale_min.to_string()));
         }
         if options.connect_timeout.is_zero() {
             return Err(invalid("--connect-timeout-s", "more than 0 seconds", "0".into()));
@@ -365,6 +372,7 @@ pub struct ActorCore {
     n_envs: usize,
     run_seed: u64,
     expl_noise: f32,
+    random_scale_min: f32,
     train: Vec<TrainEnv>,
     eval: Vec<EvalEnv>,
     policy: BatchedPolicy,
@@ -442,6 +450,7 @@ impl ActorCore {
             n_envs: n,
             run_seed: seed,
             expl_noise: plan.options.expl_noise,
+            random_scale_min: plan.options.random_scale_min,
             train,
             eval: Vec::new(),
             policy: BatchedPolicy::new(&plan.layout, n)?,
@@ -468,7 +477,7 @@ impl ActorCore {
         let (flags, version) = match mode {
             TrainMode::Random => {
                 for (t, row) in self.train.iter_mut().zip(self.random_actions.chunks_exact_mut(row_len)) {
-                    random_chunk(row, &self.spec.act_low, &self.spec.act_high, &mut t.rng);
+                    random_chunk(row, &self.spec.act_low, &self.spec.act_high, self.random_scale_min, &mut t.rng);
                 }
                 (ChunkFlags::RANDOM_PHASE, PolicyVersion::RANDOM)
             }

@@ -325,7 +325,16 @@ pub fn config_mismatch(planned: &toml::Table, in_folder: &toml::Table) -> Option
 pub fn folder_config(dir: &Path) -> anyhow::Result<Option<toml::Table>> {
     let path = dir.join("config.toml");
     match std::fs::read_to_string(&path) {
-        Ok(text) => Ok(Some(text.parse().with_context(|| format!("{} is not TOML", path.display()))?)),
+        Ok(text) => {
+            // Resolved again by this build, so that a field added since the folder was run (at
+            // its default, which is what that run used) is not taken for a change.
+            if let Ok(config) = crate::config::LearnerConfig::from_toml(&text, &[], &path)
+                && let Ok(toml::Value::Table(table)) = toml::Value::try_from(&config)
+            {
+                return Ok(Some(table));
+            }
+            Ok(Some(text.parse().with_context(|| format!("{} is not TOML", path.display()))?))
+        }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
         Err(e) => Err(e).with_context(|| format!("cannot read {}", path.display())),
     }

@@ -49,6 +49,8 @@ pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> 
         join(&layout.policy_hidden),
         "--expl-noise".into(),
         config.td3.exploration_noise.to_string(),
+        "--random-scale-min".into(),
+        config.schedule.random_scale_min.to_string(),
         "--connect-timeout-s".into(),
         config.actors.connect_timeout_s.to_string(),
     ];
