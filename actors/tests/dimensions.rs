@@ -1,5 +1,5 @@
-//! Dimensions: the cheap specs agree with the compiled models and the observations, and the
-//! models carry the facts sheet's masses and geometry.
+//! Dimensions: the cheap specs (`protocol::tasks`'s table) agree with the compiled models and the
+//! observations, and the models carry the facts sheet's masses and geometry.
 
 use actors::envs::{self, EnvError, TASK_NAMES};
 use mujoco_rs::prelude::MjtObjBase;

@@ -18,6 +18,9 @@
 //! - [`actor`]: [`ActorEndpoint`], which opens them.
 //! - [`snapshot`]: the flat `[f32]` weights layout (policy, decoder, `μ`, `σ`) and a plain-Rust
 //!   forward over it, which actors run without autodiff.
+//! - [`tasks`]: the task table: [`TASK_NAMES`](tasks::TASK_NAMES) and each task's static
+//!   [`EnvSpec`](tasks::EnvSpec) (sizes, action bounds, time limit), what the learner sizes its
+//!   networks from without linking MuJoCo; `actors` builds the envs from the same table.
 //!
 //! Both endpoints are `!Send`: iceoryx2's `ipc` service is single-threaded, so create each
 //! endpoint in the thread that uses it (and hand data to other threads by value).
@@ -58,6 +61,7 @@ pub mod learner;
 pub mod messages;
 pub mod names;
 pub mod snapshot;
+pub mod tasks;
 pub mod validate;
 mod wake;
 pub mod weights;

@@ -10,8 +10,10 @@
 //!   are generated from the layout strings; Euler, dt 0.01, 600/800/1000 steps.
 //!
 //! # The interface
-//! - [`spec`] gives a task's [`EnvSpec`] without touching MuJoCo (the learner sizes its networks
-//!   from it); [`make`] builds a runnable [`Env`].
+//! - [`spec`] gives a task's [`EnvSpec`] without touching MuJoCo: the static sizes live in
+//!   [`protocol::tasks`] (re-exported here as [`EnvSpec`] and [`TASK_NAMES`]), where the learner
+//!   reads them without linking this crate; [`make`] builds a runnable [`Env`], checking its
+//!   compiled model against that table.
 //!   [`make_many`] builds `n` of them on one compiled `MjModel` (each its own `MjData` and RNG),
 //!   as an actor does: one copy of the model in the cache instead of `n`.
 //! - [`Env::reset`]`(seed)` returns the first observation. `Some(seed)` reseeds the env's own RNG
@@ -65,50 +67,16 @@ use std::sync::Arc;
 use mujoco_rs::prelude::{MjData, MjModel, MjtObjBase};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
-/// The CLI names of the nine tasks, in the paper's order.
-pub const TASK_NAMES: [&str; 9] = [
-    "reacher-vertical",
-    "reacher-turn",
-    "reacher-push",
-    "pusher",
-    "striker",
-    "thrower",
-    "maze-medium",
-    "maze-large",
-    "maze-ultra",
-];
-
-/// Everything a learner needs to know about a task, without building its model.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EnvSpec {
-    /// The CLI name, one of [`TASK_NAMES`].
-    pub name: String,
-    /// Length of every observation.
-    pub obs_dim: usize,
-    /// Length of every action (the number of actuators).
-    pub act_dim: usize,
-    /// Lower action bounds (the actuators' `ctrlrange`), `act_dim` values.
-    pub act_low: Vec<f32>,
-    /// Upper action bounds (the actuators' `ctrlrange`), `act_dim` values.
-    pub act_high: Vec<f32>,
-    /// The time limit: the step that reaches it returns `truncated = true`.
-    pub max_episode_steps: u32,
-    /// MuJoCo's `timestep` in seconds.
-    pub timestep: f64,
-    /// `mj_step` calls per env step.
-    pub frame_skip: u32,
-    /// Seconds per env step: `timestep × frame_skip`.
-    pub dt: f64,
-}
+pub use protocol::tasks::{EnvSpec, TASK_NAMES};
+use protocol::tasks::{StaticSpec, UnknownTask};
 
 /// What can go wrong when naming, building or stepping an env.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
-    /// The name is none of [`TASK_NAMES`].
-    #[error("unknown env '{name}': expected one of {}", TASK_NAMES.join(", "))]
-    UnknownEnv { name: String },
+    /// The name is none of [`TASK_NAMES`] (the message names it and lists them).
+    #[error(transparent)]
+    UnknownEnv(#[from] UnknownTask),
     /// The action does not have `act_dim` values.
     #[error("action for {env} has {found} values: expected {expected}")]
     ActionLength {
@@ -187,16 +155,15 @@ pub trait Env: Send {
     fn sim(&self) -> &Sim;
 }
 
-/// The spec of the task called `name`. Cheap: it does not load MuJoCo.
+/// The spec of the task called `name`: [`protocol::tasks::spec`] with this module's error.
+/// Cheap: it does not load MuJoCo.
 pub fn spec(name: &str) -> Result<EnvSpec, EnvError> {
-    let static_spec = StaticSpec::find(name)?;
-    Ok(static_spec.to_spec())
+    Ok(protocol::tasks::spec(name)?)
 }
 
 /// Builds the task called `name`: compiles its model and returns it ready for `reset`.
 pub fn make(name: &str) -> Result<Box<dyn Env>, EnvError> {
-    let static_spec = StaticSpec::find(name)?;
-    Ok(match static_spec.family {
+    Ok(match Family::of(name)? {
         Family::Reacher(kind) => Box::new(reacher::ReacherEnv::new(kind)?),
         Family::Arm(kind) => Box::new(arm::ArmEnv::new(kind)?),
         Family::Maze(kind) => Box::new(maze::MazeEnv::new(kind)?),
@@ -207,12 +174,12 @@ pub fn make(name: &str) -> Result<Box<dyn Env>, EnvError> {
 /// and RNG, and all read the same immutable `MjModel` (compiled once; one copy in the cache
 /// instead of `n`). Each env behaves exactly as one from [`make`].
 pub fn make_many(name: &str, n: usize) -> Result<Vec<Box<dyn Env>>, EnvError> {
-    let static_spec = StaticSpec::find(name)?;
+    let family = Family::of(name)?;
     let model = Arc::new(compile_model(name)?);
     (0..n)
         .map(|_| -> Result<Box<dyn Env>, EnvError> {
             let model = Arc::clone(&model);
-            Ok(match static_spec.family {
+            Ok(match family {
                 Family::Reacher(kind) => Box::new(reacher::ReacherEnv::with_model(kind, model)?),
                 Family::Arm(kind) => Box::new(arm::ArmEnv::with_model(kind, model)?),
                 Family::Maze(kind) => Box::new(maze::MazeEnv::with_model(kind, model)?),
@@ -224,9 +191,9 @@ pub fn make_many(name: &str, n: usize) -> Result<Vec<Box<dyn Env>>, EnvError> {
 /// Compiles the MuJoCo model the task called `name` steps, the very one [`make`] uses (for the
 /// raw `mj_step` baseline of the benchmark, and for tests that read the model).
 pub fn compile_model(name: &str) -> Result<MjModel, EnvError> {
-    let static_spec = StaticSpec::find(name)?;
-    let env = static_spec.name;
-    let compiled = match static_spec.family {
+    let family = Family::of(name)?;
+    let env = family.name();
+    let compiled = match family {
         Family::Reacher(kind) => MjModel::from_xml_string(kind.xml()),
         Family::Arm(kind) => MjModel::from_xml_string(kind.xml()),
         Family::Maze(kind) => MjModel::from_xml_string(&maze::maze_xml(&kind.layout()?)),
@@ -234,7 +201,8 @@ pub fn compile_model(name: &str) -> Result<MjModel, EnvError> {
     compiled.map_err(|source| EnvError::Model { env, source })
 }
 
-/// Which family and variant a name stands for.
+/// Which family and variant a name stands for: the env type [`make`] builds. The static sizes
+/// are [`protocol::tasks`]'s table, looked up by the same name.
 #[derive(Debug, Clone, Copy)]
 pub(crate) enum Family {
     Reacher(reacher::ReacherKind),
@@ -242,137 +210,35 @@ pub(crate) enum Family {
     Maze(maze::MazeKind),
 }
 
-/// The hand-written table behind [`spec`]; `tests/dimensions.rs` checks it against the compiled
-/// models.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct StaticSpec {
-    pub name: &'static str,
-    pub family: Family,
-    pub obs_dim: usize,
-    pub act_low: &'static [f32],
-    pub act_high: &'static [f32],
-    pub max_episode_steps: u32,
-    pub timestep: f64,
-    pub frame_skip: u32,
-}
+impl Family {
+    /// Every variant, in [`TASK_NAMES`]' order.
+    const ALL: [Family; 9] = [
+        Family::Reacher(reacher::ReacherKind::Vertical),
+        Family::Reacher(reacher::ReacherKind::Turn),
+        Family::Reacher(reacher::ReacherKind::Push),
+        Family::Arm(arm::ArmKind::Pusher),
+        Family::Arm(arm::ArmKind::Striker),
+        Family::Arm(arm::ArmKind::Thrower),
+        Family::Maze(maze::MazeKind::Medium),
+        Family::Maze(maze::MazeKind::Large),
+        Family::Maze(maze::MazeKind::Ultra),
+    ];
 
-const UNIT_2: &[f32] = &[1.0, 1.0];
-const NEG_UNIT_2: &[f32] = &[-1.0, -1.0];
-
-const STATIC_SPECS: [StaticSpec; 9] = [
-    StaticSpec {
-        name: "reacher-vertical",
-        family: Family::Reacher(reacher::ReacherKind::Vertical),
-        obs_dim: 11,
-        act_low: NEG_UNIT_2,
-        act_high: UNIT_2,
-        max_episode_steps: 100,
-        timestep: 0.01,
-        frame_skip: 2,
-    },
-    StaticSpec {
-        name: "reacher-turn",
-        family: Family::Reacher(reacher::ReacherKind::Turn),
-        obs_dim: 11,
-        act_low: NEG_UNIT_2,
-        act_high: UNIT_2,
-        max_episode_steps: 100,
-        timestep: 0.01,
-        frame_skip: 2,
-    },
-    StaticSpec {
-        name: "reacher-push",
-        family: Family::Reacher(reacher::ReacherKind::Push),
-        obs_dim: 14,
-        act_low: NEG_UNIT_2,
-        act_high: UNIT_2,
-        max_episode_steps: 100,
-        timestep: 0.01,
-        frame_skip: 2,
-    },
-    StaticSpec {
-        name: "pusher",
-        family: Family::Arm(arm::ArmKind::Pusher),
-        obs_dim: 23,
-        act_low: &[-2.0; 7],
-        act_high: &[2.0; 7],
-        max_episode_steps: 100,
-        timestep: 0.01,
-        frame_skip: 5,
-    },
-    StaticSpec {
-        name: "striker",
-        family: Family::Arm(arm::ArmKind::Striker),
-        obs_dim: 23,
-        act_low: &[-3.0; 7],
-        act_high: &[3.0; 7],
-        max_episode_steps: 100,
-        timestep: 0.01,
-        frame_skip: 5,
-    },
-    StaticSpec {
-        name: "thrower",
-        family: Family::Arm(arm::ArmKind::Thrower),
-        obs_dim: 23,
-        act_low: &[-10.0, -10.0, -10.0, -10.0, -15.0, -15.0, -15.0],
-        act_high: &[10.0, 10.0, 10.0, 10.0, 15.0, 15.0, 15.0],
-        max_episode_steps: 100,
-        timestep: 0.01,
-        frame_skip: 5,
-    },
-    StaticSpec {
-        name: "maze-medium",
-        family: Family::Maze(maze::MazeKind::Medium),
-        obs_dim: 4,
-        act_low: NEG_UNIT_2,
-        act_high: UNIT_2,
-        max_episode_steps: 600,
-        timestep: 0.01,
-        frame_skip: 1,
-    },
-    StaticSpec {
-        name: "maze-large",
-        family: Family::Maze(maze::MazeKind::Large),
-        obs_dim: 4,
-        act_low: NEG_UNIT_2,
-        act_high: UNIT_2,
-        max_episode_steps: 800,
-        timestep: 0.01,
-        frame_skip: 1,
-    },
-    StaticSpec {
-        name: "maze-ultra",
-        family: Family::Maze(maze::MazeKind::Ultra),
-        obs_dim: 4,
-        act_low: NEG_UNIT_2,
-        act_high: UNIT_2,
-        max_episode_steps: 1000,
-        timestep: 0.01,
-        frame_skip: 1,
-    },
-];
-
-impl StaticSpec {
-    pub(crate) fn find(name: &str) -> Result<&'static StaticSpec, EnvError> {
-        STATIC_SPECS
-            .iter()
-            .find(|s| s.name == name)
-            .ok_or_else(|| EnvError::UnknownEnv {
+    /// The variant called `name`, one of [`TASK_NAMES`].
+    fn of(name: &str) -> Result<Family, UnknownTask> {
+        Family::ALL
+            .into_iter()
+            .find(|f| f.name() == name)
+            .ok_or_else(|| UnknownTask {
                 name: name.to_string(),
             })
     }
 
-    fn to_spec(self) -> EnvSpec {
-        EnvSpec {
-            name: self.name.to_string(),
-            obs_dim: self.obs_dim,
-            act_dim: self.act_low.len(),
-            act_low: self.act_low.to_vec(),
-            act_high: self.act_high.to_vec(),
-            max_episode_steps: self.max_episode_steps,
-            timestep: self.timestep,
-            frame_skip: self.frame_skip,
-            dt: self.timestep * self.frame_skip as f64,
+    fn name(self) -> &'static str {
+        match self {
+            Family::Reacher(kind) => kind.name(),
+            Family::Arm(kind) => kind.name(),
+            Family::Maze(kind) => kind.name(),
         }
     }
 }
@@ -722,4 +588,19 @@ pub(crate) fn dist3(a: [f64; 3], b: [f64; 3]) -> f64 {
 #[inline]
 pub(crate) fn sum_sq(action: &[f32]) -> f64 {
     action.iter().map(|&a| (a as f64) * (a as f64)).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_task_of_the_table_has_its_family_and_no_other() {
+        let names: Vec<&str> = Family::ALL.iter().map(|f| f.name()).collect();
+        assert_eq!(names, TASK_NAMES.to_vec());
+        for name in TASK_NAMES {
+            assert_eq!(Family::of(name).unwrap().name(), name);
+        }
+        assert!(Family::of("thrown").is_err());
+    }
 }
