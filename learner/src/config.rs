@@ -310,10 +310,10 @@ impl LearnerConfig {
                 found: format!("{:?}", run.name),
             });
         }
-        if !actors::envs::TASK_NAMES.contains(&run.env.as_str()) {
+        if !protocol::tasks::TASK_NAMES.contains(&run.env.as_str()) {
             return Err(RangeError {
                 field: "run.env".into(),
-                expected: format!("one of {}", actors::envs::TASK_NAMES.join(", ")),
+                expected: format!("one of {}", protocol::tasks::TASK_NAMES.join(", ")),
                 found: format!("{:?}", run.env),
             });
         }

@@ -41,7 +41,7 @@ use trainer::{Summary, Trainer, TrainerIo};
 /// With `resume`, continues the run in `run_dir` from its newest usable checkpoint (a run
 /// with no checkpoint yet starts over, appending to its metrics).
 pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool) -> anyhow::Result<Summary> {
-    let env = actors::envs::spec(&config.run.env).context("unknown task")?;
+    let env = protocol::tasks::spec(&config.run.env).context("unknown task")?;
     let metrics_path = run_dir.join("metrics.jsonl");
     let checkpoints = CheckpointDir::new(&run_dir, config.checkpoint.keep as usize);
     let mut trainer = Trainer::new(config.clone(), env.clone())?;

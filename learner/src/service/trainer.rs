@@ -24,8 +24,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use actors::envs::EnvSpec;
 use protocol::snapshot::SnapshotLayout;
+use protocol::tasks::EnvSpec;
 use protocol::{ChunkFlags, LayoutId, Phase, RepresentationVersion, WeightsMeta, WeightsVersion};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
