@@ -4,20 +4,12 @@
 //! Hyperparameter structs live beside the algorithm they configure (`repr`, `td3`, …); each
 //! derives `Deserialize` with `#[serde(default, deny_unknown_fields)]`, has the paper's values
 //! as its `Default`, and checks its ranges with [`check_range`] in a `validate` method.
+//! [`check_range`] and [`RangeError`] live in the leaf module [`checks`](crate::checks)
+//! (re-exported here), so `repr` and `td3` do not import this module while it imports their
+//! sections.
 
-use std::fmt::Display;
-use std::ops::RangeInclusive;
+pub use crate::checks::{RangeError, check_range};
 
-/// A config value outside its allowed range, named by its dotted path (`td3.batch_size`).
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("field `{field}`: expected {expected}, found {found}")]
-pub struct RangeError {
-    pub field: String,
-    pub expected: String,
-    pub found: String,
-}
-
-/// Checks that `value` lies in `range`; `field` is the dotted path used in the error.
 /// The fields (dotted keys) a resumed run may change: `[actors]`, `[checkpoint]`,
 /// `run.total_env_steps` and `schedule.metrics_interval_s`.
 pub fn resume_may_change(key: &str) -> bool {
@@ -61,22 +53,6 @@ pub fn first_difference(
         let (x, y) = (ours.get(k), theirs.get(k));
         (x != y).then(|| (k.clone(), x.cloned().unwrap_or_else(none), y.cloned().unwrap_or_else(none)))
     })
-}
-
-pub fn check_range<T: PartialOrd + Display>(
-    field: &str,
-    value: T,
-    range: RangeInclusive<T>,
-) -> Result<(), RangeError> {
-    if range.contains(&value) {
-        Ok(())
-    } else {
-        Err(RangeError {
-            field: field.to_string(),
-            expected: format!("a value in {}..={}", range.start(), range.end()),
-            found: value.to_string(),
-        })
-    }
 }
 
 use std::path::{Path, PathBuf};
@@ -476,13 +452,5 @@ mod tests {
         assert!(ours.contains("pusher") && theirs.contains("thrower"), "{ours} {theirs}");
         let narrower = parse(MINIMAL, &["td3.hidden=64"]).unwrap();
         assert_eq!(config.resume_mismatch(&narrower).unwrap().0, "td3.hidden");
-    }
-
-    #[test]
-    fn check_range_accepts_the_ends_and_rejects_outside() {
-        assert!(check_range("a.b", 1, 1..=3).is_ok());
-        assert!(check_range("a.b", 3, 1..=3).is_ok());
-        let err = check_range("a.b", 4, 1..=3).unwrap_err();
-        assert_eq!(err.to_string(), "field `a.b`: expected a value in 1..=3, found 4");
     }
 }

@@ -6,7 +6,10 @@
 //! space, and publishes new weights to the actors.
 //!
 //! # Layout
-//! - [`config`]: the TOML run configuration, validated field by field.
+//! - [`config`]: the TOML run configuration, validated field by field; it composes the
+//!   `[acr]` and `[td3]` sections that [`repr`] and [`td3`] define.
+//! - [`checks`]: `check_range` and `RangeError`, the leaf all config sections validate with
+//!   (so `repr` and `td3` never import `config`).
 //! - [`batch`]: the batch types that flow from the replay buffer into the pure updates.
 //! - [`repr`]: the representation interface, ACR and the identity representation (pure).
 //! - [`td3`]: TD3 over latent chunks as a pure update (pure).
@@ -16,6 +19,7 @@
 //! The algorithm modules (`repr`, `td3`) do no IPC, no file IO and read no clock.
 
 pub mod batch;
+pub mod checks;
 pub mod config;
 pub mod grid;
 pub mod repr;

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{RangeError, check_range};
+use crate::checks::{RangeError, check_range};
 
 /// Which network plays the chunk encoder `E_φ`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

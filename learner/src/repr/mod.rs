@@ -75,7 +75,7 @@ pub enum ReprError {
         found: String,
     },
     #[error("representation config: {0}")]
-    Config(#[from] crate::config::RangeError),
+    Config(#[from] crate::checks::RangeError),
     #[error("action bounds: expected low < high and {expected} values each, found {found}")]
     Bounds { expected: usize, found: String },
     #[error(transparent)]

@@ -74,7 +74,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::batch::TransitionBatch;
-use crate::config::{RangeError, check_range};
+use crate::checks::{RangeError, check_range};
 
 /// TD3's hyperparameters; the defaults are the official implementation's (and the paper's
 /// batch and buffer sizes).
