@@ -3,8 +3,9 @@
 #
 # Takes `libmujoco.so.3.17.0` out of the pinned `mujoco==3.17.0` wheel (checksums verified) and
 # keeps it in the ignored project-local folder `.mujoco/lib/`, which `.cargo/config.toml` points
-# mujoco-rs at and which the crates' build scripts put on the binaries' rpath. Idempotent: when
-# the library is already there with the right checksum it returns at once.
+# mujoco-rs at and which `actors/build.rs` puts on the `actor` binary's rpath (only `actors`
+# links MuJoCo). Idempotent: when the library is already there with the right checksum it
+# returns at once.
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
