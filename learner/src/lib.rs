@@ -11,12 +11,14 @@
 //! - [`repr`]: the representation interface, ACR and the identity representation (pure).
 //! - [`td3`]: TD3 over latent chunks as a pure update (pure).
 //! - [`replay`]: the chunk replay buffers `D_r` and `D`.
+//! - [`frame`]: the one byte format of checkpoints, replay buffers and training states.
 //! - [`grid`]: experiment grids of learner runs (the `acr-grid` binary): run, resume, report.
 //!
 //! The algorithm modules (`repr`, `td3`) do no IPC, no file IO and read no clock.
 
 pub mod batch;
 pub mod config;
+pub mod frame;
 pub mod grid;
 pub mod repr;
 pub mod replay;
