@@ -576,17 +576,22 @@ fn a_checkpointed_state_continues_exactly_where_it_stopped() {
     assert_eq!(state.critic_target_flat(1), restored.critic_target_flat(1));
     assert_eq!(state.to_bytes().unwrap(), restored.to_bytes().unwrap());
 
-    // Damage and foreign bytes are errors that say so.
+    // Damage, foreign bytes and another version are errors that say so.
     let mut flipped = bytes.clone();
     let mid = flipped.len() / 2;
     flipped[mid] ^= 4;
     let err = Td3State::from_bytes(&flipped).err().unwrap();
-    assert!(err.to_string().contains("damaged"), "{err}");
-    assert!(Td3State::from_bytes(&bytes[..bytes.len() - 1]).is_err());
+    assert!(err.to_string().contains("damaged: checksum mismatch"), "{err}");
+    let err = Td3State::from_bytes(&bytes[..bytes.len() - 1]).err().unwrap();
+    assert!(err.to_string().contains("damaged: truncated"), "{err}");
     let err = Td3State::from_bytes(b"ACRCHUNK and more bytes")
         .err()
         .unwrap();
-    assert!(err.to_string().contains("magic"), "{err}");
+    assert!(err.to_string().contains("not a TD3 state (expected the magic"), "{err}");
+    let mut old = bytes.clone();
+    old[8..12].copy_from_slice(&1u32.to_le_bytes());
+    let err = Td3State::from_bytes(&old).err().unwrap();
+    assert!(err.to_string().contains("format version 1 is no longer read; this build reads version 2"), "{err}");
     let burn = Td3State::with_backend(config, DIMS, 1.0, 0, Td3Backend::Burn).unwrap();
     assert!(burn.to_bytes().is_err());
 }

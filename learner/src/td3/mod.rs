@@ -74,6 +74,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::batch::TransitionBatch;
+use crate::frame::{self, FrameError, FrameReader, Kind};
 use crate::config::{RangeError, check_range};
 
 /// TD3's hyperparameters; the defaults are the official implementation's (and the paper's
@@ -189,44 +190,37 @@ pub enum Td3Error {
         expected: String,
         found: String,
     },
+    /// The state's bytes are not a readable TD3 state frame (names what was wrong).
+    #[error(transparent)]
+    State(#[from] FrameError),
 }
 
-const CHECKPOINT_MAGIC: [u8; 8] = *b"ACRTD3\0\0";
-const CHECKPOINT_VERSION: u32 = 1;
+/// The TD3 state's frame ([`crate::frame`]). 2: the frame (version 1 had its own layout and
+/// an FNV-1a checksum).
+pub const STATE_KIND: Kind = Kind {
+    magic: *b"ACRTD3\0\0",
+    version: 2,
+    name: "a TD3 state",
+    old_version_hint: " (it was written by an older build: start a new run)",
+};
 
-/// 64-bit FNV-1a of a byte string (the checkpoint's checksum).
-fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
-
-/// Reads a checkpoint front to back; running out of bytes is an error, never a panic.
-struct Cursor<'a> {
-    bytes: &'a [u8],
-    at: usize,
-}
-
-impl<'a> Cursor<'a> {
-    fn take(&mut self, n: usize, what: &'static str) -> Result<&'a [u8], Td3Error> {
-        if self.bytes.len() - self.at < n {
-            return Err(Td3Error::Checkpoint {
-                what,
-                expected: format!("{n} more bytes"),
-                found: format!("{}", self.bytes.len() - self.at),
-            });
-        }
-        let out = &self.bytes[self.at..self.at + n];
-        self.at += n;
-        Ok(out)
-    }
-
-    fn u64(&mut self, what: &'static str) -> Result<u64, Td3Error> {
-        Ok(u64::from_le_bytes(self.take(8, what)?.try_into().unwrap()))
-    }
+/// The TD3 state's first section: everything but the eight float buffers, which follow as
+/// `f32` sections in the order of `FastNets::buffers` (actor, actor target, actor Adam `m`,
+/// `v`, critics, critic targets, critic Adam `m`, `v`), `buffer_lens` long.
+#[derive(Serialize, Deserialize)]
+struct StateHead {
+    config: Td3Config,
+    obs_dim: usize,
+    latent_dim: usize,
+    k: usize,
+    b: f32,
+    n_updates: u64,
+    rng_seed: [u8; 32],
+    rng_stream: u64,
+    rng_word_pos: u128,
+    /// Adam's step counters of the actor and the critics.
+    adam_steps: (i32, i32),
+    buffer_lens: [u64; 8],
 }
 
 /// What one update did, for logging (`losses/critic`, `losses/actor`, …).
@@ -499,11 +493,10 @@ impl Td3State {
 impl Td3State {
     /// The whole training state as bytes, for checkpoints (the caller writes them atomically):
     /// config, dims, `b`, the update counter, the RNG's exact position, and every parameter,
-    /// target and Adam moment. Format (little-endian): `b"ACRTD3\0\0"`, `u32` version, the
-    /// config as JSON (`u64` length + bytes), `obs_dim`, `latent_dim`, `k` as `u64`, `b` as
-    /// `f32`, `n_updates` `u64`, the RNG seed (32 bytes), stream `u64` and word position
-    /// `u128`, Adam's step counters (two `i32`), eight float buffers (`u64` length + `f32`s),
-    /// then a `u64` FNV-1a checksum of everything before it.
+    /// target and Adam moment. A [`crate::frame`] of kind [`STATE_KIND`]: one structured
+    /// section (`StateHead`: config, dims, `b`, `n_updates`, the RNG's seed, stream and word
+    /// position, Adam's step counters, the buffers' lengths), then the eight float buffers as
+    /// `f32` sections.
     ///
     /// Only the fast backend can be checkpointed (burn's optimiser state is not flat); for a
     /// burn state this is an error.
@@ -515,113 +508,56 @@ impl Td3State {
                 found: format!("{:?}", self.backend),
             });
         };
-        let mut out = Vec::new();
-        out.extend_from_slice(&CHECKPOINT_MAGIC);
-        out.extend_from_slice(&CHECKPOINT_VERSION.to_le_bytes());
-        let config = serde_json::to_vec(&self.config).expect("a config always serialises");
-        out.extend_from_slice(&(config.len() as u64).to_le_bytes());
-        out.extend_from_slice(&config);
-        for v in [self.dims.obs_dim, self.dims.latent_dim, self.dims.k] {
-            out.extend_from_slice(&(v as u64).to_le_bytes());
-        }
-        out.extend_from_slice(&self.b.to_le_bytes());
-        out.extend_from_slice(&self.n_updates.to_le_bytes());
-        out.extend_from_slice(&self.rng.get_seed());
-        out.extend_from_slice(&self.rng.get_stream().to_le_bytes());
-        out.extend_from_slice(&self.rng.get_word_pos().to_le_bytes());
-        let (ta, tc) = nets.adam_steps();
-        out.extend_from_slice(&ta.to_le_bytes());
-        out.extend_from_slice(&tc.to_le_bytes());
-        for buf in nets.buffers() {
-            out.extend_from_slice(&(buf.len() as u64).to_le_bytes());
-            for v in buf {
-                out.extend_from_slice(&v.to_le_bytes());
+        let buffers = nets.buffers();
+        let head = StateHead {
+            config: self.config.clone(),
+            obs_dim: self.dims.obs_dim,
+            latent_dim: self.dims.latent_dim,
+            k: self.dims.k,
+            b: self.b,
+            n_updates: self.n_updates,
+            rng_seed: self.rng.get_seed(),
+            rng_stream: self.rng.get_stream(),
+            rng_word_pos: self.rng.get_word_pos(),
+            adam_steps: nets.adam_steps(),
+            buffer_lens: buffers.map(|b| b.len() as u64),
+        };
+        Ok(frame::to_vec(&STATE_KIND, |w| {
+            w.structured(&head)?;
+            for buf in buffers {
+                w.f32s(&[buf])?;
             }
-        }
-        let sum = fnv1a(&out);
-        out.extend_from_slice(&sum.to_le_bytes());
-        Ok(out)
+            Ok(())
+        }))
     }
 
     /// Restores a state written by [`Td3State::to_bytes`], on the fast backend; continuing
     /// from it gives exactly the updates the original would have made. A damaged or foreign
     /// checkpoint is an error.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, Td3Error> {
-        let bad = |what: &'static str, expected: String, found: String| Td3Error::Checkpoint {
-            what,
-            expected,
-            found,
-        };
-        if bytes.len() < 12 || bytes[..8] != CHECKPOINT_MAGIC {
-            let found = bytes
-                .get(..8)
-                .map_or_else(|| format!("{} bytes", bytes.len()), |m| format!("{m:?}"));
-            return Err(bad(
-                "magic",
-                "`ACRTD3` (a TD3 state checkpoint)".into(),
-                found,
-            ));
-        }
-        let body = &bytes[..bytes.len() - 8];
-        let stored = u64::from_le_bytes(bytes[bytes.len() - 8..].try_into().unwrap());
-        if fnv1a(body) != stored {
-            return Err(bad(
-                "checksum",
-                format!("{stored:#018x}"),
-                format!("{:#018x} (the checkpoint is damaged)", fnv1a(body)),
-            ));
-        }
-        let mut c = Cursor { bytes: body, at: 8 };
-        let version = u32::from_le_bytes(c.take(4, "version")?.try_into().unwrap());
-        if version != CHECKPOINT_VERSION {
-            return Err(bad(
-                "version",
-                CHECKPOINT_VERSION.to_string(),
-                version.to_string(),
-            ));
-        }
-        let len = c.u64("config length")? as usize;
-        let config: Td3Config = serde_json::from_slice(c.take(len, "config")?)
-            .map_err(|e| bad("config", "a TD3 config as JSON".into(), e.to_string()))?;
-        let dims = Td3Dims {
-            obs_dim: c.u64("dims")? as usize,
-            latent_dim: c.u64("dims")? as usize,
-            k: c.u64("dims")? as usize,
-        };
-        let b = f32::from_le_bytes(c.take(4, "b")?.try_into().unwrap());
-        let n_updates = c.u64("n_updates")?;
-        let seed: [u8; 32] = c.take(32, "rng seed")?.try_into().unwrap();
-        let stream = c.u64("rng stream")?;
-        let word_pos = u128::from_le_bytes(c.take(16, "rng position")?.try_into().unwrap());
-        let ta = i32::from_le_bytes(c.take(4, "adam steps")?.try_into().unwrap());
-        let tc = i32::from_le_bytes(c.take(4, "adam steps")?.try_into().unwrap());
-
-        let mut state = Self::with_backend(config, dims, b, 0, Td3Backend::Fast)?;
+        let mut r = FrameReader::open_slice(bytes, &STATE_KIND, "TD3 state")?;
+        let head: StateHead = r.structured("head: config, dims, counters, RNG")?;
+        let dims = Td3Dims { obs_dim: head.obs_dim, latent_dim: head.latent_dim, k: head.k };
+        let mut state = Self::with_backend(head.config, dims, head.b, 0, Td3Backend::Fast)?;
         let Nets::Fast(nets) = &mut state.nets else {
             unreachable!("built on the fast backend")
         };
-        for buf in nets.buffers_mut() {
-            let len = c.u64("buffer length")? as usize;
-            if len != buf.len() {
-                return Err(bad("buffer length", buf.len().to_string(), len.to_string()));
+        for (buf, len) in nets.buffers_mut().into_iter().zip(head.buffer_lens) {
+            if len != buf.len() as u64 {
+                return Err(Td3Error::Checkpoint {
+                    what: "buffer length",
+                    expected: format!("{} values (from the dims and config)", buf.len()),
+                    found: len.to_string(),
+                });
             }
-            let raw = c.take(4 * len, "buffer")?;
-            for (d, v) in buf.iter_mut().zip(raw.chunks_exact(4)) {
-                *d = f32::from_le_bytes(v.try_into().unwrap());
-            }
+            r.f32s_into("network buffer", buf)?;
         }
-        if c.at != body.len() {
-            return Err(bad(
-                "length",
-                format!("{} bytes", c.at + 8),
-                format!("{}", bytes.len()),
-            ));
-        }
-        nets.set_adam_steps(ta, tc);
-        state.n_updates = n_updates;
-        state.rng = ChaCha8Rng::from_seed(seed);
-        state.rng.set_stream(stream);
-        state.rng.set_word_pos(word_pos);
+        r.finish()?;
+        nets.set_adam_steps(head.adam_steps.0, head.adam_steps.1);
+        state.n_updates = head.n_updates;
+        state.rng = ChaCha8Rng::from_seed(head.rng_seed);
+        state.rng.set_stream(head.rng_stream);
+        state.rng.set_word_pos(head.rng_word_pos);
         Ok(state)
     }
 }
