@@ -98,19 +98,17 @@ fn damaged_foreign_and_mismatched_states_are_refused_and_change_nothing() {
 
     let mut flipped = good.clone();
     flipped[good.len() / 2] ^= 0x40;
-    assert!(message(target.load_state(&flipped).unwrap_err()).contains("checksum"));
-    assert!(message(target.load_state(&good[..good.len() - 100]).unwrap_err()).contains("checksum"));
+    assert!(message(target.load_state(&flipped).unwrap_err()).contains("damaged: checksum mismatch"));
+    assert!(message(target.load_state(&good[..good.len() - 100]).unwrap_err()).contains("damaged: truncated"));
     let identity = Identity::new(env()).unwrap().state_to_bytes();
     assert!(message(target.load_state(&identity).unwrap_err()).contains("magic"));
     assert!(message(target.load_state(b"not a state at all").unwrap_err()).contains("magic"));
 
-    // Another format version, with a valid checksum.
-    let mut other_version = good[..good.len() - 8].to_vec();
-    other_version[8..12].copy_from_slice(&7u32.to_le_bytes());
-    let sum = fnv1a(&other_version);
-    other_version.extend_from_slice(&sum.to_le_bytes());
+    // Another format version (the previous one): refused by its number.
+    let mut other_version = good.clone();
+    other_version[8..12].copy_from_slice(&2u32.to_le_bytes());
     let e = message(target.load_state(&other_version).unwrap_err());
-    assert!(e.contains("format version") && e.contains('7'), "{e}");
+    assert!(e.contains("format version 2 is no longer read; this build reads version 3"), "{e}");
 
     // Another config, another env.
     let mut wider = Acr::new(AcrConfig { d_model: 32, ..cfg() }, env(), &device, 1).unwrap();
@@ -130,13 +128,11 @@ fn identity_state_checks_the_env() {
     again.load_state(&bytes).unwrap();
     let mut other = Identity::new(EnvDims { act_high: vec![2.0; ACT_DIM], ..env() }).unwrap();
     assert!(other.load_state(&bytes).unwrap_err().to_string().contains("env"));
-}
-
-fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
+    // The raw-chunk identity has a kind of its own, and holds its k.
+    let chunks = Identity::over_chunks(env(), 4).unwrap().state_to_bytes();
+    let e = again.load_state(&chunks).unwrap_err().to_string();
+    assert!(e.contains("not an identity representation state"), "{e}");
+    Identity::over_chunks(env(), 4).unwrap().load_state(&chunks).unwrap();
+    let e = Identity::over_chunks(env(), 2).unwrap().load_state(&chunks).unwrap_err().to_string();
+    assert!(e.contains("k: expected 2, found 4"), "{e}");
 }

@@ -80,6 +80,8 @@ use super::{
     check_env, write_range_and_bounds,
 };
 use crate::batch::ChunkBatch;
+use crate::frame::{self, FrameReader, Kind};
+use serde::{Deserialize, Serialize};
 
 /// Chunks encoded per forward when computing the range or encoding many chunks.
 const ENCODE_BLOCK: usize = 2048;
@@ -880,9 +882,7 @@ impl Representation for Acr {
     }
 
     fn state_to_bytes(&self) -> Vec<u8> {
-        let mut w = super::state::StateWriter::new(&ACR_STATE_MAGIC, ACR_STATE_VERSION);
-        self.write_state(&mut w);
-        w.finish()
+        self.write_state()
     }
 
     fn load_state(&mut self, bytes: &[u8]) -> Result<(), ReprError> {
@@ -890,70 +890,118 @@ impl Representation for Acr {
     }
 }
 
-const ACR_STATE_MAGIC: [u8; 8] = *b"ACRREPR\0";
-/// 2: the state statistics (`state_scale`) follow the range's reference chunks.
-const ACR_STATE_VERSION: u32 = 2;
+/// The ACR state's frame ([`crate::frame`]). 3: the frame (2 had its own layout and an FNV-1a
+/// checksum; 2 added the state statistics).
+pub const ACR_STATE_KIND: Kind = Kind {
+    magic: *b"ACRREPR\0",
+    version: 3,
+    name: "an ACR representation state",
+    old_version_hint: " (it was written by an older build: start a new run)",
+};
+
+/// The ACR state's first section: everything but the float arrays of the networks and of the
+/// range's reference chunks, which follow as `f32` sections (see [`Acr::write_state`]).
+#[derive(Serialize, Deserialize)]
+struct StateHead {
+    config: AcrConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    act_low: Vec<f32>,
+    act_high: Vec<f32>,
+    mu: Vec<f32>,
+    sigma: Vec<f32>,
+    b: f32,
+    /// The state statistics `(mean, std)` of `state_scale = "standardised"`; none before
+    /// they are computed.
+    state_norm: Option<(Vec<f32>, Vec<f32>)>,
+    /// Per network (encoder, models, decoder), per parameter in the module's visit order.
+    nets: [Vec<ParamHead>; 3],
+}
+
+/// One parameter of a saved state.
+#[derive(Serialize, Deserialize)]
+struct ParamHead {
+    /// Its number of values.
+    len: u64,
+    /// Its Adam step count, if it has had a step (then its moments `m`, `v` are saved).
+    adam_step: Option<i32>,
+}
 
 /// One parameter of a saved state: its values and, if it has had a step, its Adam moments.
 type SavedParam = (Vec<f32>, Option<(i32, Vec<f32>, Vec<f32>)>);
 
-/// Checkpoints ([`Representation::state_to_bytes`], [`Representation::load_state`]): the
-/// config as JSON, the env, the range, then per network (encoder, models, decoder) every
-/// parameter in the module's visit order with its optimiser moments.
+/// Checkpoints ([`Representation::state_to_bytes`], [`Representation::load_state`]).
 impl Acr {
-    fn write_state(&self, w: &mut super::state::StateWriter) {
-        w.bytes(&serde_json::to_vec(&self.cfg).expect("a config always serialises"));
-        w.u64(self.env.obs_dim as u64);
-        w.u64(self.env.act_dim as u64);
-        w.f32s(&self.env.act_low);
-        w.f32s(&self.env.act_high);
-        w.f32s(&self.range.mu);
-        w.f32s(&self.range.sigma);
-        w.f32s(&[self.range.b]);
-        // The reference chunks of `range_source = "reference"`: empty before the first range.
-        w.f32s(self.range_reference.as_deref().unwrap_or(&[]));
-        // The state statistics of `state_scale = "standardised"`: empty when not computed.
-        let (mean, std) = self.state_norm.clone().unwrap_or_default();
-        w.f32s(&mean);
-        w.f32s(&std);
+    /// A frame of kind [`ACR_STATE_KIND`]: the `StateHead` (config, env, range, state
+    /// statistics, each parameter's length and Adam step), the range's reference chunks
+    /// (`f32`, empty before the first range), then per network (encoder, models, decoder) and
+    /// per parameter in visit order its values and, if it has had a step, its Adam `m` and `v`
+    /// (`f32` sections each).
+    fn write_state(&self) -> Vec<u8> {
         let nets: [(Vec<(ParamId, Vec<f32>)>, &FusedAdam); 3] = [
             (collect_params(self.encoder()), &self.encoder_optim),
             (collect_params(self.models()), &self.model_optim),
             (collect_params(self.decoder()), &self.decoder_optim),
         ];
-        for (params, optim) in nets {
-            w.u64(params.len() as u64);
-            for (id, values) in params {
-                w.f32s(&values);
-                match optim.moments(id) {
-                    Some((m, v, t)) => {
-                        w.u64(1);
-                        w.i32(t);
-                        w.f32s(m);
-                        w.f32s(v);
+        let head = StateHead {
+            config: self.cfg.clone(),
+            obs_dim: self.env.obs_dim,
+            act_dim: self.env.act_dim,
+            act_low: self.env.act_low.clone(),
+            act_high: self.env.act_high.clone(),
+            mu: self.range.mu.clone(),
+            sigma: self.range.sigma.clone(),
+            b: self.range.b,
+            state_norm: self.state_norm.clone(),
+            nets: nets.each_ref().map(|(params, optim)| {
+                params
+                    .iter()
+                    .map(|(id, values)| ParamHead { len: values.len() as u64, adam_step: optim.moments(*id).map(|(_, _, t)| t) })
+                    .collect()
+            }),
+        };
+        frame::to_vec(&ACR_STATE_KIND, |w| {
+            w.structured(&head)?;
+            w.f32s(&[self.range_reference.as_deref().unwrap_or(&[])])?;
+            for (params, optim) in &nets {
+                for (id, values) in params {
+                    w.f32s(&[values])?;
+                    if let Some((m, v, _)) = optim.moments(*id) {
+                        w.f32s(&[m])?;
+                        w.f32s(&[v])?;
                     }
-                    None => w.u64(0),
                 }
             }
-        }
+            Ok(())
+        })
     }
 
+    /// Reads and checks the whole state into temporaries, then replaces the representation's.
     fn read_state(&mut self, bytes: &[u8]) -> Result<(), ReprError> {
-        use super::state::{StateReader, bad};
-        let mut r = StateReader::open(bytes, &ACR_STATE_MAGIC, ACR_STATE_VERSION, "an ACR representation state")?;
-        let cfg: AcrConfig = serde_json::from_slice(r.bytes("config")?)
-            .map_err(|e| bad("config", "an ACR config as JSON", e.to_string()))?;
-        if cfg != self.cfg {
-            return Err(bad("config", format!("{:?}", self.cfg), format!("{cfg:?}")));
+        use super::state::bad;
+        let mut r = FrameReader::open_slice(bytes, &ACR_STATE_KIND, "ACR representation state")?;
+        let head: StateHead = r.structured("head: config, env, range, parameter list")?;
+        if head.config != self.cfg {
+            return Err(bad("config", format!("{:?}", self.cfg), format!("{:?}", head.config)));
         }
-        let env = (r.u64("obs_dim")? as usize, r.u64("act_dim")? as usize, r.f32s("act_low")?, r.f32s("act_high")?);
+        let env = (head.obs_dim, head.act_dim, head.act_low, head.act_high);
         let expected = (self.env.obs_dim, self.env.act_dim, self.env.act_low.clone(), self.env.act_high.clone());
         if env != expected {
             return Err(bad("env (obs_dim, act_dim, low, high)", format!("{expected:?}"), format!("{env:?}")));
         }
-        let (mu, sigma, b) = (r.f32s("range mu")?, r.f32s("range sigma")?, r.f32s("range b")?);
-        if mu.len() != self.latent_dim || sigma.len() != self.latent_dim || b.len() != 1 {
-            return Err(bad("range", format!("{} values of mu and sigma, one b", self.latent_dim), format!("{}, {}, {}", mu.len(), sigma.len(), b.len())));
+        let (mu, sigma, b) = (head.mu, head.sigma, head.b);
+        if mu.len() != self.latent_dim || sigma.len() != self.latent_dim {
+            return Err(bad("range", format!("{} values of mu and sigma", self.latent_dim), format!("{} and {}", mu.len(), sigma.len())));
+        }
+        let obs_dim = self.env.obs_dim;
+        if let Some((mean, std)) = &head.state_norm
+            && (mean.len() != obs_dim || std.len() != obs_dim)
+        {
+            return Err(bad(
+                "state statistics",
+                format!("none or {obs_dim} means and standard deviations"),
+                format!("{} and {}", mean.len(), std.len()),
+            ));
         }
         let reference = r.f32s("range reference chunks")?;
         let chunk_len = self.cfg.k * self.env.act_dim;
@@ -964,15 +1012,6 @@ impl Acr {
                 format!("{} values", reference.len()),
             ));
         }
-        let (norm_mean, norm_std) = (r.f32s("state statistics mean")?, r.f32s("state statistics std")?);
-        let obs_dim = self.env.obs_dim;
-        if !(norm_mean.is_empty() && norm_std.is_empty() || norm_mean.len() == obs_dim && norm_std.len() == obs_dim) {
-            return Err(bad(
-                "state statistics",
-                format!("none or {obs_dim} means and standard deviations"),
-                format!("{} and {}", norm_mean.len(), norm_std.len()),
-            ));
-        }
         // Read and check all three networks before changing anything.
         let current = [
             collect_params(self.encoder()),
@@ -980,34 +1019,32 @@ impl Acr {
             collect_params(self.decoder()),
         ];
         let mut saved: Vec<Vec<SavedParam>> = Vec::new();
-        for params in &current {
-            let n = r.u64("parameter count")? as usize;
-            if n != params.len() {
-                return Err(bad("parameter count", params.len().to_string(), n.to_string()));
+        for (params, heads) in current.iter().zip(&head.nets) {
+            if heads.len() != params.len() {
+                return Err(bad("parameter count", params.len().to_string(), heads.len().to_string()));
             }
-            let mut net = Vec::with_capacity(n);
-            for (_, values) in params {
-                let v = r.f32s("parameter")?;
-                if v.len() != values.len() {
-                    return Err(bad("parameter length", values.len().to_string(), v.len().to_string()));
+            let mut net = Vec::with_capacity(params.len());
+            for ((_, values), p) in params.iter().zip(heads) {
+                if p.len != values.len() as u64 {
+                    return Err(bad("parameter length", values.len().to_string(), p.len.to_string()));
                 }
-                let moments = match r.u64("moments flag")? {
-                    0 => None,
-                    1 => {
-                        let t = r.i32("adam step")?;
-                        let (m, mv) = (r.f32s("adam m")?, r.f32s("adam v")?);
-                        if m.len() != v.len() || mv.len() != v.len() || t < 1 {
-                            return Err(bad("adam moments", format!("{} values each, t ≥ 1", v.len()), format!("{}, {}, t = {t}", m.len(), mv.len())));
-                        }
+                let mut v = vec![0.0; values.len()];
+                r.f32s_into("parameter", &mut v)?;
+                let moments = match p.adam_step {
+                    None => None,
+                    Some(t) if t < 1 => return Err(bad("adam step", "t ≥ 1", t.to_string())),
+                    Some(t) => {
+                        let (mut m, mut mv) = (vec![0.0; v.len()], vec![0.0; v.len()]);
+                        r.f32s_into("adam m", &mut m)?;
+                        r.f32s_into("adam v", &mut mv)?;
                         Some((t, m, mv))
                     }
-                    other => return Err(bad("moments flag", "0 or 1", other.to_string())),
                 };
                 net.push((v, moments));
             }
             saved.push(net);
         }
-        r.end()?;
+        r.finish()?;
 
         let mut saved = saved.into_iter();
         let restore = |optim: &mut FusedAdam, ids: Vec<ParamId>, net: Vec<SavedParam>| {
@@ -1029,9 +1066,9 @@ impl Acr {
         self.models = self.models.take().map(|m| m.map(&mut load));
         let mut load = restore(&mut self.decoder_optim, dec_ids, saved.next().expect("three nets"));
         self.decoder = self.decoder.take().map(|m| m.map(&mut load));
-        self.range = LatentRange { mu, sigma, b: b[0] };
+        self.range = LatentRange { mu, sigma, b };
         self.range_reference = (!reference.is_empty()).then_some(reference);
-        self.state_norm = (!norm_mean.is_empty()).then_some((norm_mean, norm_std));
+        self.state_norm = head.state_norm;
         Ok(())
     }
 }

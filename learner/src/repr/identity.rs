@@ -12,13 +12,16 @@
 //! - [`Identity::over_chunks`] is the same over raw chunks of `k` actions (`latent_dim = k ·
 //!   act_dim`, the range tiled over the `k` steps): TD3 whose policy outputs a whole chunk,
 //!   executed open-loop, with no representation (`run.representation = "chunks"`). Its state
-//!   has a magic of its own and holds `k`, so the identity state's format is unchanged.
+//!   has a magic of its own.
 
 use protocol::snapshot::{DecoderLayout, SnapshotLayout};
 use rand::RngCore;
 
 use super::range::LatentRange;
-use super::state::{self, StateReader, StateWriter};
+use serde::{Deserialize, Serialize};
+
+use super::state;
+use crate::frame::{self, FrameReader, Kind};
 use super::{
     ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_env,
     write_range_and_bounds,
@@ -144,35 +147,30 @@ impl Representation for Identity {
         write_range_and_bounds(layout, snapshot, &self.range, &self.env)
     }
 
-    /// Nothing is learnt: the state is the env's dims and bounds, checked on load.
+    /// Nothing is learnt: the state is the env's dims and bounds and `k`, checked on load
+    /// (a frame of kind [`IDENTITY_STATE_KIND`] or [`CHUNKS_STATE_KIND`] with one structured
+    /// section).
     fn state_to_bytes(&self) -> Vec<u8> {
-        let magic = if self.k == 1 { &IDENTITY_MAGIC } else { &CHUNKS_MAGIC };
-        let mut w = StateWriter::new(magic, IDENTITY_STATE_VERSION);
-        w.u64(self.env.obs_dim as u64);
-        w.u64(self.env.act_dim as u64);
-        w.f32s(&self.env.act_low);
-        w.f32s(&self.env.act_high);
-        if self.k != 1 {
-            w.u64(self.k as u64);
-        }
-        w.finish()
+        let head = StateHead {
+            obs_dim: self.env.obs_dim,
+            act_dim: self.env.act_dim,
+            act_low: self.env.act_low.clone(),
+            act_high: self.env.act_high.clone(),
+            k: self.k,
+        };
+        frame::to_vec(self.state_kind(), |w| w.structured(&head))
     }
 
     fn load_state(&mut self, bytes: &[u8]) -> Result<(), ReprError> {
-        let (magic, what) = if self.k == 1 {
-            (&IDENTITY_MAGIC, "an identity representation state")
-        } else {
-            (&CHUNKS_MAGIC, "a raw-chunk representation state")
-        };
-        let mut r = StateReader::open(bytes, magic, IDENTITY_STATE_VERSION, what)?;
-        let found = (r.u64("obs_dim")? as usize, r.u64("act_dim")? as usize, r.f32s("act_low")?, r.f32s("act_high")?);
-        if self.k != 1 {
-            let k = r.u64("k")? as usize;
-            if k != self.k {
-                return Err(state::bad("k", self.k.to_string(), k.to_string()));
-            }
+        let kind = self.state_kind();
+        let file = if self.k == 1 { "identity representation state" } else { "raw-chunk representation state" };
+        let mut r = FrameReader::open_slice(bytes, kind, file)?;
+        let head: StateHead = r.structured("head: env, k")?;
+        r.finish()?;
+        if head.k != self.k {
+            return Err(state::bad("k", self.k.to_string(), head.k.to_string()));
         }
-        r.end()?;
+        let found = (head.obs_dim, head.act_dim, head.act_low, head.act_high);
         let expected = (self.env.obs_dim, self.env.act_dim, self.env.act_low.clone(), self.env.act_high.clone());
         if found != expected {
             return Err(state::bad("env (obs_dim, act_dim, low, high)", format!("{expected:?}"), format!("{found:?}")));
@@ -181,6 +179,36 @@ impl Representation for Identity {
     }
 }
 
-const IDENTITY_MAGIC: [u8; 8] = *b"IDREPR\0\0";
-const CHUNKS_MAGIC: [u8; 8] = *b"CHREPR\0\0";
-const IDENTITY_STATE_VERSION: u32 = 1;
+impl Identity {
+    fn state_kind(&self) -> &'static Kind {
+        if self.k == 1 { &IDENTITY_STATE_KIND } else { &CHUNKS_STATE_KIND }
+    }
+}
+
+/// The identity state's frame ([`crate::frame`]). 2: the frame (1 had its own layout and an
+/// FNV-1a checksum).
+pub const IDENTITY_STATE_KIND: Kind = Kind {
+    magic: *b"IDREPR\0\0",
+    version: 2,
+    name: "an identity representation state",
+    old_version_hint: " (it was written by an older build: start a new run)",
+};
+
+/// The raw-chunk identity's ([`Identity::over_chunks`]) state frame; versions as
+/// [`IDENTITY_STATE_KIND`].
+pub const CHUNKS_STATE_KIND: Kind = Kind {
+    magic: *b"CHREPR\0\0",
+    version: 2,
+    name: "a raw-chunk representation state",
+    old_version_hint: " (it was written by an older build: start a new run)",
+};
+
+/// The whole identity state.
+#[derive(Serialize, Deserialize)]
+struct StateHead {
+    obs_dim: usize,
+    act_dim: usize,
+    act_low: Vec<f32>,
+    act_high: Vec<f32>,
+    k: usize,
+}

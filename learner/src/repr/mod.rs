@@ -22,7 +22,8 @@
 //! - [`export`]: burn layers → the flat layout of [`protocol::snapshot`].
 //! - [`synthetic`]: a synthetic chunk MDP whose reward ignores the chunk, and the effect
 //!   fidelity of a representation on it (what its objective keeps of a chunk's effect).
-//! - `state`: the byte format of [`Representation::state_to_bytes`] (checkpoints).
+//! - `state`: what the states of [`Representation::state_to_bytes`] share (checkpoints;
+//!   each is a [`crate::frame`]).
 
 pub mod acr;
 pub mod adam;
@@ -88,6 +89,9 @@ pub enum ReprError {
         expected: String,
         found: String,
     },
+    /// The state's bytes are not a readable state frame of this representation.
+    #[error(transparent)]
+    Frame(#[from] crate::frame::FrameError),
 }
 
 /// Losses of one update step (means over the batch). Absent parts are `None`.
@@ -185,7 +189,8 @@ pub trait Representation {
     fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError>;
 
     /// The whole training state as bytes, for checkpoints: every parameter, the optimisers'
-    /// moments and step counts, and the range (versioned and checksummed, see `state`).
+    /// moments and step counts, and the range (a [`crate::frame`]: versioned and
+    /// checksummed).
     fn state_to_bytes(&self) -> Vec<u8>;
 
     /// Restores a state written by [`Representation::state_to_bytes`] of a representation
