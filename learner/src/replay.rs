@@ -16,8 +16,8 @@
 //! - [`sample_mixed_chunks`]: the periodic update's mix of `βN` chunks from `D_r` and
 //!   `(1−β)N` from `D` (appendix A.1).
 //!
-//! [`ChunkReplay::write_to`] / [`ChunkReplay::read_from`] give a versioned binary format for
-//! checkpoints (see "File format" below); writing the file atomically is the caller's job.
+//! [`ChunkReplay::write_to`] / [`ChunkReplay::read_from`] give a versioned, checksummed file
+//! (see "File format" below); writing the file atomically is the caller's job.
 //!
 //! # Deviations and decisions
 //! - Capacity is counted in chunks, not environment steps. The paper's `D` holds `10^5`
@@ -36,19 +36,24 @@
 //! - The β-mix takes `round(β N)` chunks from `D_r` and the rest from `D`.
 //! - When both flags are set, `terminated` wins (no bootstrap), as in Gymnasium.
 //!
-//! # File format (version 1, little-endian)
-//! `b"ACRCHUNK"`, `u32` format version, six `u64` (`k`, `obs_dim`, `act_dim`, `latent_dim`,
-//! `capacity`, `len`), a `u64` FNV-1a checksum of the header so far (checked before anything is
-//! allocated), then `len` records oldest first (states `[(k+1)·obs_dim]`, `z [latent_dim]`,
-//! chunk `[k·act_dim]`, rewards `[k]` as `f32`; `k_exec` `u32`; flags `u8`; policy version
-//! `u64`), then a `u64` FNV-1a checksum of every byte before it.
+//! # File format (version 2)
+//! A [`crate::frame`] of kind [`REPLAY_KIND`] (magic `ACRCHUNK`) whose sections are those of
+//! [`ChunkReplay::write_sections`], which a checkpoint holds too: a structured header
+//! (`k`, `obs_dim`, `act_dim`, `latent_dim`, `capacity`, `len`), then one array per column,
+//! `len` records oldest first: states `[len, k+1, obs_dim]`, `z [len, latent_dim]`, chunks
+//! `[len, k, act_dim]`, rewards `[len, k]` (`f32`), `k_exec` (`u32`), flags (`u8`: 1
+//! terminated, 2 truncated), policy versions (`u64`). Version 1 (records interleaved, FNV-1a)
+//! is refused by its version.
 
-use std::io::{BufReader, BufWriter, Read, Write};
+use std::io::{BufWriter, Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
 use rand::Rng;
 
+use serde::{Deserialize, Serialize};
+
 use crate::batch::{ChunkBatch, TransitionBatch};
+use crate::frame::{FrameError, FrameReader, FrameWriter, Kind};
 
 /// The sizes every record of a buffer shares.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -108,21 +113,10 @@ pub enum ReplayError {
     CannotSample { expected: String, found: String },
     #[error("replay buffers of the β-mix: expected the same dims, found D_r {d_r:?} and D {d:?}")]
     MixDims { d_r: ReplayDims, d: ReplayDims },
-    #[error(
-        "replay buffer file: expected magic `ACRCHUNK`, found {found:?} (not a chunk replay buffer file)"
-    )]
-    BadMagic { found: [u8; 8] },
-    #[error("replay buffer file: expected format version {expected}, found {found}")]
-    UnsupportedVersion { expected: u32, found: u32 },
-    #[error(
-        "replay buffer file: {part} checksum mismatch: expected {expected:#018x}, found {found:#018x} (the file is damaged)"
-    )]
-    Checksum {
-        part: &'static str,
-        expected: u64,
-        found: u64,
-    },
-    #[error("replay buffer file: {what}: expected {expected}, found {found}")]
+    /// The bytes are not a readable replay buffer frame (names what was wrong).
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+    #[error("replay buffer: {what}: expected {expected}, found {found}")]
     Corrupt {
         what: &'static str,
         expected: String,
@@ -133,8 +127,6 @@ pub enum ReplayError {
         expected: ReplayDims,
         found: ReplayDims,
     },
-    #[error("replay buffer file ends early: expected more data while reading {what}")]
-    Truncated { what: &'static str },
     #[error("replay buffer file io: {0}")]
     Io(#[from] std::io::Error),
     #[error("replay buffer file `{path}`: {source}")]
@@ -145,8 +137,14 @@ pub enum ReplayError {
     },
 }
 
-const MAGIC: [u8; 8] = *b"ACRCHUNK";
-const FORMAT_VERSION: u32 = 1;
+/// The replay buffer file's frame ([`crate::frame`]). 2: the frame and column sections (1 had
+/// interleaved records and FNV-1a checksums).
+pub const REPLAY_KIND: Kind = Kind {
+    magic: *b"ACRCHUNK",
+    version: 2,
+    name: "a chunk replay buffer file",
+    old_version_hint: " (it was written by an older build)",
+};
 /// Refuse headers that claim more than this many bytes of storage (a damaged file must not make
 /// us allocate terabytes before its checksum is read).
 const MAX_STORAGE_BYTES: u128 = 1 << 40;
@@ -544,194 +542,108 @@ impl ChunkReplay {
     /// Writes the buffer in the versioned format of the module docs. The caller makes it
     /// atomic (write to a temporary file, then rename).
     pub fn write_to<W: Write>(&self, writer: W) -> Result<(), ReplayError> {
-        let mut w = HashingWriter {
-            inner: BufWriter::new(writer),
-            hash: Fnv::new(),
-        };
-        w.write_all(&MAGIC)?;
-        w.write_all(&FORMAT_VERSION.to_le_bytes())?;
-        let ReplayDims {
-            k,
-            obs_dim,
-            act_dim,
-            latent_dim,
-        } = self.dims;
-        for v in [k, obs_dim, act_dim, latent_dim, self.capacity, self.len] {
-            w.write_all(&(v as u64).to_le_bytes())?;
-        }
-        let header_sum = w.hash.0;
-        w.write_all(&header_sum.to_le_bytes())?;
-
-        let mut bytes = Vec::new();
-        let oldest = self.oldest_slot();
-        let row = (k + 1) * obs_dim;
-        for idx in 0..self.len {
-            let slot = (oldest + idx) % self.capacity;
-            bytes.clear();
-            for src in [
-                &self.states[slot * row..(slot + 1) * row],
-                &self.z[slot * latent_dim..(slot + 1) * latent_dim],
-                &self.chunk[slot * k * act_dim..(slot + 1) * k * act_dim],
-                &self.rewards[slot * k..(slot + 1) * k],
-            ] {
-                for v in src {
-                    bytes.extend_from_slice(&v.to_le_bytes());
-                }
-            }
-            bytes.extend_from_slice(&self.k_executed[slot].to_le_bytes());
-            bytes.push(self.flags[slot]);
-            bytes.extend_from_slice(&self.policy_version[slot].to_le_bytes());
-            w.write_all(&bytes)?;
-        }
-        let body_sum = w.hash.0;
-        w.inner.write_all(&body_sum.to_le_bytes())?;
-        w.inner.flush()?;
+        let mut w = FrameWriter::new(BufWriter::with_capacity(1 << 20, writer), &REPLAY_KIND)?;
+        self.write_sections(&mut w)?;
+        w.finish()?;
         Ok(())
     }
 
+    /// The buffer's sections (see "File format" in the module docs), into a frame of any kind:
+    /// a replay buffer file's or a checkpoint's. Streams from the buffer's own storage.
+    pub fn write_sections<W: Write>(&self, w: &mut FrameWriter<W>) -> std::io::Result<()> {
+        let ReplayDims { k, obs_dim, act_dim, latent_dim } = self.dims;
+        w.structured(&ReplayHead { k, obs_dim, act_dim, latent_dim, capacity: self.capacity, len: self.len })?;
+        // Slots oldest first: one run, or two when the ring has wrapped.
+        let oldest = self.oldest_slot();
+        let first = (oldest + self.len).min(self.capacity) - oldest;
+        let second = self.len - first;
+        fn runs<T>(column: &[T], width: usize, oldest: usize, first: usize, second: usize) -> [&[T]; 2] {
+            [&column[oldest * width..(oldest + first) * width], &column[..second * width]]
+        }
+        let row = (k + 1) * obs_dim;
+        w.f32s(&runs(&self.states, row, oldest, first, second))?;
+        w.f32s(&runs(&self.z, latent_dim, oldest, first, second))?;
+        w.f32s(&runs(&self.chunk, k * act_dim, oldest, first, second))?;
+        w.f32s(&runs(&self.rewards, k, oldest, first, second))?;
+        w.u32s(&runs(&self.k_executed, 1, oldest, first, second))?;
+        w.u8s(&runs(&self.flags, 1, oldest, first, second))?;
+        w.u64s(&runs(&self.policy_version, 1, oldest, first, second))
+    }
+
     /// Reads a buffer written by [`ChunkReplay::write_to`]; any damage (magic, version,
-    /// impossible sizes, checksums, a short file) is an error, never a partial buffer.
-    pub fn read_from<R: Read>(reader: R) -> Result<Self, ReplayError> {
-        let mut r = HashingReader {
-            inner: BufReader::new(reader),
-            hash: Fnv::new(),
-        };
-        let mut magic = [0u8; 8];
-        read_exact(&mut r, &mut magic, "the magic")?;
-        if magic != MAGIC {
-            return Err(ReplayError::BadMagic { found: magic });
-        }
-        let mut b4 = [0u8; 4];
-        read_exact(&mut r, &mut b4, "the format version")?;
-        let version = u32::from_le_bytes(b4);
-        if version != FORMAT_VERSION {
-            return Err(ReplayError::UnsupportedVersion {
-                expected: FORMAT_VERSION,
-                found: version,
-            });
-        }
-        let mut header = [0u64; 6];
-        let mut b8 = [0u8; 8];
-        for h in &mut header {
-            read_exact(&mut r, &mut b8, "the header")?;
-            *h = u64::from_le_bytes(b8);
-        }
-        let computed = r.hash.0;
-        read_exact(&mut r, &mut b8, "the header checksum")?;
-        let stored = u64::from_le_bytes(b8);
-        if stored != computed {
-            return Err(ReplayError::Checksum {
-                part: "header",
-                expected: stored,
-                found: computed,
-            });
-        }
-        let [k, obs_dim, act_dim, latent_dim, capacity, len] = header;
-        let row_floats = (k as u128 + 1) * obs_dim as u128
-            + latent_dim as u128
-            + k as u128 * act_dim as u128
-            + k as u128;
+    /// length, checksum, impossible sizes or records) is an error, never a partial buffer.
+    pub fn read_from<R: Read + Seek>(reader: R) -> Result<Self, ReplayError> {
+        let mut r = FrameReader::open(reader, &REPLAY_KIND, "replay buffer")?;
+        let buf = Self::read_sections(&mut r, "buffer")?;
+        r.finish()?;
+        Ok(buf)
+    }
+
+    /// Reads the sections of [`ChunkReplay::write_sections`] from a checked frame; `name`
+    /// (`D_r`, `D`) prefixes the sections' names in errors.
+    pub fn read_sections<R: Read + Seek>(r: &mut FrameReader<R>, name: &str) -> Result<Self, ReplayError> {
+        let head: ReplayHead = r.structured(&format!("{name} header"))?;
+        let ReplayHead { k, obs_dim, act_dim, latent_dim, capacity, len } = head;
+        let row_floats = (k as u128 + 1) * obs_dim as u128 + latent_dim as u128 + k as u128 * act_dim as u128 + k as u128;
         let storage = capacity as u128 * (row_floats * 4 + 13);
         if storage > MAX_STORAGE_BYTES || len > capacity {
             return Err(ReplayError::Corrupt {
                 what: "header sizes",
-                expected: format!(
-                    "len ≤ capacity and at most {MAX_STORAGE_BYTES} bytes of storage"
-                ),
-                found: format!("len {len}, capacity {capacity}, {storage} bytes"),
+                expected: format!("len ≤ capacity and at most {MAX_STORAGE_BYTES} bytes of storage"),
+                found: format!("{name}: len {len}, capacity {capacity}, {storage} bytes"),
             });
         }
-        let dims = ReplayDims {
-            k: k as usize,
-            obs_dim: obs_dim as usize,
-            act_dim: act_dim as usize,
-            latent_dim: latent_dim as usize,
-        };
-        let mut buf = Self::new(dims, capacity as usize)?;
-        let (k, obs_dim, act_dim, latent_dim) =
-            (dims.k, dims.obs_dim, dims.act_dim, dims.latent_dim);
-        let row = (k + 1) * obs_dim;
-        let rec_bytes = row_floats as usize * 4 + 4 + 1 + 8;
-        let mut bytes = vec![0u8; rec_bytes];
-        for slot in 0..len as usize {
-            read_exact(&mut r, &mut bytes, "a record")?;
-            let mut floats = bytes[..row_floats as usize * 4]
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
-            for dst in [
-                &mut buf.states[slot * row..(slot + 1) * row],
-                &mut buf.z[slot * latent_dim..(slot + 1) * latent_dim],
-                &mut buf.chunk[slot * k * act_dim..(slot + 1) * k * act_dim],
-                &mut buf.rewards[slot * k..(slot + 1) * k],
-            ] {
-                for (d, v) in dst.iter_mut().zip(&mut floats) {
-                    *d = v;
-                }
-            }
-            let tail = &bytes[row_floats as usize * 4..];
-            let k_exec = u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]);
-            let flags = tail[4];
-            let mut v8 = [0u8; 8];
-            v8.copy_from_slice(&tail[5..13]);
+        let dims = ReplayDims { k, obs_dim, act_dim, latent_dim };
+        let mut buf = Self::new(dims, capacity)?;
+        r.f32s_into(&format!("{name} states"), &mut buf.states[..len * (k + 1) * obs_dim])?;
+        r.f32s_into(&format!("{name} z"), &mut buf.z[..len * latent_dim])?;
+        r.f32s_into(&format!("{name} chunks"), &mut buf.chunk[..len * k * act_dim])?;
+        r.f32s_into(&format!("{name} rewards"), &mut buf.rewards[..len * k])?;
+        r.u32s_into(&format!("{name} k_exec"), &mut buf.k_executed[..len])?;
+        r.u8s_into(&format!("{name} flags"), &mut buf.flags[..len])?;
+        r.u64s_into(&format!("{name} policy versions"), &mut buf.policy_version[..len])?;
+        for slot in 0..len {
+            let (k_exec, flags) = (buf.k_executed[slot], buf.flags[slot]);
             if k_exec == 0 || k_exec as usize > k || flags > (FLAG_TERMINATED | FLAG_TRUNCATED) {
                 return Err(ReplayError::Corrupt {
                     what: "a record",
                     expected: format!("k_exec in 1..={k} and flags ≤ 3"),
-                    found: format!("k_exec {k_exec}, flags {flags} in record {slot}"),
+                    found: format!("k_exec {k_exec}, flags {flags} in record {slot} of {name}"),
                 });
             }
-            buf.k_executed[slot] = k_exec;
-            buf.flags[slot] = flags;
-            buf.policy_version[slot] = u64::from_le_bytes(v8);
             buf.n_transitions += k_exec as usize;
             if k_exec as usize == k {
                 buf.n_full += 1;
             }
         }
-        buf.len = len as usize;
-        buf.head = buf.len % buf.capacity;
-        let computed = r.hash.0;
-        let mut b8 = [0u8; 8];
-        read_exact(&mut r.inner, &mut b8, "the body checksum")?;
-        let stored = u64::from_le_bytes(b8);
-        if stored != computed {
-            return Err(ReplayError::Checksum {
-                part: "body",
-                expected: stored,
-                found: computed,
-            });
-        }
-        let mut extra = [0u8; 1];
-        if r.inner.read(&mut extra)? != 0 {
-            return Err(ReplayError::Corrupt {
-                what: "file length",
-                expected: "the end of the file after the body checksum".to_string(),
-                found: "more bytes".to_string(),
-            });
-        }
+        buf.len = len;
+        buf.head = len % capacity;
         Ok(buf)
     }
 
     /// [`ChunkReplay::read_from`], then checks that the file holds a buffer of `expected` dims.
-    pub fn read_matching<R: Read>(reader: R, expected: ReplayDims) -> Result<Self, ReplayError> {
-        let buf = Self::read_from(reader)?;
-        if buf.dims != expected {
-            return Err(ReplayError::DimsMismatch {
-                expected,
-                found: buf.dims,
-            });
-        }
-        Ok(buf)
+    pub fn read_matching<R: Read + Seek>(reader: R, expected: ReplayDims) -> Result<Self, ReplayError> {
+        Self::read_from(reader)?.with_dims(expected)
     }
 
-    /// Reads the file at `path` (errors name the file).
+    fn with_dims(self, expected: ReplayDims) -> Result<Self, ReplayError> {
+        if self.dims != expected {
+            return Err(ReplayError::DimsMismatch { expected, found: self.dims });
+        }
+        Ok(self)
+    }
+
+    /// Reads the file at `path`, streamed (errors name the file).
     pub fn load(path: &Path, expected: ReplayDims) -> Result<Self, ReplayError> {
-        let in_file = |e: ReplayError| ReplayError::File {
-            path: path.to_path_buf(),
-            source: Box::new(e),
+        let in_file = |e: ReplayError| match e {
+            // A frame error names the file already.
+            ReplayError::Frame(_) => e,
+            other => ReplayError::File { path: path.to_path_buf(), source: Box::new(other) },
         };
-        let file = std::fs::File::open(path).map_err(|e| in_file(e.into()))?;
-        Self::read_matching(file, expected).map_err(in_file)
+        let mut r = FrameReader::open_file(path, &REPLAY_KIND, format!("replay buffer file `{}`", path.display()))?;
+        let buf = Self::read_sections(&mut r, "buffer").map_err(in_file)?;
+        r.finish()?;
+        buf.with_dims(expected).map_err(in_file)
     }
 }
 
@@ -797,58 +709,13 @@ fn check_len(
     }
 }
 
-fn read_exact<R: Read>(r: &mut R, buf: &mut [u8], what: &'static str) -> Result<(), ReplayError> {
-    r.read_exact(buf).map_err(|e| {
-        if e.kind() == std::io::ErrorKind::UnexpectedEof {
-            ReplayError::Truncated { what }
-        } else {
-            ReplayError::Io(e)
-        }
-    })
-}
-
-/// 64-bit FNV-1a: enough to tell a damaged file from a good one, with no dependency.
-struct Fnv(u64);
-
-impl Fnv {
-    fn new() -> Self {
-        Self(0xcbf2_9ce4_8422_2325)
-    }
-
-    fn update(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 ^= b as u64;
-            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    }
-}
-
-struct HashingWriter<W: Write> {
-    inner: W,
-    hash: Fnv,
-}
-
-impl<W: Write> Write for HashingWriter<W> {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let n = self.inner.write(buf)?;
-        self.hash.update(&buf[..n]);
-        Ok(n)
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.inner.flush()
-    }
-}
-
-struct HashingReader<R: Read> {
-    inner: R,
-    hash: Fnv,
-}
-
-impl<R: Read> Read for HashingReader<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(buf)?;
-        self.hash.update(&buf[..n]);
-        Ok(n)
-    }
+/// A buffer's first section: its dims, capacity and number of records.
+#[derive(Serialize, Deserialize)]
+struct ReplayHead {
+    k: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    latent_dim: usize,
+    capacity: usize,
+    len: usize,
 }

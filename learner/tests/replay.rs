@@ -1,6 +1,9 @@
 //! The chunk replay buffer: records, the ring, the three samplers, and the file format.
 
+use std::io::Cursor;
+
 use learner::batch::{ChunkBatch, TransitionBatch};
+use learner::frame::FrameError;
 use learner::replay::{ChunkRecord, ChunkReplay, ReplayDims, ReplayError, sample_mixed_chunks};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -306,11 +309,15 @@ fn to_bytes(buf: &ChunkReplay) -> Vec<u8> {
     bytes
 }
 
+fn read(bytes: &[u8]) -> Result<ChunkReplay, ReplayError> {
+    ChunkReplay::read_from(Cursor::new(bytes))
+}
+
 #[test]
 fn a_written_buffer_reads_back_record_for_record() {
     let buf = wrapped_buffer();
     let bytes = to_bytes(&buf);
-    let back = ChunkReplay::read_matching(&bytes[..], DIMS).unwrap();
+    let back = ChunkReplay::read_matching(Cursor::new(&bytes), DIMS).unwrap();
     assert_eq!(back.dims(), buf.dims());
     assert_eq!(back.capacity(), buf.capacity());
     assert_eq!(back.len(), buf.len());
@@ -326,10 +333,21 @@ fn a_written_buffer_reads_back_record_for_record() {
     assert_eq!(back.record(0).unwrap().policy_version, 5);
     assert_eq!(back.record(4).unwrap().policy_version, 9);
 
-    // An empty buffer too.
+    // An empty buffer and one not yet full (no wrap) too; and through a file.
     let empty = ChunkReplay::new(DIMS, 3).unwrap();
-    let back = ChunkReplay::read_from(&to_bytes(&empty)[..]).unwrap();
-    assert!(back.is_empty());
+    assert!(read(&to_bytes(&empty)).unwrap().is_empty());
+    let mut partial = ChunkReplay::new(DIMS, 5).unwrap();
+    for id in 1..=3 {
+        partial.push(Owned::new(id as f32, 4, false, false).record()).unwrap();
+    }
+    let path = std::env::temp_dir().join(format!("acr-replay-test-{}.replay", std::process::id()));
+    partial.write_to(std::fs::File::create(&path).unwrap()).unwrap();
+    let back = ChunkReplay::load(&path, DIMS).unwrap();
+    std::fs::remove_file(&path).unwrap();
+    assert_eq!(back.len(), 3);
+    for i in 0..3 {
+        assert_eq!(back.record(i), partial.record(i), "record {i}");
+    }
 }
 
 #[test]
@@ -339,43 +357,33 @@ fn a_damaged_or_foreign_file_is_a_clear_error() {
     let mut flipped = bytes.clone();
     let mid = flipped.len() / 2;
     flipped[mid] ^= 0x10;
-    let err = ChunkReplay::read_from(&flipped[..]).unwrap_err();
-    assert!(
-        matches!(err, ReplayError::Checksum { part: "body", .. }),
-        "{err}"
-    );
+    let err = read(&flipped).unwrap_err();
+    assert!(matches!(err, ReplayError::Frame(FrameError::Checksum { .. })), "{err}");
+    assert!(err.to_string().contains("damaged: checksum mismatch"), "{err}");
 
     let mut header = bytes.clone();
     header[20] ^= 1;
-    let err = ChunkReplay::read_from(&header[..]).unwrap_err();
-    assert!(
-        matches!(err, ReplayError::Checksum { part: "header", .. }),
-        "{err}"
-    );
+    let err = read(&header).unwrap_err();
+    assert!(matches!(err, ReplayError::Frame(FrameError::Checksum { .. })), "{err}");
 
-    let err = ChunkReplay::read_from(&bytes[..bytes.len() - 3]).unwrap_err();
-    assert!(matches!(err, ReplayError::Truncated { .. }), "{err}");
+    let err = read(&bytes[..bytes.len() - 3]).unwrap_err();
+    assert!(err.to_string().contains("damaged: truncated"), "{err}");
 
     let mut longer = bytes.clone();
     longer.push(0);
-    assert!(ChunkReplay::read_from(&longer[..]).is_err());
+    assert!(read(&longer).is_err());
 
-    let err = ChunkReplay::read_from(&b"{\"not\": \"a replay buffer\"}"[..]).unwrap_err();
-    assert!(
-        err.to_string().contains("expected magic `ACRCHUNK`"),
-        "{err}"
-    );
+    let err = read(&b"{\"not\": \"a replay buffer\"}"[..]).unwrap_err();
+    assert!(err.to_string().contains("not a chunk replay buffer file (expected the magic \"ACRCHUNK\""), "{err}");
 
     let mut version = bytes.clone();
-    version[8] = 9;
-    let err = ChunkReplay::read_from(&version[..]).unwrap_err();
-    assert!(
-        matches!(err, ReplayError::UnsupportedVersion { found: 9, .. }),
-        "{err}"
-    );
+    version[8] = 1;
+    let err = read(&version).unwrap_err();
+    assert!(matches!(err, ReplayError::Frame(FrameError::Version { found: 1, expected: 2, .. })), "{err}");
+    assert!(err.to_string().contains("format version 1 is no longer read"), "{err}");
 
     let other = ReplayDims { obs_dim: 5, ..DIMS };
-    let err = ChunkReplay::read_matching(&bytes[..], other).unwrap_err();
+    let err = ChunkReplay::read_matching(Cursor::new(&bytes), other).unwrap_err();
     assert!(matches!(err, ReplayError::DimsMismatch { .. }), "{err}");
 
     let err = ChunkReplay::load(std::path::Path::new("/nonexistent/d.replay"), DIMS).unwrap_err();

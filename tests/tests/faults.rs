@@ -139,12 +139,11 @@ unsafe extern "C" {
     fn kill(pid: i32, sig: i32) -> i32;
 }
 
-/// The meta part of a checkpoint file (its first part, JSON; see learner::service::checkpoint).
+/// The counters of a checkpoint file, as JSON (read and verified whole by the learner's own
+/// reader, `learner::service::checkpoint`).
 fn checkpoint_meta(path: &Path) -> Value {
-    let bytes = std::fs::read(path).unwrap();
-    assert_eq!(&bytes[..8], b"ACRCKPT\0");
-    let len = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
-    serde_json::from_slice(&bytes[20..20 + len]).unwrap()
+    let checkpoint = learner::service::checkpoint::Checkpoint::read(path).unwrap();
+    serde_json::to_value(&checkpoint.meta).unwrap()
 }
 
 fn checkpoint_files(run_dir: &Path) -> Vec<PathBuf> {

@@ -4,16 +4,18 @@
 //! representation versions, the evaluation and representation-update schedule, the stage),
 //! the training thread's RNG, the representation's training state
 //! ([`crate::repr::Representation::state_to_bytes`]), TD3's ([`crate::td3::Td3State::to_bytes`]:
-//! networks, targets, Adam moments, its RNG), both replay buffers (`D_r`, `D`, in their own
-//! checksummed format) and the resolved config.
+//! networks, targets, Adam moments, its RNG), both replay buffers (`D_r`, `D`, as the sections
+//! of their own file format) and the resolved config.
 //!
-//! # File format (version 1, little-endian)
-//! `b"ACRCKPT\0"`, `u32` format version, then five length-prefixed (`u64`) parts: the
-//! [`CheckpointMeta`] as JSON, the resolved config as TOML, the representation state and the
-//! TD3 state (each after a `u8` presence flag: a checkpoint taken before pre-training has
-//! neither), `D_r` and `D`; then a `u64` FNV-1a checksum of every byte before it. The
-//! checksum, magic and version are checked before any part is parsed; each part has its own
-//! checks on top.
+//! # File format (version 2)
+//! A [`crate::frame`] of kind [`CHECKPOINT_KIND`] (magic `ACRCKPT`): a structured section
+//! (the [`CheckpointMeta`], the resolved config as TOML, and whether the representation and
+//! TD3 states are present: a checkpoint taken before pre-training has neither), the
+//! representation state and the TD3 state as bytes sections when present (each a frame of
+//! its own), then the sections of `D_r` and of `D` ([`ChunkReplay::write_sections`]). Magic,
+//! version, length and checksum are checked before any section is parsed, each section has
+//! its own checks on top, and the file is written and read in blocks (never whole in memory).
+//! Version 1 (length-prefixed parts, FNV-1a) is refused by its version.
 //!
 //! # Files
 //! `runs/<name>/checkpoints/ckpt-<seq>-<env_steps>.acrck`, `seq` counting up over the run
@@ -21,7 +23,7 @@
 //! `fsync`ed; then all but the newest `checkpoint.keep` are removed. A failed write (a full
 //! disk) removes its temporary file and leaves the earlier checkpoints as they were.
 
-use std::io::Write;
+use std::io::{BufWriter, Read, Seek, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
@@ -31,32 +33,31 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
+use crate::frame::{FrameError, FrameReader, FrameWriter, Kind};
 use crate::replay::{ChunkReplay, ReplayError};
 
-const MAGIC: [u8; 8] = *b"ACRCKPT\0";
-/// The checkpoint format version this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
-/// Longest meta or config part accepted (a damaged length must not allocate gigabytes).
-const MAX_TEXT_PART: u64 = 64 << 20;
+/// The checkpoint's frame ([`crate::frame`]); its version is the checkpoint format version this
+/// build writes and reads. 2: the frame (1 had length-prefixed parts, JSON meta, FNV-1a).
+pub const CHECKPOINT_KIND: Kind = Kind {
+    magic: *b"ACRCKPT\0",
+    version: 2,
+    name: "an ACR checkpoint",
+    old_version_hint: " (it was written by an older build: start a new run, or resume this one with the build that wrote it)",
+};
 
 /// Why a checkpoint cannot be used. Every variant names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
-    #[error("checkpoint {path}: cannot read it")]
-    Read {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("checkpoint {path}: not an ACR checkpoint (expected the magic {expected:?}, found {found})")]
-    Foreign { path: PathBuf, expected: String, found: String },
-    #[error("checkpoint {path}: format version {found}, but this learner reads version {expected}")]
-    Version { path: PathBuf, expected: u32, found: u32 },
+    /// Unreadable, foreign, of another version, damaged (truncated, checksum) or not laid out
+    /// as this build reads it: the frame's error, which names the file.
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+    /// A well-formed frame whose replay buffers do not hold up (impossible sizes or records).
     #[error("checkpoint {path}: damaged: {what}")]
     Damaged { path: PathBuf, what: String },
 }
 
-/// The run's counters and schedule at the checkpoint (the first part of the file, as JSON).
+/// The run's counters and schedule at the checkpoint (in the file's first section).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointMeta {
     /// Counts up over the run, resumes included; orders the files.
@@ -114,145 +115,68 @@ pub struct Checkpoint {
     pub d: ChunkReplay,
 }
 
-/// 64-bit FNV-1a, streaming.
-struct Fnv(u64);
-
-impl Fnv {
-    fn new() -> Self {
-        Self(0xcbf2_9ce4_8422_2325)
-    }
-    fn update(&mut self, bytes: &[u8]) {
-        let mut h = self.0;
-        for &b in bytes {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-        self.0 = h;
-    }
-}
-
-fn replay_bytes(replay: &ChunkReplay) -> Vec<u8> {
-    let mut out = Vec::new();
-    replay.write_to(&mut out).expect("writing to memory cannot fail");
-    out
+/// The checkpoint's first section.
+#[derive(Serialize, Deserialize)]
+struct CheckpointHead {
+    meta: CheckpointMeta,
+    config: String,
+    has_repr: bool,
+    has_td3: bool,
 }
 
 impl Checkpoint {
-    /// The file's bytes (see the module docs).
+    /// Writes the file's bytes (see the module docs) through `out`, streamed; returns their
+    /// number.
+    pub fn write_to<W: Write>(&self, out: W) -> std::io::Result<u64> {
+        let mut w = FrameWriter::new(out, &CHECKPOINT_KIND)?;
+        w.structured(&CheckpointHead {
+            meta: self.meta.clone(),
+            config: self.config.clone(),
+            has_repr: self.repr.is_some(),
+            has_td3: self.td3.is_some(),
+        })?;
+        for bytes in [&self.repr, &self.td3].into_iter().flatten() {
+            w.bytes(bytes)?;
+        }
+        self.d_r.write_sections(&mut w)?;
+        self.d.write_sections(&mut w)?;
+        Ok(w.finish()?.1)
+    }
+
+    /// The file's bytes in memory.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = Vec::new();
-        out.extend_from_slice(&MAGIC);
-        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-        let part = |out: &mut Vec<u8>, bytes: &[u8]| {
-            out.extend_from_slice(&(bytes.len() as u64).to_le_bytes());
-            out.extend_from_slice(bytes);
-        };
-        part(&mut out, &serde_json::to_vec(&self.meta).expect("the meta always serialises"));
-        part(&mut out, self.config.as_bytes());
-        for optional in [&self.repr, &self.td3] {
-            match optional {
-                Some(bytes) => {
-                    out.push(1);
-                    part(&mut out, bytes);
-                }
-                None => out.push(0),
-            }
-        }
-        part(&mut out, &replay_bytes(&self.d_r));
-        part(&mut out, &replay_bytes(&self.d));
-        let mut h = Fnv::new();
-        h.update(&out);
-        out.extend_from_slice(&h.0.to_le_bytes());
+        self.write_to(&mut out).expect("writing a checkpoint to memory cannot fail");
         out
     }
 
-    /// Parses a checkpoint file's bytes; `path` names it in errors. Nothing is half-read: any
-    /// damage is an error.
+    /// Reads the checkpoint file at `path`, streamed. Nothing is half-read: any damage is an
+    /// error.
+    pub fn read(path: &Path) -> Result<Self, CheckpointError> {
+        let r = FrameReader::open_file(path, &CHECKPOINT_KIND, format!("checkpoint {}", path.display()))?;
+        Self::read_frame(r, path)
+    }
+
+    /// Parses a checkpoint file's bytes; `path` names it in errors.
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, CheckpointError> {
-        let damaged = |what: String| CheckpointError::Damaged { path: path.to_path_buf(), what };
-        if bytes.len() < 8 || bytes[..8] != MAGIC {
-            let found = bytes.get(..8).map_or_else(|| format!("a {}-byte file", bytes.len()), |m| format!("{m:?}"));
-            return Err(CheckpointError::Foreign {
-                path: path.to_path_buf(),
-                expected: String::from_utf8_lossy(&MAGIC[..7]).into_owned(),
-                found,
-            });
-        }
-        if bytes.len() < 20 {
-            return Err(damaged(format!("truncated: {} bytes", bytes.len())));
-        }
-        let body = &bytes[..bytes.len() - 8];
-        let stored = u64::from_le_bytes(bytes[bytes.len() - 8..].try_into().expect("8 bytes"));
-        let mut h = Fnv::new();
-        h.update(body);
-        if h.0 != stored {
-            return Err(damaged(format!(
-                "checksum mismatch: stored {stored:#018x}, computed {:#018x} (truncated or corrupted; {} bytes)",
-                h.0,
-                bytes.len()
-            )));
-        }
-        let version = u32::from_le_bytes(body[8..12].try_into().expect("4 bytes"));
-        if version != FORMAT_VERSION {
-            return Err(CheckpointError::Version { path: path.to_path_buf(), expected: FORMAT_VERSION, found: version });
-        }
-        let mut c = Cursor { body, at: 12, path };
-        let meta_bytes = c.part("meta")?;
-        if meta_bytes.len() as u64 > MAX_TEXT_PART {
-            return Err(damaged("meta part too long".into()));
-        }
-        let meta: CheckpointMeta =
-            serde_json::from_slice(meta_bytes).map_err(|e| damaged(format!("meta: {e}")))?;
-        let config = String::from_utf8(c.part("config")?.to_vec()).map_err(|e| damaged(format!("config: {e}")))?;
-        let repr = c.optional("representation state")?;
-        let td3 = c.optional("TD3 state")?;
-        let read_replay = |bytes: &[u8], what: &str| {
-            ChunkReplay::read_from(bytes).map_err(|e: ReplayError| damaged(format!("{what}: {e}")))
+        let r = FrameReader::open_slice(bytes, &CHECKPOINT_KIND, format!("checkpoint {}", path.display()))?;
+        Self::read_frame(r, path)
+    }
+
+    fn read_frame<R: Read + Seek>(mut r: FrameReader<R>, path: &Path) -> Result<Self, CheckpointError> {
+        let head: CheckpointHead = r.structured("head: meta, config, parts present")?;
+        let repr = if head.has_repr { Some(r.bytes("representation state")?) } else { None };
+        let td3 = if head.has_td3 { Some(r.bytes("TD3 state")?) } else { None };
+        let replay = |r: &mut FrameReader<R>, name: &str| {
+            ChunkReplay::read_sections(r, name).map_err(|e| match e {
+                ReplayError::Frame(e) => CheckpointError::Frame(e),
+                other => CheckpointError::Damaged { path: path.to_path_buf(), what: format!("{name}: {other}") },
+            })
         };
-        let d_r = read_replay(c.part("D_r")?, "D_r")?;
-        let d = read_replay(c.part("D")?, "D")?;
-        if c.at != body.len() {
-            return Err(damaged(format!("{} bytes after the last part", body.len() - c.at)));
-        }
-        Ok(Self { meta, config, repr, td3, d_r, d })
-    }
-}
-
-/// Reads the parts front to back; running out of bytes is an error.
-struct Cursor<'a> {
-    body: &'a [u8],
-    at: usize,
-    path: &'a Path,
-}
-
-impl<'a> Cursor<'a> {
-    fn take(&mut self, n: u64, what: &str) -> Result<&'a [u8], CheckpointError> {
-        let left = (self.body.len() - self.at) as u64;
-        if left < n {
-            return Err(CheckpointError::Damaged {
-                path: self.path.to_path_buf(),
-                what: format!("{what}: {n} bytes expected, {left} left"),
-            });
-        }
-        let out = &self.body[self.at..self.at + n as usize];
-        self.at += n as usize;
-        Ok(out)
-    }
-
-    fn part(&mut self, what: &str) -> Result<&'a [u8], CheckpointError> {
-        let n = u64::from_le_bytes(self.take(8, what)?.try_into().expect("8 bytes"));
-        self.take(n, what)
-    }
-
-    fn optional(&mut self, what: &str) -> Result<Option<Vec<u8>>, CheckpointError> {
-        match self.take(1, what)?[0] {
-            0 => Ok(None),
-            1 => Ok(Some(self.part(what)?.to_vec())),
-            other => Err(CheckpointError::Damaged {
-                path: self.path.to_path_buf(),
-                what: format!("{what}: presence flag {other}, expected 0 or 1"),
-            }),
-        }
+        let d_r = replay(&mut r, "D_r")?;
+        let d = replay(&mut r, "D")?;
+        r.finish()?;
+        Ok(Self { meta: head.meta, config: head.config, repr, td3, d_r, d })
     }
 }
 
@@ -296,23 +220,27 @@ impl CheckpointDir {
     pub fn write(&self, checkpoint: &Checkpoint) -> std::io::Result<Written> {
         let started = Instant::now();
         std::fs::create_dir_all(&self.dir)?;
-        let bytes = checkpoint.to_bytes();
         let temp = self.dir.join(Self::temp_name(checkpoint.meta.seq));
         let path = self.dir.join(Self::file_name(&checkpoint.meta));
         let result = (|| {
-            let mut file = std::fs::File::create(&temp)?;
-            file.write_all(&bytes)?;
+            let mut out = BufWriter::with_capacity(1 << 20, std::fs::File::create(&temp)?);
+            let bytes = checkpoint.write_to(&mut out)?;
+            let file = out.into_inner().map_err(|e| e.into_error())?;
             file.sync_all()?;
             drop(file);
             std::fs::rename(&temp, &path)?;
-            std::fs::File::open(&self.dir)?.sync_all()
+            std::fs::File::open(&self.dir)?.sync_all()?;
+            Ok(bytes)
         })();
-        if let Err(e) = result {
-            let _ = std::fs::remove_file(&temp);
-            return Err(e);
-        }
+        let bytes = match result {
+            Ok(bytes) => bytes,
+            Err(e) => {
+                let _ = std::fs::remove_file(&temp);
+                return Err(e);
+            }
+        };
         self.prune()?;
-        Ok(Written { path, bytes: bytes.len() as u64, seconds: started.elapsed().as_secs_f64() })
+        Ok(Written { path, bytes, seconds: started.elapsed().as_secs_f64() })
     }
 
     /// The checkpoint files, oldest first (by sequence number).
@@ -359,10 +287,7 @@ impl CheckpointDir {
     pub fn load_latest(&self) -> std::io::Result<LoadOutcome> {
         let mut refused = Vec::new();
         for path in self.list()?.into_iter().rev() {
-            let loaded = std::fs::read(&path)
-                .map_err(|source| CheckpointError::Read { path: path.clone(), source })
-                .and_then(|bytes| Checkpoint::from_bytes(&bytes, &path));
-            match loaded {
+            match Checkpoint::read(&path) {
                 Ok(checkpoint) => return Ok(LoadOutcome { found: Some((path, checkpoint)), refused }),
                 Err(e) => {
                     tracing::error!("{e}; trying the checkpoint before it");
@@ -563,6 +488,12 @@ mod tests {
         }
     }
 
+    fn replay_bytes(replay: &ChunkReplay) -> Vec<u8> {
+        let mut out = Vec::new();
+        replay.write_to(&mut out).unwrap();
+        out
+    }
+
     fn same(a: &Checkpoint, b: &Checkpoint) {
         assert_eq!(a.meta, b.meta);
         assert_eq!(a.config, b.config);
@@ -592,20 +523,42 @@ mod tests {
         let e = err(&flipped);
         assert!(e.contains("damaged") && e.contains("checksum") && e.contains("ckpt-000001"), "{e}");
         let e = err(&bytes[..bytes.len() / 2]);
-        assert!(e.contains("damaged"), "{e}");
-        assert!(err(&bytes[..10]).contains("damaged"));
+        assert!(e.contains("damaged: truncated"), "{e}");
+        assert!(err(&bytes[..10]).contains("damaged: truncated"));
         let e = err(b"[run]\nenv = \"pusher\"\n");
         assert!(e.contains("not an ACR checkpoint"), "{e}");
         assert!(err(&[]).contains("not an ACR checkpoint"));
 
-        // A future version, with a valid checksum: refused for its version, not as damage.
-        let mut future = bytes[..bytes.len() - 8].to_vec();
-        future[8..12].copy_from_slice(&2u32.to_le_bytes());
-        let mut h = Fnv::new();
-        h.update(&future);
-        future.extend_from_slice(&h.0.to_le_bytes());
+        // An older and a newer version: refused for their version (before the checksum, which
+        // an older format computed otherwise), not as damage.
+        let mut old = bytes.clone();
+        old[8..12].copy_from_slice(&1u32.to_le_bytes());
+        let e = err(&old);
+        assert!(e.contains("ckpt-000001") && e.contains("format version 1 is no longer read; this build reads version 2"), "{e}");
+        assert!(e.contains("start a new run"), "{e}");
+        let mut future = bytes.clone();
+        future[8..12].copy_from_slice(&3u32.to_le_bytes());
         let e = err(&future);
-        assert!(e.contains("format version 2") && e.contains("reads version 1"), "{e}");
+        assert!(e.contains("format version 3 is newer than this build, which reads version 2"), "{e}");
+
+        // A well-formed frame whose D holds an impossible record (flags 7): refused, named.
+        let c = checkpoint(1);
+        let mut out = Vec::new();
+        let mut w = FrameWriter::new(&mut out, &CHECKPOINT_KIND).unwrap();
+        w.structured(&CheckpointHead { meta: c.meta.clone(), config: c.config.clone(), has_repr: false, has_td3: false }).unwrap();
+        c.d_r.write_sections(&mut w).unwrap();
+        // D's sections by hand: the header (a tuple has the bytes of its struct), 3 records.
+        let ReplayDims { k, obs_dim, act_dim, latent_dim } = DIMS;
+        w.structured(&(k, obs_dim, act_dim, latent_dim, 16usize, 3usize)).unwrap();
+        for width in [(k + 1) * obs_dim, latent_dim, k * act_dim, k] {
+            w.f32s(&[&vec![0.0; 3 * width]]).unwrap();
+        }
+        w.u32s(&[&[2, 2, 2]]).unwrap();
+        w.u8s(&[&[0, 1, 7]]).unwrap();
+        w.u64s(&[&[0, 0, 0]]).unwrap();
+        w.finish().unwrap();
+        let e = err(&out);
+        assert!(e.contains("ckpt-000001.acrck: damaged: D: replay buffer: a record") && e.contains("flags 7 in record 2 of D"), "{e}");
     }
 
     #[test]
