@@ -10,12 +10,20 @@
 //! trailer  20 bytes   b"ACREND\0\0"   length of the whole frame u64   CRC-32 u32
 //! ```
 //! The CRC-32 (IEEE, the `crc32fast` crate: zlib's and gzip's checksum) covers every byte before
-//! it, header and trailer included. A section's tag says what its payload is:
+//! it: header, sections, end marker and length. A section's tag says what its payload is:
 //! - `1` structured: one value through serde and bincode 2 ([`bincode_config`]: fixed-width
 //!   little-endian integers, so that a header's size does not depend on its values);
 //! - `2` bytes: opaque (e.g. a whole nested frame, or UTF-8 text);
 //! - `3` `f32`, `4` `u32`, `5` `u64`, `6` `u8`: a raw little-endian array, `n / size` values,
 //!   written and read in 64 KiB blocks (tensors, parameters, replay columns).
+//!
+//! Structured sections are positional (bincode is not self-describing): adding, removing or
+//! reordering a field of a struct written there changes the layout, and needs a new format
+//! version of every kind that holds it (a reader of the old layout refuses the new one with a
+//! [`FrameError::Layout`] naming the section, or the other way round). The one exception is
+//! the configs inside the TD3 and ACR states, kept as JSON text in their heads: with their
+//! `#[serde(default)]` a state then stays readable by a build that added a config field, as a
+//! checkpoint's TOML config does.
 //!
 //! # Reading
 //! [`FrameReader::open`] checks, in this order and before any section is parsed: the magic

@@ -903,7 +903,9 @@ pub const ACR_STATE_KIND: Kind = Kind {
 /// range's reference chunks, which follow as `f32` sections (see [`Acr::write_state`]).
 #[derive(Serialize, Deserialize)]
 struct StateHead {
-    config: AcrConfig,
+    /// The config as JSON text, not bincode: bincode is positional, JSON lets a build that
+    /// added a config field (with its default) still read the state (see [`crate::frame`]).
+    config: String,
     obs_dim: usize,
     act_dim: usize,
     act_low: Vec<f32>,
@@ -932,7 +934,7 @@ type SavedParam = (Vec<f32>, Option<(i32, Vec<f32>, Vec<f32>)>);
 
 /// Checkpoints ([`Representation::state_to_bytes`], [`Representation::load_state`]).
 impl Acr {
-    /// A frame of kind [`ACR_STATE_KIND`]: the `StateHead` (config, env, range, state
+    /// A frame of kind [`ACR_STATE_KIND`]: the `StateHead` (config as JSON, env, range, state
     /// statistics, each parameter's length and Adam step), the range's reference chunks
     /// (`f32`, empty before the first range), then per network (encoder, models, decoder) and
     /// per parameter in visit order its values and, if it has had a step, its Adam `m` and `v`
@@ -944,7 +946,7 @@ impl Acr {
             (collect_params(self.decoder()), &self.decoder_optim),
         ];
         let head = StateHead {
-            config: self.cfg.clone(),
+            config: serde_json::to_string(&self.cfg).expect("a config always serialises"),
             obs_dim: self.env.obs_dim,
             act_dim: self.env.act_dim,
             act_low: self.env.act_low.clone(),
@@ -981,8 +983,10 @@ impl Acr {
         use super::state::bad;
         let mut r = FrameReader::open_slice(bytes, &ACR_STATE_KIND, "ACR representation state")?;
         let head: StateHead = r.structured("head: config, env, range, parameter list")?;
-        if head.config != self.cfg {
-            return Err(bad("config", format!("{:?}", self.cfg), format!("{:?}", head.config)));
+        let cfg: AcrConfig =
+            serde_json::from_str(&head.config).map_err(|e| bad("config", "an ACR config as JSON", e.to_string()))?;
+        if cfg != self.cfg {
+            return Err(bad("config", format!("{:?}", self.cfg), format!("{cfg:?}")));
         }
         let env = (head.obs_dim, head.act_dim, head.act_low, head.act_high);
         let expected = (self.env.obs_dim, self.env.act_dim, self.env.act_low.clone(), self.env.act_high.clone());

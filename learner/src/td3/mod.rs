@@ -209,7 +209,9 @@ pub const STATE_KIND: Kind = Kind {
 /// `v`, critics, critic targets, critic Adam `m`, `v`), `buffer_lens` long.
 #[derive(Serialize, Deserialize)]
 struct StateHead {
-    config: Td3Config,
+    /// The config as JSON text, not bincode: bincode is positional, JSON lets a build that
+    /// added a config field (with its default) still read the state (see [`crate::frame`]).
+    config: String,
     obs_dim: usize,
     latent_dim: usize,
     k: usize,
@@ -494,7 +496,7 @@ impl Td3State {
     /// The whole training state as bytes, for checkpoints (the caller writes them atomically):
     /// config, dims, `b`, the update counter, the RNG's exact position, and every parameter,
     /// target and Adam moment. A [`crate::frame`] of kind [`STATE_KIND`]: one structured
-    /// section (`StateHead`: config, dims, `b`, `n_updates`, the RNG's seed, stream and word
+    /// section (`StateHead`: config as JSON, dims, `b`, `n_updates`, the RNG's seed, stream and word
     /// position, Adam's step counters, the buffers' lengths), then the eight float buffers as
     /// `f32` sections.
     ///
@@ -510,7 +512,7 @@ impl Td3State {
         };
         let buffers = nets.buffers();
         let head = StateHead {
-            config: self.config.clone(),
+            config: serde_json::to_string(&self.config).expect("a config always serialises"),
             obs_dim: self.dims.obs_dim,
             latent_dim: self.dims.latent_dim,
             k: self.dims.k,
@@ -537,8 +539,13 @@ impl Td3State {
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, Td3Error> {
         let mut r = FrameReader::open_slice(bytes, &STATE_KIND, "TD3 state")?;
         let head: StateHead = r.structured("head: config, dims, counters, RNG")?;
+        let config: Td3Config = serde_json::from_str(&head.config).map_err(|e| Td3Error::Checkpoint {
+            what: "config",
+            expected: "a TD3 config as JSON".into(),
+            found: e.to_string(),
+        })?;
         let dims = Td3Dims { obs_dim: head.obs_dim, latent_dim: head.latent_dim, k: head.k };
-        let mut state = Self::with_backend(head.config, dims, head.b, 0, Td3Backend::Fast)?;
+        let mut state = Self::with_backend(config, dims, head.b, 0, Td3Backend::Fast)?;
         let Nets::Fast(nets) = &mut state.nets else {
             unreachable!("built on the fast backend")
         };
