@@ -315,26 +315,29 @@ pub fn config_mismatch(planned: &toml::Table, in_folder: &toml::Table) -> Option
     // The fields a resumed run may change (the learner's rule), and `run.name`, which the grid
     // sets per cell.
     crate::config::first_difference(
-        &toml::Value::Table(planned.clone()),
-        &toml::Value::Table(in_folder.clone()),
+        &resolved(planned),
+        &resolved(in_folder),
         |k| crate::config::resume_may_change(k) || k == "run.name",
     )
+}
+
+/// `config` resolved by this build and written out again, so that both sides of a comparison
+/// hold every field (one added since a folder was run has its default, which that run used) in
+/// one spelling (`1e-8` and its `f32` round trip compare equal). A table this build cannot
+/// resolve is compared as it is.
+fn resolved(config: &toml::Table) -> toml::Value {
+    let text = toml::to_string(config).unwrap_or_default();
+    crate::config::LearnerConfig::from_toml(&text, &[], Path::new("config.toml"))
+        .ok()
+        .and_then(|c| toml::Value::try_from(&c).ok())
+        .unwrap_or_else(|| toml::Value::Table(config.clone()))
 }
 
 /// The cell folder's `config.toml` (the config its learner resolved), if it has one.
 pub fn folder_config(dir: &Path) -> anyhow::Result<Option<toml::Table>> {
     let path = dir.join("config.toml");
     match std::fs::read_to_string(&path) {
-        Ok(text) => {
-            // Resolved again by this build, so that a field added since the folder was run (at
-            // its default, which is what that run used) is not taken for a change.
-            if let Ok(config) = crate::config::LearnerConfig::from_toml(&text, &[], &path)
-                && let Ok(toml::Value::Table(table)) = toml::Value::try_from(&config)
-            {
-                return Ok(Some(table));
-            }
-            Ok(Some(text.parse().with_context(|| format!("{} is not TOML", path.display()))?))
-        }
+        Ok(text) => Ok(Some(text.parse().with_context(|| format!("{} is not TOML", path.display()))?)),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
         Err(e) => Err(e).with_context(|| format!("cannot read {}", path.display())),
     }
@@ -503,6 +506,21 @@ mod tests {
         assert_eq!(config_mismatch(&a, &b), None);
         let c: toml::Table = "[run]\nname = \"a\"\nseed = 0\n[td3]\nhidden = 64\n".parse().unwrap();
         assert_eq!(config_mismatch(&a, &c), Some(("td3.hidden".into(), "32".into(), "64".into())));
+    }
+
+    /// A folder run by an older build lacks fields added since (at their defaults) and spells
+    /// `f32` values as written; neither is a change.
+    #[test]
+    fn config_mismatches_see_through_new_defaults_and_float_spelling() {
+        let text = "[run]\nname = \"a\"\nenv = \"reacher-vertical\"\n[acr]\nadam_eps = 1e-8\n";
+        let config = crate::config::LearnerConfig::from_toml(text, &[], Path::new("t.toml")).unwrap();
+        let toml::Value::Table(planned) = toml::Value::try_from(&config).unwrap() else { panic!("a table") };
+        let mut older = planned.clone();
+        older.get_mut("schedule").and_then(|v| v.as_table_mut()).unwrap().remove("random_scale_min");
+        older.get_mut("acr").and_then(|v| v.as_table_mut()).unwrap().insert("adam_eps".into(), toml::Value::Float(1e-8));
+        assert_eq!(config_mismatch(&planned, &older), None);
+        older.get_mut("acr").and_then(|v| v.as_table_mut()).unwrap().insert("adam_eps".into(), toml::Value::Float(1e-7));
+        assert_eq!(config_mismatch(&planned, &older).map(|m| m.0), Some("acr.adam_eps".to_string()));
     }
 
     #[test]
