@@ -327,9 +327,12 @@ pub fn folder_config(dir: &Path) -> anyhow::Result<Option<toml::Table>> {
     match std::fs::read_to_string(&path) {
         Ok(text) => {
             // Resolved again by this build, so that a field added since the folder was run (at
-            // its default, which is what that run used) is not taken for a change.
+            // its default, which is what that run used) is not taken for a change. Through the
+            // TOML text, as `learner --check` gives the grid's side: a `toml::Value` made from
+            // the struct widens an `f32` to `f64` (1e-8 became 0.00000000999999993922529 and
+            // every resumed cell was refused as changed).
             if let Ok(config) = crate::config::LearnerConfig::from_toml(&text, &[], &path)
-                && let Ok(toml::Value::Table(table)) = toml::Value::try_from(&config)
+                && let Ok(table) = config.to_toml().parse::<toml::Table>()
             {
                 return Ok(Some(table));
             }
@@ -442,6 +445,18 @@ mod tests {
         fn drop(&mut self) {
             let _ = std::fs::remove_dir_all(&self.0);
         }
+    }
+
+    #[test]
+    fn a_folder_run_with_the_grids_config_matches_it_f32_fields_included() {
+        let d = Dir::new("folder-config");
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/quickstart.toml");
+        let config = crate::config::LearnerConfig::load(&path, &[]).unwrap();
+        // The grid's side: `learner --check`'s text; the folder's: what the learner wrote.
+        let planned: toml::Table = config.to_toml().parse().unwrap();
+        std::fs::write(d.0.join("config.toml"), config.to_toml()).unwrap();
+        let in_folder = folder_config(&d.0).unwrap().unwrap();
+        assert_eq!(config_mismatch(&planned, &in_folder), None);
     }
 
     #[test]
