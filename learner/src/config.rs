@@ -121,19 +121,9 @@ impl Default for CheckpointConfig {
     }
 }
 
-/// Which action representation the policy acts through.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RepresentationKind {
-    /// ACR: latent chunks of `acr.k` actions, decoded by `D_ψ`.
-    Acr,
-    /// None: plain TD3 on raw actions (`k = 1`), the RQ1 baseline.
-    Identity,
-    /// None, over chunks: TD3 whose policy outputs a whole raw chunk of `acr.k` actions
-    /// (`latent_dim = k · act_dim`, no encoder or decoder), executed open-loop like ACR's. The
-    /// control that separates the cost of acting in open-loop chunks from the representation's.
-    Chunks,
-}
+/// Which action representation the policy acts through (defined beside the representations,
+/// [`crate::repr::RepresentationKind`]).
+pub use crate::repr::RepresentationKind;
 
 /// `[run]`: what is trained and for how long.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -859,6 +859,10 @@ impl Representation for Acr {
         Ok(metrics)
     }
 
+    fn learns_online(&self) -> bool {
+        true
+    }
+
     fn decoder_layout(&self) -> DecoderLayout {
         DecoderLayout::Mlp {
             hidden: self.decoder().hidden_dims(),

@@ -131,6 +131,16 @@ impl Representation for Identity {
         Ok(ReprMetrics::default())
     }
 
+    fn random_chunk_latent(&self, chunk: &[f32], out: &mut [f32]) -> bool {
+        // `z` is the action in standardised coordinates, so a random chunk is valid experience
+        // for `D` once its `z` is written.
+        let range = self.range();
+        for (j, zj) in out.iter_mut().enumerate() {
+            *zj = ((chunk[j] - range.mu[j]) / range.sigma[j]).clamp(-range.b, range.b);
+        }
+        true
+    }
+
     fn decoder_layout(&self) -> DecoderLayout {
         DecoderLayout::Identity
     }

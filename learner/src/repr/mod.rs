@@ -3,6 +3,11 @@
 //! baselines (PLAS, CVAE, LASER, DynE, PGRA, MERLION) implement the same trait; the ablations
 //! of RQ3 are [`AcrConfig`] switches.
 //!
+//! [`build`] makes the representation a [`RepresentationKind`] names; the trainer sees only the
+//! trait, never the kind: what differs between representations in a run (whether stage 2
+//! updates it, whether plain TD3 also learns from stage 1's random chunks) is asked of the
+//! trait ([`Representation::learns_online`], [`Representation::random_chunk_latent`]).
+//!
 //! Pure: no IPC, no files, no clocks. Data comes in through a caller-supplied [`ChunkSampler`]
 //! (the replay buffer, or a synthetic MDP in tests); the result goes out as encoded/decoded
 //! rows, `(μ, σ, b)` and a flat weights snapshot section.
@@ -46,8 +51,65 @@ pub use range::LatentRange;
 
 use protocol::snapshot::{DecoderLayout, SnapshotError, SnapshotLayout};
 use rand::RngCore;
+use serde::{Deserialize, Serialize};
 
 use crate::batch::ChunkBatch;
+
+/// Which action representation the policy acts through (`run.representation`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RepresentationKind {
+    /// ACR: latent chunks of `acr.k` actions, decoded by `D_ψ`.
+    Acr,
+    /// None: plain TD3 on raw actions (`k = 1`), the RQ1 baseline.
+    Identity,
+    /// None, over chunks: TD3 whose policy outputs a whole raw chunk of `acr.k` actions
+    /// (`latent_dim = k · act_dim`, no encoder or decoder), executed open-loop like ACR's. The
+    /// control that separates the cost of acting in open-loop chunks from the representation's.
+    Chunks,
+}
+
+impl RepresentationKind {
+    /// The config's spelling (`acr`, `identity`, `chunks`), for logs.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Acr => "acr",
+            Self::Identity => "identity",
+            Self::Chunks => "chunks",
+        }
+    }
+
+    /// What [`build`]'s errors call it: "cannot build the {label} representation".
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Acr => "ACR",
+            Self::Identity => "identity",
+            Self::Chunks => "raw-chunk",
+        }
+    }
+}
+
+/// Builds the representation `kind` names for `env`: ACR from `acr` on burn's flex device,
+/// seeded with `seed` (its parameter initialisation and own streams); the identity
+/// representation (`k = 1`); or the raw chunks of `acr.k` actions. `seed` is not used by the
+/// identity representations.
+pub fn build(
+    kind: RepresentationKind,
+    acr: &AcrConfig,
+    env: EnvDims,
+    seed: u64,
+) -> Result<Box<dyn Representation + Send>, ReprError> {
+    Ok(match kind {
+        RepresentationKind::Acr => Box::new(Acr::new(
+            acr.clone(),
+            env,
+            &burn::tensor::Device::flex(),
+            seed,
+        )?),
+        RepresentationKind::Identity => Box::new(Identity::new(env)?),
+        RepresentationKind::Chunks => Box::new(Identity::over_chunks(env, acr.k)?),
+    })
+}
 
 /// Draws a batch of `n` whole chunks. Stage 1 passes one over `D_r`; the periodic update one
 /// over the `β`-mix of `D_r` and `D` (the caller owns `β`, see [`AcrConfig::beta`]).
@@ -168,6 +230,24 @@ pub trait Representation {
         sampler: &mut ChunkSampler<'_>,
         rng: &mut dyn RngCore,
     ) -> Result<ReprMetrics, ReprError>;
+
+    /// Whether the representation keeps learning in stage 2, so that the latents stored with
+    /// earlier chunks go stale: only then does the trainer run the periodic update (when
+    /// `acr.periodic_update` asks for it) and relabel sampled chunks (`acr.relabel`). Default
+    /// `false` (a fixed encoding).
+    fn learns_online(&self) -> bool {
+        false
+    }
+
+    /// Whether stage 1's random chunks are also experience for the policy buffer `D`, and their
+    /// latent: writes the standardised `z` of `chunk` (`[k, act_dim]`, as the actor executed it)
+    /// into `out` (`[latent_dim]`) and returns `true`. Plain TD3 does this (the official
+    /// implementation fills its buffer with its random start-up steps); a learned
+    /// representation has no encoding of its own before pre-training, so the default writes
+    /// nothing and returns `false`: random chunks go into `D_r` only.
+    fn random_chunk_latent(&self, _chunk: &[f32], _out: &mut [f32]) -> bool {
+        false
+    }
 
     /// How an actor decodes with this representation.
     fn decoder_layout(&self) -> DecoderLayout;

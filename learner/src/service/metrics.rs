@@ -8,6 +8,8 @@ use std::thread::JoinHandle;
 
 use serde::Serialize;
 
+use super::trainer::Stage;
+
 /// One line of `metrics.jsonl`. Names follow cleanrl's namespacing in spirit: counters first,
 /// then rates, then losses; `None` fields are left out of the line.
 #[derive(Debug, Clone, Default, Serialize)]
@@ -16,7 +18,7 @@ pub struct MetricsLine {
     pub wall_s: f64,
     /// `random` (stage 1), `pretrain`, `policy` or `evaluate`; `resume` for the first line of
     /// a resumed run (the state as restored from its checkpoint).
-    pub stage: &'static str,
+    pub stage: Stage,
     /// Environment steps received so far, stage 1 included.
     pub env_steps: u64,
     /// Environment steps of stage 2 (what the replay ratio is held against).
@@ -135,7 +137,7 @@ impl MetricsWriter {
 /// The progress line for long runs: steps, evaluation return, throughput, time left.
 pub fn progress_line(line: &MetricsLine, total_env_steps: u64, last_eval: Option<f64>) -> String {
     let done = line.env_steps.min(total_env_steps) as f64 / total_env_steps.max(1) as f64;
-    let eta = if line.env_steps_per_s > 0.0 && line.stage != "pretrain" {
+    let eta = if line.env_steps_per_s > 0.0 && line.stage != Stage::Pretrain {
         let left = total_env_steps.saturating_sub(line.env_steps) as f64 / line.env_steps_per_s;
         format!("{:.0}s", left)
     } else {

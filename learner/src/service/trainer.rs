@@ -34,10 +34,59 @@ use super::checkpoint::{Checkpoint, CheckpointMeta, CheckpointSender};
 use super::ingest::{Command, Event, IngestCounters, OwnedChunk};
 use super::metrics::MetricsLine;
 use crate::batch::{ChunkBatch, TransitionBatch};
-use crate::config::{LearnerConfig, RepresentationKind};
+use crate::config::LearnerConfig;
 use crate::replay::{ChunkRecord, ChunkReplay, ReplayDims, sample_mixed_chunks};
-use crate::repr::{Acr, EnvDims, Identity, ReprError, ReprMetrics, Representation};
+use crate::repr::{self, EnvDims, ReprError, ReprMetrics, Representation};
 use crate::td3::{self, Td3Dims, Td3State};
+
+/// Where the run is: the `stage` of each `metrics.jsonl` line (`"random"`, `"pretrain"`,
+/// `"policy"`, `"evaluate"`, `"resume"`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Stage {
+    /// Stage 1: the actors fill `D_r` with random chunks.
+    #[default]
+    Random,
+    /// Stage 1, continued: the representation is pre-trained on `D_r` and its range computed.
+    Pretrain,
+    /// Stage 2: the actors act with the latent policy; TD3 (and the periodic update) train.
+    Policy,
+    /// Stage 2: an evaluation runs (the actors act without exploration noise).
+    Evaluate,
+    /// Not a stage the loop is in: the label of the first line of a resumed run (the state as
+    /// restored from its checkpoint).
+    Resume,
+}
+
+impl Stage {
+    /// The name in `metrics.jsonl` and the progress line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Random => "random",
+            Self::Pretrain => "pretrain",
+            Self::Policy => "policy",
+            Self::Evaluate => "evaluate",
+            Self::Resume => "resume",
+        }
+    }
+
+    /// The stage of a run restored from a checkpoint taken with `stage1_done` as given.
+    pub fn restored(stage1_done: bool) -> Self {
+        if stage1_done { Self::Policy } else { Self::Random }
+    }
+
+    /// Whether stage 1 is over (pre-training done, weights version 1 published): what a
+    /// checkpoint records as `stage1_done`.
+    pub fn stage1_done(self) -> bool {
+        matches!(self, Self::Policy | Self::Evaluate)
+    }
+}
+
+impl std::fmt::Display for Stage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
 
 /// How the run ended, for the closing summary line.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -89,18 +138,9 @@ impl Trainer {
             act_high: env.act_high.clone(),
         };
         let seed = cfg.run.seed;
-        let repr: Box<dyn Representation + Send> = match cfg.run.representation {
-            RepresentationKind::Acr => Box::new(
-                Acr::new(cfg.acr.clone(), env_dims, &burn::tensor::Device::flex(), derive_seed(seed, 1))
-                    .context("cannot build the ACR representation")?,
-            ),
-            RepresentationKind::Identity => {
-                Box::new(Identity::new(env_dims).context("cannot build the identity representation")?)
-            }
-            RepresentationKind::Chunks => Box::new(
-                Identity::over_chunks(env_dims, cfg.acr.k).context("cannot build the raw-chunk representation")?,
-            ),
-        };
+        let kind = cfg.run.representation;
+        let repr = repr::build(kind, &cfg.acr, env_dims, derive_seed(seed, 1))
+            .with_context(|| format!("cannot build the {} representation", kind.label()))?;
         let k = repr.k();
         let latent_dim = repr.latent_dim();
         let td3 = Td3State::new(
@@ -257,7 +297,8 @@ struct Loop {
     t: Trainer,
     io: TrainerIo,
     start: Instant,
-    stage: &'static str,
+    /// Where the run is; also what decides whether stage 1 is over ([`Stage::stage1_done`]).
+    stage: Stage,
     phase: Phase,
     paused: bool,
     env_steps: u64,
@@ -280,12 +321,11 @@ struct Loop {
     last_line: (Instant, u64, u64),
     last_repr: ReprMetrics,
     transitions: TransitionBatch,
-    /// Scratch for the `z` of a random chunk (plain TD3). `[latent_dim]`
+    /// Scratch for the `z` of a random chunk ([`Representation::random_chunk_latent`]).
+    /// `[latent_dim]`
     random_z: Vec<f32>,
     /// Chunks that came in flagged as evaluation (the contract says actors send none).
     stray_eval_chunks: u64,
-    /// Stage 1 (collection, pre-training, weights version 1) is over.
-    stage1_done: bool,
     /// Environment steps when stage 1's collection ended.
     stage1_env_steps: u64,
     /// Sequence number of the newest checkpoint taken.
@@ -309,7 +349,7 @@ impl Loop {
             t,
             io,
             start: now,
-            stage: "random",
+            stage: Stage::Random,
             phase: Phase::Random,
             paused: false,
             env_steps: 0,
@@ -328,7 +368,6 @@ impl Loop {
             transitions: TransitionBatch::default(),
             random_z: vec![0.0; latent_dim],
             stray_eval_chunks: 0,
-            stage1_done: false,
             stage1_env_steps: 0,
             checkpoint_seq: 0,
             wall_offset: 0.0,
@@ -353,17 +392,15 @@ impl Loop {
         self.next_repr_update_at = m.next_repr_update_at;
         self.eval_pending = m.eval_pending;
         self.eval_returns = m.eval_returns;
-        self.stage1_done = m.stage1_done;
+        self.stage = Stage::restored(m.stage1_done);
         self.checkpoint_seq = m.seq;
         self.wall_offset = m.wall_s;
-        if self.stage1_done {
+        if self.stage1_done() {
             self.stage2_budget = self.t.cfg.run.total_env_steps.saturating_sub(self.stage1_env_steps).max(1);
         }
         self.last_line = (Instant::now(), self.env_steps, self.updates);
         // The first line of the resumed run: the state as restored.
-        self.stage = "resume";
-        self.emit_line(None);
-        self.stage = if self.stage1_done { "policy" } else { "random" };
+        self.emit_line_as(Stage::Resume, None);
     }
 
     /// Hands a checkpoint of the whole state to the writer thread. The training thread only
@@ -377,7 +414,7 @@ impl Loop {
             return;
         }
         let started = Instant::now();
-        let td3 = if self.stage1_done {
+        let td3 = if self.stage1_done() {
             match self.t.td3.to_bytes() {
                 Ok(bytes) => Some(bytes),
                 Err(e) => {
@@ -399,7 +436,7 @@ impl Loop {
             act_dim: self.t.env.act_dim,
             k: self.t.k,
             latent_dim: self.t.latent_dim,
-            stage1_done: self.stage1_done,
+            stage1_done: self.stage1_done(),
             env_steps: self.env_steps,
             stage1_env_steps: self.stage1_env_steps,
             stage2_env_steps: self.stage2_env_steps,
@@ -425,7 +462,7 @@ impl Loop {
         let checkpoint = Checkpoint {
             meta,
             config: self.t.cfg.to_toml(),
-            repr: self.stage1_done.then(|| self.t.repr.state_to_bytes()),
+            repr: self.stage1_done().then(|| self.t.repr.state_to_bytes()),
             td3,
             d_r: self.t.d_r.clone(),
             d: self.t.d.clone(),
@@ -436,6 +473,11 @@ impl Loop {
 
     fn wall_s(&self) -> f64 {
         self.wall_offset + self.start.elapsed().as_secs_f64()
+    }
+
+    /// Stage 1 (collection, pre-training, weights version 1) is over.
+    fn stage1_done(&self) -> bool {
+        self.stage.stage1_done()
     }
 
     fn stopped(&self) -> bool {
@@ -472,7 +514,7 @@ impl Loop {
 
     /// Both stages; `Ok(true)` when stopped early.
     fn stages(&mut self) -> anyhow::Result<bool> {
-        if self.stage1_done {
+        if self.stage1_done() {
             // Resumed in stage 2: the actors get the restored policy as a new version, and an
             // interrupted evaluation starts again.
             tracing::info!(
@@ -480,7 +522,7 @@ impl Loop {
                 "resumed in stage 2"
             );
             self.publish_weights()?;
-            self.stage = "policy";
+            self.stage = Stage::Policy;
             self.control(Phase::Policy, false, false);
             if std::mem::take(&mut self.eval_pending) {
                 self.start_evaluation()?;
@@ -551,18 +593,18 @@ impl Loop {
         // The state at the end of collection (checkpointed: pre-training takes minutes), then
         // stage 1, continued: pre-train the representation and compute its range (the
         // "pretrain" line carries its losses).
-        self.stage = "random";
+        self.stage = Stage::Random;
         self.emit_line(None);
         self.checkpoint(false);
-        self.stage = "pretrain";
+        self.stage = Stage::Pretrain;
         if !self.pretrain()? {
             return Ok(false);
         }
         self.emit_line(None);
         self.publish_weights()?;
-        self.stage1_done = true;
+        // Stage 1 is over from here on (the checkpoint records it).
+        self.stage = Stage::Policy;
         self.checkpoint(false);
-        self.stage = "policy";
         self.control(Phase::Policy, false, false);
         Ok(true)
     }
@@ -614,7 +656,7 @@ impl Loop {
     /// steps, however the steps arrived (chunks come in bursts from several actors).
     fn maybe_update_representation(&mut self) -> anyhow::Result<()> {
         let interval = self.t.cfg.acr.update_interval as u64;
-        let periodic = self.t.cfg.acr.periodic_update && self.t.cfg.run.representation == RepresentationKind::Acr;
+        let periodic = self.t.cfg.acr.periodic_update && self.t.repr.learns_online();
         while self.next_repr_update_at <= self.stage2_env_steps {
             self.next_repr_update_at += interval;
             if !periodic {
@@ -677,7 +719,7 @@ impl Loop {
     /// of the box and why the default is off.
     fn relabel(&mut self) -> anyhow::Result<()> {
         let acr = &self.t.cfg.acr;
-        if !acr.relabel || self.t.cfg.run.representation != RepresentationKind::Acr || self.representation_version == 0 {
+        if !acr.relabel || !self.t.repr.learns_online() || self.representation_version == 0 {
             return Ok(());
         }
         let started = Instant::now();
@@ -701,7 +743,7 @@ impl Loop {
             self.publish_weights()?;
         }
         self.eval = Some(EvalRound { version: self.weights_version, returns: Vec::new() });
-        self.stage = "evaluate";
+        self.stage = Stage::Evaluate;
         self.phase = Phase::Evaluate;
         self.control(Phase::Evaluate, false, false);
         Ok(())
@@ -722,7 +764,7 @@ impl Loop {
         self.eval_returns.push(mean);
         tracing::info!(env_steps = self.env_steps, eval_return = mean, std, "evaluation");
         self.emit_line(Some((mean, std)));
-        self.stage = "policy";
+        self.stage = Stage::Policy;
         self.phase = Phase::Policy;
         self.control(Phase::Policy, self.paused, false);
         Ok(Some(true))
@@ -818,15 +860,9 @@ impl Loop {
         if chunk.flags.contains(ChunkFlags::RANDOM_PHASE) {
             // Late random chunks (sent before an actor saw the switch) still belong in D_r.
             self.t.d_r.push(record)?;
-            if matches!(self.t.cfg.run.representation, RepresentationKind::Identity | RepresentationKind::Chunks) {
-                // Plain TD3 learns from its random start-up steps too (the official
-                // implementation fills its buffer with them). With the identity representation
-                // `z` is the action in standardised coordinates, so the chunk is valid
-                // experience for D once its z is written.
-                let range = self.t.repr.range();
-                for (j, zj) in self.random_z.iter_mut().enumerate() {
-                    *zj = ((chunk.chunk[j] - range.mu[j]) / range.sigma[j]).clamp(-range.b, range.b);
-                }
+            // Plain TD3 learns from its random start-up steps too (the official implementation
+            // fills its buffer with them): its representation gives such a chunk a `z`.
+            if self.t.repr.random_chunk_latent(&chunk.chunk, &mut self.random_z) {
                 self.t.d.push(ChunkRecord { z: &self.random_z, ..record })?;
             }
         } else {
@@ -867,6 +903,11 @@ impl Loop {
     }
 
     fn emit_line(&mut self, eval: Option<(f64, f64)>) {
+        self.emit_line_as(self.stage, eval);
+    }
+
+    /// A metrics line labelled `stage` (the loop's own stage but for the resume line).
+    fn emit_line_as(&mut self, stage: Stage, eval: Option<(f64, f64)>) {
         let now = Instant::now();
         let (then, steps_then, updates_then) = self.last_line;
         let dt = now.duration_since(then).as_secs_f64().max(1e-9);
@@ -874,7 +915,7 @@ impl Loop {
         let mean = |sum: f64, n: u64| if n > 0 { Some(sum / n as f64) } else { None };
         let line = MetricsLine {
             wall_s: self.wall_s(),
-            stage: self.stage,
+            stage,
             env_steps: self.env_steps,
             stage2_env_steps: self.stage2_env_steps,
             updates: self.updates,
@@ -898,7 +939,7 @@ impl Loop {
             repr_reward_loss: self.last_repr.reward_loss.map(f64::from),
             repr_decoder_loss: self.last_repr.decoder_loss.map(f64::from),
             b: self.t.repr.range().b as f64,
-            beta: if self.stage1_done { self.beta() } else { 1.0 },
+            beta: if self.stage1_done() { self.beta() } else { 1.0 },
             episodic_return: mean(i.return_sum, i.episodes),
             episodes: i.episodes,
             eval_return: eval.map(|(m, _)| m),
@@ -911,5 +952,26 @@ impl Loop {
         };
         self.last_line = (now, self.env_steps, self.updates);
         let _ = self.io.metrics.send(line);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Stage;
+
+    #[test]
+    fn stages_serialise_to_the_names_metrics_readers_expect() {
+        for (stage, name) in [
+            (Stage::Random, "random"),
+            (Stage::Pretrain, "pretrain"),
+            (Stage::Policy, "policy"),
+            (Stage::Evaluate, "evaluate"),
+            (Stage::Resume, "resume"),
+        ] {
+            assert_eq!(serde_json::to_value(stage).unwrap(), name);
+            assert_eq!(stage.to_string(), name);
+        }
+        assert!(!Stage::restored(false).stage1_done() && Stage::restored(true).stage1_done());
+        assert!(Stage::Evaluate.stage1_done() && !Stage::Pretrain.stage1_done());
     }
 }
