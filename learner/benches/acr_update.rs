@@ -22,7 +22,7 @@ use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use learner::batch::ChunkBatch;
-use learner::repr::alloc::retain_freed_memory;
+use learner::service::alloc::retain_freed_memory;
 use learner::repr::{Acr, AcrConfig, EnvDims, PairSource, StepBackend};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -269,7 +269,7 @@ fn main() {
     };
 
     // First with glibc's default allocator policy, then with freed memory retained (what a
-    // training binary gets from `learner::repr::alloc::retain_freed_memory`).
+    // training binary gets from `learner::service::alloc::retain_freed_memory`).
     let default_alloc = run_cases(&k4, &k8, &k4_indep, &device);
     let retained = retain_freed_memory();
     let gemm_retained = matmul_gflops(&device);

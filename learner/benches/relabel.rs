@@ -18,7 +18,7 @@ use std::time::Instant;
 use burn::tensor::Device;
 use learner::batch::TransitionBatch;
 use learner::replay::{ChunkRecord, ChunkReplay, ReplayDims};
-use learner::repr::alloc::retain_freed_memory;
+use learner::service::alloc::retain_freed_memory;
 use learner::repr::{Acr, AcrConfig, EnvDims, ReprError, Representation};
 use learner::td3::{Td3Config, Td3Dims, Td3State, update};
 use rand::{Rng, SeedableRng};

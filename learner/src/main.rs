@@ -46,8 +46,8 @@ struct Args {
 fn main() -> ExitCode {
     init_tracing();
     // burn-flex allocates per tensor operation; keeping freed memory in the process saves the
-    // page faults of re-mapping it on every training step (see `repr::alloc`).
-    learner::repr::alloc::retain_freed_memory();
+    // page faults of re-mapping it on every training step (see `service::alloc`).
+    learner::service::alloc::retain_freed_memory();
     let args = match Args::try_parse() {
         Ok(args) => args,
         Err(e) => {

@@ -22,7 +22,6 @@
 //! - [`fast`]: the plain-Rust forward and backward of the encoder + model step (the default;
 //!   burn's autodiff is the reference it is tested against).
 //! - [`adam`]: a fused Adam/AdamW (burn's arithmetic, one host pass per parameter).
-//! - [`alloc`]: a process-wide allocator setting for training binaries (keeps freed memory).
 //! - [`identity`]: `k = 1`, `c̄ = a`.
 //! - [`export`]: burn layers → the flat layout of [`protocol::snapshot`].
 //! - [`synthetic`]: a synthetic chunk MDP whose reward ignores the chunk, and the effect
@@ -32,7 +31,6 @@
 
 pub mod acr;
 pub mod adam;
-pub mod alloc;
 pub mod config;
 pub mod decoder;
 pub mod encoder;

@@ -13,7 +13,9 @@
 //! - [`metrics`]: `metrics.jsonl` and the progress line, written by their own thread.
 //! - [`children`]: the local actor processes, restarted when they die.
 //! - [`checkpoint`]: the run's state in one file, written by its own thread; `--resume`.
+//! - [`alloc`]: the process-wide allocator setting a training binary makes at start-up.
 
+pub mod alloc;
 pub mod checkpoint;
 pub mod children;
 pub mod ingest;
