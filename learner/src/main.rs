@@ -2,16 +2,22 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
 use learner::config::LearnerConfig;
+use learner::service::{Forced, Shutdown};
 
 /// The ACR learner: keeps the replay buffers, learns the action-chunk representation, runs TD3
 /// in the latent space, publishes weights to its actors, and writes the run folder.
 ///
 /// Logging goes to stderr through tracing; set RUST_LOG (e.g. RUST_LOG=debug) for more.
 /// Exit status: 0 on success, 2 on bad arguments, a bad config or a failed run.
+///
+/// Ctrl-C (SIGINT) or SIGTERM finishes the run cleanly (final checkpoint, summary marked
+/// stopped_early); a second Ctrl-C stops it at once, without a clean shutdown (exit status 130).
 #[derive(Debug, Parser)]
 #[command(name = "learner", version, about, long_about)]
 struct Args {
@@ -59,11 +65,69 @@ fn main() -> ExitCode {
     };
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.is::<Forced>() => {
+            report_forced();
+            ExitCode::from(130)
+        }
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::from(2)
         }
     }
+}
+
+/// How long a forced stop (a second Ctrl-C) waits for the run to return [`Forced`] before the
+/// process exits by itself: the run watches for it while its actors run, not while it sets up
+/// (e.g. waits for a predecessor's services) or writes its last checkpoint.
+const FORCE_GRACE: Duration = Duration::from_secs(1);
+
+/// Set by whoever prints the forced stop's message first (the main thread or the signal
+/// thread), so that it is printed once.
+static FORCED_REPORTED: AtomicBool = AtomicBool::new(false);
+
+fn report_forced() {
+    if !FORCED_REPORTED.swap(true, Ordering::SeqCst) {
+        eprintln!("error: {Forced}");
+    }
+}
+
+/// SIGINT and SIGTERM as requests on `shutdown`, from a thread of their own: the first Ctrl-C
+/// or any SIGTERM asks the run to finish cleanly; a second Ctrl-C forces it (the run kills its
+/// actors and returns at once; after [`FORCE_GRACE`] the process exits 130 regardless).
+fn handle_signals(shutdown: Shutdown) -> anyhow::Result<()> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    // Installed here, before the run starts, so that none is missed.
+    let (mut sigint, mut sigterm) = runtime.block_on(async {
+        Ok::<_, std::io::Error>((signal(SignalKind::interrupt())?, signal(SignalKind::terminate())?))
+    })?;
+    std::thread::Builder::new().name("signals".into()).spawn(move || {
+        runtime.block_on(async move {
+            let mut interrupts = 0u32;
+            loop {
+                tokio::select! {
+                    Some(()) = sigint.recv() => {
+                        interrupts += 1;
+                        if interrupts == 1 {
+                            tracing::warn!("interrupted: finishing the run (Ctrl-C again to force)");
+                            shutdown.stop();
+                        } else {
+                            shutdown.force();
+                            tokio::time::sleep(FORCE_GRACE).await;
+                            report_forced();
+                            std::process::exit(130);
+                        }
+                    }
+                    Some(()) = sigterm.recv() => {
+                        tracing::warn!("terminated: finishing the run");
+                        shutdown.stop();
+                    }
+                    else => break,
+                }
+            }
+        })
+    })?;
+    Ok(())
 }
 
 fn init_tracing() {
@@ -88,7 +152,9 @@ fn run(args: Args) -> anyhow::Result<()> {
         .resume
         .or(args.run_dir)
         .unwrap_or_else(|| PathBuf::from("runs").join(&config.run.name));
-    let summary = learner::service::run(config, run_dir, resume)?;
+    let shutdown = Shutdown::new();
+    handle_signals(shutdown.clone()).context("cannot install the SIGINT/SIGTERM handlers")?;
+    let summary = learner::service::run(config, run_dir, resume, shutdown)?;
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())
 }

@@ -31,8 +31,10 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Instant;
 
+use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
+use crate::config::LearnerConfig;
 use crate::frame::{FrameError, FrameReader, FrameWriter, Kind};
 use crate::replay::{ChunkReplay, ReplayError};
 
@@ -304,6 +306,79 @@ pub struct LoadOutcome {
     pub found: Option<(PathBuf, Checkpoint)>,
     /// Newer checkpoints that were refused, newest first.
     pub refused: Vec<CheckpointError>,
+}
+
+/// Where `--resume` continues the run in `run_dir` (configured by `config`) from: the newest
+/// checkpoint in `checkpoints` that reads back whole (older ones are tried when a newer one is
+/// refused), `Ok(None)` when the run has none yet (it starts over, appending to its metrics).
+/// Refused, with nothing changed: a folder that holds no run (no `metrics.jsonl`), a
+/// checkpoint whose stored config differs from `config` outside what a resumed run may change
+/// ([`LearnerConfig::resume_mismatch`]), a run that is already complete, and a folder whose
+/// checkpoints are all unreadable. (Temporary files a killed writer left behind are removed by
+/// [`CheckpointWriter::start`].)
+pub fn resume_point(
+    run_dir: &Path,
+    checkpoints: &CheckpointDir,
+    config: &LearnerConfig,
+) -> anyhow::Result<Option<(PathBuf, Checkpoint)>> {
+    let metrics_path = run_dir.join("metrics.jsonl");
+    if !metrics_path.is_file() {
+        anyhow::bail!(
+            "nothing to resume in {}: it holds no run ({} is missing); start a new run without --resume",
+            run_dir.display(),
+            metrics_path.display()
+        );
+    }
+    let outcome = checkpoints
+        .load_latest()
+        .with_context(|| format!("cannot list the checkpoints in {}", checkpoints.path().display()))?;
+    match outcome.found {
+        Some((path, checkpoint)) => {
+            let theirs = LearnerConfig::from_toml(&checkpoint.config, &[], &path)
+                .with_context(|| format!("the config stored in checkpoint {}", path.display()))?;
+            if let Some((field, in_checkpoint, in_config)) = theirs.resume_mismatch(config) {
+                anyhow::bail!(
+                    "cannot resume from {}: `{field}` is {in_checkpoint} in the checkpoint but {in_config} in the config \
+                     (a resumed run keeps its task, sizes and hyperparameters; only [actors], [checkpoint], \
+                     run.total_env_steps and schedule.metrics_interval_s may change)",
+                    path.display()
+                );
+            }
+            let m = &checkpoint.meta;
+            if m.complete && m.env_steps >= config.run.total_env_steps {
+                anyhow::bail!(
+                    "the run in {} is already complete ({} of run.total_env_steps = {} environment steps); \
+                     raise run.total_env_steps (e.g. --set run.total_env_steps=…) to continue it",
+                    run_dir.display(),
+                    m.env_steps,
+                    config.run.total_env_steps
+                );
+            }
+            tracing::info!(
+                checkpoint = %path.display(), env_steps = m.env_steps, updates = m.updates,
+                replay_size = m.replay_size, random_replay_size = m.random_replay_size,
+                stage1_done = m.stage1_done, refused_newer = outcome.refused.len(), "resuming"
+            );
+            Ok(Some((path, checkpoint)))
+        }
+        None if !outcome.refused.is_empty() => {
+            let reasons: Vec<String> = outcome.refused.iter().map(|e| e.to_string()).collect();
+            anyhow::bail!(
+                "no usable checkpoint in {} ({} refused: {}); nothing was changed",
+                checkpoints.path().display(),
+                reasons.len(),
+                reasons.join("; ")
+            );
+        }
+        None => {
+            tracing::warn!(
+                "no checkpoint in {} (the run was stopped before the end of stage 1's collection): the run starts over, appending to {}",
+                checkpoints.path().display(),
+                metrics_path.display()
+            );
+            Ok(None)
+        }
+    }
 }
 
 /// Counters shared by the writer thread and the training thread (for `metrics.jsonl`).
