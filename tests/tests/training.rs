@@ -186,6 +186,76 @@ fn ctrl_c_during_pretraining_stops_the_run_cleanly() {
     assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
 }
 
+#[test]
+fn a_second_ctrl_c_ends_the_run_at_once_with_status_130_and_kills_its_actors() {
+    let dir = Scratch::new("e2e-sigint2");
+    let name = unique_name("e2e-int2");
+    let config = dir.write("run.toml", &tiny_config(&name, "acr"));
+    let run_dir = dir.path().join("run");
+    let child = std::process::Command::new(acr_tests::bin("learner"))
+        .args(["--config", config.to_str().unwrap(), "--run-dir", run_dir.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the learner starts");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let actors = loop {
+        let actors = actors_of(&name);
+        if actors.len() == 2 {
+            break actors;
+        }
+        assert!(std::time::Instant::now() < deadline, "the actors never started");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    // Stopped actors never exit when told to, so the clean stop the first Ctrl-C asks for
+    // waits for them (up to 10 s): the second Ctrl-C comes while it does.
+    for &pid in &actors {
+        // SAFETY: kill(2) with SIGSTOP on an actor of the learner this test started.
+        unsafe { kill(pid as i32, 19) };
+    }
+    // SAFETY: kill(2) on the child we started and have not reaped.
+    unsafe { kill(child.id() as i32, 2) };
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let forced = std::time::Instant::now();
+    // SAFETY: as above.
+    unsafe { kill(child.id() as i32, 2) };
+    let out = child.wait_with_output().unwrap();
+    let waited = forced.elapsed();
+    let log = stderr(&out);
+    assert_eq!(out.status.code(), Some(130), "{:?}\n{log}", out.status);
+    assert!(waited < std::time::Duration::from_secs(5), "took {waited:?} to exit\n{log}");
+    assert_eq!(log.matches("error: interrupted twice: stopped without a clean shutdown").count(), 1, "{log}");
+    assert!(log.contains("interrupted: finishing the run (Ctrl-C again to force)"), "{log}");
+    assert!(stdout(&out).trim().is_empty(), "a summary after a forced stop: {}", stdout(&out));
+    assert!(!run_dir.join("summary.json").exists());
+    // The actors were killed with it (they run in their own process group: the terminal's
+    // Ctrl-C never reaches them).
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+    while !actors_of(&name).is_empty() {
+        assert!(std::time::Instant::now() < deadline, "actors outlived a forced stop: {:?}", actors_of(&name));
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    // A forced stop leaves the run's services to the next learner of the run; this test has
+    // none, so it removes them.
+    let dirs: Vec<&std::path::Path> = learner::grid::cell::IPC_DIRS.iter().map(std::path::Path::new).collect();
+    learner::grid::cell::remove_stale_ipc_files(&name, &dirs);
+    assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
+}
+
+/// The live processes started with `--run-id <run>` (the run's actors; zombies excluded).
+fn actors_of(run: &str) -> Vec<u32> {
+    let needle = format!("\0--run-id\0{run}\0");
+    let mut pids = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else { continue };
+        if String::from_utf8_lossy(&cmdline).contains(&needle) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
 unsafe extern "C" {
     fn kill(pid: i32, sig: i32) -> i32;
 }
