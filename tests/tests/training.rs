@@ -235,8 +235,12 @@ fn a_second_ctrl_c_ends_the_run_at_once_with_status_130_and_kills_its_actors() {
         assert!(std::time::Instant::now() < deadline, "actors outlived a forced stop: {:?}", actors_of(&name));
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
-    // A forced stop leaves the run's services to the next learner of the run; this test has
-    // none, so it removes them.
+    // A forced stop leaves the run's services to the next learner of the run, which cleans
+    // them up as dead nodes'; this test has none, so it does what that learner would.
+    // The dead nodes first (their folders), then what no node owns any more (as the grid
+    // runner does before it starts a cell again).
+    let run_id = protocol::RunId::new(name.clone()).unwrap();
+    let _ = protocol::LearnerEndpoint::clean_dead_nodes(&run_id);
     let dirs: Vec<&std::path::Path> = learner::grid::cell::IPC_DIRS.iter().map(std::path::Path::new).collect();
     learner::grid::cell::remove_stale_ipc_files(&name, &dirs);
     assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
