@@ -327,10 +327,12 @@ pub fn config_mismatch(planned: &toml::Table, in_folder: &toml::Table) -> Option
 /// resolve is compared as it is.
 fn resolved(config: &toml::Table) -> toml::Value {
     let text = toml::to_string(config).unwrap_or_default();
+    // Through the TOML text the learner writes (`to_toml`), not `toml::Value::try_from`, which
+    // widens an `f32` (1e-8 would read 0.00000000999999993922529 in a message).
     crate::config::LearnerConfig::from_toml(&text, &[], Path::new("config.toml"))
         .ok()
-        .and_then(|c| toml::Value::try_from(&c).ok())
-        .unwrap_or_else(|| toml::Value::Table(config.clone()))
+        .and_then(|c| c.to_toml().parse::<toml::Table>().ok())
+        .map_or_else(|| toml::Value::Table(config.clone()), toml::Value::Table)
 }
 
 /// The cell folder's `config.toml` (the config its learner resolved), if it has one.
@@ -445,6 +447,18 @@ mod tests {
         fn drop(&mut self) {
             let _ = std::fs::remove_dir_all(&self.0);
         }
+    }
+
+    #[test]
+    fn a_folder_run_with_the_grids_config_matches_it_f32_fields_included() {
+        let d = Dir::new("folder-config");
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs/quickstart.toml");
+        let config = crate::config::LearnerConfig::load(&path, &[]).unwrap();
+        // The grid's side: `learner --check`'s text; the folder's: what the learner wrote.
+        let planned: toml::Table = config.to_toml().parse().unwrap();
+        std::fs::write(d.0.join("config.toml"), config.to_toml()).unwrap();
+        let in_folder = folder_config(&d.0).unwrap().unwrap();
+        assert_eq!(config_mismatch(&planned, &in_folder), None);
     }
 
     #[test]
