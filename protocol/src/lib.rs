@@ -21,6 +21,8 @@
 //! - [`tasks`]: the task table: [`TASK_NAMES`](tasks::TASK_NAMES) and each task's static
 //!   [`EnvSpec`](tasks::EnvSpec) (sizes, action bounds, time limit), what the learner sizes its
 //!   networks from without linking MuJoCo; `actors` builds the envs from the same table.
+//! - [`draws`]: the standard-normal draws (Box–Muller) every random stream of the actors and
+//!   the learner uses, one function per stream kind.
 //!
 //! Both endpoints are `!Send`: iceoryx2's `ipc` service is single-threaded, so create each
 //! endpoint in the thread that uses it (and hand data to other threads by value).
@@ -55,6 +57,7 @@
 
 pub mod actor;
 pub mod chunk;
+pub mod draws;
 pub mod error;
 pub mod ids;
 pub mod learner;

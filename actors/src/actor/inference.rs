@@ -36,13 +36,8 @@ use protocol::snapshot::{
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-/// One draw of N(0, 1) by the Box–Muller transform.
-pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
-    // 1 − U lies in (0, 1], so the logarithm is finite.
-    let u1 = 1.0 - rng.random::<f64>();
-    let u2 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-}
+/// One draw of N(0, 1) by the Box–Muller transform (the shared one in `protocol::draws`).
+pub use protocol::draws::standard_normal;
 
 /// Exploration (ACR.md stage 2): `z ← clip(z + ε, −b, b)` with `ε ~ N(0, (σ_expl · b)²)`, one
 /// draw per latent dimension, in order. // z: [latent_dim]

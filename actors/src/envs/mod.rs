@@ -569,14 +569,9 @@ pub(crate) fn uniform(rng: &mut ChaCha8Rng, low: f64, high: f64) -> f64 {
     low + (high - low) * rng.random::<f64>()
 }
 
-/// One draw of N(0, 1) by the Box–Muller transform (rand 0.9 has no normal distribution
-/// without `rand_distr`; this is exact enough for a reset noise and fully deterministic).
-pub(crate) fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
-    // 1 − U lies in (0, 1], so the logarithm is finite.
-    let u1 = 1.0 - rng.random::<f64>();
-    let u2 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-}
+/// One draw of N(0, 1) by the Box–Muller transform (the shared one in `protocol::draws`; exact
+/// enough for a reset noise and fully deterministic).
+pub(crate) use protocol::draws::standard_normal;
 
 /// Euclidean norm of the difference of two 3-vectors.
 #[inline]

@@ -12,6 +12,8 @@
 //! effects of `c` and of an independent chunk `c'`. 0: every decoded chunk has its original's
 //! effect; about 1: the decoded chunks have nothing left of it.
 
+// A standard normal draw: Box–Muller from two `random_range` uniforms.
+use protocol::draws::standard_normal_ranged as normal;
 use rand::{Rng, RngCore};
 
 use super::{EnvDims, ReprError, Representation};
@@ -100,11 +102,4 @@ pub fn effect_fidelity(
         baseline += dist(&c[row.clone()], &other[row]);
     }
     Ok(kept / baseline)
-}
-
-/// A standard normal draw (Box–Muller).
-fn normal(rng: &mut dyn RngCore) -> f64 {
-    let u1: f64 = rng.random_range(f64::EPSILON..1.0);
-    let u2: f64 = rng.random_range(0.0..1.0);
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }

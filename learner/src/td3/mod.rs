@@ -632,13 +632,8 @@ pub fn explore<R: Rng + ?Sized>(z: &mut [f32], b: f32, exploration_noise: f32, r
     }
 }
 
-/// One `N(0, 1)` draw (Box–Muller; rand 0.9 has no normal distribution without `rand_distr`).
-pub fn standard_normal<R: Rng + ?Sized>(rng: &mut R) -> f32 {
-    // u1 in (0, 1] so that ln(u1) is finite.
-    let u1: f32 = 1.0 - rng.random::<f32>();
-    let u2: f32 = rng.random::<f32>();
-    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
-}
+/// One `N(0, 1)` draw in `f32` (Box–Muller; the shared one in `protocol::draws`).
+pub use protocol::draws::standard_normal_f32 as standard_normal;
 
 fn check_batch(dims: Td3Dims, batch: &TransitionBatch) -> Result<(), Td3Error> {
     let bad = |field: &'static str, expected: String, found: String| {
