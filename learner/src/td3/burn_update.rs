@@ -308,7 +308,7 @@ impl BurnNets {
         let discount = Tensor::<1>::from_data(TensorData::new(batch.discount.clone(), [n]), plain);
         let y = reward_sum + discount * q_min; // [n]
 
-        // Critic loss (Eq. 6): Σ_m mean (Q_m(s_{t+i}, z, i) − y)².
+        // Critic loss (Eq. 5): Σ_m mean (Q_m(s_{t+i}, z, i) − y)².
         let width = critic_input.len() / n;
         let x = tensor2(critic_input, [n, width], &self.device);
         let q = self.critic.forward(x); // [2, n, 1]

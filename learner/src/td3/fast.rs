@@ -604,7 +604,7 @@ impl FastNets {
             s.y[r] = batch.reward_sum[r] + batch.discount[r] * s.q[r].min(s.q[n + r]);
         }
 
-        // Critic loss (Eq. 6): Σ_m mean (Q_m(s_{t+i}, z, i) − y)².
+        // Critic loss (Eq. 5): Σ_m mean (Q_m(s_{t+i}, z, i) − y)².
         critics_forward(
             &cl,
             &self.critic,

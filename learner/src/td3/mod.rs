@@ -12,9 +12,10 @@
 //! 2. Compute the target (Eq. 5, `r` indexed from `t+i`):
 //!    `y = Σ_{j<k−i} γ^j r_{t+i+j} + γ^{k−i}·notdone·min_n Q̄_n(s_{t+k}, z', 0)`; the replay
 //!    buffer has already reduced the first term and the bootstrap factor per sample.
-//! 3. Critic loss (Eq. 6): `Σ_m mean (Q_m(s_{t+i}, z, i) − y)²`, one Adam step.
+//! 3. Critic loss (Eq. 5): `Σ_m mean (Q_m(s_{t+i}, z, i) − y)²`, one Adam step.
 //! 4. Every `policy_frequency`-th update (delayed policy update): actor loss
-//!    `−mean Q_1(s_t, π(s_t), 0)`, one Adam step, then soft target updates with `τ`.
+//!    `−mean Q_1(s_t, π(s_t), 0)` (its gradient is Eq. 6), one Adam step, then soft target
+//!    updates with `τ`.
 //!
 //! The policy's last layer is `b·tanh`; target smoothing and exploration are scaled by `b`.
 //! With `k = 1` and the identity representation (`latent_dim = act_dim`, `b = 1` for actions
