@@ -742,8 +742,8 @@ mod tests {
     }
 
     /// Log-uniform chunk scales: every chunk stays in the box, the uniform stream is untouched at
-    /// `scale_min = 1`, and the chunks' distances from the box's centre spread over the scales
-    /// (as many below the geometric middle of `[scale_min, 1]` as above it).
+    /// `scale_min = 1`, and the chunks' largest offsets from the box's centre spread over the
+    /// scales (median near the geometric middle of `[scale_min, 1]`, tails at both ends).
     #[test]
     fn scaled_random_chunks_stay_inside_and_spread_over_scales() {
         let (low, high) = ([-1.0f32, 0.0], [1.0f32, 3.0]);
@@ -766,7 +766,7 @@ mod tests {
             let mut r = 0.0f32;
             for a in chunk.chunks(2) {
                 assert!((-1.0..=1.0).contains(&a[0]) && (0.0..=3.0).contains(&a[1]), "{a:?}");
-                r = r.max((a[0] / 1.0).abs()).max(((a[1] - 1.5) / 1.5).abs());
+                r = r.max(a[0].abs()).max(((a[1] - 1.5) / 1.5).abs());
             }
             radii.push(r);
         }
