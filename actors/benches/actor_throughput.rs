@@ -189,7 +189,7 @@ fn inference_us(spec: &EnvSpec, n: usize) -> f64 {
         for _ in 0..10 {
             policy.policy(&values, 1, n).unwrap();
             for r in 0..n {
-                explore(policy.z_row_mut(r), 1.5, 0.1, &mut rng);
+                explore(policy.z_row_mut(r), 1.5, 0.1 * 1.5, &mut rng);
             }
             policy.decode(&values, 1, n).unwrap();
         }

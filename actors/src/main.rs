@@ -7,7 +7,7 @@
 //!   `env_steps_per_second` (plus `seed` and every episode's `returns`).
 //! - `actor --env NAME -n N --run-id ID --actor-id K --seed S [--k K] [--latent-dim L]
 //!   [--policy-hidden 256,256] [--decoder mlp|identity] [--decoder-hidden 256,256]
-//!   [--expl-noise 0.1] [--connect-timeout-s 30] [--reconnect-timeout-s 600] [--incarnation 0]`:
+//!   [--expl-noise 0.1] [--expl-noise-unit b|one] [--connect-timeout-s 30] [--reconnect-timeout-s 600] [--incarnation 0]`:
 //!   the learner-connected streaming mode (issue 6, [`actors::actor`]). Exits 0 on the
 //!   learner's shutdown or on SIGINT/SIGTERM; waits for a lost learner to come back.
 //!
@@ -91,9 +91,14 @@ struct Cli {
     #[arg(long, value_name = "W,W", default_value = "256,256", value_parser = parse_widths)]
     decoder_hidden: Widths,
 
-    /// Exploration noise σ_expl, relative to the latent bound b (streaming mode).
+    /// Exploration noise σ_expl, in units of --expl-noise-unit (streaming mode).
     #[arg(long, value_name = "SIGMA", default_value_t = 0.1)]
     expl_noise: f32,
+
+    /// What σ_expl is relative to: `b`, the latent bound (ACR.md), or `one`, absolute in the
+    /// policy's (standardised) coordinates (streaming mode).
+    #[arg(long, value_name = "UNIT", default_value = "b")]
+    expl_noise_unit: protocol::snapshot::NoiseUnit,
 
     /// Stage 1's random chunks: each shrunk towards the action box's centre by a factor
     /// log-uniform in [MIN, 1]. 1: the uniform random policy (the paper's).
@@ -207,6 +212,7 @@ fn run_streaming(cli: Cli) -> anyhow::Result<()> {
     options.decoder = cli.decoder;
     options.decoder_hidden = cli.decoder_hidden;
     options.expl_noise = cli.expl_noise;
+    options.expl_noise_unit = cli.expl_noise_unit;
     options.random_scale_min = cli.random_scale_min;
     options.connect_timeout = std::time::Duration::from_secs_f64(cli.connect_timeout_s);
     let plan = ActorPlan::new(options).with_context(|| format!("actor options for {}", cli.env))?;

@@ -260,7 +260,7 @@ fn policy_chunk(setup: &ReplaySetup<'_>, version: u64, obs: &[f32], rng: Option<
     let mut z = vec![0.0; layout.latent_dim];
     snap.policy(obs, 1, &mut scratch, &mut z).unwrap();
     if let Some(rng) = rng {
-        explore(&mut z, snap.b(), setup.expl_noise, rng);
+        explore(&mut z, snap.b(), setup.expl_noise * snap.b(), rng);
     }
     let mut latent = z.clone();
     snap.latent_from_z(&mut latent);

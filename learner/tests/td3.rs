@@ -526,20 +526,23 @@ fn the_fast_backend_computes_what_the_burn_backend_computes() {
 }
 
 #[test]
-fn exploration_noise_is_scaled_by_b_and_clipped_to_the_box() {
+fn exploration_noise_is_scaled_by_its_unit_and_clipped_to_the_box() {
+    use learner::td3::NoiseUnit;
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let b = 2.5;
-    // Far from the bounds: the noise has std σ_expl·b.
+    // Far from the bounds: the noise has std σ_expl·b (unit b) or σ_expl (unit one).
     let n = 20_000;
-    let mut z = vec![0.0f32; n];
-    learner::td3::explore(&mut z, b, 0.1, &mut rng);
-    let mean = z.iter().sum::<f32>() / n as f32;
-    let std = (z.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / n as f32).sqrt();
-    assert!(mean.abs() < 0.01, "mean {mean}");
-    assert!((std - 0.25).abs() < 0.01, "std {std}, expected 0.1 · 2.5");
+    for (unit, expected) in [(NoiseUnit::B, 0.25), (NoiseUnit::One, 0.1)] {
+        let mut z = vec![0.0f32; n];
+        learner::td3::explore(&mut z, b, 0.1 * unit.scale(b), &mut rng);
+        let mean = z.iter().sum::<f32>() / n as f32;
+        let std = (z.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / n as f32).sqrt();
+        assert!(mean.abs() < 0.01, "mean {mean}");
+        assert!((std - expected).abs() < 0.01, "{unit:?}: std {std}, expected {expected}");
+    }
     // At the bound: clipped into [-b, b].
     let mut z = vec![b; 1000];
-    learner::td3::explore(&mut z, b, 0.1, &mut rng);
+    learner::td3::explore(&mut z, b, 0.1 * b, &mut rng);
     assert!(z.iter().all(|v| (-b..=b).contains(v)));
     assert!(z.iter().any(|&v| v < b));
 

@@ -481,6 +481,49 @@ pub fn squash_to_bounds(x: &mut [f32], low: &[f32], high: &[f32]) {
     }
 }
 
+/// What the exploration noise's std (and the learner's target smoothing noise) is relative
+/// to: the policy's bound `b` (ACR.md) or one (absolute in the policy's coordinates; for ACR's
+/// standardised `z`, the latent's std). The learner's `td3.noise_unit`, the actor's
+/// `--expl-noise-unit`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NoiseUnit {
+    /// Relative to the policy's bound `b`.
+    B,
+    /// Absolute, in the policy's coordinates.
+    One,
+}
+
+impl NoiseUnit {
+    /// The unit's size for a policy bounded by `b`.
+    pub fn scale(self, b: f32) -> f32 {
+        match self {
+            NoiseUnit::B => b,
+            NoiseUnit::One => 1.0,
+        }
+    }
+
+    /// Its name as the config and the actor's `--expl-noise-unit` spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            NoiseUnit::B => "b",
+            NoiseUnit::One => "one",
+        }
+    }
+}
+
+impl std::str::FromStr for NoiseUnit {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "b" => Ok(NoiseUnit::B),
+            "one" => Ok(NoiseUnit::One),
+            other => Err(format!("unknown noise unit '{other}': expected b or one")),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

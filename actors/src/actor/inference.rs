@@ -39,10 +39,11 @@ use rand_chacha::ChaCha8Rng;
 /// One draw of N(0, 1) by the Box–Muller transform (the shared one in `protocol::draws`).
 pub use protocol::draws::standard_normal;
 
-/// Exploration (ACR.md stage 2): `z ← clip(z + ε, −b, b)` with `ε ~ N(0, (σ_expl · b)²)`, one
-/// draw per latent dimension, in order. // z: [latent_dim]
-pub fn explore(z: &mut [f32], b: f32, expl_noise: f32, rng: &mut ChaCha8Rng) {
-    let scale = expl_noise * b;
+/// Exploration (ACR.md stage 2): `z ← clip(z + ε, −b, b)` with `ε ~ N(0, std²)`, one draw per
+/// latent dimension, in order; `std = σ_expl · b` (`--expl-noise-unit b`, ACR.md) or `σ_expl`
+/// (`one`), see [`protocol::snapshot::NoiseUnit`]. // z: [latent_dim]
+pub fn explore(z: &mut [f32], b: f32, std: f32, rng: &mut ChaCha8Rng) {
+    let scale = std;
     for v in z.iter_mut() {
         let eps = scale * standard_normal(rng) as f32;
         *v = (*v + eps).clamp(-b, b);
@@ -710,8 +711,8 @@ mod tests {
         let mut b = ChaCha8Rng::seed_from_u64(9);
         let mut z1 = [0.0f32, 1.4, -1.4, 0.1];
         let mut z2 = z1;
-        explore(&mut z1, 1.5, 0.5, &mut a);
-        explore(&mut z2, 1.5, 0.5, &mut b);
+        explore(&mut z1, 1.5, 0.5 * 1.5, &mut a);
+        explore(&mut z2, 1.5, 0.5 * 1.5, &mut b);
         assert_eq!(z1, z2);
         assert!(z1.iter().all(|v| (-1.5..=1.5).contains(v)));
         assert_ne!(z1, [0.0, 1.4, -1.4, 0.1]);

@@ -64,7 +64,7 @@ use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use protocol::snapshot::{DecoderLayout, SnapshotError, SnapshotLayout};
+use protocol::snapshot::{DecoderLayout, NoiseUnit, SnapshotError, SnapshotLayout};
 use protocol::{
     ActorConfig, ActorEndpoint, ActorId, ChunkFlags, ChunkMeta, ChunkMut, Dims, EpisodeId,
     EpisodeReport, LayoutId, MessageKind, Phase, PolicyVersion, ProtocolError, RunId, Weights,
@@ -147,8 +147,10 @@ pub struct ActorOptions {
     pub policy_hidden: Vec<usize>,
     pub decoder: DecoderKind,
     pub decoder_hidden: Vec<usize>,
-    /// `σ_expl`, relative to `b`.
+    /// `σ_expl`, in units of `expl_noise_unit`.
     pub expl_noise: f32,
+    /// What `σ_expl` is relative to: `b` (ACR.md) or one.
+    pub expl_noise_unit: NoiseUnit,
     /// Stage 1's random chunks are shrunk towards the action box's centre by a per-chunk factor
     /// log-uniform in `[random_scale_min, 1]`; 1 (the default): the uniform random policy.
     pub random_scale_min: f32,
@@ -174,6 +176,7 @@ impl ActorOptions {
             decoder: DecoderKind::Mlp,
             decoder_hidden: vec![256, 256],
             expl_noise: 0.1,
+            expl_noise_unit: NoiseUnit::B,
             random_scale_min: 1.0,
             connect_timeout: Duration::from_secs(30),
             reconnect_timeout: Duration::ZERO,
@@ -372,6 +375,7 @@ pub struct ActorCore {
     n_envs: usize,
     run_seed: u64,
     expl_noise: f32,
+    expl_noise_unit: NoiseUnit,
     random_scale_min: f32,
     train: Vec<TrainEnv>,
     eval: Vec<EvalEnv>,
@@ -450,6 +454,7 @@ impl ActorCore {
             n_envs: n,
             run_seed: seed,
             expl_noise: plan.options.expl_noise,
+            expl_noise_unit: plan.options.expl_noise_unit,
             random_scale_min: plan.options.random_scale_min,
             train,
             eval: Vec::new(),
@@ -487,8 +492,9 @@ impl ActorCore {
                 }
                 self.policy.policy(snapshot, version.0, n)?;
                 let b = self.policy.b(snapshot);
+                let std = self.expl_noise * self.expl_noise_unit.scale(b);
                 for (e, t) in self.train.iter_mut().enumerate() {
-                    explore(self.policy.z_row_mut(e), b, self.expl_noise, &mut t.rng);
+                    explore(self.policy.z_row_mut(e), b, std, &mut t.rng);
                 }
                 self.policy.decode(snapshot, version.0, n)?;
                 (ChunkFlags::NONE, version)

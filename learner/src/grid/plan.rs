@@ -32,7 +32,7 @@ use std::process::Command;
 
 use anyhow::Context;
 
-use super::spec::Grid;
+use super::spec::{CellOrder, Grid};
 
 /// The paper's stage 1 at full scale: 10^4 random chunks of k = 4 steps.
 pub const PAPER_RANDOM_STEPS: u64 = 40_000;
@@ -63,24 +63,27 @@ impl Cell {
     }
 }
 
-/// The cells of `grid` with their folders under `runs_dir`, in the grid's order.
+/// The cells of `grid` with their folders under `runs_dir`, in the grid's order
+/// ([`super::spec::GridFile::order`]).
 pub fn cells(grid: &Grid, runs_dir: &Path) -> Vec<Cell> {
     let root = grid.dir(runs_dir);
-    let mut out = Vec::new();
-    for (task, config) in grid.file.tasks.iter().zip(&grid.task_configs) {
-        for method in &grid.file.methods {
-            for &seed in &grid.file.seeds {
-                out.push(Cell {
-                    index: out.len(),
-                    task: task.name.clone(),
-                    method: method.name.clone(),
-                    seed,
-                    config: config.clone(),
-                    budget: task.budget,
-                    dir: root.join(&task.name).join(&method.name).join(format!("seed-{seed}")),
-                });
-            }
-        }
+    let (tasks, methods, seeds) = (grid.file.tasks.len(), grid.file.methods.len(), grid.file.seeds.len());
+    let mut out = Vec::with_capacity(tasks * methods * seeds);
+    for i in 0..tasks * methods * seeds {
+        let (t, m, s) = match grid.file.order {
+            CellOrder::TaskMajor => (i / (methods * seeds), i / seeds % methods, i % seeds),
+            CellOrder::SeedMajor => (i % (tasks * methods) / methods, i % methods, i / (tasks * methods)),
+        };
+        let (task, method, seed) = (&grid.file.tasks[t], &grid.file.methods[m], grid.file.seeds[s]);
+        out.push(Cell {
+            index: i,
+            task: task.name.clone(),
+            method: method.name.clone(),
+            seed,
+            config: grid.task_configs[t].clone(),
+            budget: task.budget,
+            dir: root.join(&task.name).join(&method.name).join(format!("seed-{seed}")),
+        });
     }
     out
 }

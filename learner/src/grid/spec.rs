@@ -76,10 +76,27 @@ pub struct GridFile {
     /// `--set` overrides of every cell, applied before the task's and the method's.
     #[serde(default)]
     pub overrides: Vec<String>,
+    /// The order the cells run in (and their SLURM array indices): `"task-major"` (default:
+    /// every seed of a task's first method, then its next method, then the next task) or
+    /// `"seed-major"` (seed by seed: every task and method on the first seed before any runs on
+    /// the second), so that a grid stopped part-way has covered every task.
+    #[serde(default)]
+    pub order: CellOrder,
     /// The tasks, in the order of the report and the figures.
     pub tasks: Vec<TaskSpec>,
     /// The methods, in the order of the report and the figures.
     pub methods: Vec<MethodSpec>,
+}
+
+/// The order of a grid's cells ([`GridFile::order`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CellOrder {
+    /// Task, then method, then seed.
+    #[default]
+    TaskMajor,
+    /// Seed, then task, then method.
+    SeedMajor,
 }
 
 /// One task of the grid.
@@ -317,6 +334,37 @@ label = "TD3"
 color = "#1f77b4"
 overrides = ['run.representation="identity"']
 "##;
+
+    #[test]
+    fn seed_major_order_covers_every_task_and_method_before_the_next_seed() {
+        let dir = Dir::new("order");
+        std::fs::write(dir.0.join("configs/pusher.toml"), "[run]\nenv = \"pusher\"\n").unwrap();
+        let two_tasks = GOOD.replace("[[methods]]\nname = \"acr-td3\"", "[[tasks]]\nname = \"pusher\"\nbudget = 5000\n[[methods]]\nname = \"acr-td3\"");
+        let names = |text: &str| {
+            let grid = dir.grid(text).unwrap();
+            let cells = super::super::plan::cells(&grid, Path::new("/runs"));
+            assert!(cells.iter().enumerate().all(|(i, c)| c.index == i));
+            cells.iter().map(|c| format!("{}/{}/{}", c.task, c.method, c.seed)).collect::<Vec<_>>()
+        };
+        let task_major = names(&two_tasks);
+        assert_eq!(task_major[..3], ["reacher-vertical/acr-td3/0", "reacher-vertical/acr-td3/1", "reacher-vertical/td3/0"]);
+        assert_eq!(task_major[7], "pusher/td3/1");
+        let seed_major = names(&format!("order = \"seed-major\"\n{two_tasks}"));
+        assert_eq!(
+            seed_major,
+            [
+                "reacher-vertical/acr-td3/0", "reacher-vertical/td3/0", "pusher/acr-td3/0", "pusher/td3/0",
+                "reacher-vertical/acr-td3/1", "reacher-vertical/td3/1", "pusher/acr-td3/1", "pusher/td3/1",
+            ]
+        );
+        let mut sorted = seed_major.clone();
+        sorted.sort();
+        let mut expected = task_major.clone();
+        expected.sort();
+        assert_eq!(sorted, expected, "the same cells in another order");
+        let err = message(dir.grid(&format!("order = \"random\"\n{GOOD}")).unwrap_err());
+        assert!(err.contains("order"), "{err}");
+    }
 
     fn message(err: GridFileError) -> String {
         err.to_string()

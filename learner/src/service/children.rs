@@ -54,6 +54,8 @@ pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> 
         join(&layout.policy_hidden),
         "--expl-noise".into(),
         config.td3.exploration_noise.to_string(),
+        "--expl-noise-unit".into(),
+        config.td3.noise_unit.name().into(),
         "--random-scale-min".into(),
         config.schedule.random_scale_min.to_string(),
         "--connect-timeout-s".into(),

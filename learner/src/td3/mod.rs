@@ -93,14 +93,20 @@ pub struct Td3Config {
     pub gamma: f32,
     /// Soft target update rate `τ` (TD3: 0.005); 1 copies the online networks.
     pub tau: f32,
-    /// Std of the target policy smoothing noise, in units of `b` (TD3: 0.2).
+    /// Std of the target policy smoothing noise, in units of `td3.noise_unit` (TD3: 0.2).
     pub policy_noise: f32,
-    /// Clip of the target policy smoothing noise, in units of `b` (TD3: 0.5).
+    /// Clip of the target policy smoothing noise, in units of `td3.noise_unit` (TD3: 0.5).
     pub noise_clip: f32,
     /// The actor and the targets are updated every `policy_frequency` critic updates (TD3: 2).
     pub policy_frequency: usize,
-    /// Std of the Gaussian exploration noise at acting time, in units of `b` (TD3: 0.1).
+    /// Std of the Gaussian exploration noise at acting time, in units of `td3.noise_unit`
+    /// (TD3: 0.1).
     pub exploration_noise: f32,
+    /// What the three noise scales above are relative to: `b` (the default, ACR.md: the
+    /// policy's bound, so TD3's numbers mean what they mean on a `[-1, 1]` action box) or `one`
+    /// (absolute in the policy's coordinates: for ACR, whose `z` is standardised, in units of
+    /// the latent's std, however far `b` reaches beyond the data). Plain TD3 (`b = 1`): the same.
+    pub noise_unit: NoiseUnit,
     /// Width of both hidden layers of the actor and of each critic (TD3: 256).
     pub hidden: usize,
     /// Samples per update `N` (the paper: 100).
@@ -108,6 +114,9 @@ pub struct Td3Config {
     /// Capacity of the policy buffer `D` in environment steps (the paper: 10^5).
     pub buffer_size: usize,
 }
+
+/// The unit of TD3's noise scales ([`Td3Config::noise_unit`]); the actors share it.
+pub use protocol::snapshot::NoiseUnit;
 
 impl Default for Td3Config {
     fn default() -> Self {
@@ -121,6 +130,7 @@ impl Default for Td3Config {
             noise_clip: 0.5,
             policy_frequency: 2,
             exploration_noise: 0.1,
+            noise_unit: NoiseUnit::B,
             hidden: 256,
             batch_size: 100,
             buffer_size: 100_000,
@@ -590,9 +600,11 @@ pub fn update(state: &mut Td3State, batch: &TransitionBatch) -> Result<Td3Metric
     let b = state.b;
     let cfg = &state.config;
 
-    // Target policy smoothing noise: ε̃ = clip(N(0, (0.2 b)²), −0.5 b, 0.5 b).  [n, latent_dim]
+    // Target policy smoothing noise: ε̃ = clip(N(0, (0.2 u)²), −0.5 u, 0.5 u), u = b (ACR.md)
+    // or 1 (`td3.noise_unit`).  [n, latent_dim]
     state.noise.resize(n * latent_dim, 0.0);
-    let (std, clip) = (cfg.policy_noise * b, cfg.noise_clip * b);
+    let unit = cfg.noise_unit.scale(b);
+    let (std, clip) = (cfg.policy_noise * unit, cfg.noise_clip * unit);
     for e in state.noise.iter_mut() {
         *e = (standard_normal(&mut state.rng) * std).clamp(-clip, clip);
     }
@@ -626,10 +638,11 @@ pub fn update(state: &mut Td3State, batch: &TransitionBatch) -> Result<Td3Metric
 }
 
 /// Adds acting-time exploration noise to a policy output in place:
-/// `z ← clip(z + N(0, (σ_expl·b)²), −b, b)` (ACR stage 2, "Acting").
-pub fn explore<R: Rng + ?Sized>(z: &mut [f32], b: f32, exploration_noise: f32, rng: &mut R) {
+/// `z ← clip(z + N(0, std²), −b, b)` (ACR stage 2, "Acting"; `std = σ_expl · b` with
+/// `td3.noise_unit = "b"`).
+pub fn explore<R: Rng + ?Sized>(z: &mut [f32], b: f32, std: f32, rng: &mut R) {
     for v in z.iter_mut() {
-        *v = (*v + standard_normal(rng) * exploration_noise * b).clamp(-b, b);
+        *v = (*v + standard_normal(rng) * std).clamp(-b, b);
     }
 }
 
