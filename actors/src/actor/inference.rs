@@ -43,9 +43,8 @@ pub use protocol::draws::standard_normal;
 /// latent dimension, in order; `std = σ_expl · b` (`--expl-noise-unit b`, ACR.md) or `σ_expl`
 /// (`one`), see [`protocol::snapshot::NoiseUnit`]. // z: [latent_dim]
 pub fn explore(z: &mut [f32], b: f32, std: f32, rng: &mut ChaCha8Rng) {
-    let scale = std;
     for v in z.iter_mut() {
-        let eps = scale * standard_normal(rng) as f32;
+        let eps = std * standard_normal(rng) as f32;
         *v = (*v + eps).clamp(-b, b);
     }
 }
