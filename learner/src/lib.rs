@@ -14,6 +14,8 @@
 //! - [`repr`]: the representation interface, ACR and the identity representation (pure).
 //! - [`td3`]: TD3 over latent chunks as a pure update (pure).
 //! - [`replay`]: the chunk replay buffers `D_r` and `D`.
+//! - [`nn`]: the numerical kit of the plain-Rust paths: the run-time SIMD choice, the fused
+//!   Adam, matrix views, `gemm` and dense layers (used by `td3` and `repr`).
 //! - [`frame`]: the one byte format of checkpoints, replay buffers and training states.
 //! - [`grid`]: experiment grids of learner runs (the `acr-grid` binary): run, resume, report.
 //!
@@ -24,6 +26,7 @@ pub mod checks;
 pub mod config;
 pub mod frame;
 pub mod grid;
+pub mod nn;
 pub mod repr;
 pub mod replay;
 pub mod service;

@@ -52,8 +52,8 @@
 //!   `range_source = "sampled"` keeps the fresh batch.
 //! - Optimiser epsilon is PyTorch's 1e-8 for all three optimisers (burn's default is 1e-5);
 //!   the decoder uses Adam with lr 1e-4 (the paper gives no decoder optimiser). The optimisers
-//!   are [`FusedAdam`], the same arithmetic as burn's `AdamW`/`Adam` in one host pass per
-//!   parameter (see `adam.rs` for why).
+//!   are [`FusedAdam`], the kit's fused Adam (`crate::nn::adam`, shared with TD3: PyTorch's
+//!   `AdamW`/`Adam` arithmetic) in one host pass per parameter (see `adam.rs` for why).
 //! - The encoder + model step of the Transformer encoder runs on the plain-Rust path of
 //!   `fast.rs` by default ([`StepBackend::Fast`]); burn's forward and `backward()`
 //!   ([`StepBackend::Burn`]) is the reference it is tested against. Both draw the dropout

@@ -1,6 +1,7 @@
 //! The plain-Rust encoder + model step: the forward and hand-written backward of Eq. 2–3 and
 //! the model loss for the causal Transformer `E_φ` and `P̂`, `R̂`, on the host, with the matrix
-//! products done by the `gemm` crate (the library burn-flex's own matmul calls) on one thread.
+//! products and dense layers of the kit ([`crate::nn::gemm()`], [`crate::nn::Dense`]: the
+//! `gemm` crate, the library burn-flex's own matmul calls, on one thread).
 //!
 //! The same function as [`super::acr::Acr`]'s burn forward and `backward()` (the reference,
 //! which `learner/tests/repr_fast.rs` holds this one to): the same dropout masks drawn from the
@@ -33,6 +34,7 @@ use rand::{Rng, RngCore};
 
 use super::encoder::{CausalTransformer, dropout_mask_into};
 use super::models::BisimModels;
+use crate::nn::{Dense, Dst, InputGrad, View, Write, gemm, simd};
 
 /// burn's `LayerNormConfig` default.
 const LN_EPS: f32 = 1e-5;
@@ -58,6 +60,15 @@ struct Lin {
     b: usize,
     din: usize,
     dout: usize,
+}
+
+impl Lin {
+    fn dense(self) -> Dense {
+        Dense {
+            din: self.din,
+            dout: self.dout,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -376,99 +387,13 @@ impl Workspace {
     }
 }
 
-/// `C[m, n] (row stride c_rs) = (acc ? C : 0) + A · B`, `A[i, p] = a[i·a_rs + p·a_cs]`,
-/// `B[p, j] = b[p·b_rs + j·b_cs]`, on one thread.
-#[allow(clippy::too_many_arguments)]
-fn gemm(
-    m: usize,
-    n: usize,
-    k: usize,
-    c: &mut [f32],
-    c_rs: usize,
-    acc: bool,
-    a: &[f32],
-    a_rs: usize,
-    a_cs: usize,
-    b: &[f32],
-    b_rs: usize,
-    b_cs: usize,
-) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    assert!(
-        (m - 1) * c_rs + n <= c.len(),
-        "gemm destination out of bounds"
-    );
-    if k == 0 {
-        if !acc {
-            for i in 0..m {
-                c[i * c_rs..i * c_rs + n].fill(0.0);
-            }
-        }
-        return;
-    }
-    assert!(
-        (m - 1) * a_rs + (k - 1) * a_cs < a.len(),
-        "gemm lhs out of bounds"
-    );
-    assert!(
-        (k - 1) * b_rs + (n - 1) * b_cs < b.len(),
-        "gemm rhs out of bounds"
-    );
-    // SAFETY: every index the product touches was bounds-checked above; `c` does not alias
-    // `a` or `b` (it is borrowed mutably).
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            1,
-            c_rs as isize,
-            acc,
-            a.as_ptr(),
-            a_cs as isize,
-            a_rs as isize,
-            b.as_ptr(),
-            b_cs as isize,
-            b_rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
-
 /// `y[rows, dout] = x[rows, din] · W + b` (burn's `[din, dout]` weight).
 #[inline(always)]
 fn linear_fwd(x: &[f32], rows: usize, l: Lin, p: &HostParams, y: &mut [f32]) {
-    let b = p.data(l.b);
-    for row in y[..rows * l.dout].chunks_exact_mut(l.dout) {
-        row.copy_from_slice(b);
-    }
-    gemm(
-        rows,
-        l.dout,
-        l.din,
-        y,
-        l.dout,
-        true,
-        x,
-        l.din,
-        1,
-        p.data(l.w),
-        l.dout,
-        1,
-    );
+    l.dense().forward(x, rows, p.data(l.w), p.data(l.b), y);
 }
 
-/// `dW = xᵀ dy`, `db = Σ_rows dy` (both overwritten), and `dx = dy Wᵀ` when asked
-/// (overwritten, or added with `acc_dx`).
-#[allow(clippy::too_many_arguments)]
+/// `dW = xᵀ dy`, `db = Σ_rows dy` (both overwritten), and `dx = dy Wᵀ` as `dx` says.
 #[inline(always)]
 fn linear_bwd(
     x: &[f32],
@@ -477,45 +402,21 @@ fn linear_bwd(
     l: Lin,
     p: &HostParams,
     grads: &mut [Vec<f32>],
-    dx: Option<&mut [f32]>,
-    acc_dx: bool,
+    dx: InputGrad<'_>,
 ) {
-    gemm(
-        l.din,
-        l.dout,
-        rows,
-        &mut grads[l.w],
-        l.dout,
-        false,
-        x,
-        1,
-        l.din,
-        dy,
-        l.dout,
-        1,
-    );
-    let db = &mut grads[l.b];
-    db.copy_from_slice(&dy[..l.dout]);
-    for row in dy[l.dout..rows * l.dout].chunks_exact(l.dout) {
-        for (d, v) in db.iter_mut().zip(row) {
-            *d += v;
-        }
-    }
-    if let Some(dx) = dx {
-        gemm(
-            rows,
-            l.din,
-            l.dout,
-            dx,
-            l.din,
-            acc_dx,
-            dy,
-            l.dout,
-            1,
-            p.data(l.w),
-            1,
-            l.dout,
-        );
+    let (dw, db) = pair_mut(grads, l.w, l.b);
+    l.dense().backward(x, dy, rows, p.data(l.w), dw, db, dx);
+}
+
+/// Two distinct gradient buffers, both writable.
+fn pair_mut(grads: &mut [Vec<f32>], i: usize, j: usize) -> (&mut [f32], &mut [f32]) {
+    assert_ne!(i, j, "one buffer twice");
+    if i < j {
+        let (lo, hi) = grads.split_at_mut(j);
+        (&mut lo[i], &mut hi[0])
+    } else {
+        let (lo, hi) = grads.split_at_mut(i);
+        (&mut hi[0], &mut lo[j])
     }
 }
 
@@ -531,33 +432,17 @@ fn qkv_last_fwd(a: &[f32], rows: usize, k: usize, l: Lin, p: &HostParams, qkv: &
         row[from..].copy_from_slice(&b[from..]);
     }
     gemm(
-        rows * k,
-        2 * d,
-        d,
-        &mut qkv[d..],
-        3 * d,
-        true,
-        a,
-        d,
-        1,
-        &w[d..],
-        3 * d,
-        1,
+        Dst::rows(&mut qkv[d..], 3 * d),
+        Write::Accumulate,
+        View::strided(a, 0, rows * k, d, d, 1),
+        View::strided(&w[d..], 0, d, 2 * d, 3 * d, 1),
     );
     let last = (k - 1) * 3 * d;
     gemm(
-        rows,
-        d,
-        d,
-        &mut qkv[last..],
-        k * 3 * d,
-        true,
-        &a[(k - 1) * d..],
-        k * d,
-        1,
-        w,
-        3 * d,
-        1,
+        Dst::rows(&mut qkv[last..], k * 3 * d),
+        Write::Accumulate,
+        View::strided(&a[(k - 1) * d..], 0, rows, d, k * d, 1),
+        View::strided(w, 0, d, d, 3 * d, 1),
     );
 }
 
@@ -580,33 +465,17 @@ fn qkv_last_bwd(
     let w = p.data(l.w);
     let dw = &mut grads[l.w];
     gemm(
-        d,
-        2 * d,
-        nt,
-        &mut dw[d..],
-        3 * d,
-        false,
-        a,
-        1,
-        d,
-        &dqkv[d..],
-        3 * d,
-        1,
+        Dst::rows(&mut dw[d..], 3 * d),
+        Write::Overwrite,
+        View::strided(a, 0, d, nt, 1, d),
+        View::strided(&dqkv[d..], 0, nt, 2 * d, 3 * d, 1),
     );
     let (la, lq) = ((k - 1) * d, (k - 1) * 3 * d);
     gemm(
-        d,
-        d,
-        rows,
-        dw,
-        3 * d,
-        false,
-        &a[la..],
-        1,
-        k * d,
-        &dqkv[lq..],
-        k * 3 * d,
-        1,
+        Dst::rows(dw, 3 * d),
+        Write::Overwrite,
+        View::strided(&a[la..], 0, d, rows, 1, k * d),
+        View::strided(&dqkv[lq..], 0, rows, d, k * 3 * d, 1),
     );
     let db = &mut grads[l.b];
     db.fill(0.0);
@@ -616,32 +485,16 @@ fn qkv_last_bwd(
         }
     }
     gemm(
-        nt,
-        d,
-        2 * d,
-        da,
-        d,
-        false,
-        &dqkv[d..],
-        3 * d,
-        1,
-        &w[d..],
-        1,
-        3 * d,
+        Dst::rows(da, d),
+        Write::Overwrite,
+        View::strided(&dqkv[d..], 0, nt, 2 * d, 3 * d, 1),
+        View::strided(&w[d..], 0, 2 * d, d, 1, 3 * d),
     );
     gemm(
-        rows,
-        d,
-        d,
-        &mut da[la..],
-        k * d,
-        true,
-        &dqkv[lq..],
-        k * 3 * d,
-        1,
-        w,
-        1,
-        3 * d,
+        Dst::rows(&mut da[la..], k * d),
+        Write::Accumulate,
+        View::strided(&dqkv[lq..], 0, rows, d, k * 3 * d, 1),
+        View::strided(w, 0, d, d, 1, 3 * d),
     );
 }
 
@@ -1044,8 +897,7 @@ fn encoder_bwd(
         lay.head,
         p,
         grads,
-        Some(&mut dy_f),
-        false,
+        InputGrad::Into(&mut dy_f, Write::Overwrite),
     );
     let mut dh_out = ws.get(rows * d);
     ln_bwd(
@@ -1080,10 +932,26 @@ fn encoder_bwd(
         dg.copy_from_slice(&dh_out);
         mul_inplace(&mut dg, bc.ff_mask.as_ref());
         let mut df = ws.get(nq * ff);
-        linear_bwd(&bc.f, &dg, nq, b.ff_out, p, grads, Some(&mut df), false);
+        linear_bwd(
+            &bc.f,
+            &dg,
+            nq,
+            b.ff_out,
+            p,
+            grads,
+            InputGrad::Into(&mut df, Write::Overwrite),
+        );
         relu_bwd(&mut df, &bc.f);
         let mut dc = ws.get(nq * d);
-        linear_bwd(&bc.c, &df, nq, b.ff_in, p, grads, Some(&mut dc), false);
+        linear_bwd(
+            &bc.c,
+            &df,
+            nq,
+            b.ff_in,
+            p,
+            grads,
+            InputGrad::Into(&mut dc, Write::Overwrite),
+        );
         let mut dh1 = dh_out;
         ln_bwd(
             &dc, &bc.xhat_2, &bc.rstd_2, nq, d, b.ln_2, p, grads, &mut dh1, true,
@@ -1093,7 +961,15 @@ fn encoder_bwd(
         du.copy_from_slice(&dh1);
         mul_inplace(&mut du, bc.proj_mask.as_ref());
         let mut dctx = dc;
-        linear_bwd(&bc.ctx, &du, nq, b.proj, p, grads, Some(&mut dctx), false);
+        linear_bwd(
+            &bc.ctx,
+            &du,
+            nq,
+            b.proj,
+            p,
+            grads,
+            InputGrad::Into(&mut dctx, Write::Overwrite),
+        );
         // Attention backward.
         let mut dqkv = ws.get(nt * 3 * d);
         dqkv.fill(0.0);
@@ -1130,7 +1006,15 @@ fn encoder_bwd(
         }
         let mut da = ws.get(nt * d);
         if q == k {
-            linear_bwd(&bc.a, &dqkv, nt, b.qkv, p, grads, Some(&mut da), false);
+            linear_bwd(
+                &bc.a,
+                &dqkv,
+                nt,
+                b.qkv,
+                p,
+                grads,
+                InputGrad::Into(&mut da, Write::Overwrite),
+            );
         } else {
             qkv_last_bwd(&bc.a, &dqkv, rows, k, b.qkv, p, grads, &mut da);
         }
@@ -1166,7 +1050,7 @@ fn encoder_bwd(
     }
     // Embedding: h0 = dropout(x W_a + b_a + e_i)
     mul_inplace(&mut dh_out, cache.emb_mask.as_ref());
-    linear_bwd(&cache.x, &dh_out, nt, lay.embed, p, grads, None, false);
+    linear_bwd(&cache.x, &dh_out, nt, lay.embed, p, grads, InputGrad::Skip);
     let dstep = &mut grads[lay.step];
     dstep.fill(0.0);
     for tok in dh_out.chunks_exact(k * d) {
@@ -1252,9 +1136,9 @@ fn model_input(
 /// overwritten, so the buffers can be reused from step to step), and the losses. Dropout masks
 /// and the cyclic permutation come from `rng` in the burn path's order.
 ///
-/// On an x86-64 CPU with AVX2 the step's own loops (not the `gemm` calls, which choose their
-/// own kernels, nor the few helpers that stay out of line, such as the dropout draws) are
-/// compiled a second time for AVX2 and chosen at run time. Rust neither reorders nor fuses
+/// On an x86-64 CPU with AVX2 and FMA (the kit's [`simd`]) the step's own loops (not the
+/// `gemm` calls, which choose their own kernels, nor the few helpers that stay out of line,
+/// such as the dropout draws) are compiled a second time for AVX2+FMA and chosen at run time. Rust neither reorders nor fuses
 /// floating-point operations, so both builds do the same arithmetic in the same order and give
 /// the same bits.
 pub fn step_grads(
@@ -1265,15 +1149,15 @@ pub fn step_grads(
     rng: &mut dyn RngCore,
 ) -> StepLosses {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2, checked just above.
+    if simd().avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (the kit's detection).
         return unsafe { step_grads_avx2(p, inp, grads, ws, rng) };
     }
     step_grads_impl(p, inp, grads, ws, rng)
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 fn step_grads_avx2(
     p: &HostParams,
     inp: &StepInput<'_>,
@@ -1387,7 +1271,15 @@ fn step_grads_impl(
         None
     };
     let mut dr = ws.get(n * lay.p_out.din);
-    linear_bwd(&mc.r, &dpred, n, lay.p_out, p, grads, Some(&mut dr), false);
+    linear_bwd(
+        &mc.r,
+        &dpred,
+        n,
+        lay.p_out,
+        p,
+        grads,
+        InputGrad::Into(&mut dr, Write::Overwrite),
+    );
     relu_bwd(&mut dr, &mc.r);
     let mut dz = ws.get(n * lay.p_in.dout);
     ln_bwd(
@@ -1409,14 +1301,29 @@ fn step_grads_impl(
         lay.p_in,
         p,
         grads,
-        dxin.as_deref_mut(),
-        false,
+        InputGrad::maybe(dxin.as_deref_mut(), Write::Overwrite),
     );
     let mut dy2 = ws.get(n * lay.r_3.din);
-    linear_bwd(&mc.y2, &drew, n, lay.r_3, p, grads, Some(&mut dy2), false);
+    linear_bwd(
+        &mc.y2,
+        &drew,
+        n,
+        lay.r_3,
+        p,
+        grads,
+        InputGrad::Into(&mut dy2, Write::Overwrite),
+    );
     relu_bwd(&mut dy2, &mc.y2);
     let mut dy1 = ws.get(n * lay.r_2.din);
-    linear_bwd(&mc.y1, &dy2, n, lay.r_2, p, grads, Some(&mut dy1), false);
+    linear_bwd(
+        &mc.y1,
+        &dy2,
+        n,
+        lay.r_2,
+        p,
+        grads,
+        InputGrad::Into(&mut dy1, Write::Overwrite),
+    );
     relu_bwd(&mut dy1, &mc.y1);
     linear_bwd(
         &mc.xin,
@@ -1425,8 +1332,7 @@ fn step_grads_impl(
         lay.r_1,
         p,
         grads,
-        dxin.as_deref_mut(),
-        true,
+        InputGrad::maybe(dxin.as_deref_mut(), Write::Accumulate),
     );
     if let Some(dx) = dxin {
         for s in 0..n {
@@ -1579,7 +1485,7 @@ mod tests {
         );
 
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if simd().avx2_fma() {
             for g in &mut grads {
                 g.fill(f32::NAN);
             }

@@ -1,5 +1,7 @@
 //! The TD3 update in plain Rust over flat buffers: hand-written backward passes, one fused Adam
-//! loop per network, and the matrix products of [`super::kernels`].
+//! loop per network (the kit's [`crate::nn::Moments::step`], with the soft target update in the
+//! same pass), and the matrix products of [`super::kernels`] over the kit's [`View`]s. The
+//! AVX2+FMA build of the whole update runs where the kit's [`simd`] says.
 //!
 //! Why it exists: at Pusher sizes and batch 100 each matrix product is small (about 6.5 MFLOP),
 //! so the per-operation cost of a tensor library (graph recording, an allocation per result,
@@ -13,9 +15,10 @@
 //! - critics, stacked: `W1 [in, 2h]` (critic 1's columns, then critic 2's), `b1 [2h]`,
 //!   `W2 [2, h, h]`, `b2 [2, h]`, `w3 [2, h]`, `b3 [2]`.
 
-use super::kernels::{View, matmul_nn as matmul, matmul_nt};
+use super::kernels::{matmul_nn as matmul, matmul_nt};
 use super::{FlatMlp, Step, Td3Metrics};
 use crate::batch::TransitionBatch;
+use crate::nn::{AdamConfig, Moments, SoftUpdate, View, Write, simd};
 
 /// `row += bias; row = max(row, 0)` for each of `n` rows of width `w` (row stride `ld`).
 #[inline(always)]
@@ -165,75 +168,6 @@ impl CriticLayout {
     }
 }
 
-/// Adam (PyTorch's form, as burn computes it): one fused pass over a whole network.
-#[derive(Clone, Debug)]
-struct Adam {
-    m: Vec<f32>,
-    v: Vec<f32>,
-    t: i32,
-    epsilon: f32,
-}
-
-impl Adam {
-    const BETA_1: f32 = 0.9;
-    const BETA_2: f32 = 0.999;
-
-    fn new(len: usize, epsilon: f32) -> Self {
-        Self {
-            m: vec![0.0; len],
-            v: vec![0.0; len],
-            t: 0,
-            epsilon,
-        }
-    }
-
-    /// One Adam step over a whole network; with `target = Some((θ̄, τ))` the soft target
-    /// update `θ̄ ← τ θ + (1 − τ) θ̄` of the new parameters rides along in the same pass.
-    #[inline(always)]
-    fn step(
-        &mut self,
-        lr: f64,
-        params: &mut [f32],
-        grads: &[f32],
-        target: Option<(&mut [f32], f32)>,
-    ) {
-        self.t += 1;
-        let (b1, b2) = (Self::BETA_1, Self::BETA_2);
-        let bc2_sqrt = (1.0 - b2.powi(self.t)).sqrt();
-        let factor = lr as f32 * bc2_sqrt / (1.0 - b1.powi(self.t));
-        let eps = self.epsilon * bc2_sqrt;
-        let adam = |p: &mut f32, g: f32, m: &mut f32, v: &mut f32| {
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= factor * *m / (v.sqrt() + eps);
-        };
-        match target {
-            None => {
-                for (((p, &g), m), v) in params
-                    .iter_mut()
-                    .zip(grads)
-                    .zip(&mut self.m)
-                    .zip(&mut self.v)
-                {
-                    adam(p, g, m, v);
-                }
-            }
-            Some((target, tau)) => {
-                let iter = params
-                    .iter_mut()
-                    .zip(grads)
-                    .zip(&mut self.m)
-                    .zip(&mut self.v)
-                    .zip(target);
-                for ((((p, &g), m), v), t) in iter {
-                    adam(p, g, m, v);
-                    *t = tau * *p + (1.0 - tau) * *t;
-                }
-            }
-        }
-    }
-}
-
 /// Activations and gradients of one update, sized for the largest batch seen.
 #[derive(Default)]
 struct Scratch {
@@ -290,11 +224,13 @@ pub(super) struct FastNets {
     actor: Vec<f32>,
     actor_target: Vec<f32>,
     actor_grad: Vec<f32>,
-    actor_adam: Adam,
+    actor_adam: Moments,
     critic: Vec<f32>,
     critic_target: Vec<f32>,
     critic_grad: Vec<f32>,
-    critic_adam: Adam,
+    critic_adam: Moments,
+    /// Adam with PyTorch's defaults `β = (0.9, 0.999)` and the configured `ε`, no decay.
+    adam: AdamConfig,
     s: Scratch,
 }
 
@@ -318,7 +254,7 @@ fn actor_forward(
         a1,
         0,
         h,
-        false,
+        Write::Overwrite,
         View::rows(states, 0, n, obs, obs),
         View::rows(p, al.w1, obs, h, h),
     );
@@ -328,7 +264,7 @@ fn actor_forward(
         a2,
         0,
         h,
-        false,
+        Write::Overwrite,
         View::rows(a1, 0, n, h, h),
         View::rows(p, al.w2, h, h, h),
     );
@@ -338,7 +274,7 @@ fn actor_forward(
         u,
         0,
         l,
-        false,
+        Write::Overwrite,
         View::rows(a2, 0, n, h, h),
         View::rows(p, al.w3, h, l, l),
     );
@@ -369,7 +305,7 @@ fn critics_forward(
         h1,
         0,
         2 * h,
-        false,
+        Write::Overwrite,
         View::rows(x, 0, n, cin, cin),
         View::rows(p, cl.w1, cin, 2 * h, 2 * h),
     );
@@ -380,7 +316,7 @@ fn critics_forward(
             h2,
             m * h,
             2 * h,
-            false,
+            Write::Overwrite,
             View::rows(h1, m * h, n, h, 2 * h),
             View::rows(p, cl.w2 + m * h * h, h, h, h),
         );
@@ -426,10 +362,11 @@ impl FastNets {
             actor_target: actor.params.clone(),
             actor: actor.params.clone(),
             actor_grad: vec![0.0; al.len],
-            actor_adam: Adam::new(al.len, adam_epsilon),
+            actor_adam: Moments::zeros(al.len),
             critic_target: critic.clone(),
             critic_grad: vec![0.0; cl.len],
-            critic_adam: Adam::new(cl.len, adam_epsilon),
+            critic_adam: Moments::zeros(cl.len),
+            adam: AdamConfig::adam(0.9, 0.999, adam_epsilon),
             critic,
             s: Scratch::default(),
         }
@@ -538,9 +475,8 @@ impl FastNets {
         noise: &[f32],
     ) -> Td3Metrics {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the features were detected on this CPU.
+        if simd().avx2_fma() {
+            // SAFETY: the features were detected on this CPU (the kit's detection).
             return unsafe { self.update_avx2(step, critic_input, batch, noise) };
         }
         self.update_impl(step, critic_input, batch, noise)
@@ -651,7 +587,7 @@ impl FastNets {
                 g,
                 cl.w2 + m * h * h,
                 h,
-                false,
+                Write::Overwrite,
                 View::transposed(&s.h1, m * h, h, n, 2 * h),
                 View::rows(&s.dh2, m * h, n, h, 2 * h),
             );
@@ -667,7 +603,7 @@ impl FastNets {
                 &mut s.dh1,
                 m * h,
                 2 * h,
-                false,
+                Write::Overwrite,
                 View::rows(&s.dh2, m * h, n, h, 2 * h),
                 View::rows(p, cl.w2 + m * h * h, h, h, h),
             );
@@ -678,18 +614,20 @@ impl FastNets {
             g,
             cl.w1,
             2 * h,
-            false,
+            Write::Overwrite,
             View::transposed(critic_input, 0, cin, n, cin),
             View::rows(&s.dh1, 0, n, 2 * h, 2 * h),
         );
         col_sum(&s.dh1, 0, n, 2 * h, 2 * h, &mut g[cl.b1..cl.b1 + 2 * h]);
         // On a delayed-policy step the critic's soft target update rides in its Adam pass (the
         // actor step below reads the critic, never its target).
-        let critic_target = step
-            .update_actor
-            .then_some((&mut self.critic_target[..], step.tau));
+        let critic_target = step.update_actor.then_some(SoftUpdate {
+            target: &mut self.critic_target[..],
+            tau: step.tau,
+        });
         self.critic_adam.step(
-            step.critic_lr,
+            &self.adam,
+            step.critic_lr as f32,
             &mut self.critic,
             &self.critic_grad,
             critic_target,
@@ -719,7 +657,7 @@ impl FastNets {
             &mut s.h1,
             0,
             h,
-            false,
+            Write::Overwrite,
             View::rows(&s.x, 0, n, cin, cin),
             View::rows(c, cl.w1, cin, h, 2 * h),
         );
@@ -728,7 +666,7 @@ impl FastNets {
             &mut s.h2,
             0,
             h,
-            false,
+            Write::Overwrite,
             View::rows(&s.h1, 0, n, h, h),
             View::rows(c, cl.w2, h, h, h),
         );
@@ -752,7 +690,7 @@ impl FastNets {
             &mut s.dh1,
             0,
             h,
-            false,
+            Write::Overwrite,
             View::rows(&s.dh2, 0, n, h, h),
             View::rows(c, cl.w2, h, h, h),
         );
@@ -762,7 +700,7 @@ impl FastNets {
             &mut s.dz,
             0,
             l,
-            false,
+            Write::Overwrite,
             View::rows(&s.dh1, 0, n, h, h),
             View::rows(c, cl.w1 + obs * 2 * h, l, h, 2 * h),
         );
@@ -777,7 +715,7 @@ impl FastNets {
             g,
             al.w3,
             l,
-            false,
+            Write::Overwrite,
             View::transposed(&s.a2, 0, h, n, h),
             View::rows(&s.dz, 0, n, l, l),
         );
@@ -786,7 +724,7 @@ impl FastNets {
             &mut s.da2,
             0,
             h,
-            false,
+            Write::Overwrite,
             View::rows(&s.dz, 0, n, l, l),
             View::rows(p, al.w3, h, l, l),
         );
@@ -795,7 +733,7 @@ impl FastNets {
             g,
             al.w2,
             h,
-            false,
+            Write::Overwrite,
             View::transposed(&s.a1, 0, h, n, h),
             View::rows(&s.da2, 0, n, h, h),
         );
@@ -804,7 +742,7 @@ impl FastNets {
             &mut s.da1,
             0,
             h,
-            false,
+            Write::Overwrite,
             View::rows(&s.da2, 0, n, h, h),
             View::rows(p, al.w2, h, h, h),
         );
@@ -813,15 +751,19 @@ impl FastNets {
             g,
             al.w1,
             h,
-            false,
+            Write::Overwrite,
             View::transposed(&batch.s_t, 0, obs, n, obs),
             View::rows(&s.da1, 0, n, h, h),
         );
         col_sum(&s.da1, 0, n, h, h, &mut g[al.b1..al.b1 + h]);
         // Adam, and the soft target update θ̄ ← τ θ + (1 − τ) θ̄ in the same pass.
-        let actor_target = Some((&mut self.actor_target[..], step.tau));
+        let actor_target = Some(SoftUpdate {
+            target: &mut self.actor_target[..],
+            tau: step.tau,
+        });
         self.actor_adam.step(
-            step.actor_lr,
+            &self.adam,
+            step.actor_lr as f32,
             &mut self.actor,
             &self.actor_grad,
             actor_target,

@@ -10,54 +10,10 @@
 //!   gradients (`dY Wᵀ`) use it, so no weight is ever transposed in memory. Register block:
 //!   2 × 4 (8 accumulators of 8 lanes), reduced together by a tree of horizontal adds.
 //!
-//! Neither allocates. `accumulate` adds to `C` instead of overwriting it.
+//! Neither allocates. [`Write::Accumulate`] adds to `C` instead of overwriting it. The
+//! operands are the kit's [`View`]s, and the AVX2 path runs where the kit's [`simd`] says.
 
-/// A strided read-only view of a matrix inside a slice: element `(i, j)` is
-/// `data[offset + i·rs + j·cs]`.
-#[derive(Clone, Copy, Debug)]
-pub(super) struct View<'a> {
-    pub data: &'a [f32],
-    pub offset: usize,
-    pub rows: usize,
-    pub cols: usize,
-    pub rs: usize,
-    pub cs: usize,
-}
-
-impl<'a> View<'a> {
-    /// A row-major `[rows, cols]` block with row stride `ld`, starting at `offset`.
-    pub fn rows(data: &'a [f32], offset: usize, rows: usize, cols: usize, ld: usize) -> Self {
-        Self::new(data, offset, rows, cols, ld, 1)
-    }
-
-    /// The `[rows, cols]` transpose of a row-major `[cols, rows]` block with row stride `ld`.
-    pub fn transposed(data: &'a [f32], offset: usize, rows: usize, cols: usize, ld: usize) -> Self {
-        Self::new(data, offset, rows, cols, 1, ld)
-    }
-
-    fn new(data: &'a [f32], offset: usize, rows: usize, cols: usize, rs: usize, cs: usize) -> Self {
-        assert!(rows > 0 && cols > 0, "empty matrix view");
-        let last = offset + (rows - 1) * rs + (cols - 1) * cs;
-        assert!(
-            last < data.len(),
-            "matrix view out of bounds: element {last} of {}",
-            data.len()
-        );
-        Self {
-            data,
-            offset,
-            rows,
-            cols,
-            rs,
-            cs,
-        }
-    }
-
-    #[inline(always)]
-    fn at(&self, i: usize, j: usize) -> f32 {
-        self.data[self.offset + i * self.rs + j * self.cs]
-    }
-}
+use crate::nn::{View, Write, simd};
 
 fn check_dst(dst: &[f32], offset: usize, ld: usize, m: usize, n: usize) {
     assert!(
@@ -71,26 +27,29 @@ fn check_dst(dst: &[f32], offset: usize, ld: usize, m: usize, n: usize) {
 }
 
 fn use_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    simd().avx2_fma()
 }
 
-/// `C[m, n] (row stride ld, from offset) = (accumulate ? C : 0) + A[m, k] · B[k, n]`;
+/// Both operands are non-empty (the kernels index their first row and column).
+fn check_views(a: &View<'_>, b: &View<'_>) {
+    assert!(
+        a.rows > 0 && a.cols > 0 && b.rows > 0 && b.cols > 0,
+        "empty matrix view"
+    );
+}
+
+/// `C[m, n] (row stride ld, from offset) = (C or 0, as `write` says) + A[m, k] · B[k, n]`;
 /// `B`'s rows must be contiguous (`b.cs == 1`).
 pub(super) fn matmul_nn(
     dst: &mut [f32],
     offset: usize,
     ld: usize,
-    accumulate: bool,
+    write: Write,
     a: View<'_>,
     b: View<'_>,
 ) {
+    check_views(&a, &b);
+    let accumulate = write == Write::Accumulate;
     let (m, k, n) = (a.rows, a.cols, b.cols);
     assert_eq!(b.rows, k, "matmul_nn inner dimensions");
     assert_eq!(b.cs, 1, "matmul_nn needs B's rows contiguous");
@@ -104,16 +63,18 @@ pub(super) fn matmul_nn(
     reference_nn(dst, offset, ld, accumulate, a, b);
 }
 
-/// `C[m, n] = (accumulate ? C : 0) + A[m, k] · Bt[n, k]ᵀ`; both `A`'s and `Bt`'s rows must be
-/// contiguous.
+/// `C[m, n] = (C or 0, as `write` says) + A[m, k] · Bt[n, k]ᵀ`; both `A`'s and `Bt`'s rows
+/// must be contiguous.
 pub(super) fn matmul_nt(
     dst: &mut [f32],
     offset: usize,
     ld: usize,
-    accumulate: bool,
+    write: Write,
     a: View<'_>,
     bt: View<'_>,
 ) {
+    check_views(&a, &bt);
+    let accumulate = write == Write::Accumulate;
     let (m, k, n) = (a.rows, a.cols, bt.rows);
     assert_eq!(bt.cols, k, "matmul_nt inner dimensions");
     assert!(a.cs == 1 && bt.cs == 1, "matmul_nt needs rows contiguous");
@@ -177,7 +138,7 @@ pub(super) fn reference_nt(
 mod avx2 {
     use std::arch::x86_64::*;
 
-    use super::View;
+    use crate::nn::View;
 
     const NN_MR: usize = 6;
     const NN_NR: usize = 16;
@@ -519,6 +480,14 @@ mod avx2 {
 mod tests {
     use super::*;
 
+    fn write(accumulate: bool) -> Write {
+        if accumulate {
+            Write::Accumulate
+        } else {
+            Write::Overwrite
+        }
+    }
+
     fn filled(len: usize, seed: u32) -> Vec<f32> {
         // A small deterministic generator: no RNG dependency needed for a kernel check.
         let mut x = seed.wrapping_mul(2_654_435_761).wrapping_add(1);
@@ -560,14 +529,14 @@ mod tests {
                 // A read with row stride k from offset 3, B with row stride n + 2.
                 let av = View::rows(&a, 3, m, k, k);
                 let bv = View::rows(&b, 0, k, n, n + 2);
-                matmul_nn(&mut fast, 0, n + 1, accumulate, av, bv);
+                matmul_nn(&mut fast, 0, n + 1, write(accumulate), av, bv);
                 reference_nn(&mut slow, 0, n + 1, accumulate, av, bv);
                 close(&fast, &slow);
                 // The transposed-A form used by weight gradients.
                 let at = filled(k * m, 4);
                 let atv = View::transposed(&at, 0, m, k, m);
                 let (mut fast, mut slow) = (init.clone(), init);
-                matmul_nn(&mut fast, 0, n + 1, accumulate, atv, bv);
+                matmul_nn(&mut fast, 0, n + 1, write(accumulate), atv, bv);
                 reference_nn(&mut slow, 0, n + 1, accumulate, atv, bv);
                 close(&fast, &slow);
             }
@@ -591,7 +560,7 @@ mod tests {
                 let (mut fast, mut slow) = (init.clone(), init);
                 let av = View::rows(&a, 0, m, k, k + 1);
                 let bv = View::rows(&bt, 0, n, k, k);
-                matmul_nt(&mut fast, 0, n, accumulate, av, bv);
+                matmul_nt(&mut fast, 0, n, write(accumulate), av, bv);
                 reference_nt(&mut slow, 0, n, accumulate, av, bv);
                 close(&fast, &slow);
             }

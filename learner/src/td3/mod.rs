@@ -57,9 +57,9 @@
 //!   memory pass per elementwise op, Adam as about ten tensor ops per parameter tensor). The
 //!   `fast` backend computes the same update over flat preallocated buffers: hand-written
 //!   backward passes with bias, ReLU and masks fused into the passes, one Adam pass per network
-//!   with the soft target update fused in, everything compiled for AVX2+FMA when the CPU has
-//!   it, and its own single-thread matrix kernels (`kernels`; the workspace does not expose
-//!   burn-flex's `gemm`). It measured about 2.1 ms at batch 100 in the quieter runs, and
+//!   with the soft target update fused in (`crate::nn::adam`, shared with ACR's fast step),
+//!   everything compiled for AVX2+FMA when the CPU has it (`crate::nn::simd`), and its own
+//!   single-thread matrix kernels (`kernels`, written before the learner linked `gemm`). It measured about 2.1 ms at batch 100 in the quieter runs, and
 //!   2.15–2.16 ms of on-CPU time in four runs at load averages 4–6 (wall time there was
 //!   3.9–5.4 ms: the thread got about half a core); the floor at burn-flex's best on-CPU matrix
 //!   speed (about 83 GFLOP/s for these shapes) plus Adam is about 2.05 ms. The tests
