@@ -1,14 +1,16 @@
 //! The one fused Adam / AdamW step of the learner's plain-Rust paths (TD3's and ACR's).
 //!
 //! One pass over a parameter vector updates the moments and the weights, and on request the
-//! soft target update `θ̄ ← τθ + (1 − τ)θ̄` of the new weights rides along. The arithmetic is
-//! PyTorch's non-fused `Adam`/`AdamW` in PyTorch's order:
+//! soft target update `θ̄ ← τθ + (1 − τ)θ̄` of the new weights rides along. The function is
+//! PyTorch's non-fused `Adam`/`AdamW`, with the bias corrections folded into two scalars so
+//! that each element costs one division:
 //!
 //! `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
-//! `w ← w·(1 − lr·λ) − (lr / (1−β₁ᵗ)) · m / (√v / √(1−β₂ᵗ) + ε)`, with `λ = 0` for Adam
-//! (then `w·1` is exact). burn's Adam computes the same function in another order
-//! (`(m/(1−β₁ᵗ)) / (√(v/(1−β₂ᵗ)) + ε) · lr`); the two differ in the last bits, which the
-//! reference tests' tolerances cover.
+//! `w ← w·(1 − lr·λ) − f · m / (√v + ε')`, `f = lr·√(1−β₂ᵗ) / (1−β₁ᵗ)`, `ε' = ε·√(1−β₂ᵗ)`,
+//! with `λ = 0` for Adam (then `w·1` is exact). PyTorch computes
+//! `(lr / (1−β₁ᵗ)) · m / (√v / √(1−β₂ᵗ) + ε)` (two divisions per element, measured 3-6 %
+//! slower on TD3's update) and burn `(m/(1−β₁ᵗ)) / (√(v/(1−β₂ᵗ)) + ε) · lr`: the same function,
+//! other last bits, which the reference tests' tolerances cover.
 //!
 //! The state of one parameter vector is [`Moments`]; who keys them (ACR by burn parameter
 //! id, TD3 one per network) is the caller's business.
@@ -100,24 +102,24 @@ impl Moments {
 struct Coeffs {
     b1: f32,
     b2: f32,
-    bc2_sqrt: f32,
-    /// `lr / (1 − β₁ᵗ)`.
-    step: f32,
+    /// `lr · √(1 − β₂ᵗ) / (1 − β₁ᵗ)`.
+    factor: f32,
     /// `1 − lr·λ`.
     decay: f32,
+    /// `ε · √(1 − β₂ᵗ)`.
     eps: f32,
 }
 
 impl Coeffs {
     fn new(config: &AdamConfig, lr: f32, t: i32) -> Self {
         let (b1, b2) = (config.beta_1, config.beta_2);
+        let bc2_sqrt = (1.0 - b2.powi(t)).sqrt();
         Self {
             b1,
             b2,
-            bc2_sqrt: (1.0 - b2.powi(t)).sqrt(),
-            step: lr / (1.0 - b1.powi(t)),
+            factor: lr * bc2_sqrt / (1.0 - b1.powi(t)),
             decay: 1.0 - lr * config.weight_decay,
-            eps: config.epsilon,
+            eps: config.epsilon * bc2_sqrt,
         }
     }
 }
@@ -126,8 +128,7 @@ impl Coeffs {
 fn adam(c: &Coeffs, w: &mut f32, g: f32, m: &mut f32, v: &mut f32) {
     *m = c.b1 * *m + (1.0 - c.b1) * g;
     *v = c.b2 * *v + (1.0 - c.b2) * g * g;
-    let denom = v.sqrt() / c.bc2_sqrt + c.eps;
-    *w = *w * c.decay - c.step * *m / denom;
+    *w = *w * c.decay - c.factor * *m / (v.sqrt() + c.eps);
 }
 
 /// The element-wise pass: the same arithmetic in the same order in both builds (no fused
