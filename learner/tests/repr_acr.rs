@@ -174,10 +174,16 @@ fn pretrained_acr_groups_equal_effect_chunks_and_inverts_on_held_out_latents() {
     assert!(same < 0.2 * diff, "equal-effect chunks must be far closer: {same} vs {diff}");
     assert!(r_hat > 0.75, "latent L1 must track d̂, pearson {r_hat}");
     assert!(r > 0.6, "latent L1 must track the true bisimulation distance, pearson {r}");
+    // Scale: Eq. 2 regresses the latent L1 onto d̂, so that is the scale it must reach. The true
+    // metric is not the target: d̂ inherits P̂'s shrinkage towards the mean effect (measured on
+    // this MDP: mean d̂ 0.54 against mean d 0.84), which the Pearson check above does not see and
+    // a scale check against d would charge to the encoder.
+    let mean_d_hat: f32 = d_hat.iter().sum::<f32>() / d_hat.len() as f32;
     let mean_d: f32 = true_d.iter().sum::<f32>() / true_d.len() as f32;
+    println!("mean d̂ {mean_d_hat:.4}, mean E_s d {mean_d:.4}");
     assert!(
-        (diff / mean_d - 1.0).abs() < 0.5,
-        "latent L1 on the metric's scale: mean L1 {diff}, mean d {mean_d}"
+        (diff / mean_d_hat - 1.0).abs() < 0.35,
+        "latent L1 on the scale of its target d̂: mean L1 {diff}, mean d̂ {mean_d_hat}"
     );
 
     // One-sided inverse on held-out latents: E(D(c̄)) ≈ c̄.
