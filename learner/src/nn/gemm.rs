@@ -55,6 +55,17 @@ impl<'a> View<'a> {
         }
     }
 
+    /// The transpose: the same elements, rows and columns swapped.
+    pub fn t(self) -> Self {
+        Self {
+            rows: self.cols,
+            cols: self.rows,
+            rs: self.cs,
+            cs: self.rs,
+            ..self
+        }
+    }
+
     /// Element `(i, j)`.
     #[inline(always)]
     pub fn at(&self, i: usize, j: usize) -> f32 {

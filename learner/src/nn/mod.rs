@@ -10,8 +10,7 @@
 //! - [`linear`]: a dense layer's forward and backward ([`Dense`]) in burn's `[din, dout]`
 //!   weight layout.
 //!
-//! TD3's hand-written AVX2 products (`td3::kernels`) read the same [`View`]s; they stay beside
-//! [`gemm()`] because they are faster at TD3's shapes (measured in `ARCHITECTURE.md`).
+//! Every matrix product of TD3's and ACR's fast steps is a [`gemm()`] call.
 //!
 //! Nothing here allocates per call, spawns a thread or holds state beyond the cached CPU
 //! answer; the callers own every buffer.

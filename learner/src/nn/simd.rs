@@ -6,8 +6,7 @@
 //!
 //! Rust neither reorders nor fuses floating-point operations unless told to (`mul_add`), so
 //! the portable build and the AVX2 build of a loop do the same arithmetic in the same order
-//! and give the same bits; only hand-written intrinsics (`td3::kernels`) differ in the last
-//! bits, which their tests bound.
+//! and give the same bits.
 //!
 //! [`Simd::Avx512`] is reported where the CPU has AVX-512F (with AVX2 and FMA); no loop here
 //! has an AVX-512 build of its own yet, so it takes the AVX2 one. The `gemm` crate, which the

@@ -1,6 +1,6 @@
 //! The TD3 update in plain Rust over flat buffers: hand-written backward passes, one fused Adam
 //! loop per network (the kit's [`crate::nn::Moments::step`], with the soft target update in the
-//! same pass), and the matrix products of [`super::kernels`] over the kit's [`View`]s. The
+//! same pass), and the kit's single-thread [`gemm`] over its [`View`]s. The
 //! AVX2+FMA build of the whole update runs where the kit's [`simd`] says.
 //!
 //! Why it exists: at Pusher sizes and batch 100 each matrix product is small (about 6.5 MFLOP),
@@ -15,10 +15,9 @@
 //! - critics, stacked: `W1 [in, 2h]` (critic 1's columns, then critic 2's), `b1 [2h]`,
 //!   `W2 [2, h, h]`, `b2 [2, h]`, `w3 [2, h]`, `b3 [2]`.
 
-use super::kernels::{matmul_nn as matmul, matmul_nt};
 use super::{FlatMlp, Step, Td3Metrics};
 use crate::batch::TransitionBatch;
-use crate::nn::{AdamConfig, Moments, SoftUpdate, View, Write, simd};
+use crate::nn::{AdamConfig, Dst, Moments, SoftUpdate, View, Write, gemm, simd};
 
 /// `row += bias; row = max(row, 0)` for each of `n` rows of width `w` (row stride `ld`).
 #[inline(always)]
@@ -250,30 +249,24 @@ fn actor_forward(
 ) {
     let (obs, h, l) = (al.obs, al.h, al.latent);
     // [n, obs] · [obs, h] → [n, h]
-    matmul(
-        a1,
-        0,
-        h,
+    gemm(
+        Dst::at(a1, 0, h),
         Write::Overwrite,
         View::rows(states, 0, n, obs, obs),
         View::rows(p, al.w1, obs, h, h),
     );
     bias_relu(a1, 0, n, h, h, &p[al.b1..al.b1 + h]);
     // [n, h] · [h, h] → [n, h]
-    matmul(
-        a2,
-        0,
-        h,
+    gemm(
+        Dst::at(a2, 0, h),
         Write::Overwrite,
         View::rows(a1, 0, n, h, h),
         View::rows(p, al.w2, h, h, h),
     );
     bias_relu(a2, 0, n, h, h, &p[al.b2..al.b2 + h]);
     // [n, h] · [h, latent] → [n, latent]
-    matmul(
-        u,
-        0,
-        l,
+    gemm(
+        Dst::at(u, 0, l),
         Write::Overwrite,
         View::rows(a2, 0, n, h, h),
         View::rows(p, al.w3, h, l, l),
@@ -301,10 +294,8 @@ fn critics_forward(
 ) {
     let (cin, h) = (cl.cin, cl.h);
     // Both first layers in one product: [n, cin] · [cin, 2h] → [n, 2h]
-    matmul(
-        h1,
-        0,
-        2 * h,
+    gemm(
+        Dst::at(h1, 0, 2 * h),
         Write::Overwrite,
         View::rows(x, 0, n, cin, cin),
         View::rows(p, cl.w1, cin, 2 * h, 2 * h),
@@ -312,10 +303,8 @@ fn critics_forward(
     bias_relu(h1, 0, n, 2 * h, 2 * h, &p[cl.b1..cl.b1 + 2 * h]);
     for m in 0..2 {
         // [n, h] · [h, h] → [n, h], critic m's columns of h2
-        matmul(
-            h2,
-            m * h,
-            2 * h,
+        gemm(
+            Dst::at(h2, m * h, 2 * h),
             Write::Overwrite,
             View::rows(h1, m * h, n, h, 2 * h),
             View::rows(p, cl.w2 + m * h * h, h, h, h),
@@ -583,10 +572,8 @@ impl FastNets {
             }
             g[cl.b3 + m] = gb3;
             // Layer 2: gW2 = h1ᵀ dh2 ([h, n] · [n, h]), gb2 = Σ dh2, dh1 = dh2 W2ᵀ.
-            matmul(
-                g,
-                cl.w2 + m * h * h,
-                h,
+            gemm(
+                Dst::at(g, cl.w2 + m * h * h, h),
                 Write::Overwrite,
                 View::transposed(&s.h1, m * h, h, n, 2 * h),
                 View::rows(&s.dh2, m * h, n, h, 2 * h),
@@ -599,21 +586,17 @@ impl FastNets {
                 2 * h,
                 &mut g[cl.b2 + m * h..cl.b2 + (m + 1) * h],
             );
-            matmul_nt(
-                &mut s.dh1,
-                m * h,
-                2 * h,
+            gemm(
+                Dst::at(&mut s.dh1, m * h, 2 * h),
                 Write::Overwrite,
                 View::rows(&s.dh2, m * h, n, h, 2 * h),
-                View::rows(p, cl.w2 + m * h * h, h, h, h),
+                View::rows(p, cl.w2 + m * h * h, h, h, h).t(),
             );
         }
         relu_mask(&mut s.dh1, &s.h1);
         // Layer 1, both critics at once: gW1 = xᵀ dh1 ([cin, n] · [n, 2h]), gb1 = Σ dh1.
-        matmul(
-            g,
-            cl.w1,
-            2 * h,
+        gemm(
+            Dst::at(g, cl.w1, 2 * h),
             Write::Overwrite,
             View::transposed(critic_input, 0, cin, n, cin),
             View::rows(&s.dh1, 0, n, 2 * h, 2 * h),
@@ -653,19 +636,15 @@ impl FastNets {
         boundary_input(&mut s.x, &batch.s_t, &s.z, n, obs, l);
         let c = &self.critic;
         // Q_1 alone: its columns of the stacked first layer.  [n, cin] · [cin, h] → [n, h]
-        matmul(
-            &mut s.h1,
-            0,
-            h,
+        gemm(
+            Dst::at(&mut s.h1, 0, h),
             Write::Overwrite,
             View::rows(&s.x, 0, n, cin, cin),
             View::rows(c, cl.w1, cin, h, 2 * h),
         );
         bias_relu(&mut s.h1, 0, n, h, h, &c[cl.b1..cl.b1 + h]);
-        matmul(
-            &mut s.h2,
-            0,
-            h,
+        gemm(
+            Dst::at(&mut s.h2, 0, h),
             Write::Overwrite,
             View::rows(&s.h1, 0, n, h, h),
             View::rows(c, cl.w2, h, h, h),
@@ -686,23 +665,19 @@ impl FastNets {
                 *d = if a > 0.0 { dq * w } else { 0.0 };
             }
         }
-        matmul_nt(
-            &mut s.dh1,
-            0,
-            h,
+        gemm(
+            Dst::at(&mut s.dh1, 0, h),
             Write::Overwrite,
             View::rows(&s.dh2, 0, n, h, h),
-            View::rows(c, cl.w2, h, h, h),
+            View::rows(c, cl.w2, h, h, h).t(),
         );
         relu_mask(&mut s.dh1[..n * h], &s.h1[..n * h]);
         // [n, h] · [latent, h]ᵀ: the z rows of W1, critic 1's columns.
-        matmul_nt(
-            &mut s.dz,
-            0,
-            l,
+        gemm(
+            Dst::at(&mut s.dz, 0, l),
             Write::Overwrite,
             View::rows(&s.dh1, 0, n, h, h),
-            View::rows(c, cl.w1 + obs * 2 * h, l, h, 2 * h),
+            View::rows(c, cl.w1 + obs * 2 * h, l, h, 2 * h).t(),
         );
         // Through z = b·tanh(u): ∂z/∂u = b (1 − (z/b)²).
         for (dz, &z) in s.dz.iter_mut().zip(&s.z) {
@@ -711,46 +686,36 @@ impl FastNets {
         }
         // Actor backward.
         let g = &mut self.actor_grad;
-        matmul(
-            g,
-            al.w3,
-            l,
+        gemm(
+            Dst::at(g, al.w3, l),
             Write::Overwrite,
             View::transposed(&s.a2, 0, h, n, h),
             View::rows(&s.dz, 0, n, l, l),
         );
         col_sum(&s.dz, 0, n, l, l, &mut g[al.b3..al.b3 + l]);
-        matmul_nt(
-            &mut s.da2,
-            0,
-            h,
+        gemm(
+            Dst::at(&mut s.da2, 0, h),
             Write::Overwrite,
             View::rows(&s.dz, 0, n, l, l),
-            View::rows(p, al.w3, h, l, l),
+            View::rows(p, al.w3, h, l, l).t(),
         );
         relu_mask(&mut s.da2, &s.a2);
-        matmul(
-            g,
-            al.w2,
-            h,
+        gemm(
+            Dst::at(g, al.w2, h),
             Write::Overwrite,
             View::transposed(&s.a1, 0, h, n, h),
             View::rows(&s.da2, 0, n, h, h),
         );
         col_sum(&s.da2, 0, n, h, h, &mut g[al.b2..al.b2 + h]);
-        matmul_nt(
-            &mut s.da1,
-            0,
-            h,
+        gemm(
+            Dst::at(&mut s.da1, 0, h),
             Write::Overwrite,
             View::rows(&s.da2, 0, n, h, h),
-            View::rows(p, al.w2, h, h, h),
+            View::rows(p, al.w2, h, h, h).t(),
         );
         relu_mask(&mut s.da1, &s.a1);
-        matmul(
-            g,
-            al.w1,
-            h,
+        gemm(
+            Dst::at(g, al.w1, h),
             Write::Overwrite,
             View::transposed(&batch.s_t, 0, obs, n, obs),
             View::rows(&s.da1, 0, n, h, h),

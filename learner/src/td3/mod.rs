@@ -26,7 +26,6 @@
 //! - this file: [`Td3Config`], [`Td3State`], [`update`], parameter init and export, the
 //!   noise (the only randomness, drawn here so that both backends see the same);
 //! - `fast`: the update in plain Rust with hand-written backward passes (the default backend);
-//! - `kernels`: the single-thread matrix products `fast` uses (AVX2+FMA, scalar fallback);
 //! - `burn_update`: the same update on burn-flex tensors (autodiff, burn's Adam), the reference.
 //!
 //! # Deviations and decisions
@@ -58,17 +57,21 @@
 //!   `fast` backend computes the same update over flat preallocated buffers: hand-written
 //!   backward passes with bias, ReLU and masks fused into the passes, one Adam pass per network
 //!   with the soft target update fused in (`crate::nn::adam`, shared with ACR's fast step),
-//!   everything compiled for AVX2+FMA when the CPU has it (`crate::nn::simd`), and its own
-//!   single-thread matrix kernels (`kernels`, written before the learner linked `gemm`). It measured about 2.1 ms at batch 100 in the quieter runs, and
+//!   everything compiled for AVX2+FMA when the CPU has it (`crate::nn::simd`), and the kit's
+//!   single-thread products (`crate::nn::gemm`). Its first version had hand-written AVX2
+//!   products of its own (`td3::kernels`, written before the learner linked `gemm`), which
+//!   measured about 2.1 ms at batch 100 in the quieter runs, and
 //!   2.15–2.16 ms of on-CPU time in four runs at load averages 4–6 (wall time there was
 //!   3.9–5.4 ms: the thread got about half a core); the floor at burn-flex's best on-CPU matrix
 //!   speed (about 83 GFLOP/s for these shapes) plus Adam is about 2.05 ms. The tests
 //!   hold both backends to each other parameter by parameter, and every behavioural test runs
-//!   on both.
+//!   on both. Those kernels went once the kit's `gemm` (AVX-512 kernels on this machine)
+//!   measured faster at these shapes: alternating the two in one process, 20 updates a turn,
+//!   40 turns, three runs, the `gemm` update took 0.83-0.95x the kernels' time at batch 100
+//!   and 0.85-0.90x at batch 256 (2026-12-21, the machine otherwise idle).
 
 mod burn_update;
 mod fast;
-mod kernels;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -302,8 +305,8 @@ impl FlatMlp {
 /// the tests hold them to each other.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Td3Backend {
-    /// Plain Rust over flat buffers with hand-written backward passes and single-thread
-    /// matrix kernels (`fast`, `kernels`): the default, for speed.
+    /// Plain Rust over flat buffers with hand-written backward passes and the kit's
+    /// single-thread `gemm` products (`fast`): the default, for speed.
     #[default]
     Fast,
     /// burn-flex tensors with autodiff and burn's Adam (`burn_update`): the reference.
