@@ -6,7 +6,7 @@
 //! pool is pinned to one thread (`RAYON_NUM_THREADS=1`, set before burn first runs) and the
 //! process's thread count is printed as a check.
 //!
-//! The encoder + model step is timed on the default path (`learner::repr::fast`, the plain-Rust
+//! The encoder + model step is timed on the default path (`learner/src/repr/fast/`, the plain-Rust
 //! forward and backward, whose matrix products call the `gemm` crate on one thread) and, for
 //! `k` 4, on the burn reference (`StepBackend::Burn`) in the same run. The decoder step is
 //! burn's.

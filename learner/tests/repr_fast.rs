@@ -1,4 +1,4 @@
-//! The plain-Rust encoder + model step (`learner::repr::fast`, the default) against burn's
+//! The plain-Rust encoder + model step (`learner/src/repr/fast/`, the default) against burn's
 //! autodiff (the reference): from the same state, batch and random source (dropout masks,
 //! pairing), the same losses, the same gradient of every parameter, and, step after step,
 //! the same parameters, read back through the representation's own `encode`.

@@ -55,16 +55,16 @@
 //!   are [`FusedAdam`], the kit's fused Adam (`crate::nn::adam`, shared with TD3: PyTorch's
 //!   `AdamW`/`Adam` arithmetic) in one host pass per parameter (see `adam.rs` for why).
 //! - The encoder + model step of the Transformer encoder runs on the plain-Rust path of
-//!   `fast.rs` by default ([`StepBackend::Fast`]); burn's forward and `backward()`
-//!   ([`StepBackend::Burn`]) is the reference it is tested against. Both draw the dropout
-//!   masks and the pairing from the caller's `rng` in the same order and update the same burn
+//!   `fast/` by default ([`StepBackend::Fast`]); burn's forward and `backward()`
+//!   (`reference.rs`, [`StepBackend::Burn`]) is the reference it is tested against. Both draw
+//!   the dropout masks and the pairing (`draws.rs`) from the caller's `rng` in the same order and update the same burn
 //!   parameters and `FusedAdam` moments. The MLP encoder and the decoder step use burn.
 //! - The burn device's global RNG (dropout, initialisation) is seeded from the `seed` given to
 //!   [`Acr::new`]; batches and pairings come from the caller's `rng`.
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::GradientsParams;
-use burn::tensor::{Device, Int, Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 use protocol::snapshot::{DecoderLayout, SnapshotLayout};
 use rand::RngCore;
 
@@ -73,6 +73,7 @@ use super::config::{AcrConfig, PairSource, RangeSource, StateScale};
 use super::decoder::ChunkDecoder;
 use super::encoder::ChunkEncoder;
 use super::fast::{self, HostParams};
+use super::reference;
 use super::models::BisimModels;
 use super::range::LatentRange;
 use super::{
@@ -117,7 +118,7 @@ pub struct Acr {
 /// other. The MLP encoder of the ablation always uses burn.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StepBackend {
-    /// The plain-Rust forward and hand-written backward of `fast.rs` (the default).
+    /// The plain-Rust forward and hand-written backward of `fast/` (the default).
     Fast,
     /// burn's forward and autodiff `backward()`: the reference.
     Burn,
@@ -247,13 +248,13 @@ impl Acr {
             (ChunkEncoder::Transformer(t), StepBackend::Burn) => {
                 let mut host = HostParams::extract(&t, &models);
                 let encoder = ChunkEncoder::Transformer(t);
-                let (m, mut ge, mut gm) = self.burn_grads(&encoder, &models, batch, chunks_j, rng);
+                let (m, mut ge, mut gm) = reference::step_grads(&self.cfg, &self.env, &self.device, &encoder, &models, batch, chunks_j, rng);
                 let grads = host.grads_from_burn(&mut ge, &mut gm);
                 self.adam_host(&mut host, &grads);
                 (m, host.put_back(encoder), host.put_back(models))
             }
             (encoder @ ChunkEncoder::Mlp(_), _) => {
-                let (m, ge, gm) = self.burn_grads(&encoder, &models, batch, chunks_j, rng);
+                let (m, ge, gm) = reference::step_grads(&self.cfg, &self.env, &self.device, &encoder, &models, batch, chunks_j, rng);
                 let encoder = self.encoder_optim.step(self.cfg.encoder_lr, encoder, ge);
                 let models = self.model_optim.step(self.cfg.model_lr, models, gm);
                 (m, encoder, models)
@@ -293,7 +294,16 @@ impl Acr {
             }
             StepBackend::Burn => {
                 let (m, mut ge, mut gm) =
-                    self.burn_grads(self.encoder(), self.models(), batch, chunks_j, rng);
+                    reference::step_grads(
+                        &self.cfg,
+                        &self.env,
+                        &self.device,
+                        self.encoder(),
+                        self.models(),
+                        batch,
+                        chunks_j,
+                        rng,
+                    );
                 (m, host.grads_from_burn(&mut ge, &mut gm))
             }
         };
@@ -351,7 +361,7 @@ impl Acr {
         }
     }
 
-    /// The plain-Rust gradients (`fast.rs`).
+    /// The plain-Rust gradients (`fast/`).
     fn fast_grads(
         &self,
         host: &HostParams,
@@ -365,7 +375,6 @@ impl Acr {
             n: batch.n,
             k: self.cfg.k,
             obs_dim: self.env.obs_dim,
-            act_dim: self.env.act_dim,
             s_t: &batch.s_t,
             s_tk: &batch.s_tk,
             reward: &batch.reward_sum,
@@ -395,92 +404,6 @@ impl Acr {
             };
             optim.step_host(lr, p.id, &mut p.data, g);
         }
-    }
-
-    /// The burn reference: forward on the autodiff device, `backward()`, and the gradients of
-    /// `φ` and of `(P̂, R̂)`. The input was checked by [`Self::check_step_input`].
-    fn burn_grads(
-        &self,
-        encoder: &ChunkEncoder,
-        models: &BisimModels,
-        batch: &ChunkBatch,
-        chunks_j: Option<&[f32]>,
-        rng: &mut dyn RngCore,
-    ) -> (ReprMetrics, GradientsParams, GradientsParams) {
-        let (k, obs_dim, act_dim) = (self.cfg.k, self.env.obs_dim, self.env.act_dim);
-        let n = batch.n;
-        let s_t = self.tensor2(&batch.s_t, [n, obs_dim]); // [n, obs_dim]
-        let s_tk = self.tensor2(&batch.s_tk, [n, obs_dim]); // [n, obs_dim]
-        let reward = self.tensor2(&batch.reward_sum, [n, 1]); // [n, 1]: R_i = R_{s_t}^{c_i}
-        let chunk_i = self.tensor3(&batch.chunk, [n, k, act_dim]); // [n, k, act_dim]
-
-        // c̄_i = E(c_i), c̄_j = E(c_j).
-        let (c_i, c_j) = match chunks_j {
-            None => {
-                let c_i = encoder.forward(chunk_i, Some(&mut *rng)); // [n, latent]
-                let perm: Vec<i64> = fast::cyclic_permutation(n, rng)
-                    .into_iter()
-                    .map(|v| v as i64)
-                    .collect();
-                let idx = Tensor::<1, Int>::from_data(TensorData::new(perm, [n]), &self.device);
-                let c_j = c_i.clone().select(0, idx); // [n, latent]
-                (c_i, c_j)
-            }
-            Some(chunks_j) => {
-                let chunk_j = self.tensor3(chunks_j, [n, k, act_dim]);
-                // One encoder pass over [c_i; c_j]: fewer, larger operations.
-                let both = encoder.forward(Tensor::cat(vec![chunk_i, chunk_j], 0), Some(&mut *rng)); // [2n, latent]
-                (both.clone().narrow(0, 0, n), both.narrow(0, n, n))
-            }
-        };
-
-        // Model inputs [s_t, sg(c̄)] (all stop-gradient, Eq. 3); without the ACB loss, or with
-        // `encoder_prediction_loss`, the model loss trains the encoder too, so c̄_i keeps its
-        // gradient there.
-        let acb = self.cfg.acb_loss;
-        let c_i_in = if acb && !self.cfg.encoder_prediction_loss { c_i.clone().detach() } else { c_i.clone() };
-        let s_ci = Tensor::cat(vec![s_t.clone(), c_i_in], 1); // [n, obs_dim + latent]
-        let p_i = models.transition.forward(s_ci.clone()); // [n, obs_dim]: P̂(s_t, c̄_i)
-        let r_i = models.reward.forward(s_ci); // [n, 1]: R̂(s_t, c̄_i)
-
-        // Model loss (algorithm 1, line 12).
-        let transition_loss = (p_i.clone() - s_tk).square().sum_dim(1).mean(); // [1]
-        let reward_loss = (r_i - reward.clone()).square().mean(); // [1]
-        let mut total = transition_loss.clone() + reward_loss.clone();
-
-        let mut encoder_loss_value = None;
-        let mut mean_d_hat = None;
-        if acb {
-            // Eq. 3: d̂ = |R_i − R̂(s_t, c̄_j)| + γ · W2(P̂(·|s_t, c̄_i), P̂(·|s_t, c̄_j)), a
-            // constant: computed off the tape, with the models' inference copy.
-            let plain = models.valid();
-            let s_cj = Tensor::cat(vec![s_t.inner(), c_j.clone().detach().inner()], 1); // [n, obs_dim + latent]
-            let p_j = plain.transition.forward(s_cj.clone()); // [n, obs_dim]
-            let r_j = plain.reward.forward(s_cj); // [n, 1]
-            let w2 = (p_i.clone().detach().inner() - p_j)
-                .square()
-                .sum_dim(1)
-                .sqrt(); // [n, 1]
-            let d_hat = (reward.inner() - r_j).abs() + w2 * self.cfg.gamma; // [n, 1]
-            mean_d_hat = Some(d_hat.clone().mean().into_scalar::<f32>());
-            // Eq. 2: (‖c̄_i − c̄_j‖₁ − d̂)².
-            let l1 = (c_i - c_j).abs().sum_dim(1); // [n, 1]
-            let encoder_loss = (l1 - d_hat.autodiff()).square().mean(); // [1]
-            total = total + encoder_loss.clone();
-            encoder_loss_value = Some(encoder_loss.into_scalar::<f32>());
-        }
-
-        let mut grads = total.backward();
-        let encoder_grads = GradientsParams::from_module(&mut grads, encoder);
-        let model_grads = GradientsParams::from_grads(grads, models);
-        let metrics = ReprMetrics {
-            encoder_loss: encoder_loss_value,
-            transition_loss: Some(transition_loss.into_scalar::<f32>()),
-            reward_loss: Some(reward_loss.into_scalar::<f32>()),
-            decoder_loss: None,
-            mean_d_hat,
-        };
-        (metrics, encoder_grads, model_grads)
     }
 
     /// `d̂(c_i, c_j | s_t)` of Eq. 3 per row, from the current encoder and models, without

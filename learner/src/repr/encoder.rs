@@ -30,6 +30,7 @@ use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use rand::RngCore;
 
 use super::config::{AcrConfig, EncoderKind};
+use super::draws::dropout_mask;
 
 /// `E_φ`: either network, behind one forward. (One value per representation, so the size
 /// difference between the variants does not matter.)
@@ -74,37 +75,6 @@ fn dropout<const D: usize>(x: Tensor<D>, p: f64, rng: &mut Option<&mut dyn RngCo
     x * mask
 }
 
-/// The inverted-dropout mask of `n` elements (row-major), or `None` when `p ≤ 0` (nothing is
-/// drawn then). Shared with the plain-Rust step (`fast.rs`), which draws the same masks in the
-/// same order.
-pub(crate) fn dropout_mask(n: usize, p: f64, rng: &mut dyn RngCore) -> Option<Vec<f32>> {
-    let mut mask = vec![0.0; n];
-    dropout_mask_into(&mut mask, p, rng).then_some(mask)
-}
-
-/// [`dropout_mask`] into `mask` (every element written); `false`, with nothing drawn or
-/// written, when `p ≤ 0`. Each element is a 16-bit draw kept below `(1 − p)·2¹⁶` and scaled
-/// by `1/(1 − p)`; the draws are the bytes of `⌈n/4⌉` 64-bit words of `rng`, fetched
-/// with `fill_bytes` a block at a time.
-pub(crate) fn dropout_mask_into(mask: &mut [f32], p: f64, rng: &mut dyn RngCore) -> bool {
-    if p <= 0.0 {
-        return false;
-    }
-    let threshold = ((1.0 - p) * 65536.0).round().clamp(1.0, 65536.0) as u32;
-    let scale = 65536.0 / threshold as f32;
-    const BLOCK: usize = 512; // draws per fill: 1 KiB of random bytes
-    let mut bytes = [0u8; 2 * BLOCK];
-    for out in mask.chunks_mut(BLOCK) {
-        // Whole 64-bit words: four draws each, the unused ones of the last word dropped.
-        let len = out.len().div_ceil(4) * 8;
-        rng.fill_bytes(&mut bytes[..len]);
-        for (m, b) in out.iter_mut().zip(bytes.chunks_exact(2)) {
-            let u = u32::from(u16::from_le_bytes([b[0], b[1]]));
-            *m = if u < threshold { scale } else { 0.0 };
-        }
-    }
-    true
-}
 
 /// One pre-LN Transformer block with causal self-attention.
 #[derive(Module, Debug)]
@@ -282,42 +252,6 @@ mod tests {
             .map(|(p, q)| (p - q).abs())
             .fold(0.0f32, f32::max);
         assert!(err < 1e-5, "pruned vs full last block: {err}");
-    }
-
-    /// The mask's draws are the 16-bit quarters of `⌈n/4⌉` successive `next_u64` words (low
-    /// quarter first), whatever the block size of the fills, and no more is drawn.
-    #[test]
-    fn dropout_mask_draws_whole_words_in_order() {
-        for n in [1, 3, 4, 5, 511, 512, 513, 2047, 2049] {
-            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(n as u64);
-            let mut b = a.clone();
-            let mut mask = vec![f32::NAN; n];
-            assert!(dropout_mask_into(&mut mask, 0.3, &mut a));
-            let threshold = (0.7f64 * 65536.0).round() as u32;
-            let scale = 65536.0 / threshold as f32;
-            let expected: Vec<f32> = (0..n.div_ceil(4))
-                .flat_map(|_| {
-                    let w = b.next_u64();
-                    (0..4).map(move |j| u32::from((w >> (16 * j)) as u16))
-                })
-                .take(n)
-                .map(|u| if u < threshold { scale } else { 0.0 })
-                .collect();
-            assert_eq!(mask, expected, "n = {n}");
-            assert_eq!(
-                a.next_u64(),
-                b.next_u64(),
-                "n = {n}: the stream ends in the same place"
-            );
-        }
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let mut untouched = vec![7.0; 5];
-        assert!(!dropout_mask_into(&mut untouched, 0.0, &mut rng));
-        assert_eq!(untouched, vec![7.0; 5]);
-        assert_eq!(
-            rng.next_u64(),
-            rand_chacha::ChaCha8Rng::seed_from_u64(1).next_u64()
-        );
     }
 
     #[test]

@@ -19,8 +19,9 @@
 //! - [`decoder`]: `D_ψ`, the one-sided inverse, squashed into the action bounds.
 //! - [`range`]: the adaptive range `(μ, σ, b)`.
 //! - [`acr`]: the losses (Eq. 2–4), stage-1 pre-training, the periodic update.
-//! - [`fast`]: the plain-Rust forward and backward of the encoder + model step (the default;
-//!   burn's autodiff is the reference it is tested against).
+//! - `reference` and `fast` (private): the encoder + model step twice, burn's autodiff (the
+//!   reference) and the plain-Rust forward and hand-written backward (the default), held to
+//!   each other by `learner/tests/repr_fast.rs`; `draws`: the random draws both take.
 //! - [`adam`]: a fused Adam/AdamW (burn's arithmetic, one host pass per parameter).
 //! - [`identity`]: `k = 1`, `c̄ = a`.
 //! - [`export`]: burn layers → the flat layout of [`protocol::snapshot`].
@@ -35,7 +36,9 @@ pub mod config;
 pub mod decoder;
 pub mod encoder;
 pub mod export;
-pub mod fast;
+mod draws;
+mod fast;
+mod reference;
 pub mod identity;
 pub mod models;
 pub mod range;

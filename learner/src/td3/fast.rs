@@ -8,7 +8,7 @@
 //! one pass per elementwise op, an Adam of ~10 tensor ops per parameter) is as large as the
 //! arithmetic. Here every buffer is allocated once, bias, ReLU and their masks are fused into
 //! the passes that need them, and the actor's backward pass goes through `Q_1` to `z` only.
-//! It computes exactly what `burn_update` computes; the tests check the two against each other.
+//! It computes exactly what `reference` computes; the tests check the two against each other.
 //!
 //! Layouts (all row-major):
 //! - actor: the flat snapshot convention itself, `W1 [obs, h], b1, W2 [h, h], b2, W3 [h, L], b3`;

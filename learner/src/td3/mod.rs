@@ -26,7 +26,7 @@
 //! - this file: [`Td3Config`], [`Td3State`], [`update`], parameter init and export, the
 //!   noise (the only randomness, drawn here so that both backends see the same);
 //! - `fast`: the update in plain Rust with hand-written backward passes (the default backend);
-//! - `burn_update`: the same update on burn-flex tensors (autodiff, burn's Adam), the reference.
+//! - `reference`: the same update on burn-flex tensors (autodiff, burn's Adam), the reference.
 //!
 //! # Deviations and decisions
 //! - The in-chunk step enters the critic as one extra input `i / k ∈ [0, 1)` (scaled so that
@@ -70,7 +70,7 @@
 //!   40 turns, three runs, the `gemm` update took 0.83-0.95x the kernels' time at batch 100
 //!   and 0.85-0.90x at batch 256 (2026-12-21, the machine otherwise idle).
 
-mod burn_update;
+mod reference;
 mod fast;
 
 use rand::{Rng, SeedableRng};
@@ -309,7 +309,7 @@ pub enum Td3Backend {
     /// single-thread `gemm` products (`fast`): the default, for speed.
     #[default]
     Fast,
-    /// burn-flex tensors with autodiff and burn's Adam (`burn_update`): the reference.
+    /// burn-flex tensors with autodiff and burn's Adam (`reference`): the reference.
     Burn,
 }
 
@@ -325,7 +325,7 @@ struct Step {
 
 enum Nets {
     Fast(Box<fast::FastNets>),
-    Burn(Box<burn_update::BurnNets>),
+    Burn(Box<reference::BurnNets>),
 }
 
 impl Nets {
@@ -422,7 +422,7 @@ impl Td3State {
                 &actor,
                 &critics,
             ))),
-            Td3Backend::Burn => Nets::Burn(Box::new(burn_update::BurnNets::new(
+            Td3Backend::Burn => Nets::Burn(Box::new(reference::BurnNets::new(
                 &config, &actor, &critics,
             ))),
         };

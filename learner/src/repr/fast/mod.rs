@@ -1,0 +1,527 @@
+//! The plain-Rust encoder + model step: the forward and hand-written backward of Eq. 2–3 and
+//! the model loss for the causal Transformer `E_φ` and `P̂`, `R̂`, on the host, with the matrix
+//! products and dense layers of the kit ([`crate::nn::gemm()`], [`crate::nn::Dense`]: the
+//! `gemm` crate, the library burn-flex's own matmul calls, on one thread).
+//!
+//! The same function as the burn forward and `backward()` of [`super::reference`] (which
+//! `learner/tests/repr_fast.rs` holds this one to): the same dropout masks drawn from the
+//! same random source in the same order, the same pairing, the same losses and gradients. What
+//! burn spends on its per-operation copies, allocations and autodiff bookkeeping is gone: the
+//! activations live in a reused [`Workspace`], and each element-wise pass (layer norm, softmax,
+//! ReLU, dropout, residuals and their backward) is one loop.
+//!
+//! Parameters and optimiser moments stay where they are (the burn modules and
+//! [`super::adam::FusedAdam`], keyed by parameter id): a step moves the parameters out of the
+//! modules ([`HostParams::take`]; burn hands over its buffers without a copy when nothing else
+//! holds them), computes the gradients here, runs the fused Adam on the host in place and moves
+//! the buffers back ([`HostParams::put_back`]). So `encode`, `decode`, `export_into` and any
+//! save/load of the burn state see exactly what was trained, and a step neither copies nor
+//! allocates the parameters.
+//!
+//! # Deviations and decisions
+//! - Layer norms use burn's `ε = 1e-5` and the biased variance, as `burn::nn::LayerNorm`.
+//! - ReLU's derivative at 0 is 0 and `|x|`'s is `sign(x)` with `sign(0) = 0`, as burn's.
+//! - Sums (layer-norm statistics, losses, column sums) are in `f32` in a fixed order; the
+//!   result differs from burn's in the last bits, which the tests' tolerance covers.
+//!
+//! # Layout
+//! - this file: the step's input and losses ([`StepInput`], [`StepLosses`]), the reused
+//!   buffers ([`Workspace`]), the models `P̂`, `R̂` and the step itself ([`step_grads`]: the
+//!   forward, Eq. 2-3 and the model loss, and their backward);
+//! - `params`: the parameters moved between the burn modules and the host ([`HostParams`]);
+//! - `encoder`: `E_φ`'s forward and backward, with causal attention's own two functions;
+//! - `ops`: the dense layers over the kit, layer norm, ReLU, dropout products and reductions.
+
+mod encoder;
+mod ops;
+mod params;
+
+use std::collections::HashMap;
+
+use rand::RngCore;
+
+use super::draws::cyclic_permutation;
+use crate::nn::{InputGrad, Write, simd};
+use encoder::{encoder_bwd, encoder_fwd};
+use ops::*;
+pub use params::HostParams;
+
+/// One step's batch and settings.
+pub struct StepInput<'a> {
+    pub n: usize,
+    pub k: usize,
+    pub obs_dim: usize,
+    /// `[n, obs_dim]`
+    pub s_t: &'a [f32],
+    /// `[n, obs_dim]`
+    pub s_tk: &'a [f32],
+    /// `[n]`
+    pub reward: &'a [f32],
+    /// `[n, k, act_dim]`
+    pub chunk: &'a [f32],
+    /// `[n, k, act_dim]` for an independent `c_j` batch; `None`: a cyclic permutation of the
+    /// batch, drawn after the encoder's forward (as the burn path does).
+    pub chunk_j: Option<&'a [f32]>,
+    pub gamma: f32,
+    /// Eq. 2 on (`acb_loss`).
+    pub acb: bool,
+    /// The model loss flows into the encoder: `!acb_loss || encoder_prediction_loss`;
+    /// otherwise the models' inputs are stop-gradient.
+    pub model_grad_into_encoder: bool,
+}
+
+/// What the step reports.
+#[derive(Debug, Clone, Default)]
+pub struct StepLosses {
+    pub encoder_loss: Option<f32>,
+    pub transition_loss: f32,
+    pub reward_loss: f32,
+    pub mean_d_hat: Option<f32>,
+}
+
+/// Reused activation buffers, pooled by length: after the first step at a shape, a step
+/// allocates nothing here. A buffer comes back with the contents it was returned with; every
+/// user overwrites (or explicitly clears) what it takes.
+#[derive(Default)]
+pub struct Workspace {
+    free: HashMap<usize, Vec<Vec<f32>>>,
+}
+
+impl Workspace {
+    pub(super) fn get(&mut self, len: usize) -> Vec<f32> {
+        self.free
+            .get_mut(&len)
+            .and_then(Vec::pop)
+            .unwrap_or_else(|| vec![0.0; len])
+    }
+
+    pub(super) fn put(&mut self, v: Vec<f32>) {
+        self.free.entry(v.len()).or_default().push(v);
+    }
+}
+
+/// Saved activations of `P̂` and `R̂` on one input.
+struct ModelCache {
+    xin: Vec<f32>,
+    xhat: Vec<f32>,
+    rstd: Vec<f32>,
+    /// relu(LN(fc_in(x)))
+    r: Vec<f32>,
+    pred: Vec<f32>,
+    y1: Vec<f32>,
+    y2: Vec<f32>,
+    rew: Vec<f32>,
+}
+
+/// `P̂(s_t, c̄)` and `R̂(s_t, c̄)` for `xin = [s_t, c̄]` rows.
+#[inline(always)]
+fn models_fwd(p: &HostParams, xin: Vec<f32>, n: usize, ws: &mut Workspace) -> ModelCache {
+    let lay = &p.layout;
+    let hdim = lay.p_in.dout;
+    let mut z = ws.get(n * hdim);
+    linear_fwd(&xin, n, lay.p_in, p, &mut z);
+    let mut xhat = ws.get(n * hdim);
+    let mut rstd = ws.get(n);
+    let mut r = ws.get(n * hdim);
+    ln_fwd(&z, n, hdim, lay.p_norm, p, &mut xhat, &mut rstd, &mut r);
+    ws.put(z);
+    relu_inplace(&mut r);
+    let mut pred = ws.get(n * lay.p_out.dout);
+    linear_fwd(&r, n, lay.p_out, p, &mut pred);
+    let mut y1 = ws.get(n * lay.r_1.dout);
+    linear_fwd(&xin, n, lay.r_1, p, &mut y1);
+    relu_inplace(&mut y1);
+    let mut y2 = ws.get(n * lay.r_2.dout);
+    linear_fwd(&y1, n, lay.r_2, p, &mut y2);
+    relu_inplace(&mut y2);
+    let mut rew = ws.get(n);
+    linear_fwd(&y2, n, lay.r_3, p, &mut rew);
+    ModelCache {
+        xin,
+        xhat,
+        rstd,
+        r,
+        pred,
+        y1,
+        y2,
+        rew,
+    }
+}
+
+#[inline(always)]
+fn model_input(
+    s_t: &[f32],
+    latent: &[f32],
+    rows: impl Iterator<Item = usize>,
+    obs: usize,
+    lat: usize,
+    ws: &mut Workspace,
+) -> Vec<f32> {
+    let mut xin = ws.get(s_t.len() / obs * (obs + lat));
+    for (s, src) in rows.enumerate() {
+        let dst = &mut xin[s * (obs + lat)..(s + 1) * (obs + lat)];
+        dst[..obs].copy_from_slice(&s_t[s * obs..(s + 1) * obs]);
+        dst[obs..].copy_from_slice(&latent[src * lat..(src + 1) * lat]);
+    }
+    xin
+}
+
+/// The gradients of one encoder + model step (the sum of the encoder loss and the model loss,
+/// as the burn path back-propagates it), into `grads` (one per parameter of `p`; every one is
+/// overwritten, so the buffers can be reused from step to step), and the losses. Dropout masks
+/// and the cyclic permutation come from `rng` in the burn path's order.
+///
+/// On an x86-64 CPU with AVX2 and FMA (the kit's [`simd`]) the step's own loops (not the
+/// `gemm` calls, which choose their own kernels, nor the few helpers that stay out of line,
+/// such as the dropout draws) are compiled a second time for AVX2+FMA and chosen at run time. Rust neither reorders nor fuses
+/// floating-point operations, so both builds do the same arithmetic in the same order and give
+/// the same bits.
+pub fn step_grads(
+    p: &HostParams,
+    inp: &StepInput<'_>,
+    grads: &mut [Vec<f32>],
+    ws: &mut Workspace,
+    rng: &mut dyn RngCore,
+) -> StepLosses {
+    #[cfg(target_arch = "x86_64")]
+    if simd().avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (the kit's detection).
+        return unsafe { step_grads_avx2(p, inp, grads, ws, rng) };
+    }
+    step_grads_impl(p, inp, grads, ws, rng)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn step_grads_avx2(
+    p: &HostParams,
+    inp: &StepInput<'_>,
+    grads: &mut [Vec<f32>],
+    ws: &mut Workspace,
+    rng: &mut dyn RngCore,
+) -> StepLosses {
+    step_grads_impl(p, inp, grads, ws, rng)
+}
+
+#[inline(always)]
+fn step_grads_impl(
+    p: &HostParams,
+    inp: &StepInput<'_>,
+    grads: &mut [Vec<f32>],
+    ws: &mut Workspace,
+    rng: &mut dyn RngCore,
+) -> StepLosses {
+    let lay = &p.layout;
+    let (n, k, obs) = (inp.n, inp.k, inp.obs_dim);
+    let lat = lay.head.dout;
+    // c̄_i = E(c_i), c̄_j = E(c_j): one encoder pass over n or 2n chunks.
+    let (enc, perm) = match inp.chunk_j {
+        None => {
+            let enc = encoder_fwd(p, inp.chunk, n, k, ws, rng);
+            (enc, cyclic_permutation(n, rng))
+        }
+        Some(cj) => {
+            let mut both = ws.get(2 * inp.chunk.len());
+            both[..inp.chunk.len()].copy_from_slice(inp.chunk);
+            both[inp.chunk.len()..].copy_from_slice(cj);
+            let enc = encoder_fwd(p, &both, 2 * n, k, ws, rng);
+            ws.put(both);
+            (enc, (n..2 * n).collect())
+        }
+    };
+    let latent = &enc.latent;
+
+    // Model loss on [s_t, sg(c̄_i)] (without the ACB loss, c̄_i keeps its gradient).
+    let xin = model_input(inp.s_t, latent, 0..n, obs, lat, ws);
+    let mc = models_fwd(p, xin, n, ws);
+    let mut dpred = ws.get(n * obs);
+    let mut transition_loss = 0.0f32;
+    for ((dp, &pr), &t) in dpred.iter_mut().zip(&mc.pred).zip(inp.s_tk) {
+        let e = pr - t;
+        transition_loss += e * e;
+        *dp = 2.0 * e / n as f32;
+    }
+    transition_loss /= n as f32;
+    let mut drew = ws.get(n);
+    let mut reward_loss = 0.0f32;
+    for ((dr, &r), &t) in drew.iter_mut().zip(&mc.rew).zip(inp.reward) {
+        let e = r - t;
+        reward_loss += e * e;
+        *dr = 2.0 * e / n as f32;
+    }
+    reward_loss /= n as f32;
+
+    let mut dlatent = ws.get(enc.rows * lat);
+    dlatent.fill(0.0);
+    let mut encoder_loss = None;
+    let mut mean_d_hat = None;
+    if inp.acb {
+        // Eq. 3: d̂ = |R_i − R̂(s_t, c̄_j)| + γ ‖P̂(s_t, c̄_i) − P̂(s_t, c̄_j)‖₂, a constant.
+        let xj = model_input(inp.s_t, latent, perm.iter().copied(), obs, lat, ws);
+        let mj = models_fwd(p, xj, n, ws);
+        let mut loss = 0.0f32;
+        let mut dsum = 0.0f32;
+        for s in 0..n {
+            let pi = &mc.pred[s * obs..(s + 1) * obs];
+            let pj = &mj.pred[s * obs..(s + 1) * obs];
+            let w2 = pi
+                .iter()
+                .zip(pj)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f32>()
+                .sqrt();
+            let d_hat = (inp.reward[s] - mj.rew[s]).abs() + w2 * inp.gamma;
+            dsum += d_hat;
+            // Eq. 2: (‖c̄_i − c̄_j‖₁ − d̂)²
+            let (ri, rj) = (s, perm[s]);
+            let l1: f32 = (0..lat)
+                .map(|l| (latent[ri * lat + l] - latent[rj * lat + l]).abs())
+                .sum();
+            let e = l1 - d_hat;
+            loss += e * e;
+            let g = 2.0 * e / n as f32;
+            for l in 0..lat {
+                let diff = latent[ri * lat + l] - latent[rj * lat + l];
+                let sg = if diff > 0.0 {
+                    g
+                } else if diff < 0.0 {
+                    -g
+                } else {
+                    0.0
+                };
+                dlatent[ri * lat + l] += sg;
+                dlatent[rj * lat + l] -= sg;
+            }
+        }
+        encoder_loss = Some(loss / n as f32);
+        mean_d_hat = Some(dsum / n as f32);
+        release_models(mj, ws);
+    }
+
+    // Backward of the models.
+    let xdim = obs + lat;
+    let mut dxin = if inp.model_grad_into_encoder {
+        Some(ws.get(n * xdim))
+    } else {
+        None
+    };
+    let mut dr = ws.get(n * lay.p_out.din);
+    linear_bwd(
+        &mc.r,
+        &dpred,
+        n,
+        lay.p_out,
+        p,
+        grads,
+        InputGrad::Into(&mut dr, Write::Overwrite),
+    );
+    relu_bwd(&mut dr, &mc.r);
+    let mut dz = ws.get(n * lay.p_in.dout);
+    ln_bwd(
+        &dr,
+        &mc.xhat,
+        &mc.rstd,
+        n,
+        lay.p_in.dout,
+        lay.p_norm,
+        p,
+        grads,
+        &mut dz,
+        false,
+    );
+    linear_bwd(
+        &mc.xin,
+        &dz,
+        n,
+        lay.p_in,
+        p,
+        grads,
+        InputGrad::maybe(dxin.as_deref_mut(), Write::Overwrite),
+    );
+    let mut dy2 = ws.get(n * lay.r_3.din);
+    linear_bwd(
+        &mc.y2,
+        &drew,
+        n,
+        lay.r_3,
+        p,
+        grads,
+        InputGrad::Into(&mut dy2, Write::Overwrite),
+    );
+    relu_bwd(&mut dy2, &mc.y2);
+    let mut dy1 = ws.get(n * lay.r_2.din);
+    linear_bwd(
+        &mc.y1,
+        &dy2,
+        n,
+        lay.r_2,
+        p,
+        grads,
+        InputGrad::Into(&mut dy1, Write::Overwrite),
+    );
+    relu_bwd(&mut dy1, &mc.y1);
+    linear_bwd(
+        &mc.xin,
+        &dy1,
+        n,
+        lay.r_1,
+        p,
+        grads,
+        InputGrad::maybe(dxin.as_deref_mut(), Write::Accumulate),
+    );
+    if let Some(dx) = dxin {
+        for s in 0..n {
+            axpy(
+                1.0,
+                &dx[s * xdim + obs..(s + 1) * xdim],
+                &mut dlatent[s * lat..(s + 1) * lat],
+            );
+        }
+        ws.put(dx);
+    }
+    for buf in [dpred, drew, dr, dz, dy2, dy1] {
+        ws.put(buf);
+    }
+    release_models(mc, ws);
+
+    encoder_bwd(p, enc, &dlatent, k, grads, ws);
+    ws.put(dlatent);
+    StepLosses {
+        encoder_loss,
+        transition_loss,
+        reward_loss,
+        mean_d_hat,
+    }
+}
+
+#[inline(always)]
+fn release_models(m: ModelCache, ws: &mut Workspace) {
+    for buf in [m.xin, m.xhat, m.rstd, m.r, m.pred, m.y1, m.y2, m.rew] {
+        ws.put(buf);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::Device;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::repr::config::AcrConfig;
+    use crate::repr::encoder::CausalTransformer;
+    use crate::repr::models::BisimModels;
+
+    /// Widths that are not multiples of 8, so every reduction has a tail.
+    fn setup() -> (HostParams, Vec<Vec<f32>>) {
+        let device = Device::flex();
+        let cfg = AcrConfig {
+            k: 3,
+            d_model: 20,
+            d_ff: 36,
+            n_layers: 2,
+            n_heads: 2,
+            dropout: 0.1,
+            model_hidden: 24,
+            ..AcrConfig::default()
+        };
+        let enc = CausalTransformer::new(&cfg, 3, 3, &device);
+        let models = BisimModels::new(5, 3, cfg.model_hidden, &device);
+        let host = HostParams::extract(&enc, &models);
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let n = 7;
+        let data = [n * 5, n * 5, n, n * 3 * 3]
+            .map(|len| (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect());
+        (host, data.into())
+    }
+
+    fn run(
+        host: &HostParams,
+        data: &[Vec<f32>],
+        grads: &mut [Vec<f32>],
+        ws: &mut Workspace,
+        avx2: bool,
+    ) -> (StepLosses, Vec<u64>) {
+        let inp = StepInput {
+            n: 7,
+            k: 3,
+            obs_dim: 5,
+            s_t: &data[0],
+            s_tk: &data[1],
+            reward: &data[2],
+            chunk: &data[3],
+            chunk_j: None,
+            gamma: 0.99,
+            acb: true,
+            model_grad_into_encoder: true,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let losses = if avx2 {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: only called where the CPU has AVX2.
+            unsafe {
+                step_grads_avx2(host, &inp, grads, ws, &mut rng)
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            unreachable!()
+        } else {
+            step_grads_impl(host, &inp, grads, ws, &mut rng)
+        };
+        // Where the random stream ended: both must draw the same amount.
+        (losses, vec![rng.next_u64()])
+    }
+
+    fn bits(losses: &StepLosses, grads: &[Vec<f32>]) -> Vec<u32> {
+        let mut out = vec![
+            losses.encoder_loss.unwrap().to_bits(),
+            losses.transition_loss.to_bits(),
+            losses.reward_loss.to_bits(),
+            losses.mean_d_hat.unwrap().to_bits(),
+        ];
+        out.extend(grads.iter().flatten().map(|g| g.to_bits()));
+        out
+    }
+
+    /// Reused (dirty) workspace buffers and gradient buffers full of NaN give the bits of a
+    /// fresh workspace and zeroed gradients, and the AVX2 build of the step gives the bits of
+    /// the plain one.
+    #[test]
+    fn reused_buffers_and_the_avx2_build_give_the_same_bits() {
+        let (host, data) = setup();
+        let mut ws = Workspace::default();
+        let mut grads = host.zero_grads();
+        let (l, end) = run(&host, &data, &mut grads, &mut ws, false);
+        let reference = bits(&l, &grads);
+        assert!(grads.iter().flatten().all(|g| g.is_finite()));
+        assert!(grads.iter().flatten().any(|g| *g != 0.0));
+
+        for g in &mut grads {
+            g.fill(f32::NAN);
+        }
+        // Every pooled buffer comes back full of NaN: a read before a write would show.
+        assert!(!ws.free.is_empty());
+        for buf in ws.free.values_mut().flatten() {
+            buf.fill(f32::NAN);
+        }
+        let (l, end_again) = run(&host, &data, &mut grads, &mut ws, false);
+        assert_eq!(end, end_again);
+        assert!(
+            bits(&l, &grads) == reference,
+            "reused buffers changed the step"
+        );
+
+        #[cfg(target_arch = "x86_64")]
+        if simd().avx2_fma() {
+            for g in &mut grads {
+                g.fill(f32::NAN);
+            }
+            for buf in ws.free.values_mut().flatten() {
+                buf.fill(f32::NAN);
+            }
+            let (l, end_avx2) = run(&host, &data, &mut grads, &mut ws, true);
+            assert_eq!(end, end_avx2);
+            assert!(bits(&l, &grads) == reference, "the AVX2 build differs");
+        }
+    }
+}
+
