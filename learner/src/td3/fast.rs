@@ -17,7 +17,15 @@
 
 use super::{FlatMlp, Step, Td3Metrics};
 use crate::batch::TransitionBatch;
-use crate::nn::{AdamConfig, Dst, Moments, SoftUpdate, View, Write, gemm, simd};
+use crate::nn::{AdamConfig, Dense, Dst, InputGrad, Moments, SoftUpdate, View, Write, gemm, simd};
+
+/// `x = max(x, 0)`.
+#[inline(always)]
+fn relu(x: &mut [f32]) {
+    for v in x {
+        *v = v.max(0.0);
+    }
+}
 
 /// `row += bias; row = max(row, 0)` for each of `n` rows of width `w` (row stride `ld`).
 #[inline(always)]
@@ -54,41 +62,65 @@ fn relu_mask(g: &mut [f32], h: &[f32]) {
     }
 }
 
-/// Offsets of the actor's parameters in its flat vector.
+/// One dense layer of a flat buffer: its sizes, and the offset of its weight (`[din, dout]`,
+/// row-major), which its bias (`[dout]`) follows.
+#[derive(Clone, Copy, Debug)]
+struct Layer {
+    dense: Dense,
+    w: usize,
+}
+
+impl Layer {
+    /// The layer's weight and bias in `p`.
+    fn params(self, p: &[f32]) -> (&[f32], &[f32]) {
+        let len = self.dense.din * self.dense.dout;
+        p[self.w..self.w + len + self.dense.dout].split_at(len)
+    }
+
+    /// The same, writable (for gradient buffers of the same layout).
+    fn params_mut(self, p: &mut [f32]) -> (&mut [f32], &mut [f32]) {
+        let len = self.dense.din * self.dense.dout;
+        p[self.w..self.w + len + self.dense.dout].split_at_mut(len)
+    }
+}
+
+/// Sizes of the actor and where each weight starts in its flat vector (the snapshot
+/// convention: `W1, b1, W2, b2, W3, b3`, each bias right after its weight).
 #[derive(Clone, Copy, Debug)]
 struct ActorLayout {
     obs: usize,
     h: usize,
     latent: usize,
     w1: usize,
-    b1: usize,
     w2: usize,
-    b2: usize,
     w3: usize,
-    b3: usize,
     len: usize,
 }
 
 impl ActorLayout {
     fn new(obs: usize, h: usize, latent: usize) -> Self {
         let w1 = 0;
-        let b1 = w1 + obs * h;
-        let w2 = b1 + h;
-        let b2 = w2 + h * h;
-        let w3 = b2 + h;
-        let b3 = w3 + h * latent;
+        let w2 = w1 + obs * h + h;
+        let w3 = w2 + h * h + h;
         Self {
             obs,
             h,
             latent,
             w1,
-            b1,
             w2,
-            b2,
             w3,
-            b3,
-            len: b3 + latent,
+            len: w3 + h * latent + latent,
         }
+    }
+
+    /// The three layers: sizes and where each weight starts (its bias follows it).
+    fn layers(&self) -> [Layer; 3] {
+        let (obs, h, l) = (self.obs, self.h, self.latent);
+        [
+            Layer { dense: Dense { din: obs, dout: h }, w: self.w1 },
+            Layer { dense: Dense { din: h, dout: h }, w: self.w2 },
+            Layer { dense: Dense { din: h, dout: l }, w: self.w3 },
+        ]
     }
 }
 
@@ -247,37 +279,18 @@ fn actor_forward(
     u: &mut [f32],
     z: &mut [f32],
 ) {
-    let (obs, h, l) = (al.obs, al.h, al.latent);
-    // [n, obs] · [obs, h] → [n, h]
-    gemm(
-        Dst::at(a1, 0, h),
-        Write::Overwrite,
-        View::rows(states, 0, n, obs, obs),
-        View::rows(p, al.w1, obs, h, h),
-    );
-    bias_relu(a1, 0, n, h, h, &p[al.b1..al.b1 + h]);
-    // [n, h] · [h, h] → [n, h]
-    gemm(
-        Dst::at(a2, 0, h),
-        Write::Overwrite,
-        View::rows(a1, 0, n, h, h),
-        View::rows(p, al.w2, h, h, h),
-    );
-    bias_relu(a2, 0, n, h, h, &p[al.b2..al.b2 + h]);
-    // [n, h] · [h, latent] → [n, latent]
-    gemm(
-        Dst::at(u, 0, l),
-        Write::Overwrite,
-        View::rows(a2, 0, n, h, h),
-        View::rows(p, al.w3, h, l, l),
-    );
-    let b3 = &p[al.b3..al.b3 + l];
-    for r in 0..n {
-        for j in 0..l {
-            let v = u[r * l + j] + b3[j];
-            u[r * l + j] = v;
-            z[r * l + j] = b * v.tanh();
-        }
+    let [l1, l2, l3] = al.layers();
+    // [n, obs] → [n, h] → [n, h] → [n, latent]
+    let (w, bias) = l1.params(p);
+    l1.dense.forward(states, n, w, bias, a1);
+    relu(&mut a1[..n * l1.dense.dout]);
+    let (w, bias) = l2.params(p);
+    l2.dense.forward(a1, n, w, bias, a2);
+    relu(&mut a2[..n * l2.dense.dout]);
+    let (w, bias) = l3.params(p);
+    l3.dense.forward(a2, n, w, bias, u);
+    for (z, &u) in z[..n * l3.dense.dout].iter_mut().zip(&u[..n * l3.dense.dout]) {
+        *z = b * u.tanh();
     }
 }
 
@@ -684,43 +697,22 @@ impl FastNets {
             let t = z / b;
             *dz *= b * (1.0 - t * t);
         }
-        // Actor backward.
+        // Actor backward, layer by layer: dW = xᵀ dy, db = Σ dy, dx = dy Wᵀ ⊙ [x > 0].
         let g = &mut self.actor_grad;
-        gemm(
-            Dst::at(g, al.w3, l),
-            Write::Overwrite,
-            View::transposed(&s.a2, 0, h, n, h),
-            View::rows(&s.dz, 0, n, l, l),
-        );
-        col_sum(&s.dz, 0, n, l, l, &mut g[al.b3..al.b3 + l]);
-        gemm(
-            Dst::at(&mut s.da2, 0, h),
-            Write::Overwrite,
-            View::rows(&s.dz, 0, n, l, l),
-            View::rows(p, al.w3, h, l, l).t(),
-        );
+        let [l1, l2, l3] = al.layers();
+        let (w, _) = l3.params(p);
+        let (dw, db) = l3.params_mut(g);
+        let da2 = InputGrad::Into(&mut s.da2, Write::Overwrite);
+        l3.dense.backward(&s.a2, &s.dz, n, w, dw, db, da2);
         relu_mask(&mut s.da2, &s.a2);
-        gemm(
-            Dst::at(g, al.w2, h),
-            Write::Overwrite,
-            View::transposed(&s.a1, 0, h, n, h),
-            View::rows(&s.da2, 0, n, h, h),
-        );
-        col_sum(&s.da2, 0, n, h, h, &mut g[al.b2..al.b2 + h]);
-        gemm(
-            Dst::at(&mut s.da1, 0, h),
-            Write::Overwrite,
-            View::rows(&s.da2, 0, n, h, h),
-            View::rows(p, al.w2, h, h, h).t(),
-        );
+        let (w, _) = l2.params(p);
+        let (dw, db) = l2.params_mut(g);
+        let da1 = InputGrad::Into(&mut s.da1, Write::Overwrite);
+        l2.dense.backward(&s.a1, &s.da2, n, w, dw, db, da1);
         relu_mask(&mut s.da1, &s.a1);
-        gemm(
-            Dst::at(g, al.w1, h),
-            Write::Overwrite,
-            View::transposed(&batch.s_t, 0, obs, n, obs),
-            View::rows(&s.da1, 0, n, h, h),
-        );
-        col_sum(&s.da1, 0, n, h, h, &mut g[al.b1..al.b1 + h]);
+        let (w, _) = l1.params(p);
+        let (dw, db) = l1.params_mut(g);
+        l1.dense.backward(&batch.s_t, &s.da1, n, w, dw, db, InputGrad::Skip);
         // Adam, and the soft target update θ̄ ← τ θ + (1 − τ) θ̄ in the same pass.
         let actor_target = Some(SoftUpdate {
             target: &mut self.actor_target[..],
