@@ -421,7 +421,7 @@ pub fn markdown(report: &Report, figures: &[(&str, &str)]) -> String {
     md
 }
 
-/// Where [`write`] put the report.
+/// Where [`write()`] put the report.
 #[derive(Debug, Clone)]
 pub struct Written {
     pub markdown: PathBuf,

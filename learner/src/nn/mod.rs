@@ -1,11 +1,11 @@
 //! The numerical kit of the learner's plain-Rust paths (TD3's update in [`crate::td3`], ACR's
 //! encoder + model step in [`crate::repr`]): what both need, in one place.
 //!
-//! - [`simd`]: the one run-time choice of the SIMD build ([`Simd`]), cached; every dispatch
+//! - [`simd`](mod@simd): the one run-time choice of the SIMD build ([`Simd`]), cached; every dispatch
 //!   site of `learner/src` asks it.
 //! - [`adam`]: the one fused Adam / AdamW step ([`Moments::step`]), with the soft target
 //!   update `θ̄ ← τθ + (1 − τ)θ̄` riding in the same pass when asked ([`SoftUpdate`]).
-//! - [`gemm`]: strided matrix views ([`View`], [`Dst`]) and the general product [`gemm()`]
+//! - [`gemm`](mod@gemm): strided matrix views ([`View`], [`Dst`]) and the general product [`gemm()`]
 //!   through the `gemm` crate, with a named [`Write`] mode instead of a flag.
 //! - [`linear`]: a dense layer's forward and backward ([`Dense`]) in burn's `[din, dout]`
 //!   weight layout.

@@ -10,7 +10,7 @@
 //!
 //! [`Simd::Avx512`] is reported where the CPU has AVX-512F (with AVX2 and FMA); no loop here
 //! has an AVX-512 build of its own yet, so it takes the AVX2 one. The `gemm` crate, which the
-//! kit's [`gemm`](super::gemm) wraps, does its own detection and uses AVX-512 kernels there.
+//! kit's [`gemm`](mod@super::gemm) wraps, does its own detection and uses AVX-512 kernels there.
 
 use std::sync::OnceLock;
 
