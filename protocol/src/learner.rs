@@ -714,16 +714,16 @@ impl LearnerEndpoint {
     }
 
     fn track_seq(&mut self, actor: ActorId, seq: u64) {
-        match self.last_seq.insert(actor, seq) {
-            Some(last) if seq > last + 1 => {
-                let missing = seq - last - 1;
-                self.stats.seq_gaps += missing;
-                tracing::error!(actor = %actor, last, seq, missing, "chunks missing from an actor's sequence");
+        let last = self.last_seq.insert(actor, seq);
+        match seq_step(last, seq) {
+            SeqStep::Gap(missing) => {
+                self.stats.seq_gaps = self.stats.seq_gaps.saturating_add(missing);
+                tracing::error!(actor = %actor, ?last, seq, missing, "chunks missing from an actor's sequence");
             }
-            Some(last) if seq <= last => {
-                tracing::warn!(actor = %actor, last, seq, "an actor's chunk sequence restarted");
+            SeqStep::Restart => {
+                tracing::warn!(actor = %actor, ?last, seq, "an actor's chunk sequence restarted");
             }
-            _ => {}
+            SeqStep::First | SeqStep::Next => {}
         }
     }
 
@@ -749,5 +749,52 @@ impl WeightsLoan<'_> {
     /// Publishes it and wakes the actors.
     pub fn send(self) -> Result<(), ProtocolError> {
         self.endpoint.send_weights(self.sample, self.version)
+    }
+}
+
+/// How a chunk's sequence number follows the last one seen from its actor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum SeqStep {
+    /// The actor's first chunk.
+    First,
+    /// `last + 1`.
+    Next,
+    /// Past `last + 1`: this many chunks never arrived.
+    Gap(u64),
+    /// At or below `last`: the actor counts again (a restart).
+    Restart,
+}
+
+/// [`SeqStep`] of `seq` after `last`, for any `u64`s (a sender's `u64::MAX` neither wraps nor
+/// panics).
+fn seq_step(last: Option<u64>, seq: u64) -> SeqStep {
+    match last {
+        None => SeqStep::First,
+        Some(last) if seq <= last => SeqStep::Restart,
+        // seq > last, so seq − last ≥ 1 without overflow.
+        Some(last) => match seq - last - 1 {
+            0 => SeqStep::Next,
+            missing => SeqStep::Gap(missing),
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sequence_steps_hold_at_the_ends_of_u64() {
+        assert_eq!(seq_step(None, 0), SeqStep::First);
+        assert_eq!(seq_step(None, u64::MAX), SeqStep::First);
+        assert_eq!(seq_step(Some(4), 5), SeqStep::Next);
+        assert_eq!(seq_step(Some(4), 8), SeqStep::Gap(3));
+        assert_eq!(seq_step(Some(4), 4), SeqStep::Restart);
+        assert_eq!(seq_step(Some(4), 0), SeqStep::Restart);
+        // A sender at the top of the range: no wrap into a huge gap, no overflow panic.
+        assert_eq!(seq_step(Some(u64::MAX), u64::MAX), SeqStep::Restart);
+        assert_eq!(seq_step(Some(u64::MAX), 0), SeqStep::Restart);
+        assert_eq!(seq_step(Some(u64::MAX - 1), u64::MAX), SeqStep::Next);
+        assert_eq!(seq_step(Some(0), u64::MAX), SeqStep::Gap(u64::MAX - 1));
     }
 }
