@@ -17,6 +17,8 @@
 //! - [`nn`]: the numerical kit of the plain-Rust paths: the run-time SIMD choice, the fused
 //!   Adam, matrix views, `gemm` and dense layers (used by `td3` and `repr`).
 //! - [`frame`]: the one byte format of checkpoints, replay buffers and training states.
+//! - [`files`]: small files written whole (temporary, `fsync`, rename): `config.toml`,
+//!   `summary.json`, the grid's cell records and reports.
 //! - [`grid`]: experiment grids of learner runs (the `acr-grid` binary): run, resume, report.
 //!
 //! The algorithm modules (`repr`, `td3`) do no IPC, no file IO and read no clock.
@@ -24,6 +26,7 @@
 pub mod batch;
 pub mod checks;
 pub mod config;
+pub mod files;
 pub mod frame;
 pub mod grid;
 pub mod nn;

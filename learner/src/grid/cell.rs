@@ -21,7 +21,6 @@
 //! learner (and so by the learner's actors): the lock is free only once every process of the
 //! cell is gone, even when the runner itself was killed and its learner is still shutting down.
 
-use std::io::Write;
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
@@ -259,13 +258,7 @@ impl CellRecord {
     }
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same folder, `fsync`ed and renamed.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let tmp = path.with_extension("tmp");
-    let mut file = std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    file.write_all(bytes).and_then(|_| file.sync_all()).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))
-}
+pub use crate::files::write_atomically;
 
 /// Seconds since the Unix epoch.
 pub fn now_unix() -> f64 {

@@ -87,8 +87,7 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
         None
     };
     let config_path = run_dir.join("config.toml");
-    std::fs::write(&config_path, config.to_toml())
-        .with_context(|| format!("cannot write {}", config_path.display()))?;
+    crate::files::write_atomically(&config_path, config.to_toml().as_bytes())?;
     let metrics = MetricsWriter::open(&metrics_path, config.run.total_env_steps)
         .with_context(|| format!("cannot open {}", metrics_path.display()))?;
     let writer = CheckpointWriter::start(checkpoints.clone()).context("cannot start the checkpoint writer")?;
@@ -169,6 +168,6 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
     metrics.close().with_context(|| format!("cannot finish {}", metrics_path.display()))?;
     supervised?;
     let summary = summary?;
-    std::fs::write(run_dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+    crate::files::write_atomically(&run_dir.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
     Ok(summary)
 }
