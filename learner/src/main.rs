@@ -144,7 +144,15 @@ fn run(args: Args) -> anyhow::Result<()> {
     };
     let config = LearnerConfig::load(&config_path, &args.overrides).context("bad config")?;
     if args.check {
+        // The replay buffers against this machine's memory, before a run would allocate them.
+        let env = protocol::tasks::spec(&config.run.env).context("unknown task")?;
+        let dims = learner::service::trainer::replay_dims(&config, &env)?;
+        let memory = learner::service::memory::ReplayMemory::of(&config, dims);
+        let available = learner::service::memory::available_bytes();
+        memory.check_fits(&config, available).context("bad config")?;
         print!("{}", config.to_toml());
+        // On stderr: stdout stays the resolved TOML alone.
+        eprintln!("{}", memory.describe(available));
         return Ok(());
     }
     let resume = args.resume.is_some();

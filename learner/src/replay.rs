@@ -66,6 +66,18 @@ pub struct ReplayDims {
     pub latent_dim: usize,
 }
 
+impl ReplayDims {
+    /// Bytes a buffer of `capacity` records allocates (every column of [`ChunkReplay::new`]),
+    /// in `u128` so that no configured size overflows it.
+    pub fn bytes(&self, capacity: usize) -> u128 {
+        let Self { k, obs_dim, act_dim, latent_dim } = *self;
+        let floats = (k + 1) * obs_dim + latent_dim + k * act_dim + k + latent_dim;
+        // f32 columns, then k_executed (u32), flags (u8), policy_version and latent_version (u64).
+        let per_record = 4 * floats as u128 + 4 + 1 + 8 + 8;
+        per_record * capacity as u128
+    }
+}
+
 /// The current encoder as [`ChunkReplay::relabel`] calls it: `chunks [m, k, act_dim], m →
 /// latents [m, latent_dim]`.
 pub type Encoder<'a, E> = dyn FnMut(&[f32], usize) -> Result<Vec<f32>, E> + 'a;

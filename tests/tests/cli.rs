@@ -105,6 +105,34 @@ fn learner_check_prints_resolved_config_with_overrides() {
 }
 
 #[test]
+fn learner_check_refuses_replay_buffers_beyond_memory() {
+    let dir = Scratch::new("check-memory");
+    let path = dir.write("good.toml", GOOD);
+    let out = run_in(dir.path(), "learner", &["--config", path.to_str().unwrap(), "--check"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("replay buffers: D_r"), "{}", stderr(&out));
+    // The largest buffer_size the config accepts: about 360 GiB of replay on Pusher.
+    let meminfo = std::fs::read_to_string("/proc/meminfo").unwrap_or_default();
+    let available_kib: u64 = meminfo
+        .lines()
+        .find_map(|l| l.strip_prefix("MemAvailable:"))
+        .and_then(|v| v.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0);
+    if available_kib == 0 || available_kib > 300 << 20 {
+        eprintln!("skipped: MemAvailable unknown or above 300 GiB");
+        return;
+    }
+    let out = run_in(
+        dir.path(),
+        "learner",
+        &["--config", path.to_str().unwrap(), "--check", "--set", "td3.buffer_size=2147483648"],
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(err.contains("td3.buffer_size = 2147483648") && err.contains("available"), "{err}");
+}
+
+#[test]
 fn learner_bad_override_exits_2() {
     let dir = Scratch::new("override");
     let path = dir.write("good.toml", GOOD);

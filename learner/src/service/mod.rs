@@ -27,6 +27,7 @@ pub mod alloc;
 pub mod checkpoint;
 pub mod children;
 pub mod ingest;
+pub mod memory;
 pub mod metrics;
 pub mod shutdown;
 pub mod trainer;

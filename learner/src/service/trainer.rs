@@ -26,6 +26,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use protocol::snapshot::SnapshotLayout;
 use protocol::tasks::EnvSpec;
+
+use super::memory::{self, ReplayMemory};
 use protocol::{ChunkFlags, LayoutId, Phase, RepresentationVersion, WeightsMeta, WeightsVersion};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -128,6 +130,21 @@ fn derive_seed(run_seed: u64, stream: u64) -> u64 {
     x ^ (x >> 31)
 }
 
+/// The sizes of a run's replay records (what [`Trainer::new`] allocates with), without
+/// allocating the buffers: `--check` reports their memory from these.
+pub fn replay_dims(cfg: &LearnerConfig, env: &EnvSpec) -> anyhow::Result<ReplayDims> {
+    let env_dims = EnvDims {
+        obs_dim: env.obs_dim,
+        act_dim: env.act_dim,
+        act_low: env.act_low.clone(),
+        act_high: env.act_high.clone(),
+    };
+    let kind = cfg.run.representation;
+    let repr = repr::build(kind, &cfg.acr, env_dims, 0)
+        .with_context(|| format!("cannot build the {} representation", kind.label()))?;
+    Ok(ReplayDims { k: repr.k(), obs_dim: env.obs_dim, act_dim: env.act_dim, latent_dim: repr.latent_dim() })
+}
+
 impl Trainer {
     /// Builds the representation, TD3 and both buffers for `env`.
     pub fn new(cfg: LearnerConfig, env: EnvSpec) -> anyhow::Result<Self> {
@@ -151,6 +168,10 @@ impl Trainer {
         )
         .context("cannot build TD3")?;
         let replay_dims = ReplayDims { k, obs_dim: env.obs_dim, act_dim: env.act_dim, latent_dim };
+        let memory = ReplayMemory::of(&cfg, replay_dims);
+        let available = memory::available_bytes();
+        memory.check_fits(&cfg, available)?;
+        tracing::info!("{}", memory.describe(available));
         let d_r = ChunkReplay::new(replay_dims, cfg.schedule.random_chunks as usize)
             .context("cannot allocate the random buffer D_r")?;
         let d = ChunkReplay::new(replay_dims, cfg.td3.buffer_chunks(k))
