@@ -3,7 +3,8 @@
 
 use std::io::Write;
 use std::path::Path;
-use std::sync::mpsc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, mpsc};
 use std::thread::JoinHandle;
 
 use serde::Serialize;
@@ -89,34 +90,53 @@ pub struct MetricsLine {
     /// Checkpoints written, and writes that failed, by this learner process.
     pub checkpoints_written: u64,
     pub checkpoint_failures: u64,
+    /// Earlier lines of this learner process that could not be written (a full disk, an I/O
+    /// error): the run goes on, each failure is logged, and this counts them.
+    pub metrics_write_failures: u64,
 }
 
-/// Writes metric lines to `metrics.jsonl` from its own thread.
+/// Writes metric lines to `metrics.jsonl` from its own thread. A line that cannot be written
+/// (a full disk, an I/O error) is counted, logged and cut back out of the file, so the file
+/// holds whole lines only; the run goes on, and the next lines carry the count
+/// ([`MetricsLine::metrics_write_failures`]).
 pub struct MetricsWriter {
     tx: Option<mpsc::Sender<MetricsLine>>,
     thread: Option<JoinHandle<std::io::Result<()>>>,
+    failures: Arc<AtomicU64>,
 }
 
 impl MetricsWriter {
     /// Opens `path` for appending (a resumed run adds to its metrics, it never overwrites them).
     /// Each line is also summarised as a progress line on stderr.
     pub fn open(path: &Path, total_env_steps: u64) -> std::io::Result<Self> {
-        let file = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+        let mut file = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
         let (tx, rx) = mpsc::channel::<MetricsLine>();
+        let failures = Arc::new(AtomicU64::new(0));
+        let counter = failures.clone();
         let thread = std::thread::Builder::new().name("metrics".into()).spawn(move || {
-            let mut out = std::io::BufWriter::new(file);
             let mut last_eval = None;
-            for line in rx {
-                serde_json::to_writer(&mut out, &line)?;
-                out.write_all(b"\n")?;
-                // A line is flushed as soon as it is written, so a person can `tail -f` the run.
-                out.flush()?;
+            let mut bytes = Vec::new();
+            for mut line in rx {
+                line.metrics_write_failures = counter.load(Ordering::Relaxed);
+                bytes.clear();
+                serde_json::to_writer(&mut bytes, &line).map_err(std::io::Error::other)?;
+                bytes.push(b'\n');
+                // One write per line, flushed at once, so a person can `tail -f` the run.
+                if let Err(error) = append_whole(&mut file, &bytes) {
+                    let n = counter.fetch_add(1, Ordering::Relaxed) + 1;
+                    tracing::error!(%error, failures = n, "cannot write a metrics.jsonl line; the run goes on");
+                }
                 last_eval = line.eval_return.or(last_eval);
                 eprintln!("{}", progress_line(&line, total_env_steps, last_eval));
             }
-            out.into_inner().map_err(|e| e.into_error())?.sync_all()
+            // Not fatal either: what was written stays, and the failure is counted.
+            if let Err(error) = file.sync_all() {
+                let n = counter.fetch_add(1, Ordering::Relaxed) + 1;
+                tracing::error!(%error, failures = n, "cannot sync metrics.jsonl at the end");
+            }
+            Ok(())
         })?;
-        Ok(Self { tx: Some(tx), thread: Some(thread) })
+        Ok(Self { tx: Some(tx), thread: Some(thread), failures })
     }
 
     /// A sender for the training thread.
@@ -124,14 +144,30 @@ impl MetricsWriter {
         self.tx.clone().expect("the writer is open")
     }
 
-    /// Flushes and closes the file once every sender is gone.
-    pub fn close(mut self) -> std::io::Result<()> {
+    /// Writes that failed so far.
+    pub fn failures(&self) -> u64 {
+        self.failures.load(Ordering::Relaxed)
+    }
+
+    /// Flushes and closes the file once every sender is gone; returns the writes that failed
+    /// (lines, and the final sync).
+    pub fn close(mut self) -> std::io::Result<u64> {
         self.tx.take();
-        match self.thread.take() {
+        let result = match self.thread.take() {
             Some(thread) => thread.join().unwrap_or_else(|_| Err(std::io::Error::other("metrics thread panicked"))),
             None => Ok(()),
-        }
+        };
+        result.map(|()| self.failures())
     }
+}
+
+/// Appends `bytes` in one `write_all`; on failure cuts the file back to its length before, so
+/// that no torn line stays (where the file can be cut: a device such as `/dev/full` cannot).
+fn append_whole(file: &mut std::fs::File, bytes: &[u8]) -> std::io::Result<()> {
+    let before = file.metadata()?.len();
+    file.write_all(bytes).inspect_err(|_| {
+        let _ = file.set_len(before);
+    })
 }
 
 /// The progress line for long runs: steps, evaluation return, throughput, time left.
@@ -159,4 +195,39 @@ pub fn progress_line(line: &MetricsLine, total_env_steps: u64, last_eval: Option
         line.policy_lag.map_or_else(|| "-".to_string(), |l| format!("{l:.1}")),
         eta,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lines_that_cannot_be_written_are_counted_and_the_writer_goes_on() {
+        // Every write to /dev/full fails with ENOSPC, as on a full disk.
+        let full = Path::new("/dev/full");
+        if !full.exists() {
+            eprintln!("skipped: no /dev/full");
+            return;
+        }
+        let writer = MetricsWriter::open(full, 100).unwrap();
+        let tx = writer.sender();
+        for _ in 0..3 {
+            tx.send(MetricsLine::default()).unwrap();
+        }
+        drop(tx);
+        // Three lines and the final sync.
+        assert_eq!(writer.close().unwrap(), 4);
+
+        // A writable file gets whole lines, each with the failures before it.
+        let path = std::env::temp_dir().join(format!("acr-metrics-{}.jsonl", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        let writer = MetricsWriter::open(&path, 100).unwrap();
+        writer.sender().send(MetricsLine { env_steps: 7, ..MetricsLine::default() }).unwrap();
+        assert_eq!(writer.close().unwrap(), 0);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let line: serde_json::Value = serde_json::from_str(text.trim_end()).unwrap();
+        assert_eq!(line["env_steps"], 7);
+        assert_eq!(line["metrics_write_failures"], 0);
+        std::fs::remove_file(&path).unwrap();
+    }
 }

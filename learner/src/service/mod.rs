@@ -166,7 +166,10 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
     // The actors have been told to shut down by the training thread (or were stopped by
     // `supervise`); only now close the services, so none of them sees a vanished learner.
     ingest.stop();
-    metrics.close().with_context(|| format!("cannot finish {}", metrics_path.display()))?;
+    let lost = metrics.close().with_context(|| format!("cannot finish {}", metrics_path.display()))?;
+    if lost > 0 {
+        tracing::error!(lines = lost, path = %metrics_path.display(), "metrics lines of this run could not be written");
+    }
     supervised?;
     let summary = summary?;
     crate::files::write_atomically(&run_dir.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;

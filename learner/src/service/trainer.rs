@@ -970,6 +970,7 @@ impl Loop {
             actor_restarts: self.io.actor_restarts.load(Ordering::Relaxed),
             checkpoints_written: self.io.checkpoints.as_ref().map_or(0, |c| c.stats.written.load(Ordering::Relaxed)),
             checkpoint_failures: self.io.checkpoints.as_ref().map_or(0, |c| c.stats.failed.load(Ordering::Relaxed)),
+            metrics_write_failures: 0, // set by the metrics thread as it writes the line
         };
         self.last_line = (now, self.env_steps, self.updates);
         let _ = self.io.metrics.send(line);
