@@ -133,6 +133,29 @@ fn learner_check_refuses_replay_buffers_beyond_memory() {
 }
 
 #[test]
+fn a_second_learner_on_a_live_run_folder_is_refused_and_changes_nothing() {
+    let dir = Scratch::new("run-lock");
+    let path = dir.write("good.toml", GOOD);
+    let run_dir = dir.path().join("run");
+    std::fs::create_dir_all(&run_dir).unwrap();
+    // This process holds the run folder's lock, as a live learner does.
+    let held = learner::files::ExclusiveLock::try_acquire(&run_dir.join("learner.lock")).unwrap().unwrap();
+    let pid = std::process::id().to_string();
+    let out = run_in(dir.path(), "learner", &["--config", path.to_str().unwrap(), "--run-dir", run_dir.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("in use by another learner") && stderr(&out).contains(&pid), "{}", stderr(&out));
+    assert!(!run_dir.join("config.toml").exists() && !run_dir.join("metrics.jsonl").exists());
+    // A resume of the live run is refused before it reads or writes anything either.
+    let live_config = format!("# the live run's\n{GOOD}");
+    std::fs::write(run_dir.join("config.toml"), &live_config).unwrap();
+    let out = run_in(dir.path(), "learner", &["--resume", run_dir.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("in use by another learner"), "{}", stderr(&out));
+    assert_eq!(std::fs::read_to_string(run_dir.join("config.toml")).unwrap(), live_config);
+    drop(held);
+}
+
+#[test]
 fn learner_bad_override_exits_2() {
     let dir = Scratch::new("override");
     let path = dir.write("good.toml", GOOD);

@@ -21,7 +21,6 @@
 //! learner (and so by the learner's actors): the lock is free only once every process of the
 //! cell is gone, even when the runner itself was killed and its learner is still shutting down.
 
-use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -259,6 +258,7 @@ impl CellRecord {
 }
 
 pub use crate::files::write_atomically;
+use crate::files::ExclusiveLock;
 
 /// Seconds since the Unix epoch.
 pub fn now_unix() -> f64 {
@@ -380,7 +380,7 @@ pub fn remove_stale_ipc_files(run_name: &str, dirs: &[&Path]) -> usize {
 /// The exclusive lock of a cell folder (see the module docs), released on drop.
 #[derive(Debug)]
 pub struct CellLock {
-    file: std::fs::File,
+    lock: ExclusiveLock,
 }
 
 impl CellLock {
@@ -388,24 +388,7 @@ impl CellLock {
     /// holds it.
     pub fn try_acquire(dir: &Path) -> anyhow::Result<Option<Self>> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create the cell folder {}", dir.display()))?;
-        let path = dir.join(".lock");
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(&path)
-            .with_context(|| format!("cannot open {}", path.display()))?;
-        // SAFETY: flock on a file descriptor this function owns.
-        let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
-        if rc == 0 {
-            return Ok(Some(Self { file }));
-        }
-        let err = std::io::Error::last_os_error();
-        if err.raw_os_error() == Some(libc::EWOULDBLOCK) {
-            Ok(None)
-        } else {
-            Err(err).with_context(|| format!("cannot lock {}", path.display()))
-        }
+        Ok(ExclusiveLock::try_acquire(&dir.join(".lock"))?.ok().map(|lock| Self { lock }))
     }
 
     /// Whether some process holds the lock of the cell in `dir` now.
@@ -418,7 +401,7 @@ impl CellLock {
 
     /// The lock's file descriptor, for a child process to inherit.
     pub fn raw_fd(&self) -> i32 {
-        self.file.as_raw_fd()
+        self.lock.raw_fd()
     }
 }
 

@@ -63,6 +63,15 @@ use trainer::{Summary, Trainer, TrainerIo};
 /// own), installs no signal handler and never exits the process.
 pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shutdown) -> anyhow::Result<Summary> {
     let env = protocol::tasks::spec(&config.run.env).context("unknown task")?;
+    // One learner per run folder: taken before anything in it is read or written, so a second
+    // learner (or a resume of a live run) is refused at once and touches nothing.
+    let _run_lock = if resume && !run_dir.is_dir() {
+        None // resume_point says there is no run
+    } else {
+        std::fs::create_dir_all(&run_dir)
+            .with_context(|| format!("cannot create the run folder {}", run_dir.display()))?;
+        Some(lock_run_dir(&run_dir)?)
+    };
     let metrics_path = run_dir.join("metrics.jsonl");
     let checkpoints = CheckpointDir::new(&run_dir, config.checkpoint.keep as usize);
     let mut trainer = Trainer::new(config.clone(), env.clone())?;
@@ -174,4 +183,16 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
     let summary = summary?;
     crate::files::write_atomically(&run_dir.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
     Ok(summary)
+}
+
+/// The exclusive lock of a run folder (`learner.lock`, holding the learner's pid).
+fn lock_run_dir(run_dir: &std::path::Path) -> anyhow::Result<crate::files::ExclusiveLock> {
+    match crate::files::ExclusiveLock::try_acquire(&run_dir.join("learner.lock"))? {
+        Ok(lock) => Ok(lock),
+        Err(pid) => anyhow::bail!(
+            "the run folder {} is in use by another learner (pid {pid}, from {}): wait for it to end or stop it; nothing was changed",
+            run_dir.display(),
+            run_dir.join("learner.lock").display()
+        ),
+    }
 }
