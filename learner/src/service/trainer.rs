@@ -130,15 +130,20 @@ fn derive_seed(run_seed: u64, stream: u64) -> u64 {
     x ^ (x >> 31)
 }
 
-/// The sizes of a run's replay records (what [`Trainer::new`] allocates with), without
-/// allocating the buffers: `--check` reports their memory from these.
-pub fn replay_dims(cfg: &LearnerConfig, env: &EnvSpec) -> anyhow::Result<ReplayDims> {
-    let env_dims = EnvDims {
+/// The representation's view of a task: its sizes and action box.
+fn env_dims(env: &EnvSpec) -> EnvDims {
+    EnvDims {
         obs_dim: env.obs_dim,
         act_dim: env.act_dim,
         act_low: env.act_low.clone(),
         act_high: env.act_high.clone(),
-    };
+    }
+}
+
+/// The sizes of a run's replay records (what [`Trainer::new`] allocates with), without
+/// allocating the buffers: `--check` reports their memory from these.
+pub fn replay_dims(cfg: &LearnerConfig, env: &EnvSpec) -> anyhow::Result<ReplayDims> {
+    let env_dims = env_dims(env);
     let kind = cfg.run.representation;
     let repr = repr::build(kind, &cfg.acr, env_dims, 0)
         .with_context(|| format!("cannot build the {} representation", kind.label()))?;
@@ -148,12 +153,7 @@ pub fn replay_dims(cfg: &LearnerConfig, env: &EnvSpec) -> anyhow::Result<ReplayD
 impl Trainer {
     /// Builds the representation, TD3 and both buffers for `env`.
     pub fn new(cfg: LearnerConfig, env: EnvSpec) -> anyhow::Result<Self> {
-        let env_dims = EnvDims {
-            obs_dim: env.obs_dim,
-            act_dim: env.act_dim,
-            act_low: env.act_low.clone(),
-            act_high: env.act_high.clone(),
-        };
+        let env_dims = env_dims(&env);
         let seed = cfg.run.seed;
         let kind = cfg.run.representation;
         let repr = repr::build(kind, &cfg.acr, env_dims, derive_seed(seed, 1))
