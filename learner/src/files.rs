@@ -3,7 +3,7 @@
 
 use std::io::{Read, Seek, Write};
 use std::os::fd::AsRawFd;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Context;
 
@@ -23,7 +23,6 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 #[derive(Debug)]
 pub struct ExclusiveLock {
     file: std::fs::File,
-    path: PathBuf,
 }
 
 impl ExclusiveLock {
@@ -53,16 +52,12 @@ impl ExclusiveLock {
             .and_then(|_| file.rewind())
             .and_then(|_| file.write_all(pid.as_bytes()))
             .with_context(|| format!("cannot write {}", path.display()))?;
-        Ok(Ok(Self { file, path: path.to_path_buf() }))
+        Ok(Ok(Self { file }))
     }
 
     /// The lock's file descriptor, for a child process to inherit.
     pub fn raw_fd(&self) -> i32 {
         self.file.as_raw_fd()
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
     }
 }
 

@@ -83,8 +83,7 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
             None => None,
         }
     } else {
-        std::fs::create_dir_all(&run_dir)
-            .with_context(|| format!("cannot create the run folder {}", run_dir.display()))?;
+        // The folder exists: the lock above made it.
         if metrics_path.exists() {
             // A new run never writes over an old one's record.
             anyhow::bail!(
@@ -177,7 +176,7 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
     ingest.stop();
     let lost = metrics.close().with_context(|| format!("cannot finish {}", metrics_path.display()))?;
     if lost > 0 {
-        tracing::error!(lines = lost, path = %metrics_path.display(), "metrics lines of this run could not be written");
+        tracing::error!(failed_writes = lost, path = %metrics_path.display(), "metrics.jsonl writes of this run failed (lines, or the final sync)");
     }
     supervised?;
     let summary = summary?;
