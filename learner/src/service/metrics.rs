@@ -12,7 +12,10 @@ use serde::Serialize;
 use super::trainer::Stage;
 
 /// One line of `metrics.jsonl`. Names follow cleanrl's namespacing in spirit: counters first,
-/// then rates, then losses; `None` fields are left out of the line.
+/// then rates, then losses. A value with nothing to report (no update since the last line, no
+/// evaluation at this line) is left out of the line; a non-finite value (a diverged loss) is
+/// written as the string `"NaN"`, `"inf"` or `"-inf"` (JSON has no number for them, and
+/// `null` would read as "no value"). Counters are always present.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct MetricsLine {
     /// Seconds since the learner started.
@@ -40,8 +43,10 @@ pub struct MetricsLine {
     pub replay_ratio: f64,
     /// Mean, over the chunks received since the last line, of the updates between the weights
     /// an actor acted with and the learner's updates when the chunk arrived.
+    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
     pub policy_lag: Option<f64>,
     /// Largest policy lag since the last line.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub policy_lag_max: Option<u64>,
     /// Environment steps per second since the last line.
     pub env_steps_per_s: f64,
@@ -54,32 +59,42 @@ pub struct MetricsLine {
     pub relabel_ms: f64,
     /// Mean critic loss over the updates since the last line.
     #[serde(rename = "losses/critic")]
+    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
     pub critic_loss: Option<f64>,
     /// Mean actor loss (`−Q_1`) over the actor updates since the last line.
     #[serde(rename = "losses/actor")]
+    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
     pub actor_loss: Option<f64>,
     #[serde(rename = "losses/q1_mean")]
+    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
     pub q1_mean: Option<f64>,
     /// Losses of the newest representation update.
     #[serde(rename = "losses/repr_encoder")]
+    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
     pub repr_encoder_loss: Option<f64>,
     #[serde(rename = "losses/repr_transition")]
+    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
     pub repr_transition_loss: Option<f64>,
     #[serde(rename = "losses/repr_reward")]
+    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
     pub repr_reward_loss: Option<f64>,
     #[serde(rename = "losses/repr_decoder")]
+    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
     pub repr_decoder_loss: Option<f64>,
     /// The range's half-width `b` in use.
     pub b: f64,
     /// `β` of the periodic update's mix.
     pub beta: f64,
     /// Mean undiscounted return of the training episodes that ended since the last line.
+    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
     pub episodic_return: Option<f64>,
     /// Training episodes that ended since the last line.
     pub episodes: u64,
     /// Mean return of the evaluation that finished at this line (`schedule.eval_episodes`
     /// episodes, no exploration noise), and its standard deviation.
+    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
     pub eval_return: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
     pub eval_return_std: Option<f64>,
     /// Messages rejected by validation so far (all reasons).
     pub rejected_messages: u64,
@@ -93,6 +108,17 @@ pub struct MetricsLine {
     /// Earlier lines of this learner process that could not be written (a full disk, an I/O
     /// error): the run goes on, each failure is logged, and this counts them.
     pub metrics_write_failures: u64,
+}
+
+/// An optional float as a JSON number, or as `"NaN"`, `"inf"`, `"-inf"` when it is not finite.
+fn finite_or_text<S: serde::Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+    match v {
+        Some(x) if x.is_finite() => s.serialize_f64(*x),
+        Some(x) if x.is_nan() => s.serialize_str("NaN"),
+        Some(x) if *x > 0.0 => s.serialize_str("inf"),
+        Some(_) => s.serialize_str("-inf"),
+        None => s.serialize_none(),
+    }
 }
 
 /// Writes metric lines to `metrics.jsonl` from its own thread. A line that cannot be written
@@ -229,5 +255,32 @@ mod tests {
         assert_eq!(line["env_steps"], 7);
         assert_eq!(line["metrics_write_failures"], 0);
         std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn absent_values_are_left_out_and_non_finite_ones_are_spelled_out() {
+        let line = MetricsLine {
+            critic_loss: Some(f64::NAN),
+            actor_loss: Some(f64::INFINITY),
+            q1_mean: Some(f64::NEG_INFINITY),
+            repr_encoder_loss: Some(0.25),
+            policy_lag_max: Some(3),
+            ..MetricsLine::default()
+        };
+        let v: serde_json::Value = serde_json::to_value(&line).unwrap();
+        let o = v.as_object().unwrap();
+        assert_eq!(o["losses/critic"], "NaN");
+        assert_eq!(o["losses/actor"], "inf");
+        assert_eq!(o["losses/q1_mean"], "-inf");
+        assert_eq!(o["losses/repr_encoder"], 0.25);
+        assert_eq!(o["policy_lag_max"], 3);
+        for absent in ["eval_return", "eval_return_std", "episodic_return", "policy_lag", "losses/repr_decoder"] {
+            assert!(!o.contains_key(absent), "{absent} is written though absent");
+        }
+        assert!(o.values().all(|x| !x.is_null()), "no null in {v}");
+        // The counters stay, zero or not.
+        for counter in ["env_steps", "updates", "replay_size", "rejected_messages", "metrics_write_failures", "episodes"] {
+            assert_eq!(o[counter], 0, "{counter}");
+        }
     }
 }
