@@ -4,7 +4,9 @@
 //! - `actor --env NAME --rollout zero|random --episodes N --seed S`: the learner-free check mode.
 //!   Runs N episodes of the all-zero or uniform-random policy and prints one JSON line with
 //!   `env`, `policy`, `episodes`, `mean_return`, `std_return`, `mean_episode_length` and
-//!   `env_steps_per_second` (plus `seed` and every episode's `returns`).
+//!   `env_steps_per_second` (plus `seed`, every episode's `returns` and `lengths`).
+//!   `actor --env NAME --policy FILE --episodes N --seed S` does the same with the deterministic
+//!   policy of a `learner export` file (`policy` = `file`).
 //! - `actor --env NAME -n N --run-id ID --actor-id K --seed S [--k K] [--latent-dim L]
 //!   [--policy-hidden 256,256] [--decoder mlp|identity] [--decoder-hidden 256,256]
 //!   [--expl-noise 0.1] [--expl-noise-unit b|one] [--connect-timeout-s 30] [--reconnect-timeout-s 600] [--incarnation 0]`:
@@ -20,7 +22,7 @@ use std::process::ExitCode;
 
 use actors::actor::{self, ActorOptions, ActorPlan, DecoderKind, parse_widths};
 use actors::envs::{self, TASK_NAMES};
-use actors::rollout::{RolloutPolicy, run_rollout};
+use actors::rollout::{RolloutPolicy, run_policy_file, run_rollout};
 use anyhow::{Context, bail};
 use clap::Parser;
 use tracing_subscriber::EnvFilter;
@@ -43,8 +45,15 @@ struct Cli {
     /// Check mode, no learner needed: run --episodes episodes of the all-zero (`zero`) or
     /// uniform-random (`random`) policy and print one JSON line of statistics. Without this
     /// option the actor streams to the learner of --run-id.
-    #[arg(long, value_name = "POLICY")]
+    #[arg(long, value_name = "POLICY", conflicts_with = "policy")]
     rollout: Option<RolloutPolicy>,
+
+    /// Check mode with a trained policy: run --episodes episodes of the deterministic policy in
+    /// FILE (a `learner export` safetensors file; no exploration noise, chunks run open-loop)
+    /// and print the same JSON line as --rollout, with `policy` = `file`. `learner eval` runs
+    /// this.
+    #[arg(long, value_name = "FILE")]
+    policy: Option<std::path::PathBuf>,
 
     /// Episodes to run in check mode.
     #[arg(long, value_name = "N", default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
@@ -171,6 +180,19 @@ fn one_line_clap_error(e: &clap::Error) -> String {
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
+    if let Some(path) = &cli.policy {
+        let what = path.display().to_string();
+        let bytes = std::fs::read(path).with_context(|| format!("cannot read the policy file {what}"))?;
+        let file = protocol::policy_file::PolicyFile::from_bytes(&bytes, &what)?;
+        if let Some(task) = file.meta.get("task").filter(|t| **t != cli.env) {
+            bail!("the policy file {what} was exported from a run on {task}, not {}", cli.env);
+        }
+        tracing::info!(env = %cli.env, policy = %what, episodes = cli.episodes, seed = cli.seed, "evaluation");
+        let report = run_policy_file(&cli.env, &file, cli.episodes, cli.seed)
+            .with_context(|| format!("evaluation of {what} on {}", cli.env))?;
+        println!("{}", serde_json::to_string(&report).context("serialising the evaluation report")?);
+        return Ok(());
+    }
     let Some(policy) = cli.rollout else {
         return run_streaming(cli);
     };

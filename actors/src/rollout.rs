@@ -1,4 +1,5 @@
-//! The learner-free check mode: run N episodes of a fixed policy on one env and summarise them.
+//! The learner-free check mode: run N episodes of a fixed policy (zero, random, or a policy file
+//! of `learner export`) on one env and summarise them.
 //!
 //! Seeding, as a gymnasium loop does it: the first `reset` gets the seed, later resets continue
 //! the env's RNG. The random policy draws from its own ChaCha8 stream, seeded from the same seed
@@ -18,7 +19,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::envs::{self, EnvError};
+use protocol::policy_file::PolicyFile;
+use protocol::snapshot::SnapshotError;
+
+use crate::actor::inference::BatchedPolicy;
+use crate::envs::{self, Env, EnvError};
 
 /// Added to the seed for the random policy's stream, so the policy and the env never share one.
 pub const POLICY_SEED_OFFSET: u64 = 0x9E37_79B9_7F4A_7C15;
@@ -60,7 +65,8 @@ impl FromStr for RolloutPolicy {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RolloutReport {
     pub env: String,
-    pub policy: RolloutPolicy,
+    /// `zero`, `random`, or `file` (a policy exported by `learner export`).
+    pub policy: String,
     pub episodes: u32,
     pub seed: u64,
     pub mean_return: f64,
@@ -69,6 +75,8 @@ pub struct RolloutReport {
     pub env_steps_per_second: f64,
     /// Every episode's return, in order (for checking determinism bit for bit).
     pub returns: Vec<f64>,
+    /// Every episode's length in env steps, in order.
+    pub lengths: Vec<u32>,
 }
 
 /// Runs `episodes` episodes of `policy` on a fresh `env_name`, seeded with `seed`.
@@ -77,11 +85,80 @@ pub fn run_rollout(
     policy: RolloutPolicy,
     episodes: u32,
     seed: u64,
-) -> Result<RolloutReport, EnvError> {
+) -> Result<RolloutReport, RolloutError> {
     let mut env = envs::make(env_name)?;
     let spec = env.spec().clone();
     let mut policy_rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(POLICY_SEED_OFFSET));
-    let mut action = vec![0.0f32; spec.act_dim];
+    let act = |_obs: &[f32], action: &mut [f32]| {
+        match policy {
+            RolloutPolicy::Zero => action.fill(0.0),
+            RolloutPolicy::Random => {
+                for (a, (&low, &high)) in action.iter_mut().zip(spec.act_low.iter().zip(&spec.act_high)) {
+                    *a = policy_rng.random_range(low..=high);
+                }
+            }
+        }
+        Ok::<(), EnvError>(())
+    };
+    episodes_of(env.as_mut(), 1, act, policy.name(), episodes, seed)
+}
+
+/// Runs `episodes` episodes of the deterministic policy in `file` (`learner export`'s) on a
+/// fresh `env_name`, seeded with `seed` as [`run_rollout`] does: at each chunk boundary
+/// `z = b·tanh(π(s))`, `c = D(μ + σ ⊙ z)` (no exploration noise), and the chunk's `k` actions
+/// run open-loop (an episode that ends inside a chunk drops the rest of it). This is what an
+/// actor does in the Evaluate phase, with [`BatchedPolicy`], one env.
+pub fn run_policy_file(env_name: &str, file: &PolicyFile, episodes: u32, seed: u64) -> anyhow::Result<RolloutReport> {
+    let mut env = envs::make(env_name)?;
+    let spec = env.spec().clone();
+    let layout = &file.layout;
+    if (layout.obs_dim, layout.act_dim) != (spec.obs_dim, spec.act_dim) {
+        anyhow::bail!(
+            "the policy was exported for obs_dim {} and act_dim {}, but {} has {} and {}",
+            layout.obs_dim,
+            layout.act_dim,
+            spec.name,
+            spec.obs_dim,
+            spec.act_dim
+        );
+    }
+    let mut policy = BatchedPolicy::new(layout, 1)?;
+    let k = layout.k;
+    let values = &file.values;
+    let act = |obs: &[f32], chunk: &mut [f32]| -> Result<(), SnapshotError> {
+        policy.obs_row_mut(0).copy_from_slice(obs);
+        policy.policy(values, 0, 1)?;
+        policy.decode(values, 0, 1)?;
+        chunk.copy_from_slice(policy.chunk_row(0));
+        Ok(())
+    };
+    Ok(episodes_of(env.as_mut(), k, act, "file", episodes, seed)?)
+}
+
+/// What can stop a rollout: the env, or the policy's forward.
+#[derive(Debug, thiserror::Error)]
+pub enum RolloutError {
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error(transparent)]
+    Policy(#[from] SnapshotError),
+}
+
+/// The episode loop of the check mode: `act(obs, chunk)` fills a chunk of `k` actions at
+/// every chunk boundary; the first reset gets `seed`, later ones continue the env's RNG.
+fn episodes_of<E>(
+    env: &mut dyn Env,
+    k: usize,
+    mut act: impl FnMut(&[f32], &mut [f32]) -> Result<(), E>,
+    policy: &str,
+    episodes: u32,
+    seed: u64,
+) -> Result<RolloutReport, RolloutError>
+where
+    RolloutError: From<E>,
+{
+    let spec = env.spec().clone();
+    let mut chunk = vec![0.0f32; k * spec.act_dim];
     let mut returns = Vec::with_capacity(episodes as usize);
     let mut lengths = Vec::with_capacity(episodes as usize);
     let mut total_steps: u64 = 0;
@@ -91,33 +168,29 @@ pub fn run_rollout(
         env.reset(if episode == 0 { Some(seed) } else { None });
         let mut episode_return = 0.0f64;
         let mut length = 0u32;
-        loop {
-            if policy == RolloutPolicy::Random {
-                for (a, (&low, &high)) in action
-                    .iter_mut()
-                    .zip(spec.act_low.iter().zip(&spec.act_high))
-                {
-                    *a = policy_rng.random_range(low..=high);
+        'episode: loop {
+            act(env.obs(), &mut chunk)?;
+            for action in chunk.chunks_exact(spec.act_dim) {
+                let step = env.step(action)?;
+                episode_return += step.reward as f64;
+                length += 1;
+                if step.terminated || step.truncated {
+                    break 'episode;
                 }
-            }
-            let step = env.step(&action)?;
-            episode_return += step.reward as f64;
-            length += 1;
-            if step.terminated || step.truncated {
-                break;
             }
         }
         total_steps += length as u64;
         returns.push(episode_return);
-        lengths.push(length as f64);
+        lengths.push(length);
     }
     let elapsed = start.elapsed().as_secs_f64();
 
     let (mean_return, std_return) = mean_std(&returns);
-    let (mean_episode_length, _) = mean_std(&lengths);
+    let lengths_f: Vec<f64> = lengths.iter().map(|&l| l as f64).collect();
+    let (mean_episode_length, _) = mean_std(&lengths_f);
     Ok(RolloutReport {
         env: spec.name,
-        policy,
+        policy: policy.to_string(),
         episodes,
         seed,
         mean_return,
@@ -129,6 +202,7 @@ pub fn run_rollout(
             0.0
         },
         returns,
+        lengths,
     })
 }
 

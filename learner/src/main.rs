@@ -1,6 +1,6 @@
 //! `learner --config FILE`: the ACR learner process.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -19,8 +19,12 @@ use learner::service::{Forced, Shutdown};
 /// Ctrl-C (SIGINT) or SIGTERM finishes the run cleanly (final checkpoint, summary marked
 /// stopped_early); a second Ctrl-C stops it at once, without a clean shutdown (exit status 130).
 #[derive(Debug, Parser)]
-#[command(name = "learner", version, about, long_about)]
+#[command(name = "learner", version, about, long_about, args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 struct Args {
+    /// After a run: `export` its policy, or `eval` it. Without one, the learner trains.
+    #[command(subcommand)]
+    command: Option<Command>,
+
     /// The run configuration (TOML). Every field is documented in deploy/configs/README.md
     /// and range-checked; unknown fields are errors. With --resume, default: the run
     /// folder's config.toml.
@@ -47,6 +51,46 @@ struct Args {
     /// stdout, and exit.
     #[arg(long)]
     check: bool,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum Command {
+    /// Writes the policy of a run's checkpoint as a safetensors file: the latent policy, the
+    /// decoder, μ, σ, b and the action bounds (everything an actor acts with), the encoder,
+    /// and with --critics both critics; the layout, task and counters in its metadata
+    /// (protocol::policy_file documents it; python/acr_policy.py loads it). Prints one JSON
+    /// line (output, bytes, checkpoint, task, env_steps, tensors).
+    Export {
+        /// The run folder (e.g. runs/<run.name>).
+        run_dir: PathBuf,
+        /// The checkpoint to export. Default: the run's newest one that reads back whole.
+        #[arg(long, value_name = "FILE")]
+        checkpoint: Option<PathBuf>,
+        /// Where to write the file (replaced whole if it exists).
+        #[arg(short, long, value_name = "FILE")]
+        output: PathBuf,
+        /// Also export both critics (`critic1.{i}.weight`, …; input `(s, z, i/k)`).
+        #[arg(long)]
+        critics: bool,
+    },
+    /// Runs the deterministic policy of a run's checkpoint (no exploration noise) for
+    /// --episodes episodes on its task, in an `actor` process, and prints one JSON line:
+    /// mean_return, std_return, returns, lengths, with the checkpoint and its env steps.
+    Eval {
+        /// The run folder (e.g. runs/<run.name>).
+        run_dir: PathBuf,
+        /// The checkpoint to evaluate. Default: the run's newest one that reads back whole.
+        #[arg(long, value_name = "FILE")]
+        checkpoint: Option<PathBuf>,
+        #[arg(long, value_name = "N", default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
+        episodes: u32,
+        /// The first reset's seed (later resets continue the env's RNG, as gymnasium does).
+        #[arg(long, value_name = "S", default_value_t = 0)]
+        seed: u64,
+        /// The actor binary. Default: $ACR_ACTOR, else `actor` next to this program.
+        #[arg(long, value_name = "PATH")]
+        actor: Option<PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -137,6 +181,13 @@ fn init_tracing() {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
+    match args.command {
+        Some(Command::Export { run_dir, checkpoint, output, critics }) => return export(&run_dir, checkpoint.as_deref(), &output, critics),
+        Some(Command::Eval { run_dir, checkpoint, episodes, seed, actor }) => {
+            return eval(&run_dir, checkpoint.as_deref(), episodes, seed, actor);
+        }
+        None => {}
+    }
     let config_path = match (&args.config, &args.resume) {
         (Some(path), _) => path.clone(),
         (None, Some(dir)) => dir.join("config.toml"),
@@ -164,5 +215,63 @@ fn run(args: Args) -> anyhow::Result<()> {
     handle_signals(shutdown.clone()).context("cannot install the SIGINT/SIGTERM handlers")?;
     let summary = learner::service::run(config, run_dir, resume, shutdown)?;
     println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
+}
+
+fn export(run_dir: &Path, checkpoint: Option<&Path>, output: &Path, critics: bool) -> anyhow::Result<()> {
+    use learner::service::export;
+    let (path, ck) = export::find_checkpoint(run_dir, checkpoint)?;
+    let policy = export::policy_of(&path, &ck, critics)?;
+    let bytes = export::write_policy(&policy, output)?;
+    let line = serde_json::json!({
+        "output": output.display().to_string(),
+        "bytes": bytes,
+        "checkpoint": path.display().to_string(),
+        "task": ck.meta.env,
+        "env_steps": ck.meta.env_steps,
+        "tensors": policy.extra.len() + learner_snapshot_tensors(&policy),
+    });
+    println!("{line}");
+    Ok(())
+}
+
+/// The snapshot's own tensors: two per layer of the policy and the decoder, and five more.
+fn learner_snapshot_tensors(policy: &protocol::policy_file::PolicyFile) -> usize {
+    let layers = policy.layout.policy_mlp().dims.len() - 1 + policy.layout.decoder_mlp().map_or(0, |d| d.dims.len() - 1);
+    2 * layers + 5
+}
+
+fn eval(run_dir: &Path, checkpoint: Option<&Path>, episodes: u32, seed: u64, actor: Option<PathBuf>) -> anyhow::Result<()> {
+    use learner::service::export;
+    let (path, ck) = export::find_checkpoint(run_dir, checkpoint)?;
+    let policy = export::policy_of(&path, &ck, false)?;
+    let actor = match actor.or_else(|| std::env::var_os("ACR_ACTOR").map(PathBuf::from)) {
+        Some(a) => a,
+        None => std::env::current_exe().context("cannot find this program's path")?.with_file_name("actor"),
+    };
+    if !actor.is_file() {
+        anyhow::bail!("the actor binary is not at {}; build it (`cargo build --bins`) or pass --actor", actor.display());
+    }
+    // The policy goes to the actor as a file of its own, removed afterwards.
+    let tmp = std::env::temp_dir().join(format!("acr-eval-{}-{}.safetensors", std::process::id(), ck.meta.seq));
+    export::write_policy(&policy, &tmp)?;
+    let out = std::process::Command::new(&actor)
+        .args(["--env", &ck.meta.env, "--policy"])
+        .arg(&tmp)
+        .args(["--episodes", &episodes.to_string(), "--seed", &seed.to_string()])
+        .stderr(std::process::Stdio::inherit())
+        .output();
+    let _ = std::fs::remove_file(&tmp);
+    let out = out.with_context(|| format!("cannot start {}", actor.display()))?;
+    if !out.status.success() {
+        anyhow::bail!("the evaluation actor failed ({})", out.status);
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut line: serde_json::Value = serde_json::from_str(text.trim())
+        .with_context(|| format!("the actor printed no JSON line: {text:?}"))?;
+    line["checkpoint"] = path.display().to_string().into();
+    line["env_steps"] = ck.meta.env_steps.into();
+    line["representation"] = ck.meta.representation.clone().into();
+    println!("{line}");
     Ok(())
 }

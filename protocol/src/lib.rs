@@ -63,6 +63,7 @@ pub mod ids;
 pub mod learner;
 pub mod messages;
 pub mod names;
+pub mod policy_file;
 pub mod snapshot;
 pub mod tasks;
 pub mod validate;

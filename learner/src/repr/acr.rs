@@ -808,6 +808,10 @@ impl Representation for Acr {
         Ok(())
     }
 
+    fn extra_tensors(&self) -> Vec<protocol::policy_file::NamedTensor> {
+        super::export::named_tensors("encoder", self.encoder())
+    }
+
     fn state_to_bytes(&self) -> Vec<u8> {
         self.write_state()
     }

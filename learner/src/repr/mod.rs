@@ -269,6 +269,12 @@ pub trait Representation {
     /// `snapshot` (laid out by `layout`); the policy section is left to the RL algorithm.
     fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError>;
 
+    /// The representation's networks beyond the snapshot's decoder, as named tensors for
+    /// `learner export` (ACR: the encoder `E_φ`, under `encoder.`). Default: none.
+    fn extra_tensors(&self) -> Vec<protocol::policy_file::NamedTensor> {
+        Vec::new()
+    }
+
     /// The whole training state as bytes, for checkpoints: every parameter, the optimisers'
     /// moments and step counts, and the range (a [`crate::frame`]: versioned and
     /// checksummed).

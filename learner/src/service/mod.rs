@@ -26,6 +26,7 @@
 pub mod alloc;
 pub mod checkpoint;
 pub mod children;
+pub mod export;
 pub mod ingest;
 pub mod memory;
 pub mod metrics;

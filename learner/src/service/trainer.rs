@@ -130,8 +130,19 @@ fn derive_seed(run_seed: u64, stream: u64) -> u64 {
     x ^ (x >> 31)
 }
 
+/// The flat weights snapshot of `layout` (see [`protocol::snapshot`]): the representation's
+/// decoder, range and bounds, and TD3's policy. What the trainer publishes and what
+/// `learner export` writes.
+pub fn snapshot_values(repr: &dyn Representation, td3: &Td3State, layout: &SnapshotLayout) -> anyhow::Result<Vec<f32>> {
+    let mut values = vec![0.0f32; layout.len()];
+    repr.export_into(layout, &mut values).context("cannot export the representation")?;
+    let policy = td3.policy_flat();
+    values[layout.sections().policy].copy_from_slice(&policy.params);
+    Ok(values)
+}
+
 /// The representation's view of a task: its sizes and action box.
-fn env_dims(env: &EnvSpec) -> EnvDims {
+pub(crate) fn env_dims(env: &EnvSpec) -> EnvDims {
     EnvDims {
         obs_dim: env.obs_dim,
         act_dim: env.act_dim,
@@ -792,11 +803,7 @@ impl Loop {
     }
 
     fn publish_weights(&mut self) -> anyhow::Result<()> {
-        let layout = &self.t.layout;
-        let mut values = vec![0.0f32; layout.len()];
-        self.t.repr.export_into(layout, &mut values).context("cannot export the representation")?;
-        let policy = self.t.td3.policy_flat();
-        values[layout.sections().policy].copy_from_slice(&policy.params);
+        let values = snapshot_values(self.t.repr.as_ref(), &self.t.td3, &self.t.layout)?;
         self.weights_version += 1;
         let meta = WeightsMeta {
             weights_version: WeightsVersion(self.weights_version),

@@ -1,0 +1,112 @@
+//! A run's policy out of its checkpoint (`learner export`, `learner eval`): the weights
+//! snapshot the actors act with, as the safetensors file of [`protocol::policy_file`], with the
+//! encoder (and, when asked, the critics) carried along.
+//!
+//! The networks are rebuilt from the checkpoint's own resolved config and loaded from its
+//! states; the replay buffers are read (they are in the same file) but never allocated anew.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use protocol::policy_file::{NamedTensor, PolicyFile};
+
+use super::checkpoint::{Checkpoint, CheckpointDir};
+use super::trainer::{env_dims, snapshot_values};
+use crate::config::LearnerConfig;
+use crate::repr;
+use crate::td3::Td3State;
+
+/// The checkpoint `learner export` and `learner eval` read: `checkpoint` when given, else the
+/// newest one of `run_dir/checkpoints/` that reads back whole.
+pub fn find_checkpoint(run_dir: &Path, checkpoint: Option<&Path>) -> anyhow::Result<(PathBuf, Checkpoint)> {
+    if let Some(path) = checkpoint {
+        let c = Checkpoint::read(path).with_context(|| format!("cannot read the checkpoint {}", path.display()))?;
+        return Ok((path.to_path_buf(), c));
+    }
+    if !run_dir.is_dir() {
+        bail!("no run folder at {}", run_dir.display());
+    }
+    let dir = CheckpointDir::new(run_dir, 1);
+    let outcome = dir
+        .load_latest()
+        .with_context(|| format!("cannot list the checkpoints in {}", dir.path().display()))?;
+    match outcome.found {
+        Some(found) => Ok(found),
+        None if outcome.refused.is_empty() => {
+            bail!("the run in {} has no checkpoint yet (checkpoint.interval_env_steps sets how often one is written)", run_dir.display())
+        }
+        None => bail!(
+            "no checkpoint of the run in {} reads back whole; the newest refusal: {}",
+            run_dir.display(),
+            outcome.refused[0]
+        ),
+    }
+}
+
+/// The policy of `checkpoint` (found by [`find_checkpoint`]) as a [`PolicyFile`]; with
+/// `critics`, both critics go along as `critic1.{i}.weight`, … (input `(s, z, i/k)`, the
+/// snapshot's weight convention).
+pub fn policy_of(path: &Path, checkpoint: &Checkpoint, critics: bool) -> anyhow::Result<PolicyFile> {
+    let m = &checkpoint.meta;
+    if !m.stage1_done {
+        bail!(
+            "the checkpoint {} was written during stage 1 (at {} env steps): there is no trained policy in it yet",
+            path.display(),
+            m.env_steps
+        );
+    }
+    let cfg = LearnerConfig::from_toml(&checkpoint.config, &[], path)
+        .with_context(|| format!("the config stored in {}", path.display()))?;
+    let env = protocol::tasks::spec(&cfg.run.env).context("the checkpoint's task")?;
+    let kind = cfg.run.representation;
+    let mut repr = repr::build(kind, &cfg.acr, env_dims(&env), 0)
+        .with_context(|| format!("cannot build the {} representation", kind.label()))?;
+    let repr_bytes = checkpoint.repr.as_deref().context("the checkpoint has no representation state after stage 1")?;
+    repr.load_state(repr_bytes).context("the checkpoint's representation state")?;
+    let td3_bytes = checkpoint.td3.as_deref().context("the checkpoint has no TD3 state after stage 1")?;
+    let td3 = Td3State::from_bytes(td3_bytes).context("the checkpoint's TD3 state")?;
+    let layout = repr.snapshot_layout(&[cfg.td3.hidden, cfg.td3.hidden]);
+    let values = snapshot_values(repr.as_ref(), &td3, &layout)?;
+
+    let mut meta = BTreeMap::new();
+    let file_name = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
+    for (key, value) in [
+        ("task", m.env.clone()),
+        ("representation", m.representation.clone()),
+        ("run_name", cfg.run.name.clone()),
+        ("checkpoint", file_name),
+        ("checkpoint_seq", m.seq.to_string()),
+        ("env_steps", m.env_steps.to_string()),
+        ("updates", m.updates.to_string()),
+        ("weights_version", m.weights_version.to_string()),
+        ("representation_version", m.representation_version.to_string()),
+        ("run_complete", m.complete.to_string()),
+        ("learner_version", env!("CARGO_PKG_VERSION").to_string()),
+        ("config", checkpoint.config.clone()),
+    ] {
+        meta.insert(key.to_string(), value);
+    }
+    let mut extra = repr.extra_tensors();
+    if critics {
+        meta.insert("critic_input".to_string(), "obs,z,i/k".to_string());
+        for c in 0..2 {
+            let flat = td3.critic_flat(c);
+            for l in 0..flat.n_layers() {
+                let (w, b) = flat.layer(l);
+                let (d_in, d_out) = (flat.dims[l], flat.dims[l + 1]);
+                let name = format!("critic{}.{l}", c + 1);
+                extra.push(NamedTensor { name: format!("{name}.weight"), shape: vec![d_in, d_out], values: w.to_vec() });
+                extra.push(NamedTensor { name: format!("{name}.bias"), shape: vec![d_out], values: b.to_vec() });
+            }
+        }
+    }
+    Ok(PolicyFile { layout, values, meta, extra })
+}
+
+/// Writes `policy` to `out` whole (a temporary beside it, then a rename).
+pub fn write_policy(policy: &PolicyFile, out: &Path) -> anyhow::Result<u64> {
+    let bytes = policy.to_bytes(&out.display().to_string())?;
+    crate::files::write_atomically(out, &bytes).with_context(|| format!("cannot write {}", out.display()))?;
+    Ok(bytes.len() as u64)
+}

@@ -1,0 +1,228 @@
+//! A trained policy leaves the system (issue 18): `learner export` writes a run's checkpoint as
+//! a safetensors file, `learner eval` runs it on its task, and the Python module
+//! `python/acr_policy.py` computes the same actions from the file as the Rust forward.
+//!
+//! One tiny real run (learner + two actors) makes the checkpoint. The Python part needs numpy
+//! and safetensors in the shared environment of `deploy/python-env.sh`; where that cannot be
+//! made it is skipped with a message, unless `ACR_REQUIRE_PYTHON=1` (CI sets it) makes that
+//! a failure.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use acr_tests::{Scratch, run_in, stderr, stdout, unique_name};
+use protocol::policy_file::PolicyFile;
+use protocol::snapshot::{DecoderLayout, ForwardScratch, Snapshot, SnapshotLayout};
+use serde_json::Value;
+
+fn tiny_config(name: &str) -> String {
+    format!(
+        r#"
+[run]
+name = "{name}"
+env = "reacher-vertical"
+seed = 5
+total_env_steps = 2400
+representation = "acr"
+
+[actors]
+processes = 2
+envs_per_actor = 1
+
+[schedule]
+random_chunks = 200
+publish_interval = 20
+eval_interval = 100000
+eval_episodes = 1
+max_lead_steps = 200
+metrics_interval_s = 0.5
+
+[acr]
+pretrain_encoder_steps = 20
+pretrain_decoder_steps = 20
+range_batch_size = 200
+d_model = 16
+d_ff = 32
+model_hidden = 32
+decoder_hidden = 32
+update_interval = 200
+
+[td3]
+hidden = 32
+batch_size = 32
+buffer_size = 10000
+
+[checkpoint]
+interval_updates = 200
+keep = 3
+"#
+    )
+}
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+/// The shared Python environment's interpreter, or `None` (after saying why) where it cannot
+/// be made and Python is not required.
+fn python() -> Option<PathBuf> {
+    let out = Command::new("bash").arg(repo_root().join("deploy/python-env.sh")).output().expect("bash runs");
+    if out.status.success() {
+        let venv = String::from_utf8_lossy(&out.stdout).trim().to_string();
+        return Some(PathBuf::from(venv).join("bin/python"));
+    }
+    let why = format!("deploy/python-env.sh failed:\n{}", stderr(&out));
+    if std::env::var("ACR_REQUIRE_PYTHON").is_ok_and(|v| v == "1") {
+        panic!("{why}");
+    }
+    eprintln!("SKIPPED the Python half of this test (set ACR_REQUIRE_PYTHON=1 to fail instead): {why}");
+    None
+}
+
+/// Deterministic states spread over `[-3, 3]`.
+fn states(n: usize, obs_dim: usize) -> Vec<f32> {
+    (0..n * obs_dim).map(|i| 3.0 * ((i as f32 * 0.618_034).fract() * 2.0 - 1.0)).collect()
+}
+
+/// The Rust actor's chunks for `obs` (`protocol::snapshot`'s forward, which the actor's
+/// batched forward is held to bit for bit): `[n, k, act_dim]`.
+fn rust_chunks(file: &PolicyFile, obs: &[f32], n: usize) -> Vec<f32> {
+    let l = &file.layout;
+    let snap = Snapshot::new(l, &file.values).unwrap();
+    let mut scratch = ForwardScratch::new(l, n);
+    let mut z = vec![0.0; n * l.latent_dim];
+    snap.policy(obs, n, &mut scratch, &mut z).unwrap();
+    snap.latent_from_z(&mut z);
+    let mut chunks = vec![0.0; n * l.k * l.act_dim];
+    snap.decode(&z, n, &mut scratch, &mut chunks).unwrap();
+    chunks
+}
+
+fn write_f32(path: &Path, values: &[f32]) {
+    std::fs::write(path, values.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()).unwrap();
+}
+
+fn read_f32(path: &Path) -> Vec<f32> {
+    std::fs::read(path).unwrap().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+}
+
+/// Python's chunks for `obs` from the file at `policy`, through `python/acr_policy.py`.
+fn python_chunks(python: &Path, policy: &Path, obs: &[f32], dir: &Path) -> Vec<f32> {
+    let (obs_path, out_path) = (dir.join("obs.f32"), dir.join("chunks.f32"));
+    write_f32(&obs_path, obs);
+    let out = Command::new(python)
+        .arg(repo_root().join("python/acr_policy.py"))
+        .args([policy, &obs_path, &out_path])
+        .output()
+        .expect("python starts");
+    assert!(out.status.success(), "acr_policy.py failed:\n{}", stderr(&out));
+    read_f32(&out_path)
+}
+
+fn assert_close(python: &[f32], rust: &[f32], what: &str) {
+    assert_eq!(python.len(), rust.len(), "{what}: lengths");
+    let worst = python.iter().zip(rust).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst <= 1e-5, "{what}: Python and Rust actions differ by up to {worst}");
+}
+
+#[test]
+fn python_computes_the_rust_actions_for_both_decoders() {
+    let Some(python) = python() else { return };
+    let dir = Scratch::new("export-py");
+    for (decoder, k, latent_dim) in [(DecoderLayout::Mlp { hidden: vec![24, 16] }, 4, 3), (DecoderLayout::Identity, 2, 6)] {
+        let layout = SnapshotLayout { obs_dim: 11, act_dim: 3, k, latent_dim, policy_hidden: vec![32, 20], decoder };
+        let s = layout.sections();
+        let mut values: Vec<f32> = (0..layout.len()).map(|i| 0.4 * ((i as f32 * 1.37).sin())).collect();
+        values[s.sigma.clone()].iter_mut().for_each(|v| *v = v.abs() + 0.5);
+        values[s.b] = 1.7;
+        values[s.act_low.clone()].copy_from_slice(&[-1.0, -2.0, -0.5]);
+        values[s.act_high.clone()].copy_from_slice(&[1.0, 2.0, 0.25]);
+        let file = PolicyFile { layout, values, meta: Default::default(), extra: Vec::new() };
+        let path = dir.path().join("synthetic.safetensors");
+        std::fs::write(&path, file.to_bytes("synthetic").unwrap()).unwrap();
+        let obs = states(64, 11);
+        let rust = rust_chunks(&file, &obs, 64);
+        assert_close(&python_chunks(&python, &path, &obs, dir.path()), &rust, &format!("{:?}", file.layout.decoder));
+    }
+}
+
+#[test]
+fn a_trained_run_exports_evaluates_and_loads_in_python() {
+    let dir = Scratch::new("export");
+    let name = unique_name("export");
+    let config = dir.write("run.toml", &tiny_config(&name));
+    let run_dir = dir.path().join("run");
+    let (cfg, rd) = (config.to_str().unwrap(), run_dir.to_str().unwrap());
+
+    // Before the run: the folder does not exist, nothing to export.
+    let out = run_in(dir.path(), "learner", &["export", rd, "-o", "x.safetensors"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("no run folder at"), "{}", stderr(&out));
+
+    let out = run_in(dir.path(), "learner", &["--config", cfg, "--run-dir", rd]);
+    assert!(out.status.success(), "learner failed:\n{}", stderr(&out));
+
+    // Export, critics included.
+    let policy_path = dir.path().join("policy.safetensors");
+    let pp = policy_path.to_str().unwrap();
+    let out = run_in(dir.path(), "learner", &["export", rd, "-o", pp, "--critics"]);
+    assert!(out.status.success(), "export failed:\n{}", stderr(&out));
+    let line: Value = serde_json::from_str(stdout(&out).trim()).expect("one JSON line");
+    assert_eq!(line["task"], "reacher-vertical");
+    assert_eq!(line["bytes"].as_u64(), Some(std::fs::metadata(&policy_path).unwrap().len()));
+    let checkpoint = PathBuf::from(line["checkpoint"].as_str().unwrap());
+    assert!(checkpoint.starts_with(run_dir.join("checkpoints")), "{checkpoint:?}");
+
+    let file = PolicyFile::from_bytes(&std::fs::read(&policy_path).unwrap(), pp).unwrap();
+    let l = &file.layout;
+    let spec = protocol::tasks::spec("reacher-vertical").unwrap();
+    assert_eq!((l.obs_dim, l.act_dim, l.k, l.latent_dim), (spec.obs_dim, spec.act_dim, 4, spec.act_dim), "k 4, latent = act_dim");
+    assert_eq!(l.policy_hidden, [32, 32]);
+    assert_eq!(l.decoder, DecoderLayout::Mlp { hidden: vec![32, 32] });
+    assert_eq!(file.meta["task"], "reacher-vertical");
+    assert_eq!(file.meta["representation"], "acr");
+    assert!(file.meta["config"].contains(&name), "the resolved config goes along");
+    let names: Vec<&str> = file.extra.iter().map(|t| t.name.as_str()).collect();
+    assert!(names.iter().any(|n| n.starts_with("encoder.")), "{names:?}");
+    for c in ["critic1", "critic2"] {
+        assert!(names.contains(&format!("{c}.0.weight").as_str()) && names.contains(&format!("{c}.2.bias").as_str()), "{names:?}");
+    }
+    // The exported weights are the checkpoint's trained ones, not a fresh initialisation: the
+    // range was recomputed from data (σ is not the initial 1).
+    assert!(file.values[l.sections().sigma].iter().any(|&s| s != 1.0), "σ is still the initial range");
+
+    // Eval: one JSON line, deterministic for a seed, the same as the actor's check mode on
+    // the exported file.
+    let eval = |seed: &str| {
+        let out = run_in(dir.path(), "learner", &["eval", rd, "--episodes", "2", "--seed", seed]);
+        assert!(out.status.success(), "eval failed:\n{}", stderr(&out));
+        serde_json::from_str::<Value>(stdout(&out).trim()).expect("one JSON line")
+    };
+    let (first, again, other) = (eval("3"), eval("3"), eval("4"));
+    assert_eq!(first["policy"], "file");
+    assert_eq!(first["episodes"], 2);
+    assert_eq!(first["returns"].as_array().unwrap().len(), 2);
+    let t = spec.max_episode_steps;
+    assert_eq!(first["lengths"], serde_json::json!([t, t]), "reacher-vertical episodes run to the time limit");
+    assert_eq!(first["returns"], again["returns"]);
+    assert_ne!(first["returns"], other["returns"]);
+    assert_eq!(first["checkpoint"].as_str(), Some(checkpoint.to_str().unwrap()));
+    let out = run_in(dir.path(), "actor", &["--env", "reacher-vertical", "--policy", pp, "--episodes", "2", "--seed", "3"]);
+    assert!(out.status.success(), "actor --policy failed:\n{}", stderr(&out));
+    let direct: Value = serde_json::from_str(stdout(&out).trim()).unwrap();
+    assert_eq!(direct["returns"], first["returns"]);
+    // The wrong task for the file, and a checkpoint that is not one.
+    let out = run_in(dir.path(), "actor", &["--env", "pusher", "--policy", pp, "--episodes", "1"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("was exported from a run on reacher-vertical, not pusher"), "{}", stderr(&out));
+    let bogus = dir.write("bogus.acrck", "not a checkpoint");
+    let out = run_in(dir.path(), "learner", &["eval", rd, "--checkpoint", bogus.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("cannot read the checkpoint"), "{}", stderr(&out));
+
+    // Python computes the same actions from the file.
+    if let Some(python) = python() {
+        let obs = states(32, l.obs_dim);
+        assert_close(&python_chunks(&python, &policy_path, &obs, dir.path()), &rust_chunks(&file, &obs, 32), "trained policy");
+    }
+}
