@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The one Python environment of the tests that need Python packages (the exported policy's
-# module python/acr_policy.py: numpy and safetensors). Made once per machine (or CI run) and
+# module python/acr_policy.py: numpy and safetensors; the TensorBoard check: tensorboard). Made once per machine (or CI run) and
 # shared: parallel callers wait on a lock, later ones find it ready. Prints its folder.
 #
 #   deploy/python-env.sh            # ${ACR_PY_VENV:-$target/acr-py-venv}
@@ -10,8 +10,8 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 target=${CARGO_TARGET_DIR:-$PWD/target}
 venv=${ACR_PY_VENV:-$target/acr-py-venv}
-packages=(numpy safetensors)
-check() { "$venv/bin/python" -c 'import numpy, safetensors' 2>/dev/null; }
+packages=(numpy safetensors tensorboard)
+check() { "$venv/bin/python" -c 'import numpy, safetensors, tensorboard' 2>/dev/null; }
 mkdir -p "$(dirname "$venv")"
 exec 9>"$venv.lock"
 flock 9

@@ -221,8 +221,49 @@ fn a_trained_run_exports_evaluates_and_loads_in_python() {
     assert!(stderr(&out).contains("cannot read the checkpoint"), "{}", stderr(&out));
 
     // Python computes the same actions from the file.
-    if let Some(python) = python() {
-        let obs = states(32, l.obs_dim);
-        assert_close(&python_chunks(&python, &policy_path, &obs, dir.path()), &rust_chunks(&file, &obs, 32), "trained policy");
+    let Some(python) = python() else { return };
+    let obs = states(32, l.obs_dim);
+    assert_close(&python_chunks(&python, &policy_path, &obs, dir.path()), &rust_chunks(&file, &obs, 32), "trained policy");
+
+    // TensorBoard reads the run's event files (runs/<name>/tb/) with the metrics.jsonl values.
+    let script = r#"
+import json, sys
+from tensorboard.backend.event_processing import event_accumulator
+ea = event_accumulator.EventAccumulator(sys.argv[1], size_guidance={"scalars": 0})
+ea.Reload()
+print(json.dumps({t: [[e.step, e.value] for e in ea.Scalars(t)] for t in ea.Tags()["scalars"]}))
+"#;
+    let out = Command::new(&python).args(["-c", script]).arg(run_dir.join("tb")).output().unwrap();
+    assert!(out.status.success(), "tensorboard could not read the events:\n{}", stderr(&out));
+    let tb: Value = serde_json::from_str(stdout(&out).trim()).unwrap();
+    let metrics: Vec<Value> = std::fs::read_to_string(run_dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let points = |tag: &str| -> Vec<(u64, f64)> {
+        tb[tag].as_array().unwrap_or_else(|| panic!("no {tag} in {tb}")).iter().map(|p| (p[0].as_u64().unwrap(), p[1].as_f64().unwrap())).collect()
+    };
+    for tag in ["charts/episodic_return", "losses/qf_loss", "losses/actor_loss", "losses/repr_decoder", "charts/replay_ratio"] {
+        assert!(!points(tag).is_empty(), "{tag} has no points");
+    }
+    // TensorBoard keeps one value per tag and step: of the lines with equal env steps (a stage
+    // change) it shows one.
+    let mut steps: Vec<u64> = metrics.iter().map(|m| m["env_steps"].as_u64().unwrap()).collect();
+    steps.dedup();
+    let sps = points("charts/SPS");
+    assert_eq!(sps.iter().map(|p| p.0).collect::<Vec<_>>(), steps, "one event per metrics line, step = env steps");
+    for (step, v) in &sps {
+        let matches = metrics.iter().any(|m| {
+            let want = m["env_steps_per_s"].as_f64().unwrap();
+            m["env_steps"] == *step && (v - want).abs() <= 1e-3 * want.abs().max(1.0)
+        });
+        assert!(matches, "SPS {v} at step {step} is no metrics line's");
+    }
+    let evals: Vec<(u64, f64)> = metrics.iter().filter_map(|m| Some((m["env_steps"].as_u64()?, m["eval_return"].as_f64()?))).collect();
+    let tb_evals = points("charts/eval_return");
+    assert_eq!(tb_evals.len(), evals.len());
+    for (a, b) in tb_evals.iter().zip(&evals) {
+        assert!(a.0 == b.0 && (a.1 - b.1).abs() < 1e-4 * b.1.abs().max(1.0), "{a:?} vs {b:?}");
     }
 }

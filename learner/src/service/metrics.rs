@@ -9,6 +9,7 @@ use std::thread::JoinHandle;
 
 use serde::Serialize;
 
+use super::tensorboard::{EventWriter, scalars};
 use super::trainer::Stage;
 
 /// One line of `metrics.jsonl`. Names follow cleanrl's namespacing in spirit: counters first,
@@ -133,9 +134,19 @@ pub struct MetricsWriter {
 
 impl MetricsWriter {
     /// Opens `path` for appending (a resumed run adds to its metrics, it never overwrites them).
-    /// Each line is also summarised as a progress line on stderr.
-    pub fn open(path: &Path, total_env_steps: u64) -> std::io::Result<Self> {
+    /// Each line is also summarised as a progress line on stderr and, with `tensorboard`, its
+    /// values are written as scalars to a new event file in that folder
+    /// ([`super::tensorboard`]). TensorBoard is best effort: an event file that cannot be
+    /// made or written is logged once and left, and the run goes on.
+    pub fn open(path: &Path, total_env_steps: u64, tensorboard: Option<&Path>) -> std::io::Result<Self> {
         let mut file = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+        let mut tb = tensorboard.and_then(|dir| match EventWriter::create(dir) {
+            Ok(w) => Some(w),
+            Err(error) => {
+                tracing::error!(%error, dir = %dir.display(), "cannot create a TensorBoard event file; the run goes on without one");
+                None
+            }
+        });
         let (tx, rx) = mpsc::channel::<MetricsLine>();
         let failures = Arc::new(AtomicU64::new(0));
         let counter = failures.clone();
@@ -151,6 +162,13 @@ impl MetricsWriter {
                 if let Err(error) = append_whole(&mut file, &bytes) {
                     let n = counter.fetch_add(1, Ordering::Relaxed) + 1;
                     tracing::error!(%error, failures = n, "cannot write a metrics.jsonl line; the run goes on");
+                }
+                if let Some(w) = &mut tb {
+                    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+                    if let Err(error) = w.scalars(line.env_steps as i64, now.as_secs_f64(), &scalars(&line)) {
+                        tracing::error!(%error, file = %w.path().display(), "cannot write TensorBoard events; the run goes on without them");
+                        tb = None;
+                    }
                 }
                 last_eval = line.eval_return.or(last_eval);
                 eprintln!("{}", progress_line(&line, total_env_steps, last_eval));
@@ -235,7 +253,7 @@ mod tests {
             eprintln!("skipped: no /dev/full");
             return;
         }
-        let writer = MetricsWriter::open(full, 100).unwrap();
+        let writer = MetricsWriter::open(full, 100, None).unwrap();
         let tx = writer.sender();
         for _ in 0..3 {
             tx.send(MetricsLine::default()).unwrap();
@@ -247,7 +265,7 @@ mod tests {
         // A writable file gets whole lines, each with the failures before it.
         let path = std::env::temp_dir().join(format!("acr-metrics-{}.jsonl", std::process::id()));
         let _ = std::fs::remove_file(&path);
-        let writer = MetricsWriter::open(&path, 100).unwrap();
+        let writer = MetricsWriter::open(&path, 100, None).unwrap();
         writer.sender().send(MetricsLine { env_steps: 7, ..MetricsLine::default() }).unwrap();
         assert_eq!(writer.close().unwrap(), 0);
         let text = std::fs::read_to_string(&path).unwrap();

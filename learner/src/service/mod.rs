@@ -31,6 +31,7 @@ pub mod ingest;
 pub mod memory;
 pub mod metrics;
 pub mod shutdown;
+pub mod tensorboard;
 pub mod trainer;
 
 pub use shutdown::{Forced, Shutdown};
@@ -98,7 +99,7 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
     };
     let config_path = run_dir.join("config.toml");
     crate::files::write_atomically(&config_path, config.to_toml().as_bytes())?;
-    let metrics = MetricsWriter::open(&metrics_path, config.run.total_env_steps)
+    let metrics = MetricsWriter::open(&metrics_path, config.run.total_env_steps, Some(&run_dir.join("tb")))
         .with_context(|| format!("cannot open {}", metrics_path.display()))?;
     let writer = CheckpointWriter::start(checkpoints.clone()).context("cannot start the checkpoint writer")?;
     let launches = resumed.as_ref().map_or(1, |r| r.meta.launches + 1);
