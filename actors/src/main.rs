@@ -7,10 +7,13 @@
 //!   `env_steps_per_second` (plus `seed`, every episode's `returns` and `lengths`).
 //!   `actor --env NAME --policy FILE --episodes N --seed S` does the same with the deterministic
 //!   policy of a `learner export` file (`policy` = `file`).
-//! - `actor --env NAME -n N --run-id ID --actor-id K --seed S [--k K] [--latent-dim L]
+//! - `actor --env NAME -n N [--run-id ID] [--actor-id K] [--seed S] [--k K] [--latent-dim L]
 //!   [--policy-hidden 256,256] [--decoder mlp|identity] [--decoder-hidden 256,256]
 //!   [--expl-noise 0.1] [--expl-noise-unit b|one] [--connect-timeout-s 30] [--reconnect-timeout-s 600] [--incarnation 0]`:
-//!   the learner-connected streaming mode (issue 6, [`actors::actor`]). Exits 0 on the
+//!   the learner-connected streaming mode (issue 6, [`actors::actor`]). The run defaults to
+//!   the one named after the task; the layout and acting options default to the run's, from
+//!   the learner's run description (`protocol::describe`), and given ones are checked
+//!   against it. Exits 0 on the
 //!   learner's shutdown or on SIGINT/SIGTERM; waits for a lost learner to come back.
 //!
 //! Exit status: 0 on success, 2 on bad arguments or a failed run (in streaming mode also: no
@@ -21,7 +24,7 @@ use std::io::IsTerminal;
 use std::process::ExitCode;
 
 use actors::actor::{self, ActorOptions, ActorPlan, DecoderKind, parse_widths};
-use actors::envs::{self, TASK_NAMES};
+use actors::envs;
 use actors::rollout::{RolloutPolicy, run_policy_file, run_rollout};
 use anyhow::{Context, bail};
 use clap::Parser;
@@ -31,7 +34,7 @@ use tracing_subscriber::EnvFilter;
 ///
 /// Check mode: `actor --env NAME --rollout zero|random --episodes N --seed S` prints one JSON
 /// line (env, policy, episodes, seed, mean_return, std_return, mean_episode_length,
-/// env_steps_per_second, returns). Streaming mode (without --rollout; needs --run-id) connects to
+/// env_steps_per_second, returns). Streaming mode (without --rollout; --run-id defaults to the task) connects to
 /// the learner of the run and acts as its control says until shutdown or SIGINT/SIGTERM. Exit
 /// status 2 on bad arguments or a failed run. Logs go to stderr (RUST_LOG).
 #[derive(Debug, Parser)]
@@ -61,8 +64,9 @@ struct Cli {
 
     /// Seed of the run: the first reset of every env and the random policy derive from it, so
     /// the same seed gives the same trajectories bit for bit.
-    #[arg(long, value_name = "S", default_value_t = 0)]
-    seed: u64,
+    /// Default: 0 in check mode; in streaming mode the run's seed (from the learner).
+    #[arg(long, value_name = "S")]
+    seed: Option<u64>,
 
     /// Environments this actor process steps side by side (streaming mode). Check mode always
     /// uses one.
@@ -71,7 +75,7 @@ struct Cli {
     num_envs: u32,
 
     /// Identifier of the training run; the learner's services are named after it (streaming
-    /// mode).
+    /// mode). Default: the task's name, which is what deploy/configs/<task>.toml names its run.
     #[arg(long, value_name = "ID")]
     run_id: Option<String>,
 
@@ -79,40 +83,42 @@ struct Cli {
     #[arg(long, value_name = "N", default_value_t = 0)]
     actor_id: u32,
 
-    /// Chunk length k (streaming mode). Default: 4, 8 on thrower, 1 with --decoder identity.
+    /// Chunk length k (streaming mode). Default: the run's (from the learner's run description;
+    /// given, it is checked against it), as for every layout option below.
     #[arg(long, value_name = "K", value_parser = clap::value_parser!(u32).range(1..))]
     k: Option<u32>,
 
-    /// Dimension of the latent action z (streaming mode). Default: the task's act_dim.
+    /// Dimension of the latent action z (streaming mode).
     #[arg(long, value_name = "L", value_parser = clap::value_parser!(u32).range(1..))]
     latent_dim: Option<u32>,
 
     /// Hidden widths of the latent policy, as in the learner's snapshot (streaming mode).
-    #[arg(long, value_name = "W,W", default_value = "256,256", value_parser = parse_widths)]
-    policy_hidden: Widths,
+    #[arg(long, value_name = "W,W", value_parser = parse_widths)]
+    policy_hidden: Option<Widths>,
 
     /// The chunk decoder: `mlp` (ACR) or `identity` (plain TD3 on raw actions: k 1,
     /// latent_dim = act_dim) (streaming mode).
-    #[arg(long, value_name = "KIND", default_value = "mlp")]
-    decoder: DecoderKind,
+    #[arg(long, value_name = "KIND")]
+    decoder: Option<DecoderKind>,
 
     /// Hidden widths of the decoder MLP (streaming mode).
-    #[arg(long, value_name = "W,W", default_value = "256,256", value_parser = parse_widths)]
-    decoder_hidden: Widths,
+    #[arg(long, value_name = "W,W", value_parser = parse_widths)]
+    decoder_hidden: Option<Widths>,
 
-    /// Exploration noise σ_expl, in units of --expl-noise-unit (streaming mode).
-    #[arg(long, value_name = "SIGMA", default_value_t = 0.1)]
-    expl_noise: f32,
+    /// Exploration noise σ_expl, in units of --expl-noise-unit (streaming mode). Default: the
+    /// run's, as for the two options below.
+    #[arg(long, value_name = "SIGMA")]
+    expl_noise: Option<f32>,
 
     /// What σ_expl is relative to: `b`, the latent bound (ACR.md), or `one`, absolute in the
     /// policy's (standardised) coordinates (streaming mode).
-    #[arg(long, value_name = "UNIT", default_value = "b")]
-    expl_noise_unit: protocol::snapshot::NoiseUnit,
+    #[arg(long, value_name = "UNIT")]
+    expl_noise_unit: Option<protocol::snapshot::NoiseUnit>,
 
     /// Stage 1's random chunks: each shrunk towards the action box's centre by a factor
     /// log-uniform in [MIN, 1]. 1: the uniform random policy (the paper's).
-    #[arg(long, value_name = "MIN", default_value_t = 1.0)]
-    random_scale_min: f32,
+    #[arg(long, value_name = "MIN")]
+    random_scale_min: Option<f32>,
 
     /// Seconds to wait for the learner's services, and for a vanished learner to come back,
     /// before exiting with an error (streaming mode).
@@ -187,8 +193,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         if let Some(task) = file.meta.get("task").filter(|t| **t != cli.env) {
             bail!("the policy file {what} was exported from a run on {task}, not {}", cli.env);
         }
-        tracing::info!(env = %cli.env, policy = %what, episodes = cli.episodes, seed = cli.seed, "evaluation");
-        let report = run_policy_file(&cli.env, &file, cli.episodes, cli.seed)
+        let seed = cli.seed.unwrap_or(0);
+        tracing::info!(env = %cli.env, policy = %what, episodes = cli.episodes, seed, "evaluation");
+        let report = run_policy_file(&cli.env, &file, cli.episodes, seed)
             .with_context(|| format!("evaluation of {what} on {}", cli.env))?;
         println!("{}", serde_json::to_string(&report).context("serialising the evaluation report")?);
         return Ok(());
@@ -196,8 +203,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let Some(policy) = cli.rollout else {
         return run_streaming(cli);
     };
-    tracing::info!(env = %cli.env, policy = policy.name(), episodes = cli.episodes, seed = cli.seed, "rollout");
-    let report = run_rollout(&cli.env, policy, cli.episodes, cli.seed)
+    let seed = cli.seed.unwrap_or(0);
+    tracing::info!(env = %cli.env, policy = policy.name(), episodes = cli.episodes, seed, "rollout");
+    let report = run_rollout(&cli.env, policy, cli.episodes, seed)
         .with_context(|| format!("rollout of {} with the {} policy", cli.env, policy.name()))?;
     let line = serde_json::to_string(&report).context("serialising the rollout report")?;
     println!("{line}");
@@ -206,38 +214,48 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 
 /// The learner-connected mode: resolve the options, install the signal flag, run the loop.
 fn run_streaming(cli: Cli) -> anyhow::Result<()> {
-    let Some(run_id) = cli.run_id.as_deref() else {
-        bail!(
-            "streaming mode needs --run-id (the learner's run), or use --rollout zero|random to check \
-             an env without a learner (envs: {})",
-            TASK_NAMES.join(", ")
-        );
-    };
-    let run_id = protocol::RunId::new(run_id).context("--run-id")?;
+    // Without --run-id: the run named after the task (deploy/configs/<task>.toml's run.name).
+    let run_id = protocol::RunId::new(cli.run_id.as_deref().unwrap_or(&cli.env)).context("--run-id")?;
     if !(cli.connect_timeout_s.is_finite() && cli.connect_timeout_s > 0.0 && cli.connect_timeout_s <= 86_400.0) {
         bail!("invalid --connect-timeout-s: expected seconds in (0, 86400], found {}", cli.connect_timeout_s);
     }
     if !(cli.reconnect_timeout_s.is_finite() && (0.0..=86_400.0).contains(&cli.reconnect_timeout_s)) {
         bail!("invalid --reconnect-timeout-s: expected seconds in [0, 86400], found {}", cli.reconnect_timeout_s);
     }
+    let connect_timeout = std::time::Duration::from_secs_f64(cli.connect_timeout_s);
+    // The layout and acting settings come from the learner; given ones are checked.
+    let desc = protocol::describe::read_run_description(&run_id, connect_timeout)
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("joining run {run_id}"))?;
+    if desc.env != cli.env {
+        bail!("run {run_id} trains on {}, not {}: pass --env {} (or the --run-id of a run on {})", desc.env, cli.env, desc.env, cli.env);
+    }
+    let seed = cli.seed.unwrap_or(desc.seed);
     let mut options = ActorOptions::new(
         &cli.env,
         cli.num_envs as usize,
         run_id.clone(),
         protocol::ActorId(cli.actor_id),
-        actor::seeds::incarnation_seed(cli.seed, cli.incarnation),
+        actor::seeds::incarnation_seed(seed, cli.incarnation),
     );
     options.reconnect_timeout = std::time::Duration::from_secs_f64(cli.reconnect_timeout_s);
-    options.k = cli.k.map(|k| k as usize);
-    options.latent_dim = cli.latent_dim.map(|l| l as usize);
-    options.policy_hidden = cli.policy_hidden;
-    options.decoder = cli.decoder;
-    options.decoder_hidden = cli.decoder_hidden;
-    options.expl_noise = cli.expl_noise;
-    options.expl_noise_unit = cli.expl_noise_unit;
-    options.random_scale_min = cli.random_scale_min;
-    options.connect_timeout = std::time::Duration::from_secs_f64(cli.connect_timeout_s);
+    options.k = Some(cli.k.map_or(desc.k, |k| k as usize));
+    options.latent_dim = Some(cli.latent_dim.map_or(desc.latent_dim, |l| l as usize));
+    options.policy_hidden = cli.policy_hidden.unwrap_or_else(|| desc.policy_hidden.clone());
+    options.decoder = cli.decoder.unwrap_or(if desc.decoder_hidden.is_some() { DecoderKind::Mlp } else { DecoderKind::Identity });
+    options.decoder_hidden = cli.decoder_hidden.or_else(|| desc.decoder_hidden.clone()).unwrap_or_default();
+    options.expl_noise = cli.expl_noise.unwrap_or(desc.expl_noise);
+    options.expl_noise_unit = cli.expl_noise_unit.unwrap_or(desc.expl_noise_unit);
+    options.random_scale_min = cli.random_scale_min.unwrap_or(desc.random_scale_min);
+    options.connect_timeout = connect_timeout;
     let plan = ActorPlan::new(options).with_context(|| format!("actor options for {}", cli.env))?;
+    if plan.layout.layout_id() != desc.layout_id {
+        bail!(
+            "the layout options given differ from run {run_id}'s: the learner's snapshots are {:?}, these options make {:?} (leave them out to take the run's)",
+            desc.layout(),
+            plan.layout
+        );
+    }
     let stop = actor::signals::install().context("installing the SIGINT/SIGTERM handler")?;
     actor::run_actor(&plan, stop)
         .with_context(|| format!("actor {} of run {run_id} on {}", cli.actor_id, cli.env))?;

@@ -40,6 +40,7 @@ use crate::PROTOCOL_VERSION;
 use crate::chunk::{ChunkHeader, ChunkRef, Dims, validate_chunk};
 use crate::error::ProtocolError;
 use crate::ids::{ActorId, RunId, WeightsVersion};
+use crate::describe::DescriptionPublisher;
 use crate::messages::{Control, ControlMessage, EpisodeReport, EpisodeReportMessage, Phase};
 use crate::names::{self, LEARNER_NODE_NAME, ServiceNames, Side};
 use crate::validate::{MessageKind, RejectionCounts};
@@ -66,6 +67,9 @@ pub struct LearnerConfig {
     pub max_weights_len: usize,
     /// How often node liveness is checked while waiting. Default 100 ms.
     pub liveness_interval: Duration,
+    /// The run description published on `acr/<run>/describe` for hand-started actors
+    /// ([`crate::describe::RunDescription::to_bytes`]); `None` publishes none.
+    pub description: Option<Vec<u8>>,
 }
 
 impl LearnerConfig {
@@ -79,6 +83,7 @@ impl LearnerConfig {
             report_buffer: 256,
             max_weights_len: 1 << 20,
             liveness_interval: Duration::from_millis(100),
+            description: None,
         }
     }
 
@@ -179,6 +184,8 @@ pub struct LearnerEndpoint {
     report_sub: Subscriber<Svc, EpisodeReportMessage, ()>,
     weights_pub: Publisher<Svc, [f32], WeightsHeader>,
     control_pub: Publisher<Svc, ControlMessage, ()>,
+    /// Dropped before the node (fields drop in order).
+    describe: Option<DescriptionPublisher>,
     waiter: wake::Waiter,
     notifier: Notifier<Svc>,
     _services: LearnerServices,
@@ -325,6 +332,10 @@ impl LearnerEndpoint {
             .create()
             .map_err(|e| ProtocolError::ipc(&names.to_actors, "notifier create", e))?;
         let waiter = wake::Waiter::new(listener, &names.to_learner)?;
+        let describe = match &config.description {
+            Some(bytes) => Some(DescriptionPublisher::create(&node, &names, max_actors, bytes)?),
+            None => None,
+        };
 
         tracing::info!(run_id = %config.run_id, dims = %config.dims, "learner endpoint created");
         Ok(Self {
@@ -339,6 +350,7 @@ impl LearnerEndpoint {
             report_sub,
             weights_pub,
             control_pub,
+            describe,
             waiter,
             notifier,
             _services: LearnerServices {
@@ -702,6 +714,9 @@ impl LearnerEndpoint {
         self.control_pub
             .update_connections()
             .map_err(|e| ProtocolError::ipc(&self.names.control, "update connections", e))?;
+        if let Some(d) = &self.describe {
+            d.update_connections()?;
+        }
         if events.iter().any(|e| matches!(e, Membership::Joined(_))) {
             self.notifier
                 .notify_with_custom_event_id(EventId::new(event_id::CONTROL))

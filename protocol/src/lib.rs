@@ -57,6 +57,7 @@
 
 pub mod actor;
 pub mod chunk;
+pub mod describe;
 pub mod draws;
 pub mod error;
 pub mod ids;

@@ -42,6 +42,9 @@ pub struct ServiceNames {
     pub reports: String,
     /// Control, learner → actors (publish-subscribe, [`crate::ControlMessage`]).
     pub control: String,
+    /// The run description, learner → actors (publish-subscribe, `[u8]` JSON, history 1;
+    /// [`crate::describe`]).
+    pub describe: String,
     /// Wake-ups for the learner: a chunk or report arrived, a notifier died (event).
     pub to_learner: String,
     /// Wake-ups for the actors: weights or control arrived, a notifier died (event).
@@ -56,6 +59,7 @@ impl ServiceNames {
             weights: name("weights"),
             reports: name("reports"),
             control: name("control"),
+            describe: name("describe"),
             to_learner: name("to_learner"),
             to_actors: name("to_actors"),
         }

@@ -72,9 +72,36 @@ pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> 
     args
 }
 
-/// What to type to start actor `actor_idx` by hand.
-pub fn hand_start_hint(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> String {
-    format!("actor {}", actor_args(config, trainer, actor_idx).join(" "))
+/// What to type to start an actor by hand: the task and the number of envs; it joins the run
+/// named after its task, or the one `--run-id` names, and takes the layout and acting
+/// settings from the run description ([`run_description`]).
+pub fn hand_start_hint(config: &LearnerConfig, actor_idx: u32) -> String {
+    let run = if config.run.name == config.run.env { String::new() } else { format!(" --run-id {}", config.run.name) };
+    format!("actor --env {} -n {}{run} --actor-id {actor_idx}", config.run.env, config.actors.envs_per_actor)
+}
+
+/// What the learner tells hand-started actors (`protocol::describe`): the same layout and
+/// acting settings [`actor_args`] passes its own actors.
+pub fn run_description(config: &LearnerConfig, trainer: &Trainer) -> protocol::describe::RunDescription {
+    let layout = trainer.layout();
+    protocol::describe::RunDescription {
+        protocol_version: protocol::PROTOCOL_VERSION,
+        env: config.run.env.clone(),
+        obs_dim: layout.obs_dim,
+        act_dim: layout.act_dim,
+        k: layout.k,
+        latent_dim: layout.latent_dim,
+        policy_hidden: layout.policy_hidden.clone(),
+        decoder_hidden: match &layout.decoder {
+            protocol::snapshot::DecoderLayout::Identity => None,
+            protocol::snapshot::DecoderLayout::Mlp { hidden } => Some(hidden.clone()),
+        },
+        layout_id: layout.layout_id(),
+        expl_noise: config.td3.exploration_noise,
+        expl_noise_unit: config.td3.noise_unit,
+        random_scale_min: config.schedule.random_scale_min as f32,
+        seed: config.run.seed,
+    }
 }
 
 fn join(widths: &[usize]) -> String {

@@ -116,6 +116,7 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
     let mut endpoint_config = protocol::LearnerConfig::new(run_id.clone(), dims);
     endpoint_config.max_weights_len = trainer.layout().len();
     endpoint_config.max_actors = (config.actors.processes as usize).max(16);
+    endpoint_config.description = Some(children::run_description(&config, &trainer).to_bytes());
     let (event_tx, event_rx) = mpsc::channel();
     let limit = ingest::FlowLimit {
         replay_ratio: config.schedule.replay_ratio,
@@ -135,7 +136,7 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
         "learner ready"
     );
     if config.actors.processes == 0 {
-        tracing::info!("no local actors (actors.processes = 0); start them by hand, e.g.: {}", hand_start_hint(&config, &trainer, 0));
+        tracing::info!("no local actors (actors.processes = 0); start them by hand, e.g.: {}", hand_start_hint(&config, 0));
     }
 
     let stop = Arc::new(AtomicBool::new(shutdown.is_set()));
