@@ -134,7 +134,7 @@ pub struct MetricsWriter {
 
 impl MetricsWriter {
     /// Opens `path` for appending (a resumed run adds to its metrics, it never overwrites them).
-    /// Each line is also summarised as a progress line on stderr and, with `tensorboard`, its
+    /// Each line is also summarised on stderr (a bar when it is a terminal, else a line) and, with `tensorboard`, its
     /// values are written as scalars to a new event file in that folder
     /// ([`super::tensorboard`]). TensorBoard is best effort: an event file that cannot be
     /// made or written is logged once and left, and the run goes on.
@@ -152,6 +152,8 @@ impl MetricsWriter {
         let counter = failures.clone();
         let thread = std::thread::Builder::new().name("metrics".into()).spawn(move || {
             let mut last_eval = None;
+            let mut eta = Eta::default();
+            let progress = ProgressOut::new(total_env_steps);
             let mut bytes = Vec::new();
             for mut line in rx {
                 line.metrics_write_failures = counter.load(Ordering::Relaxed);
@@ -171,8 +173,10 @@ impl MetricsWriter {
                     }
                 }
                 last_eval = line.eval_return.or(last_eval);
-                eprintln!("{}", progress_line(&line, total_env_steps, last_eval));
+                let left_s = eta.update(&line, total_env_steps);
+                progress.show(&line, total_env_steps, last_eval, left_s);
             }
+            progress.finish();
             // Not fatal either: what was written stays, and the failure is counted.
             if let Err(error) = file.sync_all() {
                 let n = counter.fetch_add(1, Ordering::Relaxed) + 1;
@@ -214,20 +218,66 @@ fn append_whole(file: &mut std::fs::File, bytes: &[u8]) -> std::io::Result<()> {
     })
 }
 
+/// The time a run has left, from a smoothed rate of stage 2 (where every step left is):
+/// stage-2 env steps per wall second between consecutive metrics lines, averaged
+/// exponentially over [`Eta::TAU_S`] seconds of wall time. Evaluations and representation
+/// updates are in those seconds (steps do not advance while they run), so the rate is what
+/// the rest of the run will see; stage 1's fast random steps and pre-training are not (they
+/// are over by then). `None` until stage 2 has run for two lines.
+#[derive(Debug, Clone, Default)]
+pub struct Eta {
+    last: Option<(f64, u64)>,
+    rate: Option<f64>,
+}
+
+impl Eta {
+    /// The averaging time constant, in wall seconds.
+    pub const TAU_S: f64 = 60.0;
+
+    /// Takes one metrics line; returns the seconds left, if known.
+    pub fn update(&mut self, line: &MetricsLine, total_env_steps: u64) -> Option<f64> {
+        if line.stage2_env_steps > 0 && line.stage != Stage::Resume {
+            if let Some((t0, s0)) = self.last {
+                let dt = line.wall_s - t0;
+                if dt > 0.0 && line.stage2_env_steps >= s0 {
+                    let r = (line.stage2_env_steps - s0) as f64 / dt;
+                    let alpha = 1.0 - (-dt / Self::TAU_S).exp();
+                    self.rate = Some(self.rate.map_or(r, |old| old + alpha * (r - old)));
+                }
+            }
+            self.last = Some((line.wall_s, line.stage2_env_steps));
+        }
+        let left = total_env_steps.saturating_sub(line.env_steps) as f64;
+        match self.rate {
+            _ if left == 0.0 => Some(0.0),
+            Some(r) if r > 0.0 => Some(left / r),
+            _ => None,
+        }
+    }
+}
+
+/// `1h02m`, `3m05s`, `42s`.
+fn duration_text(seconds: f64) -> String {
+    let s = seconds.round() as u64;
+    match (s / 3600, (s % 3600) / 60, s % 60) {
+        (0, 0, sec) => format!("{sec}s"),
+        (0, m, sec) => format!("{m}m{sec:02}s"),
+        (h, m, _) => format!("{h}h{m:02}m"),
+    }
+}
+
 /// The progress line for long runs: steps, evaluation return, throughput, time left.
-pub fn progress_line(line: &MetricsLine, total_env_steps: u64, last_eval: Option<f64>) -> String {
+pub fn progress_line(line: &MetricsLine, total_env_steps: u64, last_eval: Option<f64>, left_s: Option<f64>) -> String {
     let done = line.env_steps.min(total_env_steps) as f64 / total_env_steps.max(1) as f64;
-    let eta = if line.env_steps_per_s > 0.0 && line.stage != Stage::Pretrain {
-        let left = total_env_steps.saturating_sub(line.env_steps) as f64 / line.env_steps_per_s;
-        format!("{:.0}s", left)
-    } else {
-        "?".into()
-    };
+    format!("[{:>5.1}%] {}", 100.0 * done, progress_message(line, total_env_steps, last_eval, left_s))
+}
+
+/// The progress line without its percentage (the bar's message).
+fn progress_message(line: &MetricsLine, total_env_steps: u64, last_eval: Option<f64>, left_s: Option<f64>) -> String {
     let eval = last_eval.map_or_else(|| "-".to_string(), |r| format!("{r:.2}"));
     let ret = line.episodic_return.map_or_else(|| "-".to_string(), |r| format!("{r:.2}"));
     format!(
-        "[{:>5.1}%] {} steps {}/{} | updates {} | eval {} | return {} | {:.0} steps/s {:.0} upd/s | lag {} | left {}",
-        100.0 * done,
+        "{} steps {}/{} | updates {} | eval {} | return {} | {:.0} steps/s {:.0} upd/s | lag {} | left {}",
         line.stage,
         line.env_steps,
         total_env_steps,
@@ -237,8 +287,45 @@ pub fn progress_line(line: &MetricsLine, total_env_steps: u64, last_eval: Option
         line.env_steps_per_s,
         line.updates_per_s,
         line.policy_lag.map_or_else(|| "-".to_string(), |l| format!("{l:.1}")),
-        eta,
+        left_s.map_or_else(|| "?".to_string(), duration_text),
     )
+}
+
+/// Where the progress goes: a bar (indicatif) redrawn in place when stderr is a terminal, one
+/// line per metrics line otherwise (logs, CI, `2> file`).
+enum ProgressOut {
+    Bar(indicatif::ProgressBar),
+    Lines,
+}
+
+impl ProgressOut {
+    fn new(total_env_steps: u64) -> Self {
+        use std::io::IsTerminal;
+        if !std::io::stderr().is_terminal() {
+            return Self::Lines;
+        }
+        let bar = indicatif::ProgressBar::new(total_env_steps);
+        let style = indicatif::ProgressStyle::with_template("{bar:30} {percent:>3}% {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+        bar.set_style(style);
+        Self::Bar(bar)
+    }
+
+    fn show(&self, line: &MetricsLine, total_env_steps: u64, last_eval: Option<f64>, left_s: Option<f64>) {
+        match self {
+            Self::Bar(bar) => {
+                bar.set_position(line.env_steps.min(total_env_steps));
+                bar.set_message(progress_message(line, total_env_steps, last_eval, left_s));
+            }
+            Self::Lines => eprintln!("{}", progress_line(line, total_env_steps, last_eval, left_s)),
+        }
+    }
+
+    fn finish(&self) {
+        if let Self::Bar(bar) = self {
+            bar.abandon();
+        }
+    }
 }
 
 #[cfg(test)]
@@ -300,5 +387,43 @@ mod tests {
         for counter in ["env_steps", "updates", "replay_size", "rejected_messages", "metrics_write_failures", "episodes"] {
             assert_eq!(o[counter], 0, "{counter}");
         }
+    }
+
+    #[test]
+    fn time_left_follows_stage_2_and_evaluations_do_not_make_it_jump() {
+        let total = 100_000;
+        let mut eta = Eta::default();
+        let line = |wall_s: f64, stage: Stage, env_steps: u64, stage2: u64| MetricsLine {
+            wall_s,
+            stage,
+            env_steps,
+            stage2_env_steps: stage2,
+            ..MetricsLine::default()
+        };
+        // Stage 1: 5000 random steps in 2 s, then pre-training: nothing known yet.
+        assert_eq!(eta.update(&line(1.0, Stage::Random, 2500, 0), total), None);
+        assert_eq!(eta.update(&line(2.0, Stage::Random, 5000, 0), total), None);
+        assert_eq!(eta.update(&line(8.0, Stage::Pretrain, 5000, 0), total), None);
+        // Stage 2 at 100 steps/s, a line every 5 s.
+        let mut t = 8.0;
+        let mut s2 = 0;
+        let mut left = None;
+        for _ in 0..20 {
+            t += 5.0;
+            s2 += 500;
+            left = eta.update(&line(t, Stage::Policy, 5000 + s2, s2), total);
+        }
+        let steady = left.unwrap();
+        let want = (total - 5000 - s2) as f64 / 100.0;
+        assert!((steady - want).abs() < 1e-6 * want, "{steady} vs {want}");
+        // A 10 s evaluation (no steps): the estimate grows by the evaluation's share, no more.
+        t += 10.0;
+        let during = eta.update(&line(t, Stage::Evaluate, 5000 + s2, s2), total).unwrap();
+        assert!(during > steady && during < 1.25 * steady, "{during} after {steady}");
+        // And the end is 0 s.
+        assert_eq!(eta.update(&line(t + 1.0, Stage::Policy, total, total - 5000), total), Some(0.0));
+        assert_eq!(duration_text(3725.0), "1h02m");
+        assert_eq!(duration_text(185.0), "3m05s");
+        assert_eq!(duration_text(42.4), "42s");
     }
 }
