@@ -225,3 +225,42 @@ fn learner_refuses_a_run_folder_that_holds_a_run() {
     // Nothing already stored was touched.
     assert_eq!(std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap(), "{\"env_steps\":1}\n");
 }
+
+/// A checkout moved whole keeps working: the actor's RUNPATH names MuJoCo relative to the
+/// binary first (`$ORIGIN/../../.mujoco/lib`), so a copy of `target/<profile>/actor` beside a
+/// copy of `.mujoco/lib` loads that copy's library (the dynamic loader's own trace says which).
+/// Only where the build's target folder is the checkout's own `target/` (the README's test
+/// command; not where `CARGO_TARGET_DIR` puts it elsewhere, as `.ci/run` does).
+#[test]
+fn a_moved_checkout_finds_its_own_mujoco() {
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().canonicalize().unwrap();
+    let actor = acr_tests::bin("actor").canonicalize().unwrap();
+    let profile_dir = actor.parent().unwrap();
+    if profile_dir.parent() != Some(repo.join("target").as_path()) {
+        eprintln!("SKIPPED: the binaries are in {}, not in this checkout's target/", profile_dir.display());
+        return;
+    }
+    let moved = Scratch::new("moved-checkout");
+    let profile = profile_dir.file_name().unwrap();
+    let bin_dir = moved.path().join("target").join(profile);
+    let lib_dir = moved.path().join(".mujoco/lib");
+    std::fs::create_dir_all(&bin_dir).unwrap();
+    std::fs::create_dir_all(&lib_dir).unwrap();
+    std::fs::copy(&actor, bin_dir.join("actor")).unwrap();
+    std::fs::copy(repo.join(".mujoco/lib/libmujoco.so.3.17.0"), lib_dir.join("libmujoco.so.3.17.0")).unwrap();
+    let out = std::process::Command::new(bin_dir.join("actor"))
+        .args(["--env", "reacher-vertical", "--rollout", "zero", "--episodes", "1"])
+        .env("LD_DEBUG", "libs")
+        .env_remove("LD_LIBRARY_PATH")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let trace = stderr(&out);
+    // `calling init: <moved>/target/<profile>/../../.mujoco/lib/libmujoco.so.3.17.0`
+    let root = moved.path().display().to_string();
+    let loaded: Vec<&str> = trace.lines().filter(|l| l.contains("calling init:") && l.contains("libmujoco")).collect();
+    assert!(
+        loaded.len() == 1 && loaded[0].contains(&format!("init: {root}/")),
+        "the moved actor did not load its own MuJoCo (under {root}): {loaded:?}"
+    );
+}
