@@ -6,6 +6,11 @@
 # mujoco-rs at and which `actors/build.rs` puts on the `actor` binary's rpath (only `actors`
 # links MuJoCo). Idempotent: when the library is already there with the right checksum it
 # returns at once.
+#
+# An existing MuJoCo 3.17.0 instead of the wheel: ACR_MUJOCO_LIB=/path/to/mujoco-3.17.0/lib
+# (its folder, or the libmujoco.so.3.17.0 file itself). The library is copied into .mujoco/lib
+# after its version is checked (mj_versionString, through Python's ctypes where python3 is
+# there); nothing is fetched.
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -20,6 +25,26 @@ fail() { echo "deploy/setup.sh: mujoco set-up failed: $*" >&2; exit 1; }
 
 if [ "$(uname -s)-$(uname -m)" != "Linux-x86_64" ]; then
   fail "only Linux x86_64 is supported (found $(uname -s)-$(uname -m))"
+fi
+
+if [ -n "${ACR_MUJOCO_LIB:-}" ]; then
+  src="$ACR_MUJOCO_LIB"
+  [ -d "$src" ] && src="$src/$so_name"
+  [ -f "$src" ] || fail "ACR_MUJOCO_LIB=$ACR_MUJOCO_LIB: there is no $so_name there (give MuJoCo 3.17.0's lib/ folder or the library file)"
+  if command -v python3 >/dev/null; then
+    version=$(python3 -c 'import ctypes, sys
+lib = ctypes.CDLL(sys.argv[1])
+lib.mj_versionString.restype = ctypes.c_char_p
+print(lib.mj_versionString().decode())' "$src" 2>/dev/null) || fail "ACR_MUJOCO_LIB: $src is not a loadable MuJoCo library"
+    [ "$version" = "3.17.0" ] || fail "ACR_MUJOCO_LIB: $src is MuJoCo $version; this build needs 3.17.0"
+  fi
+  if [ -f "$lib_dir/$so_name" ] && [ -L "$lib_dir/libmujoco.so" ] && cmp -s "$src" "$lib_dir/$so_name"; then exit 0; fi
+  mkdir -p "$lib_dir"
+  install -m 0755 "$src" "$lib_dir/.$so_name.tmp"
+  mv -f "$lib_dir/.$so_name.tmp" "$lib_dir/$so_name"
+  ln -sfn "$so_name" "$lib_dir/libmujoco.so"
+  echo "deploy/setup.sh: MuJoCo 3.17.0 from $src is in $lib_dir" >&2
+  exit 0
 fi
 
 have_lib() {

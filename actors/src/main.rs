@@ -80,8 +80,10 @@ struct Cli {
     run_id: Option<String>,
 
     /// Index of this actor among the run's actors; it offsets the env seeds (streaming mode).
-    #[arg(long, value_name = "N", default_value_t = 0)]
-    actor_id: u32,
+    /// Default: the lowest one no running actor of the run has. One that a running actor has
+    /// is refused.
+    #[arg(long, value_name = "N")]
+    actor_id: Option<u32>,
 
     /// Chunk length k (streaming mode). Default: the run's (from the learner's run description;
     /// given, it is checked against it), as for every layout option below.
@@ -121,9 +123,11 @@ struct Cli {
     random_scale_min: Option<f32>,
 
     /// Seconds to wait for the learner's services, and for a vanished learner to come back,
-    /// before exiting with an error (streaming mode).
-    #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
-    connect_timeout_s: f64,
+    /// before exiting with an error (streaming mode). Default: the run's
+    /// (`actors.connect_timeout_s`, from the learner's run description), and 30 while waiting
+    /// for that description.
+    #[arg(long, value_name = "SECONDS")]
+    connect_timeout_s: Option<f64>,
 
     /// Once the learner has been gone for --connect-timeout-s: seconds to wait for a learner
     /// of the same run to come back (`learner --resume`) and carry on with it. 0 exits with
@@ -216,13 +220,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 fn run_streaming(cli: Cli) -> anyhow::Result<()> {
     // Without --run-id: the run named after the task (deploy/configs/<task>.toml's run.name).
     let run_id = protocol::RunId::new(cli.run_id.as_deref().unwrap_or(&cli.env)).context("--run-id")?;
-    if !(cli.connect_timeout_s.is_finite() && cli.connect_timeout_s > 0.0 && cli.connect_timeout_s <= 86_400.0) {
-        bail!("invalid --connect-timeout-s: expected seconds in (0, 86400], found {}", cli.connect_timeout_s);
+    if let Some(t) = cli.connect_timeout_s
+        && !(t.is_finite() && t > 0.0 && t <= 86_400.0)
+    {
+        bail!("invalid --connect-timeout-s: expected seconds in (0, 86400], found {t}");
     }
     if !(cli.reconnect_timeout_s.is_finite() && (0.0..=86_400.0).contains(&cli.reconnect_timeout_s)) {
         bail!("invalid --reconnect-timeout-s: expected seconds in [0, 86400], found {}", cli.reconnect_timeout_s);
     }
-    let connect_timeout = std::time::Duration::from_secs_f64(cli.connect_timeout_s);
+    let connect_timeout = std::time::Duration::from_secs_f64(cli.connect_timeout_s.unwrap_or(30.0));
     // The layout and acting settings come from the learner; given ones are checked.
     let desc = protocol::describe::read_run_description(&run_id, connect_timeout)
         .map_err(|e| anyhow::anyhow!("{e}"))
@@ -231,11 +237,19 @@ fn run_streaming(cli: Cli) -> anyhow::Result<()> {
         bail!("run {run_id} trains on {}, not {}: pass --env {} (or the --run-id of a run on {})", desc.env, cli.env, desc.env, cli.env);
     }
     let seed = cli.seed.unwrap_or(desc.seed);
+    let actor_id = match cli.actor_id {
+        Some(id) => protocol::ActorId(id),
+        None => {
+            let id = protocol::actor::free_actor_id(&run_id).context("finding a free actor id")?;
+            tracing::info!(actor_id = id.0, "no --actor-id: taking the lowest free one");
+            id
+        }
+    };
     let mut options = ActorOptions::new(
         &cli.env,
         cli.num_envs as usize,
         run_id.clone(),
-        protocol::ActorId(cli.actor_id),
+        actor_id,
         actor::seeds::incarnation_seed(seed, cli.incarnation),
     );
     options.reconnect_timeout = std::time::Duration::from_secs_f64(cli.reconnect_timeout_s);
@@ -247,7 +261,10 @@ fn run_streaming(cli: Cli) -> anyhow::Result<()> {
     options.expl_noise = cli.expl_noise.unwrap_or(desc.expl_noise);
     options.expl_noise_unit = cli.expl_noise_unit.unwrap_or(desc.expl_noise_unit);
     options.random_scale_min = cli.random_scale_min.unwrap_or(desc.random_scale_min);
-    options.connect_timeout = connect_timeout;
+    options.connect_timeout = match cli.connect_timeout_s {
+        Some(_) => connect_timeout,
+        None => std::time::Duration::from_secs_f64(desc.connect_timeout_s),
+    };
     let plan = ActorPlan::new(options).with_context(|| format!("actor options for {}", cli.env))?;
     if plan.layout.layout_id() != desc.layout_id {
         bail!(
@@ -258,6 +275,6 @@ fn run_streaming(cli: Cli) -> anyhow::Result<()> {
     }
     let stop = actor::signals::install().context("installing the SIGINT/SIGTERM handler")?;
     actor::run_actor(&plan, stop)
-        .with_context(|| format!("actor {} of run {run_id} on {}", cli.actor_id, cli.env))?;
+        .with_context(|| format!("actor {} of run {run_id} on {}", actor_id.0, cli.env))?;
     Ok(())
 }

@@ -47,9 +47,14 @@ struct Harness {
 }
 
 impl Harness {
-    fn new(tag: &str, dims: Dims) -> Harness {
+    /// A learner endpoint that publishes, as the learner does, the run description of a run on
+    /// `env` with snapshots of `layout` (the actor takes what its options leave out from it, and
+    /// checks what they give against it).
+    fn new(tag: &str, dims: Dims, env: &str, layout: &SnapshotLayout) -> Harness {
         let run = RunId::unique(tag);
-        let learner = LearnerEndpoint::create(LearnerConfig::new(run.clone(), dims)).expect("learner endpoint");
+        let mut config = LearnerConfig::new(run.clone(), dims);
+        config.description = Some(description(env, layout).to_bytes());
+        let learner = LearnerEndpoint::create(config).expect("learner endpoint");
         Harness {
             learner,
             run,
@@ -212,6 +217,30 @@ fn assert_nothing_left(run: &RunId) {
 
 // ---------------------------------------------------------------------------------------------
 // Snapshots and the local replay.
+
+/// The description of a run on `env` with `layout` and the contract's acting defaults
+/// (σ_expl 0.1 relative to b, uniform random chunks).
+fn description(env: &str, layout: &SnapshotLayout) -> protocol::describe::RunDescription {
+    protocol::describe::RunDescription {
+        protocol_version: PROTOCOL_VERSION,
+        env: env.to_string(),
+        obs_dim: layout.obs_dim,
+        act_dim: layout.act_dim,
+        k: layout.k,
+        latent_dim: layout.latent_dim,
+        policy_hidden: layout.policy_hidden.clone(),
+        decoder_hidden: match &layout.decoder {
+            DecoderLayout::Identity => None,
+            DecoderLayout::Mlp { hidden } => Some(hidden.clone()),
+        },
+        layout_id: layout.layout_id(),
+        expl_noise: 0.1,
+        expl_noise_unit: protocol::snapshot::NoiseUnit::B,
+        random_scale_min: 1.0,
+        seed: 0,
+        connect_timeout_s: 30.0,
+    }
+}
 
 fn layout_for(spec: &EnvSpec, k: usize, latent_dim: usize, policy: &[usize], decoder: &[usize]) -> SnapshotLayout {
     SnapshotLayout {
@@ -410,7 +439,7 @@ fn phases_stream_exactly_what_a_local_replay_computes() {
     let (n, k, latent) = (2u32, 8usize, 5usize);
     let layout = layout_for(&spec, k, latent, &[48, 32], &[40]);
     let dims = Dims::new(spec.obs_dim as u32, spec.act_dim as u32, latent as u32, k as u32).unwrap();
-    let mut h = Harness::new("actor-phases", dims);
+    let mut h = Harness::new("actor-phases", dims, "pusher", &layout);
     h.control(Phase::Random, false, false);
     let mut actor = ActorProc::spawn(
         &h.run,
@@ -498,7 +527,7 @@ fn wrong_snapshots_are_refused_and_sigterm_stops_cleanly() {
     // The contract's defaults: k 4, latent_dim = act_dim, 256,256 policy and decoder.
     let layout = layout_for(&spec, 4, spec.act_dim, &[256, 256], &[256, 256]);
     let dims = Dims::new(spec.obs_dim as u32, spec.act_dim as u32, spec.act_dim as u32, 4).unwrap();
-    let mut h = Harness::new("actor-refuse", dims);
+    let mut h = Harness::new("actor-refuse", dims, "reacher-vertical", &layout);
     h.control(Phase::Policy, false, false);
     let mut actor = ActorProc::spawn(&h.run, &["--env", "reacher-vertical", "--seed", "7"]);
     h.pump_until("the actor to wait for weights", LONG, &actor, |_| {
@@ -565,7 +594,8 @@ fn wrong_snapshots_are_refused_and_sigterm_stops_cleanly() {
 fn actor_exits_with_a_clear_error_when_the_learner_dies() {
     let spec = envs::spec("reacher-turn").unwrap();
     let dims = Dims::new(spec.obs_dim as u32, spec.act_dim as u32, spec.act_dim as u32, 4).unwrap();
-    let mut h = Harness::new("actor-orphan", dims);
+    let layout = layout_for(&spec, 4, spec.act_dim, &[256, 256], &[256, 256]);
+    let mut h = Harness::new("actor-orphan", dims, "reacher-turn", &layout);
     h.control(Phase::Random, false, false);
     let mut actor = ActorProc::spawn(&h.run, &["--env", "reacher-turn", "-n", "2", "--connect-timeout-s", "1", "--reconnect-timeout-s", "0"]);
     h.pump_until("5 chunks", LONG, &actor, |h| h.chunks.len() >= 5);
@@ -589,8 +619,7 @@ fn actor_without_a_learner_says_so_and_exits_2() {
     let status = actor.wait_exit(LONG, None);
     let err = actor.stderr();
     assert_eq!(status.code(), Some(2), "stderr:\n{err}");
-    assert!(err.contains("waiting for the learner"), "{err}");
     let last = err.lines().last().unwrap_or_default();
-    assert!(last.contains(&format!("is the learner of run {run} running?")), "{last}");
+    assert!(last.contains(&format!("no learner of run `{run}` answered within")), "{last}");
     assert_nothing_left(&run);
 }

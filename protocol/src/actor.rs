@@ -254,6 +254,16 @@ fn learner_watch(
     }
 }
 
+/// The lowest actor id that no live actor of run `run_id` has (what a hand-started actor takes
+/// when it is given none). Two actors started at the same instant may pick the same one; the
+/// second is then refused by [`ActorEndpoint::connect`] ([`ProtocolError::ActorIdTaken`]).
+pub fn free_actor_id(run_id: &RunId) -> Result<ActorId, ProtocolError> {
+    let iox_config = names::iceoryx_config(run_id, Side::Actor)?;
+    let taken: std::collections::BTreeSet<ActorId> =
+        wake::scan_nodes(&iox_config)?.alive.iter().filter_map(|n| names::parse_actor_node_name(n)).collect();
+    Ok((0..).map(ActorId).find(|id| !taken.contains(id)).expect("fewer than 2^32 actors"))
+}
+
 impl ActorEndpoint {
     /// Opens the run's services, waiting up to `connect_timeout` for the learner to create them.
     pub fn connect(config: ActorConfig) -> Result<Self, ProtocolError> {
@@ -265,6 +275,11 @@ impl ActorEndpoint {
         };
         let names = ServiceNames::new(&config.run_id);
         let node_name = names::actor_node_name(config.actor_id);
+        // Two live actors with one id would share the learner's per-actor sequence check and
+        // membership: refuse the second at once.
+        if wake::scan_nodes(&iox_config)?.alive.iter().any(|n| *n == node_name) {
+            return Err(ProtocolError::ActorIdTaken { actor_id: config.actor_id.0, run_id: config.run_id.to_string() });
+        }
         let node = NodeBuilder::new()
             .name(&names::node_name(&node_name)?)
             .config(&iox_config)

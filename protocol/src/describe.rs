@@ -44,6 +44,10 @@ pub struct RunDescription {
     pub random_scale_min: f32,
     /// The run's seed (a hand-started actor's default `--seed`).
     pub seed: u64,
+    /// How long an actor waits for a vanished learner before letting go of the run's services
+    /// (the learner's `actors.connect_timeout_s`; a resumed learner waits that long, and 10 s
+    /// more, for them).
+    pub connect_timeout_s: f64,
 }
 
 impl RunDescription {

@@ -57,6 +57,12 @@ pub enum ProtocolError {
         grace: Duration,
     },
 
+    /// Another live actor of the run has this actor id.
+    #[error(
+        "actor id {actor_id} is taken in run {run_id} (an actor with it is running): give this one another --actor-id, or leave the option out to take a free one"
+    )]
+    ActorIdTaken { actor_id: u32, run_id: String },
+
     /// A weights snapshot longer than the publisher was created for.
     #[error(
         "weights snapshot of {len} floats exceeds max_weights_len {max} set when the service acr/{run_id}/weights was created"

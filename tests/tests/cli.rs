@@ -264,3 +264,38 @@ fn a_moved_checkout_finds_its_own_mujoco() {
         "the moved actor did not load its own MuJoCo (under {root}): {loaded:?}"
     );
 }
+
+/// `ACR_MUJOCO_LIB`: the set-up takes an existing MuJoCo 3.17.0 instead of the wheel (run here
+/// on a copy of the script, whose checkout is a scratch folder), and refuses a missing or
+/// foreign library saying so.
+#[test]
+fn setup_takes_an_existing_mujoco_and_refuses_a_foreign_one() {
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf();
+    let scratch = Scratch::new("setup-existing");
+    std::fs::create_dir_all(scratch.path().join("deploy")).unwrap();
+    let script = scratch.path().join("deploy/setup.sh");
+    std::fs::copy(repo.join("deploy/setup.sh"), &script).unwrap();
+    let setup = |lib: &std::path::Path| {
+        std::process::Command::new("bash").arg(&script).env("ACR_MUJOCO_LIB", lib).output().unwrap()
+    };
+    let ours = repo.join(".mujoco/lib");
+    let out = setup(&ours);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let installed = scratch.path().join(".mujoco/lib/libmujoco.so.3.17.0");
+    assert_eq!(std::fs::read(&installed).unwrap(), std::fs::read(ours.join("libmujoco.so.3.17.0")).unwrap());
+    assert_eq!(std::fs::read_link(scratch.path().join(".mujoco/lib/libmujoco.so")).unwrap(), std::path::Path::new("libmujoco.so.3.17.0"));
+    // Again: nothing to do.
+    assert!(setup(&ours).status.success());
+
+    let out = setup(&scratch.path().join("nowhere"));
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("there is no libmujoco.so.3.17.0 there"), "{}", stderr(&out));
+    let fake = scratch.path().join("fake");
+    std::fs::create_dir_all(&fake).unwrap();
+    std::fs::write(fake.join("libmujoco.so.3.17.0"), b"not a library").unwrap();
+    let out = setup(&fake);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("is not a loadable MuJoCo library"), "{}", stderr(&out));
+    // The earlier install is untouched by the refusals.
+    assert_eq!(std::fs::read(&installed).unwrap(), std::fs::read(ours.join("libmujoco.so.3.17.0")).unwrap());
+}

@@ -207,9 +207,9 @@ fn a_killed_learner_resumes_past_a_truncated_checkpoint_and_a_hand_started_actor
     let mut learner = Proc::start("learner", &args, dir.path(), dir.path().join("learner-1.log"));
 
     // Start the actor by hand, as the learner says to.
-    wait_until("the hand-start hint", Duration::from_secs(60), || learner.log().contains("e.g.: actor "), || learner.log());
+    wait_until("the hand-start hint", Duration::from_secs(60), || learner.log().contains("one per terminal: actor "), || learner.log());
     let log = learner.log();
-    let hint = log.lines().find_map(|l| l.split("e.g.: actor ").nth(1)).unwrap().trim().to_string();
+    let hint = log.lines().find_map(|l| l.split("one per terminal: actor ").nth(1)).unwrap().trim().to_string();
     let mut actor_args: Vec<String> = hint.split_whitespace().map(String::from).collect();
     actor_args.extend(["--reconnect-timeout-s".into(), "120".into()]);
     let mut actor = Proc::start("actor", &actor_args, dir.path(), dir.path().join("actor.log"));

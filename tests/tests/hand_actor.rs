@@ -85,7 +85,7 @@ fn a_hand_started_actor_joins_with_its_task_alone() {
     assert!(summary["env_steps"].as_u64().unwrap() >= 2400, "{summary}");
     assert_eq!(summary["eval_returns"].as_array().unwrap().len(), 1, "{summary}");
     let hint = String::from_utf8_lossy(&learned.stderr).into_owned();
-    assert!(hint.contains("start them by hand, e.g.: actor --env reacher-push -n 1 --actor-id 0"), "{hint}");
+    assert!(hint.contains("start them by hand, one per terminal: actor --env reacher-push -n 1"), "{hint}");
     assert!(shm_files_of(name).is_empty(), "left behind: {:?}", shm_files_of(name));
 
     // No learner: said within the connect timeout, and nothing left behind.

@@ -73,11 +73,11 @@ pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> 
 }
 
 /// What to type to start an actor by hand: the task and the number of envs; it joins the run
-/// named after its task, or the one `--run-id` names, and takes the layout and acting
-/// settings from the run description ([`run_description`]).
-pub fn hand_start_hint(config: &LearnerConfig, actor_idx: u32) -> String {
+/// named after its task, or the one `--run-id` names, takes the layout and acting settings
+/// from the run description ([`run_description`]) and the lowest free actor id.
+pub fn hand_start_hint(config: &LearnerConfig) -> String {
     let run = if config.run.name == config.run.env { String::new() } else { format!(" --run-id {}", config.run.name) };
-    format!("actor --env {} -n {}{run} --actor-id {actor_idx}", config.run.env, config.actors.envs_per_actor)
+    format!("actor --env {} -n {}{run}", config.run.env, config.actors.envs_per_actor)
 }
 
 /// What the learner tells hand-started actors (`protocol::describe`): the same layout and
@@ -101,6 +101,7 @@ pub fn run_description(config: &LearnerConfig, trainer: &Trainer) -> protocol::d
         expl_noise_unit: config.td3.noise_unit,
         random_scale_min: config.schedule.random_scale_min as f32,
         seed: config.run.seed,
+        connect_timeout_s: config.actors.connect_timeout_s as f64,
     }
 }
 

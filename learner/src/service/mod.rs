@@ -136,7 +136,7 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
         "learner ready"
     );
     if config.actors.processes == 0 {
-        tracing::info!("no local actors (actors.processes = 0); start them by hand, e.g.: {}", hand_start_hint(&config, 0));
+        tracing::info!("no local actors (actors.processes = 0); start them by hand, one per terminal: {}", hand_start_hint(&config));
     }
 
     let stop = Arc::new(AtomicBool::new(shutdown.is_set()));
