@@ -53,7 +53,7 @@ impl Harness {
     fn new(tag: &str, dims: Dims, env: &str, layout: &SnapshotLayout) -> Harness {
         let run = RunId::unique(tag);
         let mut config = LearnerConfig::new(run.clone(), dims);
-        config.description = Some(description(env, layout).to_bytes());
+        config.description = Some(protocol::describe::RunDescription::new(env, layout).to_bytes());
         let learner = LearnerEndpoint::create(config).expect("learner endpoint");
         Harness {
             learner,
@@ -217,30 +217,6 @@ fn assert_nothing_left(run: &RunId) {
 
 // ---------------------------------------------------------------------------------------------
 // Snapshots and the local replay.
-
-/// The description of a run on `env` with `layout` and the contract's acting defaults
-/// (σ_expl 0.1 relative to b, uniform random chunks).
-fn description(env: &str, layout: &SnapshotLayout) -> protocol::describe::RunDescription {
-    protocol::describe::RunDescription {
-        protocol_version: PROTOCOL_VERSION,
-        env: env.to_string(),
-        obs_dim: layout.obs_dim,
-        act_dim: layout.act_dim,
-        k: layout.k,
-        latent_dim: layout.latent_dim,
-        policy_hidden: layout.policy_hidden.clone(),
-        decoder_hidden: match &layout.decoder {
-            DecoderLayout::Identity => None,
-            DecoderLayout::Mlp { hidden } => Some(hidden.clone()),
-        },
-        layout_id: layout.layout_id(),
-        expl_noise: 0.1,
-        expl_noise_unit: protocol::snapshot::NoiseUnit::B,
-        random_scale_min: 1.0,
-        seed: 0,
-        connect_timeout_s: 30.0,
-    }
-}
 
 fn layout_for(spec: &EnvSpec, k: usize, latent_dim: usize, policy: &[usize], decoder: &[usize]) -> SnapshotLayout {
     SnapshotLayout {

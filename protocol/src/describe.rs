@@ -51,6 +51,31 @@ pub struct RunDescription {
 }
 
 impl RunDescription {
+    /// A run on `env` with snapshots of `layout`, and the actor's default acting settings
+    /// (σ_expl 0.1 relative to `b`, uniform random chunks), seed 0 and a 30 s connect timeout:
+    /// the learner sets its config's values over these.
+    pub fn new(env: &str, layout: &SnapshotLayout) -> Self {
+        Self {
+            protocol_version: PROTOCOL_VERSION,
+            env: env.to_string(),
+            obs_dim: layout.obs_dim,
+            act_dim: layout.act_dim,
+            k: layout.k,
+            latent_dim: layout.latent_dim,
+            policy_hidden: layout.policy_hidden.clone(),
+            decoder_hidden: match &layout.decoder {
+                DecoderLayout::Identity => None,
+                DecoderLayout::Mlp { hidden } => Some(hidden.clone()),
+            },
+            layout_id: layout.layout_id(),
+            expl_noise: 0.1,
+            expl_noise_unit: NoiseUnit::B,
+            random_scale_min: 1.0,
+            seed: 0,
+            connect_timeout_s: 30.0,
+        }
+    }
+
     /// The snapshot layout it describes.
     pub fn layout(&self) -> SnapshotLayout {
         SnapshotLayout {

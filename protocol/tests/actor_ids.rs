@@ -12,24 +12,22 @@ use protocol::*;
 const DIMS: Dims = Dims { obs_dim: 3, act_dim: 2, latent_dim: 2, k: 2 };
 
 fn description() -> RunDescription {
-    let mut d = RunDescription {
-        protocol_version: PROTOCOL_VERSION,
-        env: "reacher-vertical".into(),
+    let layout = protocol::snapshot::SnapshotLayout {
         obs_dim: 3,
         act_dim: 2,
         k: 2,
         latent_dim: 2,
         policy_hidden: vec![8, 8],
-        decoder_hidden: Some(vec![6]),
-        layout_id: 0,
+        decoder: protocol::snapshot::DecoderLayout::Mlp { hidden: vec![6] },
+    };
+    RunDescription {
         expl_noise: 0.2,
         expl_noise_unit: NoiseUnit::One,
         random_scale_min: 0.5,
         seed: 4,
         connect_timeout_s: 3.0,
-    };
-    d.layout_id = d.layout().layout_id();
-    d
+        ..RunDescription::new("reacher-vertical", &layout)
+    }
 }
 
 #[test]

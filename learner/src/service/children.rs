@@ -83,25 +83,13 @@ pub fn hand_start_hint(config: &LearnerConfig) -> String {
 /// What the learner tells hand-started actors (`protocol::describe`): the same layout and
 /// acting settings [`actor_args`] passes its own actors.
 pub fn run_description(config: &LearnerConfig, trainer: &Trainer) -> protocol::describe::RunDescription {
-    let layout = trainer.layout();
     protocol::describe::RunDescription {
-        protocol_version: protocol::PROTOCOL_VERSION,
-        env: config.run.env.clone(),
-        obs_dim: layout.obs_dim,
-        act_dim: layout.act_dim,
-        k: layout.k,
-        latent_dim: layout.latent_dim,
-        policy_hidden: layout.policy_hidden.clone(),
-        decoder_hidden: match &layout.decoder {
-            protocol::snapshot::DecoderLayout::Identity => None,
-            protocol::snapshot::DecoderLayout::Mlp { hidden } => Some(hidden.clone()),
-        },
-        layout_id: layout.layout_id(),
         expl_noise: config.td3.exploration_noise,
         expl_noise_unit: config.td3.noise_unit,
         random_scale_min: config.schedule.random_scale_min as f32,
         seed: config.run.seed,
         connect_timeout_s: config.actors.connect_timeout_s as f64,
+        ..protocol::describe::RunDescription::new(&config.run.env, trainer.layout())
     }
 }
 
