@@ -230,7 +230,12 @@ fn ingest_loop(
                     control.shutdown = shutdown;
                     control.publish(&mut endpoint)?;
                 }
-                Ok(Command::Stop) | Err(TryRecvError::Disconnected) => return Ok(()),
+                Ok(Command::Stop) | Err(TryRecvError::Disconnected) => {
+                    if control.shutdown {
+                        linger(&mut endpoint)?;
+                    }
+                    return Ok(());
+                }
                 Err(TryRecvError::Empty) => break,
             }
         }
@@ -273,3 +278,25 @@ fn ingest_loop(
         counters.actors_alive.store(endpoint.alive_actors().len() as u64, Ordering::Relaxed);
     }
 }
+
+/// How long the endpoint stays up after the shutdown control for the actors to read it and
+/// leave: an actor busy in an evaluation round reads its control only between rounds, and a
+/// control sample does not outlive its publisher, so a learner that exits at once can leave a
+/// hand-started actor waiting for a learner that is not coming back.
+const SHUTDOWN_LINGER: Duration = Duration::from_secs(2);
+
+/// Keeps the services up (chunks and reports drained and dropped) until no actor is left or
+/// [`SHUTDOWN_LINGER`] has passed.
+fn linger(endpoint: &mut LearnerEndpoint) -> Result<(), String> {
+    let deadline = Instant::now() + SHUTDOWN_LINGER;
+    while Instant::now() < deadline {
+        endpoint.wait(Duration::from_millis(20)).map_err(|e| e.to_string())?;
+        while endpoint.try_recv_chunk().map_err(|e| e.to_string())?.is_some() {}
+        while endpoint.try_recv_report().map_err(|e| e.to_string())?.is_some() {}
+        if endpoint.alive_actors().is_empty() {
+            break;
+        }
+    }
+    Ok(())
+}
+
