@@ -38,5 +38,7 @@ if not evals:
     sys.exit(0)
 print(f"evaluation returns over the run: {', '.join(f'{r:.2f}' for r in evals)}")
 print(f"final evaluation return: {evals[-1]:.2f}   {baseline}")
+print(f"next: target/release/learner eval {run_dir}   |   target/release/learner export {run_dir} -o policy.safetensors"
+      f"   |   tensorboard --logdir {run_dir}/tb")
 PY
 exit "$status"
