@@ -1,0 +1,128 @@
+#!/usr/bin/env bash
+# Repeated kills (issue 19): one small ACR-TD3 run with its two local actors, SIGKILLed at a
+# random moment KILLS times and resumed with `learner --resume` after each, then checked from
+# the outside: the run ends complete, at its budget, with one `"stage": "resume"` line per
+# resumed launch, metrics.jsonl only ever appended to, counters that never go back within a
+# launch, the replay ratio held after every resume, and nothing of the run left in /dev/shm.
+#
+#   deploy/kill-resume.sh [KILLS] [TOTAL_ENV_STEPS] [SEED]      # defaults 5, 300000, 0
+#
+# The kill times are drawn (from SEED) between 0.5 s and 10 s after each launch, so kills land
+# in stage 1, pre-training and stage 2. Prints one line per launch and a JSON summary; exits 1
+# on the first check that fails. Needs the release binaries (cargo build --release --bins).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+kills=${1:-5}
+total=${2:-300000}
+seed=${3:-0}
+bin=target/release
+[ -x "$bin/learner" ] && [ -x "$bin/actor" ] || { echo "kill-resume: build first: cargo build --release --bins" >&2; exit 2; }
+name="kill-resume-$$"
+dir=$(mktemp -d /tmp/acr-kill-resume.XXXXXX)
+trap 'pkill -9 -f "$dir" 2>/dev/null || true; rm -rf "$dir"' EXIT
+cat > "$dir/run.toml" <<EOF
+[run]
+name = "$name"
+env = "reacher-vertical"
+seed = 3
+total_env_steps = $total
+representation = "acr"
+
+[actors]
+processes = 2
+envs_per_actor = 1
+connect_timeout_s = 2
+
+[schedule]
+random_chunks = 1000
+publish_interval = 20
+eval_interval = 10000
+eval_episodes = 2
+max_lead_steps = 200
+metrics_interval_s = 0.3
+
+[acr]
+pretrain_encoder_steps = 300
+pretrain_decoder_steps = 300
+range_batch_size = 200
+d_model = 32
+d_ff = 64
+model_hidden = 64
+decoder_hidden = 64
+update_interval = 500
+
+[td3]
+hidden = 64
+batch_size = 64
+buffer_size = 100000
+
+[checkpoint]
+interval_updates = 1000
+keep = 3
+EOF
+run="$dir/run"
+delays=$(python3 -c "import random; r = random.Random($seed); print(' '.join(f'{r.uniform(0.5, 10):.2f}' for _ in range($kills)))")
+launch=0
+for delay in $delays; do
+  launch=$((launch + 1))
+  if [ "$launch" = 1 ]; then
+    "$bin/learner" --config "$dir/run.toml" --run-dir "$run" >"$dir/out.$launch" 2>"$dir/err.$launch" &
+  else
+    "$bin/learner" --resume "$run" >"$dir/out.$launch" 2>"$dir/err.$launch" &
+  fi
+  pid=$!
+  sleep "$delay"
+  if kill -0 "$pid" 2>/dev/null; then
+    kill -9 "$pid"
+    wait "$pid" 2>/dev/null || true
+    steps=$(tail -n 1 "$run/metrics.jsonl" 2>/dev/null | python3 -c 'import json,sys; print(json.loads(sys.stdin.read() or "{}").get("env_steps", 0))')
+    echo "launch $launch: SIGKILLed after ${delay}s at about $steps env steps"
+  else
+    wait "$pid" || { echo "kill-resume: launch $launch failed:"; tail -n 5 "$dir/err.$launch"; exit 1; }
+    echo "launch $launch: finished by itself within ${delay}s"
+    break
+  fi
+done
+# The last launch runs to the end.
+launch=$((launch + 1))
+start=$(date +%s)
+if ! "$bin/learner" --resume "$run" >"$dir/out.$launch" 2>"$dir/err.$launch"; then
+  if grep -q "already complete\|is complete" "$dir/err.$launch"; then
+    echo "launch $launch: the run was already complete"
+  else
+    echo "kill-resume: the final launch failed:"; tail -n 5 "$dir/err.$launch"; exit 1
+  fi
+else
+  echo "launch $launch: ran to the end in $(( $(date +%s) - start ))s"
+fi
+# Actors of a killed learner exit on their own within connect_timeout_s.
+sleep 4
+python3 - "$run" "$total" "$launch" "$name" <<'PY'
+import glob, json, os, sys
+run, total, launches, name = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+lines = [json.loads(l) for l in open(f"{run}/metrics.jsonl")]
+summary = json.load(open(f"{run}/summary.json"))
+fail = lambda why: sys.exit(f"kill-resume: FAILED: {why}")
+resumes = [i for i, l in enumerate(lines) if l["stage"] == "resume"]
+if summary.get("stopped_early") or summary["env_steps"] < total:
+    fail(f"the run did not end complete at its budget: {summary}")
+# Launches that were killed before their first checkpoint start over without a resume line;
+# every other launch after the first begins with one.
+if not 1 <= len(resumes) <= launches - 1:
+    fail(f"{len(resumes)} resume lines for {launches} launches")
+segments = [lines[a:b] for a, b in zip([0] + resumes, resumes + [len(lines)])]
+for seg in segments:
+    for a, b in zip(seg, seg[1:]):
+        for key in ("env_steps", "updates", "policy_version"):
+            if b[key] < a[key]:
+                fail(f"{key} went back within a launch: {a[key]} -> {b[key]}")
+for l in lines:
+    if l["replay_ratio"] > 1.0 + 1e-9:
+        fail(f"replay ratio above 1: {l}")
+left = [f for d in ("/dev/shm", "/tmp/iceoryx2") for f in glob.glob(f"{d}/*acr_{name}_*")]
+if left:
+    fail(f"left behind: {left[:5]}")
+print(json.dumps({"bench": "kill_resume", "launches": launches, "resumes": len(resumes),
+                  "env_steps": summary["env_steps"], "updates": summary["updates"],
+                  "eval_returns": summary["eval_returns"], "metrics_lines": len(lines)}))
+PY
