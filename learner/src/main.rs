@@ -229,16 +229,10 @@ fn export(run_dir: &Path, checkpoint: Option<&Path>, output: &Path, critics: boo
         "checkpoint": path.display().to_string(),
         "task": ck.meta.env,
         "env_steps": ck.meta.env_steps,
-        "tensors": policy.extra.len() + learner_snapshot_tensors(&policy),
+        "tensors": policy.tensor_count(),
     });
     println!("{line}");
     Ok(())
-}
-
-/// The snapshot's own tensors: two per layer of the policy and the decoder, and five more.
-fn learner_snapshot_tensors(policy: &protocol::policy_file::PolicyFile) -> usize {
-    let layers = policy.layout.policy_mlp().dims.len() - 1 + policy.layout.decoder_mlp().map_or(0, |d| d.dims.len() - 1);
-    2 * layers + 5
 }
 
 fn eval(run_dir: &Path, checkpoint: Option<&Path>, episodes: u32, seed: u64, actor: Option<PathBuf>) -> anyhow::Result<()> {

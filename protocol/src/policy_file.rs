@@ -153,6 +153,11 @@ fn f32_bytes(values: &[f32]) -> Vec<u8> {
 }
 
 impl PolicyFile {
+    /// How many tensors the file holds: the snapshot's and the extra ones.
+    pub fn tensor_count(&self) -> usize {
+        snapshot_tensors(&self.layout).len() + self.extra.len()
+    }
+
     /// The file's bytes. Fails on a snapshot of the wrong length, an invalid layout, an extra
     /// tensor whose name clashes with the snapshot's or whose values do not fill its shape,
     /// or a metadata key that is one of the layout's.
@@ -359,6 +364,7 @@ mod tests {
         let f = file(DecoderLayout::Mlp { hidden: vec![4] }, 3, 2);
         let bytes = f.to_bytes("test").unwrap();
         let st = SafeTensors::deserialize(&bytes).unwrap();
+        assert_eq!(st.len(), f.tensor_count());
         let s = f.layout.sections();
         let b = st.tensor("b").unwrap();
         assert_eq!(b.data(), f.values[s.b].to_le_bytes());
