@@ -14,6 +14,7 @@ pub use crate::checks::{RangeError, check_range};
 /// `run.total_env_steps` and `schedule.metrics_interval_s`.
 pub fn resume_may_change(key: &str) -> bool {
     key.starts_with("actors.")
+        || key == "gym.python"
         || key.starts_with("checkpoint.")
         || key == "run.total_env_steps"
         || key == "schedule.metrics_interval_s"
@@ -101,6 +102,45 @@ pub struct LearnerConfig {
     /// Checkpoints of the whole run (what `--resume` continues from).
     #[serde(default)]
     pub checkpoint: CheckpointConfig,
+    /// An external environment stepped by Python actors (`run.env = "gym:<id>"`); absent for
+    /// the nine built-in tasks.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gym: Option<GymConfig>,
+}
+
+/// The prefix of `run.env` that names an external (gymnasium) environment: `gym:Pusher-v5`.
+pub const GYM_PREFIX: &str = "gym:";
+
+/// `[gym]`: an environment that is none of the nine built-in tasks, stepped by the Python actors
+/// of `python/acr_actor` (`python -m acr_actor`) through gymnasium. The learner sizes its
+/// networks from these fields instead of the task table; `python -m acr_actor spec ENV_ID`
+/// prints them for an installed environment, and every actor checks them against its own envs
+/// before it acts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GymConfig {
+    /// Length of every observation (a flat `Box` observation space). 1..=4096.
+    pub obs_dim: usize,
+    /// Lower bounds of the `Box` action space, one per action dimension (1..=256 of them).
+    pub act_low: Vec<f32>,
+    /// Upper bounds of the action space, as many as `act_low`, each above its lower bound.
+    pub act_high: Vec<f32>,
+    /// The time limit (gymnasium's `max_episode_steps`): the step that reaches it is truncated.
+    /// 1..=10^7.
+    pub max_episode_steps: u32,
+    /// Seconds per environment step (the env's `dt`), for the record; 0 when unknown.
+    #[serde(default)]
+    pub dt: f64,
+    /// The Python interpreter the learner starts its actors with (`<python> -m acr_actor`), one
+    /// that has the `acr_actor` package and gymnasium installed. Default `python3`.
+    #[serde(default = "GymConfig::default_python")]
+    pub python: PathBuf,
+}
+
+impl GymConfig {
+    fn default_python() -> PathBuf {
+        PathBuf::from("python3")
+    }
 }
 
 /// `[checkpoint]`: when the run's state is saved to `runs/<name>/checkpoints/`.
@@ -282,13 +322,7 @@ impl LearnerConfig {
                 found: format!("{:?}", run.name),
             });
         }
-        if !protocol::tasks::TASK_NAMES.contains(&run.env.as_str()) {
-            return Err(RangeError {
-                field: "run.env".into(),
-                expected: format!("one of {}", protocol::tasks::TASK_NAMES.join(", ")),
-                found: format!("{:?}", run.env),
-            });
-        }
+        self.env_spec()?;
         check_range("run.total_env_steps", run.total_env_steps, 1..=10_000_000_000)?;
         check_range("actors.processes", self.actors.processes, 0..=64)?;
         check_range("actors.envs_per_actor", self.actors.envs_per_actor, 1..=256)?;
@@ -317,6 +351,74 @@ impl LearnerConfig {
             });
         }
         Ok(())
+    }
+
+    /// The environment the run trains on: a row of the task table, or the `[gym]` section's
+    /// spaces for `run.env = "gym:<id>"`. The error names the field that is wrong.
+    pub fn env_spec(&self) -> Result<protocol::tasks::EnvSpec, RangeError> {
+        let env = &self.run.env;
+        let Some(id) = env.strip_prefix(GYM_PREFIX) else {
+            if self.gym.is_some() {
+                return Err(RangeError {
+                    field: "gym".into(),
+                    expected: format!("no [gym] section with a built-in task (it is for run.env = \"{GYM_PREFIX}<id>\")"),
+                    found: format!("a [gym] section with run.env = {env:?}"),
+                });
+            }
+            return protocol::tasks::spec(env).map_err(|_| RangeError {
+                field: "run.env".into(),
+                expected: format!(
+                    "one of {}, or \"{GYM_PREFIX}<id>\" with a [gym] section",
+                    protocol::tasks::TASK_NAMES.join(", ")
+                ),
+                found: format!("{env:?}"),
+            });
+        };
+        let bad = |field: &str, expected: &str, found: String| RangeError { field: field.into(), expected: expected.into(), found };
+        if id.is_empty() || id.len() > 200 || !id.chars().all(|c| c.is_ascii_graphic()) {
+            return Err(bad("run.env", "a gymnasium id after `gym:` (1 to 200 printable ASCII characters, no spaces), such as gym:Pusher-v5", format!("{env:?}")));
+        }
+        let Some(gym) = &self.gym else {
+            return Err(bad(
+                "gym",
+                "a [gym] section with obs_dim, act_low, act_high and max_episode_steps (`python -m acr_actor spec ENV_ID` prints it)",
+                format!("run.env = {env:?} and no [gym] section"),
+            ));
+        };
+        check_range("gym.obs_dim", gym.obs_dim, 1..=protocol::Dims::MAX_OBS_DIM as usize)?;
+        check_range("gym.act_low", gym.act_low.len(), 1..=protocol::Dims::MAX_ACT_DIM as usize)?;
+        if gym.act_high.len() != gym.act_low.len() {
+            return Err(bad("gym.act_high", &format!("{} bounds, as many as gym.act_low", gym.act_low.len()), gym.act_high.len().to_string()));
+        }
+        if let Some(i) = (0..gym.act_low.len())
+            .find(|&i| !(gym.act_low[i].is_finite() && gym.act_high[i].is_finite() && gym.act_low[i] < gym.act_high[i]))
+        {
+            return Err(bad(
+                "gym.act_high",
+                "finite bounds with act_low[i] < act_high[i] for every i",
+                format!("act_low[{i}] = {}, act_high[{i}] = {}", gym.act_low[i], gym.act_high[i]),
+            ));
+        }
+        check_range("gym.max_episode_steps", gym.max_episode_steps, 1..=10_000_000)?;
+        if !(gym.dt.is_finite() && gym.dt >= 0.0) {
+            return Err(bad("gym.dt", "a finite number of seconds ≥ 0", gym.dt.to_string()));
+        }
+        Ok(protocol::tasks::EnvSpec {
+            name: env.clone(),
+            obs_dim: gym.obs_dim,
+            act_dim: gym.act_low.len(),
+            act_low: gym.act_low.clone(),
+            act_high: gym.act_high.clone(),
+            max_episode_steps: gym.max_episode_steps,
+            timestep: gym.dt,
+            frame_skip: 1,
+            dt: gym.dt,
+        })
+    }
+
+    /// True for a run on an external environment (`run.env = "gym:<id>"`, Python actors).
+    pub fn is_gym(&self) -> bool {
+        self.run.env.starts_with(GYM_PREFIX)
     }
 
     /// The fields that must be the same for `--resume` to continue a run: everything but
@@ -381,6 +483,32 @@ mod tests {
     fn parse(text: &str, overrides: &[&str]) -> Result<LearnerConfig, ConfigError> {
         let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
         LearnerConfig::from_toml(text, &overrides, Path::new("test.toml"))
+    }
+
+    const GYM: &str = "[run]\nenv = \"gym:Pusher-v5\"\n[gym]\nobs_dim = 23\nact_low = [-2.0, -2.0]\nact_high = [2.0, 2.0]\nmax_episode_steps = 100\n";
+
+    #[test]
+    fn a_gym_env_takes_its_sizes_from_the_gym_section_and_bad_ones_are_named() {
+        let config = parse(GYM, &[]).unwrap();
+        assert!(config.is_gym());
+        let env = config.env_spec().unwrap();
+        assert_eq!((env.name.as_str(), env.obs_dim, env.act_dim, env.max_episode_steps), ("gym:Pusher-v5", 23, 2, 100));
+        assert_eq!(config.gym.as_ref().unwrap().python, PathBuf::from("python3"));
+        // The section round-trips through the run folder's config.toml.
+        assert_eq!(parse(&config.to_toml(), &[]).unwrap(), config);
+        let cases: [(&str, &str); 5] = [
+            ("[run]\nenv = \"gym:Pusher-v5\"\n", "field `gym`: expected a [gym] section"),
+            ("[run]\nenv = \"gym:\"\n", "field `run.env`: expected a gymnasium id"),
+            (&MINIMAL.replace("pusher", "pusher\"\n[gym]\nobs_dim = 1\nact_low = [0.0]\nact_high = [1.0]\nmax_episode_steps = 1\n#"), "field `gym`: expected no [gym] section with a built-in task"),
+            (&GYM.replace("act_high = [2.0, 2.0]", "act_high = [2.0]"), "field `gym.act_high`: expected 2 bounds"),
+            (&GYM.replace("act_high = [2.0, 2.0]", "act_high = [2.0, -3.0]"), "act_low[1] = -2, act_high[1] = -3"),
+        ];
+        for (text, message) in cases {
+            let err = chain(parse(text, &[]).unwrap_err());
+            assert!(err.contains(message), "{text}: {err}");
+        }
+        let err = chain(parse("[run]\nenv = \"pushr\"\n", &[]).unwrap_err());
+        assert!(err.contains("or \"gym:<id>\" with a [gym] section"), "{err}");
     }
 
     #[test]

@@ -58,7 +58,7 @@ enum Command {
     /// Writes the policy of a run's checkpoint as a safetensors file: the latent policy, the
     /// decoder, μ, σ, b and the action bounds (everything an actor acts with), the encoder,
     /// and with --critics both critics; the layout, task and counters in its metadata
-    /// (protocol::policy_file documents it; python/acr_policy.py loads it). Prints one JSON
+    /// (protocol::policy_file documents it; python/acr_actor/acr_policy.py loads it). Prints one JSON
     /// line (output, bytes, checkpoint, task, env_steps, tensors).
     Export {
         /// The run folder (e.g. runs/<run.name>).
@@ -196,7 +196,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let config = LearnerConfig::load(&config_path, &args.overrides).context("bad config")?;
     if args.check {
         // The replay buffers against this machine's memory, before a run would allocate them.
-        let env = protocol::tasks::spec(&config.run.env).context("unknown task")?;
+        let env = config.env_spec().context("unknown task")?;
         let dims = learner::service::trainer::replay_dims(&config, &env)?;
         let memory = learner::service::memory::ReplayMemory::of(&config, dims);
         let available = learner::service::memory::available_bytes();
@@ -239,24 +239,39 @@ fn eval(run_dir: &Path, checkpoint: Option<&Path>, episodes: u32, seed: u64, act
     use learner::service::export;
     let (path, ck) = export::find_checkpoint(run_dir, checkpoint)?;
     let policy = export::policy_of(&path, &ck, false)?;
+    let cfg = learner::config::LearnerConfig::from_toml(&ck.config, &[], &path)
+        .with_context(|| format!("the config stored in {}", path.display()))?;
+    // An external environment is evaluated by the Python actor package, through gymnasium.
+    let gym = cfg.gym.as_ref().filter(|_| cfg.is_gym());
     let actor = match actor.or_else(|| std::env::var_os("ACR_ACTOR").map(PathBuf::from)) {
         Some(a) => a,
         None => std::env::current_exe().context("cannot find this program's path")?.with_file_name("actor"),
     };
-    if !actor.is_file() {
+    if gym.is_none() && !actor.is_file() {
         anyhow::bail!("the actor binary is not at {}; build it (`cargo build --bins`) or pass --actor", actor.display());
     }
     // The policy goes to the actor as a file of its own, removed afterwards.
     let tmp = std::env::temp_dir().join(format!("acr-eval-{}-{}.safetensors", std::process::id(), ck.meta.seq));
     export::write_policy(&policy, &tmp)?;
-    let out = std::process::Command::new(&actor)
-        .args(["--env", &ck.meta.env, "--policy"])
+    let (program, mut command) = match gym {
+        Some(gym) => {
+            let mut c = std::process::Command::new(&gym.python);
+            c.args(["-m", "acr_actor", "eval", "--env", &ck.meta.env, "--policy"]);
+            (gym.python.clone(), c)
+        }
+        None => {
+            let mut c = std::process::Command::new(&actor);
+            c.args(["--env", &ck.meta.env, "--policy"]);
+            (actor.clone(), c)
+        }
+    };
+    let out = command
         .arg(&tmp)
         .args(["--episodes", &episodes.to_string(), "--seed", &seed.to_string()])
         .stderr(std::process::Stdio::inherit())
         .output();
     let _ = std::fs::remove_file(&tmp);
-    let out = out.with_context(|| format!("cannot start {}", actor.display()))?;
+    let out = out.with_context(|| format!("cannot start {}", program.display()))?;
     if !out.status.success() {
         anyhow::bail!("the evaluation actor failed ({})", out.status);
     }

@@ -48,6 +48,11 @@ pub struct RunDescription {
     /// (the learner's `actors.connect_timeout_s`; a resumed learner waits that long, and 10 s
     /// more, for them).
     pub connect_timeout_s: f64,
+    /// The time limit the learner was configured with (the task table's, or `gym.max_episode_steps`
+    /// for an external environment, which a Python actor passes to `gymnasium.make`); 0 when not
+    /// told (a description from before this field).
+    #[serde(default)]
+    pub max_episode_steps: u32,
 }
 
 impl RunDescription {
@@ -73,6 +78,7 @@ impl RunDescription {
             random_scale_min: 1.0,
             seed: 0,
             connect_timeout_s: 30.0,
+            max_episode_steps: 0,
         }
     }
 

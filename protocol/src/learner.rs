@@ -380,9 +380,11 @@ impl LearnerEndpoint {
 
     /// Removes what the dead nodes of run `run_id` left behind (a killed learner, killed
     /// actors), so that a new learner of the run (a resumed one) can create its services.
-    /// Returns how many dead nodes were cleaned up.
+    /// Returns how many dead nodes were cleaned up. When no node of the run is left, the run's
+    /// global management segment goes too (see `RunDomainGuard`).
     pub fn clean_dead_nodes(run_id: &RunId) -> Result<usize, ProtocolError> {
         let iox_config = names::iceoryx_config(run_id, Side::Learner)?;
+        let _domain = wake::RunDomainGuard { config: iox_config.clone() };
         let scan = wake::scan_nodes(&iox_config)?;
         let mut cleaned = 0;
         for (name, view) in scan.dead {

@@ -1,6 +1,6 @@
 //! The exported policy (issue 18): a weights snapshot as a safetensors file that leaves the
 //! system. `learner export` writes it; `actor --policy FILE` (and so `learner eval`) and the
-//! Python module `python/acr_policy.py` (numpy + safetensors) read it and compute the same
+//! Python module `python/acr_actor/acr_policy.py` (numpy + safetensors) read it and compute the same
 //! actions.
 //!
 //! ## The file

@@ -91,3 +91,25 @@ pub fn shm_files_of(run: &str) -> Vec<String> {
     }
     left
 }
+
+/// The root of this checkout.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ is inside the checkout").to_path_buf()
+}
+
+/// The interpreter of the tests' shared Python environment (`deploy/python-env.sh`: numpy,
+/// safetensors, tensorboard, iceoryx2, gymnasium with MuJoCo), or `None` (after saying why)
+/// where it cannot be made and `ACR_REQUIRE_PYTHON=1` is not set.
+pub fn python() -> Option<PathBuf> {
+    let out = Command::new("bash").arg(repo_root().join("deploy/python-env.sh")).output().expect("bash runs");
+    if out.status.success() {
+        let venv = String::from_utf8_lossy(&out.stdout).trim().to_string();
+        return Some(PathBuf::from(venv).join("bin/python"));
+    }
+    let why = format!("deploy/python-env.sh failed:\n{}", stderr(&out));
+    if std::env::var("ACR_REQUIRE_PYTHON").is_ok_and(|v| v == "1") {
+        panic!("{why}");
+    }
+    eprintln!("SKIPPED the Python half of this test (set ACR_REQUIRE_PYTHON=1 to fail instead): {why}");
+    None
+}

@@ -1,6 +1,6 @@
 //! A trained policy leaves the system (issue 18): `learner export` writes a run's checkpoint as
 //! a safetensors file, `learner eval` runs it on its task, and the Python module
-//! `python/acr_policy.py` computes the same actions from the file as the Rust forward.
+//! `python/acr_actor/acr_policy.py` computes the same actions from the file as the Rust forward.
 //!
 //! One tiny real run (learner + two actors) makes the checkpoint. The Python part needs numpy
 //! and safetensors in the shared environment of `deploy/python-env.sh`; where that cannot be
@@ -10,7 +10,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use acr_tests::{Scratch, run_in, stderr, stdout, unique_name};
+use acr_tests::{Scratch, python, repo_root, run_in, stderr, stdout, unique_name};
 use protocol::policy_file::PolicyFile;
 use protocol::snapshot::{DecoderLayout, ForwardScratch, Snapshot, SnapshotLayout};
 use serde_json::Value;
@@ -59,26 +59,6 @@ keep = 3
     )
 }
 
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
-}
-
-/// The shared Python environment's interpreter, or `None` (after saying why) where it cannot
-/// be made and Python is not required.
-fn python() -> Option<PathBuf> {
-    let out = Command::new("bash").arg(repo_root().join("deploy/python-env.sh")).output().expect("bash runs");
-    if out.status.success() {
-        let venv = String::from_utf8_lossy(&out.stdout).trim().to_string();
-        return Some(PathBuf::from(venv).join("bin/python"));
-    }
-    let why = format!("deploy/python-env.sh failed:\n{}", stderr(&out));
-    if std::env::var("ACR_REQUIRE_PYTHON").is_ok_and(|v| v == "1") {
-        panic!("{why}");
-    }
-    eprintln!("SKIPPED the Python half of this test (set ACR_REQUIRE_PYTHON=1 to fail instead): {why}");
-    None
-}
-
 /// Deterministic states spread over `[-3, 3]`.
 fn states(n: usize, obs_dim: usize) -> Vec<f32> {
     (0..n * obs_dim).map(|i| 3.0 * ((i as f32 * 0.618_034).fract() * 2.0 - 1.0)).collect()
@@ -106,12 +86,12 @@ fn read_f32(path: &Path) -> Vec<f32> {
     std::fs::read(path).unwrap().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
 }
 
-/// Python's chunks for `obs` from the file at `policy`, through `python/acr_policy.py`.
+/// Python's chunks for `obs` from the file at `policy`, through `python/acr_actor/acr_policy.py`.
 fn python_chunks(python: &Path, policy: &Path, obs: &[f32], dir: &Path) -> Vec<f32> {
     let (obs_path, out_path) = (dir.join("obs.f32"), dir.join("chunks.f32"));
     write_f32(&obs_path, obs);
     let out = Command::new(python)
-        .arg(repo_root().join("python/acr_policy.py"))
+        .arg(repo_root().join("python/acr_actor/acr_policy.py"))
         .args([policy, &obs_path, &out_path])
         .output()
         .expect("python starts");

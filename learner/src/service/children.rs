@@ -15,8 +15,13 @@ use super::shutdown::{Forced, Shutdown};
 use super::trainer::Trainer;
 use crate::config::LearnerConfig;
 
-/// Where the `actor` binary is: the config's `actors.binary`, else next to this executable.
+/// Where the `actor` binary is: the config's `actors.binary`, else next to this executable. For
+/// an external environment (`run.env = "gym:<id>"`), the Python interpreter of `gym.python`,
+/// which [`actor_args`] runs as `-m acr_actor`.
 pub fn actor_binary(config: &LearnerConfig) -> anyhow::Result<PathBuf> {
+    if let Some(gym) = config.gym.as_ref().filter(|_| config.is_gym()) {
+        return Ok(gym.python.clone());
+    }
     if let Some(path) = &config.actors.binary {
         return Ok(path.clone());
     }
@@ -34,6 +39,21 @@ pub fn actor_binary(config: &LearnerConfig) -> anyhow::Result<PathBuf> {
 /// The command line that starts actor `actor_idx` of this run (what a person would type to
 /// start it by hand, too: see [`hand_start_hint`]).
 pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> Vec<String> {
+    if config.is_gym() {
+        // The Python actor takes the layout and acting settings from the run description.
+        return vec![
+            "-m".into(),
+            "acr_actor".into(),
+            "--run-id".into(),
+            config.run.name.clone(),
+            "--actor-id".into(),
+            actor_idx.to_string(),
+            "-n".into(),
+            config.actors.envs_per_actor.to_string(),
+            "--connect-timeout-s".into(),
+            config.actors.connect_timeout_s.to_string(),
+        ];
+    }
     let layout = trainer.layout();
     let mut args = vec![
         "--env".to_string(),
@@ -76,6 +96,9 @@ pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> 
 /// named after its task, or the one `--run-id` names, takes the layout and acting settings
 /// from the run description ([`run_description`]) and the lowest free actor id.
 pub fn hand_start_hint(config: &LearnerConfig) -> String {
+    if config.is_gym() {
+        return format!("python -m acr_actor --run-id {} -n {}", config.run.name, config.actors.envs_per_actor);
+    }
     let run = if config.run.name == config.run.env { String::new() } else { format!(" --run-id {}", config.run.name) };
     format!("actor --env {} -n {}{run}", config.run.env, config.actors.envs_per_actor)
 }
@@ -89,6 +112,7 @@ pub fn run_description(config: &LearnerConfig, trainer: &Trainer) -> protocol::d
         random_scale_min: config.schedule.random_scale_min as f32,
         seed: config.run.seed,
         connect_timeout_s: config.actors.connect_timeout_s as f64,
+        max_episode_steps: config.env_spec().map_or(0, |e| e.max_episode_steps),
         ..protocol::describe::RunDescription::new(&config.run.env, trainer.layout())
     }
 }

@@ -58,7 +58,7 @@ pub fn policy_of(path: &Path, checkpoint: &Checkpoint, critics: bool) -> anyhow:
     }
     let cfg = LearnerConfig::from_toml(&checkpoint.config, &[], path)
         .with_context(|| format!("the config stored in {}", path.display()))?;
-    let env = protocol::tasks::spec(&cfg.run.env).context("the checkpoint's task")?;
+    let env = cfg.env_spec().context("the checkpoint's task")?;
     let kind = cfg.run.representation;
     let mut repr = repr::build(kind, &cfg.acr, env_dims(&env), 0)
         .with_context(|| format!("cannot build the {} representation", kind.label()))?;

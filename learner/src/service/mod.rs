@@ -64,7 +64,7 @@ use trainer::{Summary, Trainer, TrainerIo};
 /// starts none. Blocks the calling thread (it runs the control plane on a tokio runtime of its
 /// own), installs no signal handler and never exits the process.
 pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shutdown) -> anyhow::Result<Summary> {
-    let env = protocol::tasks::spec(&config.run.env).context("unknown task")?;
+    let env = config.env_spec().context("unknown task")?;
     // One learner per run folder: taken before anything in it is read or written, so a second
     // learner (or a resume of a live run) is refused at once and touches nothing.
     let _run_lock = if resume && !run_dir.is_dir() {

@@ -1,0 +1,3 @@
+from acr_actor.cli import main
+
+raise SystemExit(main())
