@@ -171,28 +171,34 @@ class Core:
             chunks = snap.decode(z)
             flags, version = 0, snap.version
         endpoint.begin_round()
+        k, st = self.k, self.staging
+        states = st[self.r_states].reshape(k + 1, self.obs_dim)
+        rewards = st[self.r_rewards]
+        latent, actions = st[self.r_latent], st[self.r_actions]
         for e, env in enumerate(self.envs):
-            st = self.staging
-            st.fill(0.0)
-            states = st[self.r_states].reshape(self.k + 1, self.obs_dim)
-            rewards = st[self.r_rewards]
             states[0] = self.obs[e]
-            st[self.r_latent] = zs[e]
-            st[self.r_actions] = chunks[e].reshape(-1)
-            k_exec, terminated, truncated = 0, False, False
-            for i in range(self.k):
-                o, r, term, trunc, _ = env.step(chunks[e, i])
-                states[i + 1] = _obs(o, self.obs_dim)
+            latent[:] = zs[e]
+            chunk = chunks[e]
+            actions[:] = chunk.reshape(-1)
+            k_exec, terminated, truncated, ret = 0, False, False, 0.0
+            for i in range(k):
+                o, r, term, trunc, _ = env.step(chunk[i])
+                states[i + 1] = o  # a wrong size fails here (checked against obs_dim at reset)
                 rewards[i] = r
+                ret += float(rewards[i])  # the f32 reward as sent, summed in f64 (as the Rust actor)
                 k_exec = i + 1
                 if term or trunc:
                     terminated, truncated = bool(term), bool(trunc) and not term
                     break
+            if k_exec < k:
+                # The contract's padding of a chunk cut short: zero states and rewards after it.
+                states[k_exec + 1 :] = 0.0
+                rewards[k_exec:] = 0.0
             f = flags | (wire.FLAG_TERMINATED if terminated else 0) | (wire.FLAG_TRUNCATED if truncated else 0)
             ep = self.episodes[e]
             endpoint.send_chunk(st, env_idx=e, episode_id=ep["id"], chunk_idx=ep["chunk_idx"], policy_version=version,
                                 k_executed=k_exec, flags=f)
-            ep["ret"] += float(np.sum(rewards[:k_exec].astype(np.float64)))
+            ep["ret"] += ret
             ep["length"] += k_exec
             ep["chunk_idx"] += 1
             ep["version"] = version

@@ -6,8 +6,9 @@
   buffer blocks the send until the learner has consumed). A send that reached nobody (the
   learner has not connected to this publisher yet) is repeated after 1 ms, doubling to 10 ms,
   so nothing is dropped.
-- The learner is woken once per round (one event after the round's messages), and at once when
-  the messages published since the last event reach its buffer size.
+- The learner is woken once per round (one event after the round's messages, at most one per
+  20 ms), and at once when the messages published since the last event reach its buffer
+  size; a wait or a close announces what is left.
 - The learner's node is checked every 100 ms while waiting and every 500 ms while stepping;
   once it has been missing for the grace period the actor fails with :class:`LearnerGone`.
   iceoryx2's Python binding has no backpressure handler, so a send blocked on a learner that
@@ -38,6 +39,10 @@ log = logging.getLogger("acr_actor")
 SVC = iox2.ServiceType.Ipc
 F32 = iox2.Slice[ctypes.c_float]
 U8 = iox2.Slice[ctypes.c_uint8]
+
+
+# The longest a round's messages wait before the learner is told of them (see `end_round`).
+NOTIFY_EVERY_S = 0.02
 
 
 class LearnerGone(Exception):
@@ -237,22 +242,28 @@ class Endpoint:
         self.stats = {"chunks_sent": 0, "reports_sent": 0, "weights_received": 0, "controls_received": 0, "resends": 0}
         self._watchdog_armed = False
         self._watchdog_at = 0.0
+        self._last_notify = 0.0
+        self._header = wire.ChunkHeader(protocol_version=wire.PROTOCOL_VERSION, run_tag=self.tag, actor_id=self.actor_id,
+                                        dims=dims)
         log.info("actor endpoint connected: run %s, actor %d", run_id, self.actor_id)
 
     # -- sending ---------------------------------------------------------------------------
 
     def send_chunk(self, payload: np.ndarray, *, env_idx: int, episode_id: int, chunk_idx: int,
                    policy_version: int, k_executed: int, flags: int) -> None:
-        """Publishes one chunk (``payload``: the dims' float layout) without waking the learner;
-        :meth:`end_round` wakes it. Blocks under backpressure."""
-        if payload.shape != (self.payload_len,) or payload.dtype != np.float32:
-            raise ValueError(f"a chunk payload is {self.payload_len} float32 values, found {payload.dtype} {payload.shape}")
-        header = wire.ChunkHeader(
-            protocol_version=wire.PROTOCOL_VERSION, flags=flags, run_tag=self.tag, seq=self.next_seq,
-            episode_id=episode_id, policy_version=policy_version, actor_id=self.actor_id, env_idx=env_idx,
-            chunk_idx=chunk_idx, k_executed=k_executed, dims=self.dims,
-        )
-        self.send_raw_chunk(header, payload, announce=False)
+        """Publishes one chunk (``payload``: the dims' float32 layout, contiguous) without waking
+        the learner; :meth:`end_round` wakes it. Blocks under backpressure."""
+        if payload.size != self.payload_len or payload.dtype != np.float32 or not payload.flags.c_contiguous:
+            raise ValueError(f"a chunk payload is {self.payload_len} contiguous float32 values, found {payload.dtype} {payload.shape}")
+        h = self._header  # one header object, refilled per chunk
+        h.flags = flags
+        h.seq = self.next_seq
+        h.episode_id = episode_id
+        h.policy_version = policy_version
+        h.env_idx = env_idx
+        h.chunk_idx = chunk_idx
+        h.k_executed = k_executed
+        self.send_raw_chunk(h, payload, announce=False)
 
     def send_raw_chunk(self, header: wire.ChunkHeader, payload: np.ndarray, announce: bool = True) -> None:
         """Sends ``header`` and ``payload`` as given, no checks (also what tests use to act as a
@@ -299,6 +310,7 @@ class Endpoint:
 
     def wake_learner(self) -> None:
         """One event for every message published since the last one."""
+        self._last_notify = time.monotonic()
         if self.unannounced_chunks > 0:
             self.notifier.notify_with_custom_event_id(iox2.EventId.new(wire.EVENT_CHUNK))
         elif self.unannounced_reports > 0:
@@ -323,8 +335,14 @@ class Endpoint:
             self._watchdog_armed = False
 
     def end_round(self) -> None:
-        """Wakes the learner once for the round."""
-        self.wake_learner()
+        """Wakes the learner for the round's messages, at most once per :data:`NOTIFY_EVERY_S`
+        (a notification is a system call that also wakes the learner's thread: 50-80 µs of this
+        process's time, measured, against ~300 µs for a round of four Pusher steps): a round that
+        ends sooner leaves them to a later round, or to :meth:`wait` and :meth:`close`, which
+        announce what is left. The learner also finds them on its own liveness tick."""
+        now = time.monotonic()
+        if now - self._last_notify >= NOTIFY_EVERY_S:
+            self.wake_learner()
 
     def _pause_before_resend(self, pause: float) -> float:
         self.notifier.notify_with_custom_event_id(iox2.EventId.new(wire.EVENT_CHUNK))
@@ -387,6 +405,7 @@ class Endpoint:
         """Blocks until the learner announces weights or control, or ``timeout_s`` passes;
         checks the learner every 100 ms. True when something may be waiting."""
         self._disarm()
+        self.wake_learner()
         end = time.monotonic() + timeout_s
         while True:
             now = time.monotonic()

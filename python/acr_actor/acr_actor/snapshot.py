@@ -125,12 +125,20 @@ def _layers(flat: np.ndarray, dims) -> list:
     return layers
 
 
-def mlp_forward(layers, x: np.ndarray) -> np.ndarray:
-    """The last layer's pre-activation output; ReLU after every hidden layer."""
+def mlp_forward(layers, x: np.ndarray, buffers=None) -> np.ndarray:
+    """The last layer's pre-activation output; ReLU after every hidden layer. ``buffers``: one
+    preallocated ``[n, d_out]`` array per layer to compute into (the actor's per-batch-size
+    cache), else new arrays."""
+    last = len(layers) - 1
     for j, (w, b) in enumerate(layers):
-        x = x @ w + b
-        if j + 1 < len(layers):
-            np.maximum(x, np.float32(0.0), out=x)
+        if buffers is None:
+            y = x @ w
+        else:
+            y = np.matmul(x, w, out=buffers[j])
+        y += b
+        if j < last:
+            np.maximum(y, np.float32(0.0), out=y)
+        x = y
     return x
 
 
@@ -153,13 +161,30 @@ class Snapshot:
         self.b = np.float32(v[s["b"]][0])
         self.act_low = v[s["act_low"]]
         self.act_high = v[s["act_high"]]
-        self._mid = np.float32(0.5) * (self.act_high + self.act_low)
-        self._half = np.float32(0.5) * (self.act_high - self.act_low)
+        # The decoder's output map per action dimension, tiled over the k actions of a chunk.
+        k = layout.k
+        self._mid_k = np.tile(np.float32(0.5) * (self.act_high + self.act_low), k)
+        self._half_k = np.tile(np.float32(0.5) * (self.act_high - self.act_low), k)
+        self._low_k = np.tile(self.act_low, k)
+        self._high_k = np.tile(self.act_high, k)
+        self._cache = {}
+
+    def _buffers(self, which: str, layers, n: int):
+        key = (which, n)
+        bufs = self._cache.get(key)
+        if bufs is None:
+            bufs = [np.empty((n, w.shape[1]), dtype=np.float32) for w, _ in layers]
+            self._cache[key] = bufs
+        return bufs
 
     def policy_z(self, obs: np.ndarray) -> np.ndarray:
-        """``z = b * tanh(pi(s))``: ``[n, latent_dim]`` for ``obs`` of ``[n, obs_dim]``."""
+        """``z = b * tanh(pi(s))``: ``[n, latent_dim]`` (a new array) for ``obs`` of
+        ``[n, obs_dim]``."""
         x = np.asarray(obs, dtype=np.float32).reshape(-1, self.layout.obs_dim)
-        return self.b * np.tanh(mlp_forward(self.policy, x))
+        y = mlp_forward(self.policy, x, self._buffers("policy", self.policy, x.shape[0]))
+        z = np.tanh(y)
+        z *= self.b
+        return z
 
     def decode(self, z: np.ndarray) -> np.ndarray:
         """``c = D(mu + sigma * z)``: ``[n, k, act_dim]``, inside the action bounds."""
@@ -169,5 +194,8 @@ class Snapshot:
         if self.decoder is None:
             chunk = latent.reshape(n, lay.k, lay.act_dim)
             return np.clip(chunk, self.act_low, self.act_high)
-        out = mlp_forward(self.decoder, latent).reshape(n, lay.k, lay.act_dim)
-        return np.clip(self._mid + self._half * np.tanh(out), self.act_low, self.act_high)
+        out = np.tanh(mlp_forward(self.decoder, latent, self._buffers("decoder", self.decoder, n)))
+        out *= self._half_k
+        out += self._mid_k
+        np.clip(out, self._low_k, self._high_k, out=out)
+        return out.reshape(n, lay.k, lay.act_dim)
