@@ -128,6 +128,18 @@ fn two_python_actors_train_a_gymnasium_task_to_the_end() {
     assert!(acted >= 5, "weights versions reach the Python actors (highest acted with: {acted})");
     assert!(err.contains("shutdown requested by the learner"), "{err}");
     assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
+
+    // `learner eval` runs the trained policy through `<python> -m acr_actor eval`.
+    let out = Command::new(bin("learner"))
+        .args(["eval", run_dir.to_str().unwrap(), "--episodes", "2", "--seed", "3"])
+        .env("PYTHONPATH", repo_root().join("python/acr_actor"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let line: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(line["env"], "gym:Pusher-v5");
+    assert_eq!(line["lengths"], serde_json::json!([100, 100]), "{line}");
+    assert!(line["mean_return"].as_f64().unwrap() < -1.0, "{line}");
 }
 
 fn layouts() -> Vec<SnapshotLayout> {
