@@ -166,7 +166,9 @@ class Core:
             z = snap.policy_z(self.obs)
             std = np.float32(self.expl_noise * (float(snap.b) if self.noise_unit == "b" else 1.0))
             for e, rng in enumerate(self.rngs):
-                z[e] = np.clip(z[e] + std * rng.standard_normal(self.latent_dim).astype(np.float32), -snap.b, snap.b)
+                z[e] += std * rng.standard_normal(self.latent_dim, dtype=np.float32)
+            np.maximum(z, -snap.b, out=z)
+            np.minimum(z, snap.b, out=z)
             zs = z
             chunks = snap.decode(z)
             flags, version = 0, snap.version

@@ -197,5 +197,7 @@ class Snapshot:
         out = np.tanh(mlp_forward(self.decoder, latent, self._buffers("decoder", self.decoder, n)))
         out *= self._half_k
         out += self._mid_k
-        np.clip(out, self._low_k, self._high_k, out=out)
+        # np.clip's Python-level wrapper costs more than the two ufuncs at these sizes.
+        np.maximum(out, self._low_k, out=out)
+        np.minimum(out, self._high_k, out=out)
         return out.reshape(n, lay.k, lay.act_dim)
