@@ -59,7 +59,8 @@ pub fn weights(data: &[u8]) {
     let spec = WeightsSpec { layout_id: LayoutId(layout.layout_id()), len: layout.len() };
     let tag = RunId::new("fuzz").unwrap().tag();
     if validate_weights(&header, &values, &spec, 1, tag, held).is_ok() {
-        let snap = Snapshot::with_id(&layout, header.layout_id, &values).expect("an accepted snapshot has its layout");
+        // The header's checks passed; the body's tail (b, the action bounds) is the snapshot's.
+        let Ok(snap) = Snapshot::with_id(&layout, header.layout_id, &values) else { return };
         let mut scratch = ForwardScratch::new(&layout, 1);
         let mut z = [0.0f32; 1];
         snap.policy(&[0.5, -0.5], 1, &mut scratch, &mut z).unwrap();

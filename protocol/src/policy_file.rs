@@ -294,6 +294,7 @@ impl PolicyFile {
             check_f32(&t, name, shape, what)?;
             read_f32(t.data(), &mut values[range.clone()]);
         }
+        crate::snapshot::check_tail(&layout, &values).map_err(|source| PolicyFileError::Layout { what: w(), source })?;
         let mut extra = Vec::new();
         let mut names: Vec<&str> = st.names();
         names.sort_unstable();
@@ -343,7 +344,12 @@ mod tests {
 
     fn file(decoder: DecoderLayout, k: usize, latent_dim: usize) -> PolicyFile {
         let layout = SnapshotLayout { obs_dim: 5, act_dim: 2, k, latent_dim, policy_hidden: vec![7, 3], decoder };
-        let values = (0..layout.len()).map(|i| (i as f32 * 0.37).sin()).collect();
+        let mut values: Vec<f32> = (0..layout.len()).map(|i| (i as f32 * 0.37).sin()).collect();
+        // A tail the reader accepts: b > 0, low ≤ high.
+        let s = layout.sections();
+        values[s.b] = 1.5;
+        values[s.act_low].copy_from_slice(&[-1.0, -2.0]);
+        values[s.act_high].copy_from_slice(&[1.0, 0.5]);
         let mut meta = BTreeMap::new();
         meta.insert("task".to_string(), "pusher".to_string());
         let extra = vec![NamedTensor { name: "encoder.head.weight".into(), shape: vec![2, 3], values: vec![1., 2., 3., 4., 5., 6.] }];

@@ -28,7 +28,7 @@
 use std::ops::Range;
 
 /// What can go wrong when reading a snapshot.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SnapshotError {
     #[error("weights snapshot: expected {expected} floats for this layout, found {found}")]
     Length { expected: usize, found: usize },
@@ -40,6 +40,12 @@ pub enum SnapshotError {
         expected: usize,
         found: usize,
     },
+    #[error(
+        "weights snapshot: action bound {index} is [{low}, {high}]: expected finite bounds with low ≤ high and a finite width"
+    )]
+    Bounds { index: usize, low: f32, high: f32 },
+    #[error("weights snapshot: b = {b}, expected a finite b > 0")]
+    Bound { b: f32 },
     #[error("weights snapshot scratch: sized for {capacity} rows, asked for {rows}")]
     ScratchTooSmall { capacity: usize, rows: usize },
     #[error("weights snapshot layout: field `{field}` must be at least 1, found 0")]
@@ -351,7 +357,7 @@ pub struct Snapshot<'a> {
 }
 
 impl<'a> Snapshot<'a> {
-    /// Wraps `data`, checking its length against `layout`.
+    /// Wraps `data`, checking its length against `layout` and its tail ([`check_tail`]).
     pub fn new(layout: &'a SnapshotLayout, data: &'a [f32]) -> Result<Self, SnapshotError> {
         let expected = layout.len();
         if data.len() != expected {
@@ -360,6 +366,7 @@ impl<'a> Snapshot<'a> {
                 found: data.len(),
             });
         }
+        check_tail(layout, data)?;
         Ok(Self { layout, data })
     }
 
@@ -468,6 +475,24 @@ impl<'a> Snapshot<'a> {
     }
 }
 
+/// Checks what the forward relies on in a snapshot's tail: `b` finite and positive, every action
+/// bound finite with `low ≤ high` and a finite width (the decoder's output map and clamps would
+/// otherwise panic or produce non-finite actions). `data` has the layout's length.
+pub fn check_tail(layout: &SnapshotLayout, data: &[f32]) -> Result<(), SnapshotError> {
+    let s = layout.sections();
+    let b = data[s.b];
+    if !(b.is_finite() && b > 0.0) {
+        return Err(SnapshotError::Bound { b });
+    }
+    let (low, high) = (&data[s.act_low], &data[s.act_high]);
+    for (index, (&lo, &hi)) in low.iter().zip(high).enumerate() {
+        if !(lo.is_finite() && hi.is_finite() && lo <= hi && (hi - lo).is_finite()) {
+            return Err(SnapshotError::Bounds { index, low: lo, high: hi });
+        }
+    }
+    Ok(())
+}
+
 /// `a = mid + half ⊙ tanh(x)` per action dimension, over `[.., act_dim]` rows; the result is
 /// clamped as well so that rounding can never leave the box.
 pub fn squash_to_bounds(x: &mut [f32], low: &[f32], high: &[f32]) {
@@ -526,6 +551,36 @@ impl std::str::FromStr for NoiseUnit {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_snapshot_with_inverted_or_unbounded_action_bounds_or_a_bad_b_is_refused() {
+        // Found by the weights fuzz target: decode clamped with low > high and panicked.
+        let l = SnapshotLayout {
+            obs_dim: 2,
+            act_dim: 1,
+            k: 2,
+            latent_dim: 1,
+            policy_hidden: vec![2],
+            decoder: DecoderLayout::Mlp { hidden: vec![2] },
+        };
+        let s = l.sections();
+        let mut data = vec![0.1f32; l.len()];
+        data[s.b] = 1.0;
+        data[s.act_low.start] = -1.0;
+        data[s.act_high.start] = 1.0;
+        assert!(Snapshot::new(&l, &data).is_ok());
+        for (low, high) in [(-107_375_070.0, -107_375_080.0), (f32::NAN, 1.0), (-f32::MAX, f32::MAX)] {
+            let mut bad = data.clone();
+            bad[s.act_low.start] = low;
+            bad[s.act_high.start] = high;
+            assert!(matches!(Snapshot::new(&l, &bad), Err(SnapshotError::Bounds { index: 0, .. })), "{low} {high}");
+        }
+        for b in [0.0, -1.0, f32::INFINITY] {
+            let mut bad = data.clone();
+            bad[s.b] = b;
+            assert!(matches!(Snapshot::new(&l, &bad), Err(SnapshotError::Bound { .. })), "{b}");
+        }
+    }
+
     use super::*;
 
     fn layout() -> SnapshotLayout {
@@ -589,6 +644,7 @@ mod tests {
         let s = l.sections();
         data[s.act_low.clone()].copy_from_slice(&[-1.0, -0.5]);
         data[s.act_high.clone()].copy_from_slice(&[1.0, 2.0]);
+        data[s.b] = 1.0;
         let snap = Snapshot::new(&l, &data).unwrap();
         let mut scratch = ForwardScratch::new(&l, 3);
         let latent = [10.0, -10.0, 0.3, 0.2, -50.0, 50.0];
