@@ -7,7 +7,8 @@
 //!   layout id is the Rust one, and its message structures have the Rust sizes and alignments.
 //! - A Python actor's bad chunks (wrong dims, a NaN, another run's tag) are rejected and counted
 //!   by the learner's endpoint, and the Python side refuses a snapshot of another layout.
-//! - A hand-started Python actor joins by run id and exits (status 2) once its learner is gone.
+//! - Hand-started Python actors join by run id (the second with the next free id), SIGTERM ends
+//!   one cleanly (status 0), and the other exits (status 2) once its learner is gone.
 //!
 //! They need the shared Python environment of `deploy/python-env.sh` (iceoryx2 0.10.0, numpy,
 //! gymnasium with MuJoCo); where it cannot be made they are skipped with a message, unless
@@ -357,6 +358,31 @@ fn a_hand_started_python_actor_joins_by_run_id_and_exits_when_its_learner_is_gon
         std::thread::sleep(Duration::from_millis(200));
     };
     assert!(trained > 100, "the run trains with a hand-started Python actor (updates {trained})");
+    // A second one joins with the next free id, and SIGTERM ends it cleanly (status 0) while the
+    // run goes on.
+    let mut second = py(&python)
+        .args(["-m", "acr_actor", "--run-id", &name, "-n", "1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let joined = Instant::now();
+    std::thread::sleep(Duration::from_secs(3));
+    assert!(second.try_wait().unwrap().is_none(), "the second actor ended early");
+    // SAFETY: kill(2) on a child we started and have not reaped.
+    assert_eq!(unsafe { libc_kill(second.id() as i32, 15) }, 0);
+    let status = loop {
+        if let Some(s) = second.try_wait().unwrap() {
+            break s;
+        }
+        assert!(joined.elapsed() < Duration::from_secs(20), "SIGTERM did not end the second actor");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut err2 = String::new();
+    std::io::Read::read_to_string(second.stderr.as_mut().unwrap(), &mut err2).unwrap();
+    assert!(status.success(), "{err2}");
+    assert!(err2.contains("actor 1 connected") && err2.contains("signal received"), "{err2}");
+    assert!(actor.try_wait().unwrap().is_none(), "the first actor goes on");
     learner_child.kill().unwrap();
     learner_child.wait().unwrap();
     let gone = Instant::now();
@@ -374,4 +400,9 @@ fn a_hand_started_python_actor_joins_by_run_id_and_exits_when_its_learner_is_gon
     // The learner was killed: clean up what it left, as its successor would.
     LearnerEndpoint::clean_dead_nodes(&RunId::new(name.clone()).unwrap()).unwrap();
     assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
+}
+
+unsafe extern "C" {
+    #[link_name = "kill"]
+    fn libc_kill(pid: i32, sig: i32) -> i32;
 }
