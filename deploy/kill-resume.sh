@@ -6,7 +6,11 @@
 # launch, the replay ratio held after every resume, and nothing of the run left in /dev/shm.
 #
 #   deploy/kill-resume.sh [KILLS] [TOTAL_ENV_STEPS] [SEED]      # defaults 5, 300000, 0
+#   ACTOR_KILLS=10 deploy/kill-resume.sh …     # also SIGKILL an actor 10 times in the last launch
 #
+# With ACTOR_KILLS=N, the launch that runs to the end SIGKILLs one of its two actors (drawn) N
+# times, 1 to 4 s apart (drawn); the learner restarts them, and the checks add that the run's
+# actor_restarts rose by exactly N in that launch and that no chunk was rejected.
 # The kill times are drawn (from SEED) between 0.5 s and 10 s after each launch, so kills land
 # in stage 1, pre-training and stage 2. Prints one line per launch and a JSON summary; exits 1
 # on the first check that fails. Needs the release binaries (cargo build --release --bins).
@@ -32,6 +36,8 @@ representation = "acr"
 processes = 2
 envs_per_actor = 1
 connect_timeout_s = 2
+max_restarts = 20
+restart_backoff_s = 0.2
 
 [schedule]
 random_chunks = 1000
@@ -83,10 +89,33 @@ for delay in $delays; do
     break
   fi
 done
-# The last launch runs to the end.
+# The last launch runs to the end (its actors SIGKILLed ACTOR_KILLS times on the way).
 launch=$((launch + 1))
+actor_kills=${ACTOR_KILLS:-0}
+restarts_before=$(tail -n 1 "$run/metrics.jsonl" 2>/dev/null | python3 -c 'import json,sys; print(json.loads(sys.stdin.read() or "{}").get("actor_restarts", 0))')
 start=$(date +%s)
-if ! "$bin/learner" --resume "$run" >"$dir/out.$launch" 2>"$dir/err.$launch"; then
+"$bin/learner" --resume "$run" >"$dir/out.$launch" 2>"$dir/err.$launch" &
+pid=$!
+killed=0
+if [ "$actor_kills" -gt 0 ]; then
+  gaps=$(python3 -c "import random; r = random.Random($seed + 1000); print(' '.join(f'{r.uniform(1, 4):.2f} {r.randrange(2)}' for _ in range($actor_kills)))")
+  set -- $gaps
+  while [ $# -ge 2 ]; do
+    sleep "$1"
+    victim=$(pgrep -P "$pid" -f -- "--actor-id $2 " || true)
+    if [ -z "$victim" ]; then
+      # The drawn actor is down (being restarted): take the other, or wait for one.
+      victim=$(pgrep -P "$pid" -f -- "--actor-id" | head -n 1 || true)
+    fi
+    kill -0 "$pid" 2>/dev/null || { echo "kill-resume: the run ended after $killed actor kills"; break; }
+    if [ -n "$victim" ]; then
+      kill -9 $victim && killed=$((killed + 1))
+      echo "launch $launch: SIGKILLed actor pid $victim ($killed/$actor_kills)"
+      shift 2
+    fi
+  done
+fi
+if ! wait "$pid"; then
   if grep -q "already complete\|is complete" "$dir/err.$launch"; then
     echo "launch $launch: the run was already complete"
   else
@@ -97,9 +126,10 @@ else
 fi
 # Actors of a killed learner exit on their own within connect_timeout_s.
 sleep 4
-python3 - "$run" "$total" "$launch" "$name" <<'PY'
+python3 - "$run" "$total" "$launch" "$name" "$killed" "$restarts_before" <<'PY'
 import glob, json, os, sys
 run, total, launches, name = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+actor_kills, restarts_before = int(sys.argv[5]), int(sys.argv[6])
 lines = [json.loads(l) for l in open(f"{run}/metrics.jsonl")]
 summary = json.load(open(f"{run}/summary.json"))
 fail = lambda why: sys.exit(f"kill-resume: FAILED: {why}")
@@ -119,10 +149,16 @@ for seg in segments:
 for l in lines:
     if l["replay_ratio"] > 1.0 + 1e-9:
         fail(f"replay ratio above 1: {l}")
+restarts = lines[-1].get("actor_restarts", 0) - restarts_before
+if actor_kills and restarts != actor_kills:
+    fail(f"{actor_kills} actors killed in the last launch, but actor_restarts rose by {restarts}")
+if lines[-1].get("rejected_messages", 0):
+    fail(f"rejected messages: {lines[-1]}")
 left = [f for d in ("/dev/shm", "/tmp/iceoryx2") for f in glob.glob(f"{d}/*acr_{name}_*")]
 if left:
     fail(f"left behind: {left[:5]}")
 print(json.dumps({"bench": "kill_resume", "launches": launches, "resumes": len(resumes),
+                  "actor_kills": actor_kills, "actor_restarts": restarts,
                   "env_steps": summary["env_steps"], "updates": summary["updates"],
                   "eval_returns": summary["eval_returns"], "metrics_lines": len(lines)}))
 PY
