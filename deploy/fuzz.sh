@@ -31,15 +31,18 @@ for t in "${targets[@]}"; do
   esac
   mkdir -p "corpus/$t" "artifacts/$t"
   status=0
+  touch "logs/$t.start"
   cargo fuzz run "${flags[@]}" "$t" "corpus/$t" -- -max_total_time="$secs" -rss_limit_mb=2048 \
     -max_len="$max_len" -print_final_stats=1 -artifact_prefix="artifacts/$t/" > "logs/$t.log" 2>&1 || status=$?
-  runs=$(grep -o 'stat::number_of_executed_units: [0-9]*' "logs/$t.log" | grep -o '[0-9]*$' || echo 0)
-  rate=$(grep -o 'stat::average_exec_per_sec: [0-9]*' "logs/$t.log" | grep -o '[0-9]*$' || echo 0)
+  runs=$(awk '/stat::number_of_executed_units:/ {print $2}' "logs/$t.log")
+  rate=$(awk '/stat::average_exec_per_sec:/ {print $2}' "logs/$t.log")
   cov=$(grep -o 'cov: [0-9]*' "logs/$t.log" | tail -1 | grep -o '[0-9]*$' || echo 0)
-  crashes=$(find "artifacts/$t" -type f | wc -l)
+  # Crashes of this run only (earlier ones stay until fixed and moved to fuzz/regressions/).
+  crashes=$(find "artifacts/$t" -type f -newer "logs/$t.start" | wc -l)
   cargo fuzz cmin "${flags[@]}" "$t" "corpus/$t" -- -max_len="$max_len" > "logs/$t.cmin.log" 2>&1 || true
   files=$(find "corpus/$t" -type f | wc -l)
   echo "$t: ${runs} runs, ${rate} execs/s, coverage ${cov}, corpus ${files} files, crashes ${crashes} (libFuzzer status ${status})"
-  json+=',"'"$t"'":{"runs":'"${runs:-0}"',"execs_per_s":'"${rate:-0}"',"coverage":'"${cov:-0}"',"corpus":'"$files"',"crashes":'"$crashes"'}'
+  runs=${runs:-0}; rate=${rate:-0}
+  json+=',"'"$t"'":{"runs":'"$runs"',"execs_per_s":'"$rate"',"coverage":'"${cov:-0}"',"corpus":'"$files"',"crashes":'"$crashes"'}'
 done
 echo "$json}"
