@@ -122,6 +122,7 @@ class Core:
         self.eval_obs = None
         self.dl = self.dims.payload_len()
         self.staging = np.zeros(self.dl, dtype=np.float32)
+        self.staging_address = self.staging.ctypes.data  # the buffer never moves
         obs, lat, act = self.obs_dim, self.latent_dim, self.act_dim
         self.r_states = slice(0, (self.k + 1) * obs)
         self.r_latent = slice(self.r_states.stop, self.r_states.stop + lat)
@@ -199,7 +200,7 @@ class Core:
             f = flags | (wire.FLAG_TERMINATED if terminated else 0) | (wire.FLAG_TRUNCATED if truncated else 0)
             ep = self.episodes[e]
             endpoint.send_chunk(st, env_idx=e, episode_id=ep["id"], chunk_idx=ep["chunk_idx"], policy_version=version,
-                                k_executed=k_exec, flags=f)
+                                k_executed=k_exec, flags=f, payload_address=self.staging_address)
             ep["ret"] += ret
             ep["length"] += k_exec
             ep["chunk_idx"] += 1

@@ -250,9 +250,11 @@ class Endpoint:
     # -- sending ---------------------------------------------------------------------------
 
     def send_chunk(self, payload: np.ndarray, *, env_idx: int, episode_id: int, chunk_idx: int,
-                   policy_version: int, k_executed: int, flags: int) -> None:
+                   policy_version: int, k_executed: int, flags: int, payload_address: int | None = None) -> None:
         """Publishes one chunk (``payload``: the dims' float32 layout, contiguous) without waking
-        the learner; :meth:`end_round` wakes it. Blocks under backpressure."""
+        the learner; :meth:`end_round` wakes it. Blocks under backpressure. ``payload_address``:
+        ``payload.ctypes.data``, for a caller that sends from one buffer (looking it up costs
+        ~3 µs per chunk)."""
         if payload.size != self.payload_len or payload.dtype != np.float32 or not payload.flags.c_contiguous:
             raise ValueError(f"a chunk payload is {self.payload_len} contiguous float32 values, found {payload.dtype} {payload.shape}")
         h = self._header  # one header object, refilled per chunk
@@ -263,17 +265,20 @@ class Endpoint:
         h.env_idx = env_idx
         h.chunk_idx = chunk_idx
         h.k_executed = k_executed
-        self.send_raw_chunk(h, payload, announce=False)
+        self.send_raw_chunk(h, payload, announce=False, payload_address=payload_address)
 
-    def send_raw_chunk(self, header: wire.ChunkHeader, payload: np.ndarray, announce: bool = True) -> None:
+    def send_raw_chunk(self, header: wire.ChunkHeader, payload: np.ndarray, announce: bool = True,
+                       payload_address: int | None = None) -> None:
         """Sends ``header`` and ``payload`` as given, no checks (also what tests use to act as a
         buggy sender)."""
         pause = 0.001
+        n, nbytes = int(payload.size), payload.nbytes
+        address = payload.ctypes.data if payload_address is None else payload_address
         while True:
-            sample = self.chunk_pub.loan_slice_uninit(int(payload.size))
-            ctypes.memmove(sample.user_header_ptr, ctypes.byref(header), ctypes.sizeof(header))
-            if payload.size:
-                ctypes.memmove(sample.payload_ptr, payload.ctypes.data, payload.nbytes)
+            sample = self.chunk_pub.loan_slice_uninit(n)
+            ctypes.memmove(sample.user_header_ptr, ctypes.addressof(header), ctypes.sizeof(header))
+            if n:
+                ctypes.memmove(sample.payload_ptr, address, nbytes)
             receivers = sample.assume_init().send()
             if receivers > 0:
                 break
