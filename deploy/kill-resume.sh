@@ -157,7 +157,12 @@ if lines[-1].get("rejected_messages", 0):
 left = [f for d in ("/dev/shm", "/tmp/iceoryx2") for f in glob.glob(f"{d}/*acr_{name}_*")]
 if left:
     fail(f"left behind: {left[:5]}")
+# What each learner kill cost: the env steps recorded before it that the resume went back over
+# (everything after the newest checkpoint), and the same for the replay buffer D.
+lost_steps = [max(0, lines[i - 1]["env_steps"] - lines[i]["env_steps"]) for i in resumes if i > 0]
+lost_replay = [max(0, lines[i - 1].get("replay_size", 0) - lines[i].get("replay_size", 0)) for i in resumes if i > 0]
 print(json.dumps({"bench": "kill_resume", "launches": launches, "resumes": len(resumes),
+                  "lost_env_steps_per_resume": lost_steps, "lost_replay_records_per_resume": lost_replay,
                   "actor_kills": actor_kills, "actor_restarts": restarts,
                   "env_steps": summary["env_steps"], "updates": summary["updates"],
                   "eval_returns": summary["eval_returns"], "metrics_lines": len(lines)}))
