@@ -85,8 +85,12 @@ table = [
     series("largest actor open fds", lambda r: actors_of(r, "fds")),
     series("/dev/shm files of the run", lambda r: r["shm_files"]),
     series("/dev/shm MiB of the run", lambda r: r["shm_bytes"] / 2**20),
-    series("env steps/s", lambda r: r["env_steps_per_s"]),
 ]
+# Env steps/s between consecutive samples (the metrics line's own rate is an instant's, 0 while
+# the learner holds the actors back for the replay ratio).
+rate = [(b["t_s"], (b["env_steps"] - a["env_steps"]) / max(1, b["t_s"] - a["t_s"]))
+        for a, b in zip(rows, rows[1:]) if a["env_steps"] is not None and b["env_steps"] is not None]
+table.append(("env steps/s (between samples)", rate))
 lines = [f"# Soak: {duration} s, a sample every {interval} s", "",
          f"Run: `deploy/soak.sh` (config in `run/config.toml`); samples in `samples.jsonl`. After SIGINT, "
          f"/dev/shm files of the run left: {left}.", "",
