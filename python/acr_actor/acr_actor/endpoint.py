@@ -421,7 +421,14 @@ class Endpoint:
             if now >= end:
                 return False
             slice_s = max(1e-6, min(end - now, 0.1 - (now - self.last_liveness)))
-            events = self.listener.timed_wait(iox2.Duration.from_secs_f64(slice_s))
+            try:
+                events = self.listener.timed_wait(iox2.Duration.from_secs_f64(slice_s))
+            except iox2.ListenerWaitError as e:
+                # A signal (SIGTERM, SIGCHLD, ...) interrupted the wait: a spurious wake-up; the
+                # caller's loop looks at its stop flag next.
+                if "Interrupt" not in repr(e):
+                    raise
+                return False
             notified = False
             for ev in events:
                 if ev.id.as_value == wire.EVENT_NOTIFIER_DEAD:
