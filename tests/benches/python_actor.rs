@@ -24,6 +24,8 @@
 //! 4), `PY_ACTOR_BENCH_NS` (the env counts, default `1,2,4`), `ACR_PY_VENV` (the Python environment, default `deploy/python-env.sh`'s).
 
 use std::path::{Path, PathBuf};
+
+use acr_tests::repo_root;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -31,14 +33,8 @@ use protocol::describe::RunDescription;
 use protocol::snapshot::{DecoderLayout, SnapshotLayout};
 use protocol::*;
 
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
-}
-
 fn python() -> PathBuf {
-    let out = Command::new("bash").arg(repo_root().join("deploy/python-env.sh")).output().expect("bash runs");
-    assert!(out.status.success(), "deploy/python-env.sh failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim()).join("bin/python")
+    acr_tests::python().expect("the benchmark needs the Python environment of deploy/python-env.sh")
 }
 
 /// CPU seconds (user + system) of process `pid` so far, from /proc (clock ticks of 10 ms).
