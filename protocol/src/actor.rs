@@ -492,6 +492,23 @@ impl ActorEndpoint {
         self.finish_chunk(sample, Announce::Now)
     }
 
+    /// [`ActorEndpoint::send_raw_chunk`] without waking the learner: call
+    /// [`ActorEndpoint::wake_learner`] after the batch. The Zenoh bridge forwards the chunks of
+    /// actors on other hosts with it, headers as their actors wrote them.
+    pub fn send_raw_chunk_batched(
+        &mut self,
+        header: ChunkHeader,
+        payload: &[f32],
+    ) -> Result<(), ProtocolError> {
+        let mut sample = self
+            .chunk_pub
+            .loan_slice_uninit(payload.len())
+            .map_err(|e| ProtocolError::ipc(&self.names.chunks, "loan", e))?;
+        *sample.user_header_mut() = header;
+        let sample = sample.write_from_slice(payload);
+        self.finish_chunk(sample, Announce::Later)
+    }
+
     fn finish_chunk(
         &mut self,
         sample: SampleMut<Svc, [f32], ChunkHeader>,

@@ -77,13 +77,18 @@ impl RunId {
     /// A 64-bit tag of the run id (FNV-1a), carried in every message header so that a message
     /// from another run is rejected even if it reached this run's services by mistake.
     pub fn tag(&self) -> u64 {
-        let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
-        for byte in self.0.bytes() {
-            hash ^= byte as u64;
-            hash = hash.wrapping_mul(0x0100_0000_01b3);
-        }
-        hash
+        fnv1a64(self.0.as_bytes())
     }
+}
+
+/// FNV-1a 64 of `bytes`: the run tag, the snapshot layout id and the Zenoh bridge's host id.
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
+    for &byte in bytes {
+        hash ^= u64::from(byte);
+        hash = hash.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    hash
 }
 
 fn base36(mut value: u64) -> String {

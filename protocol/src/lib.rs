@@ -16,6 +16,8 @@
 //! - [`validate`]: rejection reasons and per-reason counters.
 //! - [`learner`]: [`LearnerEndpoint`], which creates the services and owns dead-node clean-up.
 //! - [`actor`]: [`ActorEndpoint`], which opens them.
+//! - [`observer`]: [`observer::RunObserver`], a non-actor on the learner's host that reads its
+//!   weights and control (the Zenoh bridge's learner side), and [`observer::ActorIdHold`].
 //! - [`snapshot`]: the flat `[f32]` weights layout (policy, decoder, `μ`, `σ`) and a plain-Rust
 //!   forward over it, which actors run without autodiff.
 //! - [`tasks`]: the task table: [`TASK_NAMES`](tasks::TASK_NAMES) and each task's static
@@ -64,6 +66,7 @@ pub mod ids;
 pub mod learner;
 pub mod messages;
 pub mod names;
+pub mod observer;
 pub mod policy_file;
 pub mod snapshot;
 pub mod tasks;

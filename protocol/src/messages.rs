@@ -141,7 +141,7 @@ pub struct EpisodeReportMessage {
 
 impl EpisodeReportMessage {
     /// The wire form of `report`, checked as the learner will check it.
-    pub(crate) fn from_report(report: &EpisodeReport, run_tag: u64) -> Result<Self, ProtocolError> {
+    pub fn from_report(report: &EpisodeReport, run_tag: u64) -> Result<Self, ProtocolError> {
         let message = Self {
             protocol_version: PROTOCOL_VERSION,
             actor_id: report.actor_id.0,

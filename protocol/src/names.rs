@@ -25,10 +25,48 @@ pub fn parse_actor_node_name(name: &str) -> Option<ActorId> {
     name.strip_prefix("actor-")?.parse().ok().map(ActorId)
 }
 
+/// The environment variable that names this process's **host namespace**: two processes of
+/// one run see each other over iceoryx2 only when they have the same one. Unset (the normal
+/// case), a run's files start with `acr_<run_id>_`; set to `NS` (1–16 characters of
+/// `a-z 0-9 -`), with `acr_<run_id>.NS_`, a separate set of services and nodes on the same
+/// machine. It lets one machine play two hosts joined by the Zenoh bridge (`bridge/`: its tests
+/// and benchmark); on real hosts it stays unset.
+pub const NAMESPACE_ENV: &str = "ACR_IOX_NAMESPACE";
+
+/// This process's host namespace ([`NAMESPACE_ENV`]), `None` when unset or empty.
+pub fn namespace() -> Result<Option<String>, ProtocolError> {
+    let Ok(ns) = std::env::var(NAMESPACE_ENV) else { return Ok(None) };
+    if ns.is_empty() {
+        return Ok(None);
+    }
+    let valid = ns.len() <= 16 && ns.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
+    if !valid {
+        return Err(ProtocolError::InvalidConfig {
+            field: NAMESPACE_ENV,
+            expected: "1-16 characters of a-z, 0-9 and -".into(),
+            found: format!("{ns:?}"),
+        });
+    }
+    Ok(Some(ns))
+}
+
 /// The prefix of every file iceoryx2 creates for `run_id` (in /dev/shm and under
-/// /tmp/iceoryx2): tests check that none is left behind.
+/// /tmp/iceoryx2) in this process's host namespace ([`NAMESPACE_ENV`]): tests check that none
+/// is left behind. An invalid namespace is left out here; [`iceoryx_config`] refuses it.
 pub fn file_prefix(run_id: &RunId) -> String {
-    format!("acr_{}_", run_id.as_str())
+    match namespace() {
+        Ok(Some(ns)) => file_prefix_in(run_id, Some(&ns)),
+        _ => file_prefix_in(run_id, None),
+    }
+}
+
+/// The file prefix of `run_id` in host namespace `ns` (`None`: the default one). The `.` cannot
+/// occur in a run id, so no namespace's prefix starts with another run's.
+pub fn file_prefix_in(run_id: &RunId, ns: Option<&str>) -> String {
+    match ns {
+        None => format!("acr_{}_", run_id.as_str()),
+        Some(ns) => format!("acr_{}.{ns}_", run_id.as_str()),
+    }
 }
 
 /// The service names of one run.
@@ -78,7 +116,7 @@ pub(crate) enum Side {
 /// learner is the one that sees an actor's node dead and reports it).
 pub(crate) fn iceoryx_config(run_id: &RunId, side: Side) -> Result<Config, ProtocolError> {
     let mut config = Config::default();
-    let prefix = file_prefix(run_id);
+    let prefix = file_prefix_in(run_id, namespace()?.as_deref());
     config.global.prefix =
         FileName::new(prefix.as_bytes()).map_err(|e| ProtocolError::InvalidConfig {
             field: "run_id",
@@ -113,6 +151,10 @@ mod tests {
         let other = ServiceNames::new(&RunId::new("r2").unwrap());
         assert_ne!(names.weights, other.weights);
         assert!(iceoryx_config(&run, Side::Learner).is_ok());
+        assert_eq!(file_prefix_in(&run, Some("host-b")), "acr_r1.host-b_");
+        assert!(!file_prefix_in(&run, Some("b")).starts_with(&file_prefix_in(&run, None)));
+        let dotted = FileName::new(file_prefix_in(&run, Some("b")).as_bytes());
+        assert!(dotted.is_ok(), "{dotted:?}");
     }
 
     #[test]

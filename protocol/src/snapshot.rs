@@ -26,6 +26,7 @@
 //! allocate: the caller owns the [`ForwardScratch`] buffers and the output.
 
 use std::ops::Range;
+use crate::ids::fnv1a64;
 
 /// What can go wrong when reading a snapshot.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -239,15 +240,6 @@ impl SnapshotLayout {
         let d = self.decoder_mlp().map_or(0, |m| m.max_width());
         p.max(d)
     }
-}
-
-fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &byte in bytes {
-        h ^= u64::from(byte);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
 }
 
 /// Two ping-pong activation buffers, sized once for `max_rows` rows of the widest layer.

@@ -77,13 +77,21 @@ pub fn unique_name(tag: &str) -> String {
 
 /// The iceoryx2 files of run `run` still present (its per-run prefix `acr_<run>_`).
 pub fn shm_files_of(run: &str) -> Vec<String> {
-    let prefix = format!("acr_{run}_");
+    shm_files_with(&format!("acr_{run}_"))
+}
+
+/// The iceoryx2 files of run `run` in host namespace `ns` (`ACR_IOX_NAMESPACE`) still present.
+pub fn shm_files_in(run: &str, ns: &str) -> Vec<String> {
+    shm_files_with(&format!("acr_{run}.{ns}_"))
+}
+
+fn shm_files_with(prefix: &str) -> Vec<String> {
     let mut left = Vec::new();
     for dir in ["/dev/shm", "/tmp/iceoryx2"] {
         if let Ok(entries) = std::fs::read_dir(dir) {
             for entry in entries.flatten() {
                 let name = entry.file_name().to_string_lossy().into_owned();
-                if name.contains(&prefix) {
+                if name.contains(prefix) {
                     left.push(format!("{dir}/{name}"));
                 }
             }

@@ -1,0 +1,164 @@
+//! The Zenoh side: one session per bridge, its configuration, and the key expressions of a run.
+//!
+//! # Deviations and decisions
+//! - Peer mode with multicast scouting off: a bridge talks only to the endpoints it is given,
+//!   and listens only where it is told (Zenoh's own default, `tcp/[::]:0`, is every
+//!   interface).
+//! - Congestion control `Block` on every publisher: Zenoh's default, `Drop`, loses messages
+//!   silently. `Block` alone is not enough (a message not queued within `wait_before_close`
+//!   closes the link, and `put` still says `Ok`), so the actor host also keeps what the
+//!   learner's host has not acknowledged and sends it again when the link is back
+//!   (`wire::Kind::Ack`); `wait_before_close` is raised to 10 minutes so a slow learner is
+//!   backpressure, not a broken link.
+//! - A lease of 3 s (Zenoh's default is 10 s): a host that vanishes without closing its
+//!   sockets is seen gone within about 3 s. A killed process is seen at once (its sockets
+//!   close).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use protocol::RunId;
+use zenoh::{Config, Session, Wait};
+
+/// How a bridge reaches the other hosts.
+#[derive(Debug, Clone, Default)]
+pub struct NetOptions {
+    /// Endpoints to listen on, e.g. `tcp/10.0.0.5:7447` (the learner's host).
+    pub listen: Vec<String>,
+    /// Endpoints to connect to, e.g. `tcp/10.0.0.5:7447` (an actor host).
+    pub connect: Vec<String>,
+    /// Zenoh's lease in ms: how long a silent peer is waited for.
+    pub lease_ms: u64,
+    /// A Zenoh JSON5 configuration file to start from; the options above are set on top.
+    pub zenoh_config: Option<PathBuf>,
+    /// User/password authentication, connecting side: the user and a file holding the password.
+    pub user: Option<String>,
+    pub password_file: Option<PathBuf>,
+    /// User/password authentication, listening side: a file of `user:password` lines.
+    pub auth_dictionary: Option<PathBuf>,
+    /// TLS, listening side (endpoints `tls/…`): certificate and private key, PEM.
+    pub tls_certificate: Option<PathBuf>,
+    pub tls_private_key: Option<PathBuf>,
+    /// TLS, connecting side: the CA that signed the listener's certificate, PEM.
+    pub tls_root_ca: Option<PathBuf>,
+}
+
+impl NetOptions {
+    pub fn config(&self) -> anyhow::Result<Config> {
+        let mut config = match &self.zenoh_config {
+            Some(path) => Config::from_file(path)
+                .map_err(|e| anyhow::anyhow!("{}: not a Zenoh configuration: {e}", path.display()))?,
+            None => Config::default(),
+        };
+        let json = |v: &[String]| serde_json::to_string(v).expect("strings serialise");
+        let quote = |p: &PathBuf| serde_json::to_string(&p.display().to_string()).expect("strings serialise");
+        let mut set = |key: &str, value: String| {
+            config.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key} = {value}: {e}"))
+        };
+        set("mode", "\"peer\"".into())?;
+        set("listen/endpoints", json(&self.listen))?;
+        set("connect/endpoints", json(&self.connect))?;
+        set("scouting/multicast/enabled", "false".into())?;
+        set("transport/link/tx/lease", self.lease_ms.to_string())?;
+        set("transport/link/tx/keep_alive", "4".into())?;
+        // µs: 10 minutes (see the module docs).
+        set("transport/link/tx/queue/congestion_control/block/wait_before_close", "600000000".into())?;
+        if let Some(user) = &self.user {
+            let path = self.password_file.as_ref().context("--user needs --password-file")?;
+            let password = std::fs::read_to_string(path)
+                .with_context(|| format!("{}: cannot read the password file", path.display()))?;
+            set("transport/auth/usrpwd/user", serde_json::to_string(user)?)?;
+            set("transport/auth/usrpwd/password", serde_json::to_string(password.trim_end())?)?;
+        }
+        if let Some(dictionary) = &self.auth_dictionary {
+            anyhow::ensure!(dictionary.is_file(), "{}: no such auth dictionary file", dictionary.display());
+            set("transport/auth/usrpwd/dictionary_file", quote(dictionary))?;
+        }
+        if let Some(cert) = &self.tls_certificate {
+            let key = self.tls_private_key.as_ref().context("--tls-certificate needs --tls-private-key")?;
+            set("transport/link/tls/listen_certificate", quote(cert))?;
+            set("transport/link/tls/listen_private_key", quote(key))?;
+        }
+        if let Some(ca) = &self.tls_root_ca {
+            set("transport/link/tls/root_ca_certificate", quote(ca))?;
+        }
+        Ok(config)
+    }
+
+    pub fn open(&self) -> anyhow::Result<Session> {
+        anyhow::ensure!(
+            !self.listen.is_empty() || !self.connect.is_empty(),
+            "no endpoint: give --listen (the learner's host) or --connect (an actor host)"
+        );
+        let config = self.config()?;
+        zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))
+    }
+}
+
+/// The key expressions of one run (`acr/<run>/bridge/…`).
+#[derive(Debug, Clone)]
+pub struct Keys {
+    base: String,
+}
+
+impl Keys {
+    pub fn new(run_id: &RunId) -> Self {
+        Self { base: format!("acr/{}/bridge", run_id.as_str()) }
+    }
+
+    /// Learner's host → every actor host: weights, control, description, members.
+    pub fn down(&self) -> String {
+        format!("{}/down", self.base)
+    }
+
+    /// Actor host `host` → learner's host: chunks, reports, membership changes.
+    pub fn up(&self, host: &str) -> String {
+        format!("{}/up/{host}", self.base)
+    }
+
+    pub fn up_all(&self) -> String {
+        format!("{}/up/*", self.base)
+    }
+
+    /// The host name in a key made by [`Keys::up`] or [`Keys::alive_host`].
+    pub fn host_of<'a>(&self, key: &'a str) -> Option<&'a str> {
+        key.rsplit('/').next()
+    }
+
+    /// Learner's host → actor host `host`: acknowledgements.
+    pub fn ack(&self, host: &str) -> String {
+        format!("{}/ack/{host}", self.base)
+    }
+
+    /// Liveliness token of the learner's bridge.
+    pub fn alive_learner(&self) -> String {
+        format!("{}/alive/learner", self.base)
+    }
+
+    /// Liveliness token of actor host `host`'s bridge.
+    pub fn alive_host(&self, host: &str) -> String {
+        format!("{}/alive/host/{host}", self.base)
+    }
+
+    pub fn alive_hosts(&self) -> String {
+        format!("{}/alive/host/*", self.base)
+    }
+}
+
+/// Checks a host name: 1–32 characters of `a-z 0-9 - _` (it is a key expression chunk).
+pub fn check_host_name(host: &str) -> anyhow::Result<()> {
+    let ok = !host.is_empty()
+        && host.len() <= 32
+        && host.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_');
+    anyhow::ensure!(ok, "host name {host:?}: expected 1-32 characters of a-z, 0-9, - and _");
+    anyhow::ensure!(host != "learner", "host name `learner` is the learner's own");
+    Ok(())
+}
+
+/// A random non-zero id for this bridge process (frames' `incarnation`).
+pub fn incarnation() -> u32 {
+    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+    let mut bytes = t.as_nanos().to_le_bytes().to_vec();
+    bytes.extend_from_slice(&std::process::id().to_le_bytes());
+    (protocol::ids::fnv1a64(&bytes) as u32).max(1)
+}

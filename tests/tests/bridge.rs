@@ -1,0 +1,357 @@
+//! Actors on another host, through the Zenoh bridge (issue 17).
+//!
+//! Two "hosts" on this machine: the learner's host is the default iceoryx2 namespace, the
+//! actor host is `ACR_IOX_NAMESPACE=<ns>` (its own services, nodes and /dev/shm files, which
+//! the learner's host cannot see), and the two bridges talk Zenoh over loopback TCP. Network
+//! namespaces would need privileges CI does not have; the iceoryx2 namespaces separate exactly
+//! what the bridge must carry.
+//!
+//! Real processes throughout: `learner` with one local actor it starts itself, `bridge
+//! learner-host`, `bridge actor-host`, and a hand-started `actor` on the actor host.
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use acr_tests::{Scratch, bin, shm_files_in, shm_files_of, unique_name};
+use serde_json::Value;
+
+fn config(name: &str, total_env_steps: u64, processes: u32) -> String {
+    format!(
+        r#"
+[run]
+name = "{name}"
+env = "reacher-push"
+seed = 4
+total_env_steps = {total_env_steps}
+representation = "acr"
+
+[actors]
+processes = {processes}
+envs_per_actor = 1
+
+[schedule]
+random_chunks = 200
+publish_interval = 20
+eval_interval = 100000
+eval_episodes = 1
+max_lead_steps = 200
+metrics_interval_s = 0.5
+
+[acr]
+pretrain_encoder_steps = 20
+pretrain_decoder_steps = 20
+range_batch_size = 200
+d_model = 16
+d_ff = 32
+model_hidden = 32
+decoder_hidden = 48
+update_interval = 200
+
+[td3]
+hidden = 32
+batch_size = 32
+buffer_size = 10000
+"#
+    )
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A child process killed (if still running) when the test ends, however it ends.
+struct Proc(Option<Child>, &'static str);
+
+impl Proc {
+    fn spawn(what: &'static str, cmd: &mut Command) -> Self {
+        Proc(Some(cmd.spawn().unwrap_or_else(|e| panic!("{what} starts: {e}"))), what)
+    }
+    fn child(&mut self) -> &mut Child {
+        self.0.as_mut().unwrap()
+    }
+    /// Waits up to `limit` for the exit status.
+    fn wait(&mut self, limit: Duration) -> std::process::ExitStatus {
+        let start = Instant::now();
+        loop {
+            if let Some(status) = self.child().try_wait().unwrap() {
+                return status;
+            }
+            assert!(start.elapsed() < limit, "{} did not end within {limit:?}", self.1);
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+    fn kill9(&mut self) {
+        let _ = self.child().kill();
+        let _ = self.child().wait();
+    }
+    fn sigterm(&mut self) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc_kill(self.child().id() as i32, 15) };
+    }
+}
+
+unsafe extern "C" {
+    #[link_name = "kill"]
+    fn libc_kill(pid: i32, sig: i32) -> i32;
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take()
+            && c.try_wait().ok().flatten().is_none()
+        {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+struct Hosts {
+    dir: Scratch,
+    name: String,
+    ns: String,
+    port: u16,
+}
+
+impl Hosts {
+    fn new(tag: &str) -> Self {
+        let name = unique_name(tag);
+        let ns = format!("hb{}", std::process::id() % 100_000);
+        Self { dir: Scratch::new(tag), name, ns, port: free_port() }
+    }
+
+    fn stats(&self, file: &str) -> PathBuf {
+        self.dir.path().join(file)
+    }
+
+    /// The learner, with `processes` local actors of its own.
+    fn learner(&self, total_env_steps: u64, processes: u32) -> Proc {
+        let cfg = self.dir.write("run.toml", &config(&self.name, total_env_steps, processes));
+        let run_dir = self.dir.path().join("run");
+        Proc::spawn(
+            "learner",
+            Command::new(bin("learner"))
+                .args(["--config", cfg.to_str().unwrap(), "--run-dir", run_dir.to_str().unwrap()])
+                .current_dir(self.dir.path())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::from(std::fs::File::create(self.dir.path().join("learner.log")).unwrap())),
+        )
+    }
+
+    fn learner_bridge(&self) -> Proc {
+        let log = std::fs::File::create(self.dir.path().join("bridge-a.log")).unwrap();
+        Proc::spawn(
+            "bridge learner-host",
+            Command::new(bin("bridge"))
+                .args(["learner-host", "--run-id", &self.name, "--listen", &format!("tcp/127.0.0.1:{}", self.port)])
+                .args(["--timeout-s", "60", "--stats-file", self.stats("a.json").to_str().unwrap()])
+                .stdout(Stdio::piped())
+                .stderr(Stdio::from(log)),
+        )
+    }
+
+    fn actor_bridge(&self, log: &str) -> Proc {
+        let log = std::fs::File::create(self.dir.path().join(log)).unwrap();
+        Proc::spawn(
+            "bridge actor-host",
+            Command::new(bin("bridge"))
+                .env("ACR_IOX_NAMESPACE", &self.ns)
+                .args(["actor-host", "--run-id", &self.name, "--host", "hb", "--connect", &format!("tcp/127.0.0.1:{}", self.port)])
+                .args(["--timeout-s", "60", "--stats-file", self.stats("b.json").to_str().unwrap()])
+                .stdout(Stdio::piped())
+                .stderr(Stdio::from(log)),
+        )
+    }
+
+    fn remote_actor(&self, log: &str) -> Proc {
+        let log = std::fs::File::create(self.dir.path().join(log)).unwrap();
+        Proc::spawn(
+            "remote actor",
+            Command::new(bin("actor"))
+                .env("ACR_IOX_NAMESPACE", &self.ns)
+                // A short connect timeout: an actor whose host's bridge died lets go of the
+                // services within 3 s, so that a restarted bridge can make them again.
+                .args(["--env", "reacher-push", "-n", "1", "--run-id", &self.name, "--connect-timeout-s", "3"])
+                .stdout(Stdio::null())
+                .stderr(Stdio::from(log)),
+        )
+    }
+
+    fn logs(&self) -> String {
+        let mut out = String::new();
+        for entry in std::fs::read_dir(self.dir.path()).unwrap().flatten() {
+            let p = entry.path();
+            if p.extension().is_some_and(|e| e == "log") {
+                out += &format!("--- {}\n{}\n", p.display(), tail(&p));
+            }
+        }
+        out
+    }
+}
+
+fn tail(p: &Path) -> String {
+    let text = std::fs::read_to_string(p).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(25)..].join("\n")
+}
+
+/// The text without terminal colour codes (`ESC [ … m`).
+fn strip_ansi(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for c in chars.by_ref() {
+                if c == 'm' {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+fn read_stats(path: &Path) -> Option<Value> {
+    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
+}
+
+/// Waits up to 60 s for the counters in `path` to satisfy `ok`.
+fn wait_for(hosts: &Hosts, file: &str, what: &str, ok: impl Fn(&Value) -> bool) -> Value {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = read_stats(&hosts.stats(file))
+            && ok(&v)
+        {
+            return v;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "waited 60 s for {what}; {file}: {:?}\n{}", read_stats(&hosts.stats(file)), hosts.logs());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn n(v: &Value, key: &str) -> u64 {
+    v[key].as_u64().unwrap_or_else(|| panic!("no counter {key} in {v}"))
+}
+
+#[test]
+fn a_remote_actor_trains_beside_a_local_one_and_gets_new_weights() {
+    let hosts = Hosts::new("bridge-run");
+    // No actor of its own: the learner waits for hand-started ones, the remote one first.
+    let mut learner = hosts.learner(40_000, 0);
+    let mut bridge_a = hosts.learner_bridge();
+    let mut bridge_b = hosts.actor_bridge("bridge-b.log");
+    let mut actor = hosts.remote_actor("actor-b.log");
+    wait_for(&hosts, "a.json", "the remote actor", |v| n(v, "remote_actors_joined") == 1);
+    // A local actor takes the next free id: the remote actor's proxy holds 0 here.
+    let local_log = std::fs::File::create(hosts.dir.path().join("actor-a.log")).unwrap();
+    let mut local = Proc::spawn(
+        "local actor",
+        Command::new(bin("actor"))
+            .args(["--env", "reacher-push", "-n", "1", "--run-id", &hosts.name])
+            .stdout(Stdio::null())
+            .stderr(Stdio::from(local_log)),
+    );
+    let learned = learner.wait(Duration::from_secs(300));
+    assert!(learned.success(), "learner failed\n{}", hosts.logs());
+    let summary: Value = serde_json::from_reader(learner.child().stdout.take().unwrap()).expect("the learner's summary line");
+    assert!(summary["env_steps"].as_u64().unwrap() >= 40_000, "{summary}");
+    // The learner's shutdown reaches the remote actor, and both bridges end cleanly.
+    assert!(local.wait(Duration::from_secs(30)).success(), "local actor\n{}", hosts.logs());
+    assert!(actor.wait(Duration::from_secs(30)).success(), "remote actor\n{}", hosts.logs());
+    assert!(bridge_b.wait(Duration::from_secs(30)).success(), "actor-host bridge\n{}", hosts.logs());
+    assert!(bridge_a.wait(Duration::from_secs(30)).success(), "learner-host bridge\n{}", hosts.logs());
+    let a: Value = serde_json::from_reader(bridge_a.child().stdout.take().unwrap()).expect("the learner-host bridge's line");
+    let b: Value = serde_json::from_reader(bridge_b.child().stdout.take().unwrap()).expect("the actor-host bridge's line");
+
+    assert!(n(&a, "chunks_forwarded") > 0, "{a}");
+    assert_eq!(n(&a, "chunks_forwarded"), n(&b, "chunks_sent"), "every chunk sent arrived: {a} {b}");
+    assert_eq!(n(&a, "reports_forwarded"), n(&b, "reports_sent"), "{a} {b}");
+    assert_eq!((n(&a, "frames_missing"), n(&a, "frames_rejected"), n(&a, "remote_ids_refused")), (0, 0, 0), "{a}");
+    assert_eq!(n(&a, "remote_actors_joined"), 1, "{a}");
+    // The remote actor (id 0) acted with weights the learner published after the random phase.
+    let versions = a["remote_policy_versions"].as_object().unwrap();
+    assert_eq!(versions.keys().collect::<Vec<_>>(), ["0"], "{a}");
+    assert!(versions["0"].as_u64().unwrap() >= 1, "the remote actor never acted with new weights: {a}");
+    assert!(n(&b, "weights_received") >= 1 && n(&b, "controls_received") >= 1, "{b}");
+    assert!(n(&a, "weights_sent") >= n(&b, "weights_received"), "{a} {b}");
+
+    // The learner saw the remote actor as one of its own.
+    let log = strip_ansi(&std::fs::read_to_string(hosts.dir.path().join("learner.log")).unwrap());
+    assert!(log.contains("actor joined") && log.contains("actor=0") && log.contains("actor=1"), "{log}");
+    assert!(shm_files_of(&hosts.name).is_empty(), "left behind: {:?}", shm_files_of(&hosts.name));
+    assert!(shm_files_in(&hosts.name, &hosts.ns).is_empty(), "left behind: {:?}", shm_files_in(&hosts.name, &hosts.ns));
+}
+
+#[test]
+fn killed_remote_actors_and_bridges_are_counted_and_the_host_rejoins() {
+    let hosts = Hosts::new("bridge-kill");
+    // A budget the test ends by hand (SIGTERM) once it has seen everything.
+    let mut learner = hosts.learner(10_000_000, 1);
+    let mut bridge_a = hosts.learner_bridge();
+    let mut bridge_b = hosts.actor_bridge("bridge-b1.log");
+    wait_for(&hosts, "b.json", "the actor host to hold the local actor's id", |v| n(v, "ids_held") >= 1);
+
+    // A remote actor killed: its host's bridge sees it dead, the learner's host counts it.
+    let mut actor = hosts.remote_actor("actor-b1.log");
+    let a = wait_for(&hosts, "a.json", "chunks from the remote actor", |v| n(v, "chunks_forwarded") > 0);
+    assert_eq!(n(&a, "remote_actors_joined"), 1, "{a}");
+    actor.kill9();
+    wait_for(&hosts, "a.json", "the remote actor's death", |v| n(v, "remote_actors_died") == 1);
+
+    // Another one joins; then its host's bridge is killed: the host is lost with its actor,
+    // and the run goes on with the local actor.
+    let mut actor = hosts.remote_actor("actor-b2.log");
+    let before = wait_for(&hosts, "a.json", "the second remote actor", |v| n(v, "remote_actors_joined") == 2 && n(v, "chunks_forwarded") > 0);
+    bridge_b.kill9();
+    let a = wait_for(&hosts, "a.json", "the actor host's loss", |v| n(v, "hosts_lost") == 1);
+    assert_eq!(n(&a, "remote_actors_lost_with_host"), 1, "{a}");
+    let forwarded = n(&a, "chunks_forwarded");
+    assert!(forwarded >= n(&before, "chunks_forwarded"));
+
+    // The host comes back: a new bridge there, and the actor that waited for it goes on.
+    std::fs::remove_file(hosts.stats("b.json")).unwrap();
+    let mut bridge_b = hosts.actor_bridge("bridge-b2.log");
+    let a = wait_for(&hosts, "a.json", "the host and its actor back", |v| {
+        n(v, "hosts_joined") == 2 && n(v, "remote_actors_joined") == 3 && n(v, "chunks_forwarded") > forwarded + 10
+    });
+    assert_eq!((n(&a, "frames_missing"), n(&a, "frames_rejected")), (0, 0), "{a}");
+    let run_dir = hosts.dir.path().join("run");
+    assert!(run_dir.join("metrics.jsonl").is_file());
+
+    // A clean stop of the learner ends everything with status 0 and leaves nothing behind.
+    learner.sigterm();
+    assert!(learner.wait(Duration::from_secs(120)).success(), "learner\n{}", hosts.logs());
+    assert!(actor.wait(Duration::from_secs(30)).success(), "remote actor\n{}", hosts.logs());
+    assert!(bridge_b.wait(Duration::from_secs(30)).success(), "actor-host bridge\n{}", hosts.logs());
+    assert!(bridge_a.wait(Duration::from_secs(30)).success(), "learner-host bridge\n{}", hosts.logs());
+    assert!(shm_files_of(&hosts.name).is_empty(), "left behind: {:?}", shm_files_of(&hosts.name));
+    assert!(shm_files_in(&hosts.name, &hosts.ns).is_empty(), "left behind: {:?}", shm_files_in(&hosts.name, &hosts.ns));
+}
+
+#[test]
+fn bad_arguments_are_refused_by_name() {
+    let out = Command::new(bin("bridge"))
+        .args(["actor-host", "--run-id", "r", "--host", "Bad Name", "--connect", "tcp/127.0.0.1:1"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("host name \"Bad Name\""), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(bin("bridge"))
+        .env("ACR_IOX_NAMESPACE", "Not Valid")
+        .args(["actor-host", "--run-id", "r", "--host", "h", "--connect", "tcp/127.0.0.1:1", "--timeout-s", "1"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("ACR_IOX_NAMESPACE") && err.contains("\"Not Valid\""), "{err}");
+    let out = Command::new(bin("bridge"))
+        .args(["learner-host", "--run-id", &unique_name("nolearner"), "--listen", "tcp/127.0.0.1:0", "--timeout-s", "1"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("answered within 1 s"), "{}", String::from_utf8_lossy(&out.stderr));
+}
