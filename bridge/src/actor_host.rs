@@ -346,8 +346,10 @@ pub fn run(opts: &ActorHostOptions, stop: &AtomicBool) -> anyhow::Result<ActorHo
         }
 
         // From the actors here.
-        // Short waits while messages flow, longer ones when idle (down frames are polled).
-        let wake = endpoint.wait(if idle_rounds > 100 { Duration::from_millis(2) } else { Duration::from_micros(200) })?;
+        // The thread sleeps here, on the actors; what comes from the learner's host is looked
+        // at between waits: short ones while messages flow, 1 ms when idle (the latency of a
+        // control message or snapshot on its way to the actors, at about 2000 wake-ups/s).
+        let wake = endpoint.wait(if idle_rounds > 100 { Duration::from_millis(1) } else { Duration::from_micros(200) })?;
         let mut changes = Vec::new();
         for change in wake.membership {
             let (id, state) = match change {

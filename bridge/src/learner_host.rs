@@ -205,7 +205,9 @@ pub fn run(opts: &LearnerHostOptions, stop: &AtomicBool) -> anyhow::Result<Learn
 
         // Actor hosts → learner, at most a bounded round before looking at the learner again.
         let round = Instant::now();
-        let mut next = rx.recv_timeout(Duration::from_millis(1)).ok();
+        // The thread sleeps here, on the actor hosts; the learner's side is polled between
+        // waits (at most 0.5 ms late).
+        let mut next = rx.recv_timeout(Duration::from_micros(500)).ok();
         while let Some(inbound) = next.take() {
             match inbound {
                 Inbound::HostAlive(host) => {
