@@ -113,13 +113,15 @@ struct Hosts {
     name: String,
     ns: String,
     port: u16,
+    /// User/password authentication between the bridges (`acr` / `s3cret`).
+    auth: bool,
 }
 
 impl Hosts {
     fn new(tag: &str) -> Self {
         let name = unique_name(tag);
         let ns = format!("hb{}", std::process::id() % 100_000);
-        Self { dir: Scratch::new(tag), name, ns, port: free_port() }
+        Self { dir: Scratch::new(tag), name, ns, port: free_port(), auth: false }
     }
 
     fn stats(&self, file: &str) -> PathBuf {
@@ -147,18 +149,36 @@ impl Hosts {
             Command::new(bin("bridge"))
                 .args(["learner-host", "--run-id", &self.name, "--listen", &format!("tcp/127.0.0.1:{}", self.port)])
                 .args(["--timeout-s", "60", "--stats-file", self.stats("a.json").to_str().unwrap()])
+                .args(self.learner_auth())
                 .stdout(Stdio::piped())
                 .stderr(Stdio::from(log)),
         )
+    }
+
+    fn learner_auth(&self) -> Vec<String> {
+        if !self.auth {
+            return Vec::new();
+        }
+        let dict = self.dir.write("users.txt", "acr:s3cret\n");
+        vec!["--auth-dictionary".into(), dict.display().to_string()]
+    }
+
+    fn actor_bridge_command(&self, password: &str) -> Command {
+        let mut cmd = Command::new(bin("bridge"));
+        cmd.env("ACR_IOX_NAMESPACE", &self.ns)
+            .args(["actor-host", "--run-id", &self.name, "--host", "hb", "--connect", &format!("tcp/127.0.0.1:{}", self.port)]);
+        if self.auth {
+            let file = self.dir.write(&format!("password-{password}.txt"), &format!("{password}\n"));
+            cmd.args(["--user", "acr", "--password-file", file.to_str().unwrap()]);
+        }
+        cmd
     }
 
     fn actor_bridge(&self, log: &str) -> Proc {
         let log = std::fs::File::create(self.dir.path().join(log)).unwrap();
         Proc::spawn(
             "bridge actor-host",
-            Command::new(bin("bridge"))
-                .env("ACR_IOX_NAMESPACE", &self.ns)
-                .args(["actor-host", "--run-id", &self.name, "--host", "hb", "--connect", &format!("tcp/127.0.0.1:{}", self.port)])
+            self.actor_bridge_command("s3cret")
                 .args(["--timeout-s", "60", "--stats-file", self.stats("b.json").to_str().unwrap()])
                 .stdout(Stdio::piped())
                 .stderr(Stdio::from(log)),
@@ -239,10 +259,17 @@ fn n(v: &Value, key: &str) -> u64 {
 
 #[test]
 fn a_remote_actor_trains_beside_a_local_one_and_gets_new_weights() {
-    let hosts = Hosts::new("bridge-run");
+    let mut hosts = Hosts::new("bridge-run");
+    hosts.auth = true;
     // No actor of its own: the learner waits for hand-started ones, the remote one first.
     let mut learner = hosts.learner(40_000, 0);
     let mut bridge_a = hosts.learner_bridge();
+    // A wrong password: the learner's host never lets it in.
+    let out = hosts.actor_bridge_command("wrong").args(["--timeout-s", "3"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no learner's host of run") && err.contains("answered within 3 s"), "{err}");
+    assert_eq!(n(&read_stats(&hosts.stats("a.json")).unwrap(), "hosts_joined"), 0);
     let mut bridge_b = hosts.actor_bridge("bridge-b.log");
     let mut actor = hosts.remote_actor("actor-b.log");
     wait_for(&hosts, "a.json", "the remote actor", |v| n(v, "remote_actors_joined") == 1);
