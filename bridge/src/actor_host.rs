@@ -13,8 +13,9 @@
 //! - **Flow control by a window**: at most `window` frames may be unacknowledged; while the
 //!   window is full the bridge takes no chunk from its actors, whose publishers then block
 //!   (backpressure, as with a local learner). Unacknowledged messages are kept and sent again,
-//!   in order, when the learner's host comes back after a lost link; it drops the ones it
-//!   already has by their `seq`.
+//!   in order (go-back-N), when the learner's host comes back after a lost link or when no
+//!   acknowledgement has come for 2 s; the learner's host hands frames on in order only and
+//!   drops the ones it already has by their `seq`.
 //! - The learner's shutdown is handed on, and the bridge ends once its actors have left (or
 //!   after 10 s). A learner's host missing for `learner_timeout` ends it with an error, and
 //!   its node `learner` goes with it, so the actors here see their learner gone.
@@ -209,9 +210,12 @@ pub fn run(opts: &ActorHostOptions, stop: &AtomicBool) -> anyhow::Result<ActorHo
     let mut floats = Vec::new();
     let mut last_stats_write = Instant::now();
     let mut idle_rounds = 0u32;
+    let mut last_ack_progress = Instant::now();
     let mut pending: VecDeque<Inbound> = early.into_iter().map(Inbound::Down).collect();
 
     const MESSAGE_BYTES: usize = 48 * 1024;
+    /// Outstanding frames with no acknowledgement for this long are sent again.
+    const RESEND_AFTER: Duration = Duration::from_secs(2);
     let flush = |writer: &mut Writer,
                  unacked: &mut VecDeque<(u64, usize, Vec<u8>)>,
                  in_flight: &mut usize,
@@ -245,6 +249,7 @@ pub fn run(opts: &ActorHostOptions, stop: &AtomicBool) -> anyhow::Result<ActorHo
                             up_pub.put(bytes.clone()).wait().map_err(|e| anyhow::anyhow!("zenoh put (resend): {e}"))?;
                             stats.messages_resent += 1;
                         }
+                        last_ack_progress = Instant::now();
                         let ids: Vec<(u32, MemberState)> = local.iter().map(|id| (id.0, MemberState::Joined)).collect();
                         writer.members(&ids);
                     }
@@ -266,6 +271,7 @@ pub fn run(opts: &ActorHostOptions, stop: &AtomicBool) -> anyhow::Result<ActorHo
                                 while unacked.front().is_some_and(|(last, _, _)| *last <= seq) {
                                     let (_, frames, _) = unacked.pop_front().unwrap();
                                     in_flight -= frames;
+                                    last_ack_progress = Instant::now();
                                 }
                             }
                             Ok(_) => stats.frames_rejected += 1,
@@ -335,6 +341,16 @@ pub fn run(opts: &ActorHostOptions, stop: &AtomicBool) -> anyhow::Result<ActorHo
                     }
                 }
             }
+        }
+        // No acknowledgement for a while with frames outstanding: something was lost on the
+        // way (a link that dropped and came back within the lease): send it all again.
+        if !unacked.is_empty() && last_ack_progress.elapsed() >= RESEND_AFTER && learner_gone_since.is_none() {
+            tracing::warn!(messages = unacked.len(), "no acknowledgement for {RESEND_AFTER:?}; sending again what is outstanding");
+            for (_, _, bytes) in &unacked {
+                up_pub.put(bytes.clone()).wait().map_err(|e| anyhow::anyhow!("zenoh put (resend): {e}"))?;
+                stats.messages_resent += 1;
+            }
+            last_ack_progress = Instant::now();
         }
         if let Some(since) = learner_gone_since
             && since.elapsed() >= opts.learner_timeout

@@ -64,9 +64,9 @@ pub struct LearnerHostStats {
     pub controls_sent: u64,
     pub bytes_received: u64,
     pub bytes_sent: u64,
-    /// Frames missing from an actor host's sequence (must stay 0).
-    pub frames_missing: u64,
-    /// Frames received twice (sent again after a link came back) and dropped.
+    /// Frames received after a gap and dropped: they come again, in order (go-back-N).
+    pub frames_early: u64,
+    /// Frames received twice (sent again) and dropped.
     pub frames_duplicate: u64,
     /// Frames refused as malformed or from another run.
     pub frames_rejected: u64,
@@ -262,11 +262,18 @@ pub fn run(opts: &LearnerHostOptions, stop: &AtomicBool) -> anyhow::Result<Learn
                             state.acked = None;
                         }
                         match seqs.see(sender, frame.header.incarnation, frame.header.seq) {
-                            Seen::Duplicate => continue,
-                            Seen::New { missing } if missing > 0 => {
-                                tracing::error!(host, missing, "frames missing from the actor host's sequence");
+                            Seen::Next => {}
+                            Seen::Duplicate => {
+                                stats.frames_duplicate += 1;
+                                continue;
                             }
-                            Seen::New { .. } => {}
+                            Seen::Early => {
+                                if stats.frames_early == 0 {
+                                    tracing::warn!(host, seq = frame.header.seq, "frames after a gap; waiting for the actor host to send the missing ones again");
+                                }
+                                stats.frames_early += 1;
+                                continue;
+                            }
                         }
                         state.delivered = Some(frame.header.seq);
                         handle_up(&host, &frame, &mut proxies, &mut floats, &mut stats)?;

@@ -29,9 +29,10 @@
 //! - `Ack`: `incarnation u32, reserved u32, seq u64`: the learner's host has handed on every
 //!   frame up to `seq` of that incarnation of the receiving actor host (flow control).
 //!
-//! The `seq` makes losses visible: a receiver counts every gap ([`SeqCheck`]), and drops a
-//! frame it has seen (an actor host sends again what was not acknowledged when a link
-//! comes back).
+//! Delivery is in order and complete (go-back-N, [`SeqCheck`]): the learner's host hands on
+//! a frame only if it is the next of its sender's sequence, drops one it has seen or one after
+//! a gap, and acknowledges the last it handed on; an actor host sends again everything not
+//! acknowledged when the link comes back or when no acknowledgement has come for a while.
 
 use protocol::{ChunkHeader, ControlMessage, Dims, EpisodeReportMessage, WeightsHeader};
 
@@ -511,31 +512,36 @@ fn get_f32s(bytes: &[u8], out: &mut Vec<f32>) {
 /// What [`SeqCheck::see`] says of a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Seen {
-    /// Next in its sender's sequence, or after `missing` frames that never came.
-    New { missing: u64 },
-    /// Already handed on (sent again after a link came back): drop it.
+    /// The next in its sender's sequence (or the first seen of a sender): hand it on.
+    Next,
+    /// Already handed on (sent again): drop it.
     Duplicate,
+    /// After a gap: drop it and wait; the sender sends again everything not acknowledged
+    /// (go-back-N), so frames are handed on in order and none is skipped.
+    Early,
 }
 
-/// Follows each sender incarnation's sequence: counts gaps, spots frames sent twice.
+/// Follows each sender incarnation's sequence for in-order delivery.
 #[derive(Debug, Default)]
 pub struct SeqCheck {
     next: std::collections::BTreeMap<(u32, u32), u64>,
-    pub gaps: u64,
     pub duplicates: u64,
+    pub early: u64,
 }
 
 impl SeqCheck {
     pub fn see(&mut self, sender: u32, incarnation: u32, seq: u64) -> Seen {
-        let next = self.next.entry((sender, incarnation)).or_insert(0);
+        let next = self.next.entry((sender, incarnation)).or_insert(seq);
         if seq < *next {
             self.duplicates += 1;
             return Seen::Duplicate;
         }
-        let missing = seq - *next;
-        self.gaps += missing;
+        if seq > *next {
+            self.early += 1;
+            return Seen::Early;
+        }
         *next = seq + 1;
-        Seen::New { missing }
+        Seen::Next
     }
 
     /// Forgets every incarnation of `sender` but `keep`.
@@ -681,17 +687,22 @@ mod tests {
     }
 
     #[test]
-    fn gaps_and_duplicates_are_counted_per_incarnation() {
+    fn frames_go_on_in_order_only() {
         let mut s = SeqCheck::default();
-        assert_eq!(s.see(1, 7, 0), Seen::New { missing: 0 });
-        assert_eq!(s.see(1, 7, 1), Seen::New { missing: 0 });
-        assert_eq!(s.see(1, 7, 4), Seen::New { missing: 2 });
-        assert_eq!(s.see(1, 7, 3), Seen::Duplicate);
-        // A restarted host (new incarnation) starts from 0.
-        assert_eq!(s.see(1, 8, 0), Seen::New { missing: 0 });
-        assert_eq!(s.see(2, 7, 1), Seen::New { missing: 1 });
+        assert_eq!(s.see(1, 7, 0), Seen::Next);
+        assert_eq!(s.see(1, 7, 1), Seen::Next);
+        // 2 and 3 were lost: 4 waits for them to come again.
+        assert_eq!(s.see(1, 7, 4), Seen::Early);
+        assert_eq!(s.see(1, 7, 1), Seen::Duplicate);
+        assert_eq!(s.see(1, 7, 2), Seen::Next);
+        assert_eq!(s.see(1, 7, 3), Seen::Next);
+        assert_eq!(s.see(1, 7, 4), Seen::Next);
+        // A restarted host (new incarnation) starts a sequence of its own; a sender first seen
+        // mid-stream (this side restarted) is taken from there.
+        assert_eq!(s.see(1, 8, 0), Seen::Next);
+        assert_eq!(s.see(2, 7, 5), Seen::Next);
         s.keep_only(1, 8);
-        assert_eq!(s.see(1, 7, 0), Seen::New { missing: 0 });
-        assert_eq!((s.gaps, s.duplicates), (3, 1));
+        assert_eq!(s.see(1, 7, 9), Seen::Next);
+        assert_eq!((s.duplicates, s.early), (1, 1));
     }
 }

@@ -113,6 +113,8 @@ struct Hosts {
     name: String,
     ns: String,
     port: u16,
+    /// Where the actor host connects: `port`, or a cuttable proxy in front of it.
+    connect_port: u16,
     /// User/password authentication between the bridges (`acr` / `s3cret`).
     auth: bool,
 }
@@ -121,7 +123,8 @@ impl Hosts {
     fn new(tag: &str) -> Self {
         let name = unique_name(tag);
         let ns = format!("hb{}", std::process::id() % 100_000);
-        Self { dir: Scratch::new(tag), name, ns, port: free_port(), auth: false }
+        let port = free_port();
+        Self { dir: Scratch::new(tag), name, ns, port, connect_port: port, auth: false }
     }
 
     fn stats(&self, file: &str) -> PathBuf {
@@ -166,7 +169,7 @@ impl Hosts {
     fn actor_bridge_command(&self, password: &str) -> Command {
         let mut cmd = Command::new(bin("bridge"));
         cmd.env("ACR_IOX_NAMESPACE", &self.ns)
-            .args(["actor-host", "--run-id", &self.name, "--host", "hb", "--connect", &format!("tcp/127.0.0.1:{}", self.port)]);
+            .args(["actor-host", "--run-id", &self.name, "--host", "hb", "--connect", &format!("tcp/127.0.0.1:{}", self.connect_port)]);
         if self.auth {
             let file = self.dir.write(&format!("password-{password}.txt"), &format!("{password}\n"));
             cmd.args(["--user", "acr", "--password-file", file.to_str().unwrap()]);
@@ -208,6 +211,45 @@ impl Hosts {
             }
         }
         out
+    }
+}
+
+/// A TCP proxy in front of `target` whose connections can be cut (both ends shut down), as a
+/// network that drops a link would; new connections go through again.
+struct CutProxy {
+    port: u16,
+    open: std::sync::Arc<std::sync::Mutex<Vec<std::net::TcpStream>>>,
+}
+
+impl CutProxy {
+    fn start(target: u16) -> Self {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let open = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let conns = open.clone();
+        std::thread::spawn(move || {
+            for down in listener.incoming().flatten() {
+                let Ok(up) = std::net::TcpStream::connect(("127.0.0.1", target)) else { continue };
+                let _ = (down.set_nodelay(true), up.set_nodelay(true));
+                conns.lock().unwrap().extend([down.try_clone().unwrap(), up.try_clone().unwrap()]);
+                for (mut from, mut to) in [(down.try_clone().unwrap(), up.try_clone().unwrap()), (up, down)] {
+                    std::thread::spawn(move || {
+                        let _ = std::io::copy(&mut from, &mut to);
+                        let _ = to.shutdown(std::net::Shutdown::Both);
+                    });
+                }
+            }
+        });
+        Self { port, open }
+    }
+
+    /// Cuts every connection open now; returns how many there were.
+    fn cut(&self) -> usize {
+        let conns: Vec<_> = self.open.lock().unwrap().drain(..).collect();
+        for c in &conns {
+            let _ = c.shutdown(std::net::Shutdown::Both);
+        }
+        conns.len() / 2
     }
 }
 
@@ -297,7 +339,7 @@ fn a_remote_actor_trains_beside_a_local_one_and_gets_new_weights() {
     assert!(n(&a, "chunks_forwarded") > 0, "{a}");
     assert_eq!(n(&a, "chunks_forwarded"), n(&b, "chunks_sent"), "every chunk sent arrived: {a} {b}");
     assert_eq!(n(&a, "reports_forwarded"), n(&b, "reports_sent"), "{a} {b}");
-    assert_eq!((n(&a, "frames_missing"), n(&a, "frames_rejected"), n(&a, "remote_ids_refused")), (0, 0, 0), "{a}");
+    assert_eq!((n(&a, "frames_rejected"), n(&a, "remote_ids_refused")), (0, 0), "{a}");
     assert_eq!(n(&a, "remote_actors_joined"), 1, "{a}");
     // The remote actor (id 0) acted with weights the learner published after the random phase.
     let versions = a["remote_policy_versions"].as_object().unwrap();
@@ -311,6 +353,42 @@ fn a_remote_actor_trains_beside_a_local_one_and_gets_new_weights() {
     assert!(log.contains("actor joined") && log.contains("actor=0") && log.contains("actor=1"), "{log}");
     assert!(shm_files_of(&hosts.name).is_empty(), "left behind: {:?}", shm_files_of(&hosts.name));
     assert!(shm_files_in(&hosts.name, &hosts.ns).is_empty(), "left behind: {:?}", shm_files_in(&hosts.name, &hosts.ns));
+}
+
+#[test]
+fn a_link_cut_mid_run_loses_nothing() {
+    let mut hosts = Hosts::new("bridge-cut");
+    let proxy = CutProxy::start(hosts.port);
+    hosts.connect_port = proxy.port;
+    let mut learner = hosts.learner(40_000, 0);
+    let mut bridge_a = hosts.learner_bridge();
+    let mut bridge_b = hosts.actor_bridge("bridge-b.log");
+    let mut actor = hosts.remote_actor("actor-b.log");
+    // Three cuts while chunks flow; each time the actor host connects again by itself, sends
+    // again what was not acknowledged, and the learner's host hands on frames in order only.
+    let mut seen = 0;
+    let mut cuts = 0;
+    while cuts < 3 {
+        let a = wait_for(&hosts, "a.json", "chunks flowing", |v| n(v, "chunks_forwarded") > seen);
+        seen = n(&a, "chunks_forwarded") + 200;
+        if learner.child().try_wait().unwrap().is_some() {
+            break;
+        }
+        if proxy.cut() > 0 {
+            cuts += 1;
+        }
+    }
+    assert!(cuts >= 1, "the run ended before any cut\n{}", hosts.logs());
+    assert!(learner.wait(Duration::from_secs(300)).success(), "learner\n{}", hosts.logs());
+    assert!(actor.wait(Duration::from_secs(30)).success(), "remote actor\n{}", hosts.logs());
+    assert!(bridge_b.wait(Duration::from_secs(30)).success(), "actor-host bridge\n{}", hosts.logs());
+    assert!(bridge_a.wait(Duration::from_secs(30)).success(), "learner-host bridge\n{}", hosts.logs());
+    let a: Value = serde_json::from_reader(bridge_a.child().stdout.take().unwrap()).unwrap();
+    let b: Value = serde_json::from_reader(bridge_b.child().stdout.take().unwrap()).unwrap();
+    assert!(n(&a, "hosts_lost") >= 1 && n(&b, "messages_resent") >= 1, "the cuts were not seen: {a} {b}");
+    assert_eq!(n(&a, "chunks_forwarded"), n(&b, "chunks_sent"), "every chunk arrived once: {a} {b}");
+    assert_eq!(n(&a, "reports_forwarded"), n(&b, "reports_sent"), "{a} {b}");
+    assert_eq!(n(&a, "frames_rejected"), 0, "{a}");
 }
 
 #[test]
@@ -345,7 +423,7 @@ fn killed_remote_actors_and_bridges_are_counted_and_the_host_rejoins() {
     let a = wait_for(&hosts, "a.json", "the host and its actor back", |v| {
         n(v, "hosts_joined") == 2 && n(v, "remote_actors_joined") == 3 && n(v, "chunks_forwarded") > forwarded + 10
     });
-    assert_eq!((n(&a, "frames_missing"), n(&a, "frames_rejected")), (0, 0), "{a}");
+    assert_eq!(n(&a, "frames_rejected"), 0, "{a}");
     let run_dir = hosts.dir.path().join("run");
     assert!(run_dir.join("metrics.jsonl").is_file());
 
