@@ -277,7 +277,7 @@ impl ActorEndpoint {
         let node_name = names::actor_node_name(config.actor_id);
         // Two live actors with one id would share the learner's per-actor sequence check and
         // membership: refuse the second at once.
-        if wake::scan_nodes(&iox_config)?.alive.iter().any(|n| *n == node_name) {
+        if wake::scan_nodes(&iox_config)?.alive.contains(&node_name) {
             return Err(ProtocolError::ActorIdTaken { actor_id: config.actor_id.0, run_id: config.run_id.to_string() });
         }
         let node = NodeBuilder::new()
