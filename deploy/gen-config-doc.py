@@ -15,6 +15,7 @@ SECTIONS = [
     ("acr", "learner/src/repr/config.rs", "AcrConfig"),
     ("td3", "learner/src/td3/mod.rs", "Td3Config"),
     ("checkpoint", "learner/src/config.rs", "CheckpointConfig"),
+    ("bridge", "learner/src/config.rs", "BridgeConfig"),
 ]
 
 

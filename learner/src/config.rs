@@ -106,6 +106,67 @@ pub struct LearnerConfig {
     /// the nine built-in tasks.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gym: Option<GymConfig>,
+    /// Actors on other hosts: the learner's own Zenoh bridge.
+    #[serde(default, skip_serializing_if = "BridgeConfig::is_off")]
+    pub bridge: BridgeConfig,
+}
+
+/// `[bridge]`: actors on other hosts. With `listen` set, the learner starts `bridge
+/// learner-host` beside itself once the run's services exist (restarted if it dies, up to 10
+/// times), and each actor host runs `bridge actor-host --run-id <run.name> --host NAME
+/// --connect ENDPOINT` and its actors (`deploy/README.md`, "Actors on other hosts"). The
+/// actor hosts announce themselves: none is listed here. The bridge's log is the run folder's
+/// `bridge.log`, its counters `bridge-stats.json` (every second) and `bridge.jsonl` (its last
+/// line when it ends).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BridgeConfig {
+    /// Zenoh endpoints the actor hosts connect to, e.g. `["tcp/10.0.0.5:7447"]` (`tcp/…` or
+    /// `tls/…`; nothing listens anywhere else). Empty (the default): no bridge.
+    pub listen: Vec<String>,
+    /// The `bridge` binary. Default: the `bridge` next to the running `learner`.
+    pub binary: Option<PathBuf>,
+    /// User/password authentication: a file of `user:password` lines the actor hosts must
+    /// match (`bridge actor-host --user U --password-file F`).
+    pub auth_dictionary: Option<PathBuf>,
+    /// TLS (`tls/…` endpoints): this host's certificate, PEM; needs `tls_private_key`.
+    pub tls_certificate: Option<PathBuf>,
+    /// TLS: the certificate's private key, PEM.
+    pub tls_private_key: Option<PathBuf>,
+}
+
+impl BridgeConfig {
+    pub fn is_off(&self) -> bool {
+        *self == Self::default()
+    }
+
+    fn validate(&self) -> Result<(), RangeError> {
+        for endpoint in &self.listen {
+            let ok = (endpoint.starts_with("tcp/") || endpoint.starts_with("tls/")) && endpoint.len() > 4;
+            if !ok {
+                return Err(RangeError {
+                    field: "bridge.listen".into(),
+                    expected: "Zenoh endpoints tcp/HOST:PORT or tls/HOST:PORT".into(),
+                    found: format!("{endpoint:?}"),
+                });
+            }
+        }
+        if self.listen.is_empty() && !self.is_off() {
+            return Err(RangeError {
+                field: "bridge.listen".into(),
+                expected: "at least one endpoint when any other [bridge] field is set".into(),
+                found: "[]".into(),
+            });
+        }
+        if self.tls_certificate.is_some() != self.tls_private_key.is_some() {
+            return Err(RangeError {
+                field: "bridge.tls_private_key".into(),
+                expected: "both bridge.tls_certificate and bridge.tls_private_key, or neither".into(),
+                found: format!("tls_certificate {:?}, tls_private_key {:?}", self.tls_certificate, self.tls_private_key),
+            });
+        }
+        Ok(())
+    }
 }
 
 /// The prefix of `run.env` that names an external (gymnasium) environment: `gym:Pusher-v5`.
@@ -342,6 +403,7 @@ impl LearnerConfig {
         check_range("checkpoint.keep", self.checkpoint.keep, 1..=1000)?;
         self.acr.validate()?;
         self.td3.validate()?;
+        self.bridge.validate()?;
         // Until `D` holds one batch no update can run, so the actors must be allowed that far.
         if (s.max_lead_steps as usize) < self.td3.batch_size {
             return Err(RangeError {
@@ -509,6 +571,22 @@ mod tests {
         }
         let err = chain(parse("[run]\nenv = \"pushr\"\n", &[]).unwrap_err());
         assert!(err.contains("or \"gym:<id>\" with a [gym] section"), "{err}");
+    }
+
+    #[test]
+    fn a_bridge_section_reads_back_and_bad_ones_are_named() {
+        let config = parse(MINIMAL, &["bridge.listen=[\"tcp/127.0.0.1:7447\"]"]).unwrap();
+        assert_eq!(config.bridge.listen, ["tcp/127.0.0.1:7447"]);
+        assert_eq!(parse(&config.to_toml(), &[]).unwrap(), config);
+        // Off by default, and then not written into the resolved config.
+        assert!(parse(MINIMAL, &[]).unwrap().bridge.is_off());
+        assert!(!parse(MINIMAL, &[]).unwrap().to_toml().contains("[bridge]"));
+        let err = chain(parse(MINIMAL, &["bridge.listen=[\"10.0.0.5:7447\"]"]).unwrap_err());
+        assert!(err.contains("bridge.listen") && err.contains("tcp/HOST:PORT"), "{err}");
+        let err = chain(parse(MINIMAL, &["bridge.listen=[\"tls/h:1\"]", "bridge.tls_certificate=\"c.pem\""]).unwrap_err());
+        assert!(err.contains("bridge.tls_private_key"), "{err}");
+        let err = chain(parse(MINIMAL, &["bridge.auth_dictionary=\"u.txt\""]).unwrap_err());
+        assert!(err.contains("bridge.listen") && err.contains("at least one endpoint"), "{err}");
     }
 
     #[test]

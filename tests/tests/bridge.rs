@@ -133,7 +133,18 @@ impl Hosts {
 
     /// The learner, with `processes` local actors of its own.
     fn learner(&self, total_env_steps: u64, processes: u32) -> Proc {
-        let cfg = self.dir.write("run.toml", &config(&self.name, total_env_steps, processes));
+        self.learner_with(&config(&self.name, total_env_steps, processes))
+    }
+
+    /// The learner that starts its own bridge (`[bridge] listen`): its counters are
+    /// `run/bridge-stats.json`, its last line `run/bridge.jsonl`.
+    fn learner_with_bridge(&self, total_env_steps: u64) -> Proc {
+        let extra = format!("\n[bridge]\nlisten = [\"tcp/127.0.0.1:{}\"]\n", self.port);
+        self.learner_with(&(config(&self.name, total_env_steps, 0) + &extra))
+    }
+
+    fn learner_with(&self, text: &str) -> Proc {
+        let cfg = self.dir.write("run.toml", text);
         let run_dir = self.dir.path().join("run");
         Proc::spawn(
             "learner",
@@ -360,8 +371,8 @@ fn a_link_cut_mid_run_loses_nothing() {
     let mut hosts = Hosts::new("bridge-cut");
     let proxy = CutProxy::start(hosts.port);
     hosts.connect_port = proxy.port;
-    let mut learner = hosts.learner(40_000, 0);
-    let mut bridge_a = hosts.learner_bridge();
+    // This learner starts its bridge itself.
+    let mut learner = hosts.learner_with_bridge(40_000);
     let mut bridge_b = hosts.actor_bridge("bridge-b.log");
     let mut actor = hosts.remote_actor("actor-b.log");
     // Three cuts while chunks flow; each time the actor host connects again by itself, sends
@@ -369,7 +380,7 @@ fn a_link_cut_mid_run_loses_nothing() {
     let mut seen = 0;
     let mut cuts = 0;
     while cuts < 3 {
-        let a = wait_for(&hosts, "a.json", "chunks flowing", |v| n(v, "chunks_forwarded") > seen);
+        let a = wait_for(&hosts, "run/bridge-stats.json", "chunks flowing", |v| n(v, "chunks_forwarded") > seen);
         seen = n(&a, "chunks_forwarded") + 200;
         if learner.child().try_wait().unwrap().is_some() {
             break;
@@ -382,8 +393,9 @@ fn a_link_cut_mid_run_loses_nothing() {
     assert!(learner.wait(Duration::from_secs(300)).success(), "learner\n{}", hosts.logs());
     assert!(actor.wait(Duration::from_secs(30)).success(), "remote actor\n{}", hosts.logs());
     assert!(bridge_b.wait(Duration::from_secs(30)).success(), "actor-host bridge\n{}", hosts.logs());
-    assert!(bridge_a.wait(Duration::from_secs(30)).success(), "learner-host bridge\n{}", hosts.logs());
-    let a: Value = serde_json::from_reader(bridge_a.child().stdout.take().unwrap()).unwrap();
+    // The learner's bridge ended with the run, and left its last line in the run folder.
+    let lines = std::fs::read_to_string(hosts.dir.path().join("run/bridge.jsonl")).unwrap();
+    let a: Value = serde_json::from_str(lines.lines().last().expect("the learner's bridge ended cleanly")).unwrap();
     let b: Value = serde_json::from_reader(bridge_b.child().stdout.take().unwrap()).unwrap();
     assert!(n(&a, "hosts_lost") >= 1 && n(&b, "messages_resent") >= 1, "the cuts were not seen: {a} {b}");
     assert_eq!(n(&a, "chunks_forwarded"), n(&b, "chunks_sent"), "every chunk arrived once: {a} {b}");

@@ -22,8 +22,10 @@
 //!   `--resume` continues from ([`checkpoint::resume_point`]).
 //! - [`shutdown`]: the [`Shutdown`] request (stop cleanly, or force) and the [`Forced`] error.
 //! - [`alloc`]: the process-wide allocator setting a training binary makes at start-up.
+//! - [`bridge`]: the learner's own Zenoh bridge (`[bridge] listen`), for actors on other hosts.
 
 pub mod alloc;
+pub mod bridge;
 pub mod checkpoint;
 pub mod children;
 pub mod export;
@@ -140,6 +142,8 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
     }
 
     let stop = Arc::new(AtomicBool::new(shutdown.is_set()));
+    // Actors on other hosts: the Zenoh bridge, now that the services exist.
+    let bridge = bridge::start(&config, &run_dir, stop.clone())?;
     let io = TrainerIo {
         events: event_rx,
         commands: ingest.commands.clone(),
@@ -177,6 +181,9 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
     // The actors have been told to shut down by the training thread (or were stopped by
     // `supervise`); only now close the services, so none of them sees a vanished learner.
     ingest.stop();
+    if let Some(bridge) = bridge {
+        bridge.finish();
+    }
     let lost = metrics.close().with_context(|| format!("cannot finish {}", metrics_path.display()))?;
     if lost > 0 {
         tracing::error!(failed_writes = lost, path = %metrics_path.display(), "metrics.jsonl writes of this run failed (lines, or the final sync)");
