@@ -79,6 +79,9 @@ pub struct LearnerHostStats {
     pub remote_actors_died: u64,
     /// Remote actors dropped because their host disappeared.
     pub remote_actors_lost_with_host: u64,
+    /// Chunks such an actor sent while its host's bridge was dead (in flight when it died),
+    /// seen from its sequence when it came back.
+    pub chunks_lost_with_host: u64,
     /// Remote actors refused because their id was live here already.
     pub remote_ids_refused: u64,
     /// The newest policy version seen in each remote actor's chunks (did new weights reach it).
@@ -96,6 +99,8 @@ struct Proxy {
     host: String,
     endpoint: ActorEndpoint,
     unannounced: bool,
+    /// The seq of the last chunk handed on.
+    last_seq: Option<u64>,
 }
 
 struct Host {
@@ -168,7 +173,8 @@ pub fn run(opts: &LearnerHostOptions, stop: &AtomicBool) -> anyhow::Result<Learn
     let mut acks = Writer::new(run_tag, wire::host_id("learner"), incarnation());
     let mut last_control: Option<ControlMessage> = None;
     let mut last_weights: Option<(WeightsHeader, Vec<f32>)> = None;
-    let mut proxies = Proxies { run: run.clone(), dims, spec, map: BTreeMap::new(), refused: BTreeSet::new() };
+    let mut proxies =
+        Proxies { run: run.clone(), dims, spec, map: BTreeMap::new(), refused: BTreeSet::new(), lost_with_host: BTreeMap::new() };
     let mut hosts: BTreeMap<String, Host> = BTreeMap::new();
     let mut seqs = SeqCheck::default();
     let mut floats = Vec::new();
@@ -232,7 +238,11 @@ pub fn run(opts: &LearnerHostOptions, stop: &AtomicBool) -> anyhow::Result<Learn
                     hosts.remove(&host);
                     let gone: Vec<ActorId> = proxies.map.iter().filter(|(_, p)| p.host == host).map(|(id, _)| *id).collect();
                     for id in gone {
-                        proxies.map.remove(&id);
+                        if let Some(p) = proxies.map.remove(&id)
+                            && let Some(seq) = p.last_seq
+                        {
+                            proxies.lost_with_host.insert((host.clone(), id.0), seq);
+                        }
                         stats.remote_actors_lost_with_host += 1;
                     }
                 }
@@ -357,6 +367,9 @@ struct Proxies {
     map: BTreeMap<ActorId, Proxy>,
     /// (host, id) pairs refused because the id was live elsewhere.
     refused: BTreeSet<(String, u32)>,
+    /// The last chunk seq of actors whose host was lost: if one comes back, the chunks it sent
+    /// in between (in flight when its host's bridge died) are counted as lost.
+    lost_with_host: BTreeMap<(String, u32), u64>,
 }
 
 impl Proxies {
@@ -383,7 +396,7 @@ impl Proxies {
                 Ok(endpoint) => {
                     stats.remote_actors_joined += 1;
                     tracing::info!(host, actor = id, "remote actor joined");
-                    self.map.insert(actor, Proxy { host: host.to_string(), endpoint, unannounced: false });
+                    self.map.insert(actor, Proxy { host: host.to_string(), endpoint, unannounced: false, last_seq: None });
                 }
                 Err(ProtocolError::ActorIdTaken { .. }) => {
                     self.refused.insert((host.to_string(), id));
@@ -409,9 +422,18 @@ fn handle_up(
     match frame.header.kind {
         Kind::Chunk => {
             let header = frame.chunk(floats);
+            if let Some(last) = proxies.lost_with_host.remove(&(host.to_string(), header.actor_id))
+                && header.seq > last + 1
+            {
+                // The same actor process, back after its host's bridge died: what it sent in
+                // between never arrived (a restarted actor counts from 0 again).
+                stats.chunks_lost_with_host += header.seq - last - 1;
+                tracing::warn!(host, actor = header.actor_id, lost = header.seq - last - 1, "chunks lost with the actor host's bridge");
+            }
             if let Some(proxy) = proxies.get(host, header.actor_id, stats)? {
                 proxy.endpoint.send_raw_chunk_batched(header, floats)?;
                 proxy.unannounced = true;
+                proxy.last_seq = Some(header.seq);
                 stats.chunks_forwarded += 1;
                 let v = stats.remote_policy_versions.entry(header.actor_id).or_insert(0);
                 *v = (*v).max(header.policy_version);

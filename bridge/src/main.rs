@@ -87,8 +87,9 @@ struct Common {
     /// How long the other side may be missing (at start and later), in seconds.
     #[arg(long, value_name = "S", default_value_t = 60.0)]
     timeout_s: f64,
-    /// Zenoh's lease in ms: a host silent for this long is taken as gone.
-    #[arg(long, value_name = "MS", default_value_t = 3000)]
+    /// Zenoh's lease in ms: a host silent for this long is taken as gone (a killed bridge is
+    /// seen at once: its sockets close).
+    #[arg(long, value_name = "MS", default_value_t = 10000)]
     lease_ms: u64,
     /// A Zenoh JSON5 configuration to start from (the options here are set on top).
     #[arg(long, value_name = "FILE")]

@@ -10,9 +10,9 @@
 //!   learner's host has not acknowledged and sends it again when the link is back
 //!   (`wire::Kind::Ack`); `wait_before_close` is raised to 10 minutes so a slow learner is
 //!   backpressure, not a broken link.
-//! - A lease of 3 s (Zenoh's default is 10 s): a host that vanishes without closing its
-//!   sockets is seen gone within about 3 s. A killed process is seen at once (its sockets
-//!   close).
+//! - Zenoh's lease, 10 s by default (`--lease-ms`): a host that vanishes without closing its
+//!   sockets is seen gone within it. A killed process is seen at once (its sockets close).
+//!   Shorter leases dropped links on this loaded 2-core machine.
 
 use std::path::PathBuf;
 
