@@ -397,7 +397,9 @@ fn a_link_cut_mid_run_loses_nothing() {
     let lines = std::fs::read_to_string(hosts.dir.path().join("run/bridge.jsonl")).unwrap();
     let a: Value = serde_json::from_str(lines.lines().last().expect("the learner's bridge ended cleanly")).unwrap();
     let b: Value = serde_json::from_reader(bridge_b.child().stdout.take().unwrap()).unwrap();
-    assert!(n(&a, "hosts_lost") >= 1 && n(&b, "messages_resent") >= 1, "the cuts were not seen: {a} {b}");
+    // Each cut is seen on both sides; what was outstanding at a cut (often nothing: the
+    // acknowledgements keep up) is sent again (`messages_resent`) and handed on once.
+    assert!(n(&a, "hosts_lost") >= 1 && n(&b, "learner_host_lost") >= 1, "the cuts were not seen: {a} {b}");
     assert_eq!(n(&a, "chunks_forwarded"), n(&b, "chunks_sent"), "every chunk arrived once: {a} {b}");
     assert_eq!(n(&a, "reports_forwarded"), n(&b, "reports_sent"), "{a} {b}");
     assert_eq!(n(&a, "frames_rejected"), 0, "{a}");
