@@ -483,13 +483,7 @@ impl ActorEndpoint {
         header: ChunkHeader,
         payload: &[f32],
     ) -> Result<(), ProtocolError> {
-        let mut sample = self
-            .chunk_pub
-            .loan_slice_uninit(payload.len())
-            .map_err(|e| ProtocolError::ipc(&self.names.chunks, "loan", e))?;
-        *sample.user_header_mut() = header;
-        let sample = sample.write_from_slice(payload);
-        self.finish_chunk(sample, Announce::Now)
+        self.raw_chunk(header, payload, Announce::Now)
     }
 
     /// [`ActorEndpoint::send_raw_chunk`] without waking the learner: call
@@ -500,13 +494,17 @@ impl ActorEndpoint {
         header: ChunkHeader,
         payload: &[f32],
     ) -> Result<(), ProtocolError> {
+        self.raw_chunk(header, payload, Announce::Later)
+    }
+
+    fn raw_chunk(&mut self, header: ChunkHeader, payload: &[f32], announce: Announce) -> Result<(), ProtocolError> {
         let mut sample = self
             .chunk_pub
             .loan_slice_uninit(payload.len())
             .map_err(|e| ProtocolError::ipc(&self.names.chunks, "loan", e))?;
         *sample.user_header_mut() = header;
         let sample = sample.write_from_slice(payload);
-        self.finish_chunk(sample, Announce::Later)
+        self.finish_chunk(sample, announce)
     }
 
     fn finish_chunk(
