@@ -13,7 +13,7 @@
 //!   observer hands on every new one.
 
 use std::collections::BTreeSet;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use iceoryx2::config::Config;
 use iceoryx2::port::subscriber::Subscriber;
@@ -240,20 +240,5 @@ impl ActorIdHold {
 
     pub fn id(&self) -> ActorId {
         self.id
-    }
-}
-
-/// Waits up to `timeout` for the learner of `run_id` to be alive on this host.
-pub fn wait_for_learner(run_id: &RunId, timeout: Duration) -> Result<bool, ProtocolError> {
-    let iox_config = names::iceoryx_config(run_id, Side::Actor)?;
-    let deadline = Instant::now() + timeout;
-    loop {
-        if wake::scan_nodes(&iox_config)?.alive.iter().any(|n| n == LEARNER_NODE_NAME) {
-            return Ok(true);
-        }
-        if Instant::now() >= deadline {
-            return Ok(false);
-        }
-        std::thread::sleep(Duration::from_millis(20));
     }
 }
