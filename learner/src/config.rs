@@ -322,6 +322,11 @@ pub struct ScheduleConfig {
     /// that `D_r` holds gentle chunks as well as harsh ones. 1: the paper's uniform random
     /// policy. 0.001..=1.
     pub random_scale_min: f64,
+    /// The divergence guard (`service::guard`): refusals of one part in a row (TD3's critic or
+    /// actor steps with a non-finite loss or gradient, representation updates undone for a
+    /// non-finite loss or range, snapshots with a non-finite value) after which the run stops
+    /// with an error, its newest checkpoint the last good state. 1..=10^9.
+    pub max_refused_in_a_row: u64,
 }
 
 impl Default for ScheduleConfig {
@@ -335,6 +340,7 @@ impl Default for ScheduleConfig {
             max_lead_steps: 1_000,
             metrics_interval_s: 2.0,
             random_scale_min: 1.0,
+            max_refused_in_a_row: 100,
         }
     }
 }
@@ -396,6 +402,7 @@ impl LearnerConfig {
         check_range("schedule.max_lead_steps", s.max_lead_steps, 1..=10_000_000)?;
         check_range("schedule.random_scale_min", s.random_scale_min, 0.001..=1.0)?;
         check_range("schedule.metrics_interval_s", s.metrics_interval_s, 0.1..=3600.0)?;
+        check_range("schedule.max_refused_in_a_row", s.max_refused_in_a_row, 1..=1_000_000_000)?;
         check_range("actors.connect_timeout_s", self.actors.connect_timeout_s, 1..=3600)?;
         check_range("actors.max_restarts", self.actors.max_restarts, 0..=1_000_000)?;
         check_range("actors.restart_backoff_s", self.actors.restart_backoff_s, 0.0..=60.0)?;

@@ -3,7 +3,7 @@
 
 use learner::batch::TransitionBatch;
 use learner::replay::{ChunkRecord, ChunkReplay, ReplayDims};
-use learner::td3::{FlatMlp, Td3Backend, Td3Config, Td3Dims, Td3State, update};
+use learner::td3::{FlatMlp, Refused, Td3Backend, Td3Config, Td3Dims, Td3State, update};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -597,4 +597,80 @@ fn a_checkpointed_state_continues_exactly_where_it_stopped() {
     assert!(err.to_string().contains("format version 1 is no longer read; this build reads version 2"), "{err}");
     let burn = Td3State::with_backend(config, DIMS, 1.0, 0, Td3Backend::Burn).unwrap();
     assert!(burn.to_bytes().is_err());
+}
+
+/// Every network of the state, flat: policy, its target, both critics, their targets.
+fn all_nets(state: &Td3State) -> Vec<FlatMlp> {
+    vec![
+        state.policy_flat(),
+        state.policy_target_flat(),
+        state.critic_flat(0),
+        state.critic_flat(1),
+        state.critic_target_flat(0),
+        state.critic_target_flat(1),
+    ]
+}
+
+#[test]
+fn a_non_finite_critic_loss_is_refused_and_changes_nothing() {
+    for backend in BACKENDS {
+        let config = small_config();
+        let mut state = Td3State::with_backend(config.clone(), DIMS, 1.0, 1, backend).unwrap();
+        let (mut batch, _) = three_chunk_batch(config.gamma, 16);
+        // One finite update first, so that Adam's moments are not zero.
+        assert_eq!(update(&mut state, &batch).unwrap().refused, None);
+        let before = all_nets(&state);
+        batch.reward_sum[3] = f32::INFINITY;
+        for _ in 0..2 {
+            // Update 2 would move the actor too; neither moves anything.
+            let m = update(&mut state, &batch).unwrap();
+            assert_eq!(m.refused, Some(Refused::CriticLoss), "{backend:?}");
+            assert!(!m.critic_loss.is_finite());
+            assert!(m.actor_loss.is_none());
+            assert_eq!(all_nets(&state), before, "{backend:?}: a refused update changed a network");
+        }
+        assert_eq!(state.non_finite_part(), None);
+        // A finite batch trains again.
+        batch.reward_sum[3] = 0.5;
+        assert_eq!(update(&mut state, &batch).unwrap().refused, None);
+        assert_ne!(state.critic_flat(0), before[2]);
+    }
+}
+
+#[test]
+fn a_nan_in_the_policy_or_a_critic_is_refused_at_the_next_step_and_named() {
+    let config = small_config();
+    let (batch, _) = three_chunk_batch(config.gamma, 16);
+
+    // A NaN in the policy (an output bias): the critic steps go on (they read only the target
+    // policy), the actor step is refused (its gradient is NaN through tanh) and neither the
+    // policy's target nor anything else takes the NaN.
+    let mut state = Td3State::new(config.clone(), DIMS, 1.0, 1).unwrap();
+    state.poison(true).unwrap();
+    assert_eq!(state.non_finite_part(), Some("the policy"));
+    assert_eq!(update(&mut state, &batch).unwrap().refused, None);
+    let target = state.policy_target_flat();
+    let m = update(&mut state, &batch).unwrap();
+    assert!(matches!(m.refused, Some(Refused::ActorLoss | Refused::ActorGradient)), "{:?}", m.refused);
+    assert_eq!(state.policy_target_flat(), target, "the refused actor step moved the target policy");
+    assert!(state.policy_target_flat().params.iter().all(|v| v.is_finite()));
+    assert!(state.critic_flat(0).params.iter().all(|v| v.is_finite()));
+
+    // A NaN in a critic: every update is refused whole.
+    let mut state = Td3State::new(config.clone(), DIMS, 1.0, 1).unwrap();
+    state.poison(false).unwrap();
+    assert_eq!(state.non_finite_part(), Some("a critic"));
+    let before = all_nets(&state);
+    for _ in 0..3 {
+        assert_eq!(update(&mut state, &batch).unwrap().refused, Some(Refused::CriticLoss));
+    }
+    let after = all_nets(&state);
+    for i in [0, 1, 2, 4, 5] {
+        assert_eq!(after[i], before[i], "network {i} moved"); // 3 (critic 2) holds the NaN
+    }
+    assert!(state.critic_target_flat(1).params.iter().all(|v| v.is_finite()));
+
+    // The reference backend cannot be poisoned (the fault is injected on the fast path only).
+    let mut burn = Td3State::with_backend(config, DIMS, 1.0, 1, Td3Backend::Burn).unwrap();
+    assert!(burn.poison(false).unwrap_err().to_string().contains("not supported"));
 }

@@ -1,7 +1,9 @@
 //! Runs that survive faults, on real processes: a SIGKILLed actor is restarted and the run
 //! finishes; a SIGKILLed learner is resumed from its newest usable checkpoint (a truncated
 //! newest one is refused and the one before it is used), with an actor started by hand that
-//! waits for the resumed learner and carries on.
+//! waits for the resumed learner and carries on; a run that diverges (a NaN injected into a
+//! critic) stops with an error naming it, and its newest checkpoint, the last good state,
+//! resumes to the end.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -70,8 +72,12 @@ struct Proc {
 
 impl Proc {
     fn start(name: &str, args: &[String], cwd: &Path, log: PathBuf) -> Self {
+        Self::start_with_env(name, args, &[], cwd, log)
+    }
+    fn start_with_env(name: &str, args: &[String], env: &[(&str, &str)], cwd: &Path, log: PathBuf) -> Self {
         let child = Command::new(bin(name))
             .args(args)
+            .envs(env.iter().copied())
             .current_dir(cwd)
             .stdout(Stdio::null())
             .stderr(File::create(&log).unwrap())
@@ -266,5 +272,55 @@ fn a_killed_learner_resumes_past_a_truncated_checkpoint_and_a_hand_started_actor
     let actor_log = actor.log();
     assert!(status.success(), "{status:?}\n{actor_log}");
     assert!(actor_log.contains("--reconnect-timeout-s"), "{actor_log}");
+    assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
+}
+
+#[test]
+fn a_diverged_run_stops_naming_it_and_resumes_from_its_last_good_checkpoint() {
+    let dir = Scratch::new("fault-nan");
+    let name = unique_name("f-nan");
+    let total = 4_000;
+    let config = dir.write("run.toml", &config(&name, "processes = 1", total).replace("[schedule]", "[schedule]\nmax_refused_in_a_row = 25"));
+    let run_dir = dir.path().join("run");
+    let args = vec!["--config".into(), config.display().to_string(), "--run-dir".into(), run_dir.display().to_string()];
+    // After TD3 update 1000 a critic holds a NaN: every later update has a NaN loss.
+    let poison = [("ACR_FAULT_POISON", "critic@1000")];
+    let mut learner = Proc::start_with_env("learner", &args, &poison, dir.path(), dir.path().join("learner-1.log"));
+    let status = learner.wait(Duration::from_secs(240));
+    let log = learner.log();
+    assert!(!status.success(), "a diverged run must fail: {status:?}\n{log}");
+    assert!(
+        log.contains("training diverged: 25 critic steps in a row were refused for a non-finite critic loss"),
+        "{log}"
+    );
+    assert!(log.contains("--resume"), "{log}");
+
+    // Counted in metrics.jsonl, and nothing was trained or published after the NaN.
+    let lines = read_lines(&run_dir.join("metrics.jsonl"));
+    let last = lines.last().unwrap();
+    assert_eq!(last["nonfinite_refused"], 25, "{last}");
+    assert_eq!(last["updates"], 1000, "{last}");
+    let at_1000: Vec<&Value> = lines.iter().filter(|l| l["updates"] == 1000).collect();
+    assert!(at_1000.iter().all(|l| l["policy_version"] == last["policy_version"]), "a version was published after the NaN");
+    assert!(lines.iter().all(|l| l["nonfinite_refused"] == 0 || l["updates"] == 1000));
+
+    // The newest checkpoint is from before the NaN (every 300 updates: 900), and whole.
+    let files = checkpoint_files(&run_dir);
+    let newest = checkpoint_meta(files.last().unwrap());
+    assert_eq!(newest["updates"], 900, "{newest}");
+    assert_eq!(newest["complete"], false, "{newest}");
+
+    // Resumed without the fault, the run goes on from it to the end.
+    let resume = vec!["--resume".into(), run_dir.display().to_string()];
+    let mut resumed = Proc::start("learner", &resume, dir.path(), dir.path().join("learner-2.log"));
+    let status = resumed.wait(Duration::from_secs(240));
+    let log = resumed.log();
+    assert!(status.success(), "{status:?}\n{log}");
+    let lines = read_lines(&run_dir.join("metrics.jsonl"));
+    let first = lines.iter().find(|l| l["stage"] == "resume").unwrap();
+    assert_eq!(first["updates"], 900, "{first}");
+    let last = lines.last().unwrap();
+    assert!(last["env_steps"].as_u64().unwrap() >= total, "{last}");
+    assert_eq!(last["nonfinite_refused"], 0, "{last}");
     assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
 }

@@ -10,6 +10,8 @@
 //! - [`linear`]: a dense layer's forward and backward ([`Dense`]) in burn's `[din, dout]`
 //!   weight layout.
 //!
+//! - [`all_finite`]: the divergence guard's scan of a buffer for NaN and ±∞.
+//!
 //! Every matrix product of TD3's and ACR's fast steps is a [`gemm()`] call.
 //!
 //! Nothing here allocates per call, spawns a thread or holds state beyond the cached CPU
@@ -24,3 +26,41 @@ pub use adam::{AdamConfig, Moments, SoftUpdate};
 pub use gemm::{Dst, View, Write, gemm};
 pub use linear::{Dense, InputGrad};
 pub use simd::{Simd, simd};
+
+/// Whether every element of `x` is finite (no NaN, no ±∞): `x · 0` is `0` for a finite `x`
+/// and NaN otherwise, summed in eight lanes so that it vectorises (the divergence guard's
+/// scan of a gradient before its Adam step; about one pass over the buffer).
+#[inline(always)]
+pub fn all_finite(x: &[f32]) -> bool {
+    let mut lanes = [0.0f32; 8];
+    let mut chunks = x.chunks_exact(8);
+    for c in &mut chunks {
+        for (l, v) in lanes.iter_mut().zip(c) {
+            *l += v * 0.0;
+        }
+    }
+    let tail: f32 = chunks.remainder().iter().map(|v| v * 0.0).sum();
+    lanes.iter().sum::<f32>() + tail == 0.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::all_finite;
+
+    #[test]
+    fn all_finite_finds_a_nan_or_an_infinity_anywhere() {
+        let mut x = vec![1.5f32; 37];
+        assert!(all_finite(&x));
+        assert!(all_finite(&[]));
+        x[3] = -0.0;
+        x[20] = f32::MAX;
+        assert!(all_finite(&x));
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            for at in [0, 7, 8, 31, 32, 36] {
+                let mut y = x.clone();
+                y[at] = bad;
+                assert!(!all_finite(&y), "{bad} at {at}");
+            }
+        }
+    }
+}

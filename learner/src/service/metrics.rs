@@ -109,6 +109,10 @@ pub struct MetricsLine {
     /// Earlier lines of this learner process that could not be written (a full disk, an I/O
     /// error): the run goes on, each failure is logged, and this counts them.
     pub metrics_write_failures: u64,
+    /// Steps the divergence guard refused by this learner process (`service::guard`): TD3
+    /// steps with a non-finite loss or gradient (not applied), representation updates undone,
+    /// snapshots not published.
+    pub nonfinite_refused: u64,
 }
 
 /// An optional float as a JSON number, or as `"NaN"`, `"inf"`, `"-inf"` when it is not finite.
@@ -384,7 +388,7 @@ mod tests {
         }
         assert!(o.values().all(|x| !x.is_null()), "no null in {v}");
         // The counters stay, zero or not.
-        for counter in ["env_steps", "updates", "replay_size", "rejected_messages", "metrics_write_failures", "episodes"] {
+        for counter in ["env_steps", "updates", "replay_size", "rejected_messages", "metrics_write_failures", "nonfinite_refused", "episodes"] {
             assert_eq!(o[counter], 0, "{counter}");
         }
     }

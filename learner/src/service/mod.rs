@@ -15,6 +15,8 @@
 //! - [`ingest`]: the one owner of the iceoryx2 endpoint.
 //! - [`trainer`]: the two stages of ACR-TD3, on its own thread, never waiting on IO; the
 //!   run's [`Stage`](trainer::Stage).
+//! - [`guard`]: the divergence guard (non-finite losses, gradients and parameters refused,
+//!   counted, and the run stopped after `schedule.max_refused_in_a_row` in a row).
 //! - [`metrics`]: `metrics.jsonl` and the progress line, written by their own thread.
 //! - [`children`]: the local actor processes and their supervision (restarts with backoff,
 //!   `actors.max_restarts`).
@@ -29,6 +31,7 @@ pub mod bridge;
 pub mod checkpoint;
 pub mod children;
 pub mod export;
+pub mod guard;
 pub mod ingest;
 pub mod memory;
 pub mod metrics;

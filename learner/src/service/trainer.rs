@@ -33,6 +33,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::checkpoint::{Checkpoint, CheckpointMeta, CheckpointSender};
+use super::guard::{DivergenceGuard, Part};
 use super::ingest::{Command, Event, IngestCounters, OwnedChunk};
 use super::metrics::MetricsLine;
 use crate::batch::{ChunkBatch, TransitionBatch};
@@ -221,7 +222,11 @@ impl Trainer {
     /// Runs both stages to the end of the run (or until `stop` is raised). With `resume`, the
     /// run continues from that checkpoint (see [`Trainer::restore`]).
     pub fn run(self, io: TrainerIo, resume: Option<Resumed>) -> anyhow::Result<Summary> {
-        let mut l = Loop::new(self, io);
+        let poison = Poison::from_env()?;
+        if let Some(p) = poison {
+            tracing::warn!("{}: fault injection, a NaN goes into the {} after update {}", Poison::VAR, if p.actor { "policy" } else { "critics" }, p.at_update);
+        }
+        let mut l = Loop::new(self, io, poison);
         if let Some(resumed) = resume {
             l.resume_from(resumed);
         }
@@ -368,13 +373,52 @@ struct Loop {
     eval_pending: bool,
     /// The run reached its end (budget spent, final evaluation done).
     complete: bool,
+    /// Non-finite losses, gradients and parameters refused, and the streaks that stop the run.
+    guard: DivergenceGuard,
+    /// `ACR_FAULT_POISON`: the fault the divergence guard's test injects.
+    poison: Option<Poison>,
+}
+
+/// `ACR_FAULT_POISON=critic@N` (or `actor@N`): after TD3 update `N`, one parameter of the
+/// critics (or of the policy) is overwritten with NaN. Fault injection for the divergence
+/// guard's end-to-end test; nothing else sets it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Poison {
+    actor: bool,
+    at_update: u64,
+}
+
+impl Poison {
+    const VAR: &'static str = "ACR_FAULT_POISON";
+
+    fn from_env() -> anyhow::Result<Option<Self>> {
+        match std::env::var(Self::VAR) {
+            Ok(v) => Self::parse(&v).map(Some),
+            Err(std::env::VarError::NotPresent) => Ok(None),
+            Err(e) => bail!("{}: {e}", Self::VAR),
+        }
+    }
+
+    fn parse(v: &str) -> anyhow::Result<Self> {
+        let bad = || anyhow::anyhow!("{}: expected `critic@N` or `actor@N` (N ≥ 1 a TD3 update), found {v:?}", Self::VAR);
+        let (part, at) = v.split_once('@').ok_or_else(bad)?;
+        let actor = match part {
+            "critic" => false,
+            "actor" => true,
+            _ => return Err(bad()),
+        };
+        let at_update = at.parse::<u64>().ok().filter(|&n| n >= 1).ok_or_else(bad)?;
+        Ok(Self { actor, at_update })
+    }
 }
 
 impl Loop {
-    fn new(t: Trainer, io: TrainerIo) -> Self {
+    fn new(t: Trainer, io: TrainerIo, poison: Option<Poison>) -> Self {
         let now = Instant::now();
         let latent_dim = t.latent_dim;
         Self {
+            guard: DivergenceGuard::new(t.cfg.schedule.max_refused_in_a_row),
+            poison,
             next_eval_at: t.cfg.schedule.eval_interval,
             next_repr_update_at: t.cfg.acr.update_interval as u64,
             stage2_budget: t.cfg.run.total_env_steps,
@@ -446,6 +490,14 @@ impl Loop {
             return;
         }
         let started = Instant::now();
+        if self.stage1_done() {
+            if let Some(part) = self.t.td3.non_finite_part() {
+                // The last good checkpoint stays the newest (and is not pruned for this one).
+                sender.stats.failed.fetch_add(1, Ordering::Relaxed);
+                tracing::error!(updates = self.updates, "checkpoint not written: {part} holds a non-finite parameter");
+                return;
+            }
+        }
         let td3 = if self.stage1_done() {
             match self.t.td3.to_bytes() {
                 Ok(bytes) => Some(bytes),
@@ -522,7 +574,12 @@ impl Loop {
         self.control(self.phase, false, true);
         let stopped_early = match result {
             Ok(stopped_early) => stopped_early,
-            Err(e) => return Err(e),
+            Err(e) => {
+                // The counters as they were when it failed (the divergence guard's count among
+                // them); no checkpoint: the newest one is the last good state.
+                self.emit_line(None);
+                return Err(e);
+            }
         };
         // The last checkpoint: what `--resume` continues from (a finished run is marked so).
         self.complete = !stopped_early;
@@ -669,6 +726,9 @@ impl Loop {
             Err(ReprError::Interrupted) => return Ok(false),
             Err(e) => return Err(anyhow::Error::new(e).context("stage 1 pre-training failed")),
         };
+        if let Some(why) = repr_non_finite(&report.last, self.t.repr.range().b) {
+            bail!("stage 1 pre-training diverged: it ended with {why}; nothing was published (lower acr's learning rates)");
+        }
         self.last_repr = report.last.clone();
         self.representation_version = 1;
         self.t.td3.set_range(self.t.repr.range().b)?;
@@ -703,11 +763,20 @@ impl Loop {
                     .expect("both buffers hold full chunks (checked above)");
                 Some(batch)
             };
-            self.last_repr = self
+            // Kept to undo an update that diverges (the divergence guard).
+            let before = self.t.repr.state_to_bytes();
+            let metrics = self
                 .t
                 .repr
                 .periodic_update(&mut sampler, &mut self.t.rng)
                 .context("periodic representation update failed")?;
+            if let Some(why) = repr_non_finite(&metrics, self.t.repr.range().b) {
+                self.t.repr.load_state(&before).context("undoing a diverged representation update")?;
+                self.guard.refused(Part::Representation, format_args!("a representation update ending with {why}"), self.updates)?;
+                continue;
+            }
+            self.guard.accepted(Part::Representation);
+            self.last_repr = metrics;
             self.representation_version += 1;
             self.t.td3.set_range(self.t.repr.range().b)?;
             self.publish_weights()?;
@@ -725,13 +794,33 @@ impl Loop {
         self.t.d.sample_transitions(batch_size, self.t.cfg.td3.gamma, &mut self.t.rng, &mut self.transitions)?;
         self.relabel()?;
         let m = td3::update(&mut self.t.td3, &self.transitions)?;
+        match m.refused {
+            Some(refused) if refused.critic() => {
+                // Nothing of this update was applied: it does not count.
+                self.guard.refused(Part::Critic, refused, self.updates)?;
+                return Ok(true);
+            }
+            Some(refused) => {
+                self.guard.accepted(Part::Critic);
+                self.guard.refused(Part::Actor, refused, self.updates)?;
+            }
+            None => {
+                self.guard.accepted(Part::Critic);
+                if m.actor_loss.is_some() {
+                    self.guard.accepted(Part::Actor);
+                }
+            }
+        }
         self.updates += 1;
+        if let Some(p) = self.poison.filter(|p| p.at_update == self.updates) {
+            self.t.td3.poison(p.actor)?;
+        }
         // The ingest thread lets the actors go on as the updates catch up.
         self.io.counters.updates.store(self.updates, Ordering::Relaxed);
         self.interval.critic_loss += m.critic_loss as f64;
         self.interval.q1_mean += m.q1_mean as f64;
         self.interval.critic_n += 1;
-        if let Some(actor_loss) = m.actor_loss {
+        if let Some(actor_loss) = m.actor_loss.filter(|_| m.refused.is_none()) {
             self.interval.actor_loss += actor_loss as f64;
             self.interval.actor_n += 1;
         }
@@ -802,8 +891,17 @@ impl Loop {
         Ok(Some(true))
     }
 
+    /// Publishes the current policy, decoder and range as the next weights version, unless a
+    /// value is not finite (then the divergence guard counts it and the actors keep theirs).
     fn publish_weights(&mut self) -> anyhow::Result<()> {
         let values = snapshot_values(self.t.repr.as_ref(), &self.t.td3, &self.t.layout)?;
+        if !crate::nn::all_finite(&values) {
+            let at = values.iter().position(|v| !v.is_finite()).unwrap_or(0);
+            let why = format!("a non-finite value in the weights snapshot's {}", snapshot_section(&self.t.layout, at));
+            self.guard.refused(Part::Snapshot, why, self.updates)?;
+            return Ok(());
+        }
+        self.guard.accepted(Part::Snapshot);
         self.weights_version += 1;
         let meta = WeightsMeta {
             weights_version: WeightsVersion(self.weights_version),
@@ -978,15 +1076,40 @@ impl Loop {
             checkpoints_written: self.io.checkpoints.as_ref().map_or(0, |c| c.stats.written.load(Ordering::Relaxed)),
             checkpoint_failures: self.io.checkpoints.as_ref().map_or(0, |c| c.stats.failed.load(Ordering::Relaxed)),
             metrics_write_failures: 0, // set by the metrics thread as it writes the line
+            nonfinite_refused: self.guard.total(),
         };
         self.last_line = (now, self.env_steps, self.updates);
         let _ = self.io.metrics.send(line);
     }
 }
 
+/// Which section of a snapshot of `layout` value `at` is in.
+fn snapshot_section(layout: &SnapshotLayout, at: usize) -> &'static str {
+    let s = layout.sections();
+    if s.policy.contains(&at) {
+        "policy"
+    } else if s.decoder.contains(&at) {
+        "decoder"
+    } else if s.mu.contains(&at) || s.sigma.contains(&at) {
+        "standardisation (μ, σ)"
+    } else if at == s.b {
+        "range b"
+    } else {
+        "action bounds"
+    }
+}
+
+/// Why a representation update's result is unusable (a non-finite loss or range), if it is.
+fn repr_non_finite(m: &ReprMetrics, b: f32) -> Option<String> {
+    if let Some((name, v)) = m.scalars().into_iter().find(|(_, v)| !v.is_finite()) {
+        return Some(format!("{name} = {v}"));
+    }
+    (!(b.is_finite() && b > 0.0)).then(|| format!("a range b = {b}"))
+}
+
 #[cfg(test)]
 mod tests {
-    use super::Stage;
+    use super::{Poison, ReprMetrics, Stage, repr_non_finite};
 
     #[test]
     fn stages_serialise_to_the_names_metrics_readers_expect() {
@@ -1002,5 +1125,27 @@ mod tests {
         }
         assert!(!Stage::restored(false).stage1_done() && Stage::restored(true).stage1_done());
         assert!(Stage::Evaluate.stage1_done() && !Stage::Pretrain.stage1_done());
+    }
+
+    #[test]
+    fn the_fault_variable_is_parsed_or_refused_by_name() {
+        assert_eq!(Poison::parse("critic@1000").unwrap(), Poison { actor: false, at_update: 1000 });
+        assert_eq!(Poison::parse("actor@3").unwrap(), Poison { actor: true, at_update: 3 });
+        for bad in ["critic", "critic@0", "critic@x", "decoder@5", ""] {
+            let e = Poison::parse(bad).unwrap_err().to_string();
+            assert!(e.contains("ACR_FAULT_POISON") && e.contains("critic@N"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_representation_update_is_unusable_with_a_non_finite_loss_or_range() {
+        let fine = ReprMetrics { encoder_loss: Some(0.5), decoder_loss: Some(0.1), ..ReprMetrics::default() };
+        assert_eq!(repr_non_finite(&fine, 2.0), None);
+        assert_eq!(repr_non_finite(&ReprMetrics::default(), 2.0), None);
+        let nan = ReprMetrics { transition_loss: Some(f32::NAN), ..fine.clone() };
+        assert_eq!(repr_non_finite(&nan, 2.0).unwrap(), "repr/transition_loss = NaN");
+        for b in [f32::INFINITY, f32::NAN, 0.0] {
+            assert!(repr_non_finite(&fine, b).unwrap().starts_with("a range b"), "{b}");
+        }
     }
 }

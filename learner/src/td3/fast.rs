@@ -15,9 +15,9 @@
 //! - critics, stacked: `W1 [in, 2h]` (critic 1's columns, then critic 2's), `b1 [2h]`,
 //!   `W2 [2, h, h]`, `b2 [2, h]`, `w3 [2, h]`, `b3 [2]`.
 
-use super::{FlatMlp, Step, Td3Metrics};
+use super::{FlatMlp, Refused, Step, Td3Metrics};
 use crate::batch::TransitionBatch;
-use crate::nn::{AdamConfig, Dense, Dst, InputGrad, Moments, SoftUpdate, View, Write, gemm, simd};
+use crate::nn::{AdamConfig, Dense, Dst, InputGrad, Moments, SoftUpdate, View, Write, all_finite, gemm, simd};
 
 /// `x = max(x, 0)`.
 #[inline(always)]
@@ -469,6 +469,17 @@ impl FastNets {
         q[m * rows..(m + 1) * rows].to_vec()
     }
 
+    /// Overwrites the last parameter of the actor (`actor`) or of the critics (an output
+    /// bias, which no ReLU follows) with NaN: the fault the divergence guard's tests inject
+    /// (`ACR_FAULT_POISON`). A NaN before a ReLU would vanish from the forward: `f32::max`
+    /// returns its other operand.
+    pub(super) fn poison(&mut self, actor: bool) {
+        let params = if actor { &mut self.actor } else { &mut self.critic };
+        if let Some(last) = params.last_mut() {
+            *last = f32::NAN;
+        }
+    }
+
     pub(super) fn update(
         &mut self,
         step: &Step,
@@ -564,6 +575,20 @@ impl FastNets {
         let q1_mean = s.q[..n].iter().sum::<f32>() / n as f32;
         let q2_mean = s.q[n..].iter().sum::<f32>() / n as f32;
         let target_mean = s.y.iter().sum::<f32>() / n as f32;
+        let mut metrics = Td3Metrics {
+            critic_loss,
+            actor_loss: None,
+            q1_mean,
+            q2_mean,
+            target_mean,
+            n_updates: 0,
+            refused: None,
+        };
+        // The divergence guard: a step whose loss or gradient is not finite is not applied.
+        if !critic_loss.is_finite() {
+            metrics.refused = Some(Refused::CriticLoss);
+            return metrics;
+        }
 
         // Backward through both critics.
         let (p, g) = (&self.critic, &mut self.critic_grad);
@@ -615,6 +640,10 @@ impl FastNets {
             View::rows(&s.dh1, 0, n, 2 * h, 2 * h),
         );
         col_sum(&s.dh1, 0, n, 2 * h, 2 * h, &mut g[cl.b1..cl.b1 + 2 * h]);
+        if !all_finite(g) {
+            metrics.refused = Some(Refused::CriticGradient);
+            return metrics;
+        }
         // On a delayed-policy step the critic's soft target update rides in its Adam pass (the
         // actor step below reads the critic, never its target).
         let critic_target = step.update_actor.then_some(SoftUpdate {
@@ -629,14 +658,6 @@ impl FastNets {
             critic_target,
         );
 
-        let mut metrics = Td3Metrics {
-            critic_loss,
-            actor_loss: None,
-            q1_mean,
-            q2_mean,
-            target_mean,
-            n_updates: 0,
-        };
         if !step.update_actor {
             return metrics;
         }
@@ -670,6 +691,11 @@ impl FastNets {
             q_sum += c[cl.b3] + row.iter().zip(w3).map(|(a, w)| a * w).sum::<f32>();
         }
         let actor_loss = -q_sum / n as f32;
+        metrics.actor_loss = Some(actor_loss);
+        if !actor_loss.is_finite() {
+            metrics.refused = Some(Refused::ActorLoss);
+            return metrics;
+        }
         // Backward to z: dq = −1/n; dh2 = dq w3 ⊙ [h2 > 0]; dh1 = dh2 W2ᵀ ⊙ [h1 > 0];
         // dz = dh1 · (W1's z rows)ᵀ.
         let dq = -1.0 / n as f32;
@@ -713,6 +739,10 @@ impl FastNets {
         let (w, _) = l1.params(p);
         let (dw, db) = l1.params_mut(g);
         l1.dense.backward(&batch.s_t, &s.da1, n, w, dw, db, InputGrad::Skip);
+        if !all_finite(g) {
+            metrics.refused = Some(Refused::ActorGradient);
+            return metrics;
+        }
         // Adam, and the soft target update θ̄ ← τ θ + (1 − τ) θ̄ in the same pass.
         let actor_target = Some(SoftUpdate {
             target: &mut self.actor_target[..],
@@ -725,7 +755,6 @@ impl FastNets {
             &self.actor_grad,
             actor_target,
         );
-        metrics.actor_loss = Some(actor_loss);
         metrics
     }
 }

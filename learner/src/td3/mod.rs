@@ -207,6 +207,8 @@ pub enum Td3Error {
     /// The state's bytes are not a readable TD3 state frame (names what was wrong).
     #[error(transparent)]
     State(#[from] FrameError),
+    #[error("td3: {0} is not supported")]
+    Unsupported(&'static str),
 }
 
 /// The TD3 state's frame ([`crate::frame`]). 2: the frame (version 1 had its own layout and
@@ -254,6 +256,38 @@ pub struct Td3Metrics {
     pub target_mean: f32,
     /// Updates done so far, this one included.
     pub n_updates: u64,
+    /// The step the divergence guard refused, if any: a refused critic step changes nothing
+    /// (no critic, actor or target moved); a refused actor step leaves the actor and its
+    /// target as they were (the critic's step, already checked, stands).
+    pub refused: Option<Refused>,
+}
+
+/// What made the divergence guard refuse a step: its loss, or its gradient, was not finite
+/// (NaN or ±∞). A refused step is not applied, so the parameters stay as they were.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Refused {
+    CriticLoss,
+    CriticGradient,
+    ActorLoss,
+    ActorGradient,
+}
+
+impl Refused {
+    /// Whether the critic's step was refused (so nothing of the update was applied).
+    pub fn critic(self) -> bool {
+        matches!(self, Self::CriticLoss | Self::CriticGradient)
+    }
+}
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::CriticLoss => "a non-finite critic loss",
+            Self::CriticGradient => "a non-finite critic gradient",
+            Self::ActorLoss => "a non-finite actor loss",
+            Self::ActorGradient => "a non-finite actor gradient",
+        })
+    }
 }
 
 /// Flat parameters in the team's convention: for each linear layer in order, the weight
@@ -486,6 +520,36 @@ impl Td3State {
     /// Target critic `m`, flat.
     pub fn critic_target_flat(&self, m: usize) -> FlatMlp {
         self.nets.critic_flat(m, true)
+    }
+
+    /// The first of the networks (policy, critics and their targets) that holds a NaN or an
+    /// infinity, by name; `None` when every parameter is finite. What the learner checks
+    /// before it checkpoints this state.
+    pub fn non_finite_part(&self) -> Option<&'static str> {
+        let finite = |m: FlatMlp| crate::nn::all_finite(&m.params);
+        if !finite(self.policy_flat()) {
+            Some("the policy")
+        } else if !finite(self.policy_target_flat()) {
+            Some("the target policy")
+        } else if !finite(self.critic_flat(0)) || !finite(self.critic_flat(1)) {
+            Some("a critic")
+        } else if !finite(self.critic_target_flat(0)) || !finite(self.critic_target_flat(1)) {
+            Some("a target critic")
+        } else {
+            None
+        }
+    }
+
+    /// Fault injection for the divergence guard's tests: overwrites one parameter of the
+    /// policy (`actor`) or of the critics with NaN. The fast backend only.
+    pub fn poison(&mut self, actor: bool) -> Result<(), Td3Error> {
+        match &mut self.nets {
+            Nets::Fast(n) => {
+                n.poison(actor);
+                Ok(())
+            }
+            Nets::Burn(_) => Err(Td3Error::Unsupported("poisoning the reference backend")),
+        }
     }
 
     /// `π(s)` for `rows` states (`[rows, obs_dim]` → `[rows, latent_dim]`), no noise.

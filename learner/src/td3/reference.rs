@@ -12,7 +12,7 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 
-use super::{FlatMlp, Step, Td3Config, Td3Metrics};
+use super::{FlatMlp, Refused, Step, Td3Config, Td3Metrics};
 use crate::batch::TransitionBatch;
 
 fn tensor2(values: &[f32], shape: [usize; 2], device: &Device) -> Tensor<2> {
@@ -314,38 +314,48 @@ impl BurnNets {
         let q = self.critic.forward(x); // [2, n, 1]
         let y_const = y.clone().reshape([1, n, 1]).autodiff(); // [1, n, 1], no gradient
         let critic_loss = (q.clone() - y_const).square().sum().div_scalar(n as f32);
-        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
-        self.critic = self
-            .critic_optim
-            .step(step.critic_lr, self.critic.clone(), grads);
-
         let q_plain = q.inner();
         let q1_mean = q_plain.clone().slice([0..1]).mean().into_scalar::<f32>();
         let q2_mean = q_plain.slice([1..2]).mean().into_scalar::<f32>();
         let mut metrics = Td3Metrics {
-            critic_loss: critic_loss.inner().into_scalar::<f32>(),
+            critic_loss: critic_loss.clone().inner().into_scalar::<f32>(),
             actor_loss: None,
             q1_mean,
             q2_mean,
             target_mean: y.mean().into_scalar::<f32>(),
             n_updates: 0,
+            refused: None,
         };
+        // The divergence guard (the reference checks the losses; the fast path also scans
+        // the gradients): a step with a non-finite loss is not applied.
+        if !metrics.critic_loss.is_finite() {
+            metrics.refused = Some(Refused::CriticLoss);
+            return metrics;
+        }
+        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
+        self.critic = self
+            .critic_optim
+            .step(step.critic_lr, self.critic.clone(), grads);
 
         if step.update_actor {
+            // Soft target update of the critics: θ̄ ← τ θ + (1 − τ) θ̄.
+            self.critic_target = self.critic_target.soft_update(&self.critic, step.tau);
             // Delayed policy update: maximise Q_1(s_t, π(s_t), 0).
             let s_t = tensor2(&batch.s_t, [n, obs_dim], &self.device);
             let z = self.actor.forward(s_t.clone(), b); // [n, latent_dim]
             let x = Tensor::cat(vec![s_t, z, Tensor::zeros([n, 1], &self.device)], 1);
             let actor_loss = self.critic.q1_constant_weights(x).mean().neg();
+            let actor_loss_value = actor_loss.clone().inner().into_scalar::<f32>();
+            metrics.actor_loss = Some(actor_loss_value);
+            if !actor_loss_value.is_finite() {
+                metrics.refused = Some(Refused::ActorLoss);
+                return metrics;
+            }
             let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
             self.actor = self
                 .actor_optim
                 .step(step.actor_lr, self.actor.clone(), grads);
-            metrics.actor_loss = Some(actor_loss.inner().into_scalar::<f32>());
-
-            // Soft target updates: θ̄ ← τ θ + (1 − τ) θ̄.
             self.actor_target = self.actor_target.soft_update(&self.actor, step.tau);
-            self.critic_target = self.critic_target.soft_update(&self.critic, step.tau);
         }
         metrics
     }
