@@ -154,7 +154,7 @@ if actor_kills and restarts != actor_kills:
     fail(f"{actor_kills} actors killed in the last launch, but actor_restarts rose by {restarts}")
 if lines[-1].get("rejected_messages", 0):
     fail(f"rejected messages: {lines[-1]}")
-left = [f for d in ("/dev/shm", "/tmp/iceoryx2") for f in glob.glob(f"{d}/*acr_{name}_*")]
+left = [f for d in ("/dev/shm", f"/tmp/acr-iceoryx2-{os.geteuid()}") for f in glob.glob(f"{d}/**/acr{os.geteuid()}_{name}_*", recursive=True)]
 if left:
     fail(f"left behind: {left[:5]}")
 # What each learner kill cost: the env steps recorded before it that the resume went back over

@@ -42,8 +42,8 @@ sample() {
     comm=$(cat "/proc/$p/comm")
     parts+=("{\"pid\":$p,\"comm\":\"$comm\",\"rss_kib\":${rss:-0},\"fds\":$fds}")
   done
-  shm_n=$(find /dev/shm -maxdepth 1 -name "acr_${name}_*" | wc -l)
-  shm_b=$(find /dev/shm -maxdepth 1 -name "acr_${name}_*" -printf '%s\n' | awk '{s+=$1} END {print s+0}')
+  shm_n=$(find /dev/shm -maxdepth 1 -name "acr$(id -u)_${name}_*" | wc -l)
+  shm_b=$(find /dev/shm -maxdepth 1 -name "acr$(id -u)_${name}_*" -printf '%s\n' | awk '{s+=$1} END {print s+0}')
   metrics=$(tail -n 1 "$out/run/metrics.jsonl" 2>/dev/null || echo '{}')
   local joined
   joined=$(IFS=,; echo "${parts[*]}")
@@ -64,7 +64,7 @@ done
 sample
 kill -INT "$learner"
 wait "$learner" || true
-left=$(find /dev/shm -maxdepth 1 -name "acr_${name}_*" | wc -l)
+left=$(find /dev/shm -maxdepth 1 -name "acr$(id -u)_${name}_*" | wc -l)
 python3 - "$out" "$duration" "$interval" "$left" <<'PY'
 import json, sys
 out, duration, interval, left = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])

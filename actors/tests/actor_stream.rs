@@ -6,7 +6,7 @@
 //! from the env's own noise stream, and policy chunks are recomputed with
 //! `protocol::snapshot::Snapshot` (not the actor's batched code) from the snapshot whose version
 //! the chunk carries. Each test uses its own run id and checks that nothing of its run is left in
-//! /dev/shm or /tmp/iceoryx2.
+//! /dev/shm or this user's iceoryx2 root folder (`protocol::names::ipc_root`).
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
@@ -194,11 +194,11 @@ impl Drop for ActorProc {
     }
 }
 
-/// No file of `run` in /dev/shm or /tmp/iceoryx2 (checked after every endpoint is gone).
+/// No file of `run` in /dev/shm or this user's iceoryx2 root folder (checked after every endpoint is gone).
 fn assert_nothing_left(run: &RunId) {
     let prefix = names::file_prefix(run);
     let mut left = Vec::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+    for dir in names::ipc_dirs() {
         let mut stack = vec![std::path::PathBuf::from(dir)];
         while let Some(path) = stack.pop() {
             let Ok(entries) = std::fs::read_dir(&path) else { continue };

@@ -399,7 +399,7 @@ fn actor(run: RunId) -> BenchResult<()> {
 /// same two kinds of process, one notification each way, blocking `timed_wait` on both sides.
 fn raw_round_trip(run: &RunId) -> BenchResult<Vec<f64>> {
     use iceoryx2::prelude::*;
-    let mut config = iceoryx2::config::Config::default();
+    let mut config = protocol::names::base_config()?;
     config.global.prefix = FileName::new(protocol::names::file_prefix(run).as_bytes())?;
     let node = NodeBuilder::new()
         .config(&config)
@@ -446,7 +446,7 @@ fn raw_round_trip(run: &RunId) -> BenchResult<Vec<f64>> {
 
 fn raw_echo(run: RunId) -> BenchResult<()> {
     use iceoryx2::prelude::*;
-    let mut config = iceoryx2::config::Config::default();
+    let mut config = protocol::names::base_config()?;
     config.global.prefix = FileName::new(protocol::names::file_prefix(&run).as_bytes())?;
     let node = NodeBuilder::new()
         .config(&config)

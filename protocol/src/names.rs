@@ -2,8 +2,14 @@
 //! [`RunId`] in this one place.
 //!
 //! Two layers keep runs apart: every service is named `acr/<run_id>/<what>`, and every file
-//! iceoryx2 creates (in /dev/shm and /tmp/iceoryx2) starts with the prefix `acr_<run_id>_`, so
-//! `Node::list` of one run never sees another run's nodes either.
+//! iceoryx2 creates starts with the prefix `acr<uid>_<run_id>_`, so `Node::list` of one run
+//! never sees another run's nodes either.
+//!
+//! Users are kept apart too: the prefix carries the effective user id, so two users' runs of
+//! the same name never meet in /dev/shm, and iceoryx2's service, node and socket files live in
+//! a folder of the user's own, [`ipc_root`] (`/tmp/acr-iceoryx2-<uid>/`, mode 0700; iceoryx2's
+//! shared `/tmp/iceoryx2/` is made 0750 by whoever comes first, which shuts every other user
+//! out). iceoryx2 makes its shared memory 0600: another user can neither read nor write it.
 
 use iceoryx2::config::Config;
 use iceoryx2::prelude::*;
@@ -50,8 +56,66 @@ pub fn namespace() -> Result<Option<String>, ProtocolError> {
     Ok(Some(ns))
 }
 
+/// The effective user id of this process.
+pub fn uid() -> u32 {
+    unsafe extern "C" {
+        fn geteuid() -> u32;
+    }
+    // SAFETY: geteuid(2) takes nothing and cannot fail.
+    unsafe { geteuid() }
+}
+
+/// The folder of this user's iceoryx2 files (services, nodes, sockets): `/tmp/acr-iceoryx2-<uid>/`.
+pub fn ipc_root() -> String {
+    ipc_root_of(uid())
+}
+
+/// [`ipc_root`] of user `uid`.
+pub fn ipc_root_of(uid: u32) -> String {
+    format!("/tmp/acr-iceoryx2-{uid}/")
+}
+
+/// The folders a run's iceoryx2 files are in: /dev/shm (shared memory) and [`ipc_root`] (with
+/// its `services/` and `nodes/` folders below it).
+pub fn ipc_dirs() -> [String; 2] {
+    ["/dev/shm".to_string(), ipc_root()]
+}
+
+/// Makes [`ipc_root`] if it is missing (mode 0700) and checks that it is this user's alone: a
+/// folder another user made first (to read or inject into this user's services) is refused
+/// with what to do.
+fn ensure_ipc_root() -> Result<(), ProtocolError> {
+    check_private_dir(std::path::Path::new(&ipc_root()), uid())
+}
+
+fn check_private_dir(dir: &std::path::Path, uid: u32) -> Result<(), ProtocolError> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
+    let refuse = |found: String| ProtocolError::InvalidConfig {
+        field: "iceoryx2 root folder",
+        expected: format!("{} a folder of user {uid} with mode 0700 (remove it; it is made again)", dir.display()),
+        found,
+    };
+    match std::fs::DirBuilder::new().mode(0o700).create(dir) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(refuse(format!("cannot create it: {e}"))),
+    }
+    let meta = std::fs::symlink_metadata(dir).map_err(|e| refuse(format!("cannot read it: {e}")))?;
+    if !meta.is_dir() {
+        return Err(refuse("not a folder".into()));
+    }
+    if meta.uid() != uid {
+        return Err(refuse(format!("owned by user {}", meta.uid())));
+    }
+    let mode = meta.permissions().mode() & 0o777;
+    if mode & 0o077 != 0 {
+        return Err(refuse(format!("mode {mode:04o}")));
+    }
+    Ok(())
+}
+
 /// The prefix of every file iceoryx2 creates for `run_id` (in /dev/shm and under
-/// /tmp/iceoryx2) in this process's host namespace ([`NAMESPACE_ENV`]): tests check that none
+/// [`ipc_root`]) in this process's host namespace ([`NAMESPACE_ENV`]): tests check that none
 /// is left behind. An invalid namespace is left out here; [`iceoryx_config`] refuses it.
 pub fn file_prefix(run_id: &RunId) -> String {
     match namespace() {
@@ -63,9 +127,16 @@ pub fn file_prefix(run_id: &RunId) -> String {
 /// The file prefix of `run_id` in host namespace `ns` (`None`: the default one). The `.` cannot
 /// occur in a run id, so no namespace's prefix starts with another run's.
 pub fn file_prefix_in(run_id: &RunId, ns: Option<&str>) -> String {
+    file_prefix_of(uid(), run_id, ns)
+}
+
+/// The file prefix of user `uid`'s run `run_id` in namespace `ns`: `acr<uid>_<run_id>_` (or
+/// `acr<uid>_<run_id>.<ns>_`). The `_` after the uid keeps one user's prefixes from starting
+/// with another's.
+pub fn file_prefix_of(uid: u32, run_id: &RunId, ns: Option<&str>) -> String {
     match ns {
-        None => format!("acr_{}_", run_id.as_str()),
-        Some(ns) => format!("acr_{}.{ns}_", run_id.as_str()),
+        None => format!("acr{uid}_{}_", run_id.as_str()),
+        Some(ns) => format!("acr{uid}_{}.{ns}_", run_id.as_str()),
     }
 }
 
@@ -111,11 +182,12 @@ pub(crate) enum Side {
     Actor,
 }
 
-/// The iceoryx2 configuration of one run and side: the run's file prefix, and dead-node
-/// cleanup left to the learner (actors do not clean up each other on creation, so that the
-/// learner is the one that sees an actor's node dead and reports it).
+/// The iceoryx2 configuration of one run and side: this user's root folder ([`ipc_root`],
+/// made and checked here), the run's file prefix, and dead-node cleanup left to the learner
+/// (actors do not clean up each other on creation, so that the learner is the one that sees an
+/// actor's node dead and reports it).
 pub(crate) fn iceoryx_config(run_id: &RunId, side: Side) -> Result<Config, ProtocolError> {
-    let mut config = Config::default();
+    let mut config = base_config()?;
     let prefix = file_prefix_in(run_id, namespace()?.as_deref());
     config.global.prefix =
         FileName::new(prefix.as_bytes()).map_err(|e| ProtocolError::InvalidConfig {
@@ -126,6 +198,21 @@ pub(crate) fn iceoryx_config(run_id: &RunId, side: Side) -> Result<Config, Proto
     let learner = side == Side::Learner;
     config.global.node.cleanup_dead_nodes_on_creation = learner;
     config.global.service.cleanup_dead_nodes_on_open = learner;
+    Ok(config)
+}
+
+/// iceoryx2's defaults with this user's root folder ([`ipc_root`], made and checked): what
+/// every iceoryx2 configuration of this project starts from.
+pub fn base_config() -> Result<Config, ProtocolError> {
+    ensure_ipc_root()?;
+    let mut config = Config::default();
+    let root = ipc_root();
+    let path = iceoryx2::prelude::Path::new(root.as_bytes()).map_err(|e| ProtocolError::InvalidConfig {
+        field: "iceoryx2 root folder",
+        expected: "a path iceoryx2 accepts".into(),
+        found: format!("{root:?} ({e:?})"),
+    })?;
+    config.global.set_root_path(&path);
     Ok(config)
 }
 
@@ -147,14 +234,41 @@ mod tests {
         let names = ServiceNames::new(&run);
         assert_eq!(names.chunks, "acr/r1/chunks");
         assert_eq!(names.to_actors, "acr/r1/to_actors");
-        assert_eq!(file_prefix(&run), "acr_r1_");
+        let me = uid();
+        assert_eq!(file_prefix(&run), format!("acr{me}_r1_"));
+        assert_eq!(file_prefix_of(0, &run, None), "acr0_r1_");
+        assert!(!file_prefix_of(1, &run, None).starts_with(&file_prefix_of(10, &run, None)));
+        assert!(!file_prefix_of(10, &run, None).starts_with(&file_prefix_of(1, &run, None)));
         let other = ServiceNames::new(&RunId::new("r2").unwrap());
         assert_ne!(names.weights, other.weights);
         assert!(iceoryx_config(&run, Side::Learner).is_ok());
-        assert_eq!(file_prefix_in(&run, Some("host-b")), "acr_r1.host-b_");
+        assert_eq!(file_prefix_in(&run, Some("host-b")), format!("acr{me}_r1.host-b_"));
         assert!(!file_prefix_in(&run, Some("b")).starts_with(&file_prefix_in(&run, None)));
         let dotted = FileName::new(file_prefix_in(&run, Some("b")).as_bytes());
         assert!(dotted.is_ok(), "{dotted:?}");
+    }
+
+    #[test]
+    fn the_root_folder_must_be_this_users_alone() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("acr-root-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        // Made with mode 0700 when missing, and accepted as it is after that.
+        check_private_dir(&dir, uid()).unwrap();
+        let mode = std::fs::metadata(&dir).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o700);
+        check_private_dir(&dir, uid()).unwrap();
+        // Another user's folder, or one others can enter, is refused by what is wrong.
+        let err = check_private_dir(&dir, uid() + 1).unwrap_err().to_string();
+        assert!(err.contains("owned by user") && err.contains("remove it"), "{err}");
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let err = check_private_dir(&dir, uid()).unwrap_err().to_string();
+        assert!(err.contains("mode 0755"), "{err}");
+        std::fs::remove_dir(&dir).unwrap();
+        std::fs::write(&dir, b"").unwrap();
+        assert!(check_private_dir(&dir, uid()).unwrap_err().to_string().contains("not a folder"));
+        std::fs::remove_file(&dir).unwrap();
+        assert_eq!(ipc_root_of(1000), "/tmp/acr-iceoryx2-1000/");
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! Two real processes over real iceoryx2 services: this test process plays the learner (or
 //! kills one), `protocol-peer` plays the actor (or the learner). Every test uses its own run id,
 //! so they run in parallel, and each checks that no file of its run is left in /dev/shm or
-//! /tmp/iceoryx2.
+//! this user's iceoryx2 root folder (`protocol::names::ipc_root`).
 
 use std::collections::BTreeSet;
 use std::io::{BufRead, BufReader};
@@ -133,7 +133,7 @@ impl Drop for Peer {
     }
 }
 
-/// The files of `run` in /dev/shm and anywhere under /tmp/iceoryx2.
+/// The files of `run` in /dev/shm and anywhere under this user's iceoryx2 root folder.
 fn run_files(run: &RunId) -> BTreeSet<String> {
     let prefix = protocol::names::file_prefix(run);
     let mut found = BTreeSet::new();
@@ -152,7 +152,7 @@ fn run_files(run: &RunId) -> BTreeSet<String> {
         }
     }
     walk(Path::new("/dev/shm"), &prefix, &mut found);
-    walk(Path::new("/tmp/iceoryx2"), &prefix, &mut found);
+    walk(Path::new(&protocol::names::ipc_root()), &prefix, &mut found);
     found
 }
 

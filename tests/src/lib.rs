@@ -75,19 +75,20 @@ pub fn unique_name(tag: &str) -> String {
     format!("{tag}-{}-{}", std::process::id(), nanos % 1_000_000)
 }
 
-/// The iceoryx2 files of run `run` still present (its per-run prefix `acr_<run>_`).
+/// The iceoryx2 files of run `run` still present (its per-run prefix `acr<uid>_<run>_`).
 pub fn shm_files_of(run: &str) -> Vec<String> {
-    shm_files_with(&format!("acr_{run}_"))
+    shm_files_with(&protocol::names::file_prefix_of(protocol::names::uid(), &protocol::RunId::new(run).unwrap(), None))
 }
 
 /// The iceoryx2 files of run `run` in host namespace `ns` (`ACR_IOX_NAMESPACE`) still present.
 pub fn shm_files_in(run: &str, ns: &str) -> Vec<String> {
-    shm_files_with(&format!("acr_{run}.{ns}_"))
+    shm_files_with(&protocol::names::file_prefix_of(protocol::names::uid(), &protocol::RunId::new(run).unwrap(), Some(ns)))
 }
 
 fn shm_files_with(prefix: &str) -> Vec<String> {
     let mut left = Vec::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+    for dir in protocol::names::ipc_dirs() {
+        let dir = dir.trim_end_matches('/');
         if let Ok(entries) = std::fs::read_dir(dir) {
             for entry in entries.flatten() {
                 let name = entry.file_name().to_string_lossy().into_owned();

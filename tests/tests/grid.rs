@@ -81,8 +81,8 @@ overrides = ['run.representation="identity"'{td3_extra}]
     )
 }
 
-/// The iceoryx2 files of run `run` still present, in /dev/shm and anywhere under
-/// /tmp/iceoryx2 (its services/ and nodes/ folders too).
+/// The iceoryx2 files of run `run` still present, in /dev/shm and anywhere under this user's
+/// iceoryx2 root folder (its services/ and nodes/ folders too).
 fn ipc_files_of(run: &str) -> Vec<String> {
     fn walk(dir: &Path, prefix: &str, out: &mut Vec<String>) {
         for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
@@ -95,8 +95,9 @@ fn ipc_files_of(run: &str) -> Vec<String> {
         }
     }
     let mut out = Vec::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
-        walk(Path::new(dir), &format!("acr_{run}_"), &mut out);
+    let prefix = protocol::names::file_prefix(&protocol::RunId::new(run).unwrap());
+    for dir in protocol::names::ipc_dirs() {
+        walk(Path::new(&dir), &prefix, &mut out);
     }
     out
 }

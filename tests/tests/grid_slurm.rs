@@ -144,8 +144,9 @@ fn a_two_cell_grid_runs_as_a_slurm_array_and_the_report_reads_both_cells() {
         let launch = &record["launches"][0];
         assert_eq!(launch["outcome"], "done", "{record}");
         assert!(launch["slurm_job"].as_str().is_some_and(|j| j.contains("array task")), "not run by SLURM: {record}\n{logs}");
-        let prefix = format!("acr_{}_", record["run_name"].as_str().unwrap());
-        let left: Vec<String> = ["/dev/shm", "/tmp/iceoryx2", "/tmp/iceoryx2/services", "/tmp/iceoryx2/nodes"]
+        let prefix = protocol::names::file_prefix(&protocol::RunId::new(record["run_name"].as_str().unwrap()).unwrap());
+        let root = protocol::names::ipc_root();
+        let left: Vec<String> = ["/dev/shm".to_string(), root.clone(), format!("{root}services"), format!("{root}nodes")]
             .iter()
             .flat_map(|d| std::fs::read_dir(d).into_iter().flatten().flatten())
             .map(|e| e.file_name().to_string_lossy().into_owned())

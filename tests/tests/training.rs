@@ -241,7 +241,8 @@ fn a_second_ctrl_c_ends_the_run_at_once_with_status_130_and_kills_its_actors() {
     // runner does before it starts a cell again).
     let run_id = protocol::RunId::new(name.clone()).unwrap();
     let _ = protocol::LearnerEndpoint::clean_dead_nodes(&run_id);
-    let dirs: Vec<&std::path::Path> = learner::grid::cell::IPC_DIRS.iter().map(std::path::Path::new).collect();
+    let ipc_dirs = protocol::names::ipc_dirs();
+    let dirs: Vec<&std::path::Path> = ipc_dirs.iter().map(std::path::Path::new).collect();
     learner::grid::cell::remove_stale_ipc_files(&name, &dirs);
     assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
 }

@@ -344,9 +344,6 @@ pub fn folder_run_name(dir: &Path) -> Option<String> {
     config.get("run")?.get("name")?.as_str().map(String::from)
 }
 
-/// Where iceoryx2 keeps a run's files: shared memory, and its root folder (services, nodes).
-pub const IPC_DIRS: [&str; 2] = ["/dev/shm", "/tmp/iceoryx2"];
-
 /// Removes the iceoryx2 files of run `run_name` (those whose names start with the run's prefix,
 /// `protocol::names::file_prefix`) from `dirs` and the folders below them, and returns how many
 /// it removed. Call it only with the cell's lock held and no hand-started actors (every process

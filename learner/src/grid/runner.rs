@@ -196,7 +196,9 @@ fn launch(rc: &ResolvedCell, lock: &CellLock, mode: Mode, learner: &Path, attemp
     // hand), so any iceoryx2 file of the run is a dead process's leftover.
     let local_actors = rc.resolved.get("actors").and_then(|a| a.get("processes")).and_then(|p| p.as_integer()) != Some(0);
     if local_actors {
-        let dirs: Vec<&Path> = cell::IPC_DIRS.iter().map(Path::new).collect();
+        // Where iceoryx2 keeps the run's files: shared memory, and this user's root folder.
+        let ipc_dirs = protocol::names::ipc_dirs();
+        let dirs: Vec<&Path> = ipc_dirs.iter().map(Path::new).collect();
         let removed = cell::remove_stale_ipc_files(&rc.run_name, &dirs);
         if removed > 0 {
             writeln!(log, "=== acr-grid: removed {removed} iceoryx2 file(s) of run {} left by a process that died", rc.run_name)?;

@@ -54,9 +54,10 @@ class ActorIdTaken(Exception):
 
 
 def iceoryx_config(run_id: str):
-    """The run's iceoryx2 configuration: its file prefix, and dead-node clean-up left to the
-    learner (``names::iceoryx_config`` for the actor side)."""
+    """The run's iceoryx2 configuration: this user's root folder, the run's file prefix, and
+    dead-node clean-up left to the learner (``names::iceoryx_config`` for the actor side)."""
     cfg = iox2.config.default()
+    cfg.global_cfg.root_path = iox2.Path.new(wire.ensure_ipc_root())
     cfg.global_cfg.prefix = iox2.FileName.new(wire.file_prefix(run_id))
     cfg.global_cfg.node.cleanup_dead_nodes_on_creation = False
     cfg.global_cfg.service.cleanup_dead_nodes_on_open = False

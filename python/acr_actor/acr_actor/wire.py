@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import ctypes
 import math
+import os
+import stat
 
 import numpy as np
 
@@ -67,8 +69,31 @@ def check_run_id(run_id: str) -> str:
 
 
 def file_prefix(run_id: str) -> str:
-    """The prefix of every file iceoryx2 makes for the run (``names::file_prefix``)."""
-    return f"acr_{run_id}_"
+    """The prefix of every file iceoryx2 makes for this user's run (``names::file_prefix``):
+    ``acr<uid>_<run_id>_``, the effective user id first."""
+    return f"acr{os.geteuid()}_{run_id}_"
+
+
+def ipc_root() -> str:
+    """This user's iceoryx2 root folder (``names::ipc_root``)."""
+    return f"/tmp/acr-iceoryx2-{os.geteuid()}/"
+
+
+def ensure_ipc_root() -> str:
+    """Makes :func:`ipc_root` (mode 0700) if it is missing and checks that it is this user's
+    alone, as the Rust side does; returns it."""
+    root = ipc_root()
+    try:
+        os.mkdir(root, 0o700)
+    except FileExistsError:
+        pass
+    st = os.lstat(root)
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.geteuid() or st.st_mode & 0o077:
+        raise ValueError(
+            f"iceoryx2 root folder: expected {root} a folder of user {os.geteuid()} with mode 0700 "
+            f"(remove it; it is made again), found uid {st.st_uid} mode {st.st_mode & 0o7777:04o}"
+        )
+    return root
 
 
 def service_names(run_id: str) -> dict:
