@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use acr_tests::{Scratch, bin, unique_name};
+use acr_tests::{Scratch, bin, repo_root, unique_name};
 use protocol::RunId;
 use protocol::names::{file_prefix_of, ipc_root_of, uid};
 use serde_json::Value;
@@ -58,12 +58,14 @@ fn lines(path: &Path) -> Vec<Value> {
     std::fs::read_to_string(path).unwrap_or_default().lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
 }
 
-/// A learner of `run.toml` in `dir` as user `as_uid` (`None`: this process's user).
-fn learner(dir: &Path, as_uid: Option<u32>) -> Child {
+/// A learner of `run.toml` in `dir` as user `as_uid` (`None`: this process's user), with
+/// `env` added to its environment.
+fn learner(dir: &Path, as_uid: Option<u32>, env: &[(&str, String)]) -> Child {
     let mut cmd = Command::new(bin("learner"));
     cmd.args(["--config", "run.toml", "--run-dir", "run"])
         .current_dir(dir)
         .env("HOME", dir)
+        .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(dir.join("learner.log")).unwrap());
     if let Some(u) = as_uid {
@@ -119,6 +121,25 @@ fn two_users_run_runs_of_one_name_at_once_and_neither_reaches_the_others_files()
     }
     let other = 40_000 + std::process::id() % 20_000;
     let me = uid();
+    // The second user must be able to run the binaries: the learner needs only its file; the
+    // actor also loads MuJoCo, from the checkout (its RUNPATH), which may lie in a folder
+    // closed to other users (e.g. under /root): then from a copy, through LD_LIBRARY_PATH.
+    let runs = |path: PathBuf| shell_as(other, &format!("'{}' --help > /dev/null", path.display()));
+    if let (false, why) = runs(bin("learner")) {
+        eprintln!("skipped: uid {other} cannot run {} ({why}); build into a target folder other users can read", bin("learner").display());
+        return;
+    }
+    let libs = Scratch::new("shared-libs");
+    let mut env_b = Vec::new();
+    if !runs(bin("actor")).0 {
+        for entry in std::fs::read_dir(repo_root().join(".mujoco/lib")).unwrap().flatten() {
+            std::fs::copy(entry.path(), libs.path().join(entry.file_name())).unwrap();
+        }
+        std::fs::set_permissions(libs.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
+        env_b.push(("LD_LIBRARY_PATH", libs.path().display().to_string()));
+        let (ok, why) = shell_as(other, &format!("LD_LIBRARY_PATH='{}' '{}' --help > /dev/null", libs.path().display(), bin("actor").display()));
+        assert!(ok, "uid {other} cannot run the actor even with MuJoCo copied: {why}");
+    }
     let name = unique_name("shared");
     let run = RunId::new(name.clone()).unwrap();
     let (dir_a, dir_b) = (Scratch::new("shared-a"), Scratch::new("shared-b"));
@@ -130,7 +151,7 @@ fn two_users_run_runs_of_one_name_at_once_and_neither_reaches_the_others_files()
     let _ = std::fs::remove_dir_all(&root_b);
 
     // User A (this one) first, into stage 2; then user B with a run of the same name.
-    let mut a = learner(dir_a.path(), None);
+    let mut a = learner(dir_a.path(), None, &[]);
     let metrics_a = dir_a.path().join("run/metrics.jsonl");
     let deadline = Instant::now() + Duration::from_secs(120);
     while !lines(&metrics_a).iter().any(|l| l["stage"] == "policy") {
@@ -138,7 +159,7 @@ fn two_users_run_runs_of_one_name_at_once_and_neither_reaches_the_others_files()
         assert!(a.try_wait().unwrap().is_none(), "user A's learner ended early");
         std::thread::sleep(Duration::from_millis(50));
     }
-    let mut b = learner(dir_b.path(), Some(other));
+    let mut b = learner(dir_b.path(), Some(other), &env_b);
 
     // While A's run is live: its shared memory and its root folder are closed to B.
     let prefix_a = file_prefix_of(me, &run, None);
