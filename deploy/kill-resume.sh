@@ -12,7 +12,8 @@
 # times, 1 to 4 s apart (drawn); the learner restarts them, and the checks add that the run's
 # actor_restarts rose by exactly N in that launch and that no chunk was rejected.
 # The kill times are drawn (from SEED) between 0.5 s and 10 s after each launch, so kills land
-# in stage 1, pre-training and stage 2. Prints one line per launch and a JSON summary; exits 1
+# in stage 1, pre-training and stage 2; KILL_WINDOW="A B" draws them between A and B seconds
+# instead (e.g. "15 45" on a loaded machine, where pre-training alone can outlast 10 s). Prints one line per launch and a JSON summary; exits 1
 # on the first check that fails. Needs the release binaries (cargo build --release --bins).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -67,7 +68,8 @@ interval_updates = 1000
 keep = 3
 EOF
 run="$dir/run"
-delays=$(python3 -c "import random; r = random.Random($seed); print(' '.join(f'{r.uniform(0.5, 10):.2f}' for _ in range($kills)))")
+read -r win_lo win_hi <<<"${KILL_WINDOW:-0.5 10}"
+delays=$(python3 -c "import random; r = random.Random($seed); print(' '.join(f'{r.uniform($win_lo, $win_hi):.2f}' for _ in range($kills)))")
 launch=0
 for delay in $delays; do
   launch=$((launch + 1))
