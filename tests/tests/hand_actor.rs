@@ -1,7 +1,8 @@
 //! `actor --env TASK -n N` as written (issue 18): a hand-started actor joins the run named
 //! after its task and takes the run's layout and acting settings from the learner's run
 //! description; layout options that contradict the run, an actor of another task, and a run
-//! with no learner are refused with a message that says what to do.
+//! with no learner are refused with a message that says what to do; so is a second actor with
+//! the id of a live one (issue 19), while the run goes on.
 //!
 //! The run here is named `reacher-push`, as `deploy/configs/reacher-push.toml` names its run:
 //! that is what the actor's default joins. (A real reacher-push run on this machine at the same
@@ -94,4 +95,51 @@ fn a_hand_started_actor_joins_with_its_task_alone() {
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains(&format!("no learner of run `{other}` answered within 1 s")), "{}", stderr(&out));
     assert!(shm_files_of(&other).is_empty(), "left behind: {:?}", shm_files_of(&other));
+}
+
+#[test]
+fn a_second_actor_with_a_live_actors_id_is_refused_naming_it_and_the_run_goes_on() {
+    let dir = Scratch::new("hand-actor-dup");
+    let name = unique_name("dup-id");
+    let cfg = dir.write("run.toml", &config(&name).replace("total_env_steps = 2400", "total_env_steps = 30000"));
+    let run_dir = dir.path().join("run");
+    let mut learner = Command::new(bin("learner"))
+        .args(["--config", cfg.to_str().unwrap(), "--run-dir", run_dir.to_str().unwrap()])
+        .current_dir(dir.path())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.path().join("learner.log")).unwrap())
+        .spawn()
+        .unwrap();
+    let mut first = Command::new(bin("actor"))
+        .args(["--env", "reacher-push", "-n", "1", "--run-id", &name, "--actor-id", "0"])
+        .current_dir(dir.path())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.path().join("actor.log")).unwrap())
+        .spawn()
+        .unwrap();
+    // Once the first actor streams, a second one with its id is refused at once.
+    let metrics = run_dir.join("metrics.jsonl");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    loop {
+        let text = std::fs::read_to_string(&metrics).unwrap_or_default();
+        if text.lines().filter_map(|l| serde_json::from_str::<Value>(l).ok()).any(|l| l["env_steps"].as_u64() > Some(0)) {
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "the first actor never streamed");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let out = run_in(dir.path(), "actor", &["--env", "reacher-push", "-n", "1", "--run-id", &name, "--actor-id", "0"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains(&format!("actor id 0 is taken in run {name}")), "{}", stderr(&out));
+
+    let log = |f: &str| std::fs::read_to_string(dir.path().join(f)).unwrap_or_default();
+    let learned = learner.wait().unwrap();
+    assert!(learned.success(), "{learned:?}: {}", log("learner.log"));
+    let first = first.wait().unwrap();
+    assert!(first.success(), "{first:?}: {}", log("actor.log"));
+    let last: Value = serde_json::from_str(std::fs::read_to_string(&metrics).unwrap().lines().last().unwrap()).unwrap();
+    assert!(last["env_steps"].as_u64().unwrap() >= 30000, "{last}");
+    // The refused actor sent nothing: no message was rejected, no sequence restarted.
+    assert_eq!(last["rejected_messages"], 0, "{last}");
+    assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
 }
