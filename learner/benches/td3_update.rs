@@ -14,7 +14,7 @@
 //! One thread: burn-flex is built without its `rayon` feature here (the workspace enables only
 //! `std`, `flex`, `autodiff`, `optim`), so its matmuls run on the calling thread, and the
 //! plain-Rust kernels never spawn; the bench prints the process's OS thread count at the end
-//! as a check.
+//! as a check. One line more: the divergence guard's gradient scans (`guard_ms`), alone.
 
 use std::time::Instant;
 
@@ -159,6 +159,40 @@ fn adam_seconds() -> f64 {
     median(times)
 }
 
+/// The divergence guard's part of an update: the scans of the gradients for NaN and ±∞
+/// (`learner::nn::all_finite`) over the critics' and half the actor's parameters, in the AVX2
+/// build as in the update.
+fn guard_seconds() -> f64 {
+    let critic_params =
+        2 * ((OBS + LATENT + 1) * HIDDEN + HIDDEN + HIDDEN * HIDDEN + HIDDEN + HIDDEN + 1);
+    let actor_params = OBS * HIDDEN + HIDDEN + HIDDEN * HIDDEN + HIDDEN + HIDDEN * LATENT + LATENT;
+    let g = vec![0.01f32; critic_params + actor_params / 2];
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn scan_avx2(g: &[f32]) -> bool {
+        learner::nn::all_finite(g)
+    }
+    let fast = cfg!(target_arch = "x86_64")
+        && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma");
+    let mut times = Vec::new();
+    for _ in 0..REPEATS {
+        let t = cpu_seconds(|| {
+            for _ in 0..200 {
+                let g = std::hint::black_box(&g[..]);
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: the features were detected.
+                let ok = if fast { unsafe { scan_avx2(g) } } else { learner::nn::all_finite(g) };
+                #[cfg(not(target_arch = "x86_64"))]
+                let ok = learner::nn::all_finite(g);
+                assert!(std::hint::black_box(ok));
+            }
+        });
+        times.push(t / 200.0);
+    }
+    median(times)
+}
+
 fn filled_buffer(rng: &mut ChaCha8Rng) -> ChunkReplay {
     let dims = ReplayDims {
         k: K,
@@ -277,6 +311,7 @@ fn main() {
 
     let speed = matmul_speed(100);
     let adam = adam_seconds();
+    let guard = guard_seconds();
     let (b100, c100) = time_update(100, Td3Backend::Fast, &buf, &mut rng);
     let (b256, c256) = time_update(256, Td3Backend::Fast, &buf, &mut rng);
     let (burn100, burn_c100) = time_update(100, Td3Backend::Burn, &buf, &mut rng);
@@ -297,6 +332,11 @@ fn main() {
     println!(
         "adam (critics + half the actor, plain loop): {:.3} ms",
         adam * 1e3
+    );
+    println!(
+        "divergence guard (gradient scans for NaN/inf, critics + half the actor): {:.3} ms, {:.1} % of the b100 update's on-CPU time",
+        guard * 1e3,
+        guard * 1e3 / c100 * 100.0
     );
     println!(
         "| backend | batch | update ms (wall) | on-CPU ms | MFLOP/update | floor ms | on-CPU / floor |"
@@ -321,6 +361,6 @@ fn main() {
         std::thread::available_parallelism().map_or(0, |n| n.get())
     );
     println!(
-        "{{\"bench\":\"td3_update\",\"b100_ms\":{b100:.3},\"b256_ms\":{b256:.3},\"floor_b100_ms\":{floor100:.3},\"burn_b100_ms\":{burn100:.3},\"burn_b256_ms\":{burn256:.3},\"b100_cpu_ms\":{c100:.3},\"b256_cpu_ms\":{c256:.3}}}"
+        "{{\"bench\":\"td3_update\",\"b100_ms\":{b100:.3},\"b256_ms\":{b256:.3},\"floor_b100_ms\":{floor100:.3},\"burn_b100_ms\":{burn100:.3},\"burn_b256_ms\":{burn256:.3},\"b100_cpu_ms\":{c100:.3},\"b256_cpu_ms\":{c256:.3},\"guard_ms\":{:.4}}}", guard * 1e3
     );
 }

@@ -514,12 +514,16 @@ mod tests {
     fn stale_ipc_files_of_one_run_are_removed_and_no_others() {
         let d = Dir::new("ipc");
         std::fs::create_dir_all(d.0.join("services")).unwrap();
-        for name in ["acr_run-a_1.service", "services/acr_run-a_2.service", "acr_run-ab_3.service", "other"] {
+        let prefix = |run: &str| protocol::names::file_prefix(&protocol::RunId::new(run).unwrap());
+        let (a, ab) = (prefix("run-a"), prefix("run-ab"));
+        let other_user = protocol::names::file_prefix_of(protocol::names::uid() + 1, &protocol::RunId::new("run-a").unwrap(), None);
+        for name in [format!("{a}1.service"), format!("services/{a}2.service"), format!("{ab}3.service"), format!("{other_user}4.service"), "other".into()] {
             std::fs::write(d.0.join(name), "").unwrap();
         }
         assert_eq!(remove_stale_ipc_files("run-a", &[&d.0]), 2);
-        assert!(!d.0.join("services/acr_run-a_2.service").exists());
-        assert!(d.0.join("acr_run-ab_3.service").exists(), "another run's files stay");
+        assert!(!d.0.join(format!("services/{a}2.service")).exists());
+        assert!(d.0.join(format!("{ab}3.service")).exists(), "another run's files stay");
+        assert!(d.0.join(format!("{other_user}4.service")).exists(), "another user's files stay");
         assert!(d.0.join("other").exists());
     }
 
