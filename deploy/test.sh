@@ -5,6 +5,8 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 deploy/setup.sh
+# OSMesa for the video test (`learner eval --video`); that test says what is missing otherwise.
+deploy/render-deps.sh || true
 # The end-to-end tests in tests/ start the real `learner` and `actor` binaries.
 cargo build --workspace --bins
 if cargo nextest --version >/dev/null 2>&1; then

@@ -6,7 +6,8 @@
 //!   `env`, `policy`, `episodes`, `mean_return`, `std_return`, `mean_episode_length` and
 //!   `env_steps_per_second` (plus `seed`, every episode's `returns` and `lengths`).
 //!   `actor --env NAME --policy FILE --episodes N --seed S` does the same with the deterministic
-//!   policy of a `learner export` file (`policy` = `file`).
+//!   policy of a `learner export` file (`policy` = `file`); `--record OUT` also writes the
+//!   episodes' states for `python -m acr_actor render`.
 //! - `actor --env NAME -n N [--run-id ID] [--actor-id K] [--seed S] [--k K] [--latent-dim L]
 //!   [--policy-hidden 256,256] [--decoder mlp|identity] [--decoder-hidden 256,256]
 //!   [--expl-noise 0.1] [--expl-noise-unit b|one] [--connect-timeout-s 30] [--reconnect-timeout-s 600] [--incarnation 0]`:
@@ -25,7 +26,7 @@ use std::process::ExitCode;
 
 use actors::actor::{self, ActorOptions, ActorPlan, DecoderKind, parse_widths};
 use actors::envs;
-use actors::rollout::{RolloutPolicy, run_policy_file, run_rollout};
+use actors::rollout::{RolloutPolicy, record_policy_file, run_rollout};
 use anyhow::{Context, bail};
 use clap::Parser;
 use tracing_subscriber::EnvFilter;
@@ -57,6 +58,11 @@ struct Cli {
     /// this.
     #[arg(long, value_name = "FILE")]
     policy: Option<std::path::PathBuf>,
+
+    /// With --policy: also write the episodes' states (the model and qpos per env step) to
+    /// OUT as JSON, for `python -m acr_actor render OUT -o video.gif` (`learner eval --video`).
+    #[arg(long, value_name = "OUT", requires = "policy")]
+    record: Option<std::path::PathBuf>,
 
     /// Episodes to run in check mode.
     #[arg(long, value_name = "N", default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
@@ -199,8 +205,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         let seed = cli.seed.unwrap_or(0);
         tracing::info!(env = %cli.env, policy = %what, episodes = cli.episodes, seed, "evaluation");
-        let report = run_policy_file(&cli.env, &file, cli.episodes, seed)
+        let (report, recording) = record_policy_file(&cli.env, &file, cli.episodes, seed, cli.record.is_some())
             .with_context(|| format!("evaluation of {what} on {}", cli.env))?;
+        if let (Some(out), Some(recording)) = (&cli.record, recording) {
+            let text = serde_json::to_vec(&recording).context("serialising the recording")?;
+            std::fs::write(out, text).with_context(|| format!("cannot write the recording {}", out.display()))?;
+        }
         println!("{}", serde_json::to_string(&report).context("serialising the evaluation report")?);
         return Ok(());
     }

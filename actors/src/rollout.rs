@@ -100,7 +100,53 @@ pub fn run_rollout(
         }
         Ok::<(), EnvError>(())
     };
-    episodes_of(env.as_mut(), 1, act, policy.name(), episodes, seed)
+    episodes_of(env.as_mut(), 1, act, policy.name(), episodes, seed, None)
+}
+
+/// What `actor --policy FILE --record OUT` writes (JSON): the task's model and, per evaluation
+/// episode, the simulation's state after the reset and after every env step, so that `python
+/// -m acr_actor render` can draw the episodes with MuJoCo's renderer.
+#[derive(Debug, Clone, Serialize)]
+pub struct Recording {
+    pub env: String,
+    /// The MJCF text the env compiles ([`envs::model_xml`]).
+    pub model_xml: String,
+    /// Simulated seconds per env step (`timestep × frame_skip`): one frame each.
+    pub step_seconds: f64,
+    pub nq: usize,
+    /// Mocap bodies (the reachers' targets); their positions are in the frames too.
+    pub nmocap: usize,
+    pub episodes: Vec<RecordedEpisode>,
+}
+
+/// One recorded episode: `qpos[f]` and `mocap_pos[f]` (flattened, `nmocap × 3`) of frame `f`.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordedEpisode {
+    pub episode_return: f64,
+    pub qpos: Vec<Vec<f64>>,
+    pub mocap_pos: Vec<Vec<f64>>,
+}
+
+impl Recording {
+    fn new(env_name: &str, env: &dyn Env) -> Result<Self, EnvError> {
+        let sim = env.sim();
+        Ok(Self {
+            env: env_name.to_string(),
+            model_xml: envs::model_xml(env_name)?,
+            step_seconds: sim.step_seconds(),
+            nq: sim.qpos().len(),
+            nmocap: sim.mocap_pos_flat().len() / 3,
+            episodes: Vec::new(),
+        })
+    }
+
+    fn frame(&mut self, env: &dyn Env) {
+        let sim = env.sim();
+        if let Some(e) = self.episodes.last_mut() {
+            e.qpos.push(sim.qpos().to_vec());
+            e.mocap_pos.push(sim.mocap_pos_flat());
+        }
+    }
 }
 
 /// Runs `episodes` episodes of the deterministic policy in `file` (`learner export`'s) on a
@@ -109,6 +155,17 @@ pub fn run_rollout(
 /// run open-loop (an episode that ends inside a chunk drops the rest of it). This is what an
 /// actor does in the Evaluate phase, with [`BatchedPolicy`], one env.
 pub fn run_policy_file(env_name: &str, file: &PolicyFile, episodes: u32, seed: u64) -> anyhow::Result<RolloutReport> {
+    Ok(record_policy_file(env_name, file, episodes, seed, false)?.0)
+}
+
+/// [`run_policy_file`], and with `record` the episodes' states as a [`Recording`].
+pub fn record_policy_file(
+    env_name: &str,
+    file: &PolicyFile,
+    episodes: u32,
+    seed: u64,
+    record: bool,
+) -> anyhow::Result<(RolloutReport, Option<Recording>)> {
     let mut env = envs::make(env_name)?;
     let spec = env.spec().clone();
     let layout = &file.layout;
@@ -132,7 +189,9 @@ pub fn run_policy_file(env_name: &str, file: &PolicyFile, episodes: u32, seed: u
         chunk.copy_from_slice(policy.chunk_row(0));
         Ok(())
     };
-    Ok(episodes_of(env.as_mut(), k, act, "file", episodes, seed)?)
+    let mut recording = if record { Some(Recording::new(env_name, env.as_ref())?) } else { None };
+    let report = episodes_of(env.as_mut(), k, act, "file", episodes, seed, recording.as_mut())?;
+    Ok((report, recording))
 }
 
 /// What can stop a rollout: the env, or the policy's forward.
@@ -153,6 +212,7 @@ fn episodes_of<E>(
     policy: &str,
     episodes: u32,
     seed: u64,
+    mut recording: Option<&mut Recording>,
 ) -> Result<RolloutReport, RolloutError>
 where
     RolloutError: From<E>,
@@ -166,6 +226,10 @@ where
     let start = Instant::now();
     for episode in 0..episodes {
         env.reset(if episode == 0 { Some(seed) } else { None });
+        if let Some(r) = recording.as_deref_mut() {
+            r.episodes.push(RecordedEpisode { episode_return: 0.0, qpos: Vec::new(), mocap_pos: Vec::new() });
+            r.frame(env);
+        }
         let mut episode_return = 0.0f64;
         let mut length = 0u32;
         'episode: loop {
@@ -174,12 +238,19 @@ where
                 let step = env.step(action)?;
                 episode_return += step.reward as f64;
                 length += 1;
-                if step.terminated || step.truncated {
+                let done = step.terminated || step.truncated;
+                if let Some(r) = recording.as_deref_mut() {
+                    r.frame(env);
+                }
+                if done {
                     break 'episode;
                 }
             }
         }
         total_steps += length as u64;
+        if let Some(e) = recording.as_deref_mut().and_then(|r| r.episodes.last_mut()) {
+            e.episode_return = episode_return;
+        }
         returns.push(episode_return);
         lengths.push(length);
     }

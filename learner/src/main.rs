@@ -90,6 +90,15 @@ enum Command {
         /// The actor binary. Default: $ACR_ACTOR, else `actor` next to this program.
         #[arg(long, value_name = "PATH")]
         actor: Option<PathBuf>,
+        /// Also draw the evaluation episodes, headless with MuJoCo's renderer, to OUT: a .gif,
+        /// a .png (the first frame) or an .mp4 (needs ffmpeg). Through `python -m acr_actor
+        /// render` (Python packages mujoco, numpy, pillow and acr_actor; OSMesa or EGL).
+        #[arg(long, value_name = "OUT")]
+        video: Option<PathBuf>,
+        /// The Python that draws the video of a built-in task. Default: $ACR_PYTHON, else
+        /// `python3`. (A gymnasium run uses its `[gym] python`.)
+        #[arg(long, value_name = "PATH")]
+        python: Option<PathBuf>,
     },
 }
 
@@ -183,8 +192,8 @@ fn init_tracing() {
 fn run(args: Args) -> anyhow::Result<()> {
     match args.command {
         Some(Command::Export { run_dir, checkpoint, output, critics }) => return export(&run_dir, checkpoint.as_deref(), &output, critics),
-        Some(Command::Eval { run_dir, checkpoint, episodes, seed, actor }) => {
-            return eval(&run_dir, checkpoint.as_deref(), episodes, seed, actor);
+        Some(Command::Eval { run_dir, checkpoint, episodes, seed, actor, video, python }) => {
+            return eval(&run_dir, checkpoint.as_deref(), episodes, seed, actor, video.as_deref(), python);
         }
         None => {}
     }
@@ -235,8 +244,51 @@ fn export(run_dir: &Path, checkpoint: Option<&Path>, output: &Path, critics: boo
     Ok(())
 }
 
-fn eval(run_dir: &Path, checkpoint: Option<&Path>, episodes: u32, seed: u64, actor: Option<PathBuf>) -> anyhow::Result<()> {
+/// `python -m acr_actor render RECORDING -o VIDEO`: its JSON line, or what went wrong.
+fn draw_recording(recording: &Path, video: &Path, python: Option<PathBuf>) -> anyhow::Result<serde_json::Value> {
+    let python = python
+        .or_else(|| std::env::var_os("ACR_PYTHON").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from("python3"));
+    let out = std::process::Command::new(&python)
+        .args(["-m", "acr_actor", "render"])
+        .arg(recording)
+        .arg("-o")
+        .arg(video)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .with_context(|| format!("cannot start {} to draw the video (--python, or $ACR_PYTHON)", python.display()))?;
+    let err = String::from_utf8_lossy(&out.stderr);
+    if !out.status.success() {
+        let hint = if err.contains("No module named") {
+            format!(
+                "; {} needs the packages mujoco, numpy and pillow (deploy/python-env.sh installs them) and acr_actor (`pip install -e python/acr_actor`, or PYTHONPATH=python/acr_actor)",
+                python.display()
+            )
+        } else {
+            String::new()
+        };
+        anyhow::bail!("drawing the video failed ({}): {}{hint}", out.status, err.trim());
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(text.trim()).with_context(|| format!("the renderer printed no JSON line: {text:?}"))
+}
+
+fn eval(
+    run_dir: &Path,
+    checkpoint: Option<&Path>,
+    episodes: u32,
+    seed: u64,
+    actor: Option<PathBuf>,
+    video: Option<&Path>,
+    python: Option<PathBuf>,
+) -> anyhow::Result<()> {
     use learner::service::export;
+    if let Some(v) = video {
+        let ext = v.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+        if !matches!(ext.as_deref(), Some("gif" | "png" | "mp4")) {
+            anyhow::bail!("--video {}: expected a .gif, .png or .mp4 file", v.display());
+        }
+    }
     let (path, ck) = export::find_checkpoint(run_dir, checkpoint)?;
     let policy = export::policy_of(&path, &ck, false)?;
     let cfg = learner::config::LearnerConfig::from_toml(&ck.config, &[], &path)
@@ -253,6 +305,9 @@ fn eval(run_dir: &Path, checkpoint: Option<&Path>, episodes: u32, seed: u64, act
     // The policy goes to the actor as a file of its own, removed afterwards.
     let tmp = std::env::temp_dir().join(format!("acr-eval-{}-{}.safetensors", std::process::id(), ck.meta.seq));
     export::write_policy(&policy, &tmp)?;
+    // A built-in task's episodes are recorded by the actor and drawn by Python afterwards; a
+    // gymnasium env draws its own frames.
+    let recording = video.filter(|_| gym.is_none()).map(|_| tmp.with_extension("record.json"));
     let (program, mut command) = match gym {
         Some(gym) => {
             let mut c = std::process::Command::new(&gym.python);
@@ -265,19 +320,35 @@ fn eval(run_dir: &Path, checkpoint: Option<&Path>, episodes: u32, seed: u64, act
             (actor.clone(), c)
         }
     };
-    let out = command
-        .arg(&tmp)
-        .args(["--episodes", &episodes.to_string(), "--seed", &seed.to_string()])
-        .stderr(std::process::Stdio::inherit())
-        .output();
+    command.arg(&tmp).args(["--episodes", &episodes.to_string(), "--seed", &seed.to_string()]);
+    match (gym, &recording) {
+        (Some(_), _) => {
+            if let Some(v) = video {
+                command.arg("--video").arg(v);
+            }
+        }
+        (None, Some(r)) => {
+            command.arg("--record").arg(r);
+        }
+        (None, None) => {}
+    }
+    let out = command.stderr(std::process::Stdio::inherit()).output();
     let _ = std::fs::remove_file(&tmp);
     let out = out.with_context(|| format!("cannot start {}", program.display()))?;
     if !out.status.success() {
+        if let Some(r) = &recording {
+            let _ = std::fs::remove_file(r);
+        }
         anyhow::bail!("the evaluation actor failed ({})", out.status);
     }
     let text = String::from_utf8_lossy(&out.stdout);
     let mut line: serde_json::Value = serde_json::from_str(text.trim())
         .with_context(|| format!("the actor printed no JSON line: {text:?}"))?;
+    if let (Some(r), Some(v)) = (&recording, video) {
+        let drawn = draw_recording(r, v, python);
+        let _ = std::fs::remove_file(r);
+        line["video"] = drawn?;
+    }
     line["checkpoint"] = path.display().to_string().into();
     line["env_steps"] = ck.meta.env_steps.into();
     line["representation"] = ck.meta.representation.clone().into();

@@ -1,6 +1,7 @@
 //! A trained policy leaves the system (issue 18): `learner export` writes a run's checkpoint as
-//! a safetensors file, `learner eval` runs it on its task, and the Python module
-//! `python/acr_actor/acr_policy.py` computes the same actions from the file as the Rust forward.
+//! a safetensors file, `learner eval` runs it on its task (and `--video` draws the episode), and
+//! the Python module `python/acr_actor/acr_policy.py` computes the same actions from the file
+//! as the Rust forward.
 //!
 //! One tiny real run (learner + two actors) makes the checkpoint. The Python part needs numpy
 //! and safetensors in the shared environment of `deploy/python-env.sh`; where that cannot be
@@ -246,4 +247,53 @@ print(json.dumps({t: [[e.step, e.value] for e in ea.Scalars(t)] for t in ea.Tags
     for (a, b) in tb_evals.iter().zip(&evals) {
         assert!(a.0 == b.0 && (a.1 - b.1).abs() < 1e-4 * b.1.abs().max(1.0), "{a:?} vs {b:?}");
     }
+
+    // A video of an evaluation episode, drawn headless with MuJoCo's renderer (OSMesa, from
+    // Debian's libosmesa6, which deploy/render-deps.sh installs): the episode is the evaluation's
+    // own, and its frames are not blank and change over the episode.
+    let deps = Command::new("bash").arg(repo_root().join("deploy/render-deps.sh")).output().unwrap();
+    if !deps.status.success() {
+        let why = format!("deploy/render-deps.sh failed: {}", stderr(&deps));
+        assert!(!std::env::var("ACR_REQUIRE_PYTHON").is_ok_and(|v| v == "1"), "{why}");
+        eprintln!("SKIPPED the video part of this test: {why}");
+        return;
+    }
+    let gif = dir.path().join("episode.gif");
+    let out = Command::new(acr_tests::bin("learner"))
+        .args(["eval", rd, "--episodes", "1", "--seed", "3", "--video"])
+        .arg(&gif)
+        .arg("--python")
+        .arg(&python)
+        .env("PYTHONPATH", repo_root().join("python/acr_actor"))
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "eval --video failed:\n{}", stderr(&out));
+    let line: Value = serde_json::from_str(stdout(&out).trim()).expect("one JSON line");
+    assert_eq!(line["returns"][0], first["returns"][0], "the video's episode is the evaluation's");
+    let video = &line["video"];
+    let frames = video["frames"].as_u64().unwrap();
+    assert!(frames >= spec.max_episode_steps as u64 / 4, "{video}");
+    assert_eq!(video["nonblank_frames"], frames, "{video}");
+    // Read back independently: the GIF's frames, their spread, and how far they move from the first.
+    let script = r#"
+import json, sys
+import numpy as np
+from PIL import Image, ImageSequence
+im = Image.open(sys.argv[1])
+frames = [np.asarray(f.convert("RGB"), dtype=np.int16) for f in ImageSequence.Iterator(im)]
+moved = [int((np.abs(f - frames[0]).sum(axis=2) > 30).sum()) for f in frames]
+print(json.dumps({"n": len(frames), "size": [im.width, im.height], "min_std": min(float(f.std()) for f in frames), "max_moved_pixels": max(moved)}))
+"#;
+    let out = Command::new(&python).args(["-c", script]).arg(&gif).output().unwrap();
+    assert!(out.status.success(), "the GIF does not read back:\n{}", stderr(&out));
+    let back: Value = serde_json::from_str(stdout(&out).trim()).unwrap();
+    assert_eq!(back["n"], frames, "{back}");
+    assert_eq!(back["size"], serde_json::json!([video["width"], video["height"]]), "{back}");
+    assert!(back["min_std"].as_f64().unwrap() > 10.0, "a blank frame: {back}");
+    assert!(back["max_moved_pixels"].as_u64().unwrap() > 200, "the arm did not move in the video: {back}");
+    // A format it cannot write is refused by name.
+    let out = run_in(dir.path(), "learner", &["eval", rd, "--episodes", "1", "--video", "x.avi", "--python", python.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("expected a .gif, .png or .mp4 file"), "{}", stderr(&out));
 }

@@ -191,14 +191,18 @@ pub fn make_many(name: &str, n: usize) -> Result<Vec<Box<dyn Env>>, EnvError> {
 /// Compiles the MuJoCo model the task called `name` steps, the very one [`make`] uses (for the
 /// raw `mj_step` baseline of the benchmark, and for tests that read the model).
 pub fn compile_model(name: &str) -> Result<MjModel, EnvError> {
-    let family = Family::of(name)?;
-    let env = family.name();
-    let compiled = match family {
-        Family::Reacher(kind) => MjModel::from_xml_string(kind.xml()),
-        Family::Arm(kind) => MjModel::from_xml_string(kind.xml()),
-        Family::Maze(kind) => MjModel::from_xml_string(&maze::maze_xml(&kind.layout()?)),
-    };
-    compiled.map_err(|source| EnvError::Model { env, source })
+    let env = Family::of(name)?.name();
+    MjModel::from_xml_string(&model_xml(name)?).map_err(|source| EnvError::Model { env, source })
+}
+
+/// The MJCF text of the task called `name`, what [`compile_model`] compiles (self-contained:
+/// no file it refers to), e.g. for `python -m acr_actor render` to draw a recorded episode.
+pub fn model_xml(name: &str) -> Result<String, EnvError> {
+    Ok(match Family::of(name)? {
+        Family::Reacher(kind) => kind.xml().to_string(),
+        Family::Arm(kind) => kind.xml().to_string(),
+        Family::Maze(kind) => maze::maze_xml(&kind.layout()?),
+    })
 }
 
 /// Which family and variant a name stands for: the env type [`make`] builds. The static sizes
@@ -276,6 +280,16 @@ impl Sim {
 
     pub fn qvel(&self) -> &[f64] {
         self.data.qvel()
+    }
+
+    /// The positions of the model's mocap bodies (the reachers' targets), flattened.
+    pub fn mocap_pos_flat(&self) -> Vec<f64> {
+        self.data.mocap_pos().iter().flatten().copied().collect()
+    }
+
+    /// Simulated seconds per env step: `timestep × frame_skip`.
+    pub fn step_seconds(&self) -> f64 {
+        self.model().ffi().opt.timestep * self.frame_skip as f64
     }
 
     /// The model's default pose (gym's `init_qpos`).

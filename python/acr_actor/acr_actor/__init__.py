@@ -12,7 +12,8 @@ one report per finished episode.
 
 Modules: :mod:`acr_actor.wire` (the message types and names), :mod:`acr_actor.snapshot` (the
 flat weights layout and its forward), :mod:`acr_actor.endpoint` (the iceoryx2 side),
-:mod:`acr_actor.actor` (the stepping core and the process loop), :mod:`acr_actor.cli`.
+:mod:`acr_actor.actor` (the stepping core and the process loop), :mod:`acr_actor.render` (videos of
+evaluation episodes, headless), :mod:`acr_actor.cli`.
 """
 
 __version__ = "0.1.0"

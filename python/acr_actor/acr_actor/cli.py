@@ -2,7 +2,8 @@
 
     python -m acr_actor --run-id RUN [-n N] [--actor-id I] [--seed S]
     python -m acr_actor spec ENV_ID
-    python -m acr_actor eval --env gym:ENV_ID --policy FILE [--episodes N] [--seed S]
+    python -m acr_actor eval --env gym:ENV_ID --policy FILE [--episodes N] [--seed S] [--video out.gif]
+    python -m acr_actor render REC.json -o out.gif      # what `actor --policy F --record REC.json` recorded
 
 Joining a run: the learner (``run.env = "gym:<id>"``) must be up; the actor reads the run
 description (task, layout, acting settings, seed) from it, takes the lowest free actor id unless
@@ -64,9 +65,17 @@ def _eval(argv) -> int:
     p.add_argument("--policy", required=True)
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--video", default=None, help="also draw the episodes to a .gif, .png (first frame) or .mp4")
+    p.add_argument("--width", type=int, default=480)
+    p.add_argument("--height", type=int, default=360)
     a = p.parse_args(argv)
     if a.episodes < 1:
         raise ValueError(f"--episodes: expected at least 1, found {a.episodes}")
+    frames = []
+    if a.video:
+        from acr_actor.render import setup_gl
+
+        setup_gl()
     import acr_policy
 
     from acr_actor.actor import gym_id, make_env
@@ -75,15 +84,24 @@ def _eval(argv) -> int:
     task = policy.task or ""
     if task and gym_id(task) != gym_id(a.env):
         raise ValueError(f"the policy was trained on {task}, not {a.env}")
-    env = make_env(a.env)
+    if a.video:
+        import gymnasium
+
+        env = gymnasium.make(gym_id(a.env), render_mode="rgb_array", width=a.width, height=a.height)
+    else:
+        env = make_env(a.env)
     returns, lengths, steps = [], [], 0
     start = time.monotonic()
     for ep in range(a.episodes):
         obs, _ = env.reset(seed=a.seed if ep == 0 else None)
+        if a.video:
+            frames.append(env.render())
         ret, length, done = 0.0, 0, False
         while not done:
             for action in policy.act(np.asarray(obs, dtype=np.float32).reshape(-1)):
                 obs, r, term, trunc, _ = env.step(action)
+                if a.video:
+                    frames.append(env.render())
                 ret += float(r)
                 length += 1
                 steps += 1
@@ -92,14 +110,20 @@ def _eval(argv) -> int:
                     break
         returns.append(ret)
         lengths.append(length)
-    env.close()
     secs = max(time.monotonic() - start, 1e-9)
-    print(json.dumps({
+    line = {
         "env": a.env, "policy": a.policy, "episodes": a.episodes, "seed": a.seed,
         "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
         "mean_episode_length": float(np.mean(lengths)), "env_steps_per_second": steps / secs,
         "returns": returns, "lengths": lengths,
-    }))
+    }
+    if a.video:
+        from acr_actor.render import write_video
+
+        fps = float(env.metadata.get("render_fps") or 25)
+        line["video"] = write_video(frames, a.video, fps)
+    env.close()
+    print(json.dumps(line))
     return 0
 
 
@@ -110,6 +134,10 @@ def main(argv=None) -> int:
             return _spec(argv[1:])
         if argv[:1] == ["eval"]:
             return _eval(argv[1:])
+        if argv[:1] == ["render"]:
+            from acr_actor.render import render_main
+
+            return render_main(argv[1:])
         a = _join_parser().parse_args(argv)
         logging.basicConfig(level=getattr(logging, a.log.upper(), logging.INFO), stream=sys.stderr,
                             format="%(asctime)s %(levelname)s acr_actor: %(message)s")
@@ -121,11 +149,11 @@ def main(argv=None) -> int:
 
         return run(a.run_id, a.envs, actor_id=a.actor_id, seed=a.seed, incarnation=a.incarnation, env=a.env,
                    connect_timeout_s=a.connect_timeout_s, reconnect_timeout_s=a.reconnect_timeout_s)
-    except (ValueError, TimeoutError, RuntimeError, OSError) as e:
+    except (ValueError, TimeoutError, RuntimeError, OSError, KeyError) as e:
         print(f"acr_actor: {e}", file=sys.stderr)
         return 2 if isinstance(e, TimeoutError) else 1
     except Exception as e:  # noqa: BLE001 - an env's or the binding's own error, said in one line
-        if type(e).__name__ == "ActorIdTaken":
+        if type(e).__name__ in ("ActorIdTaken", "RenderError"):
             print(f"acr_actor: {e}", file=sys.stderr)
             return 1
         raise
