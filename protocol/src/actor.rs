@@ -256,7 +256,9 @@ fn learner_watch(
 
 /// The lowest actor id that no live actor of run `run_id` has (what a hand-started actor takes
 /// when it is given none). Two actors started at the same instant may pick the same one; the
-/// second is then refused by [`ActorEndpoint::connect`] ([`ProtocolError::ActorIdTaken`]).
+/// younger is then refused by [`ActorEndpoint::connect`] ([`ProtocolError::ActorIdTaken`]),
+/// which checks the run's live nodes before it makes its own and, for two made in the same
+/// instant, again after (the younger node, by creation time, yields).
 pub fn free_actor_id(run_id: &RunId) -> Result<ActorId, ProtocolError> {
     let iox_config = names::iceoryx_config(run_id, Side::Actor)?;
     let taken: std::collections::BTreeSet<ActorId> =
@@ -286,6 +288,11 @@ impl ActorEndpoint {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
             .map_err(|e| ProtocolError::ipc(&node_name, "node create", e))?;
+        // Two actors that ask for one id in the same instant both pass the check above; once
+        // both nodes exist, the younger one yields (its node is dropped here).
+        if wake::older_node_alive(&iox_config, &node_name, node.id()) {
+            return Err(ProtocolError::ActorIdTaken { actor_id: config.actor_id.0, run_id: config.run_id.to_string() });
+        }
         let run_id = &config.run_id;
         let timeout = config.connect_timeout;
 
@@ -397,6 +404,10 @@ impl ActorEndpoint {
         let chunk_buffer = chunks.static_config().subscriber_max_buffer_size().max(1);
         let report_buffer = reports.static_config().subscriber_max_buffer_size().max(1);
 
+        // Again, now that any node that was still being made at the first check is listed.
+        if wake::older_node_alive(&iox_config, &node_name, node.id()) {
+            return Err(ProtocolError::ActorIdTaken { actor_id: config.actor_id.0, run_id: config.run_id.to_string() });
+        }
         tracing::info!(run_id = %config.run_id, actor_id = %config.actor_id, "actor endpoint connected");
         Ok(Self {
             run_tag: config.run_id.tag(),

@@ -154,6 +154,31 @@ pub(crate) fn scan_nodes(config: &Config) -> Result<NodeScan, ProtocolError> {
     Ok(scan)
 }
 
+/// True if a node named `name`, created before the node `mine` (by the creation time in the
+/// node ids; equal times by the id's value), is alive in the run of `config`: how the later of
+/// two actors that took one id in the same instant finds out that it must yield. A listing
+/// that fails says `false` (the check before creating the node stands).
+pub(crate) fn older_node_alive(config: &Config, name: &str, mine: &iceoryx2::identifiers::UniqueNodeId) -> bool {
+    let key = |id: &iceoryx2::identifiers::UniqueNodeId| {
+        let t = id.creation_time::<Svc>().map(|t| t.as_duration()).unwrap_or(Duration::MAX);
+        (t, id.value())
+    };
+    let mine_key = key(mine);
+    let mut older = false;
+    let _ = Node::<Svc>::list(config, |state| {
+        if let NodeState::Alive(view) = state
+            && view.id() != mine
+            && key(view.id()) < mine_key
+            && view.details().as_ref().is_some_and(|d| d.name().as_str() == name)
+        {
+            older = true;
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    older
+}
+
 /// True if a node named `name` is alive in the run of `config`. Used inside backpressure
 /// handlers, so it allocates nothing per alive node beyond the name comparison.
 pub(crate) fn node_alive(config: &Config, name: &str) -> bool {

@@ -1,6 +1,7 @@
 //! Actor ids are unique in a run: with both endpoints in this process over real iceoryx2
 //! services, a second actor that asks for a live actor's id is refused naming it, the free id
-//! is the lowest one no live actor has, and the description a learner publishes reaches an
+//! is the lowest one no live actor has, of actors asking for one id in the same instant exactly
+//! one keeps it, and the description a learner publishes reaches an
 //! actor that comes later.
 
 use std::time::Duration;
@@ -73,4 +74,43 @@ fn a_damaged_or_foreign_description_is_refused() {
     d.protocol_version += 1;
     assert!(RunDescription::from_bytes(&d.to_bytes()).unwrap_err().contains("build both from one checkout"));
     assert!(RunDescription::from_bytes(b"{").unwrap_err().contains("unreadable run description"));
+}
+
+#[test]
+fn of_actors_that_ask_for_one_id_in_the_same_instant_exactly_one_keeps_it() {
+    let run = RunId::unique("actorrace");
+    let mut config = LearnerConfig::new(run.clone(), DIMS);
+    config.description = Some(description().to_bytes());
+    let _learner = LearnerEndpoint::create(config).unwrap();
+    let spec = WeightsSpec { layout_id: LayoutId(1), len: 16 };
+    for round in 0..5 {
+        let n = 6;
+        let start = std::sync::Arc::new(std::sync::Barrier::new(n));
+        let done = std::sync::Arc::new(std::sync::Barrier::new(n));
+        let threads: Vec<_> = (0..n)
+            .map(|_| {
+                let (run, start, done) = (run.clone(), start.clone(), done.clone());
+                std::thread::spawn(move || {
+                    let mut c = ActorConfig::new(run, ActorId(7), DIMS, spec);
+                    c.connect_timeout = Duration::from_secs(5);
+                    start.wait();
+                    let endpoint = ActorEndpoint::connect(c);
+                    let outcome = match &endpoint {
+                        Ok(_) => Ok(()),
+                        Err(e) => Err(e.to_string()),
+                    };
+                    // Every endpoint stays up until all have tried.
+                    done.wait();
+                    drop(endpoint);
+                    outcome
+                })
+            })
+            .collect();
+        let outcomes: Vec<Result<(), String>> = threads.into_iter().map(|t| t.join().unwrap()).collect();
+        let kept = outcomes.iter().filter(|o| o.is_ok()).count();
+        assert_eq!(kept, 1, "round {round}: {outcomes:?}");
+        for e in outcomes.iter().filter_map(|o| o.as_ref().err()) {
+            assert!(e.contains("actor id 7 is taken in run"), "round {round}: {e}");
+        }
+    }
 }
