@@ -7,6 +7,7 @@
 //!   layout id is the Rust one, and its message structures have the Rust sizes and alignments.
 //! - A Python actor's bad chunks (wrong dims, a NaN, another run's tag) are rejected and counted
 //!   by the learner's endpoint, and the Python side refuses a snapshot of another layout.
+//! - Of Python actors that ask for one id in the same instant, exactly one keeps it.
 //! - Hand-started Python actors join by run id (the second with the next free id), SIGTERM ends
 //!   one cleanly (status 0), and the other exits (status 2) once its learner is gone.
 //!
@@ -405,4 +406,64 @@ fn a_hand_started_python_actor_joins_by_run_id_and_exits_when_its_learner_is_gon
 unsafe extern "C" {
     #[link_name = "kill"]
     fn libc_kill(pid: i32, sig: i32) -> i32;
+}
+
+#[test]
+fn of_python_actors_that_ask_for_one_id_in_the_same_instant_exactly_one_keeps_it() {
+    let Some(python) = python() else { return };
+    let run = RunId::unique("pyrace");
+    let dims = Dims::new(3, 2, 2, 2).unwrap();
+    let _learner = LearnerEndpoint::create(LearnerConfig::new(run.clone(), dims)).unwrap();
+    let dir = Scratch::new("pyrace");
+    let (go, release) = (dir.path().join("go"), dir.path().join("release"));
+    // Each process makes its endpoint once `go` exists, says how it went, and keeps it until
+    // `release` exists (so every endpoint is up while the others try).
+    let script = r#"
+import os, sys, time
+from acr_actor import endpoint, wire
+run, go, release = sys.argv[1:4]
+while not os.path.exists(go):
+    time.sleep(0.001)
+try:
+    e = endpoint.Endpoint(run, 7, wire.Dims(3, 2, 2, 2), 1, 16, connect_timeout_s=5.0)
+    print("kept", flush=True)
+except endpoint.ActorIdTaken as err:
+    e = None
+    print("taken", err, flush=True)
+while not os.path.exists(release):
+    time.sleep(0.01)
+if e is not None:
+    e.close()
+"#;
+    let n = 4;
+    let children: Vec<Child> = (0..n)
+        .map(|_| {
+            py(&python)
+                .args(["-c", script, run.as_str()])
+                .arg(&go)
+                .arg(&release)
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(1500)); // the interpreters start
+    std::fs::write(&go, b"").unwrap();
+    let mut outcomes = Vec::new();
+    let mut children: Vec<Child> = children;
+    for child in &mut children {
+        let mut line = String::new();
+        BufReader::new(child.stdout.as_mut().unwrap()).read_line(&mut line).unwrap();
+        outcomes.push(line.trim().to_string());
+    }
+    std::fs::write(&release, b"").unwrap();
+    for mut child in children {
+        let out = child.wait().unwrap();
+        let mut err = String::new();
+        std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+        assert!(out.success(), "{out:?}: {err}");
+    }
+    assert_eq!(outcomes.iter().filter(|o| *o == "kept").count(), 1, "{outcomes:?}");
+    assert!(outcomes.iter().filter(|o| *o != "kept").all(|o| o.contains("actor id 7 is taken")), "{outcomes:?}");
 }

@@ -79,6 +79,31 @@ def scan_nodes(cfg):
     return alive, dead
 
 
+def _creation_key(value: int) -> tuple:
+    """The order of creation of a node from its id's value: iceoryx2's ``UniqueSystemId`` is
+    ``{seconds, nanoseconds, pid, counter}`` (four ``u32``, ``repr(C)``, little-endian) as a
+    ``u128``; the counter goes up with every node of the run's prefix."""
+    return (value & 0xFFFFFFFF, (value >> 32) & 0xFFFFFFFF, value >> 96)
+
+
+def older_node_alive(cfg, name: str, mine) -> bool:
+    """True if a live node named ``name`` was made before the node id ``mine`` (``names::``'s
+    ``older_node_alive``): how the younger of two actors that took one id in the same instant
+    finds out that it must yield."""
+    key = _creation_key(int(mine.value))
+    for state in iox2.Node.list(SVC, cfg):
+        if not isinstance(state, iox2.NodeState.Alive):
+            continue
+        view = state._0
+        details = view.details
+        if details is None or details.name.as_str() != name:
+            continue
+        other = int(view.id.value)
+        if other != int(mine.value) and _creation_key(other) < key:
+            return True
+    return False
+
+
 def free_actor_id(run_id: str) -> int:
     """The lowest actor id no live actor of the run has."""
     alive, _ = scan_nodes(iceoryx_config(run_id))
@@ -195,6 +220,11 @@ class Endpoint:
         if node_name in alive:
             raise ActorIdTaken(f"actor id {self.actor_id} is taken by a live actor of run {run_id}: pick another --actor-id, or give none")
         self.node = _node(self.cfg, node_name)
+        taken = ActorIdTaken(f"actor id {self.actor_id} is taken by a live actor of run {run_id}: pick another --actor-id, or give none")
+        # Two actors that ask for one id in the same instant both pass the check above: once
+        # both nodes exist, the younger yields (checked now and again once the ports are open).
+        if older_node_alive(self.cfg, node_name, self.node.id):
+            raise taken
         deadline = time.monotonic() + connect_timeout_s
         sn = iox2.ServiceName.new
         node = self.node
@@ -229,6 +259,8 @@ class Endpoint:
         self.control_sub = self._control.subscriber_builder().create()
         self.listener = self._to_actors.listener_builder().create()
         self.notifier = self._to_learner.notifier_builder().create()
+        if older_node_alive(self.cfg, node_name, self.node.id):
+            raise taken
         self.chunk_buffer = max(1, self._chunks.static_config.subscriber_max_buffer_size)
         self.report_buffer = max(1, self._reports.static_config.subscriber_max_buffer_size)
         self.payload_len = dims.payload_len()
