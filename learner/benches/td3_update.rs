@@ -113,11 +113,16 @@ fn matmul_speed(n: usize) -> f64 {
 /// Time of the Adam steps of one update (critics every update, the actor every second), as a
 /// tight plain-Rust loop over the parameters (compiled for AVX2+FMA where the CPU has them):
 /// the memory-bound part of the floor. On-CPU time, median.
-fn adam_seconds() -> f64 {
+/// Parameters an update steps on average: both critics every update, the actor every second.
+fn params_per_update() -> usize {
     let critic_params =
         2 * ((OBS + LATENT + 1) * HIDDEN + HIDDEN + HIDDEN * HIDDEN + HIDDEN + HIDDEN + 1);
     let actor_params = OBS * HIDDEN + HIDDEN + HIDDEN * HIDDEN + HIDDEN + HIDDEN * LATENT + LATENT;
-    let n = critic_params + actor_params / 2;
+    critic_params + actor_params / 2
+}
+
+fn adam_seconds() -> f64 {
+    let n = params_per_update();
     let mut p = vec![0.1f32; n];
     let g = vec![0.01f32; n];
     let mut m = vec![0.0f32; n];
@@ -163,10 +168,7 @@ fn adam_seconds() -> f64 {
 /// (`learner::nn::all_finite`) over the critics' and half the actor's parameters, in the AVX2
 /// build as in the update.
 fn guard_seconds() -> f64 {
-    let critic_params =
-        2 * ((OBS + LATENT + 1) * HIDDEN + HIDDEN + HIDDEN * HIDDEN + HIDDEN + HIDDEN + 1);
-    let actor_params = OBS * HIDDEN + HIDDEN + HIDDEN * HIDDEN + HIDDEN + HIDDEN * LATENT + LATENT;
-    let g = vec![0.01f32; critic_params + actor_params / 2];
+    let g = vec![0.01f32; params_per_update()];
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn scan_avx2(g: &[f32]) -> bool {

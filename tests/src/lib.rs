@@ -69,6 +69,34 @@ pub fn stdout(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// The `[schedule]`, `[acr]` and `[td3]` sections of a tiny run that trains in seconds (200
+/// random chunks, 20 pre-training steps, 32-unit networks; no evaluation until the end), for
+/// tests that need a real run rather than a good policy. Append `[run]` and `[actors]`.
+pub const TINY_TRAINING: &str = r#"
+[schedule]
+random_chunks = 200
+publish_interval = 20
+eval_interval = 100000
+eval_episodes = 1
+max_lead_steps = 200
+metrics_interval_s = 0.3
+
+[acr]
+pretrain_encoder_steps = 20
+pretrain_decoder_steps = 20
+range_batch_size = 200
+d_model = 16
+d_ff = 32
+model_hidden = 32
+decoder_hidden = 32
+update_interval = 200
+
+[td3]
+hidden = 32
+batch_size = 32
+buffer_size = 10000
+"#;
+
 /// A run id that no other test (or run) on this machine uses.
 pub fn unique_name(tag: &str) -> String {
     let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();

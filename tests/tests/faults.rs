@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use acr_tests::{Scratch, bin, shm_files_of, unique_name};
+use acr_tests::{Scratch, TINY_TRAINING, bin, shm_files_of, unique_name};
 use serde_json::Value;
 
 fn config(name: &str, extra_actors: &str, total_env_steps: u64) -> String {
@@ -26,30 +26,7 @@ total_env_steps = {total_env_steps}
 envs_per_actor = 1
 connect_timeout_s = 2
 {extra_actors}
-
-[schedule]
-random_chunks = 200
-publish_interval = 20
-eval_interval = 100000
-eval_episodes = 1
-max_lead_steps = 200
-metrics_interval_s = 0.3
-
-[acr]
-pretrain_encoder_steps = 20
-pretrain_decoder_steps = 20
-range_batch_size = 200
-d_model = 16
-d_ff = 32
-model_hidden = 32
-decoder_hidden = 32
-update_interval = 200
-
-[td3]
-hidden = 32
-batch_size = 32
-buffer_size = 10000
-
+{TINY_TRAINING}
 [checkpoint]
 interval_updates = 300
 keep = 5

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use acr_tests::{Scratch, bin, repo_root, unique_name};
+use acr_tests::{Scratch, TINY_TRAINING, bin, repo_root, unique_name};
 use protocol::RunId;
 use protocol::names::{file_prefix_of, ipc_root_of, uid};
 use serde_json::Value;
@@ -27,30 +27,7 @@ total_env_steps = {total_env_steps}
 processes = 1
 envs_per_actor = 1
 connect_timeout_s = 5
-
-[schedule]
-random_chunks = 200
-publish_interval = 20
-eval_interval = 100000
-eval_episodes = 1
-max_lead_steps = 200
-metrics_interval_s = 0.3
-
-[acr]
-pretrain_encoder_steps = 20
-pretrain_decoder_steps = 20
-range_batch_size = 200
-d_model = 16
-d_ff = 32
-model_hidden = 32
-decoder_hidden = 32
-update_interval = 200
-
-[td3]
-hidden = 32
-batch_size = 32
-buffer_size = 10000
-"#
+{TINY_TRAINING}"#
     )
 }
 
