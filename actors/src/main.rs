@@ -283,7 +283,7 @@ fn run_streaming(cli: Cli) -> anyhow::Result<()> {
             plan.layout
         );
     }
-    let stop = actor::signals::install().context("installing the SIGINT/SIGTERM handler")?;
+    let stop = protocol::signals::install().context("installing the SIGINT/SIGTERM handler")?;
     actor::run_actor(&plan, stop)
         .with_context(|| format!("actor {} of run {run_id} on {}", actor_id.0, cli.env))?;
     Ok(())

@@ -14,7 +14,6 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use bridge::actor_host::{self, ActorHostOptions};
@@ -99,33 +98,6 @@ struct Common {
     stats_file: Option<PathBuf>,
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_signal: libc::c_int) {
-    if STOP.swap(true, Ordering::SeqCst) {
-        // SAFETY: `_exit` is async-signal-safe.
-        unsafe { libc::_exit(130) };
-    }
-}
-
-fn install_signals() -> std::io::Result<()> {
-    for signal in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: a zeroed `sigaction` is a valid start; the handler touches only an atomic
-        // and `_exit`, both async-signal-safe.
-        let result = unsafe {
-            let mut action: libc::sigaction = std::mem::zeroed();
-            action.sa_sigaction = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
-            action.sa_flags = libc::SA_RESTART;
-            libc::sigemptyset(&mut action.sa_mask);
-            libc::sigaction(signal, &action, std::ptr::null_mut())
-        };
-        if result != 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-    }
-    Ok(())
-}
-
 fn main() -> ExitCode {
     let cli = Cli::parse();
     tracing_subscriber::fmt()
@@ -142,7 +114,7 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    install_signals()?;
+    let stop = protocol::signals::install().map_err(|e| anyhow::anyhow!("installing the SIGINT/SIGTERM handlers: {e}"))?;
     let timeout = |s: f64| -> anyhow::Result<Duration> {
         anyhow::ensure!(s.is_finite() && s > 0.0, "--timeout-s must be a positive number of seconds, found {s}");
         Ok(Duration::from_secs_f64(s))
@@ -165,7 +137,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 learner_timeout: timeout(common.timeout_s)?,
                 stats_file: common.stats_file,
             };
-            let stats = learner_host::run(&opts, &STOP)?;
+            let stats = learner_host::run(&opts, stop)?;
             println!("{}", serde_json::to_string(&stats)?);
         }
         Side::ActorHost { common, host, connect, window, user, password_file, tls_root_ca } => {
@@ -186,7 +158,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 learner_timeout: timeout(common.timeout_s)?,
                 stats_file: common.stats_file,
             };
-            let stats = actor_host::run(&opts, &STOP)?;
+            let stats = actor_host::run(&opts, stop)?;
             println!("{}", serde_json::to_string(&stats)?);
         }
     }

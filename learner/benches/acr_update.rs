@@ -15,6 +15,9 @@
 //! builds), so both the process CPU time (what the one thread actually ran; the headline
 //! figures) and the wall time are reported, with the load average.
 //!
+//! `--profile SECS` runs only the default `k` 4 step, for SECS seconds, and prints its CPU time
+//! per step: a target for `perf record`.
+//!
 //! Prints a table, then one JSON line:
 //! `{"bench":"acr_update","k4_b100_ms":…,"k8_b100_ms":…,"decoder_b100_ms":…,"floor_k4_b100_ms":…}`.
 
@@ -220,6 +223,34 @@ fn encoder_case(cfg: &AcrConfig, device: &Device, backend: StepBackend) -> (f64,
     })
 }
 
+/// `--profile SECS`: only the default k4 step, repeated for SECS seconds, for a profiler.
+fn profile_seconds() -> Option<f64> {
+    let args: Vec<String> = std::env::args().collect();
+    let i = args.iter().position(|a| a == "--profile")?;
+    let secs = args.get(i + 1).and_then(|v| v.parse::<f64>().ok());
+    Some(secs.unwrap_or_else(|| panic!("--profile needs a number of seconds")))
+}
+
+fn profile_k4(device: &Device, secs: f64) {
+    let cfg = AcrConfig {
+        k: 4,
+        ..AcrConfig::default()
+    };
+    let mut acr = Acr::new(cfg.clone(), pusher_env(), device, 7).expect("valid bench config");
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let batch = random_batch(BATCH, cfg.k, &mut rng);
+    let (t, c) = (Instant::now(), cpu_seconds());
+    let mut steps = 0usize;
+    while t.elapsed().as_secs_f64() < secs {
+        std::hint::black_box(acr.encoder_model_step(&batch, None, &mut rng).expect("step"));
+        steps += 1;
+    }
+    println!(
+        "profile: {steps} k4 b100 steps, {:.2} CPU ms/step",
+        (cpu_seconds() - c) * 1e3 / steps as f64
+    );
+}
+
 /// (k4, k8, k4 with an independent `c_j` batch, decoder, k4 with the burn reference step)
 /// step times.
 type CaseTimes = [(f64, f64, f64, f64); 5];
@@ -249,6 +280,10 @@ fn main() {
     // SAFETY: no other thread exists yet.
     unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     let device = Device::flex();
+    if let Some(secs) = profile_seconds() {
+        profile_k4(&device, secs);
+        return;
+    }
     let load_before = load_average();
 
     let gemm = matmul_gflops(&device);

@@ -68,6 +68,7 @@ pub mod messages;
 pub mod names;
 pub mod observer;
 pub mod policy_file;
+pub mod signals;
 pub mod snapshot;
 pub mod tasks;
 pub mod validate;

@@ -97,6 +97,34 @@ batch_size = 32
 buffer_size = 10000
 "#;
 
+/// [`TINY_TRAINING`] with some of its values changed: each override is `("section.key",
+/// "value")` (the value as TOML writes it). A key the section has is replaced in place; a new
+/// one is added at the end of its section (the learner refuses unknown keys, so a typo fails
+/// the run by name). A section TINY_TRAINING does not have panics.
+pub fn tiny_training(overrides: &[(&str, &str)]) -> String {
+    let mut sections: Vec<(String, Vec<String>)> = Vec::new();
+    for line in TINY_TRAINING.lines().filter(|l| !l.trim().is_empty()) {
+        match line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            Some(name) => sections.push((name.to_string(), Vec::new())),
+            None => sections.last_mut().expect("TINY_TRAINING starts with a section").1.push(line.to_string()),
+        }
+    }
+    for (path, value) in overrides {
+        let (section, key) = path.split_once('.').unwrap_or_else(|| panic!("override {path}: expected section.key"));
+        let lines = &mut sections
+            .iter_mut()
+            .find(|(name, _)| name == section)
+            .unwrap_or_else(|| panic!("override {path}: TINY_TRAINING has no [{section}]"))
+            .1;
+        let line = format!("{key} = {value}");
+        match lines.iter_mut().find(|l| l.split('=').next().is_some_and(|k| k.trim() == key)) {
+            Some(existing) => *existing = line,
+            None => lines.push(line),
+        }
+    }
+    sections.iter().map(|(name, lines)| format!("\n[{name}]\n{}\n", lines.join("\n"))).collect()
+}
+
 /// A run id that no other test (or run) on this machine uses.
 pub fn unique_name(tag: &str) -> String {
     let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
@@ -149,4 +177,25 @@ pub fn python() -> Option<PathBuf> {
     }
     eprintln!("SKIPPED the Python half of this test (set ACR_REQUIRE_PYTHON=1 to fail instead): {why}");
     None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tiny_training_replaces_adds_and_keeps_the_rest() {
+        let text = tiny_training(&[("acr.decoder_hidden", "48"), ("schedule.replay_ratio", "1.0")]);
+        let acr = text.split("[acr]").nth(1).unwrap().split('[').next().unwrap();
+        assert!(acr.contains("decoder_hidden = 48") && !acr.contains("decoder_hidden = 32"), "{acr}");
+        let schedule = text.split("[schedule]").nth(1).unwrap().split('[').next().unwrap();
+        assert!(schedule.contains("replay_ratio = 1.0") && schedule.contains("random_chunks = 200"), "{schedule}");
+        assert_eq!(tiny_training(&[]).lines().filter(|l| l.contains('=')).count(), TINY_TRAINING.lines().filter(|l| l.contains('=')).count());
+    }
+
+    #[test]
+    #[should_panic(expected = "TINY_TRAINING has no [ppo]")]
+    fn tiny_training_refuses_a_section_it_lacks() {
+        tiny_training(&[("ppo.clip", "0.2")]);
+    }
 }

@@ -30,30 +30,8 @@ representation = "acr"
 [actors]
 processes = {processes}
 envs_per_actor = 1
-
-[schedule]
-random_chunks = 200
-publish_interval = 20
-eval_interval = 100000
-eval_episodes = 1
-max_lead_steps = 200
-metrics_interval_s = 0.5
-
-[acr]
-pretrain_encoder_steps = 20
-pretrain_decoder_steps = 20
-range_batch_size = 200
-d_model = 16
-d_ff = 32
-model_hidden = 32
-decoder_hidden = 48
-update_interval = 200
-
-[td3]
-hidden = 32
-batch_size = 32
-buffer_size = 10000
-"#
+{training}"#,
+        training = acr_tests::tiny_training(&[("schedule.metrics_interval_s", "0.5"), ("acr.decoder_hidden", "48")])
     )
 }
 

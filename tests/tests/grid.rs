@@ -16,7 +16,9 @@ use serde_json::Value;
 
 /// A tiny ACR / TD3 run on reacher-vertical (the fault tests' sizes): 200 random chunks,
 /// 20 pre-training steps, small networks, an evaluation every 4000 steps of one episode.
-const TASK: &str = r#"
+fn task() -> String {
+    format!(
+        r#"
 [run]
 env = "reacher-vertical"
 
@@ -24,34 +26,14 @@ env = "reacher-vertical"
 processes = 2
 envs_per_actor = 1
 connect_timeout_s = 2
-
-[schedule]
-random_chunks = 200
-publish_interval = 20
-eval_interval = 4000
-eval_episodes = 1
-max_lead_steps = 200
-metrics_interval_s = 0.3
-
-[acr]
-pretrain_encoder_steps = 20
-pretrain_decoder_steps = 20
-range_batch_size = 200
-d_model = 16
-d_ff = 32
-model_hidden = 32
-decoder_hidden = 32
-update_interval = 200
-
-[td3]
-hidden = 32
-batch_size = 32
-buffer_size = 10000
-
+{training}
 [checkpoint]
 interval_updates = 1000
 keep = 3
-"#;
+"#,
+        training = acr_tests::tiny_training(&[("schedule.eval_interval", "4000")])
+    )
+}
 
 /// About 10 s per cell on two cores with these sizes (tiny networks train at thousands of
 /// updates per second): long enough to be killed mid-way.
@@ -223,7 +205,7 @@ fn acr_grid(cwd: &Path, args: &[&str]) -> std::process::Output {
 fn a_grid_killed_mid_way_runs_again_and_every_cell_finishes_exactly_once() {
     let scratch = Scratch::new("grid-kill");
     let dir = scratch.path();
-    scratch.write("task.toml", TASK);
+    scratch.write("task.toml", &task());
     let grid = "kill";
     scratch.write("grid.toml", &grid_text(grid, ""));
     let runs = dir.join("runs");
@@ -398,7 +380,7 @@ fn a_grid_killed_mid_way_runs_again_and_every_cell_finishes_exactly_once() {
 fn a_bad_override_is_refused_naming_the_cell_before_anything_runs() {
     let scratch = Scratch::new("grid-bad");
     let dir = scratch.path();
-    scratch.write("task.toml", TASK);
+    scratch.write("task.toml", &task());
     scratch.write("grid.toml", &grid_text("bad", ", \"td3.hiden=48\""));
     let out = acr_grid(dir, &["run", "grid.toml", "--runs-dir", "runs"]);
     let err = acr_tests::stderr(&out);
@@ -419,7 +401,7 @@ fn a_bad_override_is_refused_naming_the_cell_before_anything_runs() {
 fn a_runner_stopped_with_sigterm_stops_its_learners_cleanly_and_the_grid_continues() {
     let scratch = Scratch::new("grid-term");
     let dir = scratch.path();
-    scratch.write("task.toml", TASK);
+    scratch.write("task.toml", &task());
     let grid = "term";
     scratch.write("grid.toml", &grid_text(grid, "").replace("name = \"acr-td3\"\noverrides = ['run.representation=\"acr\"']\n\n[[methods]]\n", ""));
     let runs = dir.join("runs");
@@ -462,7 +444,7 @@ fn a_runner_stopped_with_sigterm_stops_its_learners_cleanly_and_the_grid_continu
 fn a_cell_held_by_another_process_is_waited_for_and_run_once() {
     let scratch = Scratch::new("grid-held");
     let dir = scratch.path();
-    scratch.write("task.toml", TASK);
+    scratch.write("task.toml", &task());
     let text = grid_text("held", "")
         .replace("seeds = [0, 1]", "seeds = [0]")
         .replace("name = \"acr-td3\"\noverrides = ['run.representation=\"acr\"']\n\n[[methods]]\n", "")

@@ -5,7 +5,6 @@
 //! - [`seeds`]: the SplitMix64 derivation of every random stream from `(S, a, e[, eval])`.
 //! - [`inference`]: [`inference::BatchedPolicy`] (`z = π(s)`, `c = D(μ + σ ⊙ z)` over the `n`
 //!   envs, no allocation), [`inference::explore`] and [`inference::random_chunk`].
-//! - [`signals`]: SIGINT/SIGTERM as a flag.
 //! - This module: the options ([`ActorOptions`] → [`ActorPlan`]), the pure stepping core
 //!   ([`ActorCore`]: envs, episodes, chunk assembly; no IPC, no clocks) and the process loop
 //!   ([`run_actor`]: control, weights, phases, shutdown).
@@ -58,7 +57,6 @@
 
 pub mod inference;
 pub mod seeds;
-pub mod signals;
 
 use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -122,7 +122,7 @@ pub fn derive_schedule(steps: u64, chunk_len: u64, pretrains: bool) -> Vec<Strin
 /// its config.toml holds (a resume must keep it; the folder may have moved).
 pub fn run_name(grid: &str, cell: &Cell) -> String {
     let absolute = std::path::absolute(&cell.dir).unwrap_or_else(|_| cell.dir.clone());
-    let hash = fnv1a(absolute.to_string_lossy().as_bytes());
+    let hash = protocol::ids::fnv1a64(absolute.to_string_lossy().as_bytes());
     let readable: String = format!("{grid}-{}-{}", cell.task, cell.method)
         .chars()
         .map(|c| c.to_ascii_lowercase())
@@ -130,15 +130,6 @@ pub fn run_name(grid: &str, cell: &Cell) -> String {
         .take(MAX_RUN_NAME - 17)
         .collect();
     format!("{}-{hash:016x}", readable.trim_end_matches('-'))
-}
-
-fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
 }
 
 /// A cell with everything needed to start its learner.

@@ -1,15 +1,19 @@
-//! SIGINT and SIGTERM as a flag the actor loop reads between chunk rounds.
+//! SIGINT and SIGTERM as a flag, for the processes whose loops look at it between bounded
+//! steps: the actor (between chunk rounds) and the Zenoh bridge (between polls).
 //!
-//! The handler only stores to an atomic (async-signal-safe). The loop checks the flag after
-//! every round of chunks and after every bounded wait (at most 100 ms), so a signal stops the
-//! actor within one round: every chunk already begun is finished and sent whole, none is sent
+//! The handler only stores to an atomic (async-signal-safe). The actor checks the flag after
+//! every round of chunks and after every bounded wait (at most 100 ms), so a signal stops it
+//! within one round: every chunk already begun is finished and sent whole, none is sent
 //! half-written. A second signal while the first is still being handled exits at once with
-//! status 130 (`_exit`, also async-signal-safe), for a human whose actor is stuck.
+//! status 130 (`_exit`, also async-signal-safe), for a human whose process is stuck.
+//!
+//! The library never installs it: the binaries' `main` does (`main.rs` of `actors` and
+//! `bridge`); the learner has its own signals thread (tokio's), feeding its `Shutdown`.
 //!
 //! # Deviations and decisions
-//! - Plain `sigaction` from `libc` rather than a signal crate or tokio: the actor has no async
-//!   runtime, and the flag is all it needs. iceoryx2's own signal handling is disabled in the
-//!   protocol's endpoints, so nothing else installs handlers for these signals.
+//! - Plain `sigaction` from `libc` rather than a signal crate or tokio: neither process has an
+//!   async runtime, and the flag is all they need. iceoryx2's own signal handling is disabled in
+//!   the protocol's endpoints, so nothing else installs handlers for these signals.
 //! - `SA_RESTART` is set so that ordinary system calls resume; `epoll_wait` is never restarted
 //!   by the kernel, and the endpoint's wait absorbs the interruption.
 
