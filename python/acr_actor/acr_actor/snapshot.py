@@ -125,6 +125,9 @@ def _layers(flat: np.ndarray, dims) -> list:
     return layers
 
 
+_ZERO = np.float32(0.0)
+
+
 def mlp_forward(layers, x: np.ndarray, buffers=None) -> np.ndarray:
     """The last layer's pre-activation output; ReLU after every hidden layer. ``buffers``: one
     preallocated ``[n, d_out]`` array per layer to compute into (the actor's per-batch-size
@@ -137,7 +140,7 @@ def mlp_forward(layers, x: np.ndarray, buffers=None) -> np.ndarray:
             y = np.matmul(x, w, out=buffers[j])
         y += b
         if j < last:
-            np.maximum(y, np.float32(0.0), out=y)
+            np.maximum(y, _ZERO, out=y)
         x = y
     return x
 
@@ -158,6 +161,16 @@ class Snapshot:
         self.decoder = None if dec is None else _layers(v[s["decoder"]], dec)
         self.mu = v[s["mu"]]
         self.sigma = v[s["sigma"]]
+        # The decoder with `mu + sigma * z` folded into its first layer:
+        # (mu + sigma z) W + b = z (sigma W) + (mu W + b). Two fewer array operations per
+        # decode (~8 us a chunk at batch 1); the result differs from the unfolded one in the
+        # last bits only (~3e-8 at Pusher's sizes), inside the contract's 1e-5.
+        self._decoder_z = None
+        if self.decoder is not None:
+            (w1, b1), rest = self.decoder[0], self.decoder[1:]
+            w1z = (self.sigma[:, None] * w1).astype(np.float32)
+            b1z = (self.mu @ w1 + b1).astype(np.float32)
+            self._decoder_z = [(w1z, b1z), *rest]
         self.b = np.float32(v[s["b"]][0])
         self.act_low = v[s["act_low"]]
         self.act_high = v[s["act_high"]]
@@ -189,12 +202,12 @@ class Snapshot:
     def decode(self, z: np.ndarray) -> np.ndarray:
         """``c = D(mu + sigma * z)``: ``[n, k, act_dim]``, inside the action bounds."""
         lay = self.layout
-        latent = self.mu + self.sigma * np.asarray(z, dtype=np.float32).reshape(-1, lay.latent_dim)
-        n = latent.shape[0]
+        z = np.asarray(z, dtype=np.float32).reshape(-1, lay.latent_dim)
+        n = z.shape[0]
         if self.decoder is None:
-            chunk = latent.reshape(n, lay.k, lay.act_dim)
+            chunk = (self.mu + self.sigma * z).reshape(n, lay.k, lay.act_dim)
             return np.clip(chunk, self.act_low, self.act_high)
-        out = np.tanh(mlp_forward(self.decoder, latent, self._buffers("decoder", self.decoder, n)))
+        out = np.tanh(mlp_forward(self._decoder_z, z, self._buffers("decoder", self._decoder_z, n)))
         out *= self._half_k
         out += self._mid_k
         # np.clip's Python-level wrapper costs more than the two ufuncs at these sizes.
