@@ -45,7 +45,6 @@ use std::time::{Duration, Instant};
 use iceoryx2::config::Config;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo, SendError};
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
@@ -53,13 +52,14 @@ use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::port_factory::{event as event_factory, publish_subscribe};
 
 use crate::chunk::{ChunkHeader, ChunkMeta, ChunkMut, Dims, outgoing_header};
+use crate::downlink::{Downlink, event_missing, open_with_retry, pubsub_missing};
 use crate::error::ProtocolError;
 use crate::ids::{ActorId, RunId, WeightsVersion};
-use crate::messages::{Control, ControlMessage, EpisodeReport, EpisodeReportMessage};
+use crate::messages::{Control, EpisodeReport, EpisodeReportMessage};
 use crate::names::{self, LEARNER_NODE_NAME, ServiceNames, Side};
-use crate::validate::{MessageKind, RejectionCounts};
+use crate::validate::RejectionCounts;
 use crate::wake::{self, Svc, event_id};
-use crate::weights::{WeightsHeader, WeightsMeta, WeightsSpec, validate_weights};
+use crate::weights::{WeightsHeader, WeightsMeta, WeightsSpec};
 
 /// Pauses between sends of a message nobody received (module docs, "Not yet connected").
 const RESEND_PAUSE_MIN: Duration = Duration::from_millis(1);
@@ -135,6 +135,7 @@ pub struct ActorWake {
 pub struct ActorStats {
     pub chunks_sent: u64,
     pub reports_sent: u64,
+    /// Snapshots and control states handed on by `try_recv_weights` / `try_recv_control`.
     pub weights_received: u64,
     pub controls_received: u64,
     /// Sends that reached nobody and were repeated (module docs, "Not yet connected").
@@ -150,7 +151,6 @@ pub struct ActorEndpoint {
     run_tag: u64,
     actor_id: ActorId,
     dims: Dims,
-    weights_spec: WeightsSpec,
     names: ServiceNames,
     iox_config: Config,
     learner_grace: Duration,
@@ -158,9 +158,7 @@ pub struct ActorEndpoint {
 
     chunk_pub: Publisher<Svc, [f32], ChunkHeader>,
     report_pub: Publisher<Svc, EpisodeReportMessage, ()>,
-    weights_sub: Subscriber<Svc, [f32], WeightsHeader>,
-    control_sub: Subscriber<Svc, ControlMessage, ()>,
-    waiter: wake::Waiter,
+    downlink: Downlink,
     notifier: Notifier<Svc>,
     _services: ActorServices,
     _node: Node<Svc>,
@@ -177,8 +175,6 @@ pub struct ActorEndpoint {
     unannounced_reports: usize,
     chunk_buffer: usize,
     report_buffer: usize,
-    held_weights: Option<WeightsVersion>,
-    last_control_seq: Option<u64>,
     last_liveness: Instant,
     learner_missing_since: Option<Instant>,
 }
@@ -186,38 +182,7 @@ pub struct ActorEndpoint {
 struct ActorServices {
     _chunks: publish_subscribe::PortFactory<Svc, [f32], ChunkHeader>,
     _reports: publish_subscribe::PortFactory<Svc, EpisodeReportMessage, ()>,
-    _weights: publish_subscribe::PortFactory<Svc, [f32], WeightsHeader>,
-    _control: publish_subscribe::PortFactory<Svc, ControlMessage, ()>,
     _to_learner: event_factory::PortFactory<Svc>,
-    _to_actors: event_factory::PortFactory<Svc>,
-}
-
-/// Retries `open` every 20 ms until it succeeds or `timeout` passes. `Ok(None)` from `open`
-/// means "does not exist yet".
-fn open_with_retry<T, E: core::fmt::Debug>(
-    service: &str,
-    run_id: &RunId,
-    timeout: Duration,
-    mut open: impl FnMut() -> Result<T, E>,
-    does_not_exist: impl Fn(&E) -> bool,
-) -> Result<T, ProtocolError> {
-    let start = Instant::now();
-    loop {
-        match open() {
-            Ok(port_factory) => return Ok(port_factory),
-            Err(e) if does_not_exist(&e) => {
-                if start.elapsed() >= timeout {
-                    return Err(ProtocolError::ServiceMissing {
-                        service: service.to_string(),
-                        run_id: run_id.to_string(),
-                        waited: start.elapsed(),
-                    });
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            Err(e) => return Err(ProtocolError::ipc(service, "service open", e)),
-        }
-    }
 }
 
 /// The backpressure handler of the chunk and report publishers (module docs).
@@ -296,12 +261,6 @@ impl ActorEndpoint {
         let run_id = &config.run_id;
         let timeout = config.connect_timeout;
 
-        use iceoryx2::service::builder::event::EventOpenError;
-        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
-        let ps_missing =
-            |e: &PublishSubscribeOpenError| matches!(e, PublishSubscribeOpenError::DoesNotExist);
-        let ev_missing = |e: &EventOpenError| matches!(e, EventOpenError::DoesNotExist);
-
         // The learner creates the event services last, so once they exist all services do.
         let to_learner_name = names::service_name(&names.to_learner)?;
         let to_learner = open_with_retry(
@@ -309,16 +268,9 @@ impl ActorEndpoint {
             run_id,
             timeout,
             || node.service_builder(&to_learner_name).event().open(),
-            ev_missing,
+            event_missing,
         )?;
-        let to_actors_name = names::service_name(&names.to_actors)?;
-        let to_actors = open_with_retry(
-            &names.to_actors,
-            run_id,
-            timeout,
-            || node.service_builder(&to_actors_name).event().open(),
-            ev_missing,
-        )?;
+        let downlink = Downlink::open(&node, run_id, timeout, config.weights, config.dims.latent_dim)?;
         let chunks_name = names::service_name(&names.chunks)?;
         let chunks = open_with_retry(
             &names.chunks,
@@ -330,44 +282,15 @@ impl ActorEndpoint {
                     .user_header::<ChunkHeader>()
                     .open()
             },
-            ps_missing,
+            pubsub_missing,
         )?;
         let reports_name = names::service_name(&names.reports)?;
         let reports = open_with_retry(
             &names.reports,
             run_id,
             timeout,
-            || {
-                node.service_builder(&reports_name)
-                    .publish_subscribe::<EpisodeReportMessage>()
-                    .open()
-            },
-            ps_missing,
-        )?;
-        let weights_name = names::service_name(&names.weights)?;
-        let weights = open_with_retry(
-            &names.weights,
-            run_id,
-            timeout,
-            || {
-                node.service_builder(&weights_name)
-                    .publish_subscribe::<[f32]>()
-                    .user_header::<WeightsHeader>()
-                    .open()
-            },
-            ps_missing,
-        )?;
-        let control_name = names::service_name(&names.control)?;
-        let control = open_with_retry(
-            &names.control,
-            run_id,
-            timeout,
-            || {
-                node.service_builder(&control_name)
-                    .publish_subscribe::<ControlMessage>()
-                    .open()
-            },
-            ps_missing,
+            || node.service_builder(&reports_name).publish_subscribe::<EpisodeReportMessage>().open(),
+            pubsub_missing,
         )?;
 
         let chunk_pub = chunks
@@ -384,23 +307,10 @@ impl ActorEndpoint {
             .set_backpressure_handler(learner_watch(iox_config.clone(), config.learner_grace))
             .create()
             .map_err(|e| ProtocolError::ipc(&names.reports, "publisher create", e))?;
-        let weights_sub = weights
-            .subscriber_builder()
-            .create()
-            .map_err(|e| ProtocolError::ipc(&names.weights, "subscriber create", e))?;
-        let control_sub = control
-            .subscriber_builder()
-            .create()
-            .map_err(|e| ProtocolError::ipc(&names.control, "subscriber create", e))?;
-        let listener = to_actors
-            .listener_builder()
-            .create()
-            .map_err(|e| ProtocolError::ipc(&names.to_actors, "listener create", e))?;
         let notifier = to_learner
             .notifier_builder()
             .create()
             .map_err(|e| ProtocolError::ipc(&names.to_learner, "notifier create", e))?;
-        let waiter = wake::Waiter::new(listener, &names.to_actors)?;
         let chunk_buffer = chunks.static_config().subscriber_max_buffer_size().max(1);
         let report_buffer = reports.static_config().subscriber_max_buffer_size().max(1);
 
@@ -414,24 +324,18 @@ impl ActorEndpoint {
             run_id: config.run_id,
             actor_id: config.actor_id,
             dims: config.dims,
-            weights_spec: config.weights,
             names,
             iox_config: iox_config.clone(),
             learner_grace: config.learner_grace,
             liveness_interval: config.liveness_interval,
             chunk_pub,
             report_pub,
-            weights_sub,
-            control_sub,
-            waiter,
+            downlink,
             notifier,
             _services: ActorServices {
                 _chunks: chunks,
                 _reports: reports,
-                _weights: weights,
-                _control: control,
                 _to_learner: to_learner,
-                _to_actors: to_actors,
             },
             _node: node,
             _domain: domain,
@@ -443,8 +347,6 @@ impl ActorEndpoint {
             unannounced_reports: 0,
             chunk_buffer,
             report_buffer,
-            held_weights: None,
-            last_control_seq: None,
             last_liveness: Instant::now(),
             learner_missing_since: None,
         })
@@ -652,14 +554,7 @@ impl ActorEndpoint {
             let now = Instant::now();
             if now.duration_since(self.last_liveness) >= self.liveness_interval {
                 self.check_learner()?;
-                let pending =
-                    self.weights_sub
-                        .has_samples()
-                        .map_err(|e| ProtocolError::ipc(&self.names.weights, "has samples", e))?
-                        || self.control_sub.has_samples().map_err(|e| {
-                            ProtocolError::ipc(&self.names.control, "has samples", e)
-                        })?;
-                if pending {
+                if self.downlink.pending()? {
                     return Ok(ActorWake { notified: true });
                 }
             }
@@ -673,7 +568,7 @@ impl ActorEndpoint {
             let slice = (timeout - elapsed)
                 .min(until_liveness)
                 .max(Duration::from_micros(1));
-            let woken = self.waiter.wait(slice)?;
+            let woken = self.downlink.waiter().wait(slice)?;
             if woken.notifier_died {
                 self.check_learner()?;
             }
@@ -725,32 +620,11 @@ impl ActorEndpoint {
 
     /// The newest valid control state not seen before, or `None`.
     pub fn try_recv_control(&mut self) -> Result<Option<Control>, ProtocolError> {
-        let mut newest = None;
-        loop {
-            let Some(sample) = self
-                .control_sub
-                .receive()
-                .map_err(|e| ProtocolError::ipc(&self.names.control, "receive", e))?
-            else {
-                break;
-            };
-            let message = *sample.payload();
-            drop(sample);
-            match message.to_control(self.run_tag) {
-                Ok(control) if self.last_control_seq.is_none_or(|s| control.seq > s) => {
-                    self.last_control_seq = Some(control.seq);
-                    self.stats.controls_received += 1;
-                    newest = Some(control);
-                }
-                // The same state handed over again (history to a reconnecting port): not news.
-                Ok(_) => {}
-                Err(rejection) => {
-                    self.rejections
-                        .record(MessageKind::Control, &rejection, &self.names.control);
-                }
-            }
+        let newest = self.downlink.try_recv_control(&mut self.rejections)?;
+        if newest.is_some() {
+            self.stats.controls_received += 1;
         }
-        Ok(newest)
+        Ok(newest.map(|(_, control)| control))
     }
 
     /// The newest valid weights snapshot newer than the last one returned, or `None`.
@@ -759,44 +633,11 @@ impl ActorEndpoint {
     /// one is already released (two borrows at most: the one the caller holds and the one
     /// being received), and this returns `None`: the actor keeps its current weights.
     pub fn try_recv_weights(&mut self) -> Result<Option<Weights>, ProtocolError> {
-        let mut newest: Option<Weights> = None;
-        loop {
-            let pending = self
-                .weights_sub
-                .has_samples()
-                .map_err(|e| ProtocolError::ipc(&self.names.weights, "has samples", e))?;
-            if !pending {
-                break;
-            }
-            // Whatever is pending was published after `newest`.
-            newest = None;
-            let Some(sample) = self
-                .weights_sub
-                .receive()
-                .map_err(|e| ProtocolError::ipc(&self.names.weights, "receive", e))?
-            else {
-                break;
-            };
-            match validate_weights(
-                sample.user_header(),
-                sample.payload(),
-                &self.weights_spec,
-                self.dims.latent_dim,
-                self.run_tag,
-                self.held_weights,
-            ) {
-                Ok(()) => newest = Some(Weights { sample }),
-                Err(rejection) => {
-                    self.rejections
-                        .record(MessageKind::Weights, &rejection, &self.names.weights);
-                }
-            }
-        }
-        if let Some(weights) = &newest {
-            self.held_weights = Some(weights.version());
+        let newest = self.downlink.try_recv_weights(&mut self.rejections)?;
+        if newest.is_some() {
             self.stats.weights_received += 1;
         }
-        Ok(newest)
+        Ok(newest.map(|sample| Weights { sample }))
     }
 }
 

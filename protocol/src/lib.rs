@@ -18,6 +18,8 @@
 //! - [`actor`]: [`ActorEndpoint`], which opens them.
 //! - [`observer`]: [`observer::RunObserver`], a non-actor on the learner's host that reads its
 //!   weights and control (the Zenoh bridge's learner side), and [`observer::ActorIdHold`].
+//! - `downlink` (private): the weights and control subscribers and their receive rules, which
+//!   the actor and the observer share.
 //! - [`snapshot`]: the flat `[f32]` weights layout (policy, decoder, `μ`, `σ`) and a plain-Rust
 //!   forward over it, which actors run without autodiff.
 //! - [`tasks`]: the task table: [`TASK_NAMES`](tasks::TASK_NAMES) and each task's static
@@ -60,6 +62,7 @@
 pub mod actor;
 pub mod chunk;
 pub mod describe;
+mod downlink;
 pub mod draws;
 pub mod error;
 pub mod ids;
