@@ -140,9 +140,8 @@ fn adam_seconds() -> f64 {
     unsafe fn adam_avx2(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
         adam(p, g, m, v)
     }
-    let fast = cfg!(target_arch = "x86_64")
-        && std::arch::is_x86_feature_detected!("avx2")
-        && std::arch::is_x86_feature_detected!("fma");
+    // The kit's one run-time choice, as in the update.
+    let fast = learner::nn::simd().avx2_fma();
     let mut times = Vec::new();
     for _ in 0..REPEATS {
         let t = cpu_seconds(|| {
@@ -174,9 +173,8 @@ fn guard_seconds() -> f64 {
     unsafe fn scan_avx2(g: &[f32]) -> bool {
         learner::nn::all_finite(g)
     }
-    let fast = cfg!(target_arch = "x86_64")
-        && std::arch::is_x86_feature_detected!("avx2")
-        && std::arch::is_x86_feature_detected!("fma");
+    // The kit's one run-time choice, as in the update.
+    let fast = learner::nn::simd().avx2_fma();
     let mut times = Vec::new();
     for _ in 0..REPEATS {
         let t = cpu_seconds(|| {
