@@ -1,32 +1,34 @@
-//! `cargo bench -p acr-tests --bench python_actor`: env steps per second of one Python actor
-//! (`python -m acr_actor`) on gymnasium's Pusher-v5 with `n` = 1, 2 and 4 environments, inference
-//! and publishing included, against the bare gymnasium environment stepping the same actions in
-//! a Python process of its own (issue 20: being an actor may cost at most 15 %).
+//! `cargo bench -p acr-tests --bench python_actor`: what being an actor costs a Python process
+//! on gymnasium's Pusher-v5 (issue 20: at most 15 %), for `n` = 1, 2 and 4 environments.
 //!
-//! - **n = 1, 2, 4**: this process plays the learner: it creates the run's services with a run
-//!   description (`gym:Pusher-v5`, the contract's default networks: policy 256,256, decoder
-//!   256,256, k 4, latent 7), publishes one snapshot of fixed pseudo-random values and the policy
-//!   phase, and drains the chunks, counting the executed env steps that arrive in a timed window
-//!   after a warm-up. The actor runs its real loop: batched numpy forward, noise, decoding,
-//!   stepping, writing each chunk into shared memory.
-//! - **bare** (the baseline): `gymnasium.make("Pusher-v5")` in a Python process, reset with the
-//!   seed the actor's env 0 gets, replaying (cyclically) the actions the measured n = 1 actor's
-//!   env 0 executed, resetting at each truncation: the same physics as the actor's, and nothing
-//!   else, so the difference is what being an actor costs.
+//! This process plays the learner: it creates the run's services with a run description
+//! (`gym:Pusher-v5`, the contract's default networks: policy 256,256, decoder 256,256, k 4,
+//! latent 7), publishes one snapshot of fixed pseudo-random values and the policy phase, and
+//! drains the chunks.
+//! - First it records the actions a real `python -m acr_actor -n 1`'s env 0 executes (received
+//!   over the chunk channel).
+//! - Then, per `n`, `python -m acr_actor.bench` (python/acr_actor/acr_actor/bench.py) takes turns
+//!   in one process between **actor slices** (the actor's own loop, `Session.tick`: control and
+//!   weights reads, batched numpy forward, noise, decoding, stepping, each chunk written into
+//!   shared memory) and **bare slices** (one more `gymnasium.make("Pusher-v5")`, reset with the
+//!   seed the actor's env 0 got, replaying the recorded actions cyclically, resetting at each
+//!   truncation: the same physics and nothing else). Taking turns in one process (ABBA, slices
+//!   of `PY_ACTOR_BENCH_SLICE_S`) gives both the same machine at the same moment: this host's
+//!   speed drifts by up to 2x over seconds, which separate processes minutes apart did not cancel.
 //!
-//! A round measures bare, n = 1, bare, n = 2, bare, n = 4; the columns are medians over the
-//! rounds and an actor row's "vs bare" is the median of its ratios to the bare measurement just
-//! before it (the shared machine's load cancels pair by pair), by wall time and by the stepping
-//! process's CPU time (steps per CPU second, from /proc for the actor and `process_time` for the
-//! bare env): the second is what being an actor costs when the core is shared. Prints a table, then one JSON line:
-//! `{"bench":"python_actor","bare_steps_per_s":…,"n1_steps_per_s":…,"n1_vs_bare":…,…,"n4_vs_bare":…}`.
-//! Environment: `PY_ACTOR_BENCH_ROUNDS` (default 3), `PY_ACTOR_BENCH_SECONDS` (window, default
-//! 4), `PY_ACTOR_BENCH_NS` (the env counts, default `1,2,4`), `ACR_PY_VENV` (the Python environment, default `deploy/python-env.sh`'s).
+//! A row's "vs bare" is the median over slice pairs of actor steps per second over bare steps
+//! per second, by wall time and by the process's CPU time (`process_time`). Prints a table, then
+//! one JSON line: `{"bench":"python_actor","bare_steps_per_s":…,"n1_steps_per_s":…,"n1_vs_bare":…,
+//! "n1_cpu_vs_bare":…,…}`. Environment: `PY_ACTOR_BENCH_ROUNDS` (processes per `n`, default 2),
+//! `PY_ACTOR_BENCH_PAIRS` (slice pairs per process, default 16), `PY_ACTOR_BENCH_SLICE_S`
+//! (default 0.25), `PY_ACTOR_BENCH_NS` (the env counts, default `1,2,4`), `ACR_PY_VENV` (the
+//! Python environment, default `deploy/python-env.sh`'s).
 
 use std::path::{Path, PathBuf};
 
 use acr_tests::repo_root;
-use std::process::{Command, Stdio};
+use std::io::BufRead;
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use protocol::describe::RunDescription;
@@ -35,23 +37,6 @@ use protocol::*;
 
 fn python() -> PathBuf {
     acr_tests::python().expect("the benchmark needs the Python environment of deploy/python-env.sh")
-}
-
-/// CPU seconds (user + system) of process `pid` so far, from /proc (clock ticks of 10 ms).
-fn process_cpu_s(pid: u32) -> f64 {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    // Fields after the command name (which is in parentheses): utime is the 12th, stime the 13th.
-    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    (ticks(11) + ticks(12)) / 100.0
-}
-
-/// Env steps per wall second and per CPU second of the stepping process.
-#[derive(Clone, Copy)]
-struct Rate {
-    wall: f64,
-    cpu: f64,
 }
 
 fn env_f64(name: &str, default: f64) -> f64 {
@@ -87,9 +72,8 @@ fn snapshot_values(layout: &SnapshotLayout) -> Vec<f32> {
     v
 }
 
-/// One Python actor with `n` envs for `seconds` after a warm-up: steps/s, and (when `record`)
-/// env 0's executed actions in order.
-fn actor(python: &Path, n: usize, seconds: f64, record: bool) -> (Rate, Vec<f32>) {
+/// The run's learner side: services, one snapshot, the policy phase.
+fn learner() -> (RunId, LearnerEndpoint) {
     let run = RunId::unique("pybench");
     let layout = layout();
     let dims = Dims::new(23, 7, 7, 4).unwrap();
@@ -98,7 +82,6 @@ fn actor(python: &Path, n: usize, seconds: f64, record: bool) -> (Rate, Vec<f32>
     let description = RunDescription { max_episode_steps: 100, ..RunDescription::new("gym:Pusher-v5", &layout) };
     config.description = Some(description.to_bytes());
     let mut learner = LearnerEndpoint::create(config).unwrap();
-    let values = snapshot_values(&layout);
     let meta = WeightsMeta {
         weights_version: WeightsVersion(1),
         representation_version: RepresentationVersion(0),
@@ -106,44 +89,30 @@ fn actor(python: &Path, n: usize, seconds: f64, record: bool) -> (Rate, Vec<f32>
         latent_dim: 7,
         b: 1.0,
     };
-    learner.publish_weights(&meta, &values).unwrap();
+    learner.publish_weights(&meta, &snapshot_values(&layout)).unwrap();
     learner.publish_control(Phase::Policy, false, false).unwrap();
-    let mut child = Command::new(python)
-        .env("PYTHONPATH", repo_root().join("python/acr_actor"))
-        .args(["-m", "acr_actor", "--run-id", run.as_str(), "-n", &n.to_string(), "--actor-id", "0", "--log", "warning"])
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut actions = Vec::new();
-    let (mut counting_since, mut steps, mut first) = (None::<Instant>, 0u64, None::<Instant>);
-    let mut cpu_start = 0.0;
-    let warm_up = Duration::from_millis(1500);
-    loop {
+    (run, learner)
+}
+
+/// Drains chunks and reports until `child` exits or `done` says so (given env 0's executed
+/// actions as they arrive); then asks for shutdown and reaps the child.
+fn drain(learner: &mut LearnerEndpoint, child: &mut Child, mut on_actions: impl FnMut(&[f32]) -> bool) {
+    let mut stop = false;
+    while !stop {
         learner.wait(Duration::from_millis(20)).unwrap();
         learner.check_liveness().unwrap();
         while let Some(chunk) = learner.try_recv_chunk().unwrap() {
             let view = chunk.view();
             let h = view.header();
-            first.get_or_insert_with(Instant::now);
-            if record && h.env_idx == 0 && actions.len() < 40_000 * 7 {
-                actions.extend_from_slice(&view.actions()[..h.k_executed as usize * 7]);
-            }
-            if counting_since.is_some() {
-                steps += h.k_executed as u64;
+            if h.env_idx == 0 && on_actions(&view.actions()[..h.k_executed as usize * 7]) {
+                stop = true;
             }
         }
         while learner.try_recv_report().unwrap().is_some() {}
-        if counting_since.is_none() && first.is_some_and(|t| t.elapsed() >= warm_up) {
-            counting_since = Some(Instant::now());
-            cpu_start = process_cpu_s(child.id());
-        }
-        if counting_since.is_some_and(|t| t.elapsed().as_secs_f64() >= seconds) {
+        if child.try_wait().unwrap().is_some() {
             break;
         }
-        assert!(child.try_wait().unwrap().is_none(), "the Python actor ended early");
     }
-    let cpu = process_cpu_s(child.id()) - cpu_start;
-    let rate = Rate { wall: steps as f64 / counting_since.unwrap().elapsed().as_secs_f64(), cpu: steps as f64 / cpu.max(0.01) };
     learner.publish_control(Phase::Policy, false, true).unwrap();
     let deadline = Instant::now() + Duration::from_secs(10);
     while child.try_wait().unwrap().is_none() && Instant::now() < deadline {
@@ -154,60 +123,83 @@ fn actor(python: &Path, n: usize, seconds: f64, record: bool) -> (Rate, Vec<f32>
     }
     let _ = child.kill();
     let _ = child.wait();
-    (rate, actions)
 }
 
-const BARE: &str = r#"
-import sys, time
-import numpy as np
-from acr_actor.actor import Core, make_env
-actions = np.fromfile(sys.argv[1], dtype="<f4").reshape(-1, 7)
-seconds = float(sys.argv[2])
-# The seed the actor's env 0 got (actor 0, run seed 0, incarnation 0).
-seed = int(np.random.SeedSequence((0, 0, 0, 0, 0)).generate_state(1, np.uint32)[0])
-env = make_env("gym:Pusher-v5", 100)
-env.reset(seed=seed)
-i, steps = 0, 0
-end = None
-t0 = time.perf_counter()
-c0 = time.process_time()
-while True:
-    _, _, term, trunc, _ = env.step(actions[i])
-    i = (i + 1) % len(actions)
-    steps += 1
-    if term or trunc:
-        env.reset()
-    if steps % 200 == 0:
-        now = time.perf_counter()
-        if end is None and now - t0 >= 1.0:
-            t0, c0, steps, end = now, time.process_time(), 0, now + seconds
-        elif end is not None and now >= end:
-            break
-print(steps / (time.perf_counter() - t0), steps / (time.process_time() - c0))
-"#;
+fn python_command(python: &Path) -> Command {
+    let mut c = Command::new(python);
+    c.env("PYTHONPATH", repo_root().join("python/acr_actor"));
+    c
+}
 
-fn bare(python: &Path, actions_file: &Path, seconds: f64) -> Rate {
-    let out = Command::new(python)
-        .env("PYTHONPATH", repo_root().join("python/acr_actor"))
-        .args(["-c", BARE])
-        .arg(actions_file)
-        .arg(seconds.to_string())
-        .output()
+/// The first `steps` actions a real `python -m acr_actor -n 1`'s env 0 executes.
+fn record_actions(python: &Path, steps: usize) -> Vec<f32> {
+    let (run, mut learner) = learner();
+    let mut child = python_command(python)
+        .args(["-m", "acr_actor", "--run-id", run.as_str(), "-n", "1", "--actor-id", "0", "--log", "warning"])
+        .stdout(Stdio::null())
+        .spawn()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let text = String::from_utf8_lossy(&out.stdout);
-    let v: Vec<f64> = text.split_whitespace().map(|x| x.parse().unwrap()).collect();
-    Rate { wall: v[0], cpu: v[1] }
+    let mut actions = Vec::new();
+    drain(&mut learner, &mut child, |a| {
+        actions.extend_from_slice(a);
+        actions.len() >= steps * 7
+    });
+    assert!(actions.len() >= steps * 7, "the actor ended after {} actions", actions.len() / 7);
+    actions
+}
+
+/// One slice: env steps, wall seconds, CPU seconds.
+type Slice = [f64; 3];
+
+/// One `python -m acr_actor.bench` process with `n` envs: its actor and bare slices.
+fn measure(python: &Path, n: usize, actions_file: &Path, pairs: usize, slice_s: f64) -> (Vec<Slice>, Vec<Slice>) {
+    let (run, mut learner) = learner();
+    let mut child = python_command(python)
+        .args(["-m", "acr_actor.bench", "--run-id", run.as_str(), "-n", &n.to_string()])
+        .arg("--actions")
+        .arg(actions_file)
+        .args(["--pairs", &pairs.to_string(), "--slice-s", &slice_s.to_string()])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The result line comes while the child still acts (it waits for the shutdown).
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let _ = std::io::BufReader::new(stdout).read_line(&mut line);
+        let _ = tx.send(line);
+    });
+    let mut line = None;
+    drain(&mut learner, &mut child, |_| {
+        if let Ok(l) = rx.try_recv() {
+            line = Some(l);
+        }
+        line.is_some()
+    });
+    let line = line.or_else(|| rx.recv_timeout(Duration::from_secs(1)).ok()).expect("no result from acr_actor.bench");
+    let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap_or_else(|e| panic!("acr_actor.bench printed {line:?}: {e}"));
+    let slices = |key: &str| -> Vec<Slice> {
+        v[key]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| {
+                let s = s.as_array().unwrap();
+                [s[0].as_f64().unwrap(), s[1].as_f64().unwrap(), s[2].as_f64().unwrap()]
+            })
+            .collect()
+    };
+    (slices("actor"), slices("bare"))
 }
 
 fn main() {
-    let rounds = env_f64("PY_ACTOR_BENCH_ROUNDS", 3.0) as usize;
-    let seconds = env_f64("PY_ACTOR_BENCH_SECONDS", 4.0);
+    let rounds = env_f64("PY_ACTOR_BENCH_ROUNDS", 2.0) as usize;
+    let pairs = env_f64("PY_ACTOR_BENCH_PAIRS", 16.0) as usize;
+    let slice_s = env_f64("PY_ACTOR_BENCH_SLICE_S", 0.25);
     let python = python();
-    // The actions the n = 1 actor's env 0 executes, recorded once (the seed and the snapshot are
-    // fixed, so every n = 1 run executes the same ones).
-    let (_, actions) = actor(&python, 1, seconds, true);
-    assert!(actions.len() >= 7 * 400, "recorded {} actions", actions.len() / 7);
+    // The seed and the snapshot are fixed, so every n = 1 actor executes the same actions.
+    let actions = record_actions(&python, 20_000);
     let dir = std::env::temp_dir().join(format!("py-actor-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let actions_file = dir.join("actions.f32");
@@ -215,34 +207,45 @@ fn main() {
     let ns: Vec<usize> = std::env::var("PY_ACTOR_BENCH_NS")
         .map(|v| v.split(',').map(|x| x.trim().parse().expect("PY_ACTOR_BENCH_NS: comma-separated env counts")).collect())
         .unwrap_or_else(|_| vec![1, 2, 4]);
-    
-    let (mut bares, mut bares_cpu) = (Vec::new(), Vec::new());
-    let mut rates: Vec<Vec<f64>> = vec![Vec::new(); ns.len()];
-    let mut ratios: Vec<Vec<f64>> = vec![Vec::new(); ns.len()];
-    let mut cpu_ratios: Vec<Vec<f64>> = vec![Vec::new(); ns.len()];
-    for round in 0..rounds {
-        let mut line = format!("round {round}:");
-        for (j, &n) in ns.iter().enumerate() {
-            let b = bare(&python, &actions_file, seconds);
-            let (a, _) = actor(&python, n, seconds, false);
-            line.push_str(&format!(" bare {:.0}, n={n} {:.0} (wall {:.3}, cpu {:.3});", b.wall, a.wall, a.wall / b.wall, a.cpu / b.cpu));
-            bares.push(b.wall);
-            bares_cpu.push(b.cpu);
-            rates[j].push(a.wall);
-            ratios[j].push(a.wall / b.wall);
-            cpu_ratios[j].push(a.cpu / b.cpu);
+    let mut bare_rates = Vec::new();
+    let mut rows = Vec::new();
+    for &n in &ns {
+        let (mut rates, mut wall, mut cpu) = (Vec::new(), Vec::new(), Vec::new());
+        for round in 0..rounds {
+            let (actor, bare) = measure(&python, n, &actions_file, pairs, slice_s);
+            let (mut rw, mut rc) = (Vec::new(), Vec::new());
+            for (a, b) in actor.iter().zip(&bare) {
+                let (aw, bw) = (a[0] / a[1], b[0] / b[1]);
+                let (ac, bc) = (a[0] / a[2].max(1e-6), b[0] / b[2].max(1e-6));
+                rates.push(aw);
+                bare_rates.push(bw);
+                rw.push(aw / bw);
+                rc.push(ac / bc);
+            }
+            eprintln!(
+                "n={n} round {round}: {} pairs, vs bare median {:.3} (wall) {:.3} (cpu), pair range {:.2}-{:.2}",
+                rw.len(),
+                median(&mut rw.clone()),
+                median(&mut rc.clone()),
+                rw.iter().cloned().fold(f64::INFINITY, f64::min),
+                rw.iter().cloned().fold(0.0, f64::max)
+            );
+            wall.extend(rw);
+            cpu.extend(rc);
         }
-        eprintln!("{line}");
+        rows.push((n, median(&mut rates), median(&mut wall), median(&mut cpu)));
     }
     let _ = std::fs::remove_dir_all(&dir);
-    let (bare_m, bare_cpu_m) = (median(&mut bares), median(&mut bares_cpu));
-    println!("Python actor on gymnasium Pusher-v5 ({rounds} rounds of {seconds} s, {} recorded actions)", actions.len() / 7);
+    let bare_m = median(&mut bare_rates);
+    println!(
+        "Python actor on gymnasium Pusher-v5 ({rounds} processes per n, {pairs} pairs of {slice_s} s slices each, {} recorded actions)",
+        actions.len() / 7
+    );
     println!("| what | env steps/s | vs bare (wall) | vs bare (per CPU second) |");
     println!("|---|---|---|---|");
-    println!("| bare gymnasium env, same actions | {bare_m:.0} ({bare_cpu_m:.0} per CPU s) | 1 | 1 |");
-    let mut json = format!("{{\"bench\":\"python_actor\",\"bare_steps_per_s\":{bare_m:.1},\"bare_steps_per_cpu_s\":{bare_cpu_m:.1}");
-    for (j, &n) in ns.iter().enumerate() {
-        let (rate, ratio, cpu_ratio) = (median(&mut rates[j]), median(&mut ratios[j]), median(&mut cpu_ratios[j]));
+    println!("| bare gymnasium env, same actions, same process | {bare_m:.0} | 1 | 1 |");
+    let mut json = format!("{{\"bench\":\"python_actor\",\"bare_steps_per_s\":{bare_m:.1}");
+    for (n, rate, ratio, cpu_ratio) in rows {
         println!("| Python actor, n = {n} | {rate:.0} | {ratio:.3} | {cpu_ratio:.3} |");
         json.push_str(&format!(",\"n{n}_steps_per_s\":{rate:.1},\"n{n}_vs_bare\":{ratio:.4},\"n{n}_cpu_vs_bare\":{cpu_ratio:.4}"));
     }

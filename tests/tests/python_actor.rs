@@ -180,7 +180,9 @@ lay = Layout(spec["obs_dim"], spec["act_dim"], spec["k"], spec["latent_dim"], tu
 values = np.fromfile(sys.argv[2], dtype="<f4")
 obs = np.fromfile(sys.argv[3], dtype="<f4").reshape(-1, lay.obs_dim)
 snap = Snapshot(lay, values, 1)
-snap.decode(snap.policy_z(obs)).astype("<f4").tofile(sys.argv[4])
+# Every batch size the forward treats apart (one row; the stacked rows below 4; a matrix
+# product from 4 on), each over the first rows of the observations.
+np.concatenate([snap.decode(snap.policy_z(obs[:m])).reshape(-1) for m in (1, 2, 3, len(obs))]).astype("<f4").tofile(sys.argv[4])
 print(json.dumps({"layout_id": lay.layout_id(), "len": len(lay), "sizes": wire.SIZES,
                   "run_tag": wire.run_tag("pusher-py_7")}))
 "#;
@@ -220,9 +222,15 @@ print(json.dumps({"layout_id": lay.layout_id(), "len": len(lay), "sizes": wire.S
         let mut rust = vec![0.0; n * layout.k * layout.act_dim];
         snap.decode(&z, n, &mut scratch, &mut rust).unwrap();
         let python_chunks = read_f32(&cp);
-        assert_eq!(python_chunks.len(), rust.len());
-        let worst = python_chunks.iter().zip(&rust).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-        assert!(worst <= 1e-5, "{:?}: the Python chunks differ from the Rust ones by up to {worst}", layout.decoder);
+        let per_row = layout.k * layout.act_dim;
+        assert_eq!(python_chunks.len(), (1 + 2 + 3 + n) * per_row);
+        let mut at = 0;
+        for m in [1, 2, 3, n] {
+            let (py_m, rust_m) = (&python_chunks[at..at + m * per_row], &rust[..m * per_row]);
+            at += m * per_row;
+            let worst = py_m.iter().zip(rust_m).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+            assert!(worst <= 1e-5, "{:?}, {m} rows: the Python chunks differ from the Rust ones by up to {worst}", layout.decoder);
+        }
         // Not trivially equal: the chunks vary.
         assert!(rust.iter().any(|&x| (x - rust[0]).abs() > 1e-3));
     }

@@ -110,7 +110,13 @@ class Core:
         self.act_low = np.asarray(spec["act_low"], dtype=np.float32)
         self.act_high = np.asarray(spec["act_high"], dtype=np.float32)
         self.rngs = [np.random.default_rng(self._seq(e, STREAM_TRAIN_NOISE)) for e in range(self.n)]
-        self.obs = np.zeros((self.n, self.obs_dim), dtype=np.float32)
+        # The policy's inputs and the decoder's, each with the trailing 1 its folded biases
+        # read (snapshot.Net); `obs` and `z` are views of all but that column.
+        self.obs1 = np.ones((self.n, self.obs_dim + 1), dtype=np.float32)
+        self.obs = self.obs1[:, : self.obs_dim]
+        self.z1 = np.ones((self.n, self.latent_dim + 1), dtype=np.float32)
+        self.z = self.z1[:, : self.latent_dim]
+        self.noise = np.empty((self.n, self.latent_dim), dtype=np.float32)
         for e, env in enumerate(self.envs):
             o, _ = env.reset(seed=self._seed(e, STREAM_TRAIN_ENV))
             self.obs[e] = _obs(o, self.obs_dim)
@@ -164,14 +170,17 @@ class Core:
             zs = np.zeros((self.n, self.latent_dim), dtype=np.float32)
             flags, version = wire.FLAG_RANDOM_PHASE, 0
         else:
-            z = snap.policy_z(self.obs)
+            z, noise = self.z, self.noise
+            snap.policy_into(self.obs1, z)
             std = np.float32(self.expl_noise * (float(snap.b) if self.noise_unit == "b" else 1.0))
             for e, rng in enumerate(self.rngs):
-                z[e] += std * rng.standard_normal(self.latent_dim, dtype=np.float32)
-            np.maximum(z, -snap.b, out=z)
+                rng.standard_normal(dtype=np.float32, out=noise[e])
+            noise *= std
+            z += noise
+            np.maximum(z, snap.neg_b, out=z)
             np.minimum(z, snap.b, out=z)
             zs = z
-            chunks = snap.decode(z)
+            chunks = snap.decode1(self.z1)
             flags, version = 0, snap.version
         endpoint.begin_round()
         k, st = self.k, self.staging
@@ -183,20 +192,23 @@ class Core:
             latent[:] = zs[e]
             chunk = chunks[e]
             actions[:] = chunk.reshape(-1)
-            k_exec, terminated, truncated, ret = 0, False, False, 0.0
+            k_exec, terminated, truncated = k, False, False
             for i in range(k):
                 o, r, term, trunc, _ = env.step(chunk[i])
                 states[i + 1] = o  # a wrong size fails here (checked against obs_dim at reset)
                 rewards[i] = r
-                ret += float(rewards[i])  # the f32 reward as sent, summed in f64 (as the Rust actor)
-                k_exec = i + 1
                 if term or trunc:
                     terminated, truncated = bool(term), bool(trunc) and not term
+                    k_exec = i + 1
                     break
             if k_exec < k:
                 # The contract's padding of a chunk cut short: zero states and rewards after it.
                 states[k_exec + 1 :] = 0.0
                 rewards[k_exec:] = 0.0
+            # The f32 rewards as sent (zeros past k_exec), summed in f64 as the Rust actor does
+            # (numpy adds fewer than 8 values in order; from 8 on, pairwise: the last bits of an
+            # f64 may differ).
+            ret = float(rewards.sum(dtype=np.float64))
             f = flags | (wire.FLAG_TERMINATED if terminated else 0) | (wire.FLAG_TRUNCATED if truncated else 0)
             ep = self.episodes[e]
             endpoint.send_chunk(st, env_idx=e, episode_id=ep["id"], chunk_idx=ep["chunk_idx"], policy_version=version,
@@ -230,7 +242,9 @@ class Core:
             self.eval_episodes = [None] * self.n
             self.eval_started = [0] * self.n
             self.eval_seeded = [False] * self.n
-            self.eval_obs = np.zeros((self.n, self.obs_dim), dtype=np.float32)
+            self.eval_obs1 = np.ones((self.n, self.obs_dim + 1), dtype=np.float32)
+            self.eval_obs = self.eval_obs1[:, : self.obs_dim]
+            self.eval_z1 = np.ones((self.n, self.latent_dim + 1), dtype=np.float32)
         for e, env in enumerate(self.eval_envs):
             ep = self.eval_episodes[e]
             if ep is not None and ep["version"] != snap.version:
@@ -243,7 +257,8 @@ class Core:
                 ep = {"id": self.eval_started[e] * self.n + e, "chunk_idx": 0, "ret": 0.0, "length": 0, "version": snap.version}
                 self.eval_started[e] += 1
                 self.eval_episodes[e] = ep
-        chunks = snap.decode(snap.policy_z(self.eval_obs))
+        snap.policy_into(self.eval_obs1, self.eval_z1[:, : self.latent_dim])
+        chunks = snap.decode1(self.eval_z1)
         endpoint.begin_round()
         for e, env in enumerate(self.eval_envs):
             ep = self.eval_episodes[e]
@@ -282,74 +297,101 @@ class _Stop:
         self.set = True
 
 
+class Session:
+    """One connection to the learner: the endpoint, the newest control state and snapshot.
+    :meth:`tick` is one pass of the actor's loop; :func:`serve` repeats it (and so does the
+    benchmark, between its bare-env slices, so that it measures the loop the actor runs)."""
+
+    def __init__(self, desc: dict, core: Core, run_id: str, actor_id: int, connect_timeout_s: float):
+        lay = core.layout
+        self.core = core
+        self.endpoint = Endpoint(run_id, actor_id, core.dims, lay.layout_id(), len(lay), connect_timeout_s=connect_timeout_s,
+                                 learner_grace_s=float(desc.get("connect_timeout_s", 30.0)))
+        log.info("actor %d connected to run %s: %s, %d envs, dims %s; waiting for control", actor_id, run_id, core.env_name,
+                 core.n, core.dims.as_tuple())
+        self.control = None
+        self.snap = None
+        self.last_liveness = time.monotonic()
+        self.waiting_logged = False
+
+    def _receive(self) -> None:
+        endpoint, core = self.endpoint, self.core
+        c = endpoint.try_recv_control()
+        if c is not None:
+            old = self.control
+            if old is None or (old["phase"], old["paused"]) != (c["phase"], c["paused"]):
+                log.info("control: seq %d, phase %s, paused %s, shutdown %s", c["seq"], wire.PHASE_NAMES[c["phase"]],
+                         c["paused"], c["shutdown"])
+            self.control = c
+        w = endpoint.try_recv_weights()
+        if w is not None:
+            header, values = w
+            try:
+                candidate = Snapshot(core.layout, values, header.weights_version)
+                if candidate.b != np.float32(header.b):
+                    raise ValueError(f"expected b in the snapshot body equal to the header's {header.b}, found {candidate.b}")
+                core.check_snapshot(candidate)
+                self.snap = candidate
+                self.waiting_logged = False
+            except ValueError as e:
+                log.error("refused weights snapshot version %d: %s; keeping version %d", header.weights_version, e,
+                          0 if self.snap is None else self.snap.version)
+
+    def tick(self, stop: "_Stop") -> str | None:
+        """Reads control and weights, then acts one round (or waits up to 0.1 s when there is
+        nothing to do). Returns ``"signal"`` or ``"learner"`` when the session is over, else
+        None; raises :class:`LearnerGone`."""
+        if stop.set:
+            log.info("signal received; stopping at a chunk boundary")
+            return "signal"
+        self._receive()
+        endpoint, core, control, snap = self.endpoint, self.core, self.control, self.snap
+        if control is None:
+            endpoint.wait(0.1)
+            return None
+        if control["shutdown"]:
+            log.info("shutdown requested by the learner")
+            return "learner"
+        if control["phase"] != wire.PHASE_EVALUATE:
+            core.drop_eval_episodes()
+        if control["paused"]:
+            endpoint.wait(0.1)
+            return None
+        phase = control["phase"]
+        if phase == wire.PHASE_RANDOM:
+            core.train_round(endpoint, None)
+        elif snap is None:
+            if not self.waiting_logged:
+                log.info("phase %s: waiting for a weights snapshot", wire.PHASE_NAMES[phase])
+                self.waiting_logged = True
+            endpoint.wait(0.1)
+            return None
+        elif phase == wire.PHASE_POLICY:
+            core.train_round(endpoint, snap)
+        else:
+            core.eval_round(endpoint, snap)
+        now = time.monotonic()
+        if now - self.last_liveness >= 0.5:
+            self.last_liveness = now
+            endpoint.check_learner()
+        return None
+
+    def close(self) -> None:
+        self.endpoint.close()
+
+
 def serve(desc: dict, core: Core, run_id: str, actor_id: int, stop: _Stop, connect_timeout_s: float) -> str:
     """One connection to the learner: acts as its control says until shutdown or a signal.
     Returns ``"learner"`` or ``"signal"``; raises :class:`LearnerGone`."""
-    lay = core.layout
-    endpoint = Endpoint(run_id, actor_id, core.dims, lay.layout_id(), len(lay), connect_timeout_s=connect_timeout_s,
-                        learner_grace_s=float(desc.get("connect_timeout_s", 30.0)))
-    log.info("actor %d connected to run %s: %s, %d envs, dims %s; waiting for control", actor_id, run_id, core.env_name,
-             core.n, core.dims.as_tuple())
+    session = Session(desc, core, run_id, actor_id, connect_timeout_s)
     start = time.monotonic()
-    control = None
-    snap = None
-    last_liveness = time.monotonic()
-    waiting_logged = False
     try:
         while True:
-            if stop.set:
-                log.info("signal received; stopping at a chunk boundary")
-                why = "signal"
+            why = session.tick(stop)
+            if why is not None:
                 break
-            c = endpoint.try_recv_control()
-            if c is not None:
-                if control is None or (control["phase"], control["paused"]) != (c["phase"], c["paused"]):
-                    log.info("control: seq %d, phase %s, paused %s, shutdown %s", c["seq"], wire.PHASE_NAMES[c["phase"]],
-                             c["paused"], c["shutdown"])
-                control = c
-            w = endpoint.try_recv_weights()
-            if w is not None:
-                header, values = w
-                try:
-                    candidate = Snapshot(lay, values, header.weights_version)
-                    if candidate.b != np.float32(header.b):
-                        raise ValueError(f"expected b in the snapshot body equal to the header's {header.b}, found {candidate.b}")
-                    core.check_snapshot(candidate)
-                    snap = candidate
-                    waiting_logged = False
-                except ValueError as e:
-                    log.error("refused weights snapshot version %d: %s; keeping version %d", header.weights_version, e,
-                              0 if snap is None else snap.version)
-            if control is None:
-                endpoint.wait(0.1)
-                continue
-            if control["shutdown"]:
-                log.info("shutdown requested by the learner")
-                why = "learner"
-                break
-            if control["phase"] != wire.PHASE_EVALUATE:
-                core.drop_eval_episodes()
-            if control["paused"]:
-                endpoint.wait(0.1)
-                continue
-            phase = control["phase"]
-            if phase == wire.PHASE_RANDOM:
-                core.train_round(endpoint, None)
-            elif snap is None:
-                if not waiting_logged:
-                    log.info("phase %s: waiting for a weights snapshot", wire.PHASE_NAMES[phase])
-                    waiting_logged = True
-                endpoint.wait(0.1)
-                continue
-            elif phase == wire.PHASE_POLICY:
-                core.train_round(endpoint, snap)
-            else:
-                core.eval_round(endpoint, snap)
-            if time.monotonic() - last_liveness >= 0.5:
-                last_liveness = time.monotonic()
-                endpoint.check_learner()
     finally:
-        endpoint.close()
+        session.close()
     secs = max(time.monotonic() - start, 1e-9)
     s = core.stats
     log.info("actor stopped: %d chunks, %d train steps, %d eval steps, %d train episodes, %d eval episodes, %.2f s, %.0f train steps/s",

@@ -127,22 +127,80 @@ def _layers(flat: np.ndarray, dims) -> list:
 
 _ZERO = np.float32(0.0)
 
+# Below this many rows a layer runs as a stack of vector-matrix products (one numpy call, BLAS
+# gemv per row) rather than one matrix product: OpenBLAS's gemm packs the whole weight first,
+# which at these sizes costs more than the rows. Measured (256x256 float32, one thread): gemm
+# 27-29 us at 2 rows and 39 at 3 against 14 and 20 stacked; equal at 4 (23-24 us).
+_STACK_BELOW = 4
 
-def mlp_forward(layers, x: np.ndarray, buffers=None) -> np.ndarray:
-    """The last layer's pre-activation output; ReLU after every hidden layer. ``buffers``: one
-    preallocated ``[n, d_out]`` array per layer to compute into (the actor's per-batch-size
-    cache), else new arrays."""
+
+def mlp_forward(layers, x: np.ndarray) -> np.ndarray:
+    """The reference forward: the last layer's pre-activation output, ReLU after every hidden
+    layer (new arrays; what :class:`Net` computes with its folded biases)."""
     last = len(layers) - 1
     for j, (w, b) in enumerate(layers):
-        if buffers is None:
-            y = x @ w
-        else:
-            y = np.matmul(x, w, out=buffers[j])
-        y += b
+        x = x @ w + b
         if j < last:
-            np.maximum(y, _ZERO, out=y)
-        x = y
+            x = np.maximum(x, _ZERO)
     return x
+
+
+class Net:
+    """An MLP for acting: each layer's bias is folded into its weight, ``[x, 1] W' = [x W + b, 1]``
+    (``W' = [[W, 0], [b, 1]]``; the last layer drops the trailing 1), so a layer is one matrix
+    product and, hidden, one ReLU (which keeps the 1). Inputs carry the trailing 1 themselves
+    (:meth:`input`), and every layer computes into a buffer cached per batch size."""
+
+    def __init__(self, layers):
+        self.d_in = layers[0][0].shape[0]
+        self.d_out = layers[-1][0].shape[1]
+        self.weights = []
+        last = len(layers) - 1
+        for j, (w, b) in enumerate(layers):
+            d_in, d_out = w.shape
+            extra = 0 if j == last else 1
+            a = np.zeros((d_in + 1, d_out + extra), dtype=np.float32)
+            a[:d_in, :d_out] = w
+            a[d_in, :d_out] = b
+            if extra:
+                a[d_in, d_out] = 1.0
+            self.weights.append(a)
+        self._buffers = {}
+
+    def input(self, n: int) -> np.ndarray:
+        """A new ``[n, d_in + 1]`` input buffer, its last column 1."""
+        return np.ones((n, self.d_in + 1), dtype=np.float32)
+
+    def _outputs(self, n: int):
+        bufs = self._buffers.get(n)
+        if bufs is None:
+            ys = [np.empty((n, w.shape[1]), dtype=np.float32) for w in self.weights]
+            stacked = 1 < n < _STACK_BELOW
+            bufs = (ys, [y.reshape(n, 1, -1) for y in ys] if stacked else None)
+            self._buffers[n] = bufs
+        return bufs
+
+    def forward(self, x1: np.ndarray) -> np.ndarray:
+        """``x1: [n, d_in + 1]`` (last column 1) -> the last layer's pre-activation ``[n, d_out]``,
+        a cached buffer overwritten by the next call with the same ``n``."""
+        n = x1.shape[0]
+        ys, stacked = self._outputs(n)
+        last = len(ys) - 1
+        if stacked is None:
+            x = x1
+            for j, w in enumerate(self.weights):
+                y = np.matmul(x, w, out=ys[j])
+                if j < last:
+                    np.maximum(y, _ZERO, out=y)
+                x = y
+            return x
+        x = x1.reshape(n, 1, -1)
+        for j, w in enumerate(self.weights):
+            y = np.matmul(x, w, out=stacked[j])
+            if j < last:
+                np.maximum(y, _ZERO, out=y)
+            x = y
+        return ys[last]
 
 
 class Snapshot:
@@ -161,56 +219,66 @@ class Snapshot:
         self.decoder = None if dec is None else _layers(v[s["decoder"]], dec)
         self.mu = v[s["mu"]]
         self.sigma = v[s["sigma"]]
+        self.b = np.float32(v[s["b"]][0])
+        self.neg_b = -self.b
+        self.act_low = v[s["act_low"]]
+        self.act_high = v[s["act_high"]]
+        self._policy = Net(self.policy)
         # The decoder with `mu + sigma * z` folded into its first layer:
-        # (mu + sigma z) W + b = z (sigma W) + (mu W + b). Two fewer array operations per
-        # decode (~8 us a chunk at batch 1); the result differs from the unfolded one in the
-        # last bits only (~3e-8 at Pusher's sizes), inside the contract's 1e-5.
-        self._decoder_z = None
+        # (mu + sigma z) W + b = z (sigma W) + (mu W + b). With the biases folded too, a decode
+        # is three products, two ReLUs and the output map; the result differs from the
+        # unfolded forward in the last bits only (~3e-8 at Pusher's sizes), inside the
+        # contract's 1e-5.
+        self._decoder = None
         if self.decoder is not None:
             (w1, b1), rest = self.decoder[0], self.decoder[1:]
             w1z = (self.sigma[:, None] * w1).astype(np.float32)
             b1z = (self.mu @ w1 + b1).astype(np.float32)
-            self._decoder_z = [(w1z, b1z), *rest]
-        self.b = np.float32(v[s["b"]][0])
-        self.act_low = v[s["act_low"]]
-        self.act_high = v[s["act_high"]]
+            self._decoder = Net([(w1z, b1z), *rest])
         # The decoder's output map per action dimension, tiled over the k actions of a chunk.
         k = layout.k
         self._mid_k = np.tile(np.float32(0.5) * (self.act_high + self.act_low), k)
         self._half_k = np.tile(np.float32(0.5) * (self.act_high - self.act_low), k)
         self._low_k = np.tile(self.act_low, k)
         self._high_k = np.tile(self.act_high, k)
-        self._cache = {}
 
-    def _buffers(self, which: str, layers, n: int):
-        key = (which, n)
-        bufs = self._cache.get(key)
-        if bufs is None:
-            bufs = [np.empty((n, w.shape[1]), dtype=np.float32) for w, _ in layers]
-            self._cache[key] = bufs
-        return bufs
-
-    def policy_z(self, obs: np.ndarray) -> np.ndarray:
-        """``z = b * tanh(pi(s))``: ``[n, latent_dim]`` (a new array) for ``obs`` of
-        ``[n, obs_dim]``."""
-        x = np.asarray(obs, dtype=np.float32).reshape(-1, self.layout.obs_dim)
-        y = mlp_forward(self.policy, x, self._buffers("policy", self.policy, x.shape[0]))
-        z = np.tanh(y)
+    def policy_into(self, obs1: np.ndarray, z: np.ndarray) -> None:
+        """``z = b * tanh(pi(s))`` written into ``z: [n, latent_dim]`` for ``obs1: [n, obs_dim + 1]``
+        (the observations with a trailing 1, see :meth:`Net.input`)."""
+        np.tanh(self._policy.forward(obs1), out=z)
         z *= self.b
-        return z
 
-    def decode(self, z: np.ndarray) -> np.ndarray:
-        """``c = D(mu + sigma * z)``: ``[n, k, act_dim]``, inside the action bounds."""
+    def decode1(self, z1: np.ndarray) -> np.ndarray:
+        """``c = D(mu + sigma * z)`` for ``z1: [n, latent_dim + 1]`` (trailing 1): ``[n, k, act_dim]``,
+        inside the action bounds; a buffer the next decode of ``n`` rows overwrites."""
         lay = self.layout
-        z = np.asarray(z, dtype=np.float32).reshape(-1, lay.latent_dim)
-        n = z.shape[0]
-        if self.decoder is None:
-            chunk = (self.mu + self.sigma * z).reshape(n, lay.k, lay.act_dim)
+        n = z1.shape[0]
+        if self._decoder is None:
+            chunk = (self.mu + self.sigma * z1[:, : lay.latent_dim]).reshape(n, lay.k, lay.act_dim)
             return np.clip(chunk, self.act_low, self.act_high)
-        out = np.tanh(mlp_forward(self._decoder_z, z, self._buffers("decoder", self._decoder_z, n)))
+        out = self._decoder.forward(z1)
+        np.tanh(out, out=out)
         out *= self._half_k
         out += self._mid_k
         # np.clip's Python-level wrapper costs more than the two ufuncs at these sizes.
         np.maximum(out, self._low_k, out=out)
         np.minimum(out, self._high_k, out=out)
         return out.reshape(n, lay.k, lay.act_dim)
+
+    def policy_z(self, obs: np.ndarray) -> np.ndarray:
+        """``z = b * tanh(pi(s))``: ``[n, latent_dim]`` (a new array) for ``obs`` of
+        ``[n, obs_dim]``."""
+        x = np.asarray(obs, dtype=np.float32).reshape(-1, self.layout.obs_dim)
+        x1 = self._policy.input(x.shape[0])
+        x1[:, :-1] = x
+        z = np.empty((x.shape[0], self.layout.latent_dim), dtype=np.float32)
+        self.policy_into(x1, z)
+        return z
+
+    def decode(self, z: np.ndarray) -> np.ndarray:
+        """``c = D(mu + sigma * z)``: ``[n, k, act_dim]`` (a new array), inside the action bounds."""
+        lay = self.layout
+        z = np.asarray(z, dtype=np.float32).reshape(-1, lay.latent_dim)
+        z1 = np.ones((z.shape[0], lay.latent_dim + 1), dtype=np.float32)
+        z1[:, :-1] = z
+        return self.decode1(z1).copy()
