@@ -9,6 +9,8 @@
 //!   through the `gemm` crate, with a named [`Write`] mode instead of a flag.
 //! - [`linear`]: a dense layer's forward and backward ([`Dense`]) in burn's `[din, dout]`
 //!   weight layout.
+//! - [`act`]: ReLU's forward and backward in place ([`relu`], [`relu_bwd`]), with whole-vector
+//!   stores.
 //!
 //! - [`all_finite`]: the divergence guard's scan of a buffer for NaN and ±∞.
 //!
@@ -17,11 +19,13 @@
 //! Nothing here allocates per call, spawns a thread or holds state beyond the cached CPU
 //! answer; the callers own every buffer.
 
+pub mod act;
 pub mod adam;
 pub mod gemm;
 pub mod linear;
 pub mod simd;
 
+pub use act::{relu, relu_bwd};
 pub use adam::{AdamConfig, Moments, SoftUpdate};
 pub use gemm::{Dst, View, Write, gemm};
 pub use linear::{Dense, InputGrad};

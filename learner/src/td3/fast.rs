@@ -17,15 +17,9 @@
 
 use super::{FlatMlp, Refused, Step, Td3Metrics};
 use crate::batch::TransitionBatch;
-use crate::nn::{AdamConfig, Dense, Dst, InputGrad, Moments, SoftUpdate, View, Write, all_finite, gemm, simd};
-
-/// `x = max(x, 0)`.
-#[inline(always)]
-fn relu(x: &mut [f32]) {
-    for v in x {
-        *v = v.max(0.0);
-    }
-}
+use crate::nn::{
+    AdamConfig, Dense, Dst, InputGrad, Moments, SoftUpdate, View, Write, all_finite, gemm, relu, relu_bwd, simd,
+};
 
 /// `row += bias; row = max(row, 0)` for each of `n` rows of width `w` (row stride `ld`).
 #[inline(always)]
@@ -48,16 +42,6 @@ fn col_sum(x: &[f32], offset: usize, n: usize, w: usize, ld: usize, out: &mut [f
             .zip(&x[offset + r * ld..offset + r * ld + w])
         {
             *o += v;
-        }
-    }
-}
-
-/// `g ← g ⊙ [h > 0]` (the ReLU backward), elementwise over equal-length slices.
-#[inline(always)]
-fn relu_mask(g: &mut [f32], h: &[f32]) {
-    for (g, &h) in g.iter_mut().zip(h) {
-        if h <= 0.0 {
-            *g = 0.0;
         }
     }
 }
@@ -631,7 +615,7 @@ impl FastNets {
                 View::rows(p, cl.w2 + m * h * h, h, h, h).t(),
             );
         }
-        relu_mask(&mut s.dh1, &s.h1);
+        relu_bwd(&mut s.dh1, &s.h1);
         // Layer 1, both critics at once: gW1 = xᵀ dh1 ([cin, n] · [n, 2h]), gb1 = Σ dh1.
         gemm(
             Dst::at(g, cl.w1, 2 * h),
@@ -710,7 +694,7 @@ impl FastNets {
             View::rows(&s.dh2, 0, n, h, h),
             View::rows(c, cl.w2, h, h, h).t(),
         );
-        relu_mask(&mut s.dh1[..n * h], &s.h1[..n * h]);
+        relu_bwd(&mut s.dh1[..n * h], &s.h1[..n * h]);
         // [n, h] · [latent, h]ᵀ: the z rows of W1, critic 1's columns.
         gemm(
             Dst::at(&mut s.dz, 0, l),
@@ -730,12 +714,12 @@ impl FastNets {
         let (dw, db) = l3.params_mut(g);
         let da2 = InputGrad::Into(&mut s.da2, Write::Overwrite);
         l3.dense.backward(&s.a2, &s.dz, n, w, dw, db, da2);
-        relu_mask(&mut s.da2, &s.a2);
+        relu_bwd(&mut s.da2, &s.a2);
         let (w, _) = l2.params(p);
         let (dw, db) = l2.params_mut(g);
         let da1 = InputGrad::Into(&mut s.da1, Write::Overwrite);
         l2.dense.backward(&s.a1, &s.da2, n, w, dw, db, da1);
-        relu_mask(&mut s.da1, &s.a1);
+        relu_bwd(&mut s.da1, &s.a1);
         let (w, _) = l1.params(p);
         let (dw, db) = l1.params_mut(g);
         l1.dense.backward(&batch.s_t, &s.da1, n, w, dw, db, InputGrad::Skip);

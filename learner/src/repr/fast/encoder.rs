@@ -119,7 +119,7 @@ pub(super) fn encoder_fwd(
         let ff = b.ff_in.dout;
         let mut f = ws.get(nq * ff);
         linear_fwd(&c, nq, b.ff_in, p, &mut f);
-        relu_inplace(&mut f);
+        relu(&mut f);
         let mut out = ws.get(nq * d);
         linear_fwd(&f, nq, b.ff_out, p, &mut out);
         let ff_mask = masks(nq * d, pdrop, rng, ws);

@@ -125,15 +125,15 @@ fn models_fwd(p: &HostParams, xin: Vec<f32>, n: usize, ws: &mut Workspace) -> Mo
     let mut r = ws.get(n * hdim);
     ln_fwd(&z, n, hdim, lay.p_norm, p, &mut xhat, &mut rstd, &mut r);
     ws.put(z);
-    relu_inplace(&mut r);
+    relu(&mut r);
     let mut pred = ws.get(n * lay.p_out.dout);
     linear_fwd(&r, n, lay.p_out, p, &mut pred);
     let mut y1 = ws.get(n * lay.r_1.dout);
     linear_fwd(&xin, n, lay.r_1, p, &mut y1);
-    relu_inplace(&mut y1);
+    relu(&mut y1);
     let mut y2 = ws.get(n * lay.r_2.dout);
     linear_fwd(&y1, n, lay.r_2, p, &mut y2);
-    relu_inplace(&mut y2);
+    relu(&mut y2);
     let mut rew = ws.get(n);
     linear_fwd(&y2, n, lay.r_3, p, &mut rew);
     ModelCache {

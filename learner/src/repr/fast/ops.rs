@@ -1,11 +1,13 @@
 //! The fast step's building blocks on host buffers: dense layers over the kit
-//! ([`crate::nn::Dense`]), the pruned QKV layer, layer norm, ReLU, dropout products, and the
-//! fixed-order reductions. All `#[inline(always)]` where they run in the step, so the step's
-//! AVX2 build compiles them for AVX2 too.
+//! ([`crate::nn::Dense`]), the pruned QKV layer, layer norm, ReLU (the kit's
+//! [`crate::nn::relu`], re-exported), dropout products, and the fixed-order reductions. All
+//! `#[inline(always)]` where they run in the step, so the step's AVX2 build compiles them for
+//! AVX2 too.
 
 use super::Workspace;
 use super::params::{HostParams, Lin, Ln};
 use super::super::draws::dropout_mask_into;
+pub(super) use crate::nn::{relu, relu_bwd};
 use crate::nn::{Dst, InputGrad, View, Write, gemm};
 use rand::RngCore;
 
@@ -192,25 +194,6 @@ pub(super) fn ln_bwd(
     }
     grads[l.g] = dg;
     grads[l.b] = db;
-}
-
-#[inline(always)]
-pub(super) fn relu_inplace(x: &mut [f32]) {
-    for v in x {
-        *v = v.max(0.0);
-    }
-}
-
-/// `dx ⊙= (y > 0)`.
-#[inline(always)]
-pub(super) fn relu_bwd(dx: &mut [f32], y: &[f32]) {
-    // A bit mask rather than a branch (the sign of `y` is as good as random, and a branch on
-    // it mispredicts half the time) or a select (which compiles to masked stores, slow on
-    // some CPUs).
-    for (d, &v) in dx.iter_mut().zip(y) {
-        let keep = if v > 0.0 { u32::MAX } else { 0 };
-        *d = f32::from_bits(d.to_bits() & keep);
-    }
 }
 
 #[inline(always)]
