@@ -127,13 +127,22 @@ class Core:
         self.eval_started = []
         self.eval_obs = None
         self.dl = self.dims.payload_len()
-        self.staging = np.zeros(self.dl, dtype=np.float32)
-        self.staging_address = self.staging.ctypes.data  # the buffer never moves
+        # One chunk payload per training env (the contract's float32 layout): a round steps every
+        # env into its own, then sends them all in a row, so that the sends run back to back
+        # rather than each after MuJoCo has evicted them from the caches (measured: 12-18 us a
+        # send between env steps, 3.7 us in a tight loop to another process).
+        self.staging = np.zeros((self.n, self.dl), dtype=np.float32)
+        self.staging_addresses = [self.staging[e].ctypes.data for e in range(self.n)]  # never moves
         obs, lat, act = self.obs_dim, self.latent_dim, self.act_dim
-        self.r_states = slice(0, (self.k + 1) * obs)
-        self.r_latent = slice(self.r_states.stop, self.r_states.stop + lat)
-        self.r_actions = slice(self.r_latent.stop, self.r_latent.stop + self.k * act)
-        self.r_rewards = slice(self.r_actions.stop, self.r_actions.stop + self.k)
+        r_states = slice(0, (self.k + 1) * obs)
+        r_latent = slice(r_states.stop, r_states.stop + lat)
+        r_actions = slice(r_latent.stop, r_latent.stop + self.k * act)
+        r_rewards = slice(r_actions.stop, r_actions.stop + self.k)
+        # Per env: (payload, states [k + 1, obs], latent, actions, rewards), views of `staging`.
+        self.payloads = [
+            (st, st[r_states].reshape(self.k + 1, obs), st[r_latent], st[r_actions], st[r_rewards])
+            for st in self.staging
+        ]
         self.stats = {"train_steps": 0, "eval_steps": 0, "chunks": 0, "train_episodes": 0, "eval_episodes": 0}
 
     def _seq(self, e: int, stream: int):
@@ -183,11 +192,10 @@ class Core:
             chunks = snap.decode1(self.z1)
             flags, version = 0, snap.version
         endpoint.begin_round()
-        k, st = self.k, self.staging
-        states = st[self.r_states].reshape(k + 1, self.obs_dim)
-        rewards = st[self.r_rewards]
-        latent, actions = st[self.r_latent], st[self.r_actions]
+        k = self.k
+        outcomes = []
         for e, env in enumerate(self.envs):
+            _, states, latent, actions, rewards = self.payloads[e]
             states[0] = self.obs[e]
             latent[:] = zs[e]
             chunk = chunks[e]
@@ -205,31 +213,36 @@ class Core:
                 # The contract's padding of a chunk cut short: zero states and rewards after it.
                 states[k_exec + 1 :] = 0.0
                 rewards[k_exec:] = 0.0
+            else:
+                self.obs[e] = states[k]
+            outcomes.append((k_exec, terminated, truncated))
+        for e, (k_exec, terminated, truncated) in enumerate(outcomes):
+            payload, _, _, _, rewards = self.payloads[e]
+            f = flags | (wire.FLAG_TERMINATED if terminated else 0) | (wire.FLAG_TRUNCATED if truncated else 0)
+            ep = self.episodes[e]
+            endpoint.send_chunk(payload, env_idx=e, episode_id=ep["id"], chunk_idx=ep["chunk_idx"], policy_version=version,
+                                k_executed=k_exec, flags=f, payload_address=self.staging_addresses[e])
             # The f32 rewards as sent (zeros past k_exec), summed in f64 as the Rust actor does
             # (numpy adds fewer than 8 values in order; from 8 on, pairwise: the last bits of an
             # f64 may differ).
-            ret = float(rewards.sum(dtype=np.float64))
-            f = flags | (wire.FLAG_TERMINATED if terminated else 0) | (wire.FLAG_TRUNCATED if truncated else 0)
-            ep = self.episodes[e]
-            endpoint.send_chunk(st, env_idx=e, episode_id=ep["id"], chunk_idx=ep["chunk_idx"], policy_version=version,
-                                k_executed=k_exec, flags=f, payload_address=self.staging_address)
-            ep["ret"] += ret
+            ep["ret"] += float(rewards.sum(dtype=np.float64))
             ep["length"] += k_exec
             ep["chunk_idx"] += 1
             ep["version"] = version
             self.stats["chunks"] += 1
             self.stats["train_steps"] += k_exec
-            if terminated or truncated:
-                endpoint.send_report(env_idx=e, episode_id=ep["id"], policy_version=ep["version"],
-                                     episode_return=ep["ret"], length=ep["length"], evaluation=False)
-                self.stats["train_episodes"] += 1
-                o, _ = env.reset()
-                self.obs[e] = _obs(o, self.obs_dim)
-                self.episodes[e] = self._episode(e, self.started[e])
-                self.episodes[e]["version"] = version
-                self.started[e] += 1
-            else:
-                self.obs[e] = states[k_exec]
+        for e, (k_exec, terminated, truncated) in enumerate(outcomes):
+            if not (terminated or truncated):
+                continue
+            ep = self.episodes[e]
+            endpoint.send_report(env_idx=e, episode_id=ep["id"], policy_version=ep["version"],
+                                 episode_return=ep["ret"], length=ep["length"], evaluation=False)
+            self.stats["train_episodes"] += 1
+            o, _ = self.envs[e].reset()
+            self.obs[e] = _obs(o, self.obs_dim)
+            self.episodes[e] = self._episode(e, self.started[e])
+            self.episodes[e]["version"] = version
+            self.started[e] += 1
         endpoint.end_round()
 
     def drop_eval_episodes(self) -> None:
