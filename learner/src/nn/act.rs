@@ -2,8 +2,9 @@
 //!
 //! Written with whole-vector stores on AVX2. The plain loops (`x = max(x, 0)`, `g = 0 where
 //! h ≤ 0`) leave some elements as they were, and LLVM compiles that to masked stores
-//! (`vpmaskmovd`, writing only the lanes that change), which are slow on AMD's cores: they
-//! were 11 % of the ACR step's own loops under `perf` on this machine's EPYC.
+//! (`vpmaskmovd`, writing only the lanes that change), which are slow on AMD's cores: under
+//! `perf` on this machine's EPYC the masked stores alone took 11 % of the ACR step's own loops,
+//! and the two ReLU loops about a third.
 //!
 //! Both builds compute the same bits: `relu(x) = x` where `x > 0`, else `+0` (so `−0` and NaN
 //! give `+0`); `relu_bwd(g, y) = g` where `y > 0`, else `+0`.
