@@ -138,11 +138,15 @@ class Core:
         r_latent = slice(r_states.stop, r_states.stop + lat)
         r_actions = slice(r_latent.stop, r_latent.stop + self.k * act)
         r_rewards = slice(r_actions.stop, r_actions.stop + self.k)
-        # Per env: (payload, states [k + 1, obs], latent, actions, rewards), views of `staging`.
-        self.payloads = [
-            (st, st[r_states].reshape(self.k + 1, obs), st[r_latent], st[r_actions], st[r_rewards])
-            for st in self.staging
-        ]
+        # Per env: (payload, states [k + 1, obs], rewards), views of `staging`.
+        self.payloads = [(st, st[r_states].reshape(self.k + 1, obs), st[r_rewards]) for st in self.staging]
+        # The same fields over all envs at once ([n, ...] views, row stride one payload), so
+        # that what is per round rather than per step is one numpy call, not one per env.
+        self.all_first = self.staging[:, :obs]
+        self.all_last = self.staging[:, self.k * obs : (self.k + 1) * obs]
+        self.all_latent = self.staging[:, r_latent]
+        self.all_actions = self.staging[:, r_actions]
+        self.all_rewards = self.staging[:, r_rewards]
         self.stats = {"train_steps": 0, "eval_steps": 0, "chunks": 0, "train_episodes": 0, "eval_episodes": 0}
 
     def _seq(self, e: int, stream: int):
@@ -193,13 +197,13 @@ class Core:
             flags, version = 0, snap.version
         endpoint.begin_round()
         k = self.k
+        self.all_first[:] = self.obs
+        self.all_latent[:] = zs
+        self.all_actions[:] = chunks.reshape(self.n, -1)
         outcomes = []
         for e, env in enumerate(self.envs):
-            _, states, latent, actions, rewards = self.payloads[e]
-            states[0] = self.obs[e]
-            latent[:] = zs[e]
+            _, states, rewards = self.payloads[e]
             chunk = chunks[e]
-            actions[:] = chunk.reshape(-1)
             k_exec, terminated, truncated = k, False, False
             for i in range(k):
                 o, r, term, trunc, _ = env.step(chunk[i])
@@ -213,19 +217,19 @@ class Core:
                 # The contract's padding of a chunk cut short: zero states and rewards after it.
                 states[k_exec + 1 :] = 0.0
                 rewards[k_exec:] = 0.0
-            else:
-                self.obs[e] = states[k]
             outcomes.append((k_exec, terminated, truncated))
+        # The next observations (an env whose episode ended is reset below); the f32 rewards as
+        # sent (zeros past k_exec), summed in f64 as the Rust actor does (numpy adds fewer than
+        # 8 values in order; from 8 on, pairwise: the last bits of an f64 may differ).
+        self.obs[:] = self.all_last
+        returns = self.all_rewards.sum(axis=1, dtype=np.float64).tolist()
         for e, (k_exec, terminated, truncated) in enumerate(outcomes):
-            payload, _, _, _, rewards = self.payloads[e]
+            payload = self.payloads[e][0]
             f = flags | (wire.FLAG_TERMINATED if terminated else 0) | (wire.FLAG_TRUNCATED if truncated else 0)
             ep = self.episodes[e]
             endpoint.send_chunk(payload, env_idx=e, episode_id=ep["id"], chunk_idx=ep["chunk_idx"], policy_version=version,
                                 k_executed=k_exec, flags=f, payload_address=self.staging_addresses[e])
-            # The f32 rewards as sent (zeros past k_exec), summed in f64 as the Rust actor does
-            # (numpy adds fewer than 8 values in order; from 8 on, pairwise: the last bits of an
-            # f64 may differ).
-            ep["ret"] += float(rewards.sum(dtype=np.float64))
+            ep["ret"] += returns[e]
             ep["length"] += k_exec
             ep["chunk_idx"] += 1
             ep["version"] = version
