@@ -22,7 +22,9 @@
 //! "n1_cpu_vs_bare":…,…}`. Environment: `PY_ACTOR_BENCH_ROUNDS` (processes per `n`, default 2),
 //! `PY_ACTOR_BENCH_PAIRS` (slice pairs per process, default 16), `PY_ACTOR_BENCH_SLICE_S`
 //! (default 0.25), `PY_ACTOR_BENCH_NS` (the env counts, default `1,2,4`), `ACR_PY_VENV` (the
-//! Python environment, default `deploy/python-env.sh`'s).
+//! Python environment, default `deploy/python-env.sh`'s), `PY_ACTOR_BENCH_PROFILE=1` (each
+//! process also prints where its actor's time went per round, `bench.py --profile`; the timers
+//! slow the actor, so such a run's ratios are not the benchmark's figures).
 
 use std::path::{Path, PathBuf};
 
@@ -41,6 +43,10 @@ fn python() -> PathBuf {
 
 fn env_f64(name: &str, default: f64) -> f64 {
     std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
+fn profile() -> bool {
+    std::env::var("PY_ACTOR_BENCH_PROFILE").is_ok_and(|v| v == "1")
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -159,6 +165,7 @@ fn measure(python: &Path, n: usize, actions_file: &Path, pairs: usize, slice_s: 
         .arg("--actions")
         .arg(actions_file)
         .args(["--pairs", &pairs.to_string(), "--slice-s", &slice_s.to_string()])
+        .args(profile().then_some("--profile"))
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
@@ -237,6 +244,9 @@ fn main() {
     }
     let _ = std::fs::remove_dir_all(&dir);
     let bare_m = median(&mut bare_rates);
+    if profile() {
+        println!("PROFILED RUN (PY_ACTOR_BENCH_PROFILE=1): the timers slow the actor; these ratios are not the benchmark's");
+    }
     println!(
         "Python actor on gymnasium Pusher-v5 ({rounds} processes per n, {pairs} pairs of {slice_s} s slices each, {} recorded actions)",
         actions.len() / 7

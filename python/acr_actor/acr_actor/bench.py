@@ -14,6 +14,12 @@ drifts by 2x over seconds), and the same interpreter, libraries and caches; the 
 their order (ABBA) so that a drift inside a pair cancels too. Prints one JSON line:
 ``{"n": N, "actor": [[steps, wall_s, cpu_s], ...], "bare": [[steps, wall_s, cpu_s], ...]}``, one
 entry per slice, then goes on acting until the learner's shutdown.
+
+``--profile`` also times, during the actor slices only, each call of the actor's parts (the
+endpoint's sends and reads, the forward and the decoding, the env steps at the outermost wrapper,
+the round) and prints to stderr, after the JSON line, the microseconds each takes per round; what
+the round takes beyond its timed parts is the round's own Python. The timers (~0.5 us a call) slow
+the actor, so a profiled run's ratios are not the benchmark's.
 """
 
 from __future__ import annotations
@@ -34,6 +40,54 @@ from acr_actor.actor import STREAM_TRAIN_ENV, Core, Session, _Stop, make_env  # 
 from acr_actor.endpoint import read_run_description  # noqa: E402
 
 
+class _Profile:
+    """Per-call timers on methods of the actor's classes (this process only), counting only while
+    :attr:`on`."""
+
+    def __init__(self):
+        self.on = False
+        self.secs, self.calls = {}, {}
+
+    def wrap(self, cls, name: str, key: str | None = None) -> None:
+        f, key = getattr(cls, name), key or f"{cls.__name__}.{name}"
+        self.secs[key], self.calls[key] = 0.0, 0
+        clock = time.perf_counter
+
+        def timed(*args, **kwargs):
+            if not self.on:
+                return f(*args, **kwargs)
+            t0 = clock()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                self.secs[key] += clock() - t0
+                self.calls[key] += 1
+
+        setattr(cls, name, timed)
+
+    def install(self, env) -> None:
+        from acr_actor import endpoint, snapshot
+        from acr_actor.actor import Core
+
+        for name in ("begin_round", "send_chunk", "end_round", "try_recv_control", "try_recv_weights", "check_learner"):
+            self.wrap(endpoint.Endpoint, name)
+        self.wrap(snapshot.Snapshot, "policy_into")
+        self.wrap(snapshot.Snapshot, "decode1")
+        self.wrap(Core, "train_round")
+        self.wrap(type(env), "step", "env.step (all wrappers)")
+
+    def report(self) -> str:
+        rounds = max(self.calls["Core.train_round"], 1)
+        lines = [f"acr_actor.bench --profile: {rounds} rounds; per round:"]
+        for key in sorted(self.secs, key=lambda k: -self.secs[k]):
+            lines.append(f"  {key:28s} {self.secs[key] / rounds * 1e6:9.1f} us  {self.calls[key] / rounds:6.2f} calls")
+        nested = sum(v for k, v in self.secs.items() if k != "Core.train_round" and not k.startswith("Endpoint.try_recv")
+                      and k != "Endpoint.check_learner")
+        own = (self.secs["Core.train_round"] - nested) / rounds * 1e6
+        lines.append(f"  {'round, own Python':28s} {own:9.1f} us")
+        return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m acr_actor.bench")
     p.add_argument("--run-id", required=True)
@@ -42,6 +96,7 @@ def main(argv=None) -> int:
     p.add_argument("--pairs", type=int, default=16, help="actor/bare slice pairs measured")
     p.add_argument("--slice-s", type=float, default=0.25)
     p.add_argument("--warm-up-s", type=float, default=1.5)
+    p.add_argument("--profile", action="store_true", help="time the actor's parts (stderr)")
     a = p.parse_args(argv)
 
     stop = _Stop()
@@ -53,13 +108,20 @@ def main(argv=None) -> int:
     bare = make_env(desc["env"], core.max_episode_steps)
     bare.reset(seed=core._seed(0, STREAM_TRAIN_ENV))
     at = 0
+    profile = _Profile() if a.profile else None
+    if profile is not None:
+        profile.install(core.envs[0])
     session = Session(desc, core, a.run_id, 0, 30.0)
 
     def actor_slice(seconds: float):
+        if profile is not None:
+            profile.on = True
         s0, t0, c0 = core.stats["train_steps"], time.perf_counter(), time.process_time()
         while time.perf_counter() - t0 < seconds:
             if session.tick(stop) is not None:
                 raise SystemExit("the session ended during the measurement")
+        if profile is not None:
+            profile.on = False
         return [core.stats["train_steps"] - s0, time.perf_counter() - t0, time.process_time() - c0]
 
     def bare_slice(seconds: float):
@@ -95,6 +157,8 @@ def main(argv=None) -> int:
                 out["bare"].append(bare_slice(a.slice_s))
                 out["actor"].append(actor_slice(a.slice_s))
         print(json.dumps(out), flush=True)
+        if profile is not None:
+            print(profile.report(), file=sys.stderr, flush=True)
         while session.tick(stop) is None:
             pass
     finally:
