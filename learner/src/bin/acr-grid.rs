@@ -13,7 +13,7 @@ use learner::grid::report;
 use learner::grid::runner::{self, RunOptions};
 use learner::grid::slurm::{self, SlurmOptions, SlurmPaths};
 use learner::grid::spec::Grid;
-use learner::grid::{figures, stats};
+use learner::grid::{figures, output, stats};
 
 /// Experiment grids of ACR learner runs (tasks × methods × seeds, from a grid file; see
 /// deploy/experiments/README.md). Every cell is a real `learner` run in
@@ -260,7 +260,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             let summary = runner::run_cells(&grid, &learner, &resolved, &opts)?;
             if !no_report {
                 let report = report::build(&grid, &args.runs_dir, tools.actor().as_deref())?;
-                let written = report::write(&report, &args.runs_dir)?;
+                let written = output::write(&report, &args.runs_dir)?;
                 print_table(&report);
                 eprintln!("report: {} and {}", written.markdown.display(), written.table.display());
                 for f in &written.figures {
@@ -334,7 +334,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             let grid = load(&args)?;
             let actor = find_binary(actor.as_deref(), "ACR_ACTOR", "actor").ok();
             let report = report::build(&grid, &args.runs_dir, actor.as_deref())?;
-            let written = report::write(&report, &args.runs_dir)?;
+            let written = output::write(&report, &args.runs_dir)?;
             print_table(&report);
             eprintln!("report: {} and {}", written.markdown.display(), written.table.display());
             for f in &written.figures {

@@ -18,10 +18,12 @@
 //! - [`stats`]: final return, AUC, mean curves (pure).
 //! - [`report`]: the report (Markdown, `table.json`) with the zero and random policies.
 //! - [`figures`]: the PNG figures (Fig. 3 and Fig. 4 style, and any runs' curves).
+//! - [`output`]: writes a report's files (the Markdown, `table.json`, the figures).
 //! - [`slurm`]: the sbatch array script.
 
 pub mod cell;
 pub mod figures;
+pub mod output;
 pub mod plan;
 pub mod report;
 pub mod runner;
