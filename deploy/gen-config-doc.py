@@ -14,7 +14,7 @@ SECTIONS = [
     ("schedule", "learner/src/config.rs", "ScheduleConfig"),
     ("acr", "learner/src/repr/config.rs", "AcrConfig"),
     ("dyne", "learner/src/repr/dyne.rs", "DyneConfig"),
-    ("td3", "learner/src/td3/mod.rs", "Td3Config"),
+    ("td3", "learner/src/algo/td3/mod.rs", "Td3Config"),
     ("checkpoint", "learner/src/config.rs", "CheckpointConfig"),
     ("bridge", "learner/src/config.rs", "BridgeConfig"),
 ]

@@ -106,13 +106,13 @@ pub fn policy_file(data: &[u8]) {
 }
 
 /// A checkpoint file's bytes, damaged in any way: `Checkpoint::from_bytes` reads it whole or
-/// refuses it, never a panic or an absurd allocation; the TD3 state inside an accepted one is
-/// parsed as resume would.
+/// refuses it, never a panic or an absurd allocation; the algorithm (TD3) state inside an
+/// accepted one is parsed as resume would.
 pub fn checkpoint(data: &[u8]) {
     use learner::service::checkpoint::Checkpoint;
 
     if let Ok(ck) = Checkpoint::from_bytes(data, Path::new("fuzz.acrck")) {
-        if let Some(td3) = ck.td3.as_deref() {
+        if let Some(td3) = ck.algorithm.as_deref() {
             let _ = learner::td3::Td3State::from_bytes(td3);
         }
     }

@@ -38,7 +38,7 @@ fn main() -> anyhow::Result<()> {
     if let Some(bytes) = &checkpoint.repr {
         repr.load_state(bytes)?;
     }
-    let td3 = Td3State::from_bytes(checkpoint.td3.as_deref().ok_or_else(|| anyhow::anyhow!("the checkpoint holds no TD3 state"))?)?;
+    let td3 = Td3State::from_bytes(checkpoint.algorithm.as_deref().ok_or_else(|| anyhow::anyhow!("the checkpoint holds no algorithm state"))?)?;
     let (k, act_dim, ld) = (repr.k(), spec.act_dim, repr.latent_dim());
     let range = repr.range().clone();
     let is_acr = cfg.run.representation == RepresentationKind::Acr;

@@ -229,6 +229,8 @@ impl Default for CheckpointConfig {
 /// Which action representation the policy acts through (defined beside the representations,
 /// [`crate::repr::RepresentationKind`]).
 pub use crate::repr::RepresentationKind;
+/// Which algorithm trains the policy (defined beside the algorithms, [`crate::algo::AlgorithmKind`]).
+pub use crate::algo::AlgorithmKind;
 
 /// `[run]`: what is trained and for how long.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -253,6 +255,10 @@ pub struct RunConfig {
     /// `acr.k`-step chunks, `[dyne]`).
     #[serde(default = "RunConfig::default_representation")]
     pub representation: RepresentationKind,
+    /// The RL algorithm that trains the policy over the representation: `td3` (the default
+    /// and, so far, the only one; `[td3]`).
+    #[serde(default = "RunConfig::default_algorithm")]
+    pub algorithm: AlgorithmKind,
 }
 
 impl RunConfig {
@@ -264,6 +270,9 @@ impl RunConfig {
     }
     fn default_representation() -> RepresentationKind {
         RepresentationKind::Acr
+    }
+    fn default_algorithm() -> AlgorithmKind {
+        AlgorithmKind::Td3
     }
 }
 
@@ -373,6 +382,14 @@ pub enum RandomInPolicyBuffer {
 }
 
 impl LearnerConfig {
+    /// The Gaussian exploration noise the actors add at acting time, and its unit, as the
+    /// run's algorithm sets it (TD3: `td3.exploration_noise` in `td3.noise_unit`).
+    pub fn acting_noise(&self) -> (f32, crate::td3::NoiseUnit) {
+        match self.run.algorithm {
+            AlgorithmKind::Td3 => (self.td3.exploration_noise, self.td3.noise_unit),
+        }
+    }
+
     /// Reads `path`, applies `--set section.field=value` overrides, and validates every field.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path)

@@ -12,7 +12,9 @@
 //!   (so `repr` and `td3` never import `config`).
 //! - [`batch`]: the batch types that flow from the replay buffer into the pure updates.
 //! - [`repr`]: the representation interface, ACR and the identity representation (pure).
-//! - [`td3`]: TD3 over latent chunks as a pure update (pure).
+//! - [`algo`]: the RL algorithm interface, [`algo::Algorithm`], and TD3 over latent chunks
+//!   ([`td3`], re-exported here) as a pure update (pure).
+//! - [`scalars`]: the named scalars both interfaces report their steps with.
 //! - [`replay`]: the chunk replay buffers `D_r` and `D`.
 //! - [`nn`]: the numerical kit of the plain-Rust paths: the run-time SIMD choice, the fused
 //!   Adam, matrix views, `gemm` and dense layers (used by `td3` and `repr`).
@@ -21,8 +23,9 @@
 //!   `summary.json`, the grid's cell records and reports.
 //! - [`grid`]: experiment grids of learner runs (the `acr-grid` binary): run, resume, report.
 //!
-//! The algorithm modules (`repr`, `td3`) do no IPC, no file IO and read no clock.
+//! The algorithm modules (`repr`, `algo`) do no IPC, no file IO and read no clock.
 
+pub mod algo;
 pub mod batch;
 pub mod checks;
 pub mod config;
@@ -32,5 +35,6 @@ pub mod grid;
 pub mod nn;
 pub mod repr;
 pub mod replay;
+pub mod scalars;
 pub mod service;
-pub mod td3;
+pub use algo::td3;

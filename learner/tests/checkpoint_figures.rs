@@ -75,7 +75,7 @@ fn a_paper_sized_checkpoint_is_written_and_read_in() {
         config: "[run]\nenv = \"pusher\"\n".repeat(50),
         // An ACR state is a few MB; its bytes are opaque to the checkpoint.
         repr: Some((0..4_000_000u32).map(|i| i as u8).collect()),
-        td3: Some(td3.to_bytes().unwrap()),
+        algorithm: Some(td3.to_bytes().unwrap()),
         d_r: full_replay(1.0),
         d: full_replay(2.0),
     };

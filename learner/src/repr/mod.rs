@@ -195,6 +195,21 @@ impl ReprMetrics {
         .filter_map(|(n, v)| v.map(|v| (n, v)))
         .collect()
     }
+
+    /// The losses as the metrics line's named scalars (`losses/repr_encoder`,
+    /// `losses/repr_transition`, `losses/repr_reward`, `losses/repr_decoder`; TensorBoard
+    /// under the same tags).
+    pub fn losses(&self) -> Vec<crate::scalars::Scalar> {
+        [
+            ("losses/repr_encoder", self.encoder_loss),
+            ("losses/repr_transition", self.transition_loss),
+            ("losses/repr_reward", self.reward_loss),
+            ("losses/repr_decoder", self.decoder_loss),
+        ]
+        .into_iter()
+        .filter_map(|(key, v)| v.map(|v| crate::scalars::Scalar::same_tag(key, v)))
+        .collect()
+    }
 }
 
 /// What stage-1 pre-training reports: the losses averaged over the first and last

@@ -3,16 +3,18 @@
 //! A checkpoint holds the run's counters and schedule (`env_steps`, `updates`, the weights and
 //! representation versions, the evaluation and representation-update schedule, the stage),
 //! the training thread's RNG, the representation's training state
-//! ([`crate::repr::Representation::state_to_bytes`]), TD3's ([`crate::td3::Td3State::to_bytes`]:
-//! networks, targets, Adam moments, its RNG), both replay buffers (`D_r`, `D`, as the sections
+//! ([`crate::repr::Representation::state_to_bytes`]), the algorithm's
+//! ([`crate::algo::Algorithm::state_to_bytes`]; TD3's: networks, targets, Adam moments, its
+//! RNG), both replay buffers (`D_r`, `D`, as the sections
 //! of their own file format) and the resolved config.
 //!
 //! # File format (version 2)
 //! A [`crate::frame`] of kind [`CHECKPOINT_KIND`] (magic `ACRCKPT`): a structured section
 //! (the [`CheckpointMeta`], the resolved config as TOML, and whether the representation and
-//! TD3 states are present: a checkpoint taken before pre-training has neither), the
-//! representation state and the TD3 state as bytes sections when present (each a frame of
-//! its own), then the sections of `D_r` and of `D` ([`ChunkReplay::write_sections`]). Magic,
+//! algorithm states are present: a checkpoint taken before pre-training has neither), the
+//! representation state and the algorithm state as bytes sections when present (each a frame
+//! of its own; which algorithm and representation wrote them is the config's
+//! `run.algorithm` and `run.representation`), then the sections of `D_r` and of `D` ([`ChunkReplay::write_sections`]). Magic,
 //! version, length and checksum are checked before any section is parsed, each section has
 //! its own checks on top, and the file is written and read in blocks (never whole in memory).
 //! Version 1 (length-prefixed parts, FNV-1a) is refused by its version.
@@ -70,7 +72,7 @@ pub struct CheckpointMeta {
     pub act_dim: usize,
     pub k: usize,
     pub latent_dim: usize,
-    /// Stage 1 (collection and pre-training) is over. When false, the representation and TD3
+    /// Stage 1 (collection and pre-training) is over. When false, the representation and algorithm
     /// states are absent and are rebuilt from the seed on resume.
     pub stage1_done: bool,
     pub env_steps: u64,
@@ -112,7 +114,8 @@ pub struct Checkpoint {
     /// The resolved config (TOML).
     pub config: String,
     pub repr: Option<Vec<u8>>,
-    pub td3: Option<Vec<u8>>,
+    /// The algorithm's state ([`crate::algo::Algorithm::state_to_bytes`]).
+    pub algorithm: Option<Vec<u8>>,
     pub d_r: ChunkReplay,
     pub d: ChunkReplay,
 }
@@ -123,7 +126,7 @@ struct CheckpointHead {
     meta: CheckpointMeta,
     config: String,
     has_repr: bool,
-    has_td3: bool,
+    has_algorithm: bool,
 }
 
 impl Checkpoint {
@@ -135,9 +138,9 @@ impl Checkpoint {
             meta: self.meta.clone(),
             config: self.config.clone(),
             has_repr: self.repr.is_some(),
-            has_td3: self.td3.is_some(),
+            has_algorithm: self.algorithm.is_some(),
         })?;
-        for bytes in [&self.repr, &self.td3].into_iter().flatten() {
+        for bytes in [&self.repr, &self.algorithm].into_iter().flatten() {
             w.bytes(bytes)?;
         }
         self.d_r.write_sections(&mut w)?;
@@ -168,7 +171,7 @@ impl Checkpoint {
     fn read_frame<R: Read + Seek>(mut r: FrameReader<R>, path: &Path) -> Result<Self, CheckpointError> {
         let head: CheckpointHead = r.structured("head: meta, config, parts present")?;
         let repr = if head.has_repr { Some(r.bytes("representation state")?) } else { None };
-        let td3 = if head.has_td3 { Some(r.bytes("TD3 state")?) } else { None };
+        let algorithm = if head.has_algorithm { Some(r.bytes("algorithm state")?) } else { None };
         let replay = |r: &mut FrameReader<R>, name: &str| {
             ChunkReplay::read_sections(r, name).map_err(|e| match e {
                 ReplayError::Frame(e) => CheckpointError::Frame(e),
@@ -178,7 +181,7 @@ impl Checkpoint {
         let d_r = replay(&mut r, "D_r")?;
         let d = replay(&mut r, "D")?;
         r.finish()?;
-        Ok(Self { meta: head.meta, config: head.config, repr, td3, d_r, d })
+        Ok(Self { meta: head.meta, config: head.config, repr, algorithm, d_r, d })
     }
 }
 
@@ -541,7 +544,7 @@ mod tests {
             meta: meta(seq),
             config: "[run]\nenv = \"reacher-vertical\"\n".into(),
             repr: Some(vec![1, 2, 3]),
-            td3: Some(vec![4, 5]),
+            algorithm: Some(vec![4, 5]),
             d_r: replay(5),
             d: replay(3),
         }
@@ -572,7 +575,7 @@ mod tests {
     fn same(a: &Checkpoint, b: &Checkpoint) {
         assert_eq!(a.meta, b.meta);
         assert_eq!(a.config, b.config);
-        assert_eq!((&a.repr, &a.td3), (&b.repr, &b.td3));
+        assert_eq!((&a.repr, &a.algorithm), (&b.repr, &b.algorithm));
         assert_eq!(replay_bytes(&a.d_r), replay_bytes(&b.d_r));
         assert_eq!(replay_bytes(&a.d), replay_bytes(&b.d));
     }
@@ -582,8 +585,8 @@ mod tests {
         let c = checkpoint(1);
         let back = Checkpoint::from_bytes(&c.to_bytes(), Path::new("x")).unwrap();
         same(&c, &back);
-        // Before pre-training there is no representation or TD3 state.
-        let early = Checkpoint { repr: None, td3: None, ..checkpoint(2) };
+        // Before pre-training there is no representation or algorithm state.
+        let early = Checkpoint { repr: None, algorithm: None, ..checkpoint(2) };
         same(&early, &Checkpoint::from_bytes(&early.to_bytes(), Path::new("x")).unwrap());
     }
 
@@ -620,7 +623,7 @@ mod tests {
         let c = checkpoint(1);
         let mut out = Vec::new();
         let mut w = FrameWriter::new(&mut out, &CHECKPOINT_KIND).unwrap();
-        w.structured(&CheckpointHead { meta: c.meta.clone(), config: c.config.clone(), has_repr: false, has_td3: false }).unwrap();
+        w.structured(&CheckpointHead { meta: c.meta.clone(), config: c.config.clone(), has_repr: false, has_algorithm: false }).unwrap();
         c.d_r.write_sections(&mut w).unwrap();
         // D's sections by hand: the header (a tuple has the bytes of its struct), 3 records.
         let ReplayDims { k, obs_dim, act_dim, latent_dim } = DIMS;

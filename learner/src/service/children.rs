@@ -73,9 +73,9 @@ pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> 
         "--policy-hidden".into(),
         join(&layout.policy_hidden),
         "--expl-noise".into(),
-        config.td3.exploration_noise.to_string(),
+        config.acting_noise().0.to_string(),
         "--expl-noise-unit".into(),
-        config.td3.noise_unit.name().into(),
+        config.acting_noise().1.name().into(),
         "--random-scale-min".into(),
         config.schedule.random_scale_min.to_string(),
         "--connect-timeout-s".into(),
@@ -110,8 +110,8 @@ pub fn hand_start_hint(config: &LearnerConfig) -> String {
 /// acting settings [`actor_args`] passes its own actors.
 pub fn run_description(config: &LearnerConfig, trainer: &Trainer) -> protocol::describe::RunDescription {
     protocol::describe::RunDescription {
-        expl_noise: config.td3.exploration_noise,
-        expl_noise_unit: config.td3.noise_unit,
+        expl_noise: config.acting_noise().0,
+        expl_noise_unit: config.acting_noise().1,
         random_scale_min: config.schedule.random_scale_min as f32,
         seed: config.run.seed,
         connect_timeout_s: config.actors.connect_timeout_s as f64,

@@ -9,13 +9,12 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use protocol::policy_file::{NamedTensor, PolicyFile};
+use protocol::policy_file::PolicyFile;
 
 use super::checkpoint::{Checkpoint, CheckpointDir};
-use super::trainer::{env_dims, snapshot_values};
+use super::trainer::{build_algorithm, env_dims, snapshot_values};
 use crate::config::LearnerConfig;
 use crate::repr;
-use crate::td3::Td3State;
 
 /// The checkpoint `learner export` and `learner eval` read: `checkpoint` when given, else the
 /// newest one of `run_dir/checkpoints/` that reads back whole.
@@ -64,16 +63,19 @@ pub fn policy_of(path: &Path, checkpoint: &Checkpoint, critics: bool) -> anyhow:
         .with_context(|| format!("cannot build the {} representation", kind.label()))?;
     let repr_bytes = checkpoint.repr.as_deref().context("the checkpoint has no representation state after stage 1")?;
     repr.load_state(repr_bytes).context("the checkpoint's representation state")?;
-    let td3_bytes = checkpoint.td3.as_deref().context("the checkpoint has no TD3 state after stage 1")?;
-    let td3 = Td3State::from_bytes(td3_bytes).context("the checkpoint's TD3 state")?;
+    let algo_bytes = checkpoint.algorithm.as_deref().context("the checkpoint has no algorithm state after stage 1")?;
+    let mut algo = build_algorithm(&cfg, &env, repr.latent_dim(), repr.k(), repr.range().b)?;
+    algo.load_state(algo_bytes)
+        .map_err(|e| anyhow::anyhow!("the checkpoint's {} state: {e}", cfg.run.algorithm.label()))?;
     let layout = repr.snapshot_layout(&[cfg.td3.hidden, cfg.td3.hidden]);
-    let values = snapshot_values(repr.as_ref(), &td3, &layout)?;
+    let values = snapshot_values(repr.as_ref(), algo.as_ref(), &layout)?;
 
     let mut meta = BTreeMap::new();
     let file_name = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     for (key, value) in [
         ("task", m.env.clone()),
         ("representation", m.representation.clone()),
+        ("algorithm", cfg.run.algorithm.as_str().to_string()),
         ("run_name", cfg.run.name.clone()),
         ("checkpoint", file_name),
         ("checkpoint_seq", m.seq.to_string()),
@@ -89,17 +91,9 @@ pub fn policy_of(path: &Path, checkpoint: &Checkpoint, critics: bool) -> anyhow:
     }
     let mut extra = repr.extra_tensors();
     if critics {
-        meta.insert("critic_input".to_string(), "obs,z,i/k".to_string());
-        for c in 0..2 {
-            let flat = td3.critic_flat(c);
-            for l in 0..flat.n_layers() {
-                let (w, b) = flat.layer(l);
-                let (d_in, d_out) = (flat.dims[l], flat.dims[l + 1]);
-                let name = format!("critic{}.{l}", c + 1);
-                extra.push(NamedTensor { name: format!("{name}.weight"), shape: vec![d_in, d_out], values: w.to_vec() });
-                extra.push(NamedTensor { name: format!("{name}.bias"), shape: vec![d_out], values: b.to_vec() });
-            }
-        }
+        let (tensors, input) = algo.extra_tensors();
+        meta.insert("critic_input".to_string(), input.to_string());
+        extra.extend(tensors);
     }
     Ok(PolicyFile { layout, values, meta, extra })
 }

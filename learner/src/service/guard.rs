@@ -1,12 +1,13 @@
 //! The divergence guard: what the trainer does when a loss, a gradient or a parameter stops
 //! being finite.
 //!
-//! A TD3 step whose loss or gradient is not finite is not applied ([`crate::td3::Refused`]);
-//! a representation update that ends with a non-finite loss or range is undone (the trainer
-//! restores the state it had before); a snapshot with a non-finite value is not published,
-//! and a TD3 state with a non-finite parameter is not checkpointed. Each refusal is counted
-//! (`nonfinite_refused` in `metrics.jsonl`), and when one part (the critic's steps, the
-//! actor's, the representation's updates, the snapshots) has been refused
+//! A step of the algorithm whose loss or gradient is not finite is not applied (the algorithm
+//! reports it, [`crate::algo::Refusal`]); a representation update that ends with a non-finite
+//! loss or range is undone (the trainer restores the state it had before); a snapshot with a
+//! non-finite value is not published, and an algorithm state with a non-finite parameter is not
+//! checkpointed. Each refusal is counted (`nonfinite_refused` in `metrics.jsonl`), and when one
+//! part (each of the algorithm's steps by the name it reports, such as TD3's critic steps and
+//! actor steps, the representation's updates, the snapshots) has been refused
 //! `schedule.max_refused_in_a_row` times in a row, the run stops with [`Diverged`]: its
 //! newest checkpoint is then the last good state, which `--resume` continues from.
 
@@ -15,29 +16,19 @@ use std::fmt;
 /// What the guard counts streaks of; each part has its own.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Part {
-    /// TD3's critic steps.
-    Critic,
-    /// TD3's delayed actor steps.
-    Actor,
+    /// One kind of step of the algorithm, by the name it reports (TD3: `critic steps`, `actor
+    /// steps`).
+    Algorithm(&'static str),
     /// The representation's periodic updates.
     Representation,
     /// Weights snapshots about to be published.
     Snapshot,
 }
 
-impl Part {
-    const ALL: [Part; 4] = [Part::Critic, Part::Actor, Part::Representation, Part::Snapshot];
-
-    fn index(self) -> usize {
-        self as usize
-    }
-}
-
 impl fmt::Display for Part {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
-            Part::Critic => "critic steps",
-            Part::Actor => "actor steps",
+            Part::Algorithm(steps) => steps,
             Part::Representation => "representation updates",
             Part::Snapshot => "weights snapshots",
         })
@@ -47,7 +38,7 @@ impl fmt::Display for Part {
 /// The run stopped because one part was refused too many times in a row.
 #[derive(Debug, thiserror::Error)]
 #[error(
-    "training diverged: {in_a_row} {part} in a row were refused for {why} (the newest at TD3 \
+    "training diverged: {in_a_row} {part} in a row were refused for {why} (the newest at \
      update {at_update}; schedule.max_refused_in_a_row = {in_a_row}); none of them was applied \
      or published. The newest checkpoint in the run's checkpoints/ holds the last good state, \
      which `learner --resume` continues from (lower the learning rates first)"
@@ -63,37 +54,51 @@ pub struct Diverged {
 #[derive(Debug)]
 pub struct DivergenceGuard {
     max_in_a_row: u64,
-    in_a_row: [u64; 4],
+    /// The current streak of each part that has had a step so far.
+    in_a_row: Vec<(Part, u64)>,
     refused: u64,
 }
 
 impl DivergenceGuard {
     /// `max_in_a_row ≥ 1`: the streak at which [`refused`](Self::refused) gives up.
     pub fn new(max_in_a_row: u64) -> Self {
-        Self { max_in_a_row: max_in_a_row.max(1), in_a_row: [0; 4], refused: 0 }
+        Self { max_in_a_row: max_in_a_row.max(1), in_a_row: Vec::new(), refused: 0 }
+    }
+
+    fn streak(&mut self, part: Part) -> &mut u64 {
+        let at = match self.in_a_row.iter().position(|(p, _)| *p == part) {
+            Some(at) => at,
+            None => {
+                self.in_a_row.push((part, 0));
+                self.in_a_row.len() - 1
+            }
+        };
+        &mut self.in_a_row[at].1
     }
 
     /// A step of `part` went through: its streak ends.
     pub fn accepted(&mut self, part: Part) {
-        self.in_a_row[part.index()] = 0;
+        *self.streak(part) = 0;
     }
 
     /// A step of `part` was refused for `why`; `Err` when that makes `max_in_a_row` in a row.
     /// The first refusal of a streak is logged as a warning.
     pub fn refused(&mut self, part: Part, why: impl fmt::Display, at_update: u64) -> Result<(), Diverged> {
         self.refused += 1;
-        let streak = &mut self.in_a_row[part.index()];
+        let max_in_a_row = self.max_in_a_row;
+        let streak = self.streak(part);
         *streak += 1;
-        if *streak == 1 {
+        let streak = *streak;
+        if streak == 1 {
             tracing::warn!(
                 update = at_update,
                 "divergence guard: {why}; the step was not applied (refused {part} are counted in \
                  metrics.jsonl's nonfinite_refused; {} in a row stop the run)",
-                self.max_in_a_row
+                max_in_a_row
             );
         }
-        if *streak >= self.max_in_a_row {
-            return Err(Diverged { part, in_a_row: *streak, why: why.to_string(), at_update });
+        if streak >= max_in_a_row {
+            return Err(Diverged { part, in_a_row: streak, why: why.to_string(), at_update });
         }
         Ok(())
     }
@@ -105,7 +110,7 @@ impl DivergenceGuard {
 
     /// The longest current streak (any part).
     pub fn longest_streak(&self) -> u64 {
-        Part::ALL.iter().map(|p| self.in_a_row[p.index()]).max().unwrap_or(0)
+        self.in_a_row.iter().map(|&(_, n)| n).max().unwrap_or(0)
     }
 }
 
@@ -116,17 +121,17 @@ mod tests {
     #[test]
     fn a_streak_of_one_part_stops_at_the_limit_and_an_accepted_step_ends_it() {
         let mut g = DivergenceGuard::new(3);
-        g.refused(Part::Critic, "a non-finite critic loss", 10).unwrap();
-        g.refused(Part::Critic, "a non-finite critic loss", 10).unwrap();
-        g.accepted(Part::Critic);
-        g.refused(Part::Critic, "a non-finite critic loss", 11).unwrap();
+        g.refused(Part::Algorithm("critic steps"), "a non-finite critic loss", 10).unwrap();
+        g.refused(Part::Algorithm("critic steps"), "a non-finite critic loss", 10).unwrap();
+        g.accepted(Part::Algorithm("critic steps"));
+        g.refused(Part::Algorithm("critic steps"), "a non-finite critic loss", 11).unwrap();
         // Another part's refusals do not add to the critic's streak.
-        g.refused(Part::Actor, "a non-finite actor loss", 11).unwrap();
-        g.refused(Part::Actor, "a non-finite actor loss", 11).unwrap();
-        g.refused(Part::Critic, "a non-finite critic loss", 11).unwrap();
+        g.refused(Part::Algorithm("actor steps"), "a non-finite actor loss", 11).unwrap();
+        g.refused(Part::Algorithm("actor steps"), "a non-finite actor loss", 11).unwrap();
+        g.refused(Part::Algorithm("critic steps"), "a non-finite critic loss", 11).unwrap();
         assert_eq!(g.longest_streak(), 2);
-        let err = g.refused(Part::Critic, "a non-finite critic gradient", 12).unwrap_err();
-        assert_eq!((err.part, err.in_a_row, err.at_update), (Part::Critic, 3, 12));
+        let err = g.refused(Part::Algorithm("critic steps"), "a non-finite critic gradient", 12).unwrap_err();
+        assert_eq!((err.part, err.in_a_row, err.at_update), (Part::Algorithm("critic steps"), 3, 12));
         let text = err.to_string();
         assert!(
             text.contains("3 critic steps in a row were refused for a non-finite critic gradient")

@@ -9,8 +9,9 @@ use std::thread::JoinHandle;
 
 use serde::Serialize;
 
-use super::tensorboard::{EventWriter, scalars};
-use super::trainer::Stage;
+use super::stage::Stage;
+use super::tensorboard::EventWriter;
+use crate::scalars::Mean;
 
 /// One line of `metrics.jsonl`. Names follow cleanrl's namespacing in spirit: counters first,
 /// then rates, then losses. A value with nothing to report (no update since the last line, no
@@ -61,36 +62,18 @@ pub struct MetricsLine {
     /// Milliseconds the training thread spent since the last line in periodic representation
     /// updates (the encoder, model and decoder steps, the range pass, the undo copy).
     pub repr_update_ms: f64,
-    /// … in TD3 updates (sampling the batch, relabelling, the update).
-    pub td3_update_ms: f64,
+    /// … in the algorithm's updates (sampling the batch, relabelling, the update).
+    pub policy_update_ms: f64,
     /// … waiting for chunks or reports while an evaluation ran.
     pub eval_wait_ms: f64,
     /// … waiting for chunks otherwise (the replay ratio reached, nothing to train on).
     pub idle_ms: f64,
-    /// Mean critic loss over the updates since the last line.
-    #[serde(rename = "losses/critic")]
-    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
-    pub critic_loss: Option<f64>,
-    /// Mean actor loss (`−Q_1`) over the actor updates since the last line.
-    #[serde(rename = "losses/actor")]
-    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
-    pub actor_loss: Option<f64>,
-    #[serde(rename = "losses/q1_mean")]
-    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
-    pub q1_mean: Option<f64>,
-    /// Losses of the newest representation update.
-    #[serde(rename = "losses/repr_encoder")]
-    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
-    pub repr_encoder_loss: Option<f64>,
-    #[serde(rename = "losses/repr_transition")]
-    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
-    pub repr_transition_loss: Option<f64>,
-    #[serde(rename = "losses/repr_reward")]
-    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
-    pub repr_reward_loss: Option<f64>,
-    #[serde(rename = "losses/repr_decoder")]
-    #[serde(skip_serializing_if = "Option::is_none", serialize_with = "finite_or_text")]
-    pub repr_decoder_loss: Option<f64>,
+    /// The named scalars of the algorithm (the means over the updates since the last line
+    /// that reported each: TD3's `losses/critic`, `losses/actor`, `losses/q1_mean`) and of the
+    /// representation's newest update (ACR's `losses/repr_encoder`, …), each at the top level
+    /// of the line under its key.
+    #[serde(flatten)]
+    pub losses: Losses,
     /// The range's half-width `b` in use.
     pub b: f64,
     /// `β` of the periodic update's mix.
@@ -122,6 +105,67 @@ pub struct MetricsLine {
     /// steps with a non-finite loss or gradient (not applied), representation updates undone,
     /// snapshots not published.
     pub nonfinite_refused: u64,
+}
+
+/// The named scalars of a line ([`crate::scalars::Mean`]), written as one JSON member each:
+/// the value as [`finite_or_text`] writes it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Losses(pub Vec<Mean>);
+
+impl Losses {
+    /// The value under `key`, if the line has it.
+    pub fn get(&self, key: &str) -> Option<f64> {
+        self.0.iter().find(|m| m.key == key).map(|m| m.value)
+    }
+}
+
+impl Serialize for Losses {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        struct Value(f64);
+        impl Serialize for Value {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                finite_or_text(&Some(self.0), s)
+            }
+        }
+        let mut map = s.serialize_map(Some(self.0.len()))?;
+        for m in &self.0 {
+            map.serialize_entry(m.key, &Value(m.value))?;
+        }
+        map.end()
+    }
+}
+
+/// The scalars of one metrics line under cleanrl's tags (values absent from the line are
+/// left out): `charts/episodic_return`, `charts/eval_return`, `charts/eval_return_std`,
+/// `charts/SPS` (env steps per second), `charts/updates_per_s`, `charts/replay_ratio`,
+/// `charts/policy_lag`, `charts/policy_lag_max`, `charts/b`, `charts/beta`,
+/// `charts/replay_size`, then the line's named scalars under the tags they carry (TD3's
+/// `losses/qf_loss` for both critics' loss, Eq. 5, `losses/actor_loss`, `losses/qf1_values` for
+/// the mean `Q_1`; ACR's `losses/repr_encoder`, `losses/repr_transition`, `losses/repr_reward`,
+/// `losses/repr_decoder`).
+pub fn scalars(line: &MetricsLine) -> Vec<(&'static str, f32)> {
+    let mut out = Vec::new();
+    let mut put = |tag: &'static str, v: Option<f64>| {
+        if let Some(v) = v {
+            out.push((tag, v as f32));
+        }
+    };
+    put("charts/episodic_return", line.episodic_return);
+    put("charts/eval_return", line.eval_return);
+    put("charts/eval_return_std", line.eval_return_std);
+    put("charts/SPS", Some(line.env_steps_per_s));
+    put("charts/updates_per_s", Some(line.updates_per_s));
+    put("charts/replay_ratio", Some(line.replay_ratio));
+    put("charts/policy_lag", line.policy_lag);
+    put("charts/policy_lag_max", line.policy_lag_max.map(|v| v as f64));
+    put("charts/b", Some(line.b));
+    put("charts/beta", Some(line.beta));
+    put("charts/replay_size", Some(line.replay_size as f64));
+    for m in &line.losses.0 {
+        put(m.tag, Some(m.value));
+    }
+    out
 }
 
 /// An optional float as a JSON number, or as `"NaN"`, `"inf"`, `"-inf"` when it is not finite.
@@ -378,10 +422,12 @@ mod tests {
     #[test]
     fn absent_values_are_left_out_and_non_finite_ones_are_spelled_out() {
         let line = MetricsLine {
-            critic_loss: Some(f64::NAN),
-            actor_loss: Some(f64::INFINITY),
-            q1_mean: Some(f64::NEG_INFINITY),
-            repr_encoder_loss: Some(0.25),
+            losses: Losses(vec![
+                Mean { key: "losses/critic", tag: "losses/qf_loss", value: f64::NAN },
+                Mean { key: "losses/actor", tag: "losses/actor_loss", value: f64::INFINITY },
+                Mean { key: "losses/q1_mean", tag: "losses/qf1_values", value: f64::NEG_INFINITY },
+                Mean { key: "losses/repr_encoder", tag: "losses/repr_encoder", value: 0.25 },
+            ]),
             policy_lag_max: Some(3),
             ..MetricsLine::default()
         };

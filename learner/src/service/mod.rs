@@ -14,7 +14,7 @@
 //!
 //! - [`ingest`]: the one owner of the iceoryx2 endpoint.
 //! - [`trainer`]: the two stages of ACR-TD3, on its own thread, never waiting on IO; the
-//!   run's [`Stage`](trainer::Stage).
+//!   run's [`Stage`](stage::Stage).
 //! - [`guard`]: the divergence guard (non-finite losses, gradients and parameters refused,
 //!   counted, and the run stopped after `schedule.max_refused_in_a_row` in a row).
 //! - [`metrics`]: `metrics.jsonl` and the progress line, written by their own thread.
@@ -36,6 +36,7 @@ pub mod ingest;
 pub mod memory;
 pub mod metrics;
 pub mod shutdown;
+pub mod stage;
 pub mod tensorboard;
 pub mod trainer;
 

@@ -15,7 +15,6 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use super::metrics::MetricsLine;
 
 #[derive(Clone, PartialEq, prost::Message)]
 struct Event {
@@ -103,41 +102,6 @@ impl EventWriter {
         self.out.write_all(&masked_crc(&data).to_le_bytes())?;
         self.out.flush()
     }
-}
-
-/// The scalars of one metrics line under cleanrl's tags (values absent from the line are
-/// left out): `charts/episodic_return`, `charts/eval_return`, `charts/eval_return_std`,
-/// `charts/SPS` (env steps per second), `charts/updates_per_s`, `charts/replay_ratio`,
-/// `charts/policy_lag`, `charts/policy_lag_max`, `charts/b`, `charts/beta`,
-/// `charts/replay_size`, `losses/qf_loss` (both critics' loss, Eq. 5), `losses/actor_loss`,
-/// `losses/qf1_values` (mean `Q_1`), `losses/repr_encoder`, `losses/repr_transition`,
-/// `losses/repr_reward`, `losses/repr_decoder`.
-pub fn scalars(line: &MetricsLine) -> Vec<(&'static str, f32)> {
-    let mut out = Vec::new();
-    let mut put = |tag: &'static str, v: Option<f64>| {
-        if let Some(v) = v {
-            out.push((tag, v as f32));
-        }
-    };
-    put("charts/episodic_return", line.episodic_return);
-    put("charts/eval_return", line.eval_return);
-    put("charts/eval_return_std", line.eval_return_std);
-    put("charts/SPS", Some(line.env_steps_per_s));
-    put("charts/updates_per_s", Some(line.updates_per_s));
-    put("charts/replay_ratio", Some(line.replay_ratio));
-    put("charts/policy_lag", line.policy_lag);
-    put("charts/policy_lag_max", line.policy_lag_max.map(|v| v as f64));
-    put("charts/b", Some(line.b));
-    put("charts/beta", Some(line.beta));
-    put("charts/replay_size", Some(line.replay_size as f64));
-    put("losses/qf_loss", line.critic_loss);
-    put("losses/actor_loss", line.actor_loss);
-    put("losses/qf1_values", line.q1_mean);
-    put("losses/repr_encoder", line.repr_encoder_loss);
-    put("losses/repr_transition", line.repr_transition_loss);
-    put("losses/repr_reward", line.repr_reward_loss);
-    put("losses/repr_decoder", line.repr_decoder_loss);
-    out
 }
 
 #[cfg(test)]

@@ -1,7 +1,7 @@
 //! The training thread: ACR-TD3's two stages (Algorithm 1 of the paper) driven by the chunks
 //! the actors stream in.
 //!
-//! It owns the replay buffers, the representation and the TD3 state, and never waits on IO:
+//! It owns the replay buffers, the representation and the algorithm (TD3), and never waits on IO:
 //! chunks arrive through a channel from the ingest thread, weights and control go out through
 //! another, metric lines through a third. The only blocking it does is waiting for data when
 //! the replay ratio says there is nothing to train on.
@@ -35,67 +35,21 @@ use rand_chacha::ChaCha8Rng;
 use super::checkpoint::{Checkpoint, CheckpointMeta, CheckpointSender};
 use super::guard::{DivergenceGuard, Part};
 use super::ingest::{Command, Event, IngestCounters, OwnedChunk};
-use super::metrics::MetricsLine;
+use super::metrics::{Losses, MetricsLine};
+pub use super::stage::Stage;
 use crate::batch::{ChunkBatch, TransitionBatch};
 use crate::config::{LearnerConfig, RandomInPolicyBuffer};
 use crate::replay::{ChunkRecord, ChunkReplay, ReplayDims, sample_mixed_chunks};
 use crate::repr::{self, EnvDims, ReprError, ReprMetrics, Representation};
-use crate::td3::{self, Td3Dims, Td3State};
-
-/// Where the run is: the `stage` of each `metrics.jsonl` line (`"random"`, `"pretrain"`,
-/// `"policy"`, `"evaluate"`, `"resume"`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Stage {
-    /// Stage 1: the actors fill `D_r` with random chunks.
-    #[default]
-    Random,
-    /// Stage 1, continued: the representation is pre-trained on `D_r` and its range computed.
-    Pretrain,
-    /// Stage 2: the actors act with the latent policy; TD3 (and the periodic update) train.
-    Policy,
-    /// Stage 2: an evaluation runs (the actors act without exploration noise).
-    Evaluate,
-    /// Not a stage the loop is in: the label of the first line of a resumed run (the state as
-    /// restored from its checkpoint).
-    Resume,
-}
-
-impl Stage {
-    /// The name in `metrics.jsonl` and the progress line.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Random => "random",
-            Self::Pretrain => "pretrain",
-            Self::Policy => "policy",
-            Self::Evaluate => "evaluate",
-            Self::Resume => "resume",
-        }
-    }
-
-    /// The stage of a run restored from a checkpoint taken with `stage1_done` as given.
-    pub fn restored(stage1_done: bool) -> Self {
-        if stage1_done { Self::Policy } else { Self::Random }
-    }
-
-    /// Whether stage 1 is over (pre-training done, weights version 1 published): what a
-    /// checkpoint records as `stage1_done`.
-    pub fn stage1_done(self) -> bool {
-        matches!(self, Self::Policy | Self::Evaluate)
-    }
-}
-
-impl std::fmt::Display for Stage {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
+use crate::algo::{self, Algorithm, PolicyDims, UpdateReport};
+use crate::scalars::{Mean, Means};
 
 /// How the run ended, for the closing summary line.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Summary {
     pub env: String,
     pub representation: &'static str,
+    pub algorithm: &'static str,
     pub env_steps: u64,
     pub updates: u64,
     pub policy_version: u64,
@@ -112,7 +66,7 @@ pub struct Trainer {
     cfg: LearnerConfig,
     env: EnvSpec,
     repr: Box<dyn Representation + Send>,
-    td3: Td3State,
+    algo: Box<dyn Algorithm + Send>,
     d_r: ChunkReplay,
     d: ChunkReplay,
     layout: SnapshotLayout,
@@ -132,14 +86,22 @@ fn derive_seed(run_seed: u64, stream: u64) -> u64 {
 }
 
 /// The flat weights snapshot of `layout` (see [`protocol::snapshot`]): the representation's
-/// decoder, range and bounds, and TD3's policy. What the trainer publishes and what
+/// decoder, range and bounds, and the algorithm's policy. What the trainer publishes and what
 /// `learner export` writes.
-pub fn snapshot_values(repr: &dyn Representation, td3: &Td3State, layout: &SnapshotLayout) -> anyhow::Result<Vec<f32>> {
+pub fn snapshot_values(repr: &dyn Representation, algo: &dyn Algorithm, layout: &SnapshotLayout) -> anyhow::Result<Vec<f32>> {
     let mut values = vec![0.0f32; layout.len()];
     repr.export_into(layout, &mut values).context("cannot export the representation")?;
-    let policy = td3.policy_flat();
-    values[layout.sections().policy].copy_from_slice(&policy.params);
+    algo.export_policy(&mut values[layout.sections().policy])
+        .map_err(|e| anyhow::anyhow!("cannot export the {} policy: {e}", algo.name()))?;
     Ok(values)
+}
+
+/// Builds the algorithm `cfg.run.algorithm` names for a representation of `latent_dim` and
+/// `k` over `env`, with the range `b` and the run seed's algorithm stream.
+pub(crate) fn build_algorithm(cfg: &LearnerConfig, env: &EnvSpec, latent_dim: usize, k: usize, b: f32) -> anyhow::Result<Box<dyn Algorithm + Send>> {
+    let kind = cfg.run.algorithm;
+    algo::build(kind, &cfg.td3, PolicyDims { obs_dim: env.obs_dim, latent_dim, k }, b, derive_seed(cfg.run.seed, 2))
+        .map_err(|e| anyhow::anyhow!("cannot build {}: {e}", kind.label()))
 }
 
 /// The representation's view of a task: its sizes and action box.
@@ -163,7 +125,7 @@ pub fn replay_dims(cfg: &LearnerConfig, env: &EnvSpec) -> anyhow::Result<ReplayD
 }
 
 impl Trainer {
-    /// Builds the representation, TD3 and both buffers for `env`.
+    /// Builds the representation, the algorithm and both buffers for `env`.
     pub fn new(cfg: LearnerConfig, env: EnvSpec) -> anyhow::Result<Self> {
         let env_dims = env_dims(&env);
         let seed = cfg.run.seed;
@@ -172,13 +134,7 @@ impl Trainer {
             .with_context(|| format!("cannot build the {} representation", kind.label()))?;
         let k = repr.k();
         let latent_dim = repr.latent_dim();
-        let td3 = Td3State::new(
-            cfg.td3.clone(),
-            Td3Dims { obs_dim: env.obs_dim, latent_dim, k },
-            repr.range().b,
-            derive_seed(seed, 2),
-        )
-        .context("cannot build TD3")?;
+        let algo = build_algorithm(&cfg, &env, latent_dim, k, repr.range().b)?;
         let replay_dims = ReplayDims { k, obs_dim: env.obs_dim, act_dim: env.act_dim, latent_dim };
         let memory = ReplayMemory::of(&cfg, replay_dims);
         let available = memory::available_bytes();
@@ -195,7 +151,7 @@ impl Trainer {
             cfg,
             env,
             repr,
-            td3,
+            algo,
             d_r,
             d,
             layout,
@@ -234,7 +190,8 @@ impl Trainer {
     }
 
     /// Takes the state of `checkpoint` (written by a run of the same config: the caller checks
-    /// [`LearnerConfig::resume_mismatch`]): the buffers, the representation, TD3 and the RNG.
+    /// [`LearnerConfig::resume_mismatch`]): the buffers, the representation, the algorithm and
+    /// the RNG.
     /// Checks everything before changing anything; an error leaves the trainer as it was.
     /// Returns the counters for [`Trainer::run`].
     pub fn restore(&mut self, checkpoint: Checkpoint) -> anyhow::Result<Resumed> {
@@ -257,24 +214,28 @@ impl Trainer {
                 );
             }
         }
-        let td3 = match (&checkpoint.td3, m.stage1_done) {
+        let algo = match (&checkpoint.algorithm, m.stage1_done) {
             (Some(bytes), true) => {
-                let td3 = Td3State::from_bytes(bytes).context("the checkpoint's TD3 state")?;
-                if td3.config() != &self.cfg.td3 {
-                    bail!("the checkpoint's TD3 config differs from the config's: {:?} vs {:?}", td3.config(), self.cfg.td3);
-                }
-                Some(td3)
+                // Into a fresh one, so that a refused state leaves ours as it was.
+                let mut algo = build_algorithm(&self.cfg, &self.env, self.latent_dim, self.k, self.repr.range().b)?;
+                algo.load_state(bytes)
+                    .map_err(|e| anyhow::anyhow!("the checkpoint's {} state: {e}", self.cfg.run.algorithm.label()))?;
+                Some(algo)
             }
             (None, false) => None,
-            _ => bail!("the checkpoint is inconsistent: stage 1 done = {}, TD3 state present = {}", m.stage1_done, checkpoint.td3.is_some()),
+            _ => bail!(
+                "the checkpoint is inconsistent: stage 1 done = {}, algorithm state present = {}",
+                m.stage1_done,
+                checkpoint.algorithm.is_some()
+            ),
         };
         if m.stage1_done {
             let bytes = checkpoint.repr.as_deref().context("the checkpoint has no representation state after stage 1")?;
             // The last check: it changes the representation only when it succeeds.
             self.repr.load_state(bytes).context("the checkpoint's representation state")?;
         }
-        if let Some(td3) = td3 {
-            self.td3 = td3;
+        if let Some(algo) = algo {
+            self.algo = algo;
         }
         self.d_r = checkpoint.d_r;
         self.d = checkpoint.d;
@@ -309,11 +270,8 @@ pub struct TrainerIo {
 /// Sums over the interval since the last metrics line.
 #[derive(Default)]
 struct Interval {
-    critic_loss: f64,
-    q1_mean: f64,
-    critic_n: u64,
-    actor_loss: f64,
-    actor_n: u64,
+    /// The algorithm's named scalars, averaged over the updates that reported each.
+    losses: Means,
     lag_sum: f64,
     lag_n: u64,
     lag_max: u64,
@@ -322,10 +280,10 @@ struct Interval {
     relabel_chunks: u64,
     relabel_s: f64,
     /// Where the training thread's time went (issue 33's cost of a cell): periodic
-    /// representation updates (their range pass included), TD3 updates (sampling and any
+    /// representation updates (their range pass included), policy updates (sampling and any
     /// relabelling included), and waiting for chunks, while an evaluation runs or not.
     repr_update_s: f64,
-    td3_update_s: f64,
+    policy_update_s: f64,
     eval_wait_s: f64,
     idle_s: f64,
 }
@@ -365,6 +323,8 @@ struct Loop {
     last_line: (Instant, u64, u64),
     last_repr: ReprMetrics,
     transitions: TransitionBatch,
+    /// What the newest update did (kept: its buffers are reused).
+    report: UpdateReport,
     /// Scratch for the `z` of a random chunk ([`Representation::random_chunk_latent`]).
     /// `[latent_dim]`
     random_z: Vec<f32>,
@@ -449,6 +409,7 @@ impl Loop {
             last_line: (now, 0, 0),
             last_repr: ReprMetrics::default(),
             transitions: TransitionBatch::default(),
+            report: UpdateReport::default(),
             random_z: vec![0.0; latent_dim],
             stray_eval_chunks: 0,
             stage1_env_steps: 0,
@@ -498,19 +459,19 @@ impl Loop {
         }
         let started = Instant::now();
         if self.stage1_done() {
-            if let Some(part) = self.t.td3.non_finite_part() {
+            if let Some(part) = self.t.algo.non_finite_part() {
                 // The last good checkpoint stays the newest (and is not pruned for this one).
                 sender.stats.failed.fetch_add(1, Ordering::Relaxed);
                 tracing::error!(updates = self.updates, "checkpoint not written: {part} holds a non-finite parameter");
                 return;
             }
         }
-        let td3 = if self.stage1_done() {
-            match self.t.td3.to_bytes() {
+        let algorithm = if self.stage1_done() {
+            match self.t.algo.state_to_bytes() {
                 Ok(bytes) => Some(bytes),
                 Err(e) => {
                     sender.stats.failed.fetch_add(1, Ordering::Relaxed);
-                    tracing::error!("cannot checkpoint the TD3 state: {e}");
+                    tracing::error!("cannot checkpoint the {} state: {e}", self.t.algo.name());
                     return;
                 }
             }
@@ -554,7 +515,7 @@ impl Loop {
             meta,
             config: self.t.cfg.to_toml(),
             repr: self.stage1_done().then(|| self.t.repr.state_to_bytes()),
-            td3,
+            algorithm,
             d_r: self.t.d_r.clone(),
             d: self.t.d.clone(),
         };
@@ -598,6 +559,7 @@ impl Loop {
         Ok(Summary {
             env: self.t.env.name.clone(),
             representation: self.t.repr.name(),
+            algorithm: self.t.algo.name(),
             env_steps: self.env_steps,
             updates: self.updates,
             policy_version: self.weights_version,
@@ -647,7 +609,7 @@ impl Loop {
                     self.paused = true;
                     self.control(Phase::Policy, true, false);
                 }
-                if !self.maybe_update_td3()? {
+                if !self.maybe_update_policy()? {
                     self.start_evaluation()?;
                 }
                 continue;
@@ -658,7 +620,7 @@ impl Loop {
                 continue;
             }
             self.maybe_update_representation()?;
-            let trained = self.maybe_update_td3()?;
+            let trained = self.maybe_update_policy()?;
             if !trained {
                 self.wait_for_event(Duration::from_millis(20))?;
             }
@@ -739,7 +701,7 @@ impl Loop {
         }
         self.last_repr = report.last.clone();
         self.representation_version = 1;
-        self.t.td3.set_range(self.t.repr.range().b)?;
+        self.t.algo.set_range(self.t.repr.range().b).map_err(|e| anyhow::anyhow!("the new range: {e}"))?;
         tracing::info!(
             encoder_steps = report.encoder_steps,
             decoder_steps = report.decoder_steps,
@@ -821,14 +783,14 @@ impl Loop {
             }
             self.last_repr = metrics;
             self.representation_version += 1;
-            self.t.td3.set_range(self.t.repr.range().b)?;
+            self.t.algo.set_range(self.t.repr.range().b).map_err(|e| anyhow::anyhow!("the new range: {e}"))?;
             self.publish_weights()?;
         }
         Ok(())
     }
 
-    /// One TD3 update if the replay ratio allows one; `true` if it ran.
-    fn maybe_update_td3(&mut self) -> anyhow::Result<bool> {
+    /// One update of the algorithm if the replay ratio allows one; `true` if it ran.
+    fn maybe_update_policy(&mut self) -> anyhow::Result<bool> {
         let allowed = (self.t.cfg.schedule.replay_ratio * self.stage2_env_steps as f64).floor() as u64;
         let batch_size = self.t.cfg.td3.batch_size;
         if self.updates >= allowed || self.t.d.n_transitions() < batch_size {
@@ -837,42 +799,29 @@ impl Loop {
         let started = Instant::now();
         self.t.d.sample_transitions(batch_size, self.t.cfg.td3.gamma, &mut self.t.rng, &mut self.transitions)?;
         self.relabel()?;
-        if self.t.cfg.td3.actor_states == td3::ActorStates::EveryStep {
-            // DynE's actor update: at every sampled state, as if a chunk started there.
-            let TransitionBatch { s_t, s_i, .. } = &mut self.transitions;
-            s_t.copy_from_slice(s_i);
+        self.t
+            .algo
+            .update(&mut self.transitions, &mut self.report)
+            .map_err(|e| anyhow::anyhow!("{} update: {e}", self.t.algo.name()))?;
+        self.interval.policy_update_s += started.elapsed().as_secs_f64();
+        for &part in &self.report.applied {
+            self.guard.accepted(Part::Algorithm(part));
         }
-        let m = td3::update(&mut self.t.td3, &self.transitions)?;
-        self.interval.td3_update_s += started.elapsed().as_secs_f64();
-        match m.refused {
-            Some(refused) if refused.critic() => {
-                // Nothing of this update was applied: it does not count.
-                self.guard.refused(Part::Critic, refused, self.updates)?;
-                return Ok(true);
-            }
-            Some(refused) => {
-                self.guard.accepted(Part::Critic);
-                self.guard.refused(Part::Actor, refused, self.updates)?;
-            }
-            None => {
-                self.guard.accepted(Part::Critic);
-                if m.actor_loss.is_some() {
-                    self.guard.accepted(Part::Actor);
-                }
-            }
+        if let Some(refused) = &self.report.refused {
+            self.guard.refused(Part::Algorithm(refused.part), &refused.why, self.updates)?;
+        }
+        if !self.report.counts() {
+            // Nothing of this update was applied: it does not count.
+            return Ok(true);
         }
         self.updates += 1;
         if let Some(p) = self.poison.filter(|p| p.at_update == self.updates) {
-            self.t.td3.poison(p.actor)?;
+            self.t.algo.poison(if p.actor { "actor" } else { "critic" }).map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         // The ingest thread lets the actors go on as the updates catch up.
         self.io.counters.updates.store(self.updates, Ordering::Relaxed);
-        self.interval.critic_loss += m.critic_loss as f64;
-        self.interval.q1_mean += m.q1_mean as f64;
-        self.interval.critic_n += 1;
-        if let Some(actor_loss) = m.actor_loss.filter(|_| m.refused.is_none()) {
-            self.interval.actor_loss += actor_loss as f64;
-            self.interval.actor_n += 1;
+        for &s in &self.report.scalars {
+            self.interval.losses.add(s);
         }
         if self.updates % self.t.cfg.schedule.publish_interval == 0 {
             self.publish_weights()?;
@@ -944,7 +893,7 @@ impl Loop {
     /// Publishes the current policy, decoder and range as the next weights version, unless a
     /// value is not finite (then the divergence guard counts it and the actors keep theirs).
     fn publish_weights(&mut self) -> anyhow::Result<()> {
-        let values = snapshot_values(self.t.repr.as_ref(), &self.t.td3, &self.t.layout)?;
+        let values = snapshot_values(self.t.repr.as_ref(), self.t.algo.as_ref(), &self.t.layout)?;
         if !crate::nn::all_finite(&values) {
             let at = values.iter().position(|v| !v.is_finite()).unwrap_or(0);
             let why = format!("a non-finite value in the weights snapshot's {}", snapshot_section(&self.t.layout, at));
@@ -1106,7 +1055,9 @@ impl Loop {
         let now = Instant::now();
         let (then, steps_then, updates_then) = self.last_line;
         let dt = now.duration_since(then).as_secs_f64().max(1e-9);
-        let i = std::mem::take(&mut self.interval);
+        let mut i = std::mem::take(&mut self.interval);
+        let mut losses = i.losses.take();
+        losses.extend(self.last_repr.losses().into_iter().map(|s| Mean { key: s.key, tag: s.tag, value: s.value as f64 }));
         let mean = |sum: f64, n: u64| if n > 0 { Some(sum / n as f64) } else { None };
         let line = MetricsLine {
             wall_s: self.wall_s(),
@@ -1127,16 +1078,10 @@ impl Loop {
             relabel_chunks: i.relabel_chunks,
             relabel_ms: i.relabel_s * 1e3,
             repr_update_ms: i.repr_update_s * 1e3,
-            td3_update_ms: i.td3_update_s * 1e3,
+            policy_update_ms: i.policy_update_s * 1e3,
             eval_wait_ms: i.eval_wait_s * 1e3,
             idle_ms: i.idle_s * 1e3,
-            critic_loss: mean(i.critic_loss, i.critic_n),
-            actor_loss: mean(i.actor_loss, i.actor_n),
-            q1_mean: mean(i.q1_mean, i.critic_n),
-            repr_encoder_loss: self.last_repr.encoder_loss.map(f64::from),
-            repr_transition_loss: self.last_repr.transition_loss.map(f64::from),
-            repr_reward_loss: self.last_repr.reward_loss.map(f64::from),
-            repr_decoder_loss: self.last_repr.decoder_loss.map(f64::from),
+            losses: Losses(losses),
             b: self.t.repr.range().b as f64,
             beta: if self.stage1_done() { self.beta() } else { 1.0 },
             episodic_return: mean(i.return_sum, i.episodes),

@@ -27,6 +27,8 @@
 //!   noise (the only randomness, drawn here so that both backends see the same);
 //! - `fast`: the update in plain Rust with hand-written backward passes (the default backend);
 //! - `reference`: the same update on burn-flex tensors (autodiff, burn's Adam), the reference.
+//! - `seam`: TD3 as a [`crate::algo::Algorithm`] (what the trainer, checkpoints and export see:
+//!   the metrics as named scalars, the refused steps by part, the state as bytes).
 //!
 //! # Deviations and decisions
 //! - The in-chunk step enters the critic as one extra input `i / k ∈ [0, 1)` (scaled so that
@@ -72,6 +74,7 @@
 
 mod reference;
 mod fast;
+mod seam;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -215,21 +218,8 @@ impl Td3Config {
 }
 
 /// Sizes of the networks: the policy maps `obs_dim → latent_dim`, the critics take
-/// `(s, z, i/k)`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Td3Dims {
-    pub obs_dim: usize,
-    pub latent_dim: usize,
-    /// Chunk length (1 for plain TD3).
-    pub k: usize,
-}
-
-impl Td3Dims {
-    /// Critic input width: state, latent, and the in-chunk step.
-    pub fn critic_in(&self) -> usize {
-        self.obs_dim + self.latent_dim + 1
-    }
-}
+/// `(s, z, i/k)` (every algorithm's, [`crate::algo::PolicyDims`]).
+pub use crate::algo::PolicyDims as Td3Dims;
 
 /// Errors of the TD3 module.
 #[derive(Debug, thiserror::Error)]

@@ -1,0 +1,160 @@
+//! The RL algorithms that train the latent policy: one interface, [`Algorithm`], with TD3
+//! ([`td3`]) behind it. It mirrors [`crate::repr::Representation`]: the trainer holds a
+//! `Box<dyn Algorithm>` that [`build`] made from `run.algorithm`, and never names the kind.
+//!
+//! What the trainer asks of an algorithm: one update on a batch of `(chunk, i)` samples of
+//! `D` (reported as named [`Scalar`]s and which of its steps went through or were refused,
+//! for the divergence guard); the policy section of the weights snapshot; the range hook (the
+//! adaptive constraint moved `b`); the whole state to and from bytes (checkpoints); where a
+//! non-finite parameter sits; and, for `learner export`, its networks beyond the policy.
+//!
+//! Pure: no IPC, no files, no clocks (as [`crate::repr`]).
+//!
+//! # Adding an algorithm
+//! A module under `algo/` with its config section (validated with [`crate::checks`]), an
+//! `impl Algorithm` for its state, a variant of [`AlgorithmKind`] and its line in [`build`].
+
+pub mod td3;
+
+use protocol::policy_file::NamedTensor;
+use serde::{Deserialize, Serialize};
+
+use crate::batch::TransitionBatch;
+pub use crate::scalars::Scalar;
+
+/// Which algorithm trains the policy (`run.algorithm`); orthogonal to `run.representation`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlgorithmKind {
+    /// TD3 (Fujimoto et al., 2018) in the representation's latent space, `[td3]`.
+    Td3,
+}
+
+impl AlgorithmKind {
+    /// The config's spelling, for logs and checkpoints.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Td3 => "td3",
+        }
+    }
+
+    /// What [`build`]'s errors call it.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Td3 => "TD3",
+        }
+    }
+}
+
+/// The sizes an algorithm's networks are built for: the policy maps `obs_dim → latent_dim`;
+/// the critics take `(s, z, i/k)`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PolicyDims {
+    pub obs_dim: usize,
+    pub latent_dim: usize,
+    /// Chunk length (1 on raw actions).
+    pub k: usize,
+}
+
+impl PolicyDims {
+    /// Critic input width: state, latent, and the in-chunk step.
+    pub fn critic_in(&self) -> usize {
+        self.obs_dim + self.latent_dim + 1
+    }
+}
+
+/// An algorithm's error, for the caller to wrap with its context.
+pub type AlgoError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// A step of an update the divergence guard refused (its loss or gradient was not finite, so it
+/// was not applied): the part it belongs to, as the guard counts streaks of it (`critic
+/// steps`), and why.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Refusal {
+    pub part: &'static str,
+    pub why: String,
+}
+
+/// What one update did. [`Algorithm::update`] clears and refills it, so a caller that keeps one
+/// allocates nothing per update.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct UpdateReport {
+    /// The named values of the steps that were applied (`losses/critic`, …).
+    pub scalars: Vec<Scalar>,
+    /// The parts whose steps were applied, by the guard's names (`critic steps`, `actor
+    /// steps`). Empty when nothing was applied: then the update does not count.
+    pub applied: Vec<&'static str>,
+    /// The step that was refused, if any.
+    pub refused: Option<Refusal>,
+}
+
+impl UpdateReport {
+    /// Starts a report over.
+    pub fn clear(&mut self) {
+        self.scalars.clear();
+        self.applied.clear();
+        self.refused = None;
+    }
+
+    /// Whether anything of the update was applied (so that it counts as an update).
+    pub fn counts(&self) -> bool {
+        !self.applied.is_empty()
+    }
+}
+
+/// The swappable RL algorithm (see the module docs).
+pub trait Algorithm {
+    /// A short name for logs and checkpoints (`td3`).
+    fn name(&self) -> &'static str;
+
+    /// Updates applied so far.
+    fn n_updates(&self) -> u64;
+
+    /// The policy's bound `b` in use.
+    fn range(&self) -> f32;
+
+    /// The adaptive constraint moved the range to `b` (appendix A.1).
+    fn set_range(&mut self, b: f32) -> Result<(), AlgoError>;
+
+    /// One update on `batch`, reported into `report` (cleared first). The batch is the
+    /// algorithm's to use as scratch (TD3's `actor_states = "every_step"` writes `s_{t+i}`
+    /// over `s_t`).
+    fn update(&mut self, batch: &mut TransitionBatch, report: &mut UpdateReport) -> Result<(), AlgoError>;
+
+    /// Writes the policy's parameters into the snapshot's policy section (`out`, laid out as
+    /// [`protocol::snapshot`] says for the layout's policy).
+    fn export_policy(&self, out: &mut [f32]) -> Result<(), AlgoError>;
+
+    /// The first network that holds a NaN or an infinity, by name; `None` when all are
+    /// finite. The trainer checks it before a checkpoint.
+    fn non_finite_part(&self) -> Option<&'static str>;
+
+    /// Fault injection for the divergence guard's end-to-end test: one parameter of `part`
+    /// (`critic` or `actor`) becomes NaN.
+    fn poison(&mut self, part: &str) -> Result<(), AlgoError>;
+
+    /// The whole training state as bytes (a [`crate::frame`]: versioned and checksummed).
+    fn state_to_bytes(&self) -> Result<Vec<u8>, AlgoError>;
+
+    /// Restores a state written by [`Algorithm::state_to_bytes`] of an algorithm built with
+    /// the same config and sizes; a damaged, foreign or mismatched state is an error and
+    /// changes nothing.
+    fn load_state(&mut self, bytes: &[u8]) -> Result<(), AlgoError>;
+
+    /// The networks beyond the policy (TD3: both critics), as named tensors for `learner
+    /// export --critics`, and what their input is (`obs,z,i/k`).
+    fn extra_tensors(&self) -> (Vec<NamedTensor>, &'static str);
+}
+
+/// Builds the algorithm `kind` names, with networks for `dims`, the range `b` and `seed`.
+pub fn build(
+    kind: AlgorithmKind,
+    td3: &td3::Td3Config,
+    dims: PolicyDims,
+    b: f32,
+    seed: u64,
+) -> Result<Box<dyn Algorithm + Send>, AlgoError> {
+    Ok(match kind {
+        AlgorithmKind::Td3 => Box::new(td3::Td3State::new(td3.clone(), dims, b, seed)?),
+    })
+}

@@ -1,0 +1,121 @@
+//! TD3 on the [`Algorithm`] seam: what the trainer, the checkpoints and the export see of it.
+
+use protocol::policy_file::NamedTensor;
+
+use super::{ActorStates, Td3State, update};
+use crate::algo::{AlgoError, Algorithm, Refusal, Scalar, UpdateReport};
+use crate::batch::TransitionBatch;
+
+/// The divergence guard's names for TD3's two steps.
+const CRITIC: &str = "critic steps";
+const ACTOR: &str = "actor steps";
+
+impl Algorithm for Td3State {
+    fn name(&self) -> &'static str {
+        "td3"
+    }
+
+    fn n_updates(&self) -> u64 {
+        Td3State::n_updates(self)
+    }
+
+    fn range(&self) -> f32 {
+        Td3State::range(self)
+    }
+
+    fn set_range(&mut self, b: f32) -> Result<(), AlgoError> {
+        Ok(Td3State::set_range(self, b)?)
+    }
+
+    fn update(&mut self, batch: &mut TransitionBatch, report: &mut UpdateReport) -> Result<(), AlgoError> {
+        report.clear();
+        if self.config().actor_states == ActorStates::EveryStep {
+            // DynE's actor update: at every sampled state, as if a chunk started there.
+            let TransitionBatch { s_t, s_i, .. } = batch;
+            if s_t.len() == s_i.len() {
+                s_t.copy_from_slice(s_i);
+            }
+        }
+        let m = update(self, batch)?;
+        match m.refused {
+            // Nothing of this update was applied.
+            Some(r) if r.critic() => {
+                report.refused = Some(Refusal { part: CRITIC, why: r.to_string() });
+                return Ok(());
+            }
+            Some(r) => report.refused = Some(Refusal { part: ACTOR, why: r.to_string() }),
+            None => {}
+        }
+        report.applied.push(CRITIC);
+        report.scalars.push(Scalar { key: "losses/critic", tag: "losses/qf_loss", value: m.critic_loss });
+        report.scalars.push(Scalar { key: "losses/q1_mean", tag: "losses/qf1_values", value: m.q1_mean });
+        if let (Some(actor_loss), None) = (m.actor_loss, m.refused) {
+            report.applied.push(ACTOR);
+            report.scalars.push(Scalar { key: "losses/actor", tag: "losses/actor_loss", value: actor_loss });
+        }
+        Ok(())
+    }
+
+    fn export_policy(&self, out: &mut [f32]) -> Result<(), AlgoError> {
+        let policy = self.policy_flat();
+        if out.len() != policy.params.len() {
+            return Err(format!(
+                "the snapshot's policy section holds {} values, TD3's policy has {}",
+                out.len(),
+                policy.params.len()
+            )
+            .into());
+        }
+        out.copy_from_slice(&policy.params);
+        Ok(())
+    }
+
+    fn non_finite_part(&self) -> Option<&'static str> {
+        Td3State::non_finite_part(self)
+    }
+
+    fn poison(&mut self, part: &str) -> Result<(), AlgoError> {
+        let actor = match part {
+            "actor" => true,
+            "critic" => false,
+            other => return Err(format!("TD3 has no part {other:?} to poison (critic, actor)").into()),
+        };
+        Ok(Td3State::poison(self, actor)?)
+    }
+
+    fn state_to_bytes(&self) -> Result<Vec<u8>, AlgoError> {
+        Ok(self.to_bytes()?)
+    }
+
+    fn load_state(&mut self, bytes: &[u8]) -> Result<(), AlgoError> {
+        let state = Td3State::from_bytes(bytes)?;
+        if state.config() != self.config() {
+            return Err(format!(
+                "the TD3 state's config differs from this run's: {:?} vs {:?}",
+                state.config(),
+                self.config()
+            )
+            .into());
+        }
+        if state.dims() != self.dims() {
+            return Err(format!("the TD3 state's sizes differ from this run's: {:?} vs {:?}", state.dims(), self.dims()).into());
+        }
+        *self = state;
+        Ok(())
+    }
+
+    fn extra_tensors(&self) -> (Vec<NamedTensor>, &'static str) {
+        let mut out = Vec::new();
+        for c in 0..2 {
+            let flat = self.critic_flat(c);
+            for l in 0..flat.n_layers() {
+                let (w, b) = flat.layer(l);
+                let (d_in, d_out) = (flat.dims[l], flat.dims[l + 1]);
+                let name = format!("critic{}.{l}", c + 1);
+                out.push(NamedTensor { name: format!("{name}.weight"), shape: vec![d_in, d_out], values: w.to_vec() });
+                out.push(NamedTensor { name: format!("{name}.bias"), shape: vec![d_out], values: b.to_vec() });
+            }
+        }
+        (out, "obs,z,i/k")
+    }
+}
