@@ -401,22 +401,32 @@ impl LearnerConfig {
     pub fn from_toml(text: &str, overrides: &[String], origin: &Path) -> Result<Self, ConfigError> {
         let parse_error =
             |message: String| ConfigError::Parse { path: origin.to_path_buf(), message };
-        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-            parse_error(e.to_string().trim_end().replace('\n', " "))
-        })?;
+        // TOML's own message, with its line and caret (several lines).
+        let mut table: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| parse_error(format!("\n{}", e.to_string().trim_end())))?;
         for arg in overrides {
             apply_override(&mut table, arg)?;
         }
+        // A field an override set is blamed on that `--set` (the last one that set it).
+        let blamed = |field: &str| {
+            overrides.iter().rev().find(|arg| arg.split_once('=').is_some_and(|(key, _)| key.trim() == field))
+        };
         let merged = toml::to_string(&table).expect("a parsed TOML table serialises");
         let de = toml::Deserializer::parse(&merged)
             .map_err(|e| parse_error(e.message().to_string()))?;
         let config: Self = serde_path_to_error::deserialize(de).map_err(|e| {
             let field = e.path().to_string();
-            parse_error(format!("field `{field}`: {}", e.into_inner().message()))
+            let message = e.into_inner().message().to_string();
+            match blamed(&field) {
+                Some(arg) => ConfigError::Override { arg: arg.clone(), reason: format!("field `{field}`: {message}") },
+                None => parse_error(format!("field `{field}`: {message}")),
+            }
         })?;
-        config
-            .validate()
-            .map_err(|source| ConfigError::Invalid { path: origin.to_path_buf(), source })?;
+        config.validate().map_err(|source| match blamed(&source.field) {
+            Some(arg) => ConfigError::Override { arg: arg.clone(), reason: source.to_string() },
+            None => ConfigError::Invalid { path: origin.to_path_buf(), source },
+        })?;
         Ok(config)
     }
 
@@ -688,6 +698,21 @@ mod tests {
         assert!(err.contains("schedule.eval_episodes") && err.contains("1..=1000") && err.contains("found 0"), "{err}");
         let err = chain(parse(MINIMAL, &["run.name=\"Has Spaces\""]).unwrap_err());
         assert!(err.contains("run.name"), "{err}");
+    }
+
+    #[test]
+    fn an_override_is_blamed_on_its_set_and_a_toml_error_keeps_its_caret() {
+        let err = parse(MINIMAL, &["td3.hiden=3"]).unwrap_err().to_string();
+        assert!(err.starts_with("override `td3.hiden=3`") && err.contains("unknown field `hiden`"), "{err}");
+        assert!(!err.contains("test.toml"), "{err}");
+        let err = parse(MINIMAL, &["td3.batch_size=0"]).unwrap_err().to_string();
+        assert!(err.starts_with("override `td3.batch_size=0`") && err.contains("td3.batch_size"), "{err}");
+        // A field the file got wrong stays the file's, whatever else was overridden.
+        let err = chain(parse("[run]\nenv = \"pusher\"\n[td3]\nbatch_size = 0\n", &["run.seed=4"]).unwrap_err());
+        assert!(err.contains("test.toml") && err.contains("td3.batch_size"), "{err}");
+        let err = parse("[run]\nenv = \"pusher\"\nseed = = 3\n", &[]).unwrap_err().to_string();
+        assert!(err.contains("line 3") && err.contains("seed = = 3") && err.contains('^'), "{err}");
+        assert!(err.lines().count() >= 4, "TOML's message keeps its lines: {err}");
     }
 
     #[test]

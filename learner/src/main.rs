@@ -201,6 +201,17 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         None => {}
     }
+    if let Some(dir) = &args.resume {
+        if !dir.is_dir() {
+            anyhow::bail!("--resume {}: no such folder (pass the run folder, runs/<run.name> by default)", dir.display());
+        }
+        if args.config.is_none() && !dir.join("config.toml").is_file() {
+            anyhow::bail!(
+                "--resume {}: not a run folder (no config.toml in it): nothing to resume; start a new run with --config FILE",
+                dir.display()
+            );
+        }
+    }
     let config_path = match (&args.config, &args.resume) {
         (Some(path), _) => path.clone(),
         (None, Some(dir)) => dir.join("config.toml"),

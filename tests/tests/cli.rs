@@ -337,3 +337,37 @@ fn logs_carry_colour_only_on_a_terminal_and_never_with_no_color() {
     let plain = on_terminal(Some("1"));
     assert!(plain.contains("INFO") && !plain.contains(ESC), "NO_COLOR=1 still coloured: {plain:?}");
 }
+
+/// Issue 35's errors that pointed the wrong way, each now naming its cause: folders that are no
+/// run for `eval`, `export` and `--resume`, a bad `--set` blamed on that `--set`, TOML's message
+/// with its caret; and a refused `--resume` leaves nothing in the folder.
+#[test]
+fn learner_errors_name_their_cause_and_a_refused_resume_leaves_nothing() {
+    let dir = Scratch::new("causes");
+    std::fs::create_dir_all(dir.path().join("notarun")).unwrap();
+    let only_error = |out: &std::process::Output| {
+        assert_eq!(out.status.code(), Some(2), "{}", stderr(out));
+        stderr(out)
+    };
+    for args in [&["eval", "notarun"][..], &["export", "notarun", "-o", "p.safetensors"]] {
+        let err = only_error(&run_in(dir.path(), "learner", args));
+        assert!(err.contains("notarun is not a run folder"), "{args:?}: {err}");
+        assert!(!err.contains("interval_env_steps"), "{args:?} names a field that does not exist: {err}");
+    }
+    let err = only_error(&run_in(dir.path(), "learner", &["--resume", "nowhere"]));
+    assert!(err.contains("--resume nowhere: no such folder") && !err.contains("bad config"), "{err}");
+    let err = only_error(&run_in(dir.path(), "learner", &["--resume", "notarun"]));
+    assert!(err.contains("--resume notarun: not a run folder") && !err.contains("bad config"), "{err}");
+    let config = dir.write("good.toml", GOOD);
+    let err = only_error(&run_in(dir.path(), "learner", &["--resume", "notarun", "--config", config.to_str().unwrap()]));
+    assert!(err.contains("nothing to resume in notarun") && err.contains("metrics.jsonl"), "{err}");
+    let left: Vec<_> = std::fs::read_dir(dir.path().join("notarun")).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert!(left.is_empty(), "a refused --resume left {left:?} behind");
+
+    let err = only_error(&run_in(dir.path(), "learner", &["--config", config.to_str().unwrap(), "--set", "td3.hiden=3", "--check"]));
+    assert!(err.contains("override `td3.hiden=3`") && err.contains("hiden") && !err.contains("good.toml"), "{err}");
+    let bad = dir.write("syntax.toml", &GOOD.replace("seed = 3", "seed = = 3"));
+    let err = only_error(&run_in(dir.path(), "learner", &["--config", bad.to_str().unwrap(), "--check"]));
+    assert!(err.contains("syntax.toml") && err.contains("line 5") && err.contains("seed = = 3"), "{err}");
+    assert!(err.lines().any(|l| l.trim_start().starts_with('|') && l.contains('^')), "the caret on its own line: {err}");
+}

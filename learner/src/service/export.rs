@@ -26,6 +26,12 @@ pub fn find_checkpoint(run_dir: &Path, checkpoint: Option<&Path>) -> anyhow::Res
     if !run_dir.is_dir() {
         bail!("no run folder at {}", run_dir.display());
     }
+    if !["config.toml", "metrics.jsonl", "checkpoints"].iter().any(|f| run_dir.join(f).exists()) {
+        bail!(
+            "{} is not a run folder (it has no config.toml, metrics.jsonl or checkpoints/): pass the folder a run wrote, runs/<run.name> by default, or a checkpoint file with --checkpoint",
+            run_dir.display()
+        );
+    }
     let dir = CheckpointDir::new(run_dir, 1);
     let outcome = dir
         .load_latest()
@@ -33,7 +39,10 @@ pub fn find_checkpoint(run_dir: &Path, checkpoint: Option<&Path>) -> anyhow::Res
     match outcome.found {
         Some(found) => Ok(found),
         None if outcome.refused.is_empty() => {
-            bail!("the run in {} has no checkpoint yet (checkpoint.interval_env_steps sets how often one is written)", run_dir.display())
+            bail!(
+                "the run in {} has no checkpoint yet: a run writes one when stage 1's collection ends, every checkpoint.interval_updates updates and at its end",
+                run_dir.display()
+            )
         }
         None => bail!(
             "no checkpoint of the run in {} reads back whole; the newest refusal: {}",

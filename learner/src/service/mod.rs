@@ -73,8 +73,8 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
     let env = config.env_spec().context("unknown task")?;
     // One learner per run folder: taken before anything in it is read or written, so a second
     // learner (or a resume of a live run) is refused at once and touches nothing.
-    let _run_lock = if resume && !run_dir.is_dir() {
-        None // resume_point says there is no run
+    let _run_lock = if resume && !run_dir.join("metrics.jsonl").is_file() && !run_dir.join("learner.lock").exists() {
+        None // resume_point says there is no run, and the refusal leaves nothing behind
     } else {
         std::fs::create_dir_all(&run_dir)
             .with_context(|| format!("cannot create the run folder {}", run_dir.display()))?;
