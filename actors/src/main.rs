@@ -118,7 +118,7 @@ struct Cli {
     #[arg(long, value_name = "SIGMA")]
     expl_noise: Option<f32>,
 
-    /// What σ_expl is relative to: `b`, the latent bound (ACR.md), or `one`, absolute in the
+    /// What σ_expl is relative to: `b`, the latent bound (docs/acr.md), or `one`, absolute in the
     /// policy's (standardised) coordinates (streaming mode).
     #[arg(long, value_name = "UNIT")]
     expl_noise_unit: Option<protocol::snapshot::NoiseUnit>,

@@ -1,7 +1,7 @@
 //! Chunk transitions, actor → learner: one message per executed action chunk.
 //!
 //! A message is a fixed [`ChunkHeader`] (the iceoryx2 user header) and an `[f32]` payload whose
-//! layout is fixed by [`Dims`], in this order (ACR.md "Storage"):
+//! layout is fixed by [`Dims`], in this order (docs/acr.md "Storage"):
 //!
 //! | part | entries | shape |
 //! |---|---|---|

@@ -571,7 +571,7 @@ pub fn squash_to_bounds(x: &mut [f32], low: &[f32], high: &[f32]) {
 }
 
 /// What the exploration noise's std (and the learner's target smoothing noise) is relative
-/// to: the policy's bound `b` (ACR.md) or one (absolute in the policy's coordinates; for ACR's
+/// to: the policy's bound `b` (docs/acr.md) or one (absolute in the policy's coordinates; for ACR's
 /// standardised `z`, the latent's std). The learner's `td3.noise_unit`, the actor's
 /// `--expl-noise-unit`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -3,7 +3,7 @@
 //! Everything the learner needs to know about a task (the sizes it builds its networks from,
 //! the action bounds, the time limit) is static, so it lives here, where both sides of the
 //! protocol can read it and the learner does not link MuJoCo. The numbers are the facts
-//! sheet's (`shared/specs/ENVIRONMENTS.md`). `actors` builds the runnable envs from this table
+//! sheet's (`docs/environments.md`). `actors` builds the runnable envs from this table
 //! (its `envs::spec`, `EnvSpec` and `TASK_NAMES` are these) and checks each row against the
 //! compiled MJCF model: the actuator count, `ctrlrange` and `timestep` whenever an env is built,
 //! the observation size too in `actors/tests/dimensions.rs`.

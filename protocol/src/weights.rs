@@ -31,7 +31,7 @@ pub struct WeightsHeader {
     pub layout_id: u64,
     /// The number of floats in the slice (repeated here so that a truncated slice is caught).
     pub payload_len: u64,
-    /// The latent action bound `b` (policy output `b · tanh(·)`, ACR.md stage 2).
+    /// The latent action bound `b` (policy output `b · tanh(·)`, docs/acr.md stage 2).
     pub b: f32,
     /// Zero; room for a later field without changing the size.
     pub reserved: u32,

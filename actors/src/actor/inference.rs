@@ -1,5 +1,5 @@
 //! Batched, allocation-free inference over one weights snapshot: the latent policy, the
-//! exploration noise, the adaptive range and the decoder (ACR.md "Stage 2", acting).
+//! exploration noise, the adaptive range and the decoder (docs/acr.md "Stage 2", acting).
 //!
 //! At a chunk boundary, for the `n` envs of an actor at once:
 //! 1. `z = b · tanh(π_ω(s))`                        // [n, latent_dim]
@@ -39,8 +39,8 @@ use rand_chacha::ChaCha8Rng;
 /// One draw of N(0, 1) by the Box–Muller transform (the shared one in `protocol::draws`).
 pub use protocol::draws::standard_normal;
 
-/// Exploration (ACR.md stage 2): `z ← clip(z + ε, −b, b)` with `ε ~ N(0, std²)`, one draw per
-/// latent dimension, in order; `std = σ_expl · b` (`--expl-noise-unit b`, ACR.md) or `σ_expl`
+/// Exploration (docs/acr.md stage 2): `z ← clip(z + ε, −b, b)` with `ε ~ N(0, std²)`, one draw per
+/// latent dimension, in order; `std = σ_expl · b` (`--expl-noise-unit b`, docs/acr.md) or `σ_expl`
 /// (`one`), see [`protocol::snapshot::NoiseUnit`]. // z: [latent_dim]
 pub fn explore(z: &mut [f32], b: f32, std: f32, rng: &mut ChaCha8Rng) {
     for v in z.iter_mut() {

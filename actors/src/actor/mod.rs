@@ -128,7 +128,7 @@ pub fn parse_widths(text: &str) -> Result<Vec<usize>, String> {
     }
 }
 
-/// The chunk length `k` the learner uses by default for a task (ACR.md: 4, 8 on Thrower).
+/// The chunk length `k` the learner uses by default for a task (docs/acr.md: 4, 8 on Thrower).
 pub fn default_k(env: &str) -> usize {
     if env == "thrower" { 8 } else { 4 }
 }
@@ -150,7 +150,7 @@ pub struct ActorOptions {
     pub decoder_hidden: Vec<usize>,
     /// `σ_expl`, in units of `expl_noise_unit`.
     pub expl_noise: f32,
-    /// What `σ_expl` is relative to: `b` (ACR.md) or one.
+    /// What `σ_expl` is relative to: `b` (docs/acr.md) or one.
     pub expl_noise_unit: NoiseUnit,
     /// Stage 1's random chunks are shrunk towards the action box's centre by a per-chunk factor
     /// log-uniform in `[random_scale_min, 1]`; 1 (the default): the uniform random policy.

@@ -1,7 +1,7 @@
 //! The nine MuJoCo tasks of the paper behind one small gymnasium-style interface.
 //!
 //! Three families, written for this project from the facts sheet
-//! (`shared/specs/ENVIRONMENTS.md`) with our own MJCF files in `actors/models/`:
+//! (`docs/environments.md`) with our own MJCF files in `actors/models/`:
 //! - [`reacher`]: the DynE 2-DoF arms in a vertical plane (`reacher-vertical`, `reacher-turn`,
 //!   `reacher-push`); RK4, dt 0.01 × 2, 100 steps.
 //! - [`arm`]: the gym-v2 7-DoF arms (`pusher`, `striker`, `thrower`); Euler, dt 0.01 × 5,

@@ -108,7 +108,7 @@ pub struct Td3Config {
     /// Std of the Gaussian exploration noise at acting time, in units of `td3.noise_unit`
     /// (TD3: 0.1).
     pub exploration_noise: f32,
-    /// What the three noise scales above are relative to: `b` (the default, ACR.md: the
+    /// What the three noise scales above are relative to: `b` (the default, docs/acr.md: the
     /// policy's bound, so TD3's numbers mean what they mean on a `[-1, 1]` action box) or `one`
     /// (absolute in the policy's coordinates: for ACR, whose `z` is standardised, in units of
     /// the latent's std, however far `b` reaches beyond the data). Plain TD3 (`b = 1`): the same.
@@ -705,7 +705,7 @@ pub fn update(state: &mut Td3State, batch: &TransitionBatch) -> Result<Td3Metric
     let b = state.b;
     let cfg = &state.config;
 
-    // Target policy smoothing noise: ε̃ = clip(N(0, (0.2 u)²), −0.5 u, 0.5 u), u = b (ACR.md)
+    // Target policy smoothing noise: ε̃ = clip(N(0, (0.2 u)²), −0.5 u, 0.5 u), u = b (docs/acr.md)
     // or 1 (`td3.noise_unit`), or b / k (`td3.smoothing_unit`).  [n, latent_dim]
     state.noise.resize(n * latent_dim, 0.0);
     let unit = cfg.smoothing_unit.scale(b, k, cfg.noise_unit);
