@@ -28,6 +28,13 @@
 //! - [`terminal`]: whether the binaries' logs may carry colour (a terminal, no `NO_COLOR`).
 //! - [`draws`]: the standard-normal draws (Box–Muller) every random stream of the actors and
 //!   the learner uses, one function per stream kind.
+//! - [`describe`]: the run description a hand-started actor reads to join a run (the task, the
+//!   snapshot layout, the acting settings).
+//! - [`policy_file`]: the exported policy, a weights snapshot as a safetensors file
+//!   (`learner export` writes it; `actor --policy` and the Python module read it).
+//! - [`error`]: [`ProtocolError`], the errors of this crate.
+//! - [`signals`]: SIGINT and SIGTERM as a flag, for the actor's and the bridge's loops.
+//! - `wake` (private): blocking waits and node liveness, shared by both endpoints.
 //!
 //! Both endpoints are `!Send`: iceoryx2's `ipc` service is single-threaded, so create each
 //! endpoint in the thread that uses it (and hand data to other threads by value).
