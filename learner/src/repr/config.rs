@@ -132,7 +132,7 @@ pub struct AcrConfig {
     /// model loss flows into `φ`, no stop-gradient), the structure of a conditional VAE.
     pub acb_loss: bool,
     /// `true`: the model loss (`P̂`, `R̂` prediction) also flows into `φ`, beside Eq. 2, instead
-    /// of the stop-gradient of algorithm 1. Not in the paper; see `acr.rs` for why it exists.
+    /// of the stop-gradient of algorithm 1. Not in the paper; see `repr/acr/mod.rs` for why it exists.
     pub encoder_prediction_loss: bool,
     /// `false`: ablation "w/o periodic update": the representation is frozen after stage 1.
     pub periodic_update: bool,

@@ -54,7 +54,7 @@ use rand::RngCore;
 use serde::{Deserialize, Serialize};
 
 use super::adam::FusedAdam;
-use super::acr::{LoadParams, collect_params};
+use super::state::{LoadParams, collect_params};
 use super::range::LatentRange;
 use super::{
     ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_batch, check_env,

@@ -18,7 +18,8 @@
 //! - [`models`]: `P̂` and `R̂`, used to estimate the bisimulation distance.
 //! - [`decoder`]: `D_ψ`, the one-sided inverse, squashed into the action bounds.
 //! - [`range`]: the adaptive range `(μ, σ, b)`.
-//! - [`acr`]: the losses (Eq. 2–4), stage-1 pre-training, the periodic update.
+//! - [`acr`]: the losses (Eq. 2–4), stage-1 pre-training, the periodic update; `acr/state.rs`
+//!   its training state as bytes.
 //! - `reference` and `fast` (private): the encoder + model step twice, burn's autodiff (the
 //!   reference) and the plain-Rust forward and hand-written backward (the default), held to
 //!   each other by `learner/tests/repr_fast.rs`; `draws`: the random draws both take.
@@ -28,7 +29,8 @@
 //! - [`synthetic`]: a synthetic chunk MDP whose reward ignores the chunk, and the effect
 //!   fidelity of a representation on it (what its objective keeps of a chunk's effect).
 //! - `state`: what the states of [`Representation::state_to_bytes`] share (checkpoints;
-//!   each is a [`crate::frame`]).
+//!   each is a [`crate::frame`]): the error of a state that does not fit, and a burn module's
+//!   parameters out and back in visit order.
 
 pub mod acr;
 pub mod adam;
