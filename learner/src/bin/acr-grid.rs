@@ -347,16 +347,31 @@ fn run(cli: Cli) -> Result<(), Failure> {
             Ok(())
         }
         Cmd::Plot { runs, output, metric, title } => {
-            let mut curves = Vec::new();
+            let mut read = Vec::new();
             for dir in &runs {
                 let lines = cell::read_metrics(&dir.join("metrics.jsonl"))
                     .with_context(|| format!("{} is not a run folder", dir.display()))?;
-                let points = cell::series(&lines, &metric);
+                read.push((dir, lines));
+            }
+            // A name no run has is a typo, not an empty figure.
+            let known: std::collections::BTreeSet<String> = read.iter().flat_map(|(_, lines)| cell::numeric_fields(lines)).collect();
+            if !known.contains(&metric) {
+                let names: Vec<&str> = known.iter().map(String::as_str).collect();
+                return Err(anyhow::anyhow!(
+                    "--metric {metric}: no line of these runs' metrics.jsonl has it; the fields they have: {}",
+                    names.join(", ")
+                )
+                .into());
+            }
+            let mut curves = Vec::new();
+            for (dir, lines) in &read {
+                let dir: &PathBuf = dir;
+                let points = cell::series(lines, &metric);
                 if points.is_empty() {
                     eprintln!("acr-grid: {} has no `{metric}` values yet", dir.display());
                 }
                 let auc = if metric == "eval_return" {
-                    let evals = cell::Timeline::from_lines(&lines).evals;
+                    let evals = cell::Timeline::from_lines(lines).evals;
                     stats::auc(&evals).map(|a| format!(", AUC {a:.2}")).unwrap_or_default()
                 } else {
                     String::new()

@@ -154,6 +154,18 @@ impl Timeline {
     }
 }
 
+/// The fields of `lines` that [`series`] can draw: every top-level field with a number in some
+/// line (`env_steps`, `losses/critic`, …), `eval_return` among them when an evaluation finished.
+pub fn numeric_fields(lines: &[Value]) -> std::collections::BTreeSet<String> {
+    let mut names = std::collections::BTreeSet::new();
+    for line in lines {
+        if let Some(o) = line.as_object() {
+            names.extend(o.iter().filter(|(_, v)| v.is_number()).map(|(k, _)| k.clone()));
+        }
+    }
+    names
+}
+
 /// The `(env_steps, value, std)` points of metrics field `field` over a run's surviving history
 /// (the same rule as [`Timeline::from_lines`]); `std` is `eval_return_std` for `eval_return`,
 /// NaN otherwise.
