@@ -356,3 +356,36 @@ fn dyne_td3_runs_both_stages_with_two_actors() {
     let evals = summary["eval_returns"].as_array().unwrap();
     assert!(evals.len() >= 2 && evals.iter().all(|r| r.as_f64().unwrap().is_finite()), "{summary}");
 }
+
+/// A learner whose actors have not joined says so (issue 35: silence looked like a hang), and
+/// how to start one when it starts none itself.
+#[test]
+fn a_learner_waiting_for_its_actors_says_so() {
+    let dir = Scratch::new("e2e-waiting");
+    let name = unique_name("e2e-wait");
+    let config = dir.write("run.toml", &tiny_config(&name, "acr").replace("processes = 2", "processes = 0"));
+    let run_dir = dir.path().join("run");
+    let log_path = dir.path().join("learner.log");
+    let child = std::process::Command::new(acr_tests::bin("learner"))
+        .args(["--config", config.to_str().unwrap(), "--run-dir", run_dir.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&log_path).unwrap())
+        .spawn()
+        .expect("the learner starts");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(90);
+    let log = loop {
+        let log = std::fs::read_to_string(&log_path).unwrap_or_default();
+        if log.contains("waiting for actors (0 joined") || std::time::Instant::now() > deadline {
+            break log;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    // SAFETY: kill(2) on the child we started and have not reaped.
+    unsafe { kill(child.id() as i32, 2) };
+    let mut child = child;
+    let status = child.wait().unwrap();
+    assert!(log.contains("waiting for actors (0 joined"), "no waiting notice within 90 s:\n{log}");
+    assert!(log.contains(&format!("--run-id {name}")) && log.contains("actors.processes = 0"), "{log}");
+    assert!(status.success(), "{status:?}\n{}", std::fs::read_to_string(&log_path).unwrap_or_default());
+    assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
+}

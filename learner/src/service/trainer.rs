@@ -634,11 +634,15 @@ impl Loop {
         self.control(Phase::Random, false, false);
         let wanted = self.t.cfg.schedule.random_chunks as usize;
         tracing::info!(chunks = wanted, have = self.t.d_r.len(), "stage 1: collecting random chunks into D_r");
+        let mut waiting = WaitingNotice::new();
         while self.t.d_r.len() < wanted {
             if self.stopped() {
                 return Ok(false);
             }
             self.wait_for_event(Duration::from_millis(100))?;
+            if self.env_steps == 0 {
+                waiting.maybe_say(self.io.counters.actors_alive.load(Ordering::Relaxed), self.t.cfg.actors.processes, &self.t.cfg.run.name);
+            }
             self.maybe_emit_line();
         }
         self.control(Phase::Random, true, false);
@@ -681,11 +685,14 @@ impl Loop {
         let gamma = self.t.cfg.acr.gamma;
         let d_r = &self.t.d_r;
         let stop = &self.io.stop;
-        // Pre-training runs for minutes; asking the sampler is how a Ctrl-C reaches it.
+        let mut progress = PretrainProgress::new(started);
+        // Pre-training runs for minutes; asking the sampler is how a Ctrl-C reaches it, and how
+        // its progress is told (a line every few seconds: batches drawn so far and their rate).
         let mut sampler = |n: usize, rng: &mut dyn rand::RngCore| {
             if stop.load(Ordering::Relaxed) {
                 return None;
             }
+            progress.drawn();
             let mut batch = ChunkBatch::default();
             d_r.sample_chunks(n, gamma, rng, &mut batch)
                 .expect("D_r holds full chunks (checked above)");
@@ -1098,6 +1105,60 @@ impl Loop {
         };
         self.last_line = (now, self.env_steps, self.updates);
         let _ = self.io.metrics.send(line);
+    }
+}
+
+/// Says, every [`WaitingNotice::EVERY`], that the run waits for its actors while none has sent
+/// a chunk: how many of the expected ones joined, or how to start one by hand.
+struct WaitingNotice {
+    since: Instant,
+    last: Instant,
+}
+
+impl WaitingNotice {
+    const EVERY: Duration = Duration::from_secs(5);
+
+    fn new() -> Self {
+        let now = Instant::now();
+        Self { since: now, last: now }
+    }
+
+    fn maybe_say(&mut self, alive: u64, expected: u32, run: &str) {
+        if self.last.elapsed() < Self::EVERY {
+            return;
+        }
+        self.last = Instant::now();
+        let waited = self.since.elapsed().as_secs();
+        if expected == 0 {
+            tracing::info!("waiting for actors ({alive} joined, {waited} s): this run starts none (actors.processes = 0); start them by hand, e.g. `actor --env <task> -n 1 --run-id {run}`");
+        } else {
+            tracing::info!("waiting for actors ({alive}/{expected} joined, {waited} s)");
+        }
+    }
+}
+
+/// Pre-training's progress, told from the batches it draws (the representation is pure and
+/// reports nothing while it trains): a line every [`PretrainProgress::EVERY`].
+struct PretrainProgress {
+    started: Instant,
+    last: Instant,
+    batches: u64,
+}
+
+impl PretrainProgress {
+    const EVERY: Duration = Duration::from_secs(5);
+
+    fn new(started: Instant) -> Self {
+        Self { started, last: started, batches: 0 }
+    }
+
+    fn drawn(&mut self) {
+        self.batches += 1;
+        if self.last.elapsed() >= Self::EVERY {
+            self.last = Instant::now();
+            let s = self.started.elapsed().as_secs_f64();
+            tracing::info!("stage 1: pre-training the representation: {} batches in {s:.0} s ({:.0}/s)", self.batches, self.batches as f64 / s);
+        }
     }
 }
 
