@@ -196,10 +196,22 @@ pub fn read_run_description(run_id: &RunId, timeout: Duration) -> Result<RunDesc
         .map_err(|e| format!("cannot create an iceoryx2 node: {e:?}"))?;
     let service_name = names::service_name(&names.describe).map_err(|e| e.to_string())?;
     let wait = Duration::from_millis(20);
+    let (start, mut noticed) = (Instant::now(), Instant::now());
     let service = loop {
         match node.service_builder(&service_name).publish_subscribe::<[u8]>().open() {
             Ok(s) => break s,
-            Err(_) if Instant::now() < deadline => std::thread::sleep(wait),
+            Err(_) if Instant::now() < deadline => {
+                // Said every few seconds, so that the wait does not read as a hang.
+                if noticed.elapsed() >= Duration::from_secs(5) {
+                    noticed = Instant::now();
+                    tracing::info!(
+                        "waiting for the learner of run {run_id} ({:.0} s of {:.0} s)",
+                        start.elapsed().as_secs_f64(),
+                        timeout.as_secs_f64()
+                    );
+                }
+                std::thread::sleep(wait)
+            }
             Err(e) => {
                 return Err(format!(
                     "no learner of run `{run_id}` answered within {:.0} s ({e:?}): start it first (its run.name is the run id), or pass --run-id",

@@ -25,9 +25,12 @@ use crate::validate::{MessageKind, RejectionCounts};
 use crate::wake::{self, Svc};
 use crate::weights::{WeightsHeader, WeightsSpec, validate_weights};
 
+/// How often [`open_with_retry`] says it is still waiting.
+const WAIT_NOTICE_EVERY: Duration = Duration::from_secs(5);
+
 /// Retries `open` every 20 ms while it fails because the service does not exist yet
-/// (`does_not_exist`), for at most `timeout` (a zero timeout tries once); any other failure is
-/// returned at once.
+/// (`does_not_exist`), for at most `timeout` (a zero timeout tries once), saying every
+/// [`WAIT_NOTICE_EVERY`] that it waits; any other failure is returned at once.
 pub(crate) fn open_with_retry<T, E: core::fmt::Debug>(
     service: &str,
     run_id: &RunId,
@@ -36,10 +39,21 @@ pub(crate) fn open_with_retry<T, E: core::fmt::Debug>(
     does_not_exist: impl Fn(&E) -> bool,
 ) -> Result<T, ProtocolError> {
     let start = Instant::now();
+    let mut noticed = start;
     loop {
         match open() {
             Ok(port_factory) => return Ok(port_factory),
             Err(e) if does_not_exist(&e) => {
+                // A wait of more than a moment is said, every few seconds, so that it does not
+                // read as a hang.
+                if noticed.elapsed() >= WAIT_NOTICE_EVERY {
+                    noticed = Instant::now();
+                    tracing::info!(
+                        "waiting for the learner of run {run_id} ({:.0} s of {:.0} s)",
+                        start.elapsed().as_secs_f64(),
+                        timeout.as_secs_f64()
+                    );
+                }
                 if start.elapsed() >= timeout {
                     return Err(ProtocolError::ServiceMissing {
                         service: service.to_string(),

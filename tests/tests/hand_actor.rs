@@ -73,6 +73,12 @@ fn a_hand_started_actor_joins_with_its_task_alone() {
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains(&format!("no learner of run `{other}` answered within 1 s")), "{}", stderr(&out));
     assert!(shm_files_of(&other).is_empty(), "left behind: {:?}", shm_files_of(&other));
+    // A longer wait is said while it lasts (every 5 s), so that it does not read as a hang.
+    let out = run_in(dir.path(), "actor", &["--env", "pusher", "-n", "1", "--run-id", &other, "--connect-timeout-s", "7"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(err.lines().any(|l| l.contains(&format!("waiting for the learner of run {other} (")) && l.contains(" s of 7 s)")), "{err}");
+    assert!(shm_files_of(&other).is_empty(), "left behind: {:?}", shm_files_of(&other));
 }
 
 #[test]
