@@ -14,7 +14,9 @@
 //! One thread: burn-flex is built without its `rayon` feature here (the workspace enables only
 //! `std`, `flex`, `autodiff`, `optim`), so its matmuls run on the calling thread, and the
 //! plain-Rust kernels never spawn; the bench prints the process's OS thread count at the end
-//! as a check. One line more: the divergence guard's gradient scans (`guard_ms`), alone.
+//! as a check. One line more: the divergence guard's gradient scans (`guard_ms`), alone; and
+//! the algorithm seam's cost (`seam_over_direct_b100`: the update through `Box<dyn Algorithm>`
+//! over the direct call, alternating in one process).
 
 use std::time::Instant;
 
@@ -284,6 +286,47 @@ fn time_update(
     (median(wall), median(cpu))
 }
 
+/// The algorithm seam's cost: the same update called directly (`td3::update`) and through
+/// `Box<dyn Algorithm>` with its reused `UpdateReport` (what the trainer calls), from the same
+/// seed on the same batches, alternating 20 updates a turn for 40 turns; the median on-CPU time
+/// per update of each (wall time where the kernel gives no thread time) and their ratio.
+fn seam_ratio(n: usize, buf: &ChunkReplay, rng: &mut ChaCha8Rng) -> (f64, f64, f64) {
+    let config = Td3Config { batch_size: n, ..Td3Config::default() };
+    let dims = Td3Dims { obs_dim: OBS, latent_dim: LATENT, k: K };
+    let mut direct = Td3State::new(config.clone(), dims, 1.0, 0).unwrap();
+    let mut seam = learner::algo::build(learner::algo::AlgorithmKind::Td3, &config, dims, 1.0, 0).unwrap();
+    let mut report = learner::algo::UpdateReport::default();
+    let mut batches: Vec<TransitionBatch> = (0..8)
+        .map(|_| {
+            let mut b = TransitionBatch::default();
+            buf.sample_transitions(n, config.gamma, rng, &mut b).unwrap();
+            b
+        })
+        .collect();
+    let clock = Instant::now();
+    let stamp = || thread_cpu_ns().unwrap_or_else(|| clock.elapsed().as_nanos() as u64);
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for turn in 0..41 {
+        let t0 = stamp();
+        for i in 0..20 {
+            std::hint::black_box(update(&mut direct, &batches[i % batches.len()]).unwrap());
+        }
+        let t1 = stamp();
+        for i in 0..20 {
+            let len = batches.len();
+            seam.update(&mut batches[i % len], &mut report).unwrap();
+            std::hint::black_box(&report);
+        }
+        let t2 = stamp();
+        if turn > 0 {
+            a.push((t1 - t0) as f64 * 1e-6 / 20.0);
+            b.push((t2 - t1) as f64 * 1e-6 / 20.0);
+        }
+    }
+    let (a, b) = (median(a), median(b));
+    (a, b, b / a)
+}
+
 fn os_threads() -> String {
     std::fs::read_to_string("/proc/self/status")
         .ok()
@@ -316,6 +359,7 @@ fn main() {
     let (b256, c256) = time_update(256, Td3Backend::Fast, &buf, &mut rng);
     let (burn100, burn_c100) = time_update(100, Td3Backend::Burn, &buf, &mut rng);
     let (burn256, burn_c256) = time_update(256, Td3Backend::Burn, &buf, &mut rng);
+    let (direct100, seam100, seam_ratio100) = seam_ratio(100, &buf, &mut rng);
     let flops100 = update_flops(100);
     let flops256 = update_flops(256);
     let floor100 = (flops100 / speed + adam) * 1e3;
@@ -354,6 +398,9 @@ fn main() {
             c / fl
         );
     }
+    println!(
+        "the algorithm seam (b100, alternating in one process, median on-CPU ms): direct {direct100:.3}, through Box<dyn Algorithm> {seam100:.3}, ratio {seam_ratio100:.3}"
+    );
     println!("os threads of this process: {}", os_threads());
     println!(
         "load average (1 min) before / after: {load_before} / {} on {} cores",
@@ -361,6 +408,6 @@ fn main() {
         std::thread::available_parallelism().map_or(0, |n| n.get())
     );
     println!(
-        "{{\"bench\":\"td3_update\",\"b100_ms\":{b100:.3},\"b256_ms\":{b256:.3},\"floor_b100_ms\":{floor100:.3},\"burn_b100_ms\":{burn100:.3},\"burn_b256_ms\":{burn256:.3},\"b100_cpu_ms\":{c100:.3},\"b256_cpu_ms\":{c256:.3},\"guard_ms\":{:.4}}}", guard * 1e3
+        "{{\"bench\":\"td3_update\",\"b100_ms\":{b100:.3},\"b256_ms\":{b256:.3},\"floor_b100_ms\":{floor100:.3},\"burn_b100_ms\":{burn100:.3},\"burn_b256_ms\":{burn256:.3},\"b100_cpu_ms\":{c100:.3},\"b256_cpu_ms\":{c256:.3},\"guard_ms\":{:.4},\"seam_over_direct_b100\":{seam_ratio100:.3}}}", guard * 1e3
     );
 }
