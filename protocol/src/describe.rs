@@ -7,7 +7,7 @@
 //! `[u8]`, history 1, so an actor that joins at any time gets it); [`read_run_description`]
 //! is the actor's side. The actor's layout flags, when given, are checked against it.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
@@ -183,7 +183,8 @@ impl DescriptionPublisher {
 /// The actor's side: waits up to `timeout` for run `run_id`'s learner and reads its
 /// description, from a node of its own that is gone when this returns.
 pub fn read_run_description(run_id: &RunId, timeout: Duration) -> Result<RunDescription, String> {
-    let deadline = Instant::now() + timeout;
+    // The whole wait, from here: for the service, then for its first sample.
+    let mut waiting = crate::wake::LearnerWait::new(run_id, timeout);
     let iox_config = names::iceoryx_config(run_id, Side::Actor).map_err(|e| e.to_string())?;
     let names = ServiceNames::new(run_id);
     // Declared before the node so that it is dropped after it (see `RunDomainGuard`).
@@ -195,23 +196,10 @@ pub fn read_run_description(run_id: &RunId, timeout: Duration) -> Result<RunDesc
         .create::<Svc>()
         .map_err(|e| format!("cannot create an iceoryx2 node: {e:?}"))?;
     let service_name = names::service_name(&names.describe).map_err(|e| e.to_string())?;
-    let wait = Duration::from_millis(20);
-    let (start, mut noticed) = (Instant::now(), Instant::now());
     let service = loop {
         match node.service_builder(&service_name).publish_subscribe::<[u8]>().open() {
             Ok(s) => break s,
-            Err(_) if Instant::now() < deadline => {
-                // Said every few seconds, so that the wait does not read as a hang.
-                if noticed.elapsed() >= Duration::from_secs(5) {
-                    noticed = Instant::now();
-                    tracing::info!(
-                        "waiting for the learner of run {run_id} ({:.0} s of {:.0} s)",
-                        start.elapsed().as_secs_f64(),
-                        timeout.as_secs_f64()
-                    );
-                }
-                std::thread::sleep(wait)
-            }
+            Err(_) if !waiting.over() => std::thread::sleep(Duration::from_millis(20)),
             Err(e) => {
                 return Err(format!(
                     "no learner of run `{run_id}` answered within {:.0} s ({e:?}): start it first (its run.name is the run id), or pass --run-id",
@@ -227,7 +215,7 @@ pub fn read_run_description(run_id: &RunId, timeout: Duration) -> Result<RunDesc
     loop {
         match subscriber.receive() {
             Ok(Some(sample)) => return RunDescription::from_bytes(sample.payload()),
-            Ok(None) if Instant::now() < deadline => std::thread::sleep(wait),
+            Ok(None) if !waiting.over() => std::thread::sleep(Duration::from_millis(20)),
             Ok(None) => {
                 return Err(format!(
                     "the learner of run `{run_id}` published no run description within {:.0} s",

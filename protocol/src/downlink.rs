@@ -8,7 +8,7 @@
 //! Also [`open_with_retry`], the one place that waits for a service the learner has not created
 //! yet.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -25,12 +25,9 @@ use crate::validate::{MessageKind, RejectionCounts};
 use crate::wake::{self, Svc};
 use crate::weights::{WeightsHeader, WeightsSpec, validate_weights};
 
-/// How often [`open_with_retry`] says it is still waiting.
-const WAIT_NOTICE_EVERY: Duration = Duration::from_secs(5);
-
 /// Retries `open` every 20 ms while it fails because the service does not exist yet
-/// (`does_not_exist`), for at most `timeout` (a zero timeout tries once), saying every
-/// [`WAIT_NOTICE_EVERY`] that it waits; any other failure is returned at once.
+/// (`does_not_exist`), for at most `timeout` (a zero timeout tries once), saying every few
+/// seconds that it waits ([`wake::LearnerWait`]); any other failure is returned at once.
 pub(crate) fn open_with_retry<T, E: core::fmt::Debug>(
     service: &str,
     run_id: &RunId,
@@ -38,27 +35,16 @@ pub(crate) fn open_with_retry<T, E: core::fmt::Debug>(
     mut open: impl FnMut() -> Result<T, E>,
     does_not_exist: impl Fn(&E) -> bool,
 ) -> Result<T, ProtocolError> {
-    let start = Instant::now();
-    let mut noticed = start;
+    let mut wait = wake::LearnerWait::new(run_id, timeout);
     loop {
         match open() {
             Ok(port_factory) => return Ok(port_factory),
             Err(e) if does_not_exist(&e) => {
-                // A wait of more than a moment is said, every few seconds, so that it does not
-                // read as a hang.
-                if noticed.elapsed() >= WAIT_NOTICE_EVERY {
-                    noticed = Instant::now();
-                    tracing::info!(
-                        "waiting for the learner of run {run_id} ({:.0} s of {:.0} s)",
-                        start.elapsed().as_secs_f64(),
-                        timeout.as_secs_f64()
-                    );
-                }
-                if start.elapsed() >= timeout {
+                if wait.over() {
                     return Err(ProtocolError::ServiceMissing {
                         service: service.to_string(),
                         run_id: run_id.to_string(),
-                        waited: start.elapsed(),
+                        waited: wait.waited(),
                     });
                 }
                 std::thread::sleep(Duration::from_millis(20));

@@ -6,7 +6,7 @@
 //! wake-up per drain, not one per chunk. The listener is attached once to a `WaitSet`
 //! ([`Waiter`]).
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
 use iceoryx2::node::{DeadNodeView, NodeView};
@@ -14,6 +14,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 
 use crate::error::ProtocolError;
+use crate::ids::RunId;
 
 pub(crate) type Svc = ipc::Service;
 
@@ -223,3 +224,43 @@ impl Drop for RunDomainGuard {
         }
     }
 }
+
+/// Says, every [`LearnerWait::EVERY`], that a wait for run `run_id`'s learner goes on (how long
+/// of how long), so that a wait of more than a moment does not read as a hang. Shared by every
+/// wait for the learner's services (the run description, the endpoints' services).
+pub(crate) struct LearnerWait<'a> {
+    run_id: &'a RunId,
+    timeout: Duration,
+    start: Instant,
+    noticed: Instant,
+}
+
+impl<'a> LearnerWait<'a> {
+    const EVERY: Duration = Duration::from_secs(5);
+
+    pub(crate) fn new(run_id: &'a RunId, timeout: Duration) -> Self {
+        let now = Instant::now();
+        Self { run_id, timeout, start: now, noticed: now }
+    }
+
+    /// Time waited so far.
+    pub(crate) fn waited(&self) -> Duration {
+        self.start.elapsed()
+    }
+
+    /// Whether the wait is over its timeout, after saying so if a notice is due (so that even a
+    /// starved process that wakes past its deadline says what it waited for).
+    pub(crate) fn over(&mut self) -> bool {
+        if self.noticed.elapsed() >= Self::EVERY {
+            self.noticed = Instant::now();
+            tracing::info!(
+                "waiting for the learner of run {} ({:.0} s of {:.0} s)",
+                self.run_id,
+                self.start.elapsed().as_secs_f64(),
+                self.timeout.as_secs_f64()
+            );
+        }
+        self.start.elapsed() >= self.timeout
+    }
+}
+

@@ -110,9 +110,6 @@ pub trait Algorithm {
     /// Updates applied so far.
     fn n_updates(&self) -> u64;
 
-    /// The policy's bound `b` in use.
-    fn range(&self) -> f32;
-
     /// The adaptive constraint moved the range to `b` (appendix A.1).
     fn set_range(&mut self, b: f32) -> Result<(), AlgoError>;
 

@@ -365,7 +365,6 @@ fn run(cli: Cli) -> Result<(), Failure> {
             }
             let mut curves = Vec::new();
             for (dir, lines) in &read {
-                let dir: &PathBuf = dir;
                 let points = cell::series(lines, &metric);
                 if points.is_empty() {
                     eprintln!("acr-grid: {} has no `{metric}` values yet", dir.display());

@@ -55,6 +55,7 @@ pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> 
         ];
     }
     let layout = trainer.layout();
+    let (expl_noise, expl_noise_unit) = config.acting_noise();
     let mut args = vec![
         "--env".to_string(),
         config.run.env.clone(),
@@ -73,9 +74,9 @@ pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> 
         "--policy-hidden".into(),
         join(&layout.policy_hidden),
         "--expl-noise".into(),
-        config.acting_noise().0.to_string(),
+        expl_noise.to_string(),
         "--expl-noise-unit".into(),
-        config.acting_noise().1.name().into(),
+        expl_noise_unit.name().into(),
         "--random-scale-min".into(),
         config.schedule.random_scale_min.to_string(),
         "--connect-timeout-s".into(),
@@ -109,9 +110,10 @@ pub fn hand_start_hint(config: &LearnerConfig) -> String {
 /// What the learner tells hand-started actors (`protocol::describe`): the same layout and
 /// acting settings [`actor_args`] passes its own actors.
 pub fn run_description(config: &LearnerConfig, trainer: &Trainer) -> protocol::describe::RunDescription {
+    let (expl_noise, expl_noise_unit) = config.acting_noise();
     protocol::describe::RunDescription {
-        expl_noise: config.acting_noise().0,
-        expl_noise_unit: config.acting_noise().1,
+        expl_noise,
+        expl_noise_unit,
         random_scale_min: config.schedule.random_scale_min as f32,
         seed: config.run.seed,
         connect_timeout_s: config.actors.connect_timeout_s as f64,

@@ -112,13 +112,6 @@ pub struct MetricsLine {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Losses(pub Vec<Mean>);
 
-impl Losses {
-    /// The value under `key`, if the line has it.
-    pub fn get(&self, key: &str) -> Option<f64> {
-        self.0.iter().find(|m| m.key == key).map(|m| m.value)
-    }
-}
-
 impl Serialize for Losses {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         use serde::ser::SerializeMap;

@@ -19,10 +19,6 @@ impl Algorithm for Td3State {
         Td3State::n_updates(self)
     }
 
-    fn range(&self) -> f32 {
-        Td3State::range(self)
-    }
-
     fn set_range(&mut self, b: f32) -> Result<(), AlgoError> {
         Ok(Td3State::set_range(self, b)?)
     }
