@@ -496,7 +496,9 @@ pub fn run_cells(grid: &Grid, learner: &Learner, cells: &[ResolvedCell], opts: &
             let mut record = CellRecord::read(&rc.cell.dir)?.unwrap_or_default();
             record.cell = rc.cell.id();
             record.run_name = rc.run_name.clone();
-            let child = launch(rc, &lock, mode, &learner.path, attempts[idx])?;
+            // The launch is on record before the learner starts: a runner killed between the two
+            // leaves an open launch (closed by the next runner), never a learner's files with
+            // no launch of their own, which the next runner would count as a resume.
             record.launches.push(Launch {
                 mode: if mode == Mode::Fresh { "fresh".into() } else { "resume".into() },
                 started_at: cell::now_unix(),
@@ -504,8 +506,23 @@ pub fn run_cells(grid: &Grid, learner: &Learner, cells: &[ResolvedCell], opts: &
                 outcome: None,
                 host: hostname(),
                 slurm_job: slurm_job(),
-                pid: Some(child.id()),
+                pid: None,
             });
+            record.write(&rc.cell.dir)?;
+            let child = match launch(rc, &lock, mode, &learner.path, attempts[idx]) {
+                Ok(child) => child,
+                Err(e) => {
+                    if let Some(last) = record.launches.last_mut() {
+                        last.ended_at = Some(cell::now_unix());
+                        last.outcome = Some(format!("failed: the learner did not start ({e:#})"));
+                    }
+                    record.write(&rc.cell.dir)?;
+                    return Err(e);
+                }
+            };
+            if let Some(last) = record.launches.last_mut() {
+                last.pid = Some(child.id());
+            }
             record.write(&rc.cell.dir)?;
             let event = format!(
                 "started {} ({})",
