@@ -17,9 +17,10 @@
 //!   against it. Exits 0 on the
 //!   learner's shutdown or on SIGINT/SIGTERM; waits for a lost learner to come back.
 //!
-//! Exit status: 0 on success, 2 on bad arguments or a failed run (in streaming mode also: no
-//! learner, or the learner gone for --connect-timeout-s), with one line `error: a: b: c` on
-//! stderr. Logs go to stderr, filtered by `RUST_LOG` (default `info`).
+//! Exit status (`protocol::exit`): 0 on success or a clean stop; 2 on bad input (arguments, a
+//! policy file that is not one, options that do not fit the run); 1 on a failed run (in
+//! streaming mode also: no learner answered, or the learner gone past --reconnect-timeout-s),
+//! with one line `error: a: b: c` on stderr. Logs go to stderr, filtered by `RUST_LOG` (default `info`).
 
 use std::process::ExitCode;
 
@@ -29,6 +30,7 @@ use actors::rollout::{RolloutPolicy, record_policy_file, run_rollout};
 use anyhow::{Context, bail};
 use clap::Parser;
 use tracing_subscriber::EnvFilter;
+use protocol::exit::BadInput;
 use protocol::snapshot::DecoderLayout;
 
 /// Runs MuJoCo environments for the ACR learner, or checks them without one (--rollout).
@@ -37,7 +39,8 @@ use protocol::snapshot::DecoderLayout;
 /// line (env, policy, episodes, seed, mean_return, std_return, mean_episode_length,
 /// env_steps_per_second, returns). Streaming mode (without --rollout; --run-id defaults to the task) connects to
 /// the learner of the run and acts as its control says until shutdown or SIGINT/SIGTERM. Exit
-/// status 2 on bad arguments or a failed run. Logs go to stderr (RUST_LOG).
+/// status 2 on bad input (arguments, files, options the run refuses), 1 on a failed run (no
+/// learner answered, the learner gone). Logs go to stderr (RUST_LOG).
 #[derive(Debug, Parser)]
 #[command(name = "actor", version)]
 struct Cli {
@@ -177,7 +180,12 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(2)
+            {
+            let bad_input = e.downcast_ref::<BadInput>().is_some()
+                || e.downcast_ref::<actor::ActorError>().is_some_and(actor::ActorError::is_bad_input)
+                || e.chain().any(protocol::exit::is_bad_input);
+            ExitCode::from(protocol::exit::status(bad_input))
+        }
         }
     }
 }
@@ -198,10 +206,10 @@ fn one_line_clap_error(e: &clap::Error) -> String {
 fn run(cli: Cli) -> anyhow::Result<()> {
     if let Some(path) = &cli.policy {
         let what = path.display().to_string();
-        let bytes = std::fs::read(path).with_context(|| format!("cannot read the policy file {what}"))?;
-        let file = protocol::policy_file::PolicyFile::from_bytes(&bytes, &what)?;
+        let bytes = std::fs::read(path).with_context(|| format!("cannot read the policy file {what}")).context(BadInput::new("--policy"))?;
+        let file = protocol::policy_file::PolicyFile::from_bytes(&bytes, &what).context(BadInput::new("--policy"))?;
         if let Some(task) = file.meta.get("task").filter(|t| **t != cli.env) {
-            bail!("the policy file {what} was exported from a run on {task}, not {}", cli.env);
+            bail!(BadInput::new(format!("the policy file {what} was exported from a run on {task}, not {}", cli.env)));
         }
         let seed = cli.seed.unwrap_or(0);
         tracing::info!(env = %cli.env, policy = %what, episodes = cli.episodes, seed, "evaluation");
@@ -229,14 +237,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 /// The learner-connected mode: resolve the options, install the signal flag, run the loop.
 fn run_streaming(cli: Cli) -> anyhow::Result<()> {
     // Without --run-id: the run named after the task (deploy/configs/<task>.toml's run.name).
-    let run_id = protocol::RunId::new(cli.run_id.as_deref().unwrap_or(&cli.env)).context("--run-id")?;
+    let run_id = protocol::RunId::new(cli.run_id.as_deref().unwrap_or(&cli.env)).context(BadInput::new("--run-id"))?;
     if let Some(t) = cli.connect_timeout_s
         && !(t.is_finite() && t > 0.0 && t <= 86_400.0)
     {
-        bail!("invalid --connect-timeout-s: expected seconds in (0, 86400], found {t}");
+        bail!(BadInput::new(format!("invalid --connect-timeout-s: expected seconds in (0, 86400], found {t}")));
     }
     if !(cli.reconnect_timeout_s.is_finite() && (0.0..=86_400.0).contains(&cli.reconnect_timeout_s)) {
-        bail!("invalid --reconnect-timeout-s: expected seconds in [0, 86400], found {}", cli.reconnect_timeout_s);
+        bail!(BadInput::new(format!(
+            "invalid --reconnect-timeout-s: expected seconds in [0, 86400], found {}",
+            cli.reconnect_timeout_s
+        )));
     }
     let connect_timeout = std::time::Duration::from_secs_f64(cli.connect_timeout_s.unwrap_or(30.0));
     // The layout and acting settings come from the learner; given ones are checked.
@@ -244,7 +255,10 @@ fn run_streaming(cli: Cli) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("{e}"))
         .with_context(|| format!("joining run {run_id}"))?;
     if desc.env != cli.env {
-        bail!("run {run_id} trains on {}, not {}: pass --env {} (or the --run-id of a run on {})", desc.env, cli.env, desc.env, cli.env);
+        bail!(BadInput::new(format!(
+            "run {run_id} trains on {}, not {}: pass --env {} (or the --run-id of a run on {})",
+            desc.env, cli.env, desc.env, cli.env
+        )));
     }
     let seed = cli.seed.unwrap_or(desc.seed);
     let actor_id = match cli.actor_id {
@@ -279,13 +293,12 @@ fn run_streaming(cli: Cli) -> anyhow::Result<()> {
         Some(_) => connect_timeout,
         None => std::time::Duration::from_secs_f64(desc.connect_timeout_s),
     };
-    let plan = ActorPlan::new(options).with_context(|| format!("actor options for {}", cli.env))?;
+    let plan = ActorPlan::new(options).context(BadInput::new(format!("actor options for {}", cli.env)))?;
     if plan.layout.layout_id() != desc.layout_id {
-        bail!(
-            "the layout options given differ from run {run_id}'s: the learner's snapshots are {:?}, these options make {:?} (leave them out to take the run's)",
-            desc.layout(),
-            plan.layout
-        );
+        bail!(BadInput::new(format!(
+            "the layout options given differ from run {run_id}'s ({}): leave them out to take the run's",
+            desc.layout().differences(&plan.layout, "in the run", "in these options")
+        )));
     }
     let stop = protocol::signals::install().context("installing the SIGINT/SIGTERM handler")?;
     actor::run_actor(&plan, stop)

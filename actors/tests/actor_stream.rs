@@ -580,7 +580,7 @@ fn actor_exits_with_a_clear_error_when_the_learner_dies() {
     let gone = Instant::now();
     let status = actor.wait_exit(LONG, None);
     let err = actor.stderr();
-    assert_eq!(status.code(), Some(2), "stderr:\n{err}");
+    assert_eq!(status.code(), Some(1), "a failed run, not bad input; stderr:\n{err}");
     let last = err.lines().last().unwrap_or_default();
     assert!(last.starts_with("error: ") && last.contains("learner") && last.contains("gone"), "{last}");
     assert!(gone.elapsed() >= Duration::from_millis(900), "gave up after {:?}", gone.elapsed());
@@ -589,12 +589,12 @@ fn actor_exits_with_a_clear_error_when_the_learner_dies() {
 
 /// No learner at all: a bounded wait and a message that names the run.
 #[test]
-fn actor_without_a_learner_says_so_and_exits_2() {
+fn actor_without_a_learner_says_so_and_exits_1() {
     let run = RunId::unique("actor-nolearner");
     let mut actor = ActorProc::spawn(&run, &["--env", "maze-medium", "--connect-timeout-s", "0.3"]);
     let status = actor.wait_exit(LONG, None);
     let err = actor.stderr();
-    assert_eq!(status.code(), Some(2), "stderr:\n{err}");
+    assert_eq!(status.code(), Some(1), "a failed run, not bad input; stderr:\n{err}");
     let last = err.lines().last().unwrap_or_default();
     assert!(last.contains(&format!("no learner of run `{run}` answered within")), "{last}");
     assert_nothing_left(&run);

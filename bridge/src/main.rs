@@ -7,9 +7,10 @@
 //! bridge actor-host --run-id pusher --host b1 --connect tcp/10.0.0.5:7447
 //! ```
 //!
-//! Exits 0 when the run ends (the learner's shutdown) or on SIGINT/SIGTERM, 2 on bad
-//! arguments or a failed run (no learner, the other side gone too long), with one line
-//! `error: …` on stderr. Prints its counters as one JSON line on stdout when it ends. Logs go
+//! Exits 0 when the run ends (the learner's shutdown) or on SIGINT/SIGTERM, 2 on bad input
+//! (arguments, a Zenoh configuration or key file that cannot be used), 1 on a failed run (no
+//! learner, the other side gone too long), with one line `error: …` on stderr
+//! (`protocol::exit`). Prints its counters as one JSON line on stdout when it ends. Logs go
 //! to stderr, filtered by `RUST_LOG` (default `info`).
 
 use std::path::PathBuf;
@@ -21,6 +22,7 @@ use bridge::learner_host::{self, LearnerHostOptions};
 use bridge::net::NetOptions;
 use clap::{Args, Parser, Subcommand};
 use protocol::RunId;
+use protocol::exit::BadInput;
 use tracing_subscriber::EnvFilter;
 
 /// Carries an ACR run's messages between hosts over Zenoh.
@@ -109,7 +111,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(2)
+            ExitCode::from(protocol::exit::status(e.downcast_ref::<BadInput>().is_some() || e.chain().any(protocol::exit::is_bad_input)))
         }
     }
 }
@@ -117,10 +119,13 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<()> {
     let stop = protocol::signals::install().map_err(|e| anyhow::anyhow!("installing the SIGINT/SIGTERM handlers: {e}"))?;
     let timeout = |s: f64| -> anyhow::Result<Duration> {
-        anyhow::ensure!(s.is_finite() && s > 0.0, "--timeout-s must be a positive number of seconds, found {s}");
+        anyhow::ensure!(
+            s.is_finite() && s > 0.0,
+            BadInput::new(format!("--timeout-s must be a positive number of seconds, found {s}"))
+        );
         Ok(Duration::from_secs_f64(s))
     };
-    let run_id = |s: &str| RunId::new(s).map_err(|e| anyhow::anyhow!("--run-id: {e}"));
+    let run_id = |s: &str| RunId::new(s).map_err(|e| anyhow::Error::new(BadInput::new(format!("--run-id: {e}"))));
     match cli.side {
         Side::LearnerHost { common, listen, auth_dictionary, tls_certificate, tls_private_key } => {
             let net = NetOptions {

@@ -88,9 +88,10 @@ impl NetOptions {
     pub fn open(&self) -> anyhow::Result<Session> {
         anyhow::ensure!(
             !self.listen.is_empty() || !self.connect.is_empty(),
-            "no endpoint: give --listen (the learner's host) or --connect (an actor host)"
+            protocol::exit::BadInput::new("no endpoint: give --listen (the learner's host) or --connect (an actor host)")
         );
-        let config = self.config()?;
+        // Every error of the configuration is the input's: files named, options given.
+        let config = self.config().map_err(|e| anyhow::Error::new(protocol::exit::BadInput::of(e)))?;
         zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))
     }
 }
@@ -150,8 +151,8 @@ pub fn check_host_name(host: &str) -> anyhow::Result<()> {
     let ok = !host.is_empty()
         && host.len() <= 32
         && host.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_');
-    anyhow::ensure!(ok, "host name {host:?}: expected 1-32 characters of a-z, 0-9, - and _");
-    anyhow::ensure!(host != "learner", "host name `learner` is the learner's own");
+    anyhow::ensure!(ok, protocol::exit::BadInput::new(format!("host name {host:?}: expected 1-32 characters of a-z, 0-9, - and _")));
+    anyhow::ensure!(host != "learner", protocol::exit::BadInput::new("host name `learner` is the learner's own"));
     Ok(())
 }
 

@@ -9,12 +9,15 @@ use anyhow::Context;
 use clap::Parser;
 use learner::config::LearnerConfig;
 use learner::service::{Forced, Shutdown};
+use protocol::exit::BadInput;
 
 /// The ACR learner: keeps the replay buffers, learns the action-chunk representation, runs TD3
 /// in the latent space, publishes weights to its actors, and writes the run folder.
 ///
 /// Logging goes to stderr through tracing; set RUST_LOG (e.g. RUST_LOG=debug) for more.
-/// Exit status: 0 on success, 2 on bad arguments, a bad config or a failed run.
+/// Exit status: 0 on success (or a clean stop), 1 on a failed run, 2 on bad input (arguments,
+/// config, or a run folder or checkpoint that cannot be used as given: nothing is changed), 130
+/// on a forced stop.
 ///
 /// Ctrl-C (SIGINT) or SIGTERM finishes the run cleanly (final checkpoint, summary marked
 /// stopped_early); a second Ctrl-C stops it at once, without a clean shutdown (exit status 130).
@@ -124,7 +127,7 @@ fn main() -> ExitCode {
         }
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(2)
+            ExitCode::from(protocol::exit::status(e.downcast_ref::<BadInput>().is_some() || e.chain().any(protocol::exit::is_bad_input)))
         }
     }
 }
@@ -203,13 +206,16 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(dir) = &args.resume {
         if !dir.is_dir() {
-            anyhow::bail!("--resume {}: no such folder (pass the run folder, runs/<run.name> by default)", dir.display());
+            anyhow::bail!(BadInput::new(format!(
+                "--resume {}: no such folder (pass the run folder, runs/<run.name> by default)",
+                dir.display()
+            )));
         }
         if args.config.is_none() && !dir.join("config.toml").is_file() {
-            anyhow::bail!(
+            anyhow::bail!(BadInput::new(format!(
                 "--resume {}: not a run folder (no config.toml in it): nothing to resume; start a new run with --config FILE",
                 dir.display()
-            );
+            )));
         }
     }
     let config_path = match (&args.config, &args.resume) {
@@ -217,14 +223,14 @@ fn run(args: Args) -> anyhow::Result<()> {
         (None, Some(dir)) => dir.join("config.toml"),
         (None, None) => unreachable!("clap requires --config without --resume"),
     };
-    let config = LearnerConfig::load(&config_path, &args.overrides).context("bad config")?;
+    let config = LearnerConfig::load(&config_path, &args.overrides).context(BadInput::new("bad config"))?;
     if args.check {
         // The replay buffers against this machine's memory, before a run would allocate them.
-        let env = config.env_spec().context("unknown task")?;
+        let env = config.env_spec().context(BadInput::new("unknown task"))?;
         let dims = learner::service::trainer::replay_dims(&config, &env)?;
         let memory = learner::service::memory::ReplayMemory::of(&config, dims);
         let available = learner::service::memory::available_bytes();
-        memory.check_fits(&config, available).context("bad config")?;
+        memory.check_fits(&config, available).context(BadInput::new("bad config"))?;
         print!("{}", config.to_toml());
         // On stderr: stdout stays the resolved TOML alone.
         eprintln!("{}", memory.describe(available));
@@ -301,7 +307,7 @@ fn eval(
     if let Some(v) = video {
         let ext = v.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
         if !matches!(ext.as_deref(), Some("gif" | "png" | "mp4")) {
-            anyhow::bail!("--video {}: expected a .gif, .png or .mp4 file", v.display());
+            anyhow::bail!(BadInput::new(format!("--video {}: expected a .gif, .png or .mp4 file", v.display())));
         }
     }
     let (path, ck) = export::find_checkpoint(run_dir, checkpoint)?;
@@ -315,7 +321,10 @@ fn eval(
         None => std::env::current_exe().context("cannot find this program's path")?.with_file_name("actor"),
     };
     if gym.is_none() && !actor.is_file() {
-        anyhow::bail!("the actor binary is not at {}; build it (`cargo build --bins`) or pass --actor", actor.display());
+        anyhow::bail!(BadInput::new(format!(
+            "the actor binary is not at {}; build it (`cargo build --bins`) or pass --actor",
+            actor.display()
+        )));
     }
     // The policy goes to the actor as a file of its own, removed afterwards.
     let tmp = std::env::temp_dir().join(format!("acr-eval-{}-{}.safetensors", std::process::id(), ck.meta.seq));

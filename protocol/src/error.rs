@@ -75,6 +75,12 @@ pub enum ProtocolError {
 }
 
 impl ProtocolError {
+    /// Whether the error is the input's (a run id, a value, an actor id given that cannot be
+    /// used): exit status 2 in the binaries ([`crate::exit`]).
+    pub fn is_bad_input(&self) -> bool {
+        matches!(self, ProtocolError::InvalidRunId { .. } | ProtocolError::InvalidConfig { .. } | ProtocolError::ActorIdTaken { .. })
+    }
+
     pub(crate) fn ipc(
         service: impl Into<String>,
         op: &'static str,

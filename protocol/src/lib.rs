@@ -26,6 +26,8 @@
 //!   [`EnvSpec`](tasks::EnvSpec) (sizes, action bounds, time limit), what the learner sizes its
 //!   networks from without linking MuJoCo; `actors` builds the envs from the same table.
 //! - [`terminal`]: whether the binaries' logs may carry colour (a terminal, no `NO_COLOR`).
+//! - [`exit`]: the exit statuses every binary ends with (0, 1 a failed run, 2 bad input, 130)
+//!   and [`exit::BadInput`], the mark of an error the user's input caused.
 //! - [`draws`]: the standard-normal draws (Box–Muller) every random stream of the actors and
 //!   the learner uses, one function per stream kind.
 //! - [`describe`]: the run description a hand-started actor reads to join a run (the task, the
@@ -73,6 +75,7 @@ pub mod describe;
 mod downlink;
 pub mod draws;
 pub mod error;
+pub mod exit;
 pub mod ids;
 pub mod learner;
 pub mod messages;

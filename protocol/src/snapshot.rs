@@ -181,6 +181,25 @@ impl DecoderLayout {
     }
 }
 
+impl std::fmt::Display for DecoderLayout {
+    /// `identity`, `MLP 256x256 (ReLU)`, `MLP 400x300 (SeLU)`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DecoderLayout::Identity => f.write_str("identity"),
+            DecoderLayout::Mlp { hidden } => write!(f, "MLP {} (ReLU)", widths(hidden)),
+            DecoderLayout::SeluMlp { hidden } => write!(f, "MLP {} (SeLU)", widths(hidden)),
+        }
+    }
+}
+
+/// Hidden widths as `256x256` (`none` for none).
+fn widths(hidden: &[usize]) -> String {
+    if hidden.is_empty() {
+        return "none".into();
+    }
+    hidden.iter().map(usize::to_string).collect::<Vec<_>>().join("x")
+}
+
 /// The architecture a snapshot was built for.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SnapshotLayout {
@@ -208,6 +227,24 @@ pub struct SnapshotSections {
 }
 
 impl SnapshotLayout {
+    /// Where `self` and `other` differ, in words, field by field: `k: 4 here, 2 there; decoder:
+    /// MLP 256x256 (ReLU) here, identity there` (empty when they are the same layout).
+    pub fn differences(&self, other: &Self, here: &str, there: &str) -> String {
+        let mut out: Vec<String> = Vec::new();
+        let mut field = |name: &str, a: String, b: String| {
+            if a != b {
+                out.push(format!("{name}: {a} {here}, {b} {there}"));
+            }
+        };
+        field("observation size", self.obs_dim.to_string(), other.obs_dim.to_string());
+        field("action size", self.act_dim.to_string(), other.act_dim.to_string());
+        field("chunk length k", self.k.to_string(), other.k.to_string());
+        field("latent size", self.latent_dim.to_string(), other.latent_dim.to_string());
+        field("policy hidden widths", widths(&self.policy_hidden), widths(&other.policy_hidden));
+        field("decoder", self.decoder.to_string(), other.decoder.to_string());
+        out.join("; ")
+    }
+
     /// Checks that no dimension is zero (an identity decoder also needs `k = 1` and
     /// `latent_dim = act_dim`).
     pub fn validate(&self) -> Result<(), SnapshotError> {
@@ -646,6 +683,19 @@ mod tests {
     }
 
     use super::*;
+
+    #[test]
+    fn layouts_that_differ_say_where_in_words() {
+        let a = layout();
+        assert_eq!(a.differences(&a.clone(), "here", "there"), "");
+        let b = SnapshotLayout { k: 4, decoder: DecoderLayout::SeluMlp { hidden: vec![400, 300] }, ..a.clone() };
+        let words = a.differences(&b, "in the run", "in these options");
+        assert!(words.contains("chunk length k: 2 in the run, 4 in these options"), "{words}");
+        assert!(words.contains("decoder: "), "{words}");
+        assert!(words.contains("MLP 400x300 (SeLU) in these options"), "{words}");
+        assert!(!words.contains('{') && !words.contains("hidden:"), "no debug structs: {words}");
+        assert_eq!(DecoderLayout::Identity.to_string(), "identity");
+    }
 
     fn layout() -> SnapshotLayout {
         SnapshotLayout {

@@ -302,8 +302,9 @@ fn a_remote_actor_trains_beside_a_local_one_and_gets_new_weights() {
     let mut learner = hosts.learner(40_000, 0);
     let mut bridge_a = hosts.learner_bridge();
     // A wrong password: the learner's host never lets it in.
+    // (A failed run, exit 1: to the bridge a refused password is a learner that never answers.)
     let out = hosts.actor_bridge_command("wrong").args(["--timeout-s", "3"]).output().unwrap();
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("no learner's host of run") && err.contains("answered within 3 s"), "{err}");
     assert_eq!(n(&read_stats(&hosts.stats("a.json")).unwrap(), "hosts_joined"), 0);
@@ -462,6 +463,6 @@ fn bad_arguments_are_refused_by_name() {
         .args(["learner-host", "--run-id", &unique_name("nolearner"), "--listen", "tcp/127.0.0.1:0", "--timeout-s", "1"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(1), "no learner is a failed run, not bad input");
     assert!(String::from_utf8_lossy(&out.stderr).contains("answered within 1 s"), "{}", String::from_utf8_lossy(&out.stderr));
 }

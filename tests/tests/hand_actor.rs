@@ -50,7 +50,10 @@ fn a_hand_started_actor_joins_with_its_task_alone() {
     let out = run_in(dir.path(), "actor", &["--env", "reacher-push", "-n", "1", "--decoder-hidden", "32,32"]);
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     let err = stderr(&out);
-    assert!(err.contains("differ from run reacher-push's") && err.contains("hidden: [48, 48]"), "{err}");
+    assert!(
+        err.contains("differ from run reacher-push's (decoder: MLP 48x48 (ReLU) in the run, MLP 32x32 (ReLU) in these options)"),
+        "the difference in words: {err}"
+    );
     let out = run_in(dir.path(), "actor", &["--env", "reacher-turn", "-n", "1", "--run-id", name]);
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("run reacher-push trains on reacher-push, not reacher-turn"), "{}", stderr(&out));
@@ -70,12 +73,12 @@ fn a_hand_started_actor_joins_with_its_task_alone() {
     // No learner: said within the connect timeout, and nothing left behind.
     let other = unique_name("nolearner");
     let out = run_in(dir.path(), "actor", &["--env", "pusher", "-n", "1", "--run-id", &other, "--connect-timeout-s", "1"]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(1), "no learner is a failed run (1), not bad input (2)");
     assert!(stderr(&out).contains(&format!("no learner of run `{other}` answered within 1 s")), "{}", stderr(&out));
     assert!(shm_files_of(&other).is_empty(), "left behind: {:?}", shm_files_of(&other));
     // A longer wait is said while it lasts (every 5 s), so that it does not read as a hang.
     let out = run_in(dir.path(), "actor", &["--env", "pusher", "-n", "1", "--run-id", &other, "--connect-timeout-s", "7"]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(1));
     let err = stderr(&out);
     assert!(err.lines().any(|l| l.contains(&format!("waiting for the learner of run {other} (")) && l.contains(" s of 7 s)")), "{err}");
     assert!(shm_files_of(&other).is_empty(), "left behind: {:?}", shm_files_of(&other));

@@ -28,7 +28,7 @@
 //!   `--connect-timeout-s` without it the actor lets go of the run's services and waits up to
 //!   `--reconnect-timeout-s` for a learner of the same run (a resumed one) to connect to, then
 //!   carries on with fresh envs (seeded from a stream of their own); without one (or with 0,
-//!   as the learner's own children run) it fails with a one-line error (exit 2). A chunk whose
+//!   as the learner's own children run) it fails with a one-line error (exit 1, a failed run). A chunk whose
 //!   send the loss interrupted is dropped.
 //!
 //! # Deviations and decisions
@@ -91,6 +91,18 @@ pub enum ActorError {
         expected: String,
         found: String,
     },
+}
+
+impl ActorError {
+    /// Whether the error is the input's (an option out of range, a taken actor id, …): the
+    /// binary's exit status 2 (`protocol::exit`).
+    pub fn is_bad_input(&self) -> bool {
+        match self {
+            ActorError::Protocol(e) => e.is_bad_input(),
+            ActorError::InvalidOption { .. } => true,
+            ActorError::Env(_) | ActorError::Snapshot(_) => false,
+        }
+    }
 }
 
 /// The decoder kind of `--decoder`.

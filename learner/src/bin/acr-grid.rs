@@ -169,7 +169,8 @@ struct Tools {
 
 #[derive(Debug, Args)]
 struct RetryArgs {
-    /// Resumes of a learner that fails (e.g. killed) before its cell counts as failed.
+    /// Resumes of a learner that fails (e.g. killed) before its cell counts as failed; a learner
+    /// that refused its input (exit status 2) is not retried.
     #[arg(long, value_name = "N", default_value_t = 1)]
     retries: u32,
 }
@@ -200,7 +201,7 @@ impl Tools {
 
 /// Why `main` exits as it does.
 enum Failure {
-    /// Bad arguments, a bad grid: exit 2.
+    /// Bad arguments, a bad grid (and whatever stops the runner before a cell runs): exit 2.
     Usage(anyhow::Error),
     /// Cells failed or are missing: exit 1, with this message.
     Incomplete(String),

@@ -422,7 +422,8 @@ pub fn run_cells(grid: &Grid, learner: &Learner, cells: &[ResolvedCell], opts: &
                 format!("finished {} in {}", rc.cell.id(), fmt_duration(wall))
             } else if summary.stopped {
                 format!("stopped {} ({})", rc.cell.id(), describe(&status))
-            } else if attempts[r.idx] <= opts.retries {
+            } else if attempts[r.idx] <= opts.retries && status.code() != Some(i32::from(protocol::exit::BAD_INPUT)) {
+                // (A learner that refused its input, exit 2, would refuse it again: no retry.)
                 queue.push_front(r.idx);
                 format!("{} {outcome}; resuming it (retry {} of {})", rc.cell.id(), attempts[r.idx], opts.retries)
             } else {

@@ -33,6 +33,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Instant;
 
+use protocol::exit::BadInput;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
@@ -326,11 +327,11 @@ pub fn resume_point(
 ) -> anyhow::Result<Option<(PathBuf, Checkpoint)>> {
     let metrics_path = run_dir.join("metrics.jsonl");
     if !metrics_path.is_file() {
-        anyhow::bail!(
+        anyhow::bail!(BadInput::new(format!(
             "nothing to resume in {}: it holds no run ({} is missing); start a new run without --resume",
             run_dir.display(),
             metrics_path.display()
-        );
+        )));
     }
     let outcome = checkpoints
         .load_latest()
@@ -340,22 +341,22 @@ pub fn resume_point(
             let theirs = LearnerConfig::from_toml(&checkpoint.config, &[], &path)
                 .with_context(|| format!("the config stored in checkpoint {}", path.display()))?;
             if let Some((field, in_checkpoint, in_config)) = theirs.resume_mismatch(config) {
-                anyhow::bail!(
+                anyhow::bail!(BadInput::new(format!(
                     "cannot resume from {}: `{field}` is {in_checkpoint} in the checkpoint but {in_config} in the config \
                      (a resumed run keeps its task, sizes and hyperparameters; only [actors], [checkpoint], \
                      run.total_env_steps and schedule.metrics_interval_s may change)",
                     path.display()
-                );
+                )));
             }
             let m = &checkpoint.meta;
             if m.complete && m.env_steps >= config.run.total_env_steps {
-                anyhow::bail!(
+                anyhow::bail!(BadInput::new(format!(
                     "the run in {} is already complete ({} of run.total_env_steps = {} environment steps); \
                      raise run.total_env_steps (e.g. --set run.total_env_steps=…) to continue it",
                     run_dir.display(),
                     m.env_steps,
                     config.run.total_env_steps
-                );
+                )));
             }
             tracing::info!(
                 checkpoint = %path.display(), env_steps = m.env_steps, updates = m.updates,
@@ -366,12 +367,12 @@ pub fn resume_point(
         }
         None if !outcome.refused.is_empty() => {
             let reasons: Vec<String> = outcome.refused.iter().map(|e| e.to_string()).collect();
-            anyhow::bail!(
+            anyhow::bail!(BadInput::new(format!(
                 "no usable checkpoint in {} ({} refused: {}); nothing was changed",
                 checkpoints.path().display(),
                 reasons.len(),
                 reasons.join("; ")
-            );
+            )));
         }
         None => {
             tracing::warn!(

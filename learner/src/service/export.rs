@@ -9,6 +9,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+use protocol::exit::BadInput;
 use protocol::policy_file::PolicyFile;
 
 use super::checkpoint::{Checkpoint, CheckpointDir};
@@ -20,17 +21,19 @@ use crate::repr;
 /// newest one of `run_dir/checkpoints/` that reads back whole.
 pub fn find_checkpoint(run_dir: &Path, checkpoint: Option<&Path>) -> anyhow::Result<(PathBuf, Checkpoint)> {
     if let Some(path) = checkpoint {
-        let c = Checkpoint::read(path).with_context(|| format!("cannot read the checkpoint {}", path.display()))?;
+        let c = Checkpoint::read(path)
+            .with_context(|| format!("cannot read the checkpoint {}", path.display()))
+            .map_err(|e| anyhow::Error::new(BadInput::of(e)))?;
         return Ok((path.to_path_buf(), c));
     }
     if !run_dir.is_dir() {
-        bail!("no run folder at {}", run_dir.display());
+        bail!(BadInput::new(format!("no run folder at {}", run_dir.display())));
     }
     if !["config.toml", "metrics.jsonl", "checkpoints"].iter().any(|f| run_dir.join(f).exists()) {
-        bail!(
+        bail!(BadInput::new(format!(
             "{} is not a run folder (it has no config.toml, metrics.jsonl or checkpoints/): pass the folder a run wrote, runs/<run.name> by default, or a checkpoint file with --checkpoint",
             run_dir.display()
-        );
+        )));
     }
     let dir = CheckpointDir::new(run_dir, 1);
     let outcome = dir
@@ -39,16 +42,16 @@ pub fn find_checkpoint(run_dir: &Path, checkpoint: Option<&Path>) -> anyhow::Res
     match outcome.found {
         Some(found) => Ok(found),
         None if outcome.refused.is_empty() => {
-            bail!(
+            bail!(BadInput::new(format!(
                 "the run in {} has no checkpoint yet: a run writes one when stage 1's collection ends, every checkpoint.interval_updates updates and at its end",
                 run_dir.display()
-            )
+            )))
         }
-        None => bail!(
+        None => bail!(BadInput::new(format!(
             "no checkpoint of the run in {} reads back whole; the newest refusal: {}",
             run_dir.display(),
             outcome.refused[0]
-        ),
+        ))),
     }
 }
 
@@ -58,11 +61,11 @@ pub fn find_checkpoint(run_dir: &Path, checkpoint: Option<&Path>) -> anyhow::Res
 pub fn policy_of(path: &Path, checkpoint: &Checkpoint, critics: bool) -> anyhow::Result<PolicyFile> {
     let m = &checkpoint.meta;
     if !m.stage1_done {
-        bail!(
+        bail!(BadInput::new(format!(
             "the checkpoint {} was written during stage 1 (at {} env steps): there is no trained policy in it yet",
             path.display(),
             m.env_steps
-        );
+        )));
     }
     let cfg = LearnerConfig::from_toml(&checkpoint.config, &[], path)
         .with_context(|| format!("the config stored in {}", path.display()))?;
