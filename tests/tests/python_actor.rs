@@ -9,7 +9,16 @@
 //!   by the learner's endpoint, and the Python side refuses a snapshot of another layout.
 //! - Of Python actors that ask for one id in the same instant, exactly one keeps it.
 //! - Hand-started Python actors join by run id (the second with the next free id), SIGTERM ends
-//!   one cleanly (status 0), and the other exits (status 2) once its learner is gone.
+//!   one cleanly (status 0), and the other exits (status 1, a failed run) once its learner is
+//!   gone.
+//! - The Python actor's exit statuses are the system's: bad input (bad arguments, an unknown env
+//!   id) exits 2 with one line and no traceback, no learner to join exits 1.
+//! - A run whose `gym.python` cannot import `acr_actor`, or does not exist, is refused within
+//!   seconds, before any actor starts, naming the interpreter, the module and the fix (issue 35).
+//! - An actor child that crashes the same way on every start (a fake `acr_actor` package, and a
+//!   fake Rust actor binary) stops the run early with its stderr quoted; one that crashes in
+//!   different ways is restarted up to `actors.max_restarts`, and the error quotes its last
+//!   lines.
 //!
 //! They need the shared Python environment of `deploy/python-env.sh` (iceoryx2 0.10.0, numpy,
 //! gymnasium with MuJoCo); where it cannot be made they are skipped with a message, unless
@@ -330,7 +339,7 @@ fn a_hand_started_python_actor_joins_by_run_id_and_exits_when_its_learner_is_gon
     let run_dir = dir.path().join("run");
     let mut learner_child = learner(&dir, &cfg, &run_dir).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
     // No waiting for a resumed learner (the default waits 600 s, as the Rust actor): this one
-    // is to exit with status 2 once its learner is gone.
+    // is to exit with status 1 (a failed run) once its learner is gone.
     let mut actor = py(&python)
         .args(["-m", "acr_actor", "--run-id", &name, "-n", "1", "--reconnect-timeout-s", "0"])
         .stdout(Stdio::null())
@@ -390,7 +399,7 @@ fn a_hand_started_python_actor_joins_by_run_id_and_exits_when_its_learner_is_gon
     };
     let mut err = String::new();
     std::io::Read::read_to_string(actor.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert_eq!(status.code(), Some(2), "{err}");
+    assert_eq!(status.code(), Some(1), "a lost learner is a failed run: {err}");
     assert!(err.contains("has been gone for"), "{err}");
     // The learner was killed: clean up what it left, as its successor would.
     LearnerEndpoint::clean_dead_nodes(&RunId::new(name.clone()).unwrap()).unwrap();
@@ -503,4 +512,238 @@ fn the_python_actors_help_lists_its_commands_and_the_rust_reconnect_default() {
     for command in ["acr_actor spec", "acr_actor eval", "acr_actor render", "default 600"] {
         assert!(help.contains(command), "--help does not say {command:?}:\n{help}");
     }
+}
+
+/// A learner (or other) command run with its stderr in a file, killed if it runs past `limit`:
+/// its status, its stderr and how long it took.
+fn run_limited(mut command: Command, dir: &Scratch, limit: Duration) -> (std::process::ExitStatus, String, Duration) {
+    let log = dir.path().join(format!("stderr-{}.log", unique_name("cmd")));
+    let started = Instant::now();
+    let mut child = command
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .expect("the command starts");
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if started.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("still running after {limit:?}:\n{}", std::fs::read_to_string(&log).unwrap_or_default());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    (status, std::fs::read_to_string(&log).unwrap_or_default(), started.elapsed())
+}
+
+/// The learner's own error, its last line that starts with `error: ` (and the lines quoted
+/// under it).
+fn error_of(stderr: &str) -> String {
+    let at = if stderr.starts_with("error: ") { Some(0) } else { stderr.rfind("\nerror: ").map(|at| at + 1) };
+    at.map(|at| stderr[at..].to_string()).unwrap_or_default()
+}
+
+/// Issue 35: a `gym.python` that cannot run the Python actors is diagnosed before the first
+/// start, not after ten restarts: the run is refused within seconds (bad input), in one line
+/// naming the interpreter, `acr_actor` and the fix, and the run folder is not made.
+#[test]
+fn a_gym_python_without_acr_actor_or_missing_is_refused_at_once_naming_it() {
+    let dir = Scratch::new("py-nomodule");
+    // An interpreter that does not exist.
+    let missing = Path::new("/nonexistent/acr-test/bin/python3");
+    let name = unique_name("pymissing");
+    let cfg = dir.write("missing.toml", &config(&name, missing, 2, 3000, 30));
+    let run_dir = dir.path().join("run-missing");
+    let (status, err, took) = run_limited(learner(&dir, &cfg, &run_dir), &dir, Duration::from_secs(30));
+    assert!(!status.success(), "{err}");
+    let line = error_of(&err);
+    assert!(line.contains(&format!("gym.python = \"{}\": cannot run it", missing.display())), "{err}");
+    assert!(line.contains("acr_actor") && line.contains("--set gym.python="), "the fix is named: {err}");
+    assert_eq!(line.trim_end().lines().count(), 1, "one line: {line}");
+    assert!(!err.contains("actor started"), "no actor was started: {err}");
+    assert!(!run_dir.exists(), "the refused run made its folder");
+    eprintln!("missing interpreter refused in {took:?}");
+
+    // A real interpreter that has no acr_actor: the tests' one, without python/acr_actor on
+    // PYTHONPATH.
+    let Some(python) = python() else { return };
+    let name = unique_name("pynomod");
+    let cfg = dir.write("nomodule.toml", &config(&name, &python, 2, 3000, 30));
+    let run_dir = dir.path().join("run-nomodule");
+    let mut command = learner(&dir, &cfg, &run_dir);
+    command.env_remove("PYTHONPATH");
+    let (status, err, took) = run_limited(command, &dir, Duration::from_secs(30));
+    assert!(!status.success(), "{err}");
+    let line = error_of(&err);
+    assert!(
+        line.contains(&format!("gym.python = \"{}\" cannot import acr_actor (ModuleNotFoundError: No module named 'acr_actor')", python.display())),
+        "{err}"
+    );
+    assert!(line.contains("pip install -e 'python/acr_actor[mujoco]'") && line.contains("python/README.md"), "{err}");
+    assert!(line.contains(r#"--set gym.python='".venv-gym/bin/python"'"#), "{err}");
+    assert_eq!(line.trim_end().lines().count(), 1, "one line: {line}");
+    assert!(!err.contains("actor started") && !err.contains("restarting"), "no actor was started: {err}");
+    assert!(!run_dir.exists(), "the refused run made its folder");
+    assert!(took < Duration::from_secs(30), "{took:?}");
+    eprintln!("interpreter without acr_actor refused in {took:?}");
+}
+
+/// The Python actor's exit statuses (issue 35): 2 for bad input, in one line without a
+/// traceback; 1 for a failed run (here: no learner of the run to join).
+#[test]
+fn the_python_actor_exits_2_on_bad_input_in_one_line_and_1_without_a_learner() {
+    let Some(python) = python() else { return };
+    let one_line_bad_input = |args: &[&str], says: &str| {
+        let out = py(&python).args(["-m", "acr_actor"]).args(args).output().unwrap();
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(!err.contains("Traceback"), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?} does not say {says:?}: {err}");
+        err
+    };
+    let err = one_line_bad_input(&["spec", "NoSuchEnv-v0"], "cannot make the gymnasium env `NoSuchEnv-v0`: Environment `NoSuchEnv` doesn't exist");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    let err = one_line_bad_input(&["spec", "gym:Pusher-v99"], "cannot make the gymnasium env `Pusher-v99`");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    one_line_bad_input(&["--run-id", "x", "-n", "0"], "-n: expected 1..=1024 environments, found 0");
+    one_line_bad_input(&["--run-id", "x", "--bogus"], "unrecognized arguments: --bogus");
+    one_line_bad_input(&["eval", "--env", "gym:NoSuchEnv-v0", "--policy", "/nonexistent/policy.safetensors"], "acr_actor: ");
+
+    let out = py(&python)
+        .args(["-m", "acr_actor", "--run-id", &unique_name("pynolearner"), "--connect-timeout-s", "0.5"])
+        .output()
+        .unwrap();
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "no learner to join is a failed run: {err}");
+    assert!(err.contains("answered within 0.5 s") && !err.contains("Traceback"), "{err}");
+}
+
+/// A config of a built-in task whose one actor is `binary` (a fake one), restarted after 0.1 s
+/// up to `max_restarts` times.
+fn fake_actor_config(name: &str, binary: &Path, max_restarts: u32) -> String {
+    format!(
+        r#"
+[run]
+name = "{name}"
+env = "reacher-vertical"
+seed = 3
+total_env_steps = 100000
+
+[actors]
+processes = 1
+envs_per_actor = 1
+binary = "{binary}"
+max_restarts = {max_restarts}
+restart_backoff_s = 0.1
+connect_timeout_s = 2
+{training}"#,
+        binary = binary.display(),
+        training = acr_tests::TINY_TRAINING
+    )
+}
+
+fn executable(dir: &Scratch, name: &str, text: &str) -> std::path::PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let path = dir.write(name, text);
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+    path
+}
+
+/// Issue 35: the same crash on every start stops the run at its third failed start, quoting
+/// the child's stderr, instead of after every restart `actors.max_restarts` allows; the child's
+/// lines still reach the learner's stderr as they were written. A fake actor binary that says
+/// something before it fails (its pid in the line: digits do not make two crashes different).
+#[test]
+fn an_actor_that_crashes_the_same_way_on_every_start_stops_the_run_early_quoting_it() {
+    let dir = Scratch::new("same-crash");
+    let fake = executable(
+        &dir,
+        "fake-actor",
+        "#!/bin/sh\necho \"fake-actor: starting\" >&2\necho \"fake-actor: cannot open the frobnicator (pid $$)\" >&2\nexit 3\n",
+    );
+    let name = unique_name("samecrash");
+    let cfg = dir.write("run.toml", &fake_actor_config(&name, &fake, 10));
+    let run_dir = dir.path().join("run");
+    let (status, err, took) = run_limited(learner(&dir, &cfg, &run_dir), &dir, Duration::from_secs(60));
+    assert!(!status.success(), "{err}");
+    assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
+    let error = error_of(&err);
+    assert!(
+        error.contains("actor 0 failed the same way on its last 3 starts, each ending (exit status 3) before it delivered a chunk"),
+        "{err}"
+    );
+    assert!(error.contains("actors.max_restarts = 10"), "{err}");
+    assert!(error.contains("its last stderr lines:\n    | fake-actor: starting\n    | fake-actor: cannot open the frobnicator (pid "), "{err}");
+    assert!(err.contains("restart 2 of at most 10") && !err.contains("restart 3 of at most 10"), "three starts, no more: {err}");
+    assert!(err.contains("the same crash 2 starts in a row, 3 stop the run"), "{err}");
+    // Passed through as they were written, once per start.
+    assert_eq!(err.lines().filter(|l| l.starts_with("fake-actor: cannot open the frobnicator (pid ")).count(), 3, "{err}");
+    assert!(took < Duration::from_secs(30), "{took:?}");
+    eprintln!("the same crash stopped the run in {took:?}");
+}
+
+/// An actor that crashes differently each time is restarted as before, up to
+/// `actors.max_restarts`, and the error that gives up on it quotes its last stderr lines.
+#[test]
+fn an_actor_that_dies_past_its_restarts_is_quoted_in_the_error() {
+    let dir = Scratch::new("past-restarts");
+    let count = dir.path().join("starts");
+    let fake = executable(
+        &dir,
+        "fake-actor",
+        &format!(
+            "#!/bin/sh\nn=$(cat '{count}' 2>/dev/null || echo 0)\necho $((n + 1)) > '{count}'\ncase $n in 0) w=alpha;; 1) w=beta;; *) w=gamma;; esac\necho \"\\033[31mfake-actor: the $w part broke\\033[0m\" >&2\nexit 1\n",
+            count = count.display()
+        ),
+    );
+    let cfg = dir.write("run.toml", &fake_actor_config(&unique_name("pastrestarts"), &fake, 2));
+    let run_dir = dir.path().join("run");
+    let (status, err, took) = run_limited(learner(&dir, &cfg, &run_dir), &dir, Duration::from_secs(60));
+    assert!(!status.success(), "{err}");
+    let error = error_of(&err);
+    assert!(error.contains("actor 0 died and had been restarted 2 times already (actors.max_restarts = 2)"), "{err}");
+    assert!(error.contains("the last death: exit status 1"), "{err}");
+    // The quote is plain text (no colour codes), oldest line first.
+    assert!(error.contains("its last stderr lines:\n    | fake-actor: the gamma part broke"), "{err}");
+    assert!(!error.contains("failed the same way"), "{err}");
+    assert!(err.contains("its last stderr line: fake-actor: the beta part broke"), "the restart warning says it: {err}");
+    assert_eq!(std::fs::read_to_string(&count).unwrap().trim(), "3");
+    eprintln!("gave up after the restarts in {took:?}");
+}
+
+/// The same for a Python actor: a `gym.python` whose `acr_actor` imports (so the check passes)
+/// but whose actor fails with a traceback on every start; the error quotes the traceback's
+/// last lines, the exception's own line last.
+#[test]
+fn a_python_actor_that_crashes_the_same_way_stops_the_run_early_quoting_its_traceback() {
+    let Some(python) = python() else { return };
+    let dir = Scratch::new("py-same-crash");
+    let package = dir.path().join("fake/acr_actor");
+    std::fs::create_dir_all(&package).unwrap();
+    std::fs::write(package.join("__init__.py"), "").unwrap();
+    std::fs::write(package.join("actor.py"), "").unwrap();
+    std::fs::write(
+        package.join("__main__.py"),
+        "import os\n\ndef start():\n    raise RuntimeError(f'the frobnicator of pid {os.getpid()} is gone')\n\nstart()\n",
+    )
+    .unwrap();
+    let name = unique_name("pysame");
+    let text = config(&name, &python, 1, 3000, 30).replace("max_restarts = 0", "max_restarts = 10\nrestart_backoff_s = 0.1");
+    let cfg = dir.write("run.toml", &text);
+    let run_dir = dir.path().join("run");
+    let mut command = learner(&dir, &cfg, &run_dir);
+    command.env("PYTHONPATH", dir.path().join("fake"));
+    let (status, err, took) = run_limited(command, &dir, Duration::from_secs(60));
+    assert!(!status.success(), "{err}");
+    let error = error_of(&err);
+    assert!(error.contains("actor 0 failed the same way on its last 3 starts, each ending (exit status 1)"), "{err}");
+    let quoted: Vec<&str> = error.lines().filter_map(|l| l.strip_prefix("    | ")).collect();
+    assert!(quoted.len() >= 2, "{error}");
+    assert!(quoted.last().unwrap().starts_with("RuntimeError: the frobnicator of pid "), "{error}");
+    assert!(quoted.iter().any(|l| l.contains("in start")), "the traceback's frames are quoted: {error}");
+    assert!(err.matches("Traceback (most recent call last)").count() == 3, "each start's traceback passed through: {err}");
+    assert!(took < Duration::from_secs(45), "{took:?}");
+    eprintln!("the same Python crash stopped the run in {took:?}");
 }

@@ -2,18 +2,151 @@
 //! layout, each in its own process group (so a Ctrl-C at the terminal reaches only the learner,
 //! which then stops them through the control service), restarted with backoff when they die
 //! (up to `actors.max_restarts` each), and reaped when they exit ([`supervise`]).
+//!
+//! Before any is started, [`check_actors_can_start`] refuses a run whose actors cannot start
+//! at all (a `gym.python` that cannot import `acr_actor`, a missing interpreter or binary) as
+//! bad input, before the run folder is touched. Each child's stderr goes through the learner
+//! (passed on line by line, as it was written) and its last [`TAIL_LINES`] lines are kept: the
+//! error of a run that gives up on an actor quotes them, and the same crash repeated
+//! ([`SAME_CRASH_STARTS`] failed starts in a row, see [`Crashes`]) stops the run at once rather
+//! than after every restart `actors.max_restarts` allows.
 
-use std::path::PathBuf;
-use std::process::ExitStatus;
+use std::collections::VecDeque;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use protocol::exit::BadInput;
 use tokio::process::{Child, Command};
 
+use super::ingest::IngestCounters;
 use super::shutdown::{Forced, Shutdown};
 use super::trainer::Trainer;
 use crate::config::LearnerConfig;
+
+/// How long the interpreter check of [`check_actors_can_start`] may take (an import of numpy,
+/// iceoryx2 and gymnasium: about half a second on a quiet machine).
+const PYTHON_CHECK_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// What `<gym.python>` runs to show it can run `python -m acr_actor`: the package, then what
+/// its actor imports (numpy, iceoryx2) and gymnasium. Exit 3 with `missing MODULE` and the
+/// error on two lines of stdout where one cannot be imported; `ok PATH` otherwise.
+const PYTHON_CHECK: &str = r#"import sys
+def missing(module, e):
+    print("missing " + str(module))
+    print(type(e).__name__ + ": " + " ".join(str(e).split()))
+    sys.exit(3)
+try:
+    import acr_actor
+except Exception as e:
+    missing("acr_actor", e)
+try:
+    import acr_actor.actor, gymnasium
+except Exception as e:
+    missing(getattr(e, "name", None) or "acr_actor.actor", e)
+print("ok " + str(getattr(acr_actor, "__file__", "")))
+"#;
+
+/// The way out named by every refusal of the Python interpreter.
+fn python_fix() -> &'static str {
+    "install the package into an interpreter (python/README.md: `python3 -m venv .venv-gym && .venv-gym/bin/pip install -e 'python/acr_actor[mujoco]'`) and give that one with `--set gym.python='\".venv-gym/bin/python\"'` (or put python/acr_actor on PYTHONPATH)"
+}
+
+/// Refuses, as bad input, a run whose local actors could not start at all, before anything is
+/// started or written: for a gymnasium run, `gym.python` must run and import `acr_actor` (and
+/// what it needs: numpy, iceoryx2, gymnasium), checked by a short subprocess of that
+/// interpreter, with this process's environment and folder (as the actors get them), within
+/// [`PYTHON_CHECK_TIMEOUT`]; for a built-in task, the `actor` binary must be found (and
+/// `actors.binary`, when it is a path, must be a file). Nothing is checked without local actors
+/// (`actors.processes = 0`).
+pub fn check_actors_can_start(config: &LearnerConfig) -> anyhow::Result<()> {
+    if config.actors.processes == 0 {
+        return Ok(());
+    }
+    if let Some(gym) = config.gym.as_ref().filter(|_| config.is_gym()) {
+        return check_python(&gym.python);
+    }
+    let binary = actor_binary(config).map_err(BadInput::of)?;
+    if binary.components().count() > 1 && !binary.is_file() {
+        anyhow::bail!(BadInput::new(format!(
+            "actors.binary = {:?}: no such file; build the actor (`cargo build --bins`) and give its path, or leave actors.binary out to use the one next to the learner",
+            binary.display().to_string()
+        )));
+    }
+    Ok(())
+}
+
+/// The interpreter check of [`check_actors_can_start`].
+fn check_python(python: &Path) -> anyhow::Result<()> {
+    let shown = format!("gym.python = {:?}", python.display().to_string());
+    let mut child = match std::process::Command::new(python)
+        .args(["-c", PYTHON_CHECK])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+    {
+        Ok(child) => child,
+        Err(e) => anyhow::bail!(BadInput::new(format!(
+            "{shown}: cannot run it ({e}), so no actor of this run could start: {}",
+            python_fix()
+        ))),
+    };
+    let started = std::time::Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait()? {
+            break status;
+        }
+        if started.elapsed() >= PYTHON_CHECK_TIMEOUT {
+            let _ = child.kill();
+            let _ = child.wait();
+            anyhow::bail!(BadInput::new(format!(
+                "{shown}: `import acr_actor` did not finish within {} s, so its actors would not start either: check that interpreter by hand (`{} -c \"import acr_actor\"`)",
+                PYTHON_CHECK_TIMEOUT.as_secs(),
+                python.display()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let (mut out, mut err) = (String::new(), String::new());
+    if let Some(mut s) = child.stdout.take() {
+        let _ = s.read_to_string(&mut out);
+    }
+    if let Some(mut s) = child.stderr.take() {
+        let _ = s.read_to_string(&mut err);
+    }
+    let mut lines = out.lines();
+    match (status.code(), lines.next()) {
+        (Some(0), Some(line)) if line.starts_with("ok ") => Ok(()),
+        (Some(3), Some(line)) if line.starts_with("missing ") => {
+            let module = &line["missing ".len()..];
+            let why = lines.next().unwrap_or("").trim();
+            if module == "acr_actor" {
+                anyhow::bail!(BadInput::new(format!(
+                    "{shown} cannot import acr_actor ({why}), so no actor of this run could start: {}",
+                    python_fix()
+                )));
+            }
+            anyhow::bail!(BadInput::new(format!(
+                "{shown} imports acr_actor but not {module}, which its actors need ({why}): install acr_actor with its dependencies into that interpreter (`{} -m pip install -e 'python/acr_actor[mujoco]'`), or {}",
+                python.display(),
+                python_fix()
+            )));
+        }
+        _ => {
+            let said = err.lines().rev().map(plain).find(|l| !l.is_empty()).unwrap_or_default();
+            let said = if said.is_empty() { String::new() } else { format!(": {said}") };
+            anyhow::bail!(BadInput::new(format!(
+                "{shown} did not run the check `import acr_actor` ({}{said}): is it a Python 3 interpreter? {}",
+                describe(&status),
+                python_fix()
+            )));
+        }
+    }
+}
 
 /// Where the `actor` binary is: the config's `actors.binary`, else next to this executable. For
 /// an external environment (`run.env = "gym:<id>"`), the Python interpreter of `gym.python`,
@@ -126,21 +259,191 @@ fn join(widths: &[usize]) -> String {
     widths.iter().map(|w| w.to_string()).collect::<Vec<_>>().join(",")
 }
 
-/// One running actor process.
+/// How many of an actor child's last stderr lines the learner keeps (blank lines left out).
+pub const TAIL_LINES: usize = 5;
+/// The longest stderr line kept, in characters; a longer one is cut, ending in `…`.
+const TAIL_LINE_CHARS: usize = 400;
+/// How long the learner waits, after an actor exited, for the rest of its stderr.
+const TAIL_DRAIN: Duration = Duration::from_secs(2);
+
+/// One running actor process, its stderr passed through by a thread of its own.
 pub struct ActorChild {
     pub actor_idx: u32,
     pub child: Child,
+    /// The last [`TAIL_LINES`] lines it wrote to stderr, without colour codes.
+    tail: Arc<Mutex<VecDeque<String>>>,
+    stderr: Option<std::thread::JoinHandle<()>>,
 }
 
-/// Starts actor `actor_idx`.
+impl ActorChild {
+    /// The last lines it wrote to stderr, oldest first. After the child exited, waits up to
+    /// [`TAIL_DRAIN`] for what it wrote last to be read.
+    pub async fn last_stderr_lines(&mut self) -> Vec<String> {
+        if self.child.try_wait().ok().flatten().is_some() {
+            let deadline = tokio::time::Instant::now() + TAIL_DRAIN;
+            while self.stderr.as_ref().is_some_and(|t| !t.is_finished()) && tokio::time::Instant::now() < deadline {
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        }
+        self.tail.lock().map(|t| t.iter().cloned().collect()).unwrap_or_default()
+    }
+}
+
+/// Starts actor `actor_idx`, its stderr through a pipe that a thread reads: each line goes on
+/// to the learner's stderr as it was written, and the last [`TAIL_LINES`] are kept for
+/// [`ActorChild::last_stderr_lines`].
 pub fn spawn_actor(binary: &PathBuf, args: &[String], actor_idx: u32) -> anyhow::Result<ActorChild> {
+    let cannot = |e: std::io::Error| anyhow::anyhow!("cannot start actor {actor_idx} ({}): {e}", binary.display());
+    let (reader, writer) = std::io::pipe().map_err(cannot)?;
+    // The command (and its copy of the pipe's write end) is gone when this returns, so the
+    // reader sees the end of the pipe once the child (and whatever it started) exits.
     let child = Command::new(binary)
         .args(args)
+        .stderr(writer)
         .process_group(0)
         .kill_on_drop(true)
         .spawn()
-        .map_err(|e| anyhow::anyhow!("cannot start actor {actor_idx} ({}): {e}", binary.display()))?;
-    Ok(ActorChild { actor_idx, child })
+        .map_err(cannot)?;
+    let tail = Arc::new(Mutex::new(VecDeque::with_capacity(TAIL_LINES)));
+    let kept = tail.clone();
+    let stderr = std::thread::Builder::new()
+        .name(format!("actor-{actor_idx}-stderr"))
+        .spawn(move || pass_through(reader, &kept))
+        .map_err(cannot)?;
+    Ok(ActorChild { actor_idx, child, tail, stderr: Some(stderr) })
+}
+
+/// Copies `from` to this process's stderr line by line (a line in one write, so the children's
+/// lines do not interleave mid-line), keeping the last [`TAIL_LINES`] non-blank ones in `tail`.
+fn pass_through(from: impl Read, tail: &Mutex<VecDeque<String>>) {
+    let mut from = std::io::BufReader::new(from);
+    let mut line = Vec::new();
+    loop {
+        line.clear();
+        match std::io::BufRead::read_until(&mut from, b'\n', &mut line) {
+            Ok(0) | Err(_) => break,
+            Ok(_) => {}
+        }
+        {
+            let mut out = std::io::stderr().lock();
+            let _ = out.write_all(&line);
+            if !line.ends_with(b"\n") {
+                let _ = out.write_all(b"\n");
+            }
+        }
+        let text = plain(&String::from_utf8_lossy(&line));
+        if text.is_empty() {
+            continue;
+        }
+        if let Ok(mut tail) = tail.lock() {
+            if tail.len() == TAIL_LINES {
+                tail.pop_front();
+            }
+            tail.push_back(text);
+        }
+    }
+}
+
+/// A log line as a person reads it: colour codes (`ESC [ … letter`) and other control
+/// characters out, trailing blanks trimmed (a traceback's indentation stays), cut at
+/// [`TAIL_LINE_CHARS`]; empty for a blank line.
+fn plain(line: &str) -> String {
+    let mut out = String::with_capacity(line.len());
+    let mut chars = line.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            // A CSI sequence ends at its first byte in '@'..='~' after the '['.
+            if chars.clone().next() == Some('[') {
+                chars.next();
+                for c in chars.by_ref() {
+                    if ('@'..='~').contains(&c) {
+                        break;
+                    }
+                }
+            }
+        } else if !c.is_control() || c == '\t' {
+            out.push(c);
+        }
+    }
+    let out = if out.trim().is_empty() { "" } else { out.trim_end() };
+    if out.chars().count() > TAIL_LINE_CHARS {
+        let mut cut: String = out.chars().take(TAIL_LINE_CHARS).collect();
+        cut.push('…');
+        cut
+    } else {
+        out.to_string()
+    }
+}
+
+/// `lines` quoted for an error message, one per line under the message.
+fn quote(lines: &[String]) -> String {
+    if lines.is_empty() {
+        return " (it wrote nothing to stderr)".into();
+    }
+    let mut out = String::from("; its last stderr lines:");
+    for line in lines {
+        out.push_str("\n    | ");
+        out.push_str(line);
+    }
+    out
+}
+
+/// Failed starts of one actor in a row that end the same way (see [`Crashes`]) and stop the
+/// run.
+pub const SAME_CRASH_STARTS: u32 = 3;
+
+/// The run of the same crash an actor is in. A death counts as a **failed start** when the
+/// actor exited by itself (an exit status, not a signal: a kill from outside is no verdict on
+/// the actor) without the learner having taken a chunk from it since it was started; two
+/// failed starts are **the same crash** when they have the same exit status and the same last
+/// non-blank stderr line, compared with every run of digits as one (timestamps, pids and
+/// durations differ from start to start). Any other death, or a chunk delivered, ends the run
+/// of crashes. [`SAME_CRASH_STARTS`] of the same crash in a row stop the run.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Crashes {
+    /// What the crashes of the current run look like: the exit status and the masked line.
+    key: Option<(String, String)>,
+    /// How many in a row.
+    pub count: u32,
+}
+
+impl Crashes {
+    /// Counts one death: `exited` is its exit status (None for a signal), `delivered` whether
+    /// a chunk arrived since its start, `last_line` its last stderr line. Returns the count of
+    /// the same crash in a row, this one included (0 when it was not a failed start).
+    pub fn record(&mut self, exited: Option<i32>, delivered: bool, last_line: Option<&str>) -> u32 {
+        let key = match (exited, delivered, last_line) {
+            (Some(code), false, Some(line)) if !line.is_empty() => Some((code.to_string(), mask_digits(line))),
+            _ => None,
+        };
+        match key {
+            Some(key) if self.key.as_ref() == Some(&key) => self.count += 1,
+            Some(key) => {
+                self.key = Some(key);
+                self.count = 1;
+            }
+            None => {
+                self.key = None;
+                self.count = 0;
+            }
+        }
+        self.count
+    }
+}
+
+/// `line` with every run of ASCII digits as one `#`.
+fn mask_digits(line: &str) -> String {
+    let mut out = String::with_capacity(line.len());
+    for c in line.chars() {
+        if c.is_ascii_digit() {
+            if !out.ends_with('#') {
+                out.push('#');
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
 }
 
 /// Sends SIGTERM to a child that has not exited yet (tokio's `kill` is SIGKILL only).
@@ -174,6 +477,9 @@ pub struct Supervision {
     pub launches: u64,
     /// Actor restarts over the run (shared with the training thread's metrics).
     pub restarts: Arc<AtomicU64>,
+    /// The ingest thread's counters: the chunks taken from each actor (whether a dead actor
+    /// delivered any since its start, for [`Crashes`]).
+    pub counters: Arc<IngestCounters>,
 }
 
 /// The longest backoff before an actor is restarted.
@@ -192,6 +498,10 @@ struct Slot {
     restarts: u32,
     /// Deaths in a row, each within [`HEALTHY_AFTER`] of its start (drives the backoff).
     quick_deaths: u32,
+    /// Chunks the learner had taken from this actor id when it was last started.
+    chunks_at_start: u64,
+    /// The same crash in a row, if any.
+    crashes: Crashes,
 }
 
 /// The seed-stream incarnation of actor starts: 0 for the first start of a fresh run (the
@@ -237,9 +547,19 @@ pub async fn supervise(
     if let Some(binary) = &binary {
         for (idx, args) in actor_args.iter().enumerate() {
             let idx = idx as u32;
+            let chunks_at_start = plan.counters.chunks_from(idx);
             let child = start_slot(binary, args, idx, incarnation(plan.launches, 0))?;
             let started = tokio::time::Instant::now();
-            slots.push(Slot { idx, child: Some(child), started, restart_at: None, restarts: 0, quick_deaths: 0 });
+            slots.push(Slot {
+                idx,
+                child: Some(child),
+                started,
+                restart_at: None,
+                restarts: 0,
+                quick_deaths: 0,
+                chunks_at_start,
+                crashes: Crashes::default(),
+            });
         }
         tracing::info!(actors = slots.len(), envs_per_actor = config.actors.envs_per_actor, "actors started");
     }
@@ -268,11 +588,12 @@ pub async fn supervise(
                 let stopping = stop.load(Ordering::Relaxed);
                 for slot in &mut slots {
                     if let Some(child) = &mut slot.child {
-                        let how = match child.child.try_wait() {
+                        let (how, code) = match child.child.try_wait() {
                             Ok(None) => continue,
-                            Ok(Some(status)) => describe(&status),
-                            Err(e) => e.to_string(),
+                            Ok(Some(status)) => (describe(&status), status.code()),
+                            Err(e) => (e.to_string(), None),
                         };
+                        let said = child.last_stderr_lines().await;
                         slot.child = None;
                         if stopping {
                             tracing::info!(actor = slot.idx, "actor exited while the run stops ({how})");
@@ -280,11 +601,24 @@ pub async fn supervise(
                         }
                         // Whatever it was sending when it died never arrived whole: a chunk
                         // reaches the learner only once it is completely written.
+                        let delivered = plan.counters.chunks_from(slot.idx) > slot.chunks_at_start;
+                        let same = slot.crashes.record(code, delivered, said.last().map(String::as_str));
+                        if same >= SAME_CRASH_STARTS {
+                            failure = Some(format!(
+                                "actor {} failed the same way on its last {same} starts, each ending ({how}) before it delivered a chunk, with the same last stderr line: stopping the run rather than restarting it again (actors.max_restarts = {max_restarts}){}",
+                                slot.idx,
+                                quote(&said)
+                            ));
+                            tracing::error!("{}", failure.as_deref().unwrap_or_default());
+                            stop.store(true, Ordering::Relaxed);
+                            continue;
+                        }
                         if slot.restarts >= max_restarts {
                             failure = Some(format!(
-                                "actor {} died and had been restarted {} times already (actors.max_restarts = {max_restarts}); the last death: {how}: stopping the run",
+                                "actor {} died and had been restarted {} times already (actors.max_restarts = {max_restarts}); the last death: {how}: stopping the run{}",
                                 slot.idx,
-                                slot.restarts
+                                slot.restarts,
+                                quote(&said)
                             ));
                             tracing::error!("{}", failure.as_deref().unwrap_or_default());
                             stop.store(true, Ordering::Relaxed);
@@ -293,9 +627,13 @@ pub async fn supervise(
                         let lived = now.duration_since(slot.started);
                         slot.quick_deaths = if lived < HEALTHY_AFTER { slot.quick_deaths + 1 } else { 1 };
                         let backoff = base_backoff.saturating_mul(1 << (slot.quick_deaths - 1).min(16)).min(MAX_BACKOFF);
+                        let mut last = said.last().map_or(String::new(), |l| format!("; its last stderr line: {l}"));
+                        if same >= 2 {
+                            last.push_str(&format!("; the same crash {same} starts in a row, {SAME_CRASH_STARTS} stop the run"));
+                        }
                         tracing::warn!(
                             actor = slot.idx,
-                            "actor died after {:.1}s ({how}); restarting it in {:.1}s (restart {} of at most {max_restarts})",
+                            "actor died after {:.1}s ({how}{last}); restarting it in {:.1}s (restart {} of at most {max_restarts})",
                             lived.as_secs_f64(),
                             backoff.as_secs_f64(),
                             slot.restarts + 1
@@ -309,6 +647,7 @@ pub async fn supervise(
                             slot.restarts += 1;
                             plan.restarts.fetch_add(1, Ordering::Relaxed);
                             let binary = binary.as_ref().expect("slots exist only with a binary");
+                            slot.chunks_at_start = plan.counters.chunks_from(slot.idx);
                             match start_slot(binary, &actor_args[slot.idx as usize], slot.idx, incarnation(plan.launches, slot.restarts)) {
                                 Ok(child) => {
                                     slot.child = Some(child);
@@ -367,5 +706,57 @@ fn kill_all(slots: &mut [Slot]) {
         if let Some(child) = &mut slot.child {
             let _ = child.child.start_kill();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_same_crash_is_the_same_exit_and_last_line_up_to_digits_with_nothing_delivered() {
+        let mut c = Crashes::default();
+        let line = |pid: u32| format!("2026-12-24T18:00:0{pid}Z ERROR actor: cannot open the env (pid {pid}0{pid})");
+        assert_eq!(c.record(Some(1), false, Some(&line(1))), 1);
+        assert_eq!(c.record(Some(1), false, Some(&line(2))), 2, "timestamps and pids differ");
+        assert_eq!(c.record(Some(1), false, Some(&line(3))), 3);
+        // Another line, another status, a chunk delivered, a signal or silence starts over.
+        assert_eq!(c.record(Some(1), false, Some("error: something else")), 1);
+        assert_eq!(c.record(Some(2), false, Some("error: something else")), 1);
+        assert_eq!(c.record(Some(2), true, Some("error: something else")), 0);
+        assert_eq!(c.record(Some(2), false, Some("error: something else")), 1);
+        assert_eq!(c.record(None, false, Some("error: something else")), 0);
+        assert_eq!(c.record(Some(2), false, None), 0);
+        assert_eq!(c.record(Some(2), false, Some("")), 0);
+    }
+
+    #[test]
+    fn kept_lines_lose_their_colour_codes_and_are_cut_when_long() {
+        assert_eq!(plain("\u{1b}[2m2026\u{1b}[0m \u{1b}[31mERROR\u{1b}[0m actor: gone\r\n"), "2026 ERROR actor: gone");
+        assert_eq!(plain("   \n"), "");
+        assert_eq!(plain("    raise ValueError(x)\n"), "    raise ValueError(x)");
+        let long = plain(&"x".repeat(1000));
+        assert_eq!(long.chars().count(), TAIL_LINE_CHARS + 1);
+        assert!(long.ends_with('…'));
+        assert_eq!(mask_digits("actor 12 after 0.35 s"), "actor # after #.# s");
+        assert_eq!(quote(&[]), " (it wrote nothing to stderr)");
+        assert_eq!(quote(&["a".into(), "b".into()]), "; its last stderr lines:\n    | a\n    | b");
+    }
+
+    #[test]
+    fn a_missing_interpreter_is_refused_as_bad_input_naming_it() {
+        let e = check_python(Path::new("/nonexistent/acr-test/python3")).unwrap_err();
+        assert!(e.downcast_ref::<BadInput>().is_some(), "{e:#}");
+        let text = format!("{e:#}");
+        assert!(text.contains("gym.python = \"/nonexistent/acr-test/python3\": cannot run it"), "{text}");
+        assert!(text.contains("pip install -e 'python/acr_actor[mujoco]'") && text.contains("--set gym.python="), "{text}");
+    }
+
+    #[test]
+    fn an_interpreter_that_is_no_python_is_refused_as_bad_input() {
+        // `/bin/sh -c SCRIPT` runs the check as a shell script: it fails, and says so.
+        let e = check_python(Path::new("/bin/sh")).unwrap_err();
+        assert!(e.downcast_ref::<BadInput>().is_some(), "{e:#}");
+        assert!(format!("{e:#}").contains("did not run the check `import acr_actor`"), "{e:#}");
     }
 }

@@ -74,6 +74,16 @@ pub struct IngestCounters {
     pub actors_alive: AtomicU64,
     /// TD3 updates done, written by the training thread.
     pub updates: AtomicU64,
+    /// Chunks taken from each actor id below the endpoint's `max_actors` (what the supervisor
+    /// asks of a dead actor: did it deliver anything since its start?).
+    pub chunks_by_actor: Box<[AtomicU64]>,
+}
+
+impl IngestCounters {
+    /// Chunks taken so far from actor `actor` (0 for an id beyond the counted ones).
+    pub fn chunks_from(&self, actor: u32) -> u64 {
+        self.chunks_by_actor.get(actor as usize).map_or(0, |c| c.load(Ordering::Relaxed))
+    }
 }
 
 /// The replay ratio the ingest thread holds the actors to.
@@ -106,7 +116,10 @@ impl Ingest {
     ) -> anyhow::Result<Self> {
         let (command_tx, command_rx) = mpsc::channel();
         let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
-        let counters = Arc::new(IngestCounters::default());
+        let counters = Arc::new(IngestCounters {
+            chunks_by_actor: (0..config.max_actors).map(|_| AtomicU64::new(0)).collect(),
+            ..IngestCounters::default()
+        });
         let shared = counters.clone();
         let run_id = config.run_id.clone();
         let thread = std::thread::Builder::new().name("ingest".into()).spawn(move || {
@@ -256,6 +269,9 @@ fn ingest_loop(
             let flags = view.flags();
             if !flags.contains(ChunkFlags::RANDOM_PHASE) && !flags.contains(ChunkFlags::EVALUATION) {
                 control.policy_steps += k_exec as u64;
+            }
+            if let Some(count) = counters.chunks_by_actor.get(view.actor_id().0 as usize) {
+                count.fetch_add(1, Ordering::Relaxed);
             }
             let chunk = OwnedChunk {
                 actor_id: view.actor_id().0,

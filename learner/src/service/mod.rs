@@ -71,6 +71,9 @@ use trainer::{Summary, Trainer, TrainerIo};
 /// own), installs no signal handler and never exits the process.
 pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shutdown) -> anyhow::Result<Summary> {
     let env = config.env_spec().context("unknown task")?;
+    // Actors that could not start at all (an interpreter without `acr_actor`, a missing
+    // binary) are bad input, refused before the run folder is touched.
+    children::check_actors_can_start(&config)?;
     // One learner per run folder: taken before anything in it is read or written, so a second
     // learner (or a resume of a live run) is refused at once and touches nothing.
     let _run_lock = if resume && !run_dir.join("metrics.jsonl").is_file() && !run_dir.join("learner.lock").exists() {
@@ -168,7 +171,7 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
     })?;
 
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    let plan = Supervision { launches, restarts: actor_restarts };
+    let plan = Supervision { launches, restarts: actor_restarts, counters: ingest.counters.clone() };
     let mut supervised = runtime.block_on(supervise(&config, actor_args, plan, shutdown, stop.clone(), done_rx));
     if let Err(e) = supervised {
         if e.is::<Forced>() {

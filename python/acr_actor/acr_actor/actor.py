@@ -39,11 +39,19 @@ def gym_id(env: str) -> str:
     return env[4:] if env.startswith("gym:") else env
 
 
-def make_env(env_id: str, max_episode_steps: int = 0):
+def make_env(env_id: str, max_episode_steps: int = 0, **make_kwargs):
+    """``gymnasium.make`` of the id; an id gymnasium cannot make (unknown, a version it does not
+    have, a missing extra such as mujoco) raises :class:`ValueError` with gymnasium's reason in
+    one line, the bad input it is."""
     import gymnasium
 
     kwargs = {"max_episode_steps": int(max_episode_steps)} if max_episode_steps else {}
-    return gymnasium.make(gym_id(env_id), **kwargs)
+    kwargs.update(make_kwargs)
+    try:
+        return gymnasium.make(gym_id(env_id), **kwargs)
+    except (gymnasium.error.Error, ImportError) as e:
+        reason = " ".join(str(e).split()) or type(e).__name__
+        raise ValueError(f"cannot make the gymnasium env `{gym_id(env_id)}`: {reason}") from None
 
 
 def env_spec(env) -> dict:
@@ -419,7 +427,7 @@ def serve(desc: dict, core: Core, run_id: str, actor_id: int, stop: _Stop, conne
 def run(run_id: str, n_envs: int, actor_id=None, seed=None, incarnation: int = 0, env=None,
         connect_timeout_s: float = 30.0, reconnect_timeout_s: float = 0.0) -> int:
     """The process: reads the run description, builds the envs, serves the learner. Returns the
-    exit status (0 shutdown or signal, 2 the learner lost for good)."""
+    exit status (0 shutdown or signal, 1 the learner lost for good: a failed run)."""
     from acr_actor.endpoint import free_actor_id
 
     wire.check_run_id(run_id)
@@ -445,7 +453,7 @@ def run(run_id: str, n_envs: int, actor_id=None, seed=None, incarnation: int = 0
             except LearnerGone as e:
                 if reconnect_timeout_s <= 0:
                     log.error("%s", e)
-                    return 2
+                    return 1
                 log.warning("%s; waiting up to %.0f s for a learner of run %s to come back", e, reconnect_timeout_s, run_id)
                 reconnects += 1
                 core.close()

@@ -7,8 +7,10 @@
 
 Joining a run: the learner (``run.env = "gym:<id>"``) must be up; the actor reads the run
 description (task, layout, acting settings, seed) from it, takes the lowest free actor id unless
-given one, and exits 0 at the learner's shutdown or at SIGINT/SIGTERM, 2 when the learner is lost
-for good, 1 on bad input (a one-line message on stderr).
+given one, and exits by the system's scheme (``protocol::exit``): 0 at the learner's shutdown or
+at SIGINT/SIGTERM, 2 on bad input (bad arguments, an unknown env id, a foreign layout or protocol;
+a one-line message on stderr), 1 for a failed run (no learner answered within
+``--connect-timeout-s``, or the learner was lost for good).
 """
 
 from __future__ import annotations
@@ -20,6 +22,11 @@ import sys
 import time
 
 import numpy as np
+
+# The system's exit statuses (protocol/src/exit.rs): 0 success or a clean stop, 1 a failed run,
+# 2 bad input (argparse's own status for bad arguments, too). An uncaught exception exits 1.
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
 
 
 def _join_parser() -> argparse.ArgumentParser:
@@ -33,7 +40,10 @@ def _join_parser() -> argparse.ArgumentParser:
         "                                           run an exported policy noise-free; one JSON line\n"
         "  python -m acr_actor render REC.json -o out.gif\n"
         "                                           draw what `actor --policy F --record REC.json` recorded\n"
-        "each takes --help; python/README.md has the whole front door",
+        "each takes --help; python/README.md has the whole front door\n\n"
+        "exit status: 0 at the learner's shutdown or SIGINT/SIGTERM (and for a command that succeeded);\n"
+        "2 bad input (bad arguments, an unknown env id, a foreign layout; one line on stderr);\n"
+        "1 a failed run (no learner within --connect-timeout-s, or the learner gone for good)",
     )
     p.add_argument("--run-id", required=True, help="the learner's run.name")
     p.add_argument("-n", "--envs", type=int, default=1, help="environments stepped in lockstep (default 1)")
@@ -44,7 +54,7 @@ def _join_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect-timeout-s", type=float, default=30.0)
     p.add_argument("--reconnect-timeout-s", type=float, default=600.0,
                    help="after the learner is lost: how long to wait for a resumed one (default 600, the Rust "
-                   "actor's; 0: exit 2)")
+                   "actor's; 0: exit 1 at once)")
     p.add_argument("--log", default="info", help="log level (debug, info, warning, error)")
     return p
 
@@ -97,9 +107,7 @@ def _eval(argv) -> int:
     if task and gym_id(task) != gym_id(a.env):
         raise ValueError(f"the policy was trained on {task}, not {a.env}")
     if a.video:
-        import gymnasium
-
-        env = gymnasium.make(gym_id(a.env), render_mode="rgb_array", width=a.width, height=a.height)
+        env = make_env(a.env, render_mode="rgb_array", width=a.width, height=a.height)
     else:
         env = make_env(a.env)
     returns, lengths, steps = [], [], 0
@@ -161,11 +169,15 @@ def main(argv=None) -> int:
 
         return run(a.run_id, a.envs, actor_id=a.actor_id, seed=a.seed, incarnation=a.incarnation, env=a.env,
                    connect_timeout_s=a.connect_timeout_s, reconnect_timeout_s=a.reconnect_timeout_s)
-    except (ValueError, TimeoutError, RuntimeError, OSError, KeyError) as e:
+    except TimeoutError as e:
+        # No learner answered in time: the input may be right and the learner not up (yet).
         print(f"acr_actor: {e}", file=sys.stderr)
-        return 2 if isinstance(e, TimeoutError) else 1
+        return EXIT_FAILED
+    except (ValueError, RuntimeError, OSError, KeyError) as e:
+        print(f"acr_actor: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except Exception as e:  # noqa: BLE001 - an env's or the binding's own error, said in one line
         if type(e).__name__ in ("ActorIdTaken", "RenderError"):
             print(f"acr_actor: {e}", file=sys.stderr)
-            return 1
+            return EXIT_BAD_INPUT
         raise

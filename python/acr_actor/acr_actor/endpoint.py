@@ -173,7 +173,7 @@ def read_run_description(run_id: str, timeout_s: float) -> dict:
                 raise RuntimeError(f"cannot open {names['describe']}: {e!r}") from e
             if time.monotonic() >= deadline:
                 raise TimeoutError(
-                    f"no learner of run `{run_id}` answered within {timeout_s:.0f} s ({e!r}): start it first (its run.name is the run id)"
+                    f"no learner of run `{run_id}` answered within {timeout_s:g} s ({e!r}): start it first (its run.name is the run id)"
                 ) from None
             time.sleep(0.02)
     sub = service.subscriber_builder().create()
@@ -185,7 +185,7 @@ def read_run_description(run_id: str, timeout_s: float) -> dict:
             sample.delete()
             break
         if time.monotonic() >= deadline:
-            raise TimeoutError(f"the learner of run `{run_id}` published no run description within {timeout_s:.0f} s")
+            raise TimeoutError(f"the learner of run `{run_id}` published no run description within {timeout_s:g} s")
         time.sleep(0.02)
     sub.delete()
     del service
