@@ -11,13 +11,18 @@
 pub use crate::checks::{RangeError, check_range};
 
 /// The fields (dotted keys) a resumed run may change: `[actors]`, `[checkpoint]`,
-/// `run.total_env_steps` and `schedule.metrics_interval_s`.
+/// `run.total_env_steps` and `schedule.metrics_interval_s`; and the inputs of the budget's
+/// derivation (`schedule.from_budget`, `schedule.max_random_steps`), which change nothing in a
+/// resolved config (it has every derived value written out) and which a config written before
+/// they existed lacks.
 pub fn resume_may_change(key: &str) -> bool {
     key.starts_with("actors.")
         || key == "gym.python"
         || key.starts_with("checkpoint.")
         || key == "run.total_env_steps"
         || key == "schedule.metrics_interval_s"
+        || key == "schedule.from_budget"
+        || key == "schedule.max_random_steps"
 }
 
 /// The first dotted key (in key order) whose value differs between the configs `a` and `b`
@@ -79,6 +84,9 @@ pub enum ConfigError {
         #[source]
         source: RangeError,
     },
+    /// The schedule does not fit `run.total_env_steps` ([`crate::budget::check_fits`]).
+    #[error("config file {path}: {message}")]
+    Budget { path: PathBuf, message: String },
 }
 
 /// The whole learner configuration, one TOML section per concern.
@@ -246,8 +254,12 @@ pub struct RunConfig {
     /// The run seed; every actor's and environment's seed is derived from it.
     #[serde(default)]
     pub seed: u64,
-    /// `T_max`: environment steps over the whole run, stage 1's random chunks included.
-    /// 1..=10^10.
+    /// `T_max`: environment steps over the whole run, stage 1's random chunks included. The run
+    /// stops at it: chunks are stored and trained on while the run's steps are below it, the one
+    /// that reaches it is kept whole, and later ones are dropped (`chunks_past_budget` in
+    /// `summary.json`), so a finished run has `T_max ≤ env_steps ≤ T_max + k − 1` whatever the
+    /// number of actors and envs. With `schedule.from_budget`, stage 1, pre-training and the
+    /// evaluation period follow from it. 1..=10^10.
     #[serde(default = "RunConfig::default_total_env_steps")]
     pub total_env_steps: u64,
     /// `acr` (the paper's method), `identity` (plain TD3 on raw actions), `chunks` (TD3 on
@@ -314,15 +326,38 @@ impl Default for ActorsConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ScheduleConfig {
-    /// Chunks from the uniform random policy that fill `D_r` before pre-training
-    /// (the paper: 10^4). 1..=10^7.
+    /// Derive the schedule from the budget (default true): the fields of stage 1, pre-training
+    /// and evaluation that the config leaves unset (`schedule.random_chunks`,
+    /// `schedule.eval_interval`, `acr.pretrain_encoder_steps`, `acr.pretrain_decoder_steps`,
+    /// `acr.range_batch_size` with `run.representation = "acr"`; `dyne.vae_steps`,
+    /// `dyne.decoder_steps`, `dyne.marginal_batches`, `dyne.stat_samples` with `"dyne"`) get
+    /// their values from `run.total_env_steps` by the grid's rules (`learner::budget`; the
+    /// README of deploy/configs has the table); fields set in the file or by `--set` win. At
+    /// 3·10^5 steps and more these are the documented defaults. `false`: the defaults whatever
+    /// the budget. The resolved config (`--check`, the run folder's `config.toml`) writes the
+    /// derived values out, so a resumed run keeps them when its budget is raised.
+    pub from_budget: bool,
+    /// Chunks from the uniform random policy that fill `D_r` before pre-training (the paper:
+    /// 10^4). Unset, with `schedule.from_budget`: `min(T / 3, schedule.max_random_steps)`
+    /// environment steps as chunks of `acr.k` steps (1 for `identity`), at least 2. Stage 1's
+    /// random steps (this × the chunk length) must leave stage 2 one TD3 batch of steps:
+    /// `random_chunks · k + td3.batch_size ≤ run.total_env_steps`, or the run is refused
+    /// naming the fields. 1..=10^7.
     pub random_chunks: u64,
+    /// The most random steps the budget's derivation gives stage 1 (`schedule.from_budget`;
+    /// unused when `schedule.random_chunks` is set): 40000, the paper's 10^4 chunks of 4
+    /// (thrower.toml: 80000, 10^4 chunks of 8). 1..=10^9.
+    pub max_random_steps: u64,
     /// Gradient updates per environment step, held by the learner whatever the number of
     /// actors (the paper's loop: 1). 0.001..=64.
     pub replay_ratio: f64,
     /// `P`: TD3 updates between two published weights snapshots. 1..=10^6.
     pub publish_interval: u64,
-    /// `E`: environment steps between evaluations. 1..=10^9.
+    /// `E`: environment steps between evaluations (the paper: 5000), counted from the end of
+    /// stage 1's collection. An evaluation that falls due waits until the learner has done the
+    /// updates the replay ratio owes for the steps up to it, so that it never evaluates a policy
+    /// that lags the actors (the actors go on meanwhile, within `schedule.max_lead_steps`).
+    /// Unset, with `schedule.from_budget`: `clamp(T / 20, 1000, 5000)`. 1..=10^9.
     pub eval_interval: u64,
     /// Episodes per evaluation, without exploration noise (the paper: 10). 1..=1000.
     pub eval_episodes: u32,
@@ -353,7 +388,9 @@ pub struct ScheduleConfig {
 impl Default for ScheduleConfig {
     fn default() -> Self {
         Self {
+            from_budget: true,
             random_chunks: 10_000,
+            max_random_steps: crate::budget::PAPER_RANDOM_STEPS,
             replay_ratio: 1.0,
             publish_interval: 50,
             eval_interval: 5_000,
@@ -390,14 +427,24 @@ impl LearnerConfig {
         }
     }
 
-    /// Reads `path`, applies `--set section.field=value` overrides, and validates every field.
+    /// Reads `path`, applies `--set section.field=value` overrides, derives what the budget
+    /// gives ([`Self::from_toml`]), validates every field and checks that the schedule fits the
+    /// budget ([`crate::budget::check_fits`]): the config a run starts (or is checked) with.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path)
             .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
-        Self::from_toml(&text, overrides, path)
+        let config = Self::from_toml(&text, overrides, path)?;
+        crate::budget::check_fits(&config.budget_inputs()).map_err(|message| ConfigError::Budget { path: path.to_path_buf(), message })?;
+        Ok(config)
     }
 
-    /// Parses a config from TOML text; `origin` names it in errors.
+    /// Parses a config from TOML text; `origin` names it in errors. With
+    /// `schedule.from_budget` (the default) the fields of [`crate::budget::DERIVED_FIELDS`]
+    /// that neither the text nor an override sets take the values the budget gives
+    /// ([`Self::derived_schedule`]). Every field is range-checked; whether the schedule fits
+    /// the budget is not (that is [`Self::load`]'s): this also reads the configs stored in run
+    /// folders and checkpoints, which an earlier build may have written with a schedule that
+    /// does not fit, and which can still be evaluated, exported and compared.
     pub fn from_toml(text: &str, overrides: &[String], origin: &Path) -> Result<Self, ConfigError> {
         let parse_error =
             |message: String| ConfigError::Parse { path: origin.to_path_buf(), message };
@@ -415,7 +462,7 @@ impl LearnerConfig {
         let merged = toml::to_string(&table).expect("a parsed TOML table serialises");
         let de = toml::Deserializer::parse(&merged)
             .map_err(|e| parse_error(e.message().to_string()))?;
-        let config: Self = serde_path_to_error::deserialize(de).map_err(|e| {
+        let mut config: Self = serde_path_to_error::deserialize(de).map_err(|e| {
             let field = e.path().to_string();
             let message = e.into_inner().message().to_string();
             match blamed(&field) {
@@ -423,11 +470,53 @@ impl LearnerConfig {
                 None => parse_error(format!("field `{field}`: {message}")),
             }
         })?;
+        if config.schedule.from_budget {
+            for derived in config.derived_schedule() {
+                if !is_set(&table, derived.key) {
+                    config.set_derived(derived);
+                }
+            }
+        }
         config.validate().map_err(|source| match blamed(&source.field) {
             Some(arg) => ConfigError::Override { arg: arg.clone(), reason: source.to_string() },
             None => ConfigError::Invalid { path: origin.to_path_buf(), source },
         })?;
         Ok(config)
+    }
+
+    /// The schedule this config's budget, representation, `acr.k` and
+    /// `schedule.max_random_steps` give ([`crate::budget::derive`]), whether or not it uses it.
+    pub fn derived_schedule(&self) -> Vec<crate::budget::Derived> {
+        crate::budget::derive(self.run.total_env_steps, self.run.representation, self.acr.k, self.schedule.max_random_steps)
+    }
+
+    /// What [`crate::budget::check_fits`] decides from.
+    pub fn budget_inputs(&self) -> crate::budget::Inputs {
+        crate::budget::Inputs {
+            total_env_steps: self.run.total_env_steps,
+            representation: self.run.representation,
+            k: self.acr.k,
+            random_chunks: self.schedule.random_chunks,
+            max_random_steps: self.schedule.max_random_steps,
+            batch_size: self.td3.batch_size,
+        }
+    }
+
+    /// Sets the field `derived` names.
+    fn set_derived(&mut self, derived: crate::budget::Derived) {
+        let (v, n) = (derived.value, derived.value as usize);
+        match derived.key {
+            "schedule.random_chunks" => self.schedule.random_chunks = v,
+            "schedule.eval_interval" => self.schedule.eval_interval = v,
+            "acr.pretrain_encoder_steps" => self.acr.pretrain_encoder_steps = n,
+            "acr.pretrain_decoder_steps" => self.acr.pretrain_decoder_steps = n,
+            "acr.range_batch_size" => self.acr.range_batch_size = n,
+            "dyne.vae_steps" => self.dyne.vae_steps = n,
+            "dyne.decoder_steps" => self.dyne.decoder_steps = n,
+            "dyne.marginal_batches" => self.dyne.marginal_batches = n,
+            "dyne.stat_samples" => self.dyne.stat_samples = n,
+            other => unreachable!("budget::derive gives no field {other}"),
+        }
     }
 
     /// Checks every field's range; the first field out of range is reported.
@@ -449,6 +538,7 @@ impl LearnerConfig {
         check_range("actors.envs_per_actor", self.actors.envs_per_actor, 1..=256)?;
         let s = &self.schedule;
         check_range("schedule.random_chunks", s.random_chunks, 1..=10_000_000)?;
+        check_range("schedule.max_random_steps", s.max_random_steps, 1..=1_000_000_000)?;
         check_range("schedule.replay_ratio", s.replay_ratio, 0.001..=64.0)?;
         check_range("schedule.publish_interval", s.publish_interval, 1..=1_000_000)?;
         check_range("schedule.eval_interval", s.eval_interval, 1..=1_000_000_000)?;
@@ -558,6 +648,19 @@ impl LearnerConfig {
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("the config serialises to TOML")
     }
+}
+
+/// Whether the parsed table (the file with its overrides) sets the dotted field `key`.
+fn is_set(table: &toml::Table, key: &str) -> bool {
+    let (sections, field) = key.rsplit_once('.').unwrap_or(("", key));
+    let mut current = table;
+    for section in sections.split('.').filter(|s| !s.is_empty()) {
+        match current.get(section) {
+            Some(toml::Value::Table(t)) => current = t,
+            _ => return false,
+        }
+    }
+    current.contains_key(field)
 }
 
 /// Applies one `section.field=value` override to the parsed table. The value is read as a
@@ -719,6 +822,116 @@ mod tests {
     fn a_syntax_error_names_the_file() {
         let err = parse("[run\nenv = 1", &[]).unwrap_err().to_string();
         assert!(err.starts_with("config file test.toml"), "{err}");
+    }
+
+    /// `(random_chunks, eval_interval, T_E, T_D, range batch)`.
+    fn schedule_of(c: &LearnerConfig) -> (u64, u64, usize, usize, usize) {
+        (c.schedule.random_chunks, c.schedule.eval_interval, c.acr.pretrain_encoder_steps, c.acr.pretrain_decoder_steps, c.acr.range_batch_size)
+    }
+
+    #[test]
+    fn the_schedule_a_config_leaves_unset_is_derived_from_its_budget() {
+        // 3000 steps of thrower's k = 8: 1000 random steps, the floors of the rest.
+        let thrower = "[run]\nenv = \"thrower\"\ntotal_env_steps = 3000\n[acr]\nk = 8\n";
+        let config = parse(thrower, &[]).unwrap();
+        assert!(config.schedule.from_budget);
+        assert_eq!(schedule_of(&config), (125, 1000, 500, 500, 1000));
+        // The budget may come from --set, and a task config's cap on the random steps counts.
+        let config = parse(&thrower.replace("3000", "1000000"), &["run.total_env_steps=30000", "schedule.max_random_steps=80000"]).unwrap();
+        assert_eq!(schedule_of(&config), (1250, 1500, 1500, 1500, 1000));
+        let config = parse(&thrower.replace("3000", "1000000"), &["schedule.max_random_steps=80000"]).unwrap();
+        assert_eq!(schedule_of(&config), (10_000, 5000, 10_000, 10_000, 10_000), "thrower.toml's paper values at 1M");
+        // What the file or an override sets wins, field by field.
+        let config = parse(&format!("{thrower}pretrain_encoder_steps = 77\n"), &["schedule.eval_interval=1234"]).unwrap();
+        assert_eq!(schedule_of(&config), (125, 1234, 77, 500, 1000));
+        // Off: the documented defaults whatever the budget.
+        let config = parse(&format!("{thrower}[schedule]\nfrom_budget = false\n"), &["run.total_env_steps=500000"]).unwrap();
+        assert_eq!(schedule_of(&config), (10_000, 5000, 10_000, 10_000, 10_000));
+        // Another representation's pre-training fields are left at their defaults.
+        let config = parse(thrower, &["run.representation=\"identity\""]).unwrap();
+        assert_eq!(schedule_of(&config), (1000, 1000, 10_000, 10_000, 10_000));
+        assert_eq!((config.dyne.vae_steps, config.dyne.decoder_steps), (3900, 10_000));
+        let config = parse(thrower, &["run.representation=\"dyne\""]).unwrap();
+        assert_eq!(schedule_of(&config), (125, 1000, 10_000, 10_000, 10_000));
+        assert_eq!(
+            (config.dyne.vae_steps, config.dyne.decoder_steps, config.dyne.marginal_batches, config.dyne.stat_samples),
+            (195, 500, 50, 1000)
+        );
+        // The resolved config has them written out: read back, and with its budget raised, it
+        // keeps them (what a resumed run does).
+        let config = parse(thrower, &[]).unwrap();
+        let again = parse(&config.to_toml(), &["run.total_env_steps=1000000"]).unwrap();
+        assert_eq!(schedule_of(&again), schedule_of(&config));
+        assert_eq!(config.resume_mismatch(&again), None);
+    }
+
+    #[test]
+    fn the_defaults_are_what_the_budget_gives_at_the_papers_scale() {
+        // Without the derivation a config gets the defaults; at 10^6 steps the derivation gives
+        // the same, for every representation, every field (so the task configs leave them out).
+        for kind in ["acr", "identity", "chunks", "dyne"] {
+            let off = parse(MINIMAL, &["schedule.from_budget=false", &format!("run.representation=\"{kind}\"")]).unwrap();
+            let on = parse(MINIMAL, &[&format!("run.representation=\"{kind}\"")]).unwrap();
+            assert_eq!(off.schedule.max_random_steps, crate::budget::PAPER_RANDOM_STEPS);
+            if kind == "identity" {
+                // Plain TD3 gets the same random steps as ACR: 40000 of one step.
+                assert_eq!(on.schedule.random_chunks, 40_000);
+                assert_eq!(first_difference(&toml::Value::try_from(&off).unwrap(), &toml::Value::try_from(&on).unwrap(), |k| k == "schedule.from_budget").unwrap().0, "schedule.random_chunks");
+                continue;
+            }
+            assert_eq!(off.resume_mismatch(&on), None, "{kind}");
+            assert_eq!(on.derived_schedule().len(), if kind == "acr" { 5 } else if kind == "dyne" { 6 } else { 2 });
+        }
+    }
+
+    #[test]
+    fn a_schedule_that_cannot_fit_its_budget_is_refused_when_loaded_naming_the_fields() {
+        let dir = std::env::temp_dir().join(format!("acr-config-fit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("short.toml");
+        std::fs::write(&path, "[run]\nenv = \"thrower\"\ntotal_env_steps = 3000\n[acr]\nk = 8\n[schedule]\nrandom_chunks = 10000\n").unwrap();
+        let err = chain(LearnerConfig::load(&path, &[]).unwrap_err());
+        assert!(err.starts_with(&format!("config file {}: the schedule does not fit run.total_env_steps = 3000", path.display())), "{err}");
+        assert!(err.contains("schedule.random_chunks = 10000 × acr.k = 8 = 80000") && err.contains("td3.batch_size = 100"), "{err}");
+        assert!(err.contains("need 80100 environment steps, 77100 more than run.total_env_steps"), "{err}");
+        assert!(err.contains("derives it from the budget: 125"), "{err}");
+        // The same schedule is read (not refused) where a stored config is read back...
+        assert!(LearnerConfig::from_toml(&std::fs::read_to_string(&path).unwrap(), &[], &path).is_ok());
+        // ... and fits with a budget that holds it.
+        assert!(LearnerConfig::load(&path, &["run.total_env_steps=80100".into()]).is_ok());
+        assert!(LearnerConfig::load(&path, &["run.total_env_steps=80099".into()]).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A run folder's `config.toml` written by a build before `schedule.from_budget` existed
+    /// (a grid cell of deploy/results): read as it was, every derived field as written, and a
+    /// resume with it (its budget raised, or the switch given either way) matches the
+    /// checkpoint's copy of it.
+    #[test]
+    fn a_config_written_before_the_budget_switch_reads_and_resumes_as_it_was() {
+        let text = include_str!("../../deploy/results/issue33/issue33-parity/cells/maze-medium/td3/seed-101/config.toml");
+        assert!(!text.contains("from_budget") && !text.contains("max_random_steps"));
+        let old: toml::Table = text.parse().unwrap();
+        let stored = parse(text, &[]).unwrap();
+        let int = |section: &str, key: &str| old[section][key].as_integer().unwrap() as u64;
+        assert_eq!(
+            schedule_of(&stored),
+            (
+                int("schedule", "random_chunks"),
+                int("schedule", "eval_interval"),
+                int("acr", "pretrain_encoder_steps") as usize,
+                int("acr", "pretrain_decoder_steps") as usize,
+                int("acr", "range_batch_size") as usize
+            )
+        );
+        for sets in [&["run.total_env_steps=2000000"][..], &["schedule.from_budget=false"], &["schedule.from_budget=true", "run.total_env_steps=7"]] {
+            let resumed = parse(text, sets).unwrap();
+            assert_eq!(stored.resume_mismatch(&resumed), None, "{sets:?}");
+        }
+        // Resolved again, every field it has keeps its value; the switch is added.
+        let resolved: toml::Table = stored.to_toml().parse().unwrap();
+        assert!(is_set(&resolved, "schedule.from_budget") && !is_set(&old, "schedule.from_budget"));
+        assert_eq!(first_difference(&toml::Value::Table(old.clone()), &toml::Value::Table(resolved), |k| !is_set(&old, k)), None);
     }
 
     #[test]

@@ -8,6 +8,9 @@
 //! # Layout
 //! - [`config`]: the TOML run configuration, validated field by field; it composes the
 //!   `[acr]` and `[td3]` sections that [`repr`] and [`td3`] define.
+//! - [`budget`]: the schedule a budget implies (stage 1, pre-training, the range batch, the
+//!   evaluation period) and the rule a schedule keeps to fit its budget; the one code that the
+//!   config (`schedule.from_budget`) and the grid (`schedule_from_budget`) derive with.
 //! - [`checks`]: `check_range` and `RangeError`, the leaf all config sections validate with
 //!   (so `repr` and `td3` never import `config`).
 //! - [`batch`]: the batch types that flow from the replay buffer into the pure updates.
@@ -27,6 +30,7 @@
 
 pub mod algo;
 pub mod batch;
+pub mod budget;
 pub mod checks;
 pub mod config;
 pub mod files;

@@ -100,8 +100,10 @@ fn learner_check_prints_resolved_config_with_overrides() {
     let resolved = stdout(&out);
     assert!(resolved.contains("replay_ratio = 0.5"), "{resolved}");
     assert!(resolved.contains("seed = 9"), "{resolved}");
-    // Defaults are written out in full.
-    assert!(resolved.contains("random_chunks = 10000"), "{resolved}");
+    // Defaults are written out in full, and so is the schedule derived from the budget
+    // (schedule.from_budget: 20000 steps give min(T/3, 40000) = 6666 random steps as chunks of 4).
+    assert!(resolved.contains("publish_interval = 50"), "{resolved}");
+    assert!(resolved.contains("from_budget = true") && resolved.contains("random_chunks = 1666"), "{resolved}");
 }
 
 #[test]

@@ -8,24 +8,34 @@
 //!
 //! # Order of the overrides
 //! `--set` is applied in order, so later ones win: the budget-derived schedule (if
-//! `schedule_from_budget`), then the grid's `overrides`, the task's, the method's, and last the
-//! three fields the grid owns: `run.seed`, `run.total_env_steps` (the task's budget) and
-//! `run.name` (one per cell, see [`run_name`]). Explicit overrides therefore beat derived ones.
+//! `schedule_from_budget`; `schedule.from_budget=false` if not), then the grid's `overrides`,
+//! the task's, the method's, and last the three fields the grid owns: `run.seed`,
+//! `run.total_env_steps` (the task's budget) and `run.name` (one per cell, see [`run_name`]).
+//! Explicit overrides therefore beat derived ones.
 //!
 //! # The schedule derived from the budget
 //! The task configs hold the paper's settings for 500k (reachers) or 1M steps; a grid's budget
-//! `T` may be far shorter, so stage 1 and the evaluation period shrink with it. These are the
-//! rules of the learning benchmark this runner replaced: at `T` = 60k they give the stage 1 of
-//! `deploy/configs/quickstart.toml` (5000 chunks of 4, `T_E` = `T_D` = 3000, range batch 2000)
-//! and at `T` ≥ 300k the paper's (10^4 chunks of 4, 10^4 steps, 10^4 chunks, `E` = 5000).
+//! `T` may be far shorter, so stage 1 and the evaluation period shrink with it. The rules are
+//! [`crate::budget`]'s, the same code the learner derives a config's unset fields with
+//! (`schedule.from_budget`), with the random steps capped at 40000 for every method
+//! ([`crate::budget::PAPER_RANDOM_STEPS`], whatever a task config's
+//! `schedule.max_random_steps`) so that the methods of a task get the same random steps. The
+//! grid passes the derived values as explicit `--set` overrides (they are in `plan.json`'s
+//! command lines); with `schedule_from_budget = false` it passes `schedule.from_budget=false`,
+//! so that the cells get the task configs' values as written and the documented defaults for
+//! what they leave out. In short, for a budget `T`:
 //! - random steps before learning: `min(T / 3, 40000)` environment steps, the same for every
 //!   method so that the comparison is fair: `schedule.random_chunks` is that many divided by the
-//!   method's chunk length (`acr.k` for `acr` and `chunks`, 1 for `identity`, at least 2
+//!   method's chunk length (`acr.k` for `acr`, `chunks` and `dyne`, 1 for `identity`, at least 2
 //!   chunks). At 40000 this is the paper's 10^4 chunks of 4.
 //! - pre-training `T_E` = `T_D` (`acr.pretrain_encoder_steps`, `acr.pretrain_decoder_steps`,
-//!   `acr` only): `clamp(T / 20, 500, 10000)`.
+//!   `acr` only): `clamp(T / 20, 500, 10000)`; DynE's (`dyne` only) scaled alike.
 //! - range batch (`acr.range_batch_size`, `acr` only): `clamp(T / 30, 1000, 10000)` chunks.
 //! - evaluation period `schedule.eval_interval`: `clamp(T / 20, 1000, 5000)` environment steps.
+//!
+//! At `T` = 60k they give the stage 1 the quickstart had at that budget (5000 chunks of 4,
+//! `T_E` = `T_D` = 3000, range batch 2000) and at `T` ≥ 300k the paper's (10^4 chunks of 4,
+//! 10^4 steps, 10^4 chunks, `E` = 5000).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -33,9 +43,11 @@ use std::process::Command;
 use anyhow::Context;
 
 use super::spec::{CellOrder, Grid};
+use crate::budget;
+use crate::repr::RepresentationKind;
 
 /// The paper's stage 1 at full scale: 10^4 random chunks of k = 4 steps.
-pub const PAPER_RANDOM_STEPS: u64 = 40_000;
+pub use crate::budget::PAPER_RANDOM_STEPS;
 
 /// The longest run name the learner accepts (`protocol::ids::MAX_RUN_ID_LEN`).
 const MAX_RUN_NAME: usize = protocol::ids::MAX_RUN_ID_LEN;
@@ -99,21 +111,11 @@ pub fn find_cell<'a>(cells: &'a [Cell], id: &str) -> Option<&'a Cell> {
     cells.iter().find(|c| c.task == task && c.method == method && c.seed == seed)
 }
 
-/// The schedule overrides a budget of `steps` gets for a method with chunks of `chunk_len`
-/// steps (see the module docs). `pretrains`: the method's representation is pre-trained (ACR).
-pub fn derive_schedule(steps: u64, chunk_len: u64, pretrains: bool) -> Vec<String> {
-    let random_steps = (steps / 3).min(PAPER_RANDOM_STEPS);
-    let mut sets = vec![
-        format!("schedule.random_chunks={}", (random_steps / chunk_len.max(1)).max(2)),
-        format!("schedule.eval_interval={}", (steps / 20).clamp(1000, 5000)),
-    ];
-    if pretrains {
-        let pretrain = (steps / 20).clamp(500, 10_000);
-        sets.push(format!("acr.pretrain_encoder_steps={pretrain}"));
-        sets.push(format!("acr.pretrain_decoder_steps={pretrain}"));
-        sets.push(format!("acr.range_batch_size={}", (steps / 30).clamp(1000, 10_000)));
-    }
-    sets
+/// The schedule overrides a budget of `steps` gets for `representation` with chunks of
+/// `acr.k` = `k` (see the module docs): [`crate::budget::derive`] with the grid's cap on the
+/// random steps, as `--set` overrides.
+pub fn derive_schedule(steps: u64, representation: RepresentationKind, k: usize) -> Vec<String> {
+    budget::derive(steps, representation, k, PAPER_RANDOM_STEPS).iter().map(budget::Derived::to_override).collect()
 }
 
 /// A run name for the cell in `dir`: readable, at most the learner's 40 characters, and
@@ -177,14 +179,17 @@ impl Learner {
     }
 }
 
-fn chunk_len_and_pretraining(resolved: &toml::Table) -> (u64, bool) {
-    let representation = resolved.get("run").and_then(|r| r.get("representation")).and_then(|v| v.as_str());
-    let k = resolved.get("acr").and_then(|a| a.get("k")).and_then(|k| k.as_integer()).unwrap_or(4) as u64;
-    match representation {
-        Some("identity") => (1, false),
-        Some("acr") => (k, true),
-        _ => (k, false),
-    }
+/// `run.representation` and `acr.k` of a resolved config.
+fn representation_and_k(resolved: &toml::Table) -> anyhow::Result<(RepresentationKind, usize)> {
+    let representation = resolved
+        .get("run")
+        .and_then(|r| r.get("representation"))
+        .cloned()
+        .context("the resolved config has no run.representation")?;
+    let representation: RepresentationKind =
+        representation.try_into().context("the resolved config's run.representation")?;
+    let k = resolved.get("acr").and_then(|a| a.get("k")).and_then(|k| k.as_integer()).unwrap_or(4);
+    Ok((representation, k.max(1) as usize))
 }
 
 /// Resolves `selected` cells of `grid` with the learner: validates each (an error names the
@@ -209,8 +214,11 @@ pub fn resolve(
         if f.schedule_from_budget {
             // The chunk length and representation come from the config as the user set it.
             let first = learner.check(&cell.config, &user)?;
-            let (chunk_len, pretrains) = chunk_len_and_pretraining(&first);
-            overrides.extend(derive_schedule(cell.budget, chunk_len, pretrains));
+            let (representation, k) = representation_and_k(&first)?;
+            overrides.extend(derive_schedule(cell.budget, representation, k));
+        } else {
+            // The task configs' schedule as written: the learner derives nothing either.
+            overrides.push("schedule.from_budget=false".to_string());
         }
         overrides.extend(user);
         let name = existing_name(cell).unwrap_or_else(|| run_name(&f.name, cell));
@@ -244,10 +252,10 @@ mod tests {
 
     #[test]
     fn the_derived_schedule_gives_the_quickstart_at_60k_and_the_paper_at_300k() {
-        // deploy/configs/quickstart.toml: 5000 random chunks of 4, 3000 pre-training steps,
-        // range batch 2000, evaluation every 5000 steps (60k budget).
+        // deploy/configs/quickstart.toml at its old 60k budget: 5000 random chunks of 4, 3000
+        // pre-training steps, range batch 2000.
         assert_eq!(
-            derive_schedule(60_000, 4, true),
+            derive_schedule(60_000, RepresentationKind::Acr, 4),
             vec![
                 "schedule.random_chunks=5000",
                 "schedule.eval_interval=3000",
@@ -257,23 +265,39 @@ mod tests {
             ]
         );
         // The paper's: 10^4 chunks of 4, T_E = T_D = 10^4, evaluation every 5000.
-        let paper = derive_schedule(300_000, 4, true);
+        let paper = derive_schedule(300_000, RepresentationKind::Acr, 4);
         assert_eq!(paper[0], "schedule.random_chunks=10000");
         assert_eq!(paper[1], "schedule.eval_interval=5000");
         assert_eq!(paper[2], "acr.pretrain_encoder_steps=10000");
         assert_eq!(paper[4], "acr.range_batch_size=10000");
+        // The grid caps every method's random steps at 40000, thrower's k = 8 too.
+        assert_eq!(derive_schedule(1_000_000, RepresentationKind::Acr, 8)[0], "schedule.random_chunks=5000");
     }
 
     #[test]
     fn every_method_gets_the_same_random_steps() {
         // Plain TD3 (chunks of one step) collects as many random steps as ACR with k = 8.
-        assert_eq!(derive_schedule(30_000, 1, false), vec!["schedule.random_chunks=10000", "schedule.eval_interval=1500"]);
-        assert_eq!(derive_schedule(30_000, 8, true)[0], "schedule.random_chunks=1250");
+        assert_eq!(
+            derive_schedule(30_000, RepresentationKind::Identity, 4),
+            vec!["schedule.random_chunks=10000", "schedule.eval_interval=1500"]
+        );
+        assert_eq!(derive_schedule(30_000, RepresentationKind::Acr, 8)[0], "schedule.random_chunks=1250");
+        assert_eq!(derive_schedule(30_000, RepresentationKind::Chunks, 8), vec!["schedule.random_chunks=1250", "schedule.eval_interval=1500"]);
         // Tiny budgets keep at least two chunks and the floors.
-        let tiny = derive_schedule(10, 4, true);
+        let tiny = derive_schedule(10, RepresentationKind::Acr, 4);
         assert_eq!(tiny[0], "schedule.random_chunks=2");
         assert_eq!(tiny[1], "schedule.eval_interval=1000");
         assert_eq!(tiny[2], "acr.pretrain_encoder_steps=500");
+    }
+
+    #[test]
+    fn the_representation_and_k_are_read_from_a_resolved_config() {
+        let table: toml::Table = "[run]\nrepresentation = \"identity\"\n[acr]\nk = 8\n".parse().unwrap();
+        assert_eq!(representation_and_k(&table).unwrap(), (RepresentationKind::Identity, 8));
+        let table: toml::Table = "[run]\nrepresentation = \"dyne\"\n".parse().unwrap();
+        assert_eq!(representation_and_k(&table).unwrap(), (RepresentationKind::Dyne, 4));
+        let table: toml::Table = "[run]\nrepresentation = \"acrr\"\n".parse().unwrap();
+        assert!(representation_and_k(&table).is_err());
     }
 
     fn cell(dir: &str, task: &str, method: &str, seed: u64) -> Cell {

@@ -113,13 +113,17 @@ pub struct AcrConfig {
     pub adam_eps: f32,
     /// `λ` of Eq. 4, the minimum-norm weight (1e-4).
     pub lambda: f32,
-    /// Encoder pre-training steps `T_E` (10^4).
+    /// Encoder pre-training steps `T_E` (10^4). Unset, with `schedule.from_budget` and
+    /// `run.representation = "acr"`: `clamp(T / 20, 500, 10000)` for a budget of `T` steps.
     pub pretrain_encoder_steps: usize,
-    /// Decoder pre-training steps `T_D` (10^4).
+    /// Decoder pre-training steps `T_D` (10^4). Unset, with `schedule.from_budget` and
+    /// `run.representation = "acr"`: `clamp(T / 20, 500, 10000)`, as `T_E`.
     pub pretrain_decoder_steps: usize,
     /// Batch size `N` (100).
     pub batch_size: usize,
-    /// Chunks encoded to compute the adaptive range `(μ, σ, b)` (10^4).
+    /// Chunks encoded to compute the adaptive range `(μ, σ, b)` (10^4), drawn from `D_r`.
+    /// Unset, with `schedule.from_budget` and `run.representation = "acr"`: `clamp(T / 30,
+    /// 1000, 10000)`.
     pub range_batch_size: usize,
     /// Which chunks the range is computed on; see [`RangeSource`]. The paper says "a large
     /// batch of action chunks" without naming the buffer: `reference` (default).

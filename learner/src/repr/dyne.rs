@@ -76,18 +76,24 @@ pub struct DyneConfig {
     pub hidden: usize,
     /// Weight of the KL term (`--kl`, 1e-4).
     pub kl: f32,
-    /// Gradient steps of the VAE (`--epochs 50` × `epoch_size 10000 // 128` = 3900).
+    /// Gradient steps of the VAE (`--epochs 50` × `epoch_size 10000 // 128` = 3900). Unset,
+    /// with `schedule.from_budget` and `run.representation = "dyne"`: scaled as ACR's `T_E`,
+    /// `3900 · clamp(T / 20, 500, 10000) / 10^4` for a budget of `T` steps.
     pub vae_steps: usize,
     /// Adam (AMSGrad) learning rate of the VAE (`--lr`, 1e-4).
     pub vae_lr: f64,
     /// Chunks per VAE and decoder step (`--batch-size`, 128).
     pub batch_size: usize,
-    /// Chunks the effect's whitening is computed over (the official: the whole cache).
+    /// Chunks the effect's whitening is computed over (the official: the whole cache). Unset,
+    /// with `schedule.from_budget` and `run.representation = "dyne"`: `clamp(T / 30, 1000,
+    /// 10000)`, as ACR's range batch.
     pub stat_samples: usize,
     /// Batches of `batch_size` chunks the latent's whitening and `max_embedding` are computed
-    /// over (1000).
+    /// over (1000). Unset, with `schedule.from_budget` and `run.representation = "dyne"`:
+    /// `clamp(T / 20, 500, 10000) / 10`.
     pub marginal_batches: usize,
-    /// Gradient steps of the action decoder (`--decoder-epochs 10` × 1000).
+    /// Gradient steps of the action decoder (`--decoder-epochs 10` × 1000). Unset, with
+    /// `schedule.from_budget` and `run.representation = "dyne"`: `clamp(T / 20, 500, 10000)`.
     pub decoder_steps: usize,
     /// Adam learning rate of the action decoder (1e-4).
     pub decoder_lr: f64,
