@@ -15,7 +15,14 @@
 //!    stage-2 environment steps the representation gets its periodic update on a `β`-mixed
 //!    batch and its range is recomputed; every `schedule.publish_interval` updates (and after
 //!    each representation update) a new snapshot is published; every
-//!    `schedule.eval_interval` environment steps the actors run an evaluation.
+//!    `schedule.eval_interval` environment steps the actors run an evaluation, once the
+//!    updates the replay ratio owes for the steps up to it are done.
+//! 3. **The budget.** Chunks are counted and stored while the run's environment steps are
+//!    below `run.total_env_steps` (`T`); the chunk that reaches `T` is kept whole (a chunk
+//!    cannot be split without ending its episode), and every chunk after it is dropped: not
+//!    stored, not trained on, not counted. So a run that ends at its budget has
+//!    `T ≤ env_steps ≤ T + k − 1` (`k` the chunk length), however many actors and envs send.
+//!    The actors are then stopped, the owed updates done, and a final evaluation run.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -58,6 +65,9 @@ pub struct Summary {
     pub eval_returns: Vec<f64>,
     /// `true` when the run was stopped (signal) before `run.total_env_steps`.
     pub stopped_early: bool,
+    /// Chunks that arrived once `env_steps` had reached `run.total_env_steps`, dropped unstored
+    /// (by this learner process).
+    pub chunks_past_budget: u64,
     pub wall_s: f64,
 }
 
@@ -330,6 +340,8 @@ struct Loop {
     random_z: Vec<f32>,
     /// Chunks that came in flagged as evaluation (the contract says actors send none).
     stray_eval_chunks: u64,
+    /// Chunks (and their environment steps) that arrived past the budget and were dropped.
+    past_budget: (u64, u64),
     /// Environment steps when stage 1's collection ended.
     stage1_env_steps: u64,
     /// Sequence number of the newest checkpoint taken.
@@ -412,6 +424,7 @@ impl Loop {
             report: UpdateReport::default(),
             random_z: vec![0.0; latent_dim],
             stray_eval_chunks: 0,
+            past_budget: (0, 0),
             stage1_env_steps: 0,
             checkpoint_seq: 0,
             wall_offset: 0.0,
@@ -556,6 +569,12 @@ impl Loop {
         if self.stray_eval_chunks > 0 {
             tracing::warn!(chunks = self.stray_eval_chunks, "evaluation chunks were received and ignored");
         }
+        if self.past_budget.0 > 0 {
+            tracing::info!(
+                chunks = self.past_budget.0, env_steps = self.past_budget.1, total_env_steps = self.t.cfg.run.total_env_steps,
+                "chunks that arrived past the budget were dropped (not stored, not trained on)"
+            );
+        }
         Ok(Summary {
             env: self.t.env.name.clone(),
             representation: self.t.repr.name(),
@@ -566,6 +585,7 @@ impl Loop {
             replay_ratio: self.replay_ratio(),
             eval_returns: self.eval_returns.clone(),
             stopped_early,
+            chunks_past_budget: self.past_budget.0,
             wall_s: self.start.elapsed().as_secs_f64(),
         })
     }
@@ -614,7 +634,7 @@ impl Loop {
                 }
                 continue;
             }
-            if self.env_steps >= self.next_eval_at {
+            if self.env_steps >= self.next_eval_at && self.updates >= self.updates_owed_at(self.next_eval_at) {
                 self.next_eval_at += self.t.cfg.schedule.eval_interval;
                 self.start_evaluation()?;
                 continue;
@@ -987,6 +1007,12 @@ impl Loop {
             return Ok(());
         }
         let k_exec = chunk.k_executed() as u64;
+        if self.env_steps >= self.t.cfg.run.total_env_steps {
+            // Past the budget (see the module docs): dropped whole.
+            self.past_budget.0 += 1;
+            self.past_budget.1 += k_exec;
+            return Ok(());
+        }
         self.env_steps += k_exec;
         let record = ChunkRecord {
             states: &chunk.states,
@@ -1040,6 +1066,12 @@ impl Loop {
 
     fn beta(&self) -> f64 {
         self.t.cfg.acr.beta(self.stage2_env_steps, self.stage2_budget)
+    }
+
+    /// The updates the replay ratio owes for the stage-2 steps up to the run's environment
+    /// step `at` (what an evaluation due at `at` waits for).
+    fn updates_owed_at(&self, at: u64) -> u64 {
+        (self.t.cfg.schedule.replay_ratio * at.saturating_sub(self.stage1_env_steps) as f64).floor() as u64
     }
 
     fn replay_ratio(&self) -> f64 {
