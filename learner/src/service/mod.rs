@@ -49,6 +49,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
+use protocol::exit::BadInput;
 use protocol::{Dims, RunId};
 
 use crate::config::LearnerConfig;
@@ -70,7 +71,7 @@ use trainer::{Summary, Trainer, TrainerIo};
 /// starts none. Blocks the calling thread (it runs the control plane on a tokio runtime of its
 /// own), installs no signal handler and never exits the process.
 pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shutdown) -> anyhow::Result<Summary> {
-    let env = config.env_spec().context("unknown task")?;
+    let env = config.env_spec().context("unknown task").map_err(|e| anyhow::Error::new(BadInput::of(e)))?;
     // Actors that could not start at all (an interpreter without `acr_actor`, a missing
     // binary) are bad input, refused before the run folder is touched.
     children::check_actors_can_start(&config)?;
@@ -97,12 +98,12 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
         // The folder exists: the lock above made it.
         if metrics_path.exists() {
             // A new run never writes over an old one's record.
-            anyhow::bail!(
+            anyhow::bail!(BadInput::new(format!(
                 "the run folder {} already holds a run ({} exists): continue it with --resume {}, or choose another --run-dir or run.name, or remove it",
                 run_dir.display(),
                 metrics_path.display(),
                 run_dir.display()
-            );
+            )));
         }
         None
     };
@@ -205,10 +206,10 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
 fn lock_run_dir(run_dir: &std::path::Path) -> anyhow::Result<crate::files::ExclusiveLock> {
     match crate::files::ExclusiveLock::try_acquire(&run_dir.join("learner.lock"))? {
         Ok(lock) => Ok(lock),
-        Err(pid) => anyhow::bail!(
+        Err(pid) => anyhow::bail!(BadInput::new(format!(
             "the run folder {} is in use by another learner (pid {pid}, from {}): wait for it to end or stop it; nothing was changed",
             run_dir.display(),
             run_dir.join("learner.lock").display()
-        ),
+        ))),
     }
 }
