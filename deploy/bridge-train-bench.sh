@@ -9,7 +9,7 @@
 # end), with no actor of its own (actors.processes 0) and two hand-started actors of one env
 # each: `local`, both on the learner's host; `bridge`, both in iceoryx2 namespace "far"
 # (ACR_IOX_NAMESPACE) behind `bridge actor-host`, joined over loopback TCP to `bridge
-# learner-host`. The figure is the median of the learner's env_steps_per_s over stage 2's
+# learner-host`. The figure is the median of the learner's SPS (env steps per second) over stage 2's
 # metrics lines (env_steps > 12000). Writes OUT_DIR/<mode>-<i>/ (run folder and logs) and
 # OUT_DIR/report.md; prints the report.
 set -euo pipefail
@@ -52,8 +52,8 @@ one() { # mode index
   for p in "${pids[@]}"; do wait "$p" || echo "warning: a process of the $mode run ended with $?" >&2; done
   python3 - "$dir/run/metrics.jsonl" <<'EOF'
 import json, statistics, sys
-rates = [r["env_steps_per_s"] for r in map(json.loads, open(sys.argv[1]))
-         if r.get("env_steps", 0) > 12000 and r.get("env_steps_per_s")]
+rates = [r["SPS"] for r in map(json.loads, open(sys.argv[1]))
+         if r.get("env_steps", 0) > 12000 and r.get("SPS")]
 print(f"{statistics.median(rates):.1f}")
 EOF
 }
@@ -73,7 +73,7 @@ ml, mb = statistics.median(local), statistics.median(bridge)
 text = f"""# Training through the Zenoh bridge (deploy/bridge-train-bench.sh)
 
 ACR-TD3 on ReacherVertical (quickstart config, 40k env steps, 2 actors of 1 env each), {n} runs
-of each mode, alternating; median over stage 2 of the learner's env_steps_per_s.
+of each mode, alternating; median over stage 2 of the learner's SPS (env steps per second).
 
 | mode | runs (env steps/s) | median |
 |---|---|---|

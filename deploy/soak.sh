@@ -51,7 +51,7 @@ sample() {
 import json, sys
 now, shm_n, shm_b, metrics, procs = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5]
 m = json.loads(metrics or "{}")
-print(json.dumps({"t_s": now, "env_steps": m.get("env_steps"), "env_steps_per_s": m.get("env_steps_per_s"),
+print(json.dumps({"t_s": now, "env_steps": m.get("env_steps"), "SPS": m.get("SPS"),
                   "updates": m.get("updates"), "stage": m.get("stage"), "actor_restarts": m.get("actor_restarts"),
                   "shm_files": shm_n, "shm_bytes": shm_b, "procs": json.loads(procs)}))
 PY

@@ -48,15 +48,15 @@ fn td3_through_the_seam_is_td3s_own_update_with_its_values_named() {
         let b = batch(16, u);
         let m = update(&mut direct, &b).unwrap();
         seam.update(&mut b.clone(), &mut report).unwrap();
-        assert_eq!(scalar(&report, "losses/critic"), Some(m.critic_loss));
-        assert_eq!(scalar(&report, "losses/q1_mean"), Some(m.q1_mean));
-        assert_eq!(scalar(&report, "losses/actor"), m.actor_loss);
+        assert_eq!(scalar(&report, "losses/qf_loss"), Some(m.critic_loss));
+        assert_eq!(scalar(&report, "losses/qf1_values"), Some(m.q1_mean));
+        assert_eq!(scalar(&report, "losses/actor_loss"), m.actor_loss);
         // The delayed actor: updates 2 and 4 move it.
         let actor = u % 2 == 0;
         assert_eq!(report.applied, if actor { vec!["critic steps", "actor steps"] } else { vec!["critic steps"] });
         assert!(report.counts() && report.refused.is_none());
-        let tags: Vec<_> = report.scalars.iter().map(|s| s.tag).collect();
-        assert!(tags.contains(&"losses/qf_loss") && tags.contains(&"losses/qf1_values"), "{tags:?}");
+        let names: Vec<_> = report.scalars.iter().map(|s| s.key).collect();
+        assert!(names.contains(&"losses/qf_loss") && names.contains(&"losses/qf1_values"), "{names:?}");
     }
     assert_eq!(seam.n_updates(), 4);
     let len = direct.policy_flat().params.len();
@@ -79,7 +79,7 @@ fn every_step_actor_states_take_the_sampled_step_s_state() {
         let m = update(&mut direct, &copied).unwrap();
         seam.update(&mut b, &mut report).unwrap();
         assert_eq!(b.s_t, b.s_i);
-        assert_eq!(scalar(&report, "losses/actor"), m.actor_loss);
+        assert_eq!(scalar(&report, "losses/actor_loss"), m.actor_loss);
     }
 }
 

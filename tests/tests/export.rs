@@ -215,7 +215,7 @@ print(json.dumps({t: [[e.step, e.value] for e in ea.Scalars(t)] for t in ea.Tags
     assert_eq!(sps.iter().map(|p| p.0).collect::<Vec<_>>(), steps, "one event per metrics line, step = env steps");
     for (step, v) in &sps {
         let matches = metrics.iter().any(|m| {
-            let want = m["env_steps_per_s"].as_f64().unwrap();
+            let want = m["SPS"].as_f64().unwrap();
             m["env_steps"] == *step && (v - want).abs() <= 1e-3 * want.abs().max(1.0)
         });
         assert!(matches, "SPS {v} at step {step} is no metrics line's");

@@ -375,12 +375,15 @@ fn a_grid_killed_mid_way_runs_again_and_every_cell_finishes_exactly_once() {
     assert!(out.status.success(), "{}", acr_tests::stderr(&out));
     assert_eq!(&std::fs::read(dir.join("victim.png")).unwrap()[..4], b"\x89PNG");
     // Another field by its metrics.jsonl name; a name no line has is refused with the names there are.
-    let out = acr_grid(dir, &["plot", &cells[victim].display().to_string(), "-o", "critic.png", "--metric", "losses/critic"]);
+    let out = acr_grid(dir, &["plot", &cells[victim].display().to_string(), "-o", "critic.png", "--metric", "losses/qf_loss"]);
     assert!(out.status.success(), "{}", acr_tests::stderr(&out));
-    let out = acr_grid(dir, &["plot", &cells[victim].display().to_string(), "-o", "typo.png", "--metric", "losses/critc"]);
+    // (The name it had before the one vocabulary is read as today's.)
+    let out = acr_grid(dir, &["plot", &cells[victim].display().to_string(), "-o", "critic-old.png", "--metric", "losses/critic"]);
+    assert!(out.status.success(), "{}", acr_tests::stderr(&out));
+    let out = acr_grid(dir, &["plot", &cells[victim].display().to_string(), "-o", "typo.png", "--metric", "losses/qf_lsos"]);
     let err = acr_tests::stderr(&out);
     assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(err.contains("--metric losses/critc") && err.contains("losses/critic") && err.contains("env_steps"), "{err}");
+    assert!(err.contains("--metric losses/qf_lsos") && err.contains("losses/qf_loss") && err.contains("SPS"), "{err}");
     assert!(!dir.join("typo.png").exists(), "an empty figure was written");
 }
 

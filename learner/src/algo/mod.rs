@@ -79,7 +79,7 @@ pub struct Refusal {
 /// allocates nothing per update.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct UpdateReport {
-    /// The named values of the steps that were applied (`losses/critic`, …).
+    /// The named values of the steps that were applied (`losses/qf_loss`, …).
     pub scalars: Vec<Scalar>,
     /// The parts whose steps were applied, by the guard's names (`critic steps`, `actor
     /// steps`). Empty when nothing was applied: then the update does not count.

@@ -102,7 +102,8 @@ enum Cmd {
         /// The PNG to write.
         #[arg(short, long, value_name = "FILE", default_value = "curves.png")]
         output: PathBuf,
-        /// The metrics.jsonl field to draw (e.g. episodic_return, losses/critic).
+        /// The metrics.jsonl field to draw (e.g. episodic_return, losses/qf_loss; docs/metrics.md
+        /// lists them; an older run's names are read as today's).
         #[arg(long, default_value = "eval_return")]
         metric: String,
         /// The figure's title.
@@ -348,6 +349,11 @@ fn run(cli: Cli) -> Result<(), Failure> {
             Ok(())
         }
         Cmd::Plot { runs, output, metric, title } => {
+            // A name from before the one vocabulary means today's (the lines are read so too).
+            let metric = learner::service::metrics::RENAMED
+                .iter()
+                .find(|(old, _)| *old == metric)
+                .map_or(metric.clone(), |(_, new)| new.to_string());
             let mut read = Vec::new();
             for dir in &runs {
                 let lines = cell::read_metrics(&dir.join("metrics.jsonl"))

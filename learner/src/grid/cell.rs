@@ -88,12 +88,24 @@ pub fn read_metrics(path: &Path) -> anyhow::Result<Vec<Value>> {
             continue;
         }
         match serde_json::from_str::<Value>(line) {
-            Ok(v) => lines.push(v),
+            Ok(v) => lines.push(renamed(v)),
             Err(_) if i + 1 == n && !text.ends_with('\n') => {}
             Err(e) => anyhow::bail!("{} line {}: not JSON ({e})", path.display(), i + 1),
         }
     }
     Ok(lines)
+}
+
+/// A line of an older run under today's names ([`crate::service::metrics::RENAMED`]).
+fn renamed(mut line: Value) -> Value {
+    if let Some(o) = line.as_object_mut() {
+        for (old, new) in crate::service::metrics::RENAMED {
+            if let Some(v) = o.remove(*old) {
+                o.entry(new.to_string()).or_insert(v);
+            }
+        }
+    }
+    line
 }
 
 /// One evaluation of a run: after `env_steps` steps, the mean return over the evaluation's
@@ -155,7 +167,7 @@ impl Timeline {
 }
 
 /// The fields of `lines` that [`series`] can draw: every top-level field with a number in some
-/// line (`env_steps`, `losses/critic`, …), `eval_return` among them when an evaluation finished.
+/// line (`env_steps`, `losses/qf_loss`, …), `eval_return` among them when an evaluation finished.
 pub fn numeric_fields(lines: &[Value]) -> std::collections::BTreeSet<String> {
     let mut names = std::collections::BTreeSet::new();
     for line in lines {

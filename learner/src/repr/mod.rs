@@ -184,32 +184,42 @@ pub struct ReprMetrics {
 }
 
 impl ReprMetrics {
-    /// Namespaced scalars for logging (`repr/encoder_loss`, …).
+    /// The representation's named scalars in the metrics line and what each is (the metrics
+    /// table's rows): the newest update's losses.
+    pub const SCALARS: [(&'static str, &'static str); 4] = [
+        ("losses/repr_encoder", "the representation's newest update: ACR's Eq. 2 loss (DynE: its VAE loss)"),
+        ("losses/repr_transition", "… the transition model's loss, `‖P̂(s_t, c̄) − s_{t+k}‖²` (DynE: its forward model's)"),
+        ("losses/repr_reward", "… the reward model's loss, `(R̂(s_t, c̄) − R)²`"),
+        ("losses/repr_decoder", "… the decoder's loss (Eq. 4 for ACR)"),
+    ];
+
+    /// Every value for logging, under the metrics line's names (and `repr_mean_d_hat`).
     pub fn scalars(&self) -> Vec<(&'static str, f32)> {
+        let [encoder, transition, reward, decoder] = Self::SCALARS.map(|(name, _)| name);
         [
-            ("repr/encoder_loss", self.encoder_loss),
-            ("repr/transition_loss", self.transition_loss),
-            ("repr/reward_loss", self.reward_loss),
-            ("repr/decoder_loss", self.decoder_loss),
-            ("repr/mean_d_hat", self.mean_d_hat),
+            (encoder, self.encoder_loss),
+            (transition, self.transition_loss),
+            (reward, self.reward_loss),
+            (decoder, self.decoder_loss),
+            ("repr_mean_d_hat", self.mean_d_hat),
         ]
         .into_iter()
         .filter_map(|(n, v)| v.map(|v| (n, v)))
         .collect()
     }
 
-    /// The losses as the metrics line's named scalars (`losses/repr_encoder`,
-    /// `losses/repr_transition`, `losses/repr_reward`, `losses/repr_decoder`; TensorBoard
-    /// under the same tags).
+    /// The losses as the metrics line's named scalars ([`Self::SCALARS`]; TensorBoard under
+    /// the same names).
     pub fn losses(&self) -> Vec<crate::scalars::Scalar> {
+        let [encoder, transition, reward, decoder] = Self::SCALARS.map(|(name, _)| name);
         [
-            ("losses/repr_encoder", self.encoder_loss),
-            ("losses/repr_transition", self.transition_loss),
-            ("losses/repr_reward", self.reward_loss),
-            ("losses/repr_decoder", self.decoder_loss),
+            (encoder, self.encoder_loss),
+            (transition, self.transition_loss),
+            (reward, self.reward_loss),
+            (decoder, self.decoder_loss),
         ]
         .into_iter()
-        .filter_map(|(key, v)| v.map(|v| crate::scalars::Scalar::same_tag(key, v)))
+        .filter_map(|(key, v)| v.map(|v| crate::scalars::Scalar::new(key, v)))
         .collect()
     }
 }

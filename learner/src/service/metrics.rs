@@ -13,8 +13,8 @@ use super::stage::Stage;
 use super::tensorboard::EventWriter;
 use crate::scalars::Mean;
 
-/// One line of `metrics.jsonl`. Names follow cleanrl's namespacing in spirit: counters first,
-/// then rates, then losses. A value with nothing to report (no update since the last line, no
+/// One line of `metrics.jsonl`: counters first, then rates, then losses, each under its one
+/// name ([`FIELDS`], the named scalars; `docs/metrics.md`). A value with nothing to report (no update since the last line, no
 /// evaluation at this line) is left out of the line; a non-finite value (a diverged loss) is
 /// written as the string `"NaN"`, `"inf"` or `"-inf"` (JSON has no number for them, and
 /// `null` would read as "no value"). Counters are always present.
@@ -50,7 +50,8 @@ pub struct MetricsLine {
     /// Largest policy lag since the last line.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub policy_lag_max: Option<u64>,
-    /// Environment steps per second since the last line.
+    /// Environment steps per second since the last line (cleanrl's `SPS`).
+    #[serde(rename = "SPS")]
     pub env_steps_per_s: f64,
     /// Updates per second since the last line.
     pub updates_per_s: f64,
@@ -69,7 +70,7 @@ pub struct MetricsLine {
     /// … waiting for chunks otherwise (the replay ratio reached, nothing to train on).
     pub idle_ms: f64,
     /// The named scalars of the algorithm (the means over the updates since the last line
-    /// that reported each: TD3's `losses/critic`, `losses/actor`, `losses/q1_mean`) and of the
+    /// that reported each: TD3's `losses/qf_loss`, `losses/actor_loss`, `losses/qf1_values`) and of the
     /// representation's newest update (ACR's `losses/repr_encoder`, …), each at the top level
     /// of the line under its key.
     #[serde(flatten)]
@@ -129,36 +130,110 @@ impl Serialize for Losses {
     }
 }
 
-/// The scalars of one metrics line under cleanrl's tags (values absent from the line are
-/// left out): `charts/episodic_return`, `charts/eval_return`, `charts/eval_return_std`,
-/// `charts/SPS` (env steps per second), `charts/updates_per_s`, `charts/replay_ratio`,
-/// `charts/policy_lag`, `charts/policy_lag_max`, `charts/b`, `charts/beta`,
-/// `charts/replay_size`, then the line's named scalars under the tags they carry (TD3's
-/// `losses/qf_loss` for both critics' loss, Eq. 5, `losses/actor_loss`, `losses/qf1_values` for
-/// the mean `Q_1`; ACR's `losses/repr_encoder`, `losses/repr_transition`, `losses/repr_reward`,
-/// `losses/repr_decoder`).
-pub fn scalars(line: &MetricsLine) -> Vec<(&'static str, f32)> {
-    let mut out = Vec::new();
-    let mut put = |tag: &'static str, v: Option<f64>| {
-        if let Some(v) = v {
-            out.push((tag, v as f32));
-        }
-    };
-    put("charts/episodic_return", line.episodic_return);
-    put("charts/eval_return", line.eval_return);
-    put("charts/eval_return_std", line.eval_return_std);
-    put("charts/SPS", Some(line.env_steps_per_s));
-    put("charts/updates_per_s", Some(line.updates_per_s));
-    put("charts/replay_ratio", Some(line.replay_ratio));
-    put("charts/policy_lag", line.policy_lag);
-    put("charts/policy_lag_max", line.policy_lag_max.map(|v| v as f64));
-    put("charts/b", Some(line.b));
-    put("charts/beta", Some(line.beta));
-    put("charts/replay_size", Some(line.replay_size as f64));
-    for m in &line.losses.0 {
-        put(m.tag, Some(m.value));
+/// The TensorBoard scalars of one metrics line: every number the line holds, under its own
+/// name, the ones without a group in `charts/` (`SPS` is `charts/SPS`, `losses/qf_loss` stays
+/// itself), at the step `env_steps`. The one vocabulary: [`FIELDS`], `docs/metrics.md`.
+pub fn scalars(line: &MetricsLine) -> Vec<(String, f32)> {
+    let Ok(serde_json::Value::Object(members)) = serde_json::to_value(line) else { return Vec::new() };
+    members
+        .iter()
+        .filter(|(name, _)| name.as_str() != "env_steps")
+        .filter_map(|(name, v)| {
+            let x = v.as_f64().or_else(|| match v.as_str()? {
+                "NaN" => Some(f64::NAN),
+                "inf" => Some(f64::INFINITY),
+                "-inf" => Some(f64::NEG_INFINITY),
+                _ => None,
+            })?;
+            Some((tensorboard_tag(name), x as f32))
+        })
+        .collect()
+}
+
+/// A metrics field's TensorBoard tag: the name itself when it has a group (`losses/qf_loss`),
+/// else under `charts/` (`charts/SPS`).
+pub fn tensorboard_tag(name: &str) -> String {
+    if name.contains('/') { name.to_string() } else { format!("charts/{name}") }
+}
+
+/// Every field of a `metrics.jsonl` line that is not an algorithm's or a representation's
+/// named scalar, and what it is: the metrics table (`docs/metrics.md`, [`table_markdown`]).
+/// A test holds it to the line as serialised.
+pub const FIELDS: &[(&str, &str)] = &[
+    ("wall_s", "seconds since the learner process started"),
+    ("stage", "`random` (stage 1), `pretrain`, `policy`, `evaluate`; `resume` for the first line of a resumed run (text, not in TensorBoard)"),
+    ("env_steps", "environment steps received so far, stage 1 included (TensorBoard's step)"),
+    ("stage2_env_steps", "environment steps of stage 2, what the replay ratio is held against"),
+    ("updates", "policy updates done"),
+    ("policy_version", "version of the newest weights snapshot published"),
+    ("actor_policy_version", "the newest weights version seen in a chunk from an actor"),
+    ("representation_version", "representation updates done (pre-training counts as the first)"),
+    ("replay_size", "`(chunk, i)` samples in `D` (environment steps stored)"),
+    ("random_replay_size", "chunks in `D_r`"),
+    ("replay_ratio", "`updates / stage2_env_steps`"),
+    ("policy_lag", "mean over the interval's chunks of the updates between the weights an actor acted with and the learner's when the chunk arrived"),
+    ("policy_lag_max", "largest policy lag of the interval"),
+    ("SPS", "environment steps per second over the interval (cleanrl's name)"),
+    ("updates_per_s", "policy updates per second over the interval"),
+    ("relabel_chunks", "chunks of `D` re-encoded for the critic (`acr.relabel`) in the interval"),
+    ("relabel_ms", "milliseconds the training thread spent relabelling in the interval"),
+    ("repr_update_ms", "… in periodic representation updates (the encoder, model and decoder steps, the range pass)"),
+    ("policy_update_ms", "… in the algorithm's updates (sampling the batch, relabelling, the update)"),
+    ("eval_wait_ms", "… waiting for chunks or reports while an evaluation ran"),
+    ("idle_ms", "… waiting for chunks otherwise (the replay ratio reached, nothing to train on)"),
+    ("b", "the range's half-width `b` in use"),
+    ("beta", "`β` of the periodic update's mix"),
+    ("episodic_return", "mean undiscounted return of the training episodes that ended in the interval (cleanrl's name)"),
+    ("episodes", "training episodes that ended in the interval"),
+    ("eval_return", "mean return of the evaluation that finished at this line (`schedule.eval_episodes` episodes, no exploration noise)"),
+    ("eval_return_std", "its standard deviation over the episodes"),
+    ("rejected_messages", "messages rejected by validation so far, all reasons"),
+    ("actors_alive", "actor processes alive"),
+    ("actor_restarts", "restarts of local actor processes over the run, resumes included"),
+    ("checkpoints_written", "checkpoints written by this learner process"),
+    ("checkpoint_failures", "checkpoint writes that failed in this learner process"),
+    ("metrics_write_failures", "earlier lines of this learner process that could not be written"),
+    ("nonfinite_refused", "steps the divergence guard refused in this learner process (non-finite loss or gradient; updates undone; snapshots not published)"),
+];
+
+/// Names a `metrics.jsonl` field had before the one vocabulary, and its name now: what
+/// readers of older run folders (`acr-grid report`, `plot`) translate.
+pub const RENAMED: &[(&str, &str)] = &[
+    ("env_steps_per_s", "SPS"),
+    ("losses/critic", "losses/qf_loss"),
+    ("losses/actor", "losses/actor_loss"),
+    ("losses/q1_mean", "losses/qf1_values"),
+];
+
+/// The metrics table: every field of the line, then every algorithm's and representation's
+/// named scalars, each with its TensorBoard tag and meaning (`docs/metrics.md` is this).
+pub fn table_markdown() -> String {
+    use std::fmt::Write as _;
+    let mut md = String::from(
+        "# The metrics vocabulary\n\n\
+         Generated from `learner/src/service/metrics.rs` (`FIELDS`), `learner/src/algo/td3/seam.rs` and\n\
+         `learner/src/repr/mod.rs` (`SCALARS`) by `ACR_BLESS=1 cargo test -p learner --lib metrics_table`;\n\
+         a test fails when it differs from the code. One name per quantity: the key in `metrics.jsonl`,\n\
+         the TensorBoard tag (a name without a group goes under `charts/`) and the `--metric` of\n\
+         `acr-grid plot` are the same, cleanrl's where cleanrl has one (`SPS`, `episodic_return`,\n\
+         `losses/qf_loss`, `losses/actor_loss`, `losses/qf1_values`). A value with nothing to report\n\
+         (no update in the interval, no evaluation at this line) is left out of the line; a\n\
+         non-finite one is the text `\"NaN\"`, `\"inf\"` or `\"-inf\"`.\n\n\
+         | name | TensorBoard | meaning |\n|---|---|---|\n",
+    );
+    let rows = FIELDS
+        .iter()
+        .chain(crate::algo::td3::seam::SCALARS.iter())
+        .chain(crate::repr::ReprMetrics::SCALARS.iter());
+    for (name, meaning) in rows {
+        let tag = if *name == "stage" { "–".to_string() } else if *name == "env_steps" { "(the step)".to_string() } else { format!("`{}`", tensorboard_tag(name)) };
+        let _ = writeln!(md, "| `{name}` | {tag} | {meaning} |");
     }
-    out
+    md.push_str("\nRenamed on 2026-12-24 (older run folders are read under the new names): ");
+    let renamed: Vec<String> = RENAMED.iter().map(|(old, new)| format!("`{old}` → `{new}`")).collect();
+    md.push_str(&renamed.join(", "));
+    md.push_str(".\n");
+    md
 }
 
 /// An optional float as a JSON number, or as `"NaN"`, `"inf"`, `"-inf"` when it is not finite.
@@ -224,7 +299,7 @@ impl MetricsWriter {
                 }
                 last_eval = line.eval_return.or(last_eval);
                 let left_s = eta.update(&line, total_env_steps);
-                progress.show(&line, total_env_steps, last_eval, left_s);
+                progress.show(&line, total_env_steps, last_eval, left_s, eta.shown_rates());
             }
             progress.finish();
             // Not fatal either: what was written stays, and the failure is counted.
@@ -278,14 +353,36 @@ fn append_whole(file: &mut std::fs::File, bytes: &[u8]) -> std::io::Result<()> {
 pub struct Eta {
     last: Option<(f64, u64)>,
     rate: Option<f64>,
+    /// The shown rates: env steps and updates per second, averaged the same way over every
+    /// stage (the line's own rates swing between its intervals: a replay-ratio hold is all
+    /// updates, the next interval all steps).
+    shown: Option<(f64, f64, f64)>,
 }
 
 impl Eta {
     /// The averaging time constant, in wall seconds.
     pub const TAU_S: f64 = 60.0;
 
+    /// The time constant of the shown rates, in wall seconds.
+    pub const SHOWN_TAU_S: f64 = 30.0;
+
+    /// Env steps and updates per second as the progress line shows them: the lines' rates
+    /// averaged exponentially over [`Self::SHOWN_TAU_S`] of wall time (the first line's as
+    /// they are; a resumed run's first line starts over).
+    pub fn shown_rates(&self) -> (f64, f64) {
+        self.shown.map_or((0.0, 0.0), |(_, s, u)| (s, u))
+    }
+
     /// Takes one metrics line; returns the seconds left, if known.
     pub fn update(&mut self, line: &MetricsLine, total_env_steps: u64) -> Option<f64> {
+        self.shown = match self.shown {
+            Some((t0, s, u)) if line.stage != Stage::Resume && line.wall_s > t0 => {
+                let alpha = 1.0 - (-(line.wall_s - t0) / Self::SHOWN_TAU_S).exp();
+                Some((line.wall_s, s + alpha * (line.env_steps_per_s - s), u + alpha * (line.updates_per_s - u)))
+            }
+            Some(kept) if line.stage != Stage::Resume => Some(kept),
+            _ => Some((line.wall_s, line.env_steps_per_s, line.updates_per_s)),
+        };
         if line.stage2_env_steps > 0 && line.stage != Stage::Resume {
             if let Some((t0, s0)) = self.last {
                 let dt = line.wall_s - t0;
@@ -316,28 +413,32 @@ fn duration_text(seconds: f64) -> String {
     }
 }
 
-/// The progress line for long runs: steps, evaluation return, throughput, time left.
-pub fn progress_line(line: &MetricsLine, total_env_steps: u64, last_eval: Option<f64>, left_s: Option<f64>) -> String {
+/// The progress line for long runs: steps, evaluation return, throughput (`rates`: env steps
+/// and updates per second, smoothed by [`Eta::shown_rates`]), actors, time left.
+pub fn progress_line(line: &MetricsLine, total_env_steps: u64, last_eval: Option<f64>, left_s: Option<f64>, rates: (f64, f64)) -> String {
     let done = line.env_steps.min(total_env_steps) as f64 / total_env_steps.max(1) as f64;
-    format!("[{:>5.1}%] {}", 100.0 * done, progress_message(line, total_env_steps, last_eval, left_s))
+    format!("[{:>5.1}%] {}", 100.0 * done, progress_message(line, total_env_steps, last_eval, left_s, rates))
 }
 
 /// The progress line without its percentage (the bar's message).
-fn progress_message(line: &MetricsLine, total_env_steps: u64, last_eval: Option<f64>, left_s: Option<f64>) -> String {
+fn progress_message(line: &MetricsLine, total_env_steps: u64, last_eval: Option<f64>, left_s: Option<f64>, rates: (f64, f64)) -> String {
     let eval = last_eval.map_or_else(|| "-".to_string(), |r| format!("{r:.2}"));
     let ret = line.episodic_return.map_or_else(|| "-".to_string(), |r| format!("{r:.2}"));
+    // At the budget the time left is nothing, whatever the rate said.
+    let left = if line.env_steps >= total_env_steps { Some(0.0) } else { left_s };
     format!(
-        "{} steps {}/{} | updates {} | eval {} | return {} | {:.0} steps/s {:.0} upd/s | lag {} | left {}",
+        "{} steps {}/{} | updates {} | eval {} | return {} | {:.0} steps/s {:.0} upd/s | actors {} | lag {} | left {}",
         line.stage,
         line.env_steps,
         total_env_steps,
         line.updates,
         eval,
         ret,
-        line.env_steps_per_s,
-        line.updates_per_s,
+        rates.0,
+        rates.1,
+        line.actors_alive,
         line.policy_lag.map_or_else(|| "-".to_string(), |l| format!("{l:.1}")),
-        left_s.map_or_else(|| "?".to_string(), duration_text),
+        left.map_or_else(|| "?".to_string(), duration_text),
     )
 }
 
@@ -361,13 +462,13 @@ impl ProgressOut {
         Self::Bar(bar)
     }
 
-    fn show(&self, line: &MetricsLine, total_env_steps: u64, last_eval: Option<f64>, left_s: Option<f64>) {
+    fn show(&self, line: &MetricsLine, total_env_steps: u64, last_eval: Option<f64>, left_s: Option<f64>, rates: (f64, f64)) {
         match self {
             Self::Bar(bar) => {
                 bar.set_position(line.env_steps.min(total_env_steps));
-                bar.set_message(progress_message(line, total_env_steps, last_eval, left_s));
+                bar.set_message(progress_message(line, total_env_steps, last_eval, left_s, rates));
             }
-            Self::Lines => eprintln!("{}", progress_line(line, total_env_steps, last_eval, left_s)),
+            Self::Lines => eprintln!("{}", progress_line(line, total_env_steps, last_eval, left_s, rates)),
         }
     }
 
@@ -416,19 +517,19 @@ mod tests {
     fn absent_values_are_left_out_and_non_finite_ones_are_spelled_out() {
         let line = MetricsLine {
             losses: Losses(vec![
-                Mean { key: "losses/critic", tag: "losses/qf_loss", value: f64::NAN },
-                Mean { key: "losses/actor", tag: "losses/actor_loss", value: f64::INFINITY },
-                Mean { key: "losses/q1_mean", tag: "losses/qf1_values", value: f64::NEG_INFINITY },
-                Mean { key: "losses/repr_encoder", tag: "losses/repr_encoder", value: 0.25 },
+                Mean { key: "losses/qf_loss", value: f64::NAN },
+                Mean { key: "losses/actor_loss", value: f64::INFINITY },
+                Mean { key: "losses/qf1_values", value: f64::NEG_INFINITY },
+                Mean { key: "losses/repr_encoder", value: 0.25 },
             ]),
             policy_lag_max: Some(3),
             ..MetricsLine::default()
         };
         let v: serde_json::Value = serde_json::to_value(&line).unwrap();
         let o = v.as_object().unwrap();
-        assert_eq!(o["losses/critic"], "NaN");
-        assert_eq!(o["losses/actor"], "inf");
-        assert_eq!(o["losses/q1_mean"], "-inf");
+        assert_eq!(o["losses/qf_loss"], "NaN");
+        assert_eq!(o["losses/actor_loss"], "inf");
+        assert_eq!(o["losses/qf1_values"], "-inf");
         assert_eq!(o["losses/repr_encoder"], 0.25);
         assert_eq!(o["policy_lag_max"], 3);
         for absent in ["eval_return", "eval_return_std", "episodic_return", "policy_lag", "losses/repr_decoder"] {
@@ -439,6 +540,93 @@ mod tests {
         for counter in ["env_steps", "updates", "replay_size", "rejected_messages", "metrics_write_failures", "nonfinite_refused", "episodes"] {
             assert_eq!(o[counter], 0, "{counter}");
         }
+    }
+
+    /// A line with every optional value present and one scalar of each algorithm and
+    /// representation.
+    fn full_line() -> MetricsLine {
+        let named = crate::algo::td3::seam::SCALARS.iter().chain(crate::repr::ReprMetrics::SCALARS.iter());
+        MetricsLine {
+            policy_lag: Some(1.5),
+            policy_lag_max: Some(3),
+            episodic_return: Some(-4.0),
+            eval_return: Some(2.0),
+            eval_return_std: Some(0.5),
+            env_steps_per_s: 123.0,
+            losses: Losses(named.map(|(key, _)| Mean { key, value: 1.0 }).collect()),
+            ..MetricsLine::default()
+        }
+    }
+
+    #[test]
+    fn the_table_names_every_field_of_the_line_and_nothing_else() {
+        let v = serde_json::to_value(full_line()).unwrap();
+        let written: std::collections::BTreeSet<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
+        let named = crate::algo::td3::seam::SCALARS.iter().chain(crate::repr::ReprMetrics::SCALARS.iter());
+        let table: std::collections::BTreeSet<&str> = FIELDS.iter().chain(named).map(|(name, _)| *name).collect();
+        assert_eq!(written, table, "metrics.jsonl's fields against FIELDS and the SCALARS");
+        assert!(written.contains("SPS") && written.contains("losses/qf_loss") && !written.contains("env_steps_per_s"));
+        for (old, new) in RENAMED {
+            assert!(!table.contains(old) && table.contains(new), "{old} → {new}");
+        }
+    }
+
+    #[test]
+    fn tensorboard_carries_every_number_of_the_line_under_the_same_name() {
+        let line = full_line();
+        let tags: std::collections::BTreeMap<String, f32> = scalars(&line).into_iter().collect();
+        assert_eq!(tags["charts/SPS"], 123.0);
+        assert_eq!(tags["charts/episodic_return"], -4.0);
+        assert_eq!(tags["losses/qf_loss"], 1.0);
+        assert_eq!(tags["losses/repr_decoder"], 1.0);
+        assert!(!tags.contains_key("charts/env_steps") && !tags.contains_key("charts/stage"), "the step and the text are no scalars");
+        // Every other field of the table is there, under its name or charts/ + its name.
+        for (name, _) in FIELDS.iter().filter(|(n, _)| !["env_steps", "stage"].contains(n)) {
+            assert!(tags.contains_key(&tensorboard_tag(name)), "{name} is not in TensorBoard: {tags:?}");
+        }
+        // A diverged loss is still drawn (as NaN), not dropped.
+        let mut nan = full_line();
+        nan.losses.0[0].value = f64::NAN;
+        assert!(scalars(&nan).iter().any(|(t, v)| t == "losses/qf_loss" && v.is_nan()));
+    }
+
+    /// `docs/metrics.md` is [`table_markdown`]'s text; `ACR_BLESS=1` rewrites it.
+    #[test]
+    fn metrics_table_in_the_docs_is_the_codes() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/metrics.md");
+        let want = table_markdown();
+        if std::env::var_os("ACR_BLESS").is_some() {
+            std::fs::write(&path, &want).unwrap();
+        }
+        let have = std::fs::read_to_string(&path).unwrap_or_default();
+        assert!(
+            have == want,
+            "{} differs from the code's table: run `ACR_BLESS=1 cargo test -p learner --lib metrics_table` and commit it",
+            path.display()
+        );
+    }
+
+    #[test]
+    fn shown_rates_do_not_swing_with_the_replay_ratio_hold_and_the_line_names_the_actors() {
+        // Lines every 5 s alternating 430 steps/s 2 upd/s and 0 steps/s 234 upd/s (a hold).
+        let mut eta = Eta::default();
+        let mut shown = Vec::new();
+        for i in 0..40 {
+            let (sps, ups) = if i % 2 == 0 { (430.0, 2.0) } else { (0.0, 234.0) };
+            let line = MetricsLine { wall_s: 5.0 * i as f64, stage: Stage::Policy, env_steps_per_s: sps, updates_per_s: ups, ..MetricsLine::default() };
+            eta.update(&line, 1_000_000);
+            shown.push(eta.shown_rates());
+        }
+        let late = &shown[20..];
+        let (lo, hi) = late.iter().fold((f64::MAX, f64::MIN), |(lo, hi), r| (lo.min(r.0), hi.max(r.0)));
+        assert!(lo > 150.0 && hi < 280.0, "steps/s shown between {lo} and {hi}, the mean is 215");
+        let line = MetricsLine { env_steps: 10, actors_alive: 2, ..MetricsLine::default() };
+        let text = progress_line(&line, 100, None, None, eta.shown_rates());
+        assert!(text.contains("| actors 2 |"), "{text}");
+        assert!(!text.contains("430 steps/s"), "{text}");
+        // At the budget, nothing is left.
+        let done = MetricsLine { env_steps: 100, ..MetricsLine::default() };
+        assert!(progress_line(&done, 100, None, Some(30.0), (0.0, 0.0)).ends_with("left 0s"));
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! TensorBoard event files beside `metrics.jsonl` (issue 18): `runs/<name>/tb/`, one file
 //! per learner process (a resumed run adds one; TensorBoard reads the folder as one run), with
-//! each metrics line's values as scalars at `step` = env steps, under cleanrl's tags
-//! (`charts/episodic_return`, `charts/SPS`, `losses/qf_loss`, …; [`scalars`] lists them).
+//! each metrics line's numbers as scalars at `step` = env steps, under the line's own names
+//! (`charts/episodic_return`, `charts/SPS`, `losses/qf_loss`, …: `metrics::scalars`, the
+//! vocabulary of `docs/metrics.md`).
 //! TensorBoard keeps one value per tag and step, so of two lines at the same env steps (a
 //! stage change) it shows one.
 //!
@@ -86,9 +87,9 @@ impl EventWriter {
     }
 
     /// One event of scalars `(tag, value)` at `step`, flushed.
-    pub fn scalars(&mut self, step: i64, wall_time: f64, values: &[(&str, f32)]) -> std::io::Result<()> {
+    pub fn scalars<S: AsRef<str>>(&mut self, step: i64, wall_time: f64, values: &[(S, f32)]) -> std::io::Result<()> {
         let summary = Summary {
-            value: values.iter().map(|(tag, v)| SummaryValue { tag: (*tag).to_string(), simple_value: *v }).collect(),
+            value: values.iter().map(|(tag, v)| SummaryValue { tag: tag.as_ref().to_string(), simple_value: *v }).collect(),
         };
         self.event(&Event { wall_time, step, what: Some(What::Summary(summary)) })
     }

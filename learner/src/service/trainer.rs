@@ -1096,7 +1096,7 @@ impl Loop {
         let dt = now.duration_since(then).as_secs_f64().max(1e-9);
         let mut i = std::mem::take(&mut self.interval);
         let mut losses = i.losses.take();
-        losses.extend(self.last_repr.losses().into_iter().map(|s| Mean { key: s.key, tag: s.tag, value: s.value as f64 }));
+        losses.extend(self.last_repr.losses().into_iter().map(|s| Mean { key: s.key, value: s.value as f64 }));
         let mean = |sum: f64, n: u64| if n > 0 { Some(sum / n as f64) } else { None };
         let line = MetricsLine {
             wall_s: self.wall_s(),

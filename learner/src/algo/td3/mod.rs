@@ -74,7 +74,7 @@
 
 mod reference;
 mod fast;
-mod seam;
+pub mod seam;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -279,7 +279,7 @@ struct StateHead {
     buffer_lens: [u64; 8],
 }
 
-/// What one update did, for logging (`losses/critic`, `losses/actor`, …).
+/// What one update did, for logging (`losses/qf_loss`, `losses/actor_loss`, …).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Td3Metrics {
     /// `mean (Q_1 − y)² + mean (Q_2 − y)²`.

@@ -6,6 +6,18 @@ use super::{ActorStates, Td3State, update};
 use crate::algo::{AlgoError, Algorithm, Refusal, Scalar, UpdateReport};
 use crate::batch::TransitionBatch;
 
+/// TD3's named scalars (cleanrl's names, `docs/metrics.md`).
+pub const QF_LOSS: &str = "losses/qf_loss";
+pub const QF1_VALUES: &str = "losses/qf1_values";
+pub const ACTOR_LOSS: &str = "losses/actor_loss";
+
+/// TD3's scalars and what each is: the metrics table's rows.
+pub const SCALARS: [(&str, &str); 3] = [
+    (QF_LOSS, "TD3: both critics' loss (Eq. 5, the sum of the two mean squared TD errors), mean over the interval's updates"),
+    (QF1_VALUES, "TD3: mean `Q_1` over the batch, mean over the interval's updates"),
+    (ACTOR_LOSS, "TD3: the actor's loss (`-Q_1`), mean over the interval's delayed actor updates"),
+];
+
 /// The divergence guard's names for TD3's two steps.
 const CRITIC: &str = "critic steps";
 const ACTOR: &str = "actor steps";
@@ -43,11 +55,11 @@ impl Algorithm for Td3State {
             None => {}
         }
         report.applied.push(CRITIC);
-        report.scalars.push(Scalar { key: "losses/critic", tag: "losses/qf_loss", value: m.critic_loss });
-        report.scalars.push(Scalar { key: "losses/q1_mean", tag: "losses/qf1_values", value: m.q1_mean });
+        report.scalars.push(Scalar::new(QF_LOSS, m.critic_loss));
+        report.scalars.push(Scalar::new(QF1_VALUES, m.q1_mean));
         if let (Some(actor_loss), None) = (m.actor_loss, m.refused) {
             report.applied.push(ACTOR);
-            report.scalars.push(Scalar { key: "losses/actor", tag: "losses/actor_loss", value: actor_loss });
+            report.scalars.push(Scalar::new(ACTOR_LOSS, actor_loss));
         }
         Ok(())
     }
