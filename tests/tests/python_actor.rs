@@ -557,7 +557,7 @@ fn a_gym_python_without_acr_actor_or_missing_is_refused_at_once_naming_it() {
     let cfg = dir.write("missing.toml", &config(&name, missing, 2, 3000, 30));
     let run_dir = dir.path().join("run-missing");
     let (status, err, took) = run_limited(learner(&dir, &cfg, &run_dir), &dir, Duration::from_secs(30));
-    assert!(!status.success(), "{err}");
+    assert_eq!(status.code(), Some(2), "bad input: {err}");
     let line = error_of(&err);
     assert!(line.contains(&format!("gym.python = \"{}\": cannot run it", missing.display())), "{err}");
     assert!(line.contains("acr_actor") && line.contains("--set gym.python="), "the fix is named: {err}");
@@ -575,7 +575,7 @@ fn a_gym_python_without_acr_actor_or_missing_is_refused_at_once_naming_it() {
     let mut command = learner(&dir, &cfg, &run_dir);
     command.env_remove("PYTHONPATH");
     let (status, err, took) = run_limited(command, &dir, Duration::from_secs(30));
-    assert!(!status.success(), "{err}");
+    assert_eq!(status.code(), Some(2), "bad input: {err}");
     let line = error_of(&err);
     assert!(
         line.contains(&format!("gym.python = \"{}\" cannot import acr_actor (ModuleNotFoundError: No module named 'acr_actor')", python.display())),
@@ -667,7 +667,7 @@ fn an_actor_that_crashes_the_same_way_on_every_start_stops_the_run_early_quoting
     let cfg = dir.write("run.toml", &fake_actor_config(&name, &fake, 10));
     let run_dir = dir.path().join("run");
     let (status, err, took) = run_limited(learner(&dir, &cfg, &run_dir), &dir, Duration::from_secs(60));
-    assert!(!status.success(), "{err}");
+    assert_eq!(status.code(), Some(1), "a failed run: {err}");
     assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
     let error = error_of(&err);
     assert!(
@@ -701,7 +701,7 @@ fn an_actor_that_dies_past_its_restarts_is_quoted_in_the_error() {
     let cfg = dir.write("run.toml", &fake_actor_config(&unique_name("pastrestarts"), &fake, 2));
     let run_dir = dir.path().join("run");
     let (status, err, took) = run_limited(learner(&dir, &cfg, &run_dir), &dir, Duration::from_secs(60));
-    assert!(!status.success(), "{err}");
+    assert_eq!(status.code(), Some(1), "a failed run: {err}");
     let error = error_of(&err);
     assert!(error.contains("actor 0 died and had been restarted 2 times already (actors.max_restarts = 2)"), "{err}");
     assert!(error.contains("the last death: exit status 1"), "{err}");
@@ -736,7 +736,7 @@ fn a_python_actor_that_crashes_the_same_way_stops_the_run_early_quoting_its_trac
     let mut command = learner(&dir, &cfg, &run_dir);
     command.env("PYTHONPATH", dir.path().join("fake"));
     let (status, err, took) = run_limited(command, &dir, Duration::from_secs(60));
-    assert!(!status.success(), "{err}");
+    assert_eq!(status.code(), Some(1), "a failed run: {err}");
     let error = error_of(&err);
     assert!(error.contains("actor 0 failed the same way on its last 3 starts, each ending (exit status 1)"), "{err}");
     let quoted: Vec<&str> = error.lines().filter_map(|l| l.strip_prefix("    | ")).collect();

@@ -234,7 +234,9 @@ pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> 
 /// from the run description ([`run_description`]) and the lowest free actor id.
 pub fn hand_start_hint(config: &LearnerConfig) -> String {
     if config.is_gym() {
-        return format!("python -m acr_actor --run-id {} -n {}", config.run.name, config.actors.envs_per_actor);
+        // The interpreter the run's config names (`gym.python`), as its own actors are started.
+        let python = config.gym.as_ref().map_or_else(|| "python3".to_string(), |g| g.python.display().to_string());
+        return format!("{python} -m acr_actor --run-id {} -n {}", config.run.name, config.actors.envs_per_actor);
     }
     let run = if config.run.name == config.run.env { String::new() } else { format!(" --run-id {}", config.run.name) };
     format!("actor --env {} -n {}{run}", config.run.env, config.actors.envs_per_actor)
@@ -741,6 +743,16 @@ mod tests {
         assert_eq!(mask_digits("actor 12 after 0.35 s"), "actor # after #.# s");
         assert_eq!(quote(&[]), " (it wrote nothing to stderr)");
         assert_eq!(quote(&["a".into(), "b".into()]), "; its last stderr lines:\n    | a\n    | b");
+    }
+
+    #[test]
+    fn the_hand_start_hint_names_the_configured_interpreter() {
+        let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/configs");
+        let set = ["gym.python=\"/opt/acr/bin/python\"".to_string(), "run.name=\"gp\"".to_string()];
+        let gym = LearnerConfig::load(&configs.join("gym-pusher.toml"), &set).unwrap();
+        assert_eq!(hand_start_hint(&gym), format!("/opt/acr/bin/python -m acr_actor --run-id gp -n {}", gym.actors.envs_per_actor));
+        let task = LearnerConfig::load(&configs.join("pusher.toml"), &[]).unwrap();
+        assert!(hand_start_hint(&task).starts_with("actor --env pusher -n "), "{}", hand_start_hint(&task));
     }
 
     #[test]
