@@ -343,8 +343,9 @@ pub fn resume_point(
             if let Some((field, in_checkpoint, in_config)) = theirs.resume_mismatch(config) {
                 anyhow::bail!(BadInput::new(format!(
                     "cannot resume from {}: `{field}` is {in_checkpoint} in the checkpoint but {in_config} in the config \
-                     (a resumed run keeps its task, sizes and hyperparameters; only [actors], [checkpoint], \
-                     run.total_env_steps and schedule.metrics_interval_s may change)",
+                     (a resumed run keeps its task, sizes and hyperparameters; only [actors], [checkpoint], gym.python, \
+                     run.total_env_steps, schedule.metrics_interval_s and the budget's inputs schedule.from_budget and \
+                     schedule.max_random_steps may change)",
                     path.display()
                 )));
             }

@@ -1254,7 +1254,7 @@ mod tests {
         assert_eq!(repr_non_finite(&fine, 2.0), None);
         assert_eq!(repr_non_finite(&ReprMetrics::default(), 2.0), None);
         let nan = ReprMetrics { transition_loss: Some(f32::NAN), ..fine.clone() };
-        assert_eq!(repr_non_finite(&nan, 2.0).unwrap(), "repr/transition_loss = NaN");
+        assert_eq!(repr_non_finite(&nan, 2.0).unwrap(), "losses/repr_transition = NaN");
         for b in [f32::INFINITY, f32::NAN, 0.0] {
             assert!(repr_non_finite(&fine, b).unwrap().starts_with("a range b"), "{b}");
         }
