@@ -12,8 +12,11 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 deploy/setup.sh
 cargo build --release --bins
 config=deploy/configs/quickstart.toml
-env=$(target/release/learner --config "$config" "$@" --check | sed -n 's/^env = "\(.*\)"$/\1/p')
-run=$(target/release/learner --config "$config" "$@" --check | sed -n 's/^name = "\(.*\)"$/\1/p')
+# The resolved config, once (its note on the replay buffers' memory is the learner's to say
+# again when it starts; a config it refuses is refused here with the learner's own message).
+resolved=$(target/release/learner --config "$config" "$@" --check 2>/dev/null) || target/release/learner --config "$config" "$@" --check >/dev/null
+env=$(sed -n 's/^env = "\(.*\)"$/\1/p' <<<"$resolved")
+run=$(sed -n 's/^name = "\(.*\)"$/\1/p' <<<"$resolved")
 run_dir="runs/$run"
 n=2
 while [ -e "$run_dir" ]; do run_dir="runs/$run-$n"; n=$((n + 1)); done

@@ -191,7 +191,8 @@ fn init_tracing() {
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        // Below the progress bar, when one is drawn on the terminal.
+        .with_writer(learner::service::metrics::StderrBelowBar)
         .with_ansi(protocol::terminal::log_in_colour())
         .init();
 }

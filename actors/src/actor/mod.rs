@@ -743,11 +743,17 @@ fn serve(plan: &ActorPlan, core: &mut ActorCore, stop: &AtomicBool, connect_time
             break Stopped::Signal;
         }
         if let Some(c) = endpoint.try_recv_control()? {
-            // A new phase (or the shutdown) is what a person reads a log for; the pauses and
-            // resumptions of the learner's replay-ratio hold come many times a minute.
-            if control.is_none_or(|old| old.phase != c.phase || old.shutdown != c.shutdown) {
+            // A new stage of the run (or the shutdown) is what a person reads a log for; the
+            // pauses and resumptions of the learner's replay-ratio hold come many times a
+            // minute, and every evaluation goes to `Evaluate` and back (the learner logs its
+            // result).
+            let evaluation = |p: Phase| p == Phase::Evaluate;
+            let news = control.is_none_or(|old| {
+                old.shutdown != c.shutdown || (old.phase != c.phase && !evaluation(old.phase) && !evaluation(c.phase))
+            });
+            if news {
                 tracing::info!(seq = c.seq, phase = ?c.phase, paused = c.paused, shutdown = c.shutdown, "control");
-            } else if control.is_some_and(|old| old.paused != c.paused) {
+            } else if control.is_some_and(|old| old.paused != c.paused || old.phase != c.phase) {
                 tracing::debug!(seq = c.seq, phase = ?c.phase, paused = c.paused, "control");
             }
             control = Some(c);

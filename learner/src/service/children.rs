@@ -12,7 +12,7 @@
 //! than after every restart `actors.max_restarts` allows.
 
 use std::collections::VecDeque;
-use std::io::{Read, Write};
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -326,13 +326,11 @@ fn pass_through(from: impl Read, tail: &Mutex<VecDeque<String>>) {
             Ok(0) | Err(_) => break,
             Ok(_) => {}
         }
-        {
-            let mut out = std::io::stderr().lock();
-            let _ = out.write_all(&line);
-            if !line.ends_with(b"\n") {
-                let _ = out.write_all(b"\n");
-            }
+        if !line.ends_with(b"\n") {
+            line.push(b'\n');
         }
+        // Below the progress bar, when one is drawn.
+        let _ = super::metrics::write_stderr(&line);
         let text = plain(&String::from_utf8_lossy(&line));
         if text.is_empty() {
             continue;

@@ -442,6 +442,49 @@ fn progress_message(line: &MetricsLine, total_env_steps: u64, last_eval: Option<
     )
 }
 
+/// The progress bar while one is drawn on the terminal: every other writer of stderr goes
+/// through [`write_stderr`], which lifts the bar for the write, so that a log line never lands
+/// inside the bar's line.
+static BAR: std::sync::OnceLock<indicatif::ProgressBar> = std::sync::OnceLock::new();
+
+/// Writes `bytes` (whole lines) to stderr, the progress bar lifted around them when one is
+/// drawn. The learner's log (`main`'s tracing writer, [`StderrBelowBar`]) and its actors'
+/// passed-through lines (`children`) write here.
+pub fn write_stderr(bytes: &[u8]) -> std::io::Result<()> {
+    let write = || {
+        let mut out = std::io::stderr().lock();
+        out.write_all(bytes)?;
+        out.flush()
+    };
+    match BAR.get() {
+        Some(bar) if !bar.is_hidden() => bar.suspend(write),
+        _ => write(),
+    }
+}
+
+/// A `tracing` writer to stderr below the progress bar ([`write_stderr`]): each event is
+/// formatted whole and written once.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StderrBelowBar;
+
+impl std::io::Write for StderrBelowBar {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        write_stderr(buf).map(|()| buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl<'a> tracing_subscriber::fmt::MakeWriter<'a> for StderrBelowBar {
+    type Writer = StderrBelowBar;
+
+    fn make_writer(&'a self) -> Self::Writer {
+        *self
+    }
+}
+
 /// Where the progress goes: a bar (indicatif) redrawn in place when stderr is a terminal, one
 /// line per metrics line otherwise (logs, CI, `2> file`).
 enum ProgressOut {
@@ -459,6 +502,9 @@ impl ProgressOut {
         let style = indicatif::ProgressStyle::with_template("{bar:30} {percent:>3}% {msg}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
         bar.set_style(style);
+        // The first run of this process draws the bar every other stderr writer lifts; a
+        // second (tests that run several) draws its own without.
+        let _ = BAR.set(bar.clone());
         Self::Bar(bar)
     }
 
