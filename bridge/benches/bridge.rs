@@ -2,8 +2,9 @@
 //!
 //! The learner side runs in this process (a real `LearnerEndpoint`); the actor side is this
 //! same binary started again as a child process (a real `ActorEndpoint`). `direct`: both in
-//! one iceoryx2 namespace. `bridge`: the child in namespace `ACR_IOX_NAMESPACE=…`, joined by
-//! the real `bridge learner-host` and `bridge actor-host` over loopback TCP. For each:
+//! one iceoryx2 namespace. `tcp` and `tls`: the child in namespace `ACR_IOX_NAMESPACE=…`,
+//! joined by the real `bridge learner-host` and `bridge actor-host` over loopback, clear TCP or
+//! mutual TLS (certificates made by `bridge certs` for the run). For each:
 //!
 //! 1. **throughput**: the actor sends `N` chunk transitions (Pusher's shapes: obs 23, act 7,
 //!    latent 7, k 4: 154 floats, 688 bytes with the header) as fast as it can; chunks/s from
@@ -12,9 +13,16 @@
 //! 3. **weights**: a 321,934-float snapshot (policy and decoder 384-384) published, the time
 //!    until the actor holds it (one clock: CLOCK_MONOTONIC of the same machine), `W` times.
 //!
-//! Prints one line per figure and a final JSON line. Options (after `--`): `--chunks N`
-//! (default 400000), `--rtt M` (2000), `--weights W` (20), `--only direct|bridge`.
-//! Targets (issue 17): ≥ 200k chunks/s through one bridge, none lost.
+//! Over a bridge, also the link's drops (`link_drops`: times the actor host saw the learner's
+//! host go, from its counters) and the messages it sent again (`messages_resent`).
+//!
+//! Prints one line per figure and a final JSON line with `tcp_chunks_per_s`,
+//! `tls_chunks_per_s`, `tls_lost`, `tls_link_drops` beside the full figures. Options (after
+//! `--`): `--chunks N` (default 400000), `--rtt M` (2000), `--weights W` (20), `--only
+//! direct|tcp|tls` (`bridge`: tcp), `--logs DIR` (the bridges' stderr there, filtered by
+//! `BRIDGE_BENCH_LOG`, default `warn`, e.g. `zenoh_transport=debug,zenoh_link_tls=debug`).
+//! Targets (issues 17, 36): ≥ 200k chunks/s through one bridge, none lost; over TLS no link
+//! drop and ≥ 200k chunks/s or ≥ 70 % of TCP's rate, whichever is lower.
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -60,29 +68,45 @@ fn main() -> anyhow::Result<()> {
     let rtt = arg(&args, "--rtt", 2000);
     let weights = arg(&args, "--weights", 20);
     let only = args.iter().position(|a| a == "--only").and_then(|i| args.get(i + 1)).cloned();
+    let only = only.map(|o| if o == "bridge" { "tcp".to_string() } else { o });
+    let logs = args.iter().position(|a| a == "--logs").and_then(|i| args.get(i + 1)).map(std::path::PathBuf::from);
     let mut results = serde_json::Map::new();
-    for mode in ["direct", "bridge"] {
+    for mode in ["direct", "tcp", "tls"] {
         if only.as_deref().is_some_and(|o| o != mode) {
             continue;
         }
-        let r = measure(mode == "bridge", chunks, rtt, weights)?;
+        let started = Instant::now();
+        let r = measure(mode, chunks, rtt, weights, logs.as_deref())?;
         println!(
-            "{mode:>6}: {:>9.0} chunks/s ({} of {chunks} received, {} lost, {} sequence gaps) | round trip p50 {:.0} µs p99 {:.0} µs | {}-float weights in {:.2} ms (median of {weights}, max {:.2} ms)",
+            "{mode:>6}: {:>9.0} chunks/s ({} of {chunks} received, {} lost, {} sequence gaps, {} link drops) | round trip p50 {:.0} µs p99 {:.0} µs | {}-float weights in {:.2} ms (median of {weights}, max {:.2} ms) | {:.0} s",
             r["chunks_per_s"].as_f64().unwrap(),
             r["received"],
             r["lost"],
             r["seq_gaps"],
+            r["link_drops"],
             r["rtt_p50_us"].as_f64().unwrap(),
             r["rtt_p99_us"].as_f64().unwrap(),
             layout().len(),
             r["weights_p50_ms"].as_f64().unwrap(),
             r["weights_max_ms"].as_f64().unwrap(),
+            started.elapsed().as_secs_f64(),
         );
         results.insert(mode.into(), r);
     }
-    if let (Some(d), Some(b)) = (results.get("direct"), results.get("bridge")) {
-        let ratio = b["chunks_per_s"].as_f64().unwrap() / d["chunks_per_s"].as_f64().unwrap();
-        results.insert("bridge_over_direct_throughput".into(), ratio.into());
+    let rates: Vec<Option<f64>> = ["direct", "tcp", "tls"].iter().map(|m| results.get(*m).and_then(|r| r["chunks_per_s"].as_f64())).collect();
+    let rate = |m: &str| rates[["direct", "tcp", "tls"].iter().position(|x| *x == m).unwrap()];
+    if let (Some(d), Some(b)) = (rate("direct"), rate("tcp")) {
+        results.insert("bridge_over_direct_throughput".into(), (b / d).into());
+    }
+    if let (Some(t), Some(s)) = (rate("tcp"), rate("tls")) {
+        results.insert("tls_over_tcp_throughput".into(), (s / t).into());
+    }
+    for mode in ["tcp", "tls"] {
+        if let Some(r) = results.get(mode).cloned() {
+            results.insert(format!("{mode}_chunks_per_s"), r["chunks_per_s"].clone());
+            results.insert(format!("{mode}_lost"), r["lost"].clone());
+            results.insert(format!("{mode}_link_drops"), r["link_drops"].clone());
+        }
     }
     results.insert("chunk_floats".into(), DIMS.chunk_payload_len().into());
     results.insert("weights_floats".into(), layout().len().into());
@@ -102,7 +126,8 @@ impl Drop for Killed {
     }
 }
 
-fn measure(bridged: bool, chunks: u64, rtt: u64, weights: u64) -> anyhow::Result<serde_json::Value> {
+fn measure(mode: &str, chunks: u64, rtt: u64, weights: u64, logs: Option<&std::path::Path>) -> anyhow::Result<serde_json::Value> {
+    let bridged = mode != "direct";
     let run = RunId::unique("bench-bridge");
     let ns = format!("bb{}", std::process::id() % 100_000);
     let layout = layout();
@@ -114,23 +139,57 @@ fn measure(bridged: bool, chunks: u64, rtt: u64, weights: u64) -> anyhow::Result
     let mut learner = LearnerEndpoint::create(config)?;
 
     let mut procs = Vec::new();
+    let scratch = std::env::temp_dir().join(format!("acr-bench-bridge-{}-{mode}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&scratch);
+    std::fs::create_dir_all(&scratch)?;
+    let stats_b = scratch.join("b.json");
     if bridged {
         let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-        let endpoint = format!("tcp/127.0.0.1:{port}");
         let bin = env!("CARGO_BIN_EXE_bridge");
+        let (endpoint, tls_a, tls_b) = if mode == "tls" {
+            let certs = scratch.join("certs");
+            let out = Command::new(bin).args(["certs", "--out", certs.to_str().unwrap(), "--hosts", "localhost,bench"]).output()?;
+            anyhow::ensure!(out.status.success(), "bridge certs: {}", String::from_utf8_lossy(&out.stderr));
+            let files = |h: &str| {
+                vec![
+                    "--tls-certificate".to_string(),
+                    certs.join(format!("{h}.pem")).display().to_string(),
+                    "--tls-private-key".into(),
+                    certs.join(format!("{h}-key.pem")).display().to_string(),
+                ]
+            };
+            (format!("tls/localhost:{port}"), files("localhost"), files("bench"))
+        } else {
+            (format!("tcp/127.0.0.1:{port}"), Vec::new(), Vec::new())
+        };
+        let log = std::env::var("BRIDGE_BENCH_LOG").unwrap_or_else(|_| "warn".into());
+        let stderr = |side: &str| -> anyhow::Result<Stdio> {
+            Ok(match logs {
+                Some(dir) => {
+                    std::fs::create_dir_all(dir)?;
+                    Stdio::from(std::fs::File::create(dir.join(format!("{mode}-{side}.log")))?)
+                }
+                None => Stdio::inherit(),
+            })
+        };
         procs.push(Killed(
             Command::new(bin)
                 .args(["learner-host", "--run-id", run.as_str(), "--listen", &endpoint])
-                .env("RUST_LOG", "warn")
+                .args(&tls_a)
+                .env("RUST_LOG", &log)
                 .stdout(Stdio::null())
+                .stderr(stderr("learner-host")?)
                 .spawn()?,
         ));
         procs.push(Killed(
             Command::new(bin)
                 .args(["actor-host", "--run-id", run.as_str(), "--host", "bench", "--connect", &endpoint])
+                .args(&tls_b)
+                .args(["--stats-file", stats_b.to_str().unwrap()])
                 .env("ACR_IOX_NAMESPACE", &ns)
-                .env("RUST_LOG", "warn")
+                .env("RUST_LOG", &log)
                 .stdout(Stdio::null())
+                .stderr(stderr("actor-host")?)
                 .spawn()?,
         ));
     }
@@ -145,7 +204,7 @@ fn measure(bridged: bool, chunks: u64, rtt: u64, weights: u64) -> anyhow::Result
     let mut received = 0u64;
     let mut first: Option<Instant> = None;
     let mut last = Instant::now();
-    let deadline = Instant::now() + Duration::from_secs(600);
+    let deadline = Instant::now() + Duration::from_secs(600 + chunks / 50_000);
     while received < chunks && Instant::now() < deadline {
         learner.wait(Duration::from_millis(100))?;
         // Exactly `chunks`: the round trips' chunks come right after.
@@ -210,7 +269,12 @@ fn measure(bridged: bool, chunks: u64, rtt: u64, weights: u64) -> anyhow::Result
     }
     drop(procs);
     drop(learner);
+    let b: serde_json::Value = std::fs::read(&stats_b).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
+    let _ = std::fs::remove_dir_all(&scratch);
     Ok(serde_json::json!({
+        "link_drops": b["learner_host_lost"].as_u64().unwrap_or(0),
+        "messages_resent": b["messages_resent"].as_u64().unwrap_or(0),
+        "window_full": b["window_full"].as_u64().unwrap_or(0),
         "chunks_per_s": chunks_per_s,
         "received": received,
         "lost": chunks - received,

@@ -22,6 +22,7 @@
 //! the learner and the actors do not link it.
 
 pub mod actor_host;
+pub mod certs;
 pub mod learner_host;
 pub mod net;
 pub mod wire;

@@ -2,10 +2,16 @@
 //!
 //! ```sh
 //! # on the learner's host, beside `learner --config …`:
-//! bridge learner-host --run-id pusher --listen tcp/10.0.0.5:7447
+//! bridge certs --out certs --hosts learner.lan,b1      # the run's CA and host certificates
+//! bridge learner-host --run-id pusher --listen tls/learner.lan:7447 \
+//!   --tls-certificate certs/learner.lan.pem --tls-private-key certs/learner.lan-key.pem
 //! # on each actor host, then `actor --env pusher -n 4` there as usual:
-//! bridge actor-host --run-id pusher --host b1 --connect tcp/10.0.0.5:7447
+//! bridge actor-host --run-id pusher --host b1 --connect tls/learner.lan:7447 \
+//!   --tls-certificate certs/b1.pem --tls-private-key certs/b1-key.pem
 //! ```
+//!
+//! `tls/…` endpoints are mutual TLS (`bridge::certs`, `bridge::net`); `tcp/…` is clear text,
+//! for a trusted network only.
 //!
 //! Exits 0 when the run ends (the learner's shutdown) or on SIGINT/SIGTERM, 2 on bad input
 //! (arguments, a Zenoh configuration or key file that cannot be used), 1 on a failed run (no
@@ -26,6 +32,10 @@ use protocol::exit::BadInput;
 use tracing_subscriber::EnvFilter;
 
 /// Carries an ACR run's messages between hosts over Zenoh.
+///
+/// Exit status: 0 when the run ends or on SIGINT/SIGTERM, 1 on a failed run (no learner's
+/// host or learner answered, the other side gone too long), 2 on bad input (arguments, a
+/// Zenoh configuration, key or certificate file that cannot be used).
 #[derive(Debug, Parser)]
 #[command(name = "bridge", version)]
 struct Cli {
@@ -48,11 +58,6 @@ enum Side {
         /// match.
         #[arg(long, value_name = "FILE")]
         auth_dictionary: Option<PathBuf>,
-        /// TLS (tls/… endpoints): this host's certificate and private key, PEM.
-        #[arg(long, value_name = "FILE", requires = "tls_private_key")]
-        tls_certificate: Option<PathBuf>,
-        #[arg(long, value_name = "FILE")]
-        tls_private_key: Option<PathBuf>,
     },
     /// On an actor host: creates the run's services there, so `actor --env … --run-id …` runs
     /// unchanged, and carries their messages to and from the learner's host.
@@ -74,9 +79,21 @@ enum Side {
         user: Option<String>,
         #[arg(long, value_name = "FILE")]
         password_file: Option<PathBuf>,
-        /// TLS (tls/… endpoints): the CA that signed the learner host's certificate, PEM.
-        #[arg(long, value_name = "FILE")]
-        tls_root_ca: Option<PathBuf>,
+    },
+    /// Makes a run's CA and a certificate for each host, for mutual TLS (`tls/…` endpoints):
+    /// DIR/ca.pem, DIR/ca-key.pem, DIR/<host>.pem and DIR/<host>-key.pem, every file 0600. A
+    /// DIR that holds a CA already keeps it and signs the new hosts with it.
+    Certs {
+        /// The folder for the files (created if missing).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// The hosts, comma-separated: the learner's host as the actor hosts reach it (a DNS
+        /// name or IP address, e.g. learner.lan), and each actor host (e.g. b1).
+        #[arg(long, value_name = "HOST,…", value_delimiter = ',', required = true)]
+        hosts: Vec<String>,
+        /// How long the certificates are valid, in days.
+        #[arg(long, value_name = "N", default_value_t = 365)]
+        days: u32,
     },
 }
 
@@ -95,6 +112,17 @@ struct Common {
     /// A Zenoh JSON5 configuration to start from (the options here are set on top).
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
+    /// Mutual TLS (tls/… endpoints, both sides): this host's certificate, PEM, signed by the
+    /// run's CA (`bridge certs`).
+    #[arg(long, value_name = "FILE", requires = "tls_private_key")]
+    tls_certificate: Option<PathBuf>,
+    /// Mutual TLS: this host's private key, PEM.
+    #[arg(long, value_name = "FILE", requires = "tls_certificate")]
+    tls_private_key: Option<PathBuf>,
+    /// Mutual TLS: the run's CA, PEM, the only one trusted (default: ca.pem beside
+    /// --tls-certificate).
+    #[arg(long, value_name = "FILE")]
+    tls_root_ca: Option<PathBuf>,
     /// Keep the counters in this JSON file, rewritten every second.
     #[arg(long, value_name = "FILE")]
     stats_file: Option<PathBuf>,
@@ -125,18 +153,33 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         );
         Ok(Duration::from_secs_f64(s))
     };
+    if let Side::Certs { out, hosts, days } = &cli.side {
+        let made = bridge::certs::make(out, hosts, *days)?;
+        eprintln!(
+            "{} {}; certificates for {} in {} (every file 0600; keep ca-key.pem off the hosts)",
+            if made.ca_new { "made the run's CA" } else { "signed with the CA in" },
+            made.ca.display(),
+            hosts.join(", "),
+            out.display()
+        );
+        println!("{}", serde_json::to_string(&made)?);
+        return Ok(());
+    }
     let run_id = |s: &str| RunId::new(s).map_err(|e| anyhow::Error::new(BadInput::new(format!("--run-id: {e}"))));
     match cli.side {
-        Side::LearnerHost { common, listen, auth_dictionary, tls_certificate, tls_private_key } => {
+        Side::LearnerHost { common, listen, auth_dictionary } => {
             let net = NetOptions {
                 listen,
                 lease_ms: common.lease_ms,
                 zenoh_config: common.zenoh_config,
                 auth_dictionary,
-                tls_certificate,
-                tls_private_key,
+                tls_certificate: common.tls_certificate,
+                tls_private_key: common.tls_private_key,
+                tls_root_ca: common.tls_root_ca,
                 ..Default::default()
             };
+            // The TLS files are checked before anything waits (bad input, said at once).
+            net.tls()?;
             let opts = LearnerHostOptions {
                 run_id: run_id(&common.run_id)?,
                 net,
@@ -146,16 +189,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let stats = learner_host::run(&opts, stop)?;
             println!("{}", serde_json::to_string(&stats)?);
         }
-        Side::ActorHost { common, host, connect, window, user, password_file, tls_root_ca } => {
+        Side::ActorHost { common, host, connect, window, user, password_file } => {
             let net = NetOptions {
                 connect,
                 lease_ms: common.lease_ms,
                 zenoh_config: common.zenoh_config,
                 user,
                 password_file,
-                tls_root_ca,
+                tls_certificate: common.tls_certificate,
+                tls_private_key: common.tls_private_key,
+                tls_root_ca: common.tls_root_ca,
                 ..Default::default()
             };
+            net.tls()?;
             let opts = ActorHostOptions {
                 run_id: run_id(&common.run_id)?,
                 host,
@@ -167,6 +213,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let stats = actor_host::run(&opts, stop)?;
             println!("{}", serde_json::to_string(&stats)?);
         }
+        Side::Certs { .. } => unreachable!("handled above"),
     }
     Ok(())
 }

@@ -36,10 +36,11 @@ pub struct NetOptions {
     pub password_file: Option<PathBuf>,
     /// User/password authentication, listening side: a file of `user:password` lines.
     pub auth_dictionary: Option<PathBuf>,
-    /// TLS, listening side (endpoints `tls/…`): certificate and private key, PEM.
+    /// Mutual TLS (endpoints `tls/…`): this host's certificate and private key (PEM, signed by
+    /// the run's CA: `bridge certs`), and the run's CA, the only one trusted. Without
+    /// `tls_root_ca`, `ca.pem` beside the certificate ([`crate::certs::CA_FILE`]).
     pub tls_certificate: Option<PathBuf>,
     pub tls_private_key: Option<PathBuf>,
-    /// TLS, connecting side: the CA that signed the listener's certificate, PEM.
     pub tls_root_ca: Option<PathBuf>,
 }
 
@@ -74,15 +75,55 @@ impl NetOptions {
             anyhow::ensure!(dictionary.is_file(), "{}: no such auth dictionary file", dictionary.display());
             set("transport/auth/usrpwd/dictionary_file", quote(dictionary))?;
         }
-        if let Some(cert) = &self.tls_certificate {
-            let key = self.tls_private_key.as_ref().context("--tls-certificate needs --tls-private-key")?;
-            set("transport/link/tls/listen_certificate", quote(cert))?;
-            set("transport/link/tls/listen_private_key", quote(key))?;
-        }
-        if let Some(ca) = &self.tls_root_ca {
-            set("transport/link/tls/root_ca_certificate", quote(ca))?;
+        if let Some(tls) = self.tls()? {
+            // Mutual TLS both ways: the learner's host asks every actor host for a certificate
+            // signed by the run's CA, and an actor host accepts only a learner's host whose
+            // certificate that CA signed and that names the host of the endpoint.
+            set("transport/link/tls/root_ca_certificate", quote(&tls.root_ca))?;
+            set("transport/link/tls/enable_mtls", "true".into())?;
+            if !self.listen.is_empty() {
+                set("transport/link/tls/listen_certificate", quote(&tls.certificate))?;
+                set("transport/link/tls/listen_private_key", quote(&tls.private_key))?;
+            }
+            if !self.connect.is_empty() {
+                set("transport/link/tls/connect_certificate", quote(&tls.certificate))?;
+                set("transport/link/tls/connect_private_key", quote(&tls.private_key))?;
+            }
         }
         Ok(config)
+    }
+
+    /// Whether any endpoint is a TLS one.
+    pub fn uses_tls(&self) -> bool {
+        self.listen.iter().chain(&self.connect).any(|e| e.starts_with("tls/"))
+    }
+
+    /// The mutual-TLS files, checked (bad input if one is missing or unusable); `None` when no
+    /// endpoint is `tls/…`.
+    pub fn tls(&self) -> anyhow::Result<Option<TlsFiles>> {
+        if !self.uses_tls() {
+            return Ok(None);
+        }
+        let need = "tls/… endpoints are mutual TLS: give --tls-certificate and --tls-private-key (this host's, \
+                    from `bridge certs`) and the run's CA (--tls-root-ca, or ca.pem beside the certificate)";
+        let (Some(certificate), Some(private_key)) = (&self.tls_certificate, &self.tls_private_key) else {
+            anyhow::bail!(protocol::exit::BadInput::new(need));
+        };
+        let root_ca = match &self.tls_root_ca {
+            Some(ca) => ca.clone(),
+            None => {
+                let beside = certificate.with_file_name(crate::certs::CA_FILE);
+                anyhow::ensure!(
+                    beside.is_file(),
+                    protocol::exit::BadInput::new(format!("{need}; no {} either", beside.display()))
+                );
+                beside
+            }
+        };
+        crate::certs::check_certificate_file(&root_ca, "--tls-root-ca")?;
+        crate::certs::check_certificate_file(certificate, "--tls-certificate")?;
+        crate::certs::check_private_key_file(private_key, "--tls-private-key")?;
+        Ok(Some(TlsFiles { certificate: certificate.clone(), private_key: private_key.clone(), root_ca }))
     }
 
     pub fn open(&self) -> anyhow::Result<Session> {
@@ -94,6 +135,14 @@ impl NetOptions {
         let config = self.config().map_err(|e| anyhow::Error::new(protocol::exit::BadInput::of(e)))?;
         zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e}"))
     }
+}
+
+/// A host's mutual-TLS files ([`NetOptions::tls`]).
+#[derive(Debug, Clone)]
+pub struct TlsFiles {
+    pub certificate: PathBuf,
+    pub private_key: PathBuf,
+    pub root_ca: PathBuf,
 }
 
 /// The key expressions of one run (`acr/<run>/bridge/…`).

@@ -2,7 +2,8 @@
 //!
 //! Two "hosts" on this machine: the learner's host is the default iceoryx2 namespace, the
 //! actor host is `ACR_IOX_NAMESPACE=<ns>` (its own services, nodes and /dev/shm files, which
-//! the learner's host cannot see), and the two bridges talk Zenoh over loopback TCP. Network
+//! the learner's host cannot see), and the two bridges talk Zenoh over loopback TCP, or mutual
+//! TLS with certificates `bridge certs` makes for the test's run (issue 36). Network
 //! namespaces would need privileges CI does not have; the iceoryx2 namespaces separate exactly
 //! what the bridge must carry.
 //!
@@ -95,6 +96,9 @@ struct Hosts {
     connect_port: u16,
     /// User/password authentication between the bridges (`acr` / `s3cret`).
     auth: bool,
+    /// Mutual TLS between the bridges: `certs/` of the scratch folder, from `bridge certs`
+    /// (`localhost` for the learner's host, `hb` for the actor host).
+    tls: bool,
 }
 
 impl Hosts {
@@ -102,7 +106,31 @@ impl Hosts {
         let name = unique_name(tag);
         let ns = format!("hb{}", std::process::id() % 100_000);
         let port = free_port();
-        Self { dir: Scratch::new(tag), name, ns, port, connect_port: port, auth: false }
+        Self { dir: Scratch::new(tag), name, ns, port, connect_port: port, auth: false, tls: false }
+    }
+
+    /// Mutual TLS from now on: the run's CA and both hosts' certificates in `certs/`.
+    fn with_tls(mut self) -> Self {
+        make_certs(&self.dir.path().join("certs"), "localhost,hb");
+        self.tls = true;
+        self
+    }
+
+    fn endpoint(&self, port: u16) -> String {
+        if self.tls { format!("tls/localhost:{port}") } else { format!("tcp/127.0.0.1:{port}") }
+    }
+
+    /// `--tls-certificate`/`--tls-private-key` of `host` in `certs` (the CA is found beside them).
+    fn tls_args(&self, certs: &Path, host: &str) -> Vec<String> {
+        if !self.tls {
+            return Vec::new();
+        }
+        vec![
+            "--tls-certificate".into(),
+            certs.join(format!("{host}.pem")).display().to_string(),
+            "--tls-private-key".into(),
+            certs.join(format!("{host}-key.pem")).display().to_string(),
+        ]
     }
 
     fn stats(&self, file: &str) -> PathBuf {
@@ -117,7 +145,15 @@ impl Hosts {
     /// The learner that starts its own bridge (`[bridge] listen`): its counters are
     /// `run/bridge-stats.json`, its last line `run/bridge.jsonl`.
     fn learner_with_bridge(&self, total_env_steps: u64) -> Proc {
-        let extra = format!("\n[bridge]\nlisten = [\"tcp/127.0.0.1:{}\"]\n", self.port);
+        let mut extra = format!("\n[bridge]\nlisten = [\"{}\"]\n", self.endpoint(self.port));
+        if self.tls {
+            let certs = self.dir.path().join("certs");
+            extra += &format!(
+                "tls_certificate = \"{}\"\ntls_private_key = \"{}\"\n",
+                certs.join("localhost.pem").display(),
+                certs.join("localhost-key.pem").display()
+            );
+        }
         self.learner_with(&(config(&self.name, total_env_steps, 0) + &extra))
     }
 
@@ -139,7 +175,8 @@ impl Hosts {
         Proc::spawn(
             "bridge learner-host",
             Command::new(bin("bridge"))
-                .args(["learner-host", "--run-id", &self.name, "--listen", &format!("tcp/127.0.0.1:{}", self.port)])
+                .args(["learner-host", "--run-id", &self.name, "--listen", &self.endpoint(self.port)])
+                .args(self.tls_args(&self.dir.path().join("certs"), "localhost"))
                 .args(["--timeout-s", "60", "--stats-file", self.stats("a.json").to_str().unwrap()])
                 .args(self.learner_auth())
                 .stdout(Stdio::piped())
@@ -156,9 +193,16 @@ impl Hosts {
     }
 
     fn actor_bridge_command(&self, password: &str) -> Command {
+        self.actor_bridge_command_with(password, &self.dir.path().join("certs"))
+    }
+
+    /// The actor host's bridge with the certificate of `hb` in `certs` (another CA's, to be
+    /// refused).
+    fn actor_bridge_command_with(&self, password: &str, certs: &Path) -> Command {
         let mut cmd = Command::new(bin("bridge"));
         cmd.env("ACR_IOX_NAMESPACE", &self.ns)
-            .args(["actor-host", "--run-id", &self.name, "--host", "hb", "--connect", &format!("tcp/127.0.0.1:{}", self.connect_port)]);
+            .args(["actor-host", "--run-id", &self.name, "--host", "hb", "--connect", &self.endpoint(self.connect_port)])
+            .args(self.tls_args(certs, "hb"));
         if self.auth {
             let file = self.dir.write(&format!("password-{password}.txt"), &format!("{password}\n"));
             cmd.args(["--user", "acr", "--password-file", file.to_str().unwrap()]);
@@ -246,6 +290,12 @@ impl CutProxy {
         }
         conns.len() / 2
     }
+}
+
+/// `bridge certs --out dir --hosts hosts`.
+fn make_certs(dir: &Path, hosts: &str) {
+    let out = Command::new(bin("bridge")).args(["certs", "--out", dir.to_str().unwrap(), "--hosts", hosts]).output().unwrap();
+    assert!(out.status.success(), "bridge certs: {}", String::from_utf8_lossy(&out.stderr));
 }
 
 fn tail(p: &Path) -> String {
@@ -354,7 +404,17 @@ fn a_remote_actor_trains_beside_a_local_one_and_gets_new_weights() {
 
 #[test]
 fn a_link_cut_mid_run_loses_nothing() {
-    let mut hosts = Hosts::new("bridge-cut");
+    link_cut_three_times(Hosts::new("bridge-cut"));
+}
+
+#[test]
+fn a_mutual_tls_link_cut_mid_run_loses_nothing() {
+    link_cut_three_times(Hosts::new("bridge-tls-cut").with_tls());
+}
+
+/// Three cuts of the link (a TCP proxy between the hosts: under TLS it cuts the TLS
+/// connection) while chunks flow, with the learner starting its own bridge.
+fn link_cut_three_times(mut hosts: Hosts) {
     let proxy = CutProxy::start(hosts.port);
     hosts.connect_port = proxy.port;
     // This learner starts its bridge itself.
@@ -390,9 +450,74 @@ fn a_link_cut_mid_run_loses_nothing() {
     // Each cut is seen on both sides; what was outstanding at a cut (often nothing: the
     // acknowledgements keep up) is sent again (`messages_resent`) and handed on once.
     assert!(n(&a, "hosts_lost") >= 1 && n(&b, "learner_host_lost") >= 1, "the cuts were not seen: {a} {b}");
+    // The link went down at the cuts only (a TLS link of zenoh-link-tls 1.10.2 also dropped by
+    // itself under load: bridge/vendor/README.md).
+    assert!(n(&b, "learner_host_lost") <= cuts, "{cuts} cuts, but the link was lost more often: {b}\n{}", hosts.logs());
     assert_eq!(n(&a, "chunks_forwarded"), n(&b, "chunks_sent"), "every chunk arrived once: {a} {b}");
     assert_eq!(n(&a, "reports_forwarded"), n(&b, "reports_sent"), "{a} {b}");
     assert_eq!(n(&a, "frames_rejected"), 0, "{a}");
+}
+
+#[test]
+fn a_remote_actor_trains_across_a_mutual_tls_link() {
+    let hosts = Hosts::new("bridge-tls-run").with_tls();
+    let mut learner = hosts.learner(40_000, 0);
+    let mut bridge_a = hosts.learner_bridge();
+    let mut bridge_b = hosts.actor_bridge("bridge-b.log");
+    hosts.wait_for_services();
+    let mut actor = hosts.remote_actor("actor-b.log");
+    assert!(learner.wait(Duration::from_secs(300)).success(), "learner failed\n{}", hosts.logs());
+    let summary: Value = serde_json::from_reader(learner.child().stdout.take().unwrap()).expect("the learner's summary line");
+    assert!(summary["env_steps"].as_u64().unwrap() >= 40_000, "{summary}");
+    assert!(actor.wait(Duration::from_secs(30)).success(), "remote actor\n{}", hosts.logs());
+    assert!(bridge_b.wait(Duration::from_secs(30)).success(), "actor-host bridge\n{}", hosts.logs());
+    assert!(bridge_a.wait(Duration::from_secs(30)).success(), "learner-host bridge\n{}", hosts.logs());
+    let a: Value = serde_json::from_reader(bridge_a.child().stdout.take().unwrap()).expect("the learner-host bridge's line");
+    let b: Value = serde_json::from_reader(bridge_b.child().stdout.take().unwrap()).expect("the actor-host bridge's line");
+    assert!(n(&a, "chunks_forwarded") > 0, "{a}");
+    assert_eq!(n(&a, "chunks_forwarded"), n(&b, "chunks_sent"), "every chunk sent arrived: {a} {b}");
+    assert_eq!(n(&a, "reports_forwarded"), n(&b, "reports_sent"), "{a} {b}");
+    // One link for the whole run: it never dropped (the learner's host sees the actor host go
+    // once, when its bridge ends after the run).
+    assert_eq!((n(&a, "hosts_joined"), n(&b, "learner_host_lost")), (1, 0), "{a} {b}\n{}", hosts.logs());
+    assert!(a["remote_policy_versions"]["0"].as_u64().unwrap() >= 1, "the remote actor never acted with new weights: {a}");
+    assert!(shm_files_of(&hosts.name).is_empty(), "left behind: {:?}", shm_files_of(&hosts.name));
+    assert!(shm_files_in(&hosts.name, &hosts.ns).is_empty(), "left behind: {:?}", shm_files_in(&hosts.name, &hosts.ns));
+}
+
+#[test]
+fn a_host_with_a_foreign_certificate_is_refused() {
+    let hosts = Hosts::new("bridge-tls-foreign").with_tls();
+    let mut learner = hosts.learner(10_000_000, 0);
+    let mut bridge_a = hosts.learner_bridge();
+    wait_for(&hosts, "a.json", "the learner-host bridge up", |v| v["hosts_joined"] == 0);
+    // Without a certificate: bad input, said at once.
+    let out = Command::new(bin("bridge"))
+        .env("ACR_IOX_NAMESPACE", &hosts.ns)
+        .args(["actor-host", "--run-id", &hosts.name, "--host", "hb", "--connect", &hosts.endpoint(hosts.port)])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("mutual TLS"), "{}", String::from_utf8_lossy(&out.stderr));
+    // With a certificate of another CA (made for a host of the same name): never let in, a
+    // failed run.
+    let foreign = hosts.dir.path().join("foreign");
+    make_certs(&foreign, "hb");
+    let out = hosts.actor_bridge_command_with("s3cret", &foreign).args(["--timeout-s", "5"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("no learner's host of run"), "{err}");
+    assert_eq!(n(&read_stats(&hosts.stats("a.json")).unwrap(), "hosts_joined"), 0, "{}", hosts.logs());
+    // The run's own certificate is let in.
+    let mut bridge_b = hosts.actor_bridge("bridge-b.log");
+    wait_for(&hosts, "a.json", "the actor host with the run's certificate", |v| n(v, "hosts_joined") >= 1);
+    // A clean stop ends everything and leaves nothing behind.
+    learner.sigterm();
+    assert!(learner.wait(Duration::from_secs(120)).success(), "learner\n{}", hosts.logs());
+    assert!(bridge_b.wait(Duration::from_secs(30)).success(), "actor-host bridge\n{}", hosts.logs());
+    assert!(bridge_a.wait(Duration::from_secs(30)).success(), "learner-host bridge\n{}", hosts.logs());
+    assert!(shm_files_of(&hosts.name).is_empty(), "left behind: {:?}", shm_files_of(&hosts.name));
+    assert!(shm_files_in(&hosts.name, &hosts.ns).is_empty(), "left behind: {:?}", shm_files_in(&hosts.name, &hosts.ns));
 }
 
 #[test]
