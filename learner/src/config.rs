@@ -141,7 +141,8 @@ pub struct BridgeConfig {
     /// User/password authentication: a file of `user:password` lines the actor hosts must
     /// match (`bridge actor-host --user U --password-file F`).
     pub auth_dictionary: Option<PathBuf>,
-    /// TLS (`tls/…` endpoints): this host's certificate, PEM; needs `tls_private_key`.
+    /// TLS (`tls/…` endpoints, mutual): this host's certificate, PEM; needs `tls_private_key`;
+    /// the run's CA is read from `ca.pem` beside it, as `bridge certs` writes them.
     pub tls_certificate: Option<PathBuf>,
     /// TLS: the certificate's private key, PEM.
     pub tls_private_key: Option<PathBuf>,
