@@ -101,6 +101,17 @@ struct Hosts {
     tls: bool,
 }
 
+/// A test that fails still removes its run's iceoryx2 files (its processes, `Proc`s declared
+/// after the `Hosts`, are killed before this runs); a test that passes has asserted there are
+/// none.
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        for file in shm_files_of(&self.name).into_iter().chain(shm_files_in(&self.name, &self.ns)) {
+            let _ = std::fs::remove_file(file);
+        }
+    }
+}
+
 impl Hosts {
     fn new(tag: &str) -> Self {
         let name = unique_name(tag);

@@ -611,13 +611,13 @@ fn the_python_actor_exits_2_on_bad_input_in_one_line_and_1_without_a_learner() {
     one_line_bad_input(&["--run-id", "x", "--bogus"], "unrecognized arguments: --bogus");
     one_line_bad_input(&["eval", "--env", "gym:NoSuchEnv-v0", "--policy", "/nonexistent/policy.safetensors"], "acr_actor: ");
 
-    let out = py(&python)
-        .args(["-m", "acr_actor", "--run-id", &unique_name("pynolearner"), "--connect-timeout-s", "0.5"])
-        .output()
-        .unwrap();
+    let run = unique_name("pynolearner");
+    let out = py(&python).args(["-m", "acr_actor", "--run-id", &run, "--connect-timeout-s", "0.5"]).output().unwrap();
     let err = stderr(&out);
     assert_eq!(out.status.code(), Some(1), "no learner to join is a failed run: {err}");
     assert!(err.contains("answered within 0.5 s") && !err.contains("Traceback"), "{err}");
+    // Its waiting node is gone with it (it left `…_node…global_mgmt` in /dev/shm before).
+    assert!(shm_files_of(&run).is_empty(), "left behind: {:?}", shm_files_of(&run));
 }
 
 /// A config of a built-in task whose one actor is `binary` (a fake one), restarted after 0.1 s

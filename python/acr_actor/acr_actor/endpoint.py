@@ -53,6 +53,29 @@ class ActorIdTaken(Exception):
     """A live actor of the run already has this id."""
 
 
+def remove_run_mgmt_segment(cfg, run_id: str) -> None:
+    """Removes the run's global management segment once no node of the run is left, as the Rust
+    endpoints do (``wake::RunDomainGuard``): iceoryx2 keeps that one small file
+    (``<prefix><hash>_node.<version>.global_mgmt`` in /dev/shm) per file prefix for ever, and the
+    Python binding has no call for it, so it goes by its name."""
+    try:
+        if list(iox2.Node.list(SVC, cfg)):
+            return
+    except Exception:  # a listing that fails proves nothing: keep the file
+        return
+    prefix = wire.file_prefix(run_id)
+    try:
+        names = os.listdir("/dev/shm")
+    except OSError:
+        return
+    for name in names:
+        if name.startswith(prefix) and "_node." in name and name.endswith("global_mgmt"):
+            try:
+                os.unlink(os.path.join("/dev/shm", name))
+            except OSError:
+                pass
+
+
 def iceoryx_config(run_id: str):
     """The run's iceoryx2 configuration: this user's root folder, the run's file prefix, and
     dead-node clean-up left to the learner (``names::iceoryx_config`` for the actor side)."""
@@ -163,35 +186,42 @@ def read_run_description(run_id: str, timeout_s: float) -> dict:
     names = wire.service_names(run_id)
     deadline = time.monotonic() + timeout_s
     node = _node(cfg, f"describe-{os.getpid()}")
-    service_name = iox2.ServiceName.new(names["describe"])
-    service = None
-    while service is None:
-        try:
-            service = node.service_builder(service_name).publish_subscribe(U8).open()
-        except iox2.PublishSubscribeOpenError as e:
-            if not _does_not_exist(e):
-                raise RuntimeError(f"cannot open {names['describe']}: {e!r}") from e
+    service = sub = None
+    try:
+        service_name = iox2.ServiceName.new(names["describe"])
+        while service is None:
+            try:
+                service = node.service_builder(service_name).publish_subscribe(U8).open()
+            except iox2.PublishSubscribeOpenError as e:
+                if not _does_not_exist(e):
+                    raise RuntimeError(f"cannot open {names['describe']}: {e!r}") from e
+                if time.monotonic() >= deadline:
+                    raise TimeoutError(
+                        f"no learner of run `{run_id}` answered within {timeout_s:g} s ({e!r}): start it first (its run.name is the run id)"
+                    ) from None
+                time.sleep(0.02)
+        sub = service.subscriber_builder().create()
+        while True:
+            sample = sub.receive()
+            if sample is not None:
+                payload = sample.payload()
+                text = bytes(payload.as_memory_view())
+                sample.delete()
+                break
             if time.monotonic() >= deadline:
-                raise TimeoutError(
-                    f"no learner of run `{run_id}` answered within {timeout_s:g} s ({e!r}): start it first (its run.name is the run id)"
-                ) from None
+                raise TimeoutError(f"the learner of run `{run_id}` published no run description within {timeout_s:g} s")
             time.sleep(0.02)
-    sub = service.subscriber_builder().create()
-    while True:
-        sample = sub.receive()
-        if sample is not None:
-            payload = sample.payload()
-            text = bytes(payload.as_memory_view())
-            sample.delete()
-            break
-        if time.monotonic() >= deadline:
-            raise TimeoutError(f"the learner of run `{run_id}` published no run description within {timeout_s:g} s")
-        time.sleep(0.02)
-    sub.delete()
-    del service
-    node_del = getattr(node, "delete", None)
-    if node_del is not None:
-        node_del()
+    finally:
+        # The node goes whatever happened, so that a timed-out or refused actor leaves no
+        # iceoryx2 file (`…_node…global_mgmt`) behind in /dev/shm.
+        if sub is not None:
+            sub.delete()
+        del service
+        node_del = getattr(node, "delete", None)
+        if node_del is not None:
+            node_del()
+        del node
+        remove_run_mgmt_segment(cfg, run_id)
     d = json.loads(text)
     if d.get("protocol_version") != wire.PROTOCOL_VERSION:
         raise ValueError(
