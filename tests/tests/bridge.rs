@@ -388,15 +388,7 @@ fn a_remote_actor_trains_beside_a_local_one_and_gets_new_weights() {
     assert!(summary["env_steps"].as_u64().unwrap() >= 40_000, "{summary}");
     // The learner's shutdown reaches the remote actor, and both bridges end cleanly.
     assert!(local.wait(Duration::from_secs(30)).success(), "local actor\n{}", hosts.logs());
-    assert!(actor.wait(Duration::from_secs(30)).success(), "remote actor\n{}", hosts.logs());
-    assert!(bridge_b.wait(Duration::from_secs(30)).success(), "actor-host bridge\n{}", hosts.logs());
-    assert!(bridge_a.wait(Duration::from_secs(30)).success(), "learner-host bridge\n{}", hosts.logs());
-    let a: Value = serde_json::from_reader(bridge_a.child().stdout.take().unwrap()).expect("the learner-host bridge's line");
-    let b: Value = serde_json::from_reader(bridge_b.child().stdout.take().unwrap()).expect("the actor-host bridge's line");
-
-    assert!(n(&a, "chunks_forwarded") > 0, "{a}");
-    assert_eq!(n(&a, "chunks_forwarded"), n(&b, "chunks_sent"), "every chunk sent arrived: {a} {b}");
-    assert_eq!(n(&a, "reports_forwarded"), n(&b, "reports_sent"), "{a} {b}");
+    let (a, b) = bridges_end(&hosts, &mut actor, &mut bridge_a, &mut bridge_b);
     assert_eq!((n(&a, "frames_rejected"), n(&a, "remote_ids_refused")), (0, 0), "{a}");
     assert!(n(&a, "remote_actors_joined") >= 1, "{a}");
     // The remote actor (id 0) acted with weights the learner published after the random phase.
@@ -411,6 +403,20 @@ fn a_remote_actor_trains_beside_a_local_one_and_gets_new_weights() {
     assert!(log.contains("actor joined") && log.contains("actor=0") && log.contains("actor=1"), "{log}");
     assert!(shm_files_of(&hosts.name).is_empty(), "left behind: {:?}", shm_files_of(&hosts.name));
     assert!(shm_files_in(&hosts.name, &hosts.ns).is_empty(), "left behind: {:?}", shm_files_in(&hosts.name, &hosts.ns));
+}
+
+/// After the learner's end: the remote actor and both bridges end cleanly, and every chunk and
+/// report the actor host sent was handed on. Returns both bridges' closing lines.
+fn bridges_end(hosts: &Hosts, actor: &mut Proc, bridge_a: &mut Proc, bridge_b: &mut Proc) -> (Value, Value) {
+    assert!(actor.wait(Duration::from_secs(30)).success(), "remote actor\n{}", hosts.logs());
+    assert!(bridge_b.wait(Duration::from_secs(30)).success(), "actor-host bridge\n{}", hosts.logs());
+    assert!(bridge_a.wait(Duration::from_secs(30)).success(), "learner-host bridge\n{}", hosts.logs());
+    let a: Value = serde_json::from_reader(bridge_a.child().stdout.take().unwrap()).expect("the learner-host bridge's line");
+    let b: Value = serde_json::from_reader(bridge_b.child().stdout.take().unwrap()).expect("the actor-host bridge's line");
+    assert!(n(&a, "chunks_forwarded") > 0, "{a}");
+    assert_eq!(n(&a, "chunks_forwarded"), n(&b, "chunks_sent"), "every chunk sent arrived: {a} {b}");
+    assert_eq!(n(&a, "reports_forwarded"), n(&b, "reports_sent"), "{a} {b}");
+    (a, b)
 }
 
 #[test]
@@ -481,14 +487,7 @@ fn a_remote_actor_trains_across_a_mutual_tls_link() {
     assert!(learner.wait(Duration::from_secs(300)).success(), "learner failed\n{}", hosts.logs());
     let summary: Value = serde_json::from_reader(learner.child().stdout.take().unwrap()).expect("the learner's summary line");
     assert!(summary["env_steps"].as_u64().unwrap() >= 40_000, "{summary}");
-    assert!(actor.wait(Duration::from_secs(30)).success(), "remote actor\n{}", hosts.logs());
-    assert!(bridge_b.wait(Duration::from_secs(30)).success(), "actor-host bridge\n{}", hosts.logs());
-    assert!(bridge_a.wait(Duration::from_secs(30)).success(), "learner-host bridge\n{}", hosts.logs());
-    let a: Value = serde_json::from_reader(bridge_a.child().stdout.take().unwrap()).expect("the learner-host bridge's line");
-    let b: Value = serde_json::from_reader(bridge_b.child().stdout.take().unwrap()).expect("the actor-host bridge's line");
-    assert!(n(&a, "chunks_forwarded") > 0, "{a}");
-    assert_eq!(n(&a, "chunks_forwarded"), n(&b, "chunks_sent"), "every chunk sent arrived: {a} {b}");
-    assert_eq!(n(&a, "reports_forwarded"), n(&b, "reports_sent"), "{a} {b}");
+    let (a, b) = bridges_end(&hosts, &mut actor, &mut bridge_a, &mut bridge_b);
     // The host joined over the mutual-TLS link. (Whether the link ever dropped is the bench's
     // `tls_link_drops`: under a busy machine's load a link may miss its lease.)
     assert!(n(&a, "hosts_joined") >= 1, "{a} {b}\n{}", hosts.logs());

@@ -345,6 +345,19 @@ pub(crate) fn write_range_and_bounds(
     Ok(())
 }
 
+/// `Ok` if `found` is `expected`, else the shape error naming `what`.
+pub(crate) fn check_len(what: &'static str, found: usize, expected: usize) -> Result<(), ReprError> {
+    if found == expected {
+        Ok(())
+    } else {
+        Err(ReprError::Shape {
+            what,
+            expected: expected.to_string(),
+            found: found.to_string(),
+        })
+    }
+}
+
 /// Checks a batch against the representation's dimensions.
 pub(crate) fn check_batch(
     batch: &ChunkBatch,
@@ -352,17 +365,7 @@ pub(crate) fn check_batch(
     obs_dim: usize,
     act_dim: usize,
 ) -> Result<(), ReprError> {
-    let shape = |what, expected: usize, found: usize| {
-        if expected == found {
-            Ok(())
-        } else {
-            Err(ReprError::Shape {
-                what,
-                expected: expected.to_string(),
-                found: found.to_string(),
-            })
-        }
-    };
+    let shape = |what, expected: usize, found: usize| check_len(what, found, expected);
     shape("chunk batch k", k, batch.k)?;
     shape("chunk batch obs_dim", obs_dim, batch.obs_dim)?;
     shape("chunk batch act_dim", act_dim, batch.act_dim)?;

@@ -83,7 +83,7 @@ use super::models::BisimModels;
 use super::range::LatentRange;
 use super::{
     ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_batch,
-    check_env, write_range_and_bounds,
+    check_env, check_len, write_range_and_bounds,
 };
 use crate::batch::ChunkBatch;
 
@@ -615,18 +615,6 @@ fn state_statistics(states: &[f32], d: usize) -> (Vec<f32>, Vec<f32>) {
         }
     }
     (mean.iter().map(|&m| m as f32).collect(), var.iter().map(|&v| v.sqrt().max(1e-6) as f32).collect())
-}
-
-fn check_len(what: &'static str, found: usize, expected: usize) -> Result<(), ReprError> {
-    if found == expected {
-        Ok(())
-    } else {
-        Err(ReprError::Shape {
-            what,
-            expected: expected.to_string(),
-            found: found.to_string(),
-        })
-    }
 }
 
 /// Running means of the first and last `WINDOW` steps of a phase.
