@@ -1,5 +1,5 @@
 //! A dense layer's forward and backward over host buffers, burn's layout: `W` is row-major
-//! `[din, dout]` and `y = x·W + b`.
+//! `[din, dout]` and `y = x·W + b`. The products are the kit's [`gemm()`].
 
 use super::gemm::{Dst, View, Write, gemm};
 
@@ -57,15 +57,39 @@ impl Dense {
         db: &mut [f32],
         dx: InputGrad<'_>,
     ) {
+        self.backward_with(x, dy, rows, w, dw, db, Write::Overwrite, dx);
+    }
+
+    /// [`Self::backward`] with `dW`, `db` overwritten or added to as `params` says.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub fn backward_with(
+        self,
+        x: &[f32],
+        dy: &[f32],
+        rows: usize,
+        w: &[f32],
+        dw: &mut [f32],
+        db: &mut [f32],
+        params: Write,
+        dx: InputGrad<'_>,
+    ) {
         let Self { din, dout } = self;
         gemm(
             Dst::rows(dw, dout),
-            Write::Overwrite,
+            params,
             View::transposed(x, 0, din, rows, din),
             View::rows(dy, 0, rows, dout, dout),
         );
-        db.copy_from_slice(&dy[..dout]);
-        for row in dy[dout..rows * dout].chunks_exact(dout) {
+        let db = &mut db[..dout];
+        let mut dy_rows = dy[..rows * dout].chunks_exact(dout);
+        if params == Write::Overwrite {
+            match dy_rows.next() {
+                Some(first) => db.copy_from_slice(first),
+                None => db.fill(0.0),
+            }
+        }
+        for row in dy_rows {
             for (d, v) in db.iter_mut().zip(row) {
                 *d += v;
             }

@@ -1,5 +1,7 @@
 //! The numerical kit of the learner's plain-Rust paths (TD3's update in [`crate::td3`], ACR's
-//! encoder + model step in [`crate::repr`]): what both need, in one place.
+//! encoder + model step in [`crate::repr`]) and of the algorithms and representations to come
+//! (SAC, PLAS, CVAE, LASER …): what they need, in one place. It imports nothing of `repr` or
+//! `algo`; SeLU's definition comes from [`protocol::snapshot`], which the actors share.
 //!
 //! - [`simd`](mod@simd): the one run-time choice of the SIMD build ([`Simd`]), cached; every dispatch
 //!   site of `learner/src` asks it.
@@ -8,27 +10,45 @@
 //! - [`gemm`](mod@gemm): strided matrix views ([`View`], [`Dst`]) and the general product [`gemm()`]
 //!   through the `gemm` crate, with a named [`Write`] mode instead of a flag.
 //! - [`linear`]: a dense layer's forward and backward ([`Dense`]) in burn's `[din, dout]`
-//!   weight layout.
-//! - [`act`]: ReLU's forward and backward in place ([`relu`], [`relu_bwd`]), with whole-vector
-//!   stores.
+//!   weight layout, parameter gradients overwritten or added ([`Dense::backward_with`]), the
+//!   input gradient as [`InputGrad`] says.
+//! - [`act`]: the activations' forward and backward in place, the backward from the output:
+//!   ReLU ([`relu`], [`relu_bwd`], with whole-vector stores), SeLU ([`selu`]), ELU ([`elu`]),
+//!   tanh ([`tanh`]), and [`Activation`] naming one of them (or the identity).
+//! - [`norm`]: layer norm over rows ([`LayerNorm`]: burn's `ε = 1e-5`, biased variance,
+//!   learned `γ`, `β`), forward (saving `x̂`, `1/σ`) and backward with named write modes.
+//! - [`mlp`]: a multi-layer perceptron over any list of [`Layer`]s (dense, optional layer norm,
+//!   activation) forward and backward ([`Mlp`]), caching in caller-owned buffers; parameters
+//!   wherever the caller keeps them ([`MlpParams`], [`MlpGrads`]; one flat vector: [`Flat`]).
+//! - [`gaussian`]: a diagonal Gaussian's log-probability, the tanh squash correction
+//!   `log(1 − tanh(u)²)` in its stable form, and the KL divergence to the standard normal, each
+//!   with its gradient.
+//! - [`reduce`]: the fixed-order sums and dot products the loops share (eight lanes, so they
+//!   vectorise and both builds give the same bits).
 //!
 //! - [`all_finite`]: the divergence guard's scan of a buffer for NaN and ±∞.
-//!
-//! Every matrix product of TD3's and ACR's fast steps is a [`gemm()`] call.
 //!
 //! Nothing here allocates per call, spawns a thread or holds state beyond the cached CPU
 //! answer; the callers own every buffer.
 
 pub mod act;
 pub mod adam;
+pub mod gaussian;
 pub mod gemm;
 pub mod linear;
+pub mod mlp;
+pub mod norm;
+pub mod reduce;
 pub mod simd;
+#[cfg(test)]
+mod testing;
 
-pub use act::{relu, relu_bwd};
+pub use act::{Activation, elu, elu_bwd, relu, relu_bwd, selu, selu_bwd, tanh, tanh_bwd};
 pub use adam::{AdamConfig, Moments, SoftUpdate};
 pub use gemm::{Dst, View, Write, gemm};
 pub use linear::{Dense, InputGrad};
+pub use mlp::{Flat, FlatMut, Layer, Mlp, MlpGrads, MlpParams};
+pub use norm::LayerNorm;
 pub use simd::{Simd, simd};
 
 /// Whether every element of `x` is finite (no NaN, no ±∞): `x · 0` is `0` for a finite `x`
