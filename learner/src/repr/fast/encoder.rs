@@ -5,9 +5,9 @@
 
 use rand::RngCore;
 
-use super::Workspace;
 use super::ops::*;
 use super::params::HostParams;
+use super::workspace::Workspace;
 use crate::nn::{InputGrad, Write};
 
 /// What the backward of one block needs.
@@ -222,8 +222,7 @@ pub(super) fn encoder_bwd(
         lay.ln_f,
         p,
         grads,
-        &mut dh_out,
-        false,
+        InputGrad::Into(&mut dh_out, Write::Overwrite),
     );
     ws.put(dy_f);
     for buf in [
@@ -267,7 +266,15 @@ pub(super) fn encoder_bwd(
         );
         let mut dh1 = dh_out;
         ln_bwd(
-            &dc, &bc.xhat_2, &bc.rstd_2, nq, d, b.ln_2, p, grads, &mut dh1, true,
+            &dc,
+            &bc.xhat_2,
+            &bc.rstd_2,
+            nq,
+            d,
+            b.ln_2,
+            p,
+            grads,
+            InputGrad::Into(&mut dh1, Write::Accumulate),
         );
         // h1 = resid + dropout(proj(ctx))
         let mut du = dg;
@@ -309,7 +316,15 @@ pub(super) fn encoder_bwd(
         }
         let mut dh_in = ws.get(nt * d);
         ln_bwd(
-            &da, &bc.xhat_1, &bc.rstd_1, nt, d, b.ln_1, p, grads, &mut dh_in, false,
+            &da,
+            &bc.xhat_1,
+            &bc.rstd_1,
+            nt,
+            d,
+            b.ln_1,
+            p,
+            grads,
+            InputGrad::Into(&mut dh_in, Write::Overwrite),
         );
         for s in 0..rows {
             for qi in 0..q {

@@ -1,7 +1,8 @@
 //! The plain-Rust encoder + model step: the forward and hand-written backward of Eq. 2–3 and
-//! the model loss for the causal Transformer `E_φ` and `P̂`, `R̂`, on the host, with the matrix
-//! products and dense layers of the kit ([`crate::nn::gemm()`], [`crate::nn::Dense`]: the
-//! `gemm` crate, the library burn-flex's own matmul calls, on one thread).
+//! the model loss for the causal Transformer `E_φ` and `P̂`, `R̂`, on the host, on the kit
+//! ([`crate::nn`]): its matrix products, dense layers and layer norms ([`crate::nn::gemm()`],
+//! [`crate::nn::Dense`], [`crate::nn::LayerNorm`]: the `gemm` crate, the library burn-flex's
+//! own matmul calls, on one thread) for `E_φ`, and its [`crate::nn::Mlp`] for `P̂` and `R̂`.
 //!
 //! The same function as the burn forward and `backward()` of [`super::reference`] (which
 //! `learner/tests/repr_fast.rs` holds this one to): the same dropout masks drawn from the
@@ -25,26 +26,29 @@
 //!   result differs from burn's in the last bits, which the tests' tolerance covers.
 //!
 //! # Layout
-//! - this file: the step's input and losses ([`StepInput`], [`StepLosses`]), the reused
-//!   buffers ([`Workspace`]), the models `P̂`, `R̂` and the step itself ([`step_grads`]: the
-//!   forward, Eq. 2-3 and the model loss, and their backward);
-//! - `params`: the parameters moved between the burn modules and the host ([`HostParams`]);
+//! - this file: the step's input and losses ([`StepInput`], [`StepLosses`]), the models'
+//!   forward caches and the step itself ([`step_grads`]: the forward, Eq. 2-3 and the model
+//!   loss, and their backward), and [`encode`];
+//! - `workspace`: the reused buffers ([`Workspace`]);
+//! - `params`: the parameters moved between the burn modules and the host ([`HostParams`]),
+//!   and `P̂`, `R̂` as the kit's MLPs over them (`Model`);
 //! - `encoder`: `E_φ`'s forward and backward, with causal attention's own two functions;
-//! - `ops`: the dense layers over the kit, layer norm, ReLU, dropout products and reductions.
+//! - `ops`: the dense layers and layer norms over `HostParams`' indices, the pruned QKV layer,
+//!   dropout products, and the kit's ReLU and reductions re-exported.
 
 mod encoder;
 mod ops;
 mod params;
-
-use std::collections::HashMap;
+mod workspace;
 
 use rand::RngCore;
 
 use super::draws::cyclic_permutation;
 use crate::nn::{InputGrad, Write, simd};
 use encoder::{encoder_bwd, encoder_fwd};
-use ops::*;
+use ops::axpy;
 pub use params::HostParams;
+pub use workspace::Workspace;
 
 /// One step's batch and settings.
 pub struct StepInput<'a> {
@@ -79,72 +83,38 @@ pub struct StepLosses {
     pub mean_d_hat: Option<f32>,
 }
 
-/// Reused activation buffers, pooled by length: after the first step at a shape, a step
-/// allocates nothing here. A buffer comes back with the contents it was returned with; every
-/// user overwrites (or explicitly clears) what it takes.
-#[derive(Default)]
-pub struct Workspace {
-    free: HashMap<usize, Vec<Vec<f32>>>,
-}
-
-impl Workspace {
-    pub(super) fn get(&mut self, len: usize) -> Vec<f32> {
-        self.free
-            .get_mut(&len)
-            .and_then(Vec::pop)
-            .unwrap_or_else(|| vec![0.0; len])
-    }
-
-    pub(super) fn put(&mut self, v: Vec<f32>) {
-        self.free.entry(v.len()).or_default().push(v);
-    }
-}
-
-/// Saved activations of `P̂` and `R̂` on one input.
+/// `P̂`'s and `R̂`'s forward caches on one input `xin = [s_t, c̄]` (the kit's [`crate::nn::Mlp`]
+/// caches: every layer's output, and `x̂`, `1/σ` of `P̂`'s layer norm).
 struct ModelCache {
     xin: Vec<f32>,
-    xhat: Vec<f32>,
-    rstd: Vec<f32>,
-    /// relu(LN(fc_in(x)))
-    r: Vec<f32>,
-    pred: Vec<f32>,
-    y1: Vec<f32>,
-    y2: Vec<f32>,
-    rew: Vec<f32>,
+    transition: Vec<f32>,
+    reward: Vec<f32>,
 }
 
 /// `P̂(s_t, c̄)` and `R̂(s_t, c̄)` for `xin = [s_t, c̄]` rows.
 #[inline(always)]
 fn models_fwd(p: &HostParams, xin: Vec<f32>, n: usize, ws: &mut Workspace) -> ModelCache {
-    let lay = &p.layout;
-    let hdim = lay.p_in.dout;
-    let mut z = ws.get(n * hdim);
-    linear_fwd(&xin, n, lay.p_in, p, &mut z);
-    let mut xhat = ws.get(n * hdim);
-    let mut rstd = ws.get(n);
-    let mut r = ws.get(n * hdim);
-    ln_fwd(&z, n, hdim, lay.p_norm, p, &mut xhat, &mut rstd, &mut r);
-    ws.put(z);
-    relu(&mut r);
-    let mut pred = ws.get(n * lay.p_out.dout);
-    linear_fwd(&r, n, lay.p_out, p, &mut pred);
-    let mut y1 = ws.get(n * lay.r_1.dout);
-    linear_fwd(&xin, n, lay.r_1, p, &mut y1);
-    relu(&mut y1);
-    let mut y2 = ws.get(n * lay.r_2.dout);
-    linear_fwd(&y1, n, lay.r_2, p, &mut y2);
-    relu(&mut y2);
-    let mut rew = ws.get(n);
-    linear_fwd(&y2, n, lay.r_3, p, &mut rew);
+    let (t, r) = (&p.layout.transition, &p.layout.reward);
+    let mut transition = ws.get(t.mlp.cache_len(n));
+    t.mlp.forward(&t.params(p), &xin, n, &mut transition);
+    let mut reward = ws.get(r.mlp.cache_len(n));
+    r.mlp.forward(&r.params(p), &xin, n, &mut reward);
     ModelCache {
         xin,
-        xhat,
-        rstd,
-        r,
-        pred,
-        y1,
-        y2,
-        rew,
+        transition,
+        reward,
+    }
+}
+
+impl ModelCache {
+    /// `P̂(s_t, c̄)`, `[n, obs_dim]`.
+    fn pred<'a>(&'a self, p: &HostParams, n: usize) -> &'a [f32] {
+        p.layout.transition.mlp.output(&self.transition, n)
+    }
+
+    /// `R̂(s_t, c̄)`, `[n]`.
+    fn rew<'a>(&'a self, p: &HostParams, n: usize) -> &'a [f32] {
+        p.layout.reward.mlp.output(&self.reward, n)
     }
 }
 
@@ -234,9 +204,10 @@ fn step_grads_impl(
     // Model loss on [s_t, sg(c̄_i)] (without the ACB loss, c̄_i keeps its gradient).
     let xin = model_input(inp.s_t, latent, 0..n, obs, lat, ws);
     let mc = models_fwd(p, xin, n, ws);
+    let (pred, rew) = (mc.pred(p, n), mc.rew(p, n));
     let mut dpred = ws.get(n * obs);
     let mut transition_loss = 0.0f32;
-    for ((dp, &pr), &t) in dpred.iter_mut().zip(&mc.pred).zip(inp.s_tk) {
+    for ((dp, &pr), &t) in dpred.iter_mut().zip(pred).zip(inp.s_tk) {
         let e = pr - t;
         transition_loss += e * e;
         *dp = 2.0 * e / n as f32;
@@ -244,7 +215,7 @@ fn step_grads_impl(
     transition_loss /= n as f32;
     let mut drew = ws.get(n);
     let mut reward_loss = 0.0f32;
-    for ((dr, &r), &t) in drew.iter_mut().zip(&mc.rew).zip(inp.reward) {
+    for ((dr, &r), &t) in drew.iter_mut().zip(rew).zip(inp.reward) {
         let e = r - t;
         reward_loss += e * e;
         *dr = 2.0 * e / n as f32;
@@ -259,18 +230,19 @@ fn step_grads_impl(
         // Eq. 3: d̂ = |R_i − R̂(s_t, c̄_j)| + γ ‖P̂(s_t, c̄_i) − P̂(s_t, c̄_j)‖₂, a constant.
         let xj = model_input(inp.s_t, latent, perm.iter().copied(), obs, lat, ws);
         let mj = models_fwd(p, xj, n, ws);
+        let (pred_j, rew_j) = (mj.pred(p, n), mj.rew(p, n));
         let mut loss = 0.0f32;
         let mut dsum = 0.0f32;
         for s in 0..n {
-            let pi = &mc.pred[s * obs..(s + 1) * obs];
-            let pj = &mj.pred[s * obs..(s + 1) * obs];
+            let pi = &pred[s * obs..(s + 1) * obs];
+            let pj = &pred_j[s * obs..(s + 1) * obs];
             let w2 = pi
                 .iter()
                 .zip(pj)
                 .map(|(a, b)| (a - b) * (a - b))
                 .sum::<f32>()
                 .sqrt();
-            let d_hat = (inp.reward[s] - mj.rew[s]).abs() + w2 * inp.gamma;
+            let d_hat = (inp.reward[s] - rew_j[s]).abs() + w2 * inp.gamma;
             dsum += d_hat;
             // Eq. 2: (‖c̄_i − c̄_j‖₁ − d̂)²
             let (ri, rj) = (s, perm[s]);
@@ -305,69 +277,29 @@ fn step_grads_impl(
     } else {
         None
     };
-    let mut dr = ws.get(n * lay.p_out.din);
-    linear_bwd(
-        &mc.r,
+    let (t, r) = (&lay.transition, &lay.reward);
+    let mut scratch = ws.get(t.mlp.scratch_len(n).max(r.mlp.scratch_len(n)));
+    t.mlp.backward(
+        &t.params(p),
+        &mc.xin,
+        n,
+        &mc.transition,
         &dpred,
-        n,
-        lay.p_out,
-        p,
-        grads,
-        InputGrad::Into(&mut dr, Write::Overwrite),
-    );
-    relu_bwd(&mut dr, &mc.r);
-    let mut dz = ws.get(n * lay.p_in.dout);
-    ln_bwd(
-        &dr,
-        &mc.xhat,
-        &mc.rstd,
-        n,
-        lay.p_in.dout,
-        lay.p_norm,
-        p,
-        grads,
-        &mut dz,
-        false,
-    );
-    linear_bwd(
-        &mc.xin,
-        &dz,
-        n,
-        lay.p_in,
-        p,
-        grads,
+        &mut t.grads(grads),
+        Write::Overwrite,
         InputGrad::maybe(dxin.as_deref_mut(), Write::Overwrite),
+        &mut scratch,
     );
-    let mut dy2 = ws.get(n * lay.r_3.din);
-    linear_bwd(
-        &mc.y2,
-        &drew,
-        n,
-        lay.r_3,
-        p,
-        grads,
-        InputGrad::Into(&mut dy2, Write::Overwrite),
-    );
-    relu_bwd(&mut dy2, &mc.y2);
-    let mut dy1 = ws.get(n * lay.r_2.din);
-    linear_bwd(
-        &mc.y1,
-        &dy2,
-        n,
-        lay.r_2,
-        p,
-        grads,
-        InputGrad::Into(&mut dy1, Write::Overwrite),
-    );
-    relu_bwd(&mut dy1, &mc.y1);
-    linear_bwd(
+    r.mlp.backward(
+        &r.params(p),
         &mc.xin,
-        &dy1,
         n,
-        lay.r_1,
-        p,
-        grads,
+        &mc.reward,
+        &drew,
+        &mut r.grads(grads),
+        Write::Overwrite,
         InputGrad::maybe(dxin.as_deref_mut(), Write::Accumulate),
+        &mut scratch,
     );
     if let Some(dx) = dxin {
         for s in 0..n {
@@ -379,7 +311,7 @@ fn step_grads_impl(
         }
         ws.put(dx);
     }
-    for buf in [dpred, drew, dr, dz, dy2, dy1] {
+    for buf in [dpred, drew, scratch] {
         ws.put(buf);
     }
     release_models(mc, ws);
@@ -396,7 +328,7 @@ fn step_grads_impl(
 
 #[inline(always)]
 fn release_models(m: ModelCache, ws: &mut Workspace) {
-    for buf in [m.xin, m.xhat, m.rstd, m.r, m.pred, m.y1, m.y2, m.rew] {
+    for buf in [m.xin, m.transition, m.reward] {
         ws.put(buf);
     }
 }
@@ -428,7 +360,7 @@ fn encode_avx2(p: &HostParams, chunks: &[f32], n: usize, k: usize, out: &mut Vec
 
 #[inline(always)]
 fn encode_impl(p: &HostParams, chunks: &[f32], n: usize, k: usize, out: &mut Vec<f32>) {
-    let per_chunk = if n == 0 { 0 } else { chunks.len() / n };
+    let per_chunk = chunks.len().checked_div(n).unwrap_or(0);
     let mut ws = Workspace::default();
     // Dropout is off, so nothing is drawn: any RNG does.
     let mut no_draws = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);

@@ -1,18 +1,16 @@
-//! The fast step's building blocks on host buffers: dense layers over the kit
-//! ([`crate::nn::Dense`]), the pruned QKV layer, layer norm, ReLU (the kit's
-//! [`crate::nn::relu`], re-exported), dropout products, and the fixed-order reductions. All
-//! `#[inline(always)]` where they run in the step, so the step's AVX2 build compiles them for
-//! AVX2 too.
+//! The fast step's building blocks on host buffers, over `HostParams`' indices: dense layers
+//! and layer norms through the kit ([`crate::nn::Dense`], [`crate::nn::LayerNorm`]), the pruned
+//! QKV layer, dropout products; ReLU and the fixed-order reductions are the kit's
+//! ([`crate::nn::relu`], [`crate::nn::reduce`]), re-exported. All `#[inline(always)]` where they
+//! run in the step, so the step's AVX2 build compiles them for AVX2 too.
 
-use super::Workspace;
-use super::params::{HostParams, Lin, Ln};
+use super::params::{HostParams, Lin, Ln, pair_mut};
+use super::workspace::Workspace;
 use super::super::draws::dropout_mask_into;
+pub(super) use crate::nn::reduce::{axpy, dot};
 pub(super) use crate::nn::{relu, relu_bwd};
-use crate::nn::{Dst, InputGrad, View, Write, gemm};
+use crate::nn::{Dst, InputGrad, LayerNorm, View, Write, gemm};
 use rand::RngCore;
-
-/// burn's `LayerNormConfig` default.
-pub(super) const LN_EPS: f32 = 1e-5;
 
 /// `y[rows, dout] = x[rows, din] · W + b` (burn's `[din, dout]` weight).
 #[inline(always)]
@@ -33,18 +31,6 @@ pub(super) fn linear_bwd(
 ) {
     let (dw, db) = pair_mut(grads, l.w, l.b);
     l.dense().backward(x, dy, rows, p.data(l.w), dw, db, dx);
-}
-
-/// Two distinct gradient buffers, both writable.
-pub(super) fn pair_mut(grads: &mut [Vec<f32>], i: usize, j: usize) -> (&mut [f32], &mut [f32]) {
-    assert_ne!(i, j, "one buffer twice");
-    if i < j {
-        let (lo, hi) = grads.split_at_mut(j);
-        (&mut lo[i], &mut hi[0])
-    } else {
-        let (lo, hi) = grads.split_at_mut(i);
-        (&mut hi[0], &mut lo[j])
-    }
 }
 
 /// The fused QKV layer of the pruned last block: `K`, `V` for all `rows·k` tokens, `Q` for
@@ -125,7 +111,8 @@ pub(super) fn qkv_last_bwd(
     );
 }
 
-/// Layer norm over rows of width `d`: saves `x̂` and `1/σ` for the backward.
+/// Layer norm over rows of width `d` (the kit's [`LayerNorm`]): saves `x̂` and `1/σ` for the
+/// backward.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(super) fn ln_fwd(
@@ -138,24 +125,10 @@ pub(super) fn ln_fwd(
     rstd: &mut [f32],
     y: &mut [f32],
 ) {
-    let (g, b) = (p.data(l.g), p.data(l.b));
-    for r in 0..rows {
-        let xr = &x[r * d..(r + 1) * d];
-        let mean = lanes(xr, |v| v) / d as f32;
-        let var = lanes(xr, |v| (v - mean) * (v - mean)) / d as f32;
-        let rs = 1.0 / (var + LN_EPS).sqrt();
-        rstd[r] = rs;
-        let xh = &mut xhat[r * d..(r + 1) * d];
-        let yr = &mut y[r * d..(r + 1) * d];
-        for j in 0..d {
-            let h = (xr[j] - mean) * rs;
-            xh[j] = h;
-            yr[j] = h * g[j] + b[j];
-        }
-    }
+    LayerNorm { d }.forward(x, rows, p.data(l.g), p.data(l.b), xhat, rstd, y);
 }
 
-/// Layer-norm backward: `dx` (overwritten, or added with `acc`), `dγ`, `dβ` (overwritten).
+/// Layer-norm backward: `dγ`, `dβ` overwritten, `dx` as it says.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(super) fn ln_bwd(
@@ -167,33 +140,10 @@ pub(super) fn ln_bwd(
     l: Ln,
     p: &HostParams,
     grads: &mut [Vec<f32>],
-    dx: &mut [f32],
-    acc: bool,
+    dx: InputGrad<'_>,
 ) {
-    let g = p.data(l.g);
-    let mut dg = std::mem::take(&mut grads[l.g]);
-    let mut db = std::mem::take(&mut grads[l.b]);
-    dg.fill(0.0);
-    db.fill(0.0);
-    let inv_d = 1.0 / d as f32;
-    for r in 0..rows {
-        let dyr = &dy[r * d..(r + 1) * d];
-        let xh = &xhat[r * d..(r + 1) * d];
-        for j in 0..d {
-            dg[j] += dyr[j] * xh[j];
-            db[j] += dyr[j];
-        }
-        let m1 = dot(dyr, g) * inv_d;
-        let m2 = dot3(dyr, g, xh) * inv_d;
-        let rs = rstd[r];
-        let dxr = &mut dx[r * d..(r + 1) * d];
-        for j in 0..d {
-            let v = rs * (dyr[j] * g[j] - m1 - xh[j] * m2);
-            dxr[j] = if acc { dxr[j] + v } else { v };
-        }
-    }
-    grads[l.g] = dg;
-    grads[l.b] = db;
+    let (dg, db) = pair_mut(grads, l.g, l.b);
+    LayerNorm { d }.backward(dy, xhat, rstd, rows, p.data(l.g), dg, db, Write::Overwrite, dx);
 }
 
 #[inline(always)]
@@ -202,70 +152,6 @@ pub(super) fn mul_inplace(x: &mut [f32], m: Option<&Vec<f32>>) {
         for (v, s) in x.iter_mut().zip(m) {
             *v *= s;
         }
-    }
-}
-
-// The reductions below keep eight partial sums (element `i` into lane `i mod 8`, the tail
-// after the last full eight added in order) and add them up at the end: an order the compiler
-// can vectorise, where a running sum (which Rust never reorders) stays one add at a time.
-
-/// `Σ f(x_i)`.
-#[inline(always)]
-pub(super) fn lanes(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let c = x.chunks_exact(8);
-    let rest = c.remainder();
-    for v in c {
-        for l in 0..8 {
-            acc[l] += f(v[l]);
-        }
-    }
-    let mut s = acc.iter().sum::<f32>();
-    for &v in rest {
-        s += f(v);
-    }
-    s
-}
-
-/// `Σ a_i b_i c_i`.
-#[inline(always)]
-pub(super) fn dot3(a: &[f32], b: &[f32], c: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, cb, cc) = (a.chunks_exact(8), b.chunks_exact(8), c.chunks_exact(8));
-    let (ra, rb, rc) = (ca.remainder(), cb.remainder(), cc.remainder());
-    for ((x, y), z) in ca.zip(cb).zip(cc) {
-        for l in 0..8 {
-            acc[l] += x[l] * y[l] * z[l];
-        }
-    }
-    let mut s = acc.iter().sum::<f32>();
-    for ((x, y), z) in ra.iter().zip(rb).zip(rc) {
-        s += x * y * z;
-    }
-    s
-}
-
-#[inline(always)]
-pub(super) fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for l in 0..8 {
-            acc[l] += x[l] * y[l];
-        }
-    }
-    let mut s = acc.iter().sum::<f32>();
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
-    }
-    s
-}
-
-#[inline(always)]
-pub(super) fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
-    for (v, &u) in y.iter_mut().zip(x) {
-        *v += alpha * u;
     }
 }
 

@@ -1,6 +1,7 @@
 //! The parameters of `E_φ`, `P̂` and `R̂` on the host for the fast step: moved out of the burn
 //! modules and back without a copy where burn allows ([`HostParams::take`],
-//! [`HostParams::put_back`]), with the index of every layer's weight and bias ([`Layout`]).
+//! [`HostParams::put_back`]), with the index of every layer's weight and bias ([`Layout`]);
+//! `P̂` and `R̂` as the kit's [`Mlp`]s over them ([`Model`]).
 
 use std::collections::HashMap;
 
@@ -11,7 +12,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 
 use super::super::encoder::CausalTransformer;
 use super::super::models::BisimModels;
-use crate::nn::Dense;
+use crate::nn::{Activation, Dense, Layer, Mlp, MlpGrads, MlpParams};
 
 /// One parameter copied to the host.
 #[derive(Debug, Clone)]
@@ -51,6 +52,106 @@ pub(super) struct Ln {
     pub(super) b: usize,
 }
 
+/// One layer of `P̂` or `R̂`: its dense layer and, where it has one, its layer norm.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct ModelLayer {
+    pub(super) lin: Lin,
+    pub(super) norm: Option<Ln>,
+}
+
+/// `P̂` or `R̂`: the kit's [`Mlp`] and where each of its layers' parameters sit.
+#[derive(Debug, Clone)]
+pub(super) struct Model {
+    pub(super) mlp: Mlp,
+    pub(super) layers: Vec<ModelLayer>,
+}
+
+impl Model {
+    /// `layers` with their activations, the last one's the identity.
+    fn new(layers: Vec<(ModelLayer, Activation)>) -> Self {
+        let mlp = Mlp::new(
+            layers
+                .iter()
+                .map(|&(l, act)| {
+                    let layer = Layer::new(l.lin.din, l.lin.dout, act);
+                    if l.norm.is_some() { layer.with_norm() } else { layer }
+                })
+                .collect(),
+        );
+        Self {
+            mlp,
+            layers: layers.into_iter().map(|(l, _)| l).collect(),
+        }
+    }
+
+    /// The model's parameters in `p`, as the kit's MLP reads them.
+    pub(super) fn params<'a>(&'a self, p: &'a HostParams) -> ModelParams<'a> {
+        ModelParams {
+            p,
+            layers: &self.layers,
+        }
+    }
+
+    /// The model's gradients in `grads` (one per parameter of the [`HostParams`]).
+    pub(super) fn grads<'a>(&'a self, grads: &'a mut [Vec<f32>]) -> ModelGrads<'a> {
+        ModelGrads {
+            grads,
+            layers: &self.layers,
+        }
+    }
+}
+
+pub(super) struct ModelParams<'a> {
+    p: &'a HostParams,
+    layers: &'a [ModelLayer],
+}
+
+impl MlpParams for ModelParams<'_> {
+    #[inline(always)]
+    fn dense(&self, layer: usize) -> (&[f32], &[f32]) {
+        let l = self.layers[layer].lin;
+        (self.p.data(l.w), self.p.data(l.b))
+    }
+
+    #[inline(always)]
+    fn norm(&self, layer: usize) -> (&[f32], &[f32]) {
+        let l = self.layers[layer].norm.expect("a layer with a norm");
+        (self.p.data(l.g), self.p.data(l.b))
+    }
+}
+
+pub(super) struct ModelGrads<'a> {
+    grads: &'a mut [Vec<f32>],
+    layers: &'a [ModelLayer],
+}
+
+impl MlpGrads for ModelGrads<'_> {
+    #[inline(always)]
+    fn dense(&mut self, layer: usize) -> (&mut [f32], &mut [f32]) {
+        let l = self.layers[layer].lin;
+        pair_mut(self.grads, l.w, l.b)
+    }
+
+    #[inline(always)]
+    fn norm(&mut self, layer: usize) -> (&mut [f32], &mut [f32]) {
+        let l = self.layers[layer].norm.expect("a layer with a norm");
+        pair_mut(self.grads, l.g, l.b)
+    }
+}
+
+/// Two distinct gradient buffers, both writable.
+#[inline(always)]
+pub(super) fn pair_mut(grads: &mut [Vec<f32>], i: usize, j: usize) -> (&mut [f32], &mut [f32]) {
+    assert_ne!(i, j, "one buffer twice");
+    if i < j {
+        let (lo, hi) = grads.split_at_mut(j);
+        (&mut lo[i], &mut hi[0])
+    } else {
+        let (lo, hi) = grads.split_at_mut(i);
+        (&mut hi[0], &mut lo[j])
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 pub(super) struct BlockIdx {
     pub(super) ln_1: Ln,
@@ -68,12 +169,10 @@ pub(super) struct Layout {
     pub(super) blocks: Vec<BlockIdx>,
     pub(super) ln_f: Ln,
     pub(super) head: Lin,
-    pub(super) p_in: Lin,
-    pub(super) p_norm: Ln,
-    pub(super) p_out: Lin,
-    pub(super) r_1: Lin,
-    pub(super) r_2: Lin,
-    pub(super) r_3: Lin,
+    /// `P̂`: `fc_in → norm → ReLU → fc_out`.
+    pub(super) transition: Model,
+    /// `R̂`: `fc_1 → ReLU → fc_2 → ReLU → fc_3`.
+    pub(super) reward: Model,
 }
 
 /// The encoder's and the models' parameters on the host, with where each one sits.
@@ -208,12 +307,21 @@ impl HostParams {
             blocks,
             ln_f,
             head,
-            p_in: b.lin("models.transition.fc_in", &t.fc_in, false),
-            p_norm: b.ln("models.transition.norm", &t.norm, false),
-            p_out: b.lin("models.transition.fc_out", &t.fc_out, false),
-            r_1: b.lin("models.reward.fc_1", &r.fc_1, false),
-            r_2: b.lin("models.reward.fc_2", &r.fc_2, false),
-            r_3: b.lin("models.reward.fc_3", &r.fc_3, false),
+            transition: Model::new(vec![
+                (
+                    ModelLayer {
+                        lin: b.lin("models.transition.fc_in", &t.fc_in, false),
+                        norm: Some(b.ln("models.transition.norm", &t.norm, false)),
+                    },
+                    Activation::Relu,
+                ),
+                (plain(b.lin("models.transition.fc_out", &t.fc_out, false)), Activation::Identity),
+            ]),
+            reward: Model::new(vec![
+                (plain(b.lin("models.reward.fc_1", &r.fc_1, false)), Activation::Relu),
+                (plain(b.lin("models.reward.fc_2", &r.fc_2, false)), Activation::Relu),
+                (plain(b.lin("models.reward.fc_3", &r.fc_3, false)), Activation::Identity),
+            ]),
         };
         let index = b
             .params
@@ -262,6 +370,11 @@ impl HostParams {
     pub(super) fn data(&self, i: usize) -> &[f32] {
         &self.params[i].data
     }
+}
+
+/// A model layer without a norm.
+fn plain(lin: Lin) -> ModelLayer {
+    ModelLayer { lin, norm: None }
 }
 
 /// Which way [`Mover`] moves the values of the parameters `HostParams` lists.
