@@ -36,7 +36,7 @@ pub fn chunk(data: &[u8]) {
 /// `validate_weights` accepts or rejects it without panicking; an accepted one runs through the
 /// actors' forward (`protocol::snapshot`) without panicking either.
 pub fn weights(data: &[u8]) {
-    use protocol::snapshot::{DecoderLayout, ForwardScratch, Snapshot, SnapshotLayout};
+    use protocol::snapshot::{Activation, DecoderLayout, ForwardScratch, PolicyLayout, Snapshot, SnapshotLayout};
     use protocol::{LayoutId, RunId, WeightsHeader, WeightsSpec, WeightsVersion, validate_weights};
 
     let size = size_of::<WeightsHeader>();
@@ -53,8 +53,8 @@ pub fn weights(data: &[u8]) {
         act_dim: 1,
         k: 2,
         latent_dim: 1,
-        policy_hidden: vec![2],
-        decoder: DecoderLayout::Mlp { hidden: vec![2] },
+        policy: PolicyLayout::deterministic(&[2]),
+        decoder: DecoderLayout::mlp(&[2], Activation::Relu),
     };
     let spec = WeightsSpec { layout_id: LayoutId(layout.layout_id()), len: layout.len() };
     let tag = RunId::new("fuzz").unwrap().tag();
@@ -66,7 +66,7 @@ pub fn weights(data: &[u8]) {
         snap.policy(&[0.5, -0.5], 1, &mut scratch, &mut z).unwrap();
         snap.latent_from_z(&mut z);
         let mut chunk = [0.0f32; 2];
-        snap.decode(&z, 1, &mut scratch, &mut chunk).unwrap();
+        snap.decode(&[0.5, -0.5], &z, 1, &mut scratch, &mut chunk).unwrap();
     }
 }
 

@@ -38,7 +38,7 @@ use actors::actor::inference::{BatchedPolicy, explore};
 use actors::actor::seeds::{Stream, derive};
 use actors::actor::{ActorCore, ActorOptions, ActorPlan, ChunkSink, TrainMode};
 use actors::envs::{self, EnvSpec};
-use protocol::snapshot::{DecoderLayout, SnapshotLayout};
+use protocol::snapshot::{Activation, DecoderLayout, PolicyLayout, SnapshotLayout};
 use protocol::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -272,10 +272,8 @@ fn default_layout(spec: &EnvSpec) -> SnapshotLayout {
         act_dim: spec.act_dim,
         k: 4,
         latent_dim: spec.act_dim,
-        policy_hidden: vec![256, 256],
-        decoder: DecoderLayout::Mlp {
-            hidden: vec![256, 256],
-        },
+        policy: PolicyLayout::deterministic(&[256, 256]),
+        decoder: DecoderLayout::mlp(&[256, 256], Activation::Relu),
     }
 }
 

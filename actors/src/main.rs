@@ -9,7 +9,7 @@
 //!   policy of a `learner export` file (`policy` = `file`); `--record OUT` also writes the
 //!   episodes' states for `python -m acr_actor render`.
 //! - `actor --env NAME -n N [--run-id ID] [--actor-id K] [--seed S] [--k K] [--latent-dim L]
-//!   [--policy-hidden 256,256] [--decoder mlp|identity] [--decoder-hidden 256,256]
+//!   [--policy-hidden 256,256] [--decoder mlp|selu_mlp|identity] [--decoder-hidden 256,256]
 //!   [--expl-noise 0.1] [--expl-noise-unit b|one] [--connect-timeout-s 30] [--reconnect-timeout-s 600] [--incarnation 0]`:
 //!   the learner-connected streaming mode (issue 6, [`actors::actor`]). The run defaults to
 //!   the one named after the task; the layout and acting options default to the run's, from
@@ -31,7 +31,7 @@ use anyhow::{Context, bail};
 use clap::Parser;
 use tracing_subscriber::EnvFilter;
 use protocol::exit::BadInput;
-use protocol::snapshot::DecoderLayout;
+use protocol::snapshot::{Activation, DecoderInput, DecoderLayout, Hidden, PolicyLayout, hidden_layers};
 
 /// Runs MuJoCo environments for the ACR learner, or checks them without one (--rollout).
 ///
@@ -103,7 +103,9 @@ struct Cli {
     #[arg(long, value_name = "L", value_parser = clap::value_parser!(u32).range(1..))]
     latent_dim: Option<u32>,
 
-    /// Hidden widths of the latent policy, as in the learner's snapshot (streaming mode).
+    /// Hidden layers of the latent policy, as in the learner's snapshot: widths, each ReLU
+    /// unless written `400:selu` (or `elu`, `tanh`), `64:ln+relu` with a layer norm
+    /// (streaming mode).
     #[arg(long, value_name = "W,W", value_parser = parse_widths)]
     policy_hidden: Option<Widths>,
 
@@ -112,7 +114,7 @@ struct Cli {
     #[arg(long, value_name = "KIND")]
     decoder: Option<DecoderKind>,
 
-    /// Hidden widths of the decoder MLP (streaming mode).
+    /// Hidden layers of the decoder MLP, spelt as --policy-hidden's (streaming mode).
     #[arg(long, value_name = "W,W", value_parser = parse_widths)]
     decoder_hidden: Option<Widths>,
 
@@ -150,9 +152,29 @@ struct Cli {
     incarnation: u64,
 }
 
-/// Layer widths, one option value (`256,256`): an alias so that clap does not read a `Vec` as
-/// a repeated option.
-type Widths = Vec<usize>;
+/// Hidden layers, one option value (`256,256`, `400:selu,300:selu`): an alias so that clap
+/// does not read a `Vec` as a repeated option.
+type Widths = Vec<Hidden>;
+
+/// The decoder `--decoder` and `--decoder-hidden` name, over the run's: the run's when neither
+/// is given; `selu_mlp` makes every hidden layer SeLU (DynE's decoder, the first spelling).
+fn decoder_option(kind: Option<DecoderKind>, hidden: Option<Widths>, run: &DecoderLayout) -> DecoderLayout {
+    let (run_input, run_hidden) = match run {
+        DecoderLayout::Identity => (DecoderInput::Latent, None),
+        DecoderLayout::Mlp { input, hidden } => (*input, Some(hidden.clone())),
+    };
+    match kind {
+        None if hidden.is_none() => run.clone(),
+        Some(DecoderKind::Identity) => DecoderLayout::Identity,
+        _ => {
+            let mut hidden = hidden.or(run_hidden).unwrap_or_else(|| hidden_layers(&[256, 256], Activation::Relu));
+            if kind == Some(DecoderKind::SeluMlp) {
+                hidden.iter_mut().for_each(|h| h.activation = Activation::Selu);
+            }
+            DecoderLayout::Mlp { input: run_input, hidden }
+        }
+    }
+}
 
 fn parse_env_name(name: &str) -> Result<String, String> {
     envs::spec(name).map(|spec| spec.name).map_err(|e| e.to_string())
@@ -279,13 +301,13 @@ fn run_streaming(cli: Cli) -> anyhow::Result<()> {
     options.reconnect_timeout = std::time::Duration::from_secs_f64(cli.reconnect_timeout_s);
     options.k = Some(cli.k.map_or(desc.k, |k| k as usize));
     options.latent_dim = Some(cli.latent_dim.map_or(desc.latent_dim, |l| l as usize));
-    options.policy_hidden = cli.policy_hidden.unwrap_or_else(|| desc.policy_hidden.clone());
-    options.decoder = cli.decoder.unwrap_or(match desc.layout().decoder {
-        DecoderLayout::Identity => DecoderKind::Identity,
-        DecoderLayout::Mlp { .. } => DecoderKind::Mlp,
-        DecoderLayout::SeluMlp { .. } => DecoderKind::SeluMlp,
-    });
-    options.decoder_hidden = cli.decoder_hidden.or_else(|| desc.decoder_hidden.clone()).unwrap_or_default();
+    // The run's policy head and decoder input are taken as they are; widths and activations
+    // given on the command line are checked against the run's (below).
+    options.policy = match cli.policy_hidden {
+        Some(hidden) => PolicyLayout { head: desc.policy.head, hidden },
+        None => desc.policy.clone(),
+    };
+    options.decoder = decoder_option(cli.decoder, cli.decoder_hidden, &desc.decoder);
     options.expl_noise = cli.expl_noise.unwrap_or(desc.expl_noise);
     options.expl_noise_unit = cli.expl_noise_unit.unwrap_or(desc.expl_noise_unit);
     options.random_scale_min = cli.random_scale_min.unwrap_or(desc.random_scale_min);

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use actors::actor::inference::{explore, random_chunk};
 use actors::actor::seeds::{Stream, derive};
 use actors::envs::{self, EnvSpec};
-use protocol::snapshot::{DecoderLayout, ForwardScratch, Snapshot, SnapshotLayout};
+use protocol::snapshot::{Activation, DecoderLayout, ForwardScratch, PolicyLayout, Snapshot, SnapshotLayout};
 use protocol::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -224,10 +224,8 @@ fn layout_for(spec: &EnvSpec, k: usize, latent_dim: usize, policy: &[usize], dec
         act_dim: spec.act_dim,
         k,
         latent_dim,
-        policy_hidden: policy.to_vec(),
-        decoder: DecoderLayout::Mlp {
-            hidden: decoder.to_vec(),
-        },
+        policy: PolicyLayout::deterministic(policy),
+        decoder: DecoderLayout::mlp(decoder, Activation::Relu),
     }
 }
 
@@ -270,7 +268,7 @@ fn policy_chunk(setup: &ReplaySetup<'_>, version: u64, obs: &[f32], rng: Option<
     let mut latent = z.clone();
     snap.latent_from_z(&mut latent);
     let mut actions = vec![0.0; layout.k * layout.act_dim];
-    snap.decode(&latent, 1, &mut scratch, &mut actions).unwrap();
+    snap.decode(obs, &latent, 1, &mut scratch, &mut actions).unwrap();
     (z, actions)
 }
 

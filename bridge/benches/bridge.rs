@@ -28,7 +28,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use protocol::describe::{RunDescription, read_run_description};
-use protocol::snapshot::{DecoderLayout, SnapshotLayout};
+use protocol::snapshot::{Activation, DecoderLayout, PolicyLayout, SnapshotLayout};
 use protocol::*;
 
 const DIMS: Dims = Dims { obs_dim: 23, act_dim: 7, latent_dim: 7, k: 4 };
@@ -39,8 +39,8 @@ fn layout() -> SnapshotLayout {
         act_dim: 7,
         k: 4,
         latent_dim: 7,
-        policy_hidden: vec![384, 384],
-        decoder: DecoderLayout::Mlp { hidden: vec![384, 384] },
+        policy: PolicyLayout::deterministic(&[384, 384]),
+        decoder: DecoderLayout::mlp(&[384, 384], Activation::Relu),
     }
 }
 

@@ -121,9 +121,9 @@ fn the_decoder_inverts_the_encoder_and_the_actors_decode_it_alike() {
     assert!(rms < 0.35, "E(D(z)) misses z by {rms} (the latent's std is 1)");
 
     // The snapshot's SeLU decoder, as the actors run it, decodes the same chunks.
-    let layout = dyne.snapshot_layout(&[8, 8]);
-    assert_eq!(layout.decoder, DecoderLayout::SeluMlp { hidden: vec![64, 64] });
-    assert_eq!(layout.decoder_mlp().unwrap().activation, Activation::Selu);
+    let layout = dyne.snapshot_layout(&protocol::snapshot::PolicyLayout::deterministic(&[8, 8]));
+    assert_eq!(layout.decoder, DecoderLayout::mlp(&[64, 64], Activation::Selu));
+    assert!(layout.decoder_mlp().unwrap().hidden.iter().all(|h| h.activation == Activation::Selu));
     let mut values = vec![0.0f32; layout.len()];
     dyne.export_into(&layout, &mut values).unwrap();
     let snap = Snapshot::new(&layout, &values).unwrap();
@@ -133,7 +133,7 @@ fn the_decoder_inverts_the_encoder_and_the_actors_decode_it_alike() {
     snap.latent_from_z(&mut latent); // μ = 0, σ = 1: unchanged
     assert_eq!(latent, z);
     let mut chunks = vec![0.0f32; n * K * ACT_DIM];
-    snap.decode(&latent, n, &mut scratch, &mut chunks).unwrap();
+    snap.decode(&[], &latent, n, &mut scratch, &mut chunks).unwrap();
     let worst = chunks.iter().zip(&decoded).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
     assert!(worst < 1e-5, "the actors' forward differs from the learner's by {worst}");
 }

@@ -64,7 +64,7 @@ fn exported_mlp_forward_equals_burn_forward() {
     let mut params = Vec::new();
     push_mlp(&layers, &mut params);
     let layout = mlp_layout(&layers);
-    assert_eq!(layout.dims, vec![23, 256, 256, 7]);
+    assert_eq!((layout.input, layout.widths(), layout.output), (23, vec![256, 256], 7));
     assert_eq!(params.len(), layout.n_params());
 
     let rows = 17;
@@ -97,7 +97,7 @@ fn acr_snapshot_decoder_and_policy_equal_burn() {
     acr.update_range(&chunks, 64).unwrap();
 
     let policy = burn_mlp(&[23, 64, 64, 7], &device);
-    let layout = acr.snapshot_layout(&[64, 64]);
+    let layout = acr.snapshot_layout(&protocol::snapshot::PolicyLayout::deterministic(&[64, 64]));
     let mut snapshot = vec![f32::NAN; layout.len()];
     acr.export_into(&layout, &mut snapshot).unwrap();
     let mut policy_params = Vec::new();
@@ -127,7 +127,7 @@ fn acr_snapshot_decoder_and_policy_equal_burn() {
     let mut latent = z.clone();
     snap.latent_from_z(&mut latent);
     let mut chunk = vec![0.0; rows * 4 * 7];
-    snap.decode(&latent, rows, &mut scratch, &mut chunk).unwrap();
+    snap.decode(&[], &latent, rows, &mut scratch, &mut chunk).unwrap();
     let expected = acr.decode(&latent, rows).unwrap();
     let max_err = chunk
         .iter()
@@ -147,13 +147,13 @@ fn identity_range_maps_the_unit_box_onto_the_bounds() {
     let high = r.latent_from_z(&[1.0; 7]);
     assert_eq!(low, env.act_low);
     assert_eq!(high, env.act_high);
-    let layout = id.snapshot_layout(&[256, 256]);
+    let layout = id.snapshot_layout(&protocol::snapshot::PolicyLayout::deterministic(&[256, 256]));
     let mut snapshot = vec![0.0; layout.len()];
     id.export_into(&layout, &mut snapshot).unwrap();
     let snap = Snapshot::new(&layout, &snapshot).unwrap();
     let mut scratch = ForwardScratch::new(&layout, 1);
     let mut a = vec![0.0; 7];
-    snap.decode(&[5.0, -5.0, 0.5, 0.0, 0.0, 0.0, 1.5], 1, &mut scratch, &mut a)
+    snap.decode(&[], &[5.0, -5.0, 0.5, 0.0, 0.0, 0.0, 1.5], 1, &mut scratch, &mut a)
         .unwrap();
     assert_eq!(a, vec![2.0, -2.0, 0.5, 0.0, 0.0, 0.0, 1.0]);
 

@@ -1,6 +1,7 @@
 //! The run description (issue 18): what a hand-started actor needs to join a run without
 //! repeating the learner's config on its command line: the task, the layout of the weights
-//! snapshots (`k`, latent size, hidden widths, decoder kind) and the acting settings
+//! snapshots (`k`, latent size, the policy's head and hidden layers, the decoder's input and
+//! hidden layers) and the acting settings
 //! (exploration noise, stage 1's random chunks).
 //!
 //! The learner publishes it once, as JSON bytes, on `acr/<run_id>/describe` (publish-subscribe,
@@ -17,7 +18,7 @@ use crate::PROTOCOL_VERSION;
 use crate::error::ProtocolError;
 use crate::ids::RunId;
 use crate::names::{self, ServiceNames, Side};
-use crate::snapshot::{Activation, DecoderLayout, NoiseUnit, SnapshotLayout};
+use crate::snapshot::{DecoderLayout, NoiseUnit, PolicyLayout, SnapshotLayout};
 
 type Svc = ipc::Service;
 
@@ -34,13 +35,10 @@ pub struct RunDescription {
     pub act_dim: usize,
     pub k: usize,
     pub latent_dim: usize,
-    pub policy_hidden: Vec<usize>,
-    /// `None` for the identity decoder.
-    pub decoder_hidden: Option<Vec<usize>>,
-    /// The decoder's hidden activation when it is not ReLU: `"selu"`
-    /// ([`DecoderLayout::SeluMlp`]). Absent (the default) for ReLU and the identity.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub decoder_activation: Option<String>,
+    /// The latent policy: its head and hidden layers ([`PolicyLayout`]).
+    pub policy: PolicyLayout,
+    /// The decoder: identity, or an MLP with its input and hidden layers ([`DecoderLayout`]).
+    pub decoder: DecoderLayout,
     /// The snapshots' layout id ([`SnapshotLayout::layout_id`]).
     pub layout_id: u64,
     pub expl_noise: f32,
@@ -71,9 +69,8 @@ impl RunDescription {
             act_dim: layout.act_dim,
             k: layout.k,
             latent_dim: layout.latent_dim,
-            policy_hidden: layout.policy_hidden.clone(),
-            decoder_hidden: layout.decoder.hidden().map(<[usize]>::to_vec),
-            decoder_activation: layout.decoder.activation().filter(|a| *a != Activation::Relu).map(|_| "selu".to_string()),
+            policy: layout.policy.clone(),
+            decoder: layout.decoder.clone(),
             layout_id: layout.layout_id(),
             expl_noise: 0.1,
             expl_noise_unit: NoiseUnit::B,
@@ -91,12 +88,8 @@ impl RunDescription {
             act_dim: self.act_dim,
             k: self.k,
             latent_dim: self.latent_dim,
-            policy_hidden: self.policy_hidden.clone(),
-            decoder: match &self.decoder_hidden {
-                None => DecoderLayout::Identity,
-                Some(hidden) if self.decoder_activation.as_deref() == Some("selu") => DecoderLayout::SeluMlp { hidden: hidden.clone() },
-                Some(hidden) => DecoderLayout::Mlp { hidden: hidden.clone() },
-            },
+            policy: self.policy.clone(),
+            decoder: self.decoder.clone(),
         }
     }
 

@@ -8,22 +8,28 @@
 //!
 //! | tensor | shape | meaning |
 //! |---|---|---|
-//! | `policy.{i}.weight`, `policy.{i}.bias` | `[d_in, d_out]`, `[d_out]` | layer `i` of `π_ω` (`y = x W + b`; ReLU between layers, `b·tanh` after the last) |
-//! | `decoder.{i}.weight`, `decoder.{i}.bias` | same | layer `i` of `D_ψ` (ReLU between, `mid + half·tanh` after the last); absent for the identity decoder |
+//! | `policy.{i}.weight`, `policy.{i}.bias` | `[d_in, d_out]`, `[d_out]` | layer `i` of `π_ω` (`y = x W + b`; each hidden layer's activation after it, the head's output map after the last) |
+//! | `policy.{i}.norm.weight`, `policy.{i}.norm.bias` | `[d_out]` | `γ`, `β` of hidden layer `i`'s layer norm, where it has one |
+//! | `decoder.{i}.…` | same | layer `i` of `D_ψ` (`mid + half·tanh` after the last); absent for the identity decoder |
 //! | `mu`, `sigma` | `[latent_dim]` | the adaptive range: `c̄ = μ + σ ⊙ z` |
 //! | `b` | `[1]` | the policy's output box `[-b, b]^latent_dim` |
 //! | `act_low`, `act_high` | `[act_dim]` | the action bounds |
 //! | anything else (`encoder.…`, `critic1.…`, …) | any | carried along, not needed to act |
 //!
 //! and string metadata: `format` = `acr-policy`, `format_version` = `1`, `obs_dim`, `act_dim`,
-//! `k`, `latent_dim`, `policy_hidden` (`256,256`), `decoder` (`mlp` or `identity`),
-//! `decoder_hidden` (`256,256`, empty for the identity), `layout_id` (the snapshot's, as
+//! `k`, `latent_dim`, `policy_hidden` (`256,256`; a layer other than ReLU as `400:selu`, one
+//! with a layer norm as `64:ln+relu`), `policy_head` (`deterministic` or `squashed_gaussian`),
+//! `decoder` (`mlp` or `identity`), `decoder_hidden` (the same spelling, empty for the
+//! identity), `decoder_input` (`latent` or `state_latent`), `layout_id` (the snapshot's, as
 //! `0x` and 16 hex digits), plus whatever the writer adds (the learner: task, representation,
-//! counters, versions).
+//! counters, versions). A file written before `policy_head` and `decoder_input` existed (and
+//! its `decoder = selu_mlp`) is read as what it was: a deterministic head, a latent-only
+//! decoder (with SeLU).
 //!
 //! Acting, for one state `s` (what [`Snapshot::policy`], [`Snapshot::latent_from_z`] and
-//! [`Snapshot::decode`] do): `z = b·tanh(π(s))`, `c̄ = μ + σ ⊙ z`, `c = D(c̄)` reshaped to
-//! `[k, act_dim]` and run open-loop (the deterministic policy: no exploration noise).
+//! [`Snapshot::decode`] do): `z` the policy's mode (`b·tanh(π(s))`, or `b·tanh(m)` for a
+//! squashed Gaussian head), `c̄ = μ + σ ⊙ z`, `c = D(c̄)` (or `D(s, c̄)`) reshaped to
+//! `[k, act_dim]` and run open-loop (no exploration noise).
 //!
 //! Reading checks everything before returning: the format and version, every dimension, every
 //! tensor's presence, dtype and shape against the layout the metadata describe, and the layout
@@ -34,7 +40,10 @@ use std::collections::{BTreeMap, HashMap};
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
-use crate::snapshot::{DecoderLayout, MlpLayout, SnapshotError, SnapshotLayout};
+use crate::snapshot::{
+    Activation, DecoderInput, DecoderLayout, Hidden, MlpLayout, PolicyHead, PolicyLayout, SnapshotError, SnapshotLayout,
+    hidden_list, parse_hidden_list,
+};
 
 /// The `format` metadata value.
 pub const FORMAT: &str = "acr-policy";
@@ -105,7 +114,7 @@ pub struct PolicyFile {
 }
 
 /// The metadata keys the layout is written under (the writer's own keys may not reuse them).
-const LAYOUT_KEYS: [&str; 10] = [
+const LAYOUT_KEYS: [&str; 12] = [
     "format",
     "format_version",
     "obs_dim",
@@ -113,14 +122,12 @@ const LAYOUT_KEYS: [&str; 10] = [
     "k",
     "latent_dim",
     "policy_hidden",
+    "policy_head",
     "decoder",
     "decoder_hidden",
+    "decoder_input",
     "layout_id",
 ];
-
-fn widths(w: &[usize]) -> String {
-    w.iter().map(usize::to_string).collect::<Vec<_>>().join(",")
-}
 
 /// The snapshot's tensors in file order: `(name, shape, range in the flat buffer)`.
 fn snapshot_tensors(layout: &SnapshotLayout) -> Vec<(String, Vec<usize>, std::ops::Range<usize>)> {
@@ -128,12 +135,18 @@ fn snapshot_tensors(layout: &SnapshotLayout) -> Vec<(String, Vec<usize>, std::op
     let mut out = Vec::new();
     let mut mlp = |prefix: &str, mlp: &MlpLayout, start: usize| {
         let mut offset = start;
-        for (i, w) in mlp.dims.windows(2).enumerate() {
-            let (d_in, d_out) = (w[0], w[1]);
+        for i in 0..mlp.n_layers() {
+            let (d_in, d_out) = mlp.layer(i);
             out.push((format!("{prefix}.{i}.weight"), vec![d_in, d_out], offset..offset + d_in * d_out));
             offset += d_in * d_out;
             out.push((format!("{prefix}.{i}.bias"), vec![d_out], offset..offset + d_out));
             offset += d_out;
+            if mlp.after(i).is_some_and(|h| h.layer_norm) {
+                out.push((format!("{prefix}.{i}.norm.weight"), vec![d_out], offset..offset + d_out));
+                offset += d_out;
+                out.push((format!("{prefix}.{i}.norm.bias"), vec![d_out], offset..offset + d_out));
+                offset += d_out;
+            }
         }
     };
     mlp("policy", &layout.policy_mlp(), s.policy.start);
@@ -180,10 +193,9 @@ impl PolicyFile {
             meta.insert(k.clone(), v.clone());
         }
         let l = &self.layout;
-        let (decoder, decoder_hidden) = match &l.decoder {
-            DecoderLayout::Identity => ("identity", String::new()),
-            DecoderLayout::Mlp { hidden } => ("mlp", widths(hidden)),
-            DecoderLayout::SeluMlp { hidden } => ("selu_mlp", widths(hidden)),
+        let (decoder, decoder_hidden, decoder_input) = match &l.decoder {
+            DecoderLayout::Identity => ("identity", String::new(), DecoderInput::Latent),
+            DecoderLayout::Mlp { input, hidden } => ("mlp", hidden_list(hidden), *input),
         };
         for (k, v) in [
             ("format", FORMAT.to_string()),
@@ -192,9 +204,11 @@ impl PolicyFile {
             ("act_dim", l.act_dim.to_string()),
             ("k", l.k.to_string()),
             ("latent_dim", l.latent_dim.to_string()),
-            ("policy_hidden", widths(&l.policy_hidden)),
+            ("policy_hidden", hidden_list(&l.policy.hidden)),
+            ("policy_head", l.policy.head.name().to_string()),
             ("decoder", decoder.to_string()),
             ("decoder_hidden", decoder_hidden),
+            ("decoder_input", decoder_input.name().to_string()),
             ("layout_id", format!("{:#018x}", l.layout_id())),
         ] {
             meta.insert(k.to_string(), v);
@@ -255,28 +269,41 @@ impl PolicyFile {
             let v = get(key)?;
             v.parse::<usize>().map_err(|_| bad(key, v, "expected a non-negative integer"))
         };
-        let width_list = |key: &'static str| -> Result<Vec<usize>, PolicyFileError> {
+        // `256,256`, `400:selu,300:selu` (a bare width is ReLU, or `default` where given).
+        let hidden_of = |key: &'static str, default: Activation| -> Result<Vec<Hidden>, PolicyFileError> {
             let v = get(key)?;
-            if v.is_empty() {
-                return Ok(Vec::new());
+            let mut hidden = parse_hidden_list(v)
+                .map_err(|e| bad(key, v, &format!("{e} (comma-separated, such as 256,256 or 400:selu,300:selu)")))?;
+            for (h, text) in hidden.iter_mut().zip(v.split(',')) {
+                if !text.contains(':') {
+                    h.activation = default;
+                }
             }
-            v.split(',')
-                .map(|x| x.trim().parse::<usize>())
-                .collect::<Result<Vec<_>, _>>()
-                .map_err(|_| bad(key, v, "expected comma-separated widths such as 256,256"))
+            Ok(hidden)
+        };
+        // Keys a file of the first format lacks: their values then are the only ones it had.
+        let optional = |key: &'static str| meta.get(key).map(String::as_str);
+        let head = match optional("policy_head") {
+            None => PolicyHead::Deterministic,
+            Some(v) => v.parse::<PolicyHead>().map_err(|e| bad("policy_head", v, &e))?,
+        };
+        let input = match optional("decoder_input") {
+            None => DecoderInput::Latent,
+            Some(v) => v.parse::<DecoderInput>().map_err(|e| bad("decoder_input", v, &e))?,
         };
         let decoder = match get("decoder")?.as_str() {
             "identity" => DecoderLayout::Identity,
-            "mlp" => DecoderLayout::Mlp { hidden: width_list("decoder_hidden")? },
-            "selu_mlp" => DecoderLayout::SeluMlp { hidden: width_list("decoder_hidden")? },
-            other => return Err(bad("decoder", other, "expected mlp, selu_mlp or identity")),
+            "mlp" => DecoderLayout::Mlp { input, hidden: hidden_of("decoder_hidden", Activation::Relu)? },
+            // The first format's spelling of DynE's decoder: SeLU after every hidden layer.
+            "selu_mlp" => DecoderLayout::Mlp { input, hidden: hidden_of("decoder_hidden", Activation::Selu)? },
+            other => return Err(bad("decoder", other, "expected mlp or identity")),
         };
         let layout = SnapshotLayout {
             obs_dim: dim("obs_dim")?,
             act_dim: dim("act_dim")?,
             k: dim("k")?,
             latent_dim: dim("latent_dim")?,
-            policy_hidden: width_list("policy_hidden")?,
+            policy: PolicyLayout { head, hidden: hidden_of("policy_hidden", Activation::Relu)? },
             decoder,
         };
         layout.validate().map_err(|source| PolicyFileError::Layout { what: w(), source })?;
@@ -345,22 +372,40 @@ mod tests {
     use super::*;
 
     fn file(decoder: DecoderLayout, k: usize, latent_dim: usize) -> PolicyFile {
-        let layout = SnapshotLayout { obs_dim: 5, act_dim: 2, k, latent_dim, policy_hidden: vec![7, 3], decoder };
+        let layout = SnapshotLayout { obs_dim: 5, act_dim: 2, k, latent_dim, policy: PolicyLayout::deterministic(&[7, 3]), decoder };
+        let mut meta = BTreeMap::new();
+        meta.insert("task".to_string(), "pusher".to_string());
+        let extra = vec![NamedTensor { name: "encoder.head.weight".into(), shape: vec![2, 3], values: vec![1., 2., 3., 4., 5., 6.] }];
+        PolicyFile { values: values(&layout), layout, meta, extra }
+    }
+
+    /// Values for `layout` with a tail the reader accepts.
+    fn values(layout: &SnapshotLayout) -> Vec<f32> {
         let mut values: Vec<f32> = (0..layout.len()).map(|i| (i as f32 * 0.37).sin()).collect();
         // A tail the reader accepts: b > 0, low ≤ high.
         let s = layout.sections();
         values[s.b] = 1.5;
         values[s.act_low].copy_from_slice(&[-1.0, -2.0]);
         values[s.act_high].copy_from_slice(&[1.0, 0.5]);
-        let mut meta = BTreeMap::new();
-        meta.insert("task".to_string(), "pusher".to_string());
-        let extra = vec![NamedTensor { name: "encoder.head.weight".into(), shape: vec![2, 3], values: vec![1., 2., 3., 4., 5., 6.] }];
-        PolicyFile { layout, values, meta, extra }
+        values
     }
 
     #[test]
     fn round_trips_every_decoder_bit_for_bit() {
-        for f in [file(DecoderLayout::Mlp { hidden: vec![4] }, 3, 2), file(DecoderLayout::SeluMlp { hidden: vec![4, 3] }, 3, 2), file(DecoderLayout::Identity, 1, 2)] {
+        let state_mlp = DecoderLayout::Mlp { input: DecoderInput::StateLatent, hidden: vec![Hidden::new(4, Activation::Elu).normed()] };
+        let mut gaussian = file(DecoderLayout::mlp(&[4], Activation::Relu), 3, 2);
+        gaussian.layout.policy = PolicyLayout {
+            head: PolicyHead::SquashedGaussian,
+            hidden: vec![Hidden::new(7, Activation::Tanh).normed(), Hidden::new(3, Activation::Relu)],
+        };
+        gaussian.values = values(&gaussian.layout);
+        for f in [
+            file(DecoderLayout::mlp(&[4], Activation::Relu), 3, 2),
+            file(DecoderLayout::mlp(&[4, 3], Activation::Selu), 3, 2),
+            file(DecoderLayout::Identity, 1, 2),
+            file(state_mlp, 3, 2),
+            gaussian,
+        ] {
             let bytes = f.to_bytes("test").unwrap();
             let back = PolicyFile::from_bytes(&bytes, "test").unwrap();
             assert_eq!(back, f);
@@ -368,8 +413,41 @@ mod tests {
     }
 
     #[test]
+    fn a_file_of_the_first_format_reads_as_what_it_was() {
+        // Written before the layout described its heads: no policy_head or decoder_input, and
+        // DynE's decoder as `selu_mlp` with bare widths.
+        let f = file(DecoderLayout::mlp(&[4, 3], Activation::Selu), 3, 2);
+        let bytes = f.to_bytes("test").unwrap();
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        let mut meta = header.metadata().clone().unwrap();
+        assert_eq!(meta["decoder_hidden"], "4:selu,3:selu");
+        meta.remove("policy_head");
+        meta.remove("decoder_input");
+        meta.insert("decoder".into(), "selu_mlp".into());
+        meta.insert("decoder_hidden".into(), "4,3".into());
+        let old = safetensors::serialize(st.tensors(), Some(meta)).unwrap();
+        assert_eq!(PolicyFile::from_bytes(&old, "old").unwrap(), f);
+    }
+
+    #[test]
+    fn a_normed_layer_has_its_gamma_and_beta_tensors() {
+        let mut f = file(DecoderLayout::Identity, 1, 2);
+        f.layout.policy.hidden[0] = f.layout.policy.hidden[0].normed();
+        f.values = values(&f.layout);
+        let bytes = f.to_bytes("test").unwrap();
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let gamma = st.tensor("policy.0.norm.weight").unwrap();
+        assert_eq!(gamma.shape(), [7]);
+        // After layer 0's weight [5, 7] and bias [7].
+        assert_eq!(&gamma.data()[..4], f.values[5 * 7 + 7].to_le_bytes());
+        assert_eq!(st.tensor("policy.0.norm.bias").unwrap().shape(), [7]);
+        assert!(st.tensor("policy.1.norm.weight").is_err(), "layer 1 has no norm");
+    }
+
+    #[test]
     fn the_tensors_lie_where_the_snapshot_puts_them() {
-        let f = file(DecoderLayout::Mlp { hidden: vec![4] }, 3, 2);
+        let f = file(DecoderLayout::mlp(&[4], Activation::Relu), 3, 2);
         let bytes = f.to_bytes("test").unwrap();
         let st = SafeTensors::deserialize(&bytes).unwrap();
         assert_eq!(st.len(), f.tensor_count());
@@ -386,7 +464,7 @@ mod tests {
 
     #[test]
     fn damaged_files_are_refused_naming_the_problem() {
-        let f = file(DecoderLayout::Mlp { hidden: vec![4] }, 3, 2);
+        let f = file(DecoderLayout::mlp(&[4], Activation::Relu), 3, 2);
         let good = f.to_bytes("p.safetensors").unwrap();
         let err = PolicyFile::from_bytes(&good[..good.len() - 8], "p.safetensors").unwrap_err().to_string();
         assert!(err.contains("p.safetensors: not a safetensors file"), "{err}");
@@ -405,7 +483,7 @@ mod tests {
         // Metadata of another layout: the shapes no longer match.
         let mut other = meta.clone();
         other.insert("decoder_hidden".into(), "5".into());
-        let id = SnapshotLayout { decoder: DecoderLayout::Mlp { hidden: vec![5] }, ..f.layout.clone() }.layout_id();
+        let id = SnapshotLayout { decoder: DecoderLayout::mlp(&[5], Activation::Relu), ..f.layout.clone() }.layout_id();
         other.insert("layout_id".into(), format!("{id:#018x}"));
         let err = PolicyFile::from_bytes(&rewrite("", other), "p").unwrap_err().to_string();
         assert!(err.contains("tensor `decoder.0.weight` has dtype F32 and shape [2, 4], expected F32 [2, 5]"), "{err}");

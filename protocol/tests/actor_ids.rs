@@ -18,8 +18,8 @@ fn description() -> RunDescription {
         act_dim: 2,
         k: 2,
         latent_dim: 2,
-        policy_hidden: vec![8, 8],
-        decoder: protocol::snapshot::DecoderLayout::Mlp { hidden: vec![6] },
+        policy: protocol::snapshot::PolicyLayout::deterministic(&[8, 8]),
+        decoder: protocol::snapshot::DecoderLayout::mlp(&[6], protocol::snapshot::Activation::Relu),
     };
     RunDescription {
         expl_noise: 0.2,

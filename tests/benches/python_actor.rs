@@ -34,7 +34,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use protocol::describe::RunDescription;
-use protocol::snapshot::{DecoderLayout, SnapshotLayout};
+use protocol::snapshot::{Activation, DecoderLayout, PolicyLayout, SnapshotLayout};
 use protocol::*;
 
 fn python() -> PathBuf {
@@ -61,8 +61,8 @@ fn layout() -> SnapshotLayout {
         act_dim: 7,
         k: 4,
         latent_dim: 7,
-        policy_hidden: vec![256, 256],
-        decoder: DecoderLayout::Mlp { hidden: vec![256, 256] },
+        policy: PolicyLayout::deterministic(&[256, 256]),
+        decoder: DecoderLayout::mlp(&[256, 256], Activation::Relu),
     }
 }
 

@@ -13,7 +13,7 @@ use std::process::Command;
 
 use acr_tests::{Scratch, python, repo_root, run_in, stderr, stdout, unique_name};
 use protocol::policy_file::PolicyFile;
-use protocol::snapshot::{DecoderLayout, ForwardScratch, Snapshot, SnapshotLayout};
+use protocol::snapshot::{Activation, DecoderLayout, ForwardScratch, PolicyLayout, Snapshot, SnapshotLayout};
 use serde_json::Value;
 
 fn tiny_config(name: &str) -> String {
@@ -54,7 +54,7 @@ fn rust_chunks(file: &PolicyFile, obs: &[f32], n: usize) -> Vec<f32> {
     snap.policy(obs, n, &mut scratch, &mut z).unwrap();
     snap.latent_from_z(&mut z);
     let mut chunks = vec![0.0; n * l.k * l.act_dim];
-    snap.decode(&z, n, &mut scratch, &mut chunks).unwrap();
+    snap.decode(obs, &z, n, &mut scratch, &mut chunks).unwrap();
     chunks
 }
 
@@ -89,8 +89,8 @@ fn assert_close(python: &[f32], rust: &[f32], what: &str) {
 fn python_computes_the_rust_actions_for_both_decoders() {
     let Some(python) = python() else { return };
     let dir = Scratch::new("export-py");
-    for (decoder, k, latent_dim) in [(DecoderLayout::Mlp { hidden: vec![24, 16] }, 4, 3), (DecoderLayout::Identity, 2, 6)] {
-        let layout = SnapshotLayout { obs_dim: 11, act_dim: 3, k, latent_dim, policy_hidden: vec![32, 20], decoder };
+    for (decoder, k, latent_dim) in [(DecoderLayout::mlp(&[24, 16], Activation::Relu), 4, 3), (DecoderLayout::Identity, 2, 6)] {
+        let layout = SnapshotLayout { obs_dim: 11, act_dim: 3, k, latent_dim, policy: PolicyLayout::deterministic(&[32, 20]), decoder };
         let s = layout.sections();
         let mut values: Vec<f32> = (0..layout.len()).map(|i| 0.4 * ((i as f32 * 1.37).sin())).collect();
         values[s.sigma.clone()].iter_mut().for_each(|v| *v = v.abs() + 0.5);
@@ -137,8 +137,8 @@ fn a_trained_run_exports_evaluates_and_loads_in_python() {
     let l = &file.layout;
     let spec = protocol::tasks::spec("reacher-vertical").unwrap();
     assert_eq!((l.obs_dim, l.act_dim, l.k, l.latent_dim), (spec.obs_dim, spec.act_dim, 4, spec.act_dim), "k 4, latent = act_dim");
-    assert_eq!(l.policy_hidden, [32, 32]);
-    assert_eq!(l.decoder, DecoderLayout::Mlp { hidden: vec![32, 32] });
+    assert_eq!(l.policy, PolicyLayout::deterministic(&[32, 32]));
+    assert_eq!(l.decoder, DecoderLayout::mlp(&[32, 32], Activation::Relu));
     assert_eq!(file.meta["task"], "reacher-vertical");
     assert_eq!(file.meta["representation"], "acr");
     assert!(file.meta["config"].contains(&name), "the resolved config goes along");

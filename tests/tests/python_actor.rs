@@ -30,7 +30,9 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use acr_tests::{Scratch, bin, python, repo_root, shm_files_of, stderr, unique_name};
-use protocol::snapshot::{DecoderLayout, ForwardScratch, Snapshot, SnapshotLayout};
+use protocol::snapshot::{
+    Activation, DecoderInput, DecoderLayout, ForwardScratch, Hidden, PolicyHead, PolicyLayout, Snapshot, SnapshotLayout,
+};
 use protocol::*;
 use serde_json::Value;
 
@@ -144,10 +146,20 @@ fn layouts() -> Vec<SnapshotLayout> {
             act_dim: 7,
             k: 4,
             latent_dim: 14,
-            policy_hidden: vec![64, 32],
-            decoder: DecoderLayout::Mlp { hidden: vec![48, 40] },
+            policy: PolicyLayout::deterministic(&[64, 32]),
+            decoder: DecoderLayout::mlp(&[48, 40], Activation::Relu),
         },
-        SnapshotLayout { obs_dim: 11, act_dim: 2, k: 1, latent_dim: 2, policy_hidden: vec![16], decoder: DecoderLayout::Identity },
+        SnapshotLayout { obs_dim: 11, act_dim: 2, k: 1, latent_dim: 2, policy: PolicyLayout::deterministic(&[16]), decoder: DecoderLayout::Identity },
+        // DynE's decoder (SeLU), and every other kind of head, layer and decoder input.
+        SnapshotLayout { obs_dim: 11, act_dim: 2, k: 4, latent_dim: 2, policy: PolicyLayout::deterministic(&[16]), decoder: DecoderLayout::mlp(&[24, 20], Activation::Selu) },
+        SnapshotLayout {
+            obs_dim: 11,
+            act_dim: 2,
+            k: 3,
+            latent_dim: 3,
+            policy: PolicyLayout { head: PolicyHead::SquashedGaussian, hidden: vec![Hidden::new(32, Activation::Relu).normed(), Hidden::new(16, Activation::Tanh)] },
+            decoder: DecoderLayout::Mlp { input: DecoderInput::StateLatent, hidden: vec![Hidden::new(24, Activation::Elu).normed(), Hidden::new(20, Activation::Relu)] },
+        },
     ]
 }
 
@@ -183,15 +195,17 @@ import json, sys
 import numpy as np
 from acr_actor import wire
 from acr_actor.snapshot import Layout, Snapshot
-spec = json.loads(sys.argv[1])
-lay = Layout(spec["obs_dim"], spec["act_dim"], spec["k"], spec["latent_dim"], tuple(spec["policy_hidden"]),
-             None if spec["decoder_hidden"] is None else tuple(spec["decoder_hidden"]))
+lay = Layout.from_description(json.loads(sys.argv[1]))
 values = np.fromfile(sys.argv[2], dtype="<f4")
 obs = np.fromfile(sys.argv[3], dtype="<f4").reshape(-1, lay.obs_dim)
+eps = np.fromfile(sys.argv[5], dtype="<f4").reshape(-1, lay.latent_dim)
 snap = Snapshot(lay, values, 1)
 # Every batch size the forward treats apart (one row; the stacked rows below 4; a matrix
-# product from 4 on), each over the first rows of the observations.
-np.concatenate([snap.decode(snap.policy_z(obs[:m])).reshape(-1) for m in (1, 2, 3, len(obs))]).astype("<f4").tofile(sys.argv[4])
+# product from 4 on), each over the first rows of the observations; then a stochastic head's
+# draws of the given standard normals (the mode again for a deterministic one).
+chunks = [snap.decode(snap.policy_z(obs[:m]), obs[:m]).reshape(-1) for m in (1, 2, 3, len(obs))]
+chunks.append(snap.decode(snap.policy_z(obs, eps), obs).reshape(-1))
+np.concatenate(chunks).astype("<f4").tofile(sys.argv[4])
 print(json.dumps({"layout_id": lay.layout_id(), "len": len(lay), "sizes": wire.SIZES,
                   "run_tag": wire.run_tag("pusher-py_7")}))
 "#;
@@ -199,15 +213,15 @@ print(json.dumps({"layout_id": lay.layout_id(), "len": len(lay), "sizes": wire.S
     for layout in layouts() {
         let values = snapshot_values(&layout);
         let obs: Vec<f32> = (0..n * layout.obs_dim).map(|i| 3.0 * ((i as f32 * 0.618_034).fract() * 2.0 - 1.0)).collect();
-        let (vp, op, cp) = (dir.path().join("values.f32"), dir.path().join("obs.f32"), dir.path().join("chunks.f32"));
+        let eps: Vec<f32> = (0..n * layout.latent_dim).map(|i| 2.0 * ((i as f32 * 0.414_213_56).fract() * 2.0 - 1.0)).collect();
+        let (vp, op, cp, ep) =
+            (dir.path().join("values.f32"), dir.path().join("obs.f32"), dir.path().join("chunks.f32"), dir.path().join("eps.f32"));
         write_f32(&vp, &values);
         write_f32(&op, &obs);
-        let spec = serde_json::json!({
-            "obs_dim": layout.obs_dim, "act_dim": layout.act_dim, "k": layout.k, "latent_dim": layout.latent_dim,
-            "policy_hidden": layout.policy_hidden,
-            "decoder_hidden": layout.decoder.hidden(),
-        });
-        let out = py(&python).args(["-c", script, &spec.to_string()]).args([&vp, &op, &cp]).output().unwrap();
+        write_f32(&ep, &eps);
+        // The layout as the Python actor reads it: from the run description.
+        let spec = String::from_utf8(protocol::describe::RunDescription::new("reacher-vertical", &layout).to_bytes()).unwrap();
+        let out = py(&python).args(["-c", script, &spec]).args([&vp, &op, &cp, &ep]).output().unwrap();
         assert!(out.status.success(), "{}", stderr(&out));
         let line: Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(line["layout_id"].as_u64(), Some(layout.layout_id()), "{:?}", layout.decoder);
@@ -229,19 +243,26 @@ print(json.dumps({"layout_id": lay.layout_id(), "len": len(lay), "sizes": wire.S
         snap.policy(&obs, n, &mut scratch, &mut z).unwrap();
         snap.latent_from_z(&mut z);
         let mut rust = vec![0.0; n * layout.k * layout.act_dim];
-        snap.decode(&z, n, &mut scratch, &mut rust).unwrap();
+        snap.decode(&obs, &z, n, &mut scratch, &mut rust).unwrap();
+        // The draws of the same standard normals (the mode for a deterministic head).
+        let mut drawn = vec![0.0; n * layout.latent_dim];
+        snap.policy_sample(&obs, Some(&eps), n, &mut scratch, &mut drawn).unwrap();
+        snap.latent_from_z(&mut drawn);
+        let mut rust_drawn = vec![0.0; n * layout.k * layout.act_dim];
+        snap.decode(&obs, &drawn, n, &mut scratch, &mut rust_drawn).unwrap();
         let python_chunks = read_f32(&cp);
         let per_row = layout.k * layout.act_dim;
-        assert_eq!(python_chunks.len(), (1 + 2 + 3 + n) * per_row);
+        assert_eq!(python_chunks.len(), (1 + 2 + 3 + n + n) * per_row);
         let mut at = 0;
-        for m in [1, 2, 3, n] {
+        for (m, rust) in [(1, &rust), (2, &rust), (3, &rust), (n, &rust), (n, &rust_drawn)] {
             let (py_m, rust_m) = (&python_chunks[at..at + m * per_row], &rust[..m * per_row]);
             at += m * per_row;
             let worst = py_m.iter().zip(rust_m).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-            assert!(worst <= 1e-5, "{:?}, {m} rows: the Python chunks differ from the Rust ones by up to {worst}", layout.decoder);
+            assert!(worst <= 1e-5, "{layout:?}, {m} rows: the Python chunks differ from the Rust ones by up to {worst}");
         }
-        // Not trivially equal: the chunks vary.
+        // Not trivially equal: the chunks vary, and a stochastic head's draws are not its mode.
         assert!(rust.iter().any(|&x| (x - rust[0]).abs() > 1e-3));
+        assert_eq!(rust_drawn != rust, layout.policy.head.is_stochastic(), "{layout:?}");
     }
 }
 
@@ -471,21 +492,21 @@ if e is not None:
     assert!(outcomes.iter().filter(|o| *o != "kept").all(|o| o.contains("actor id 7 is taken")), "{outcomes:?}");
 }
 
-/// A run whose decoder has SeLU between its layers (DynE's) is refused by the Python actor
-/// with a message that names the activation and the way out, not decoded wrongly.
+/// A run description the Python actor cannot act with (an activation it does not know, a
+/// decoder kind of a newer build) is refused with a message that names what, not decoded wrongly.
 #[test]
-fn the_python_side_refuses_a_selu_decoder_by_name() {
+fn the_python_side_refuses_a_layout_it_does_not_know_by_name() {
     let Some(python) = python() else { return };
     let layout = SnapshotLayout {
         obs_dim: 11,
         act_dim: 2,
         k: 4,
         latent_dim: 2,
-        policy_hidden: vec![16],
-        decoder: DecoderLayout::SeluMlp { hidden: vec![8] },
+        policy: PolicyLayout::deterministic(&[16]),
+        decoder: DecoderLayout::mlp(&[8], Activation::Selu),
     };
     let description = String::from_utf8(protocol::describe::RunDescription::new("reacher-vertical", &layout).to_bytes()).unwrap();
-    assert!(description.contains("\"decoder_activation\":\"selu\""), "{description}");
+    assert!(description.contains(r#""activation":"selu""#), "{description}");
     let script = r#"
 import json, sys
 from acr_actor.snapshot import Layout
@@ -495,10 +516,12 @@ except ValueError as e:
     print(e)
     sys.exit(3)
 "#;
-    let out = py(&python).args(["-c", script, &description]).output().unwrap();
-    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
-    let said = String::from_utf8_lossy(&out.stdout);
-    assert!(said.contains("selu") && said.contains("Rust actor"), "{said}");
+    for (from, to, needle) in [(r#""activation":"selu""#, r#""activation":"swish""#, "swish"), (r#""kind":"mlp""#, r#""kind":"flow""#, "flow")] {
+        let out = py(&python).args(["-c", script, &description.replace(from, to)]).output().unwrap();
+        assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+        let said = String::from_utf8_lossy(&out.stdout);
+        assert!(said.contains(needle) && said.contains("expected"), "{said}");
+    }
 }
 
 /// The Python actor's front door (issue 35): `--help` lists the other commands, and the wait for

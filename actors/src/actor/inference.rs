@@ -3,9 +3,12 @@
 //!
 //! At a chunk boundary, for the `n` envs of an actor at once:
 //! 1. `z = b · tanh(π_ω(s))`                        // [n, latent_dim]
-//! 2. `z ← clip(z + ε, −b, b)`, `ε ~ N(0, (σ_expl · b)²)` ([`explore`], per env, own RNG)
+//!    (a squashed Gaussian head: its mode `b · tanh(m)`, the mean's half of its outputs)
+//! 2. `z ← clip(z + ε, −b, b)`, `ε ~ N(0, (σ_expl · b)²)` ([`explore`], per env, own RNG);
+//!    a squashed Gaussian head instead draws `z = b · tanh(m + exp(clamp(l)) · ε)`,
+//!    `ε ~ N(0, 1)` ([`BatchedPolicy::sample_row`], the same RNG)
 //! 3. `c̄ = μ + σ ⊙ z`                              // [n, latent_dim]
-//! 4. `c = D_ψ(c̄)`, squashed into the action box    // [n, k, act_dim]
+//! 4. `c = D_ψ(c̄)` (or `D_ψ(s_t, c̄)`), squashed into the action box    // [n, k, act_dim]
 //!
 //! The arithmetic is exactly that of `protocol::snapshot::Snapshot::{policy, latent_from_z,
 //! decode}`: every output of a linear layer is `y_j = b_j`, then `y_j ← y_j + x_i · W_ij` for
@@ -31,7 +34,8 @@
 //!   value the policy's `b · tanh` used.
 
 use protocol::snapshot::{
-    Activation, DecoderLayout, MlpLayout, SnapshotError, SnapshotLayout, SnapshotSections, squash_to_bounds,
+    Activation, Hidden, MlpLayout, SnapshotError, SnapshotLayout, SnapshotSections, gaussian_draw, layer_norm_row,
+    squash_to_bounds,
 };
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -395,7 +399,9 @@ pub fn pack_panels(w: &[f32], d_in: usize, d_out: usize, packed: &mut [f32]) {
 /// An MLP in the snapshot's layer convention over `rows` rows; the last layer's pre-activation
 /// goes to `out` (`[rows, d_L]`). `a` and `b` are ping-pong buffers of the widest hidden layer.
 /// `packed`, if given, holds [`pack_panels`] of each layer's weight at the layer's offset in
-/// `params`.
+/// `params`. A ReLU layer without a norm has its ReLU fused into the product; a layer norm and
+/// any other activation run after it, row by row, with the reference's own functions
+/// ([`layer_norm_row`], [`Activation::apply`]), so the bits are the reference forward's.
 #[allow(clippy::too_many_arguments)]
 fn mlp_batched(
     mlp: &MlpLayout,
@@ -407,27 +413,33 @@ fn mlp_batched(
     b: &mut [f32],
     out: &mut [f32],
 ) {
-    let n_layers = mlp.dims.len() - 1;
+    let n_layers = mlp.n_layers();
     let mut offset = 0;
     let (mut cur, mut next) = (a, b);
     for layer in 0..n_layers {
-        let (d_in, d_out) = (mlp.dims[layer], mlp.dims[layer + 1]);
+        let (d_in, d_out) = mlp.layer(layer);
         let w = &params[offset..offset + d_in * d_out]; // [d_in, d_out]
         let p = packed.map(|p| &p[offset..offset + d_in * d_out]);
         let bias = &params[offset + d_in * d_out..offset + d_in * d_out + d_out]; // [d_out]
-        offset += d_in * d_out + d_out;
+        let norm_at = offset + d_in * d_out + d_out;
+        offset += mlp.layer_params(layer);
         let x: &[f32] = if layer == 0 { input } else { &cur[..rows * d_in] };
-        if layer + 1 == n_layers {
-            linear(x, w, p, bias, rows, d_in, d_out, out, false);
-        } else {
-            // ReLU fused into the product; another activation as the reference applies it.
-            let relu = mlp.activation == Activation::Relu;
-            let y = &mut next[..rows * d_out];
-            linear(x, w, p, bias, rows, d_in, d_out, y, relu);
-            if !relu {
-                mlp.activation.apply(y);
+        match mlp.after(layer) {
+            None => linear(x, w, p, bias, rows, d_in, d_out, out, false),
+            Some(h) => {
+                let fused = h.activation == Activation::Relu && !h.layer_norm;
+                let y = &mut next[..rows * d_out];
+                linear(x, w, p, bias, rows, d_in, d_out, y, fused);
+                if !fused {
+                    for row in y.chunks_exact_mut(d_out) {
+                        if h.layer_norm {
+                            layer_norm_row(row, &params[norm_at..norm_at + d_out], &params[norm_at + d_out..norm_at + 2 * d_out]);
+                        }
+                        h.activation.apply(row);
+                    }
+                }
+                std::mem::swap(&mut cur, &mut next);
             }
-            std::mem::swap(&mut cur, &mut next);
         }
     }
 }
@@ -449,9 +461,14 @@ pub struct BatchedPolicy {
     max_rows: usize,
     /// States `s_t`, written by the caller. // [max_rows, obs_dim]
     obs: Vec<f32>,
+    /// The policy MLP's outputs before the head's map: for a squashed Gaussian head the mean
+    /// and the raw log-std of each row, which [`BatchedPolicy::sample_row`] draws from.
+    /// // [max_rows, head outputs]
+    head: Vec<f32>,
     /// Latent actions `z`. // [max_rows, latent_dim]
     z: Vec<f32>,
-    /// `c̄ = μ + σ ⊙ z`. // [max_rows, latent_dim]
+    /// `c̄ = μ + σ ⊙ z`, after `s_t` when the decoder reads the state.
+    /// // [max_rows, decoder input]
     latent: Vec<f32>,
     /// Decoded chunks `c`. // [max_rows, k, act_dim]
     chunks: Vec<f32>,
@@ -461,9 +478,11 @@ impl BatchedPolicy {
     /// Buffers for `max_rows` envs of `layout` (which must be valid).
     pub fn new(layout: &SnapshotLayout, max_rows: usize) -> Result<Self, SnapshotError> {
         layout.validate()?;
+        let policy_mlp = layout.policy_mlp();
         Ok(Self {
             sections: layout.sections(),
-            policy_mlp: layout.policy_mlp(),
+            head: vec![0.0; max_rows * policy_mlp.output_dim()],
+            policy_mlp,
             decoder_mlp: layout.decoder_mlp(),
             packed: vec![0.0; layout.sections().decoder.end],
             packed_for: None,
@@ -472,7 +491,7 @@ impl BatchedPolicy {
             max_rows,
             obs: vec![0.0; max_rows * layout.obs_dim],
             z: vec![0.0; max_rows * layout.latent_dim],
-            latent: vec![0.0; max_rows * layout.latent_dim],
+            latent: vec![0.0; max_rows * layout.decoder_input_dim()],
             chunks: vec![0.0; max_rows * layout.k * layout.act_dim],
             layout: layout.clone(),
         })
@@ -480,6 +499,12 @@ impl BatchedPolicy {
 
     pub fn layout(&self) -> &SnapshotLayout {
         &self.layout
+    }
+
+    /// Whether the policy's head is sampled when acting ([`BatchedPolicy::sample_row`]) rather
+    /// than perturbed with exploration noise ([`explore`]).
+    pub fn stochastic(&self) -> bool {
+        self.layout.policy.head.is_stochastic()
     }
 
     fn check(&self, snapshot: &[f32], rows: usize) -> Result<(), SnapshotError> {
@@ -540,23 +565,25 @@ impl BatchedPolicy {
         let n_regions = if self.decoder_mlp.is_some() { 2 } else { 1 };
         for (mlp, start) in regions.into_iter().take(n_regions) {
             let mut offset = start;
-            for layer in mlp.dims.windows(2) {
-                let (d_in, d_out) = (layer[0], layer[1]);
+            for layer in 0..mlp.n_layers() {
+                let (d_in, d_out) = mlp.layer(layer);
                 let w = &snapshot[offset..offset + d_in * d_out];
                 pack_panels(w, d_in, d_out, &mut self.packed[offset..offset + d_in * d_out]);
-                offset += d_in * d_out + d_out;
+                offset += mlp.layer_params(layer);
             }
         }
         self.packed_for = Some(version);
     }
 
-    /// Step 1: `z = b · tanh(π_ω(s))` for the first `rows` states, with the snapshot of
-    /// `version` (its weights are repacked once per version).
+    /// Step 1: `z` for the first `rows` states with the snapshot of `version` (its weights are
+    /// repacked once per version): `b · tanh(π_ω(s))`, or the mode `b · tanh(m)` of a squashed
+    /// Gaussian head (then [`BatchedPolicy::sample_row`] draws a row while training).
     pub fn policy(&mut self, snapshot: &[f32], version: u64, rows: usize) -> Result<(), SnapshotError> {
         self.check(snapshot, rows)?;
         self.prepare(snapshot, version);
         let (obs_dim, latent_dim) = (self.layout.obs_dim, self.layout.latent_dim);
-        let z = &mut self.z[..rows * latent_dim]; // [rows, latent_dim]
+        let outputs = self.policy_mlp.output_dim();
+        let head = &mut self.head[..rows * outputs]; // [rows, outputs]
         let policy = self.sections.policy.clone();
         mlp_batched(
             &self.policy_mlp,
@@ -566,40 +593,65 @@ impl BatchedPolicy {
             rows,
             &mut self.hidden_a,
             &mut self.hidden_b,
-            z,
+            head,
         );
         let b = snapshot[self.sections.b];
-        for v in z.iter_mut() {
-            *v = b * v.tanh();
+        let z = &mut self.z[..rows * latent_dim];
+        for (z_row, head_row) in z.chunks_exact_mut(latent_dim).zip(head.chunks_exact(outputs)) {
+            // The deterministic head's outputs, or the Gaussian's mean (its first half).
+            for (v, &y) in z_row.iter_mut().zip(head_row) {
+                *v = b * y.tanh();
+            }
         }
         Ok(())
     }
 
-    /// Steps 3 and 4: `c = D_ψ(μ + σ ⊙ z)` for the first `rows` rows of `z` (left unchanged).
+    /// Step 2 for a squashed Gaussian head: row `row` of `z` becomes a draw
+    /// `b · tanh(m + exp(clamp(l)) · ε)`, one `ε ~ N(0, 1)` per latent dimension in order from
+    /// `rng` ([`protocol::snapshot::gaussian_draw`]). Call after [`BatchedPolicy::policy`];
+    /// nothing is drawn for a deterministic head.
+    pub fn sample_row(&mut self, snapshot: &[f32], row: usize, rng: &mut ChaCha8Rng) {
+        if !self.stochastic() {
+            return;
+        }
+        let l = self.layout.latent_dim;
+        let b = snapshot[self.sections.b];
+        let (mean, log_std) = self.head[row * 2 * l..(row + 1) * 2 * l].split_at(l);
+        for ((z, &m), &ls) in self.z[row * l..(row + 1) * l].iter_mut().zip(mean).zip(log_std) {
+            *z = gaussian_draw(m, ls, standard_normal(rng) as f32, b);
+        }
+    }
+
+    /// Steps 3 and 4: `c = D_ψ(μ + σ ⊙ z)` (or `D_ψ(s, μ + σ ⊙ z)` for a decoder that reads
+    /// the state, of the states [`BatchedPolicy::policy`] read) for the first `rows` rows of
+    /// `z` (left unchanged).
     pub fn decode(&mut self, snapshot: &[f32], version: u64, rows: usize) -> Result<(), SnapshotError> {
         self.check(snapshot, rows)?;
         self.prepare(snapshot, version);
         let s = &self.sections;
-        let (latent_dim, act_dim) = (self.layout.latent_dim, self.layout.act_dim);
-        let latent = &mut self.latent[..rows * latent_dim]; // [rows, latent_dim]
-        latent.copy_from_slice(&self.z[..rows * latent_dim]);
+        let (obs_dim, latent_dim, act_dim) = (self.layout.obs_dim, self.layout.latent_dim, self.layout.act_dim);
+        let state = if self.layout.decoder.reads_state() { obs_dim } else { 0 };
+        let width = state + latent_dim;
+        let input = &mut self.latent[..rows * width]; // [rows, (obs_dim +) latent_dim]
         let (mu, sigma) = (&snapshot[s.mu.clone()], &snapshot[s.sigma.clone()]);
-        for row in latent.chunks_mut(latent_dim) {
-            for ((v, m), sd) in row.iter_mut().zip(mu).zip(sigma) {
-                *v = m + sd * *v;
+        for (r, row) in input.chunks_exact_mut(width).enumerate() {
+            row[..state].copy_from_slice(&self.obs[r * obs_dim..r * obs_dim + state]);
+            let z = &self.z[r * latent_dim..(r + 1) * latent_dim];
+            for (((v, m), sd), &zj) in row[state..].iter_mut().zip(mu).zip(sigma).zip(z) {
+                *v = m + sd * zj;
             }
         }
         let (low, high) = (&snapshot[s.act_low.clone()], &snapshot[s.act_high.clone()]);
         let chunks = &mut self.chunks[..rows * self.layout.k * act_dim]; // [rows, k, act_dim]
-        match (&self.layout.decoder, &self.decoder_mlp) {
-            (DecoderLayout::Mlp { .. } | DecoderLayout::SeluMlp { .. }, Some(mlp)) => {
+        match &self.decoder_mlp {
+            Some(mlp) => {
                 let packed = Some(&self.packed[s.decoder.clone()]);
-                mlp_batched(mlp, &snapshot[s.decoder.clone()], packed, latent, rows, &mut self.hidden_a, &mut self.hidden_b, chunks);
+                mlp_batched(mlp, &snapshot[s.decoder.clone()], packed, input, rows, &mut self.hidden_a, &mut self.hidden_b, chunks);
                 squash_to_bounds(chunks, low, high);
             }
-            _ => {
+            None => {
                 // Identity (latent_dim = k · act_dim): each value one action, clamped into the box.
-                for (j, (o, &x)) in chunks.iter_mut().zip(latent.iter()).enumerate() {
+                for (j, (o, &x)) in chunks.iter_mut().zip(input.iter()).enumerate() {
                     *o = x.clamp(low[j % act_dim], high[j % act_dim]);
                 }
             }
@@ -610,14 +662,15 @@ impl BatchedPolicy {
 
 /// The widest hidden layer of the policy and the decoder (at least 1).
 fn max_hidden(layout: &SnapshotLayout) -> usize {
-    let decoder = layout.decoder.hidden().map_or(0, |h| h.iter().copied().max().unwrap_or(0));
-    layout.policy_hidden.iter().copied().max().unwrap_or(0).max(decoder).max(1)
+    let widest = |h: &[Hidden]| h.iter().map(|h| h.width).max().unwrap_or(0);
+    let decoder = layout.decoder.hidden().map_or(0, widest);
+    widest(&layout.policy.hidden).max(decoder).max(1)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use protocol::snapshot::{ForwardScratch, Snapshot, mlp_forward};
+    use protocol::snapshot::{DecoderInput, DecoderLayout, ForwardScratch, PolicyHead, PolicyLayout, Snapshot, mlp_forward};
     use rand::SeedableRng;
 
     fn layout(decoder: DecoderLayout, k: usize) -> SnapshotLayout {
@@ -626,7 +679,7 @@ mod tests {
             act_dim: 3,
             k,
             latent_dim: 3,
-            policy_hidden: vec![37, 16],
+            policy: PolicyLayout::deterministic(&[37, 16]),
             decoder,
         }
     }
@@ -642,11 +695,24 @@ mod tests {
         v
     }
 
-    /// The batched path equals `Snapshot`'s row-by-row forward bit for bit.
+    /// The batched path equals `Snapshot`'s row-by-row forward bit for bit, for every kind of
+    /// head, hidden layer and decoder input, the Gaussian head's draws included.
     #[test]
     fn batched_forward_equals_the_snapshot_forward() {
-        for (decoder, k) in [(DecoderLayout::Mlp { hidden: vec![12] }, 4), (DecoderLayout::SeluMlp { hidden: vec![12, 9] }, 4), (DecoderLayout::Identity, 1)] {
-            let l = layout(decoder, k);
+        let normed = vec![Hidden::new(12, Activation::Elu).normed(), Hidden::new(9, Activation::Tanh)];
+        let state_decoder = DecoderLayout::Mlp { input: DecoderInput::StateLatent, hidden: normed.clone() };
+        let gaussian = PolicyLayout { head: PolicyHead::SquashedGaussian, hidden: vec![Hidden::new(37, Activation::Relu).normed(), Hidden::new(16, Activation::Selu)] };
+        let cases = [
+            (layout(DecoderLayout::mlp(&[12], Activation::Relu), 4), false),
+            (layout(DecoderLayout::mlp(&[12, 9], Activation::Selu), 4), false),
+            (layout(DecoderLayout::Identity, 1), false),
+            (layout(DecoderLayout::Mlp { input: DecoderInput::Latent, hidden: normed }, 2), false),
+            (layout(state_decoder.clone(), 2), false),
+            (SnapshotLayout { policy: gaussian.clone(), ..layout(state_decoder, 2) }, true),
+            (SnapshotLayout { policy: gaussian, ..layout(DecoderLayout::Identity, 1) }, true),
+        ];
+        for (l, sampled) in cases {
+            let k = l.k;
             let data = values(&l, 3);
             let snap = Snapshot::new(&l, &data).unwrap();
             let rows = 7;
@@ -656,16 +722,31 @@ mod tests {
                 batched.obs_row_mut(r).copy_from_slice(&obs[r * 5..(r + 1) * 5]);
             }
             batched.policy(&data, 1, rows).unwrap();
-            batched.decode(&data, 1, rows).unwrap();
             let mut scratch = ForwardScratch::new(&l, 1);
             for r in 0..rows {
                 let mut z = vec![0.0; 3];
                 snap.policy(&obs[r * 5..(r + 1) * 5], 1, &mut scratch, &mut z).unwrap();
-                assert_eq!(batched.z_row(r), &z[..]);
+                assert_eq!(batched.z_row(r), &z[..], "the mode, {l:?}");
+            }
+            // A stochastic head's draws: the actor's from its RNG, the reference's of the same ε.
+            let mut eps = vec![vec![0.0f32; 3]; rows];
+            assert_eq!(batched.stochastic(), sampled);
+            for (r, e) in eps.iter_mut().enumerate() {
+                let mut rng = ChaCha8Rng::seed_from_u64(100 + r as u64);
+                batched.sample_row(&data, r, &mut rng);
+                let mut again = ChaCha8Rng::seed_from_u64(100 + r as u64);
+                e.iter_mut().for_each(|v| *v = standard_normal(&mut again) as f32);
+            }
+            batched.decode(&data, 1, rows).unwrap();
+            for r in 0..rows {
+                let mut z = vec![0.0; 3];
+                let noise = sampled.then_some(&eps[r][..]);
+                snap.policy_sample(&obs[r * 5..(r + 1) * 5], noise, 1, &mut scratch, &mut z).unwrap();
+                assert_eq!(batched.z_row(r), &z[..], "the draw, {l:?}");
                 snap.latent_from_z(&mut z);
                 let mut chunk = vec![0.0; k * 3];
-                snap.decode(&z, 1, &mut scratch, &mut chunk).unwrap();
-                assert_eq!(batched.chunk_row(r), &chunk[..]);
+                snap.decode(&obs[r * 5..(r + 1) * 5], &z, 1, &mut scratch, &mut chunk).unwrap();
+                assert_eq!(batched.chunk_row(r), &chunk[..], "{l:?}");
             }
         }
     }
@@ -675,31 +756,33 @@ mod tests {
     fn linear_blocks_equal_mlp_forward_bit_for_bit() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let shapes = [(vec![9, 48, 33, 5], 7), (vec![23, 256, 256, 7], 4), (vec![3, 16], 1), (vec![4, 17, 2], 6), (vec![6, 28, 24, 12], 3)];
-        for ((dims, rows), activation) in shapes.iter().cloned().flat_map(|s| [(s.clone(), Activation::Relu), (s, Activation::Selu)]) {
-            let mlp = MlpLayout { dims, activation };
+        let maps = [Hidden::new(0, Activation::Relu), Hidden::new(0, Activation::Selu), Hidden::new(0, Activation::Tanh).normed()];
+        for ((dims, rows), map) in shapes.iter().cloned().flat_map(|s| maps.map(|m| (s.clone(), m))) {
+            let hidden = dims[1..dims.len() - 1].iter().map(|&width| Hidden { width, ..map }).collect();
+            let mlp = MlpLayout::new(dims[0], hidden, dims[dims.len() - 1]);
             let params: Vec<f32> = (0..mlp.n_params()).map(|_| rng.random_range(-0.3..0.3)).collect();
             let input: Vec<f32> = (0..rows * mlp.input_dim()).map(|_| rng.random_range(-2.0..2.0)).collect();
             let mut expected = vec![0.0; rows * mlp.output_dim()];
             let mut scratch = ForwardScratch::for_mlp(&mlp, rows);
             mlp_forward(&mlp, &params, &input, rows, &mut scratch, &mut expected).unwrap();
-            let width = mlp.dims.iter().copied().max().unwrap();
+            let width = dims.iter().copied().max().unwrap();
             let (mut a, mut b) = (vec![0.0; rows * width], vec![0.0; rows * width]);
             let mut out = vec![0.0; rows * mlp.output_dim()];
             mlp_batched(&mlp, &params, None, &input, rows, &mut a, &mut b, &mut out);
-            assert_eq!(out, expected, "{:?} with {rows} rows", mlp.dims);
+            assert_eq!(out, expected, "{mlp:?} with {rows} rows");
             // With the weights packed into panels.
             let mut packed = vec![0.0; params.len()];
             let mut offset = 0;
-            for layer in mlp.dims.windows(2) {
-                let (d_in, d_out) = (layer[0], layer[1]);
+            for layer in 0..mlp.n_layers() {
+                let (d_in, d_out) = mlp.layer(layer);
                 pack_panels(&params[offset..offset + d_in * d_out], d_in, d_out, &mut packed[offset..offset + d_in * d_out]);
-                offset += d_in * d_out + d_out;
+                offset += mlp.layer_params(layer);
             }
             out.fill(0.0);
             mlp_batched(&mlp, &params, Some(&packed), &input, rows, &mut a, &mut b, &mut out);
-            assert_eq!(out, expected, "{:?} with {rows} rows, packed", mlp.dims);
+            assert_eq!(out, expected, "{mlp:?} with {rows} rows, packed");
             // The portable path too (the run-time choice above may have taken AVX2).
-            let (d_in, d_out) = (mlp.dims[0], mlp.dims[1]);
+            let (d_in, d_out) = mlp.layer(0);
             let mut y = vec![0.0; rows * d_out];
             linear_generic(&input, &params[..d_in * d_out], &params[d_in * d_out..d_in * d_out + d_out], rows, d_in, d_out, &mut y, true);
             let mut z = vec![0.0; rows * d_out];

@@ -62,7 +62,9 @@ use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use protocol::snapshot::{DecoderLayout, NoiseUnit, SnapshotError, SnapshotLayout};
+use protocol::snapshot::{
+    Activation, DecoderLayout, Hidden, NoiseUnit, PolicyLayout, SnapshotError, SnapshotLayout, parse_hidden_list,
+};
 use protocol::{
     ActorConfig, ActorEndpoint, ActorId, ChunkFlags, ChunkMeta, ChunkMut, Dims, EpisodeId,
     EpisodeReport, LayoutId, MessageKind, Phase, PolicyVersion, ProtocolError, RunId, Weights,
@@ -129,14 +131,13 @@ impl FromStr for DecoderKind {
     }
 }
 
-/// Parses hidden widths such as `256,256` (at least one, each ≥ 1).
-pub fn parse_widths(text: &str) -> Result<Vec<usize>, String> {
-    let widths: Result<Vec<usize>, _> = text.split(',').map(|w| w.trim().parse::<usize>()).collect();
-    match widths {
-        Ok(w) if !w.is_empty() && w.iter().all(|&x| (1..=1 << 16).contains(&x)) => Ok(w),
-        _ => Err(format!(
-            "expected comma-separated layer widths in 1..=65536 such as 256,256, found '{text}'"
-        )),
+/// Parses hidden layers such as `256,256`, `400:selu,300:selu` or `64:ln+relu` (at least one,
+/// each 1..=65536 wide; a bare width is ReLU, see [`protocol::snapshot::Hidden`]).
+pub fn parse_widths(text: &str) -> Result<Vec<Hidden>, String> {
+    match parse_hidden_list(text) {
+        Ok(h) if !h.is_empty() && h.iter().all(|h| (1..=1 << 16).contains(&h.width)) => Ok(h),
+        Ok(_) => Err(format!("expected comma-separated layer widths in 1..=65536 such as 256,256, found '{text}'")),
+        Err(e) => Err(format!("{e}; expected comma-separated layers such as 256,256 or 400:selu,300:selu, found '{text}'")),
     }
 }
 
@@ -157,9 +158,10 @@ pub struct ActorOptions {
     pub k: Option<usize>,
     /// `None`: `act_dim`.
     pub latent_dim: Option<usize>,
-    pub policy_hidden: Vec<usize>,
-    pub decoder: DecoderKind,
-    pub decoder_hidden: Vec<usize>,
+    /// The latent policy's head and hidden layers.
+    pub policy: PolicyLayout,
+    /// The decoder: identity, or an MLP with its input and hidden layers.
+    pub decoder: DecoderLayout,
     /// `σ_expl`, in units of `expl_noise_unit`.
     pub expl_noise: f32,
     /// What `σ_expl` is relative to: `b` (docs/acr.md) or one.
@@ -185,9 +187,8 @@ impl ActorOptions {
             seed,
             k: None,
             latent_dim: None,
-            policy_hidden: vec![256, 256],
-            decoder: DecoderKind::Mlp,
-            decoder_hidden: vec![256, 256],
+            policy: PolicyLayout::deterministic(&[256, 256]),
+            decoder: DecoderLayout::mlp(&[256, 256], Activation::Relu),
             expl_noise: 0.1,
             expl_noise_unit: NoiseUnit::B,
             random_scale_min: 1.0,
@@ -229,8 +230,8 @@ impl ActorPlan {
         if options.connect_timeout.is_zero() {
             return Err(invalid("--connect-timeout-s", "more than 0 seconds", "0".into()));
         }
-        let (k, latent_dim, decoder) = match options.decoder {
-            DecoderKind::Identity => {
+        let (k, latent_dim) = match options.decoder {
+            DecoderLayout::Identity => {
                 let k = options.k.unwrap_or(1);
                 let latent_dim = options.latent_dim.unwrap_or(k * spec.act_dim);
                 if latent_dim != k * spec.act_dim {
@@ -240,16 +241,11 @@ impl ActorPlan {
                         format!("--k {k} and --latent-dim {latent_dim}"),
                     ));
                 }
-                (k, latent_dim, DecoderLayout::Identity)
+                (k, latent_dim)
             }
-            DecoderKind::Mlp | DecoderKind::SeluMlp => (
+            DecoderLayout::Mlp { .. } => (
                 options.k.unwrap_or_else(|| default_k(&spec.name)),
                 options.latent_dim.unwrap_or(spec.act_dim),
-                if options.decoder == DecoderKind::SeluMlp {
-                    DecoderLayout::SeluMlp { hidden: options.decoder_hidden.clone() }
-                } else {
-                    DecoderLayout::Mlp { hidden: options.decoder_hidden.clone() }
-                },
             ),
         };
         if k == 0 || k > Dims::MAX_K as usize {
@@ -268,8 +264,8 @@ impl ActorPlan {
             act_dim: spec.act_dim,
             k,
             latent_dim,
-            policy_hidden: options.policy_hidden.clone(),
-            decoder,
+            policy: options.policy.clone(),
+            decoder: options.decoder.clone(),
         };
         layout.validate()?;
         let weights = WeightsSpec {
@@ -508,8 +504,14 @@ impl ActorCore {
                 self.policy.policy(snapshot, version.0, n)?;
                 let b = self.policy.b(snapshot);
                 let std = self.expl_noise * self.expl_noise_unit.scale(b);
+                let stochastic = self.policy.stochastic();
                 for (e, t) in self.train.iter_mut().enumerate() {
-                    explore(self.policy.z_row_mut(e), b, std, &mut t.rng);
+                    // A stochastic head explores by its own draw; a deterministic one with noise.
+                    if stochastic {
+                        self.policy.sample_row(snapshot, e, &mut t.rng);
+                    } else {
+                        explore(self.policy.z_row_mut(e), b, std, &mut t.rng);
+                    }
                 }
                 self.policy.decode(snapshot, version.0, n)?;
                 (ChunkFlags::NONE, version)

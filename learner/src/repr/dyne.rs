@@ -497,11 +497,11 @@ impl Representation for Dyne {
     }
 
     fn decoder_layout(&self) -> DecoderLayout {
-        DecoderLayout::mlp(self.decoder.as_ref().expect("decoder").hidden_dims(), Activation::Selu)
+        DecoderLayout::mlp(&self.decoder.as_ref().expect("decoder").hidden_dims(), Activation::Selu)
     }
 
     fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError> {
-        let expected = self.snapshot_layout(&layout.policy_hidden);
+        let expected = self.snapshot_layout(&layout.policy);
         if &expected != layout {
             return Err(ReprError::Shape { what: "snapshot layout", expected: format!("{expected:?}"), found: format!("{layout:?}") });
         }

@@ -41,7 +41,7 @@ pub fn mlp_layout<'a>(layers: impl IntoIterator<Item = &'a Linear>) -> MlpLayout
         }
         dims.push(d_out);
     }
-    MlpLayout::new(dims[0], &dims[1..dims.len() - 1], dims[dims.len() - 1])
+    MlpLayout::relu(dims[0], &dims[1..dims.len() - 1], dims[dims.len() - 1])
 }
 
 /// Every float parameter of `module` as a named tensor, `prefix.path.to.param` (burn's own

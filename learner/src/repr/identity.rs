@@ -146,7 +146,7 @@ impl Representation for Identity {
     }
 
     fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError> {
-        let expected = self.snapshot_layout(&layout.policy_hidden);
+        let expected = self.snapshot_layout(&layout.policy);
         if &expected != layout {
             return Err(ReprError::Shape {
                 what: "snapshot layout",

@@ -54,7 +54,7 @@ pub use config::{AcrConfig, EncoderKind, PairSource, RangeSource, RangeUpdate, S
 pub use identity::Identity;
 pub use range::LatentRange;
 
-use protocol::snapshot::{DecoderLayout, SnapshotError, SnapshotLayout};
+use protocol::snapshot::{DecoderLayout, PolicyLayout, SnapshotError, SnapshotLayout};
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
 
@@ -289,14 +289,15 @@ pub trait Representation {
     /// How an actor decodes with this representation.
     fn decoder_layout(&self) -> DecoderLayout;
 
-    /// The snapshot layout for a latent policy with hidden widths `policy_hidden`.
-    fn snapshot_layout(&self, policy_hidden: &[usize]) -> SnapshotLayout {
+    /// The snapshot layout for the latent policy `policy` (the RL algorithm's,
+    /// [`crate::algo::Algorithm::policy_layout`]) over this representation's decoder.
+    fn snapshot_layout(&self, policy: &PolicyLayout) -> SnapshotLayout {
         SnapshotLayout {
             obs_dim: self.env().obs_dim,
             act_dim: self.env().act_dim,
             k: self.k(),
             latent_dim: self.latent_dim(),
-            policy_hidden: policy_hidden.to_vec(),
+            policy: policy.clone(),
             decoder: self.decoder_layout(),
         }
     }

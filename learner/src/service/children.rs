@@ -171,9 +171,8 @@ pub fn actor_binary(config: &LearnerConfig) -> anyhow::Result<PathBuf> {
 
 /// The command line that starts actor `actor_idx` of this run (what a person would type to
 /// start it by hand, too: see [`hand_start_hint`]).
-pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> Vec<String> {
+pub fn actor_args(config: &LearnerConfig, actor_idx: u32) -> Vec<String> {
     if config.is_gym() {
-        // The Python actor takes the layout and acting settings from the run description.
         return vec![
             "-m".into(),
             "acr_actor".into(),
@@ -187,9 +186,9 @@ pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> 
             config.actors.connect_timeout_s.to_string(),
         ];
     }
-    let layout = trainer.layout();
-    let (expl_noise, expl_noise_unit) = config.acting_noise();
-    let mut args = vec![
+    // The layout and the acting settings come from the run description, as for a
+    // hand-started actor: nothing here names an algorithm or a representation.
+    vec![
         "--env".to_string(),
         config.run.env.clone(),
         "-n".into(),
@@ -200,33 +199,9 @@ pub fn actor_args(config: &LearnerConfig, trainer: &Trainer, actor_idx: u32) -> 
         actor_idx.to_string(),
         "--seed".into(),
         config.run.seed.to_string(),
-        "--k".into(),
-        layout.k.to_string(),
-        "--latent-dim".into(),
-        layout.latent_dim.to_string(),
-        "--policy-hidden".into(),
-        join(&layout.policy_hidden),
-        "--expl-noise".into(),
-        expl_noise.to_string(),
-        "--expl-noise-unit".into(),
-        expl_noise_unit.name().into(),
-        "--random-scale-min".into(),
-        config.schedule.random_scale_min.to_string(),
         "--connect-timeout-s".into(),
         config.actors.connect_timeout_s.to_string(),
-    ];
-    match &layout.decoder {
-        protocol::snapshot::DecoderLayout::Identity => {
-            args.extend(["--decoder".into(), "identity".into()]);
-        }
-        protocol::snapshot::DecoderLayout::Mlp { hidden } => {
-            args.extend(["--decoder".into(), "mlp".into(), "--decoder-hidden".into(), join(hidden)]);
-        }
-        protocol::snapshot::DecoderLayout::SeluMlp { hidden } => {
-            args.extend(["--decoder".into(), "selu_mlp".into(), "--decoder-hidden".into(), join(hidden)]);
-        }
-    }
-    args
+    ]
 }
 
 /// What to type to start an actor by hand: the task and the number of envs; it joins the run
@@ -243,7 +218,7 @@ pub fn hand_start_hint(config: &LearnerConfig) -> String {
 }
 
 /// What the learner tells hand-started actors (`protocol::describe`): the same layout and
-/// acting settings [`actor_args`] passes its own actors.
+/// acting settings its own actors ([`actor_args`]) take from it too.
 pub fn run_description(config: &LearnerConfig, trainer: &Trainer) -> protocol::describe::RunDescription {
     let (expl_noise, expl_noise_unit) = config.acting_noise();
     protocol::describe::RunDescription {
@@ -255,10 +230,6 @@ pub fn run_description(config: &LearnerConfig, trainer: &Trainer) -> protocol::d
         max_episode_steps: config.env_spec().map_or(0, |e| e.max_episode_steps),
         ..protocol::describe::RunDescription::new(&config.run.env, trainer.layout())
     }
-}
-
-fn join(widths: &[usize]) -> String {
-    widths.iter().map(|w| w.to_string()).collect::<Vec<_>>().join(",")
 }
 
 /// How many of an actor child's last stderr lines the learner keeps (blank lines left out).

@@ -163,7 +163,7 @@ pub fn run(config: LearnerConfig, run_dir: PathBuf, resume: bool, shutdown: Shut
         launches,
     };
     let actor_args: Vec<Vec<String>> =
-        (0..config.actors.processes).map(|i| actor_args(&config, &trainer, i)).collect();
+        (0..config.actors.processes).map(|i| actor_args(&config, i)).collect();
     let (done_tx, done_rx) = tokio::sync::oneshot::channel();
     let training = std::thread::Builder::new().name("train".into()).spawn(move || {
         let result = trainer.run(io, resumed);

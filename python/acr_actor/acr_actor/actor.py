@@ -193,15 +193,18 @@ class Core:
         else:
             z, noise = self.z, self.noise
             snap.policy_into(self.obs1, z)
-            std = np.float32(self.expl_noise * (float(snap.b) if self.noise_unit == "b" else 1.0))
             for e, rng in enumerate(self.rngs):
                 rng.standard_normal(dtype=np.float32, out=noise[e])
-            noise *= std
-            z += noise
-            np.maximum(z, snap.neg_b, out=z)
-            np.minimum(z, snap.b, out=z)
+            if self.layout.stochastic:
+                # A squashed Gaussian head explores by its own draw (no noise of the actor's).
+                snap.sample_into(z, noise)
+            else:
+                noise *= np.float32(self.expl_noise * (float(snap.b) if self.noise_unit == "b" else 1.0))
+                z += noise
+                np.maximum(z, snap.neg_b, out=z)
+                np.minimum(z, snap.b, out=z)
             zs = z
-            chunks = snap.decode1(self.z1)
+            chunks = snap.decode1(self.z1, self.obs)
             flags, version = 0, snap.version
         endpoint.begin_round()
         k = self.k
@@ -283,7 +286,7 @@ class Core:
                 self.eval_started[e] += 1
                 self.eval_episodes[e] = ep
         snap.policy_into(self.eval_obs1, self.eval_z1[:, : self.latent_dim])
-        chunks = snap.decode1(self.eval_z1)
+        chunks = snap.decode1(self.eval_z1, self.eval_obs)
         endpoint.begin_round()
         for e, env in enumerate(self.eval_envs):
             ep = self.eval_episodes[e]

@@ -795,13 +795,11 @@ impl Representation for Acr {
     }
 
     fn decoder_layout(&self) -> DecoderLayout {
-        DecoderLayout::Mlp {
-            hidden: self.decoder().hidden_dims(),
-        }
+        DecoderLayout::mlp(&self.decoder().hidden_dims(), protocol::snapshot::Activation::Relu)
     }
 
     fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError> {
-        let expected = self.snapshot_layout(&layout.policy_hidden);
+        let expected = self.snapshot_layout(&layout.policy);
         if &expected != layout {
             return Err(ReprError::Shape {
                 what: "snapshot layout",
