@@ -109,13 +109,14 @@ impl LayerNorm {
             let Some((dx, acc)) = dx.as_mut() else {
                 continue;
             };
+            let acc = *acc;
             let m1 = dot(dyr, g) * inv_d;
             let m2 = dot3(dyr, g, xh) * inv_d;
             let rs = rstd[r];
             let dxr = &mut dx[r * d..(r + 1) * d];
             for j in 0..d {
                 let v = rs * (dyr[j] * g[j] - m1 - xh[j] * m2);
-                dxr[j] = if *acc { dxr[j] + v } else { v };
+                dxr[j] = if acc { dxr[j] + v } else { v };
             }
         }
     }
