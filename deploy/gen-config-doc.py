@@ -14,6 +14,8 @@ SECTIONS = [
     ("schedule", "learner/src/config.rs", "ScheduleConfig"),
     ("acr", "learner/src/repr/config.rs", "AcrConfig"),
     ("dyne", "learner/src/repr/dyne.rs", "DyneConfig"),
+    ("policy", "learner/src/config.rs", "PolicyConfig"),
+    ("replay", "learner/src/replay.rs", "ReplayConfig"),
     ("td3", "learner/src/algo/td3/mod.rs", "Td3Config"),
     ("checkpoint", "learner/src/config.rs", "CheckpointConfig"),
     ("bridge", "learner/src/config.rs", "BridgeConfig"),
@@ -36,6 +38,14 @@ def fields(path, struct):
         elif not t.startswith("#["):
             doc = []
     return out
+
+
+def moved():
+    """The `(old, new, when)` rows of `config::MOVED`."""
+    text = (ROOT / "learner/src/config.rs").read_text()
+    start = text.index("pub const MOVED: &[(&str, &str, &str)] = &[")
+    body = text[start:text.index("];", start)]
+    return re.findall(r'\("([\w.]+)", "([\w.]+)", "([^"]+)"\)', body)
 
 
 def main():
@@ -81,12 +91,25 @@ def main():
         "",
         "**A schedule must fit its budget.** Stage 1's random steps (`schedule.random_chunks` × the",
         "chunk length) must leave stage 2 at least one TD3 batch of steps: `random_chunks · k +",
-        "td3.batch_size ≤ run.total_env_steps`. `--check` and every start refuse one that does not,",
+        "replay.batch_size ≤ run.total_env_steps`. `--check` and every start refuse one that does not,",
         "naming the fields and by how many steps they are over. **A run stops at its budget**: chunks",
         "are stored and trained on while the run's environment steps are below `run.total_env_steps`,",
         "the chunk that reaches it is kept whole, later ones are dropped (`chunks_past_budget` in",
         "`summary.json`), so a finished run has `T ≤ env_steps ≤ T + k − 1`. An evaluation that falls",
         "due waits until the updates the replay ratio owes for the steps up to it are done.",
+        "",
+        "## Fields that moved",
+        "",
+        "A config that sets a field by its old name, in the file or by `--set`, is refused with an",
+        "error that names the new place (`config::MOVED`); so is a run folder's `config.toml` (and a",
+        "checkpoint) written before the move: such a run is not resumed by a later build. `acr-grid`",
+        "reads committed cell folders written before with the fields under their new names.",
+        "",
+        "| old | new | since |",
+        "|---|---|---|",
+    ]
+    md += [f"| `{old}` | `{new}` | {when} |" for old, new, when in moved()]
+    md += [
         "",
         "## The fields",
         "",

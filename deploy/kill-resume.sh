@@ -58,8 +58,10 @@ model_hidden = 64
 decoder_hidden = 64
 update_interval = 500
 
-[td3]
+[policy]
 hidden = 64
+
+[replay]
 batch_size = 64
 buffer_size = 100000
 

@@ -7,7 +7,7 @@
 #   deploy/soak.sh OUT_DIR [DURATION_S [INTERVAL_S]]        # default 3600 s, every 60 s
 #
 # The run: deploy/configs/reacher-vertical.toml (ACR-TD3, 2 actors) with a replay buffer small
-# enough to fill within the first minutes (td3.buffer_size 50000, so memory must level off once
+# enough to fill within the first minutes (replay.buffer_size 50000, so memory must level off once
 # it is full), a short stage 1 (2500 random chunks, 1000 pre-training steps each) so that most
 # of the soak is stage 2, and no step limit (it is stopped by time). Environment: SOAK_CONFIG (another
 # config), SOAK_SET (more --set overrides, space-separated). Writes OUT_DIR/samples.jsonl (one
@@ -24,7 +24,7 @@ mkdir -p "$out"
 rm -rf "$out/run"
 # shellcheck disable=SC2086
 target/release/learner --config "$config" --run-dir "$out/run" --set run.name="\"$name\"" \
-  --set run.total_env_steps=1000000000 --set td3.buffer_size=50000 --set schedule.random_chunks=2500 \
+  --set run.total_env_steps=1000000000 --set replay.buffer_size=50000 --set schedule.random_chunks=2500 \
   --set acr.pretrain_encoder_steps=1000 --set acr.pretrain_decoder_steps=1000 --set acr.range_batch_size=2500 \
   ${SOAK_SET:-} 2> "$out/learner.log" &
 learner=$!

@@ -130,8 +130,8 @@ fn main() {
     });
 
     // The TD3 update at the same shapes.
-    let td3_cfg = Td3Config { batch_size: BATCH, ..Td3Config::default() };
-    let mut td3 = Td3State::new(td3_cfg, Td3Dims { obs_dim: OBS, latent_dim: LATENT, k: K }, 1.0, 0).unwrap();
+    let td3_cfg = Td3Config::default();
+    let mut td3 = Td3State::new(td3_cfg, learner::config::PolicyConfig::default().hidden, Td3Dims { obs_dim: OBS, latent_dim: LATENT, k: K }, 1.0, 0).unwrap();
     d.sample_transitions(BATCH, 0.99, &mut rng, &mut batch).unwrap();
     let td3_ms = ms(100, || {
         for _ in 0..100 {

@@ -246,16 +246,13 @@ fn time_update(
     buf: &ChunkReplay,
     rng: &mut ChaCha8Rng,
 ) -> (f64, f64) {
-    let config = Td3Config {
-        batch_size: n,
-        ..Td3Config::default()
-    };
+    let config = Td3Config::default();
     let dims = Td3Dims {
         obs_dim: OBS,
         latent_dim: LATENT,
         k: K,
     };
-    let mut state = Td3State::with_backend(config.clone(), dims, 1.0, 0, backend).unwrap();
+    let mut state = Td3State::with_backend(config.clone(), learner::config::PolicyConfig::default().hidden, dims, 1.0, 0, backend).unwrap();
     // A few distinct batches, sampled outside the timed region.
     let batches: Vec<TransitionBatch> = (0..8)
         .map(|_| {
@@ -291,10 +288,11 @@ fn time_update(
 /// seed on the same batches, alternating 20 updates a turn for 40 turns; the median on-CPU time
 /// per update of each (wall time where the kernel gives no thread time) and their ratio.
 fn seam_ratio(n: usize, buf: &ChunkReplay, rng: &mut ChaCha8Rng) -> (f64, f64, f64) {
-    let config = Td3Config { batch_size: n, ..Td3Config::default() };
+    let config = Td3Config::default();
+    let hidden = learner::config::PolicyConfig::default().hidden;
     let dims = Td3Dims { obs_dim: OBS, latent_dim: LATENT, k: K };
-    let mut direct = Td3State::new(config.clone(), dims, 1.0, 0).unwrap();
-    let mut seam = learner::algo::build(learner::algo::AlgorithmKind::Td3, &config, dims, 1.0, 0).unwrap();
+    let mut direct = Td3State::new(config.clone(), hidden, dims, 1.0, 0).unwrap();
+    let mut seam = learner::algo::build(learner::algo::AlgorithmKind::Td3, &config, hidden, dims, 1.0, 0).unwrap();
     let mut report = learner::algo::UpdateReport::default();
     let mut batches: Vec<TransitionBatch> = (0..8)
         .map(|_| {

@@ -61,8 +61,8 @@ fn main() {
     let batch = chunk_batch(cfg.batch_size, &mut rng);
 
     let td3_cfg = Td3Config::default();
-    let mut td3 = Td3State::new(td3_cfg.clone(), Td3Dims { obs_dim, latent_dim: latent, k }, 3.0, 2).expect("td3");
-    let n = td3_cfg.batch_size;
+    let mut td3 = Td3State::new(td3_cfg.clone(), learner::config::PolicyConfig::default().hidden, Td3Dims { obs_dim, latent_dim: latent, k }, 3.0, 2).expect("td3");
+    let n = learner::replay::ReplayConfig::default().batch_size;
     let transitions = TransitionBatch {
         n,
         k,

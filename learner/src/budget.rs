@@ -32,8 +32,8 @@
 //!
 //! # A schedule that fits its budget ([`check_fits`])
 //! Stage 1's random steps (`schedule.random_chunks` × the chunk length) must leave stage 2 at
-//! least one TD3 batch (`td3.batch_size`) of environment steps: `random_chunks · chunk length +
-//! td3.batch_size ≤ run.total_env_steps`. A schedule that does not is refused when a run starts
+//! least one TD3 batch (`replay.batch_size`) of environment steps: `random_chunks · chunk length +
+//! replay.batch_size ≤ run.total_env_steps`. A schedule that does not is refused when a run starts
 //! or is checked (`learner --check`), naming the fields and by how much it is over. Pre-training,
 //! the range batch and the evaluation period take no environment steps and have no such rule
 //! (an evaluation period longer than stage 2 leaves the final evaluation only).
@@ -112,7 +112,7 @@ pub fn derive(total_env_steps: u64, representation: RepresentationKind, k: usize
 
 /// What decides whether a schedule fits its budget ([`check_fits`]): the config's
 /// `run.total_env_steps`, `run.representation`, `acr.k`, `schedule.random_chunks`,
-/// `schedule.max_random_steps` and `td3.batch_size` (`LearnerConfig::budget_inputs`).
+/// `schedule.max_random_steps` and `replay.batch_size` (`LearnerConfig::budget_inputs`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Inputs {
     pub total_env_steps: u64,
@@ -149,7 +149,7 @@ pub fn check_fits(cfg: &Inputs) -> Result<(), String> {
     Err(format!(
         "the schedule does not fit run.total_env_steps = {total}: stage 1's random steps \
          (schedule.random_chunks = {} × {chunk} = {random}) and one TD3 batch of stage-2 steps \
-         (td3.batch_size = {batch}) need {needed} environment steps, {} more than run.total_env_steps; \
+         (replay.batch_size = {batch}) need {needed} environment steps, {} more than run.total_env_steps; \
          lower schedule.random_chunks (left unset, schedule.from_budget derives it from the budget: {derived}) \
          or raise run.total_env_steps",
         cfg.random_chunks,
@@ -257,7 +257,7 @@ mod tests {
         assert_eq!(check_fits(&inputs(900, Acr, Some(100))), Ok(()));
         let err = check_fits(&inputs(899, Acr, Some(100))).unwrap_err();
         assert!(err.contains("schedule.random_chunks = 100 × acr.k = 8 = 800"), "{err}");
-        assert!(err.contains("td3.batch_size = 100") && err.contains("need 900 environment steps, 1 more than run.total_env_steps"), "{err}");
+        assert!(err.contains("replay.batch_size = 100") && err.contains("need 900 environment steps, 1 more than run.total_env_steps"), "{err}");
         assert!(err.contains("run.total_env_steps = 899") && err.contains("derives it from the budget: 37"), "{err}");
         // Plain TD3's chunks are single steps.
         let err = check_fits(&inputs(3000, Identity, Some(2950))).unwrap_err();

@@ -1,5 +1,6 @@
 //! Range checks of configuration values: the leaf that [`config`](crate::config) and the
-//! algorithm modules' own config structs (`repr::AcrConfig`, `td3::Td3Config`) share.
+//! modules' own config structs (`repr::AcrConfig`, `td3::Td3Config`, `replay::ReplayConfig`)
+//! share.
 //!
 //! It imports nothing from the crate, so the dependency runs one way: `config` composes the
 //! sections that `repr` and `td3` define, and all three check their fields with this module.
@@ -7,7 +8,7 @@
 use std::fmt::Display;
 use std::ops::RangeInclusive;
 
-/// A config value outside its allowed range, named by its dotted path (`td3.batch_size`).
+/// A config value outside its allowed range, named by its dotted path (`replay.batch_size`).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("field `{field}`: expected {expected}, found {found}")]
 pub struct RangeError {

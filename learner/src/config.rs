@@ -6,9 +6,56 @@
 //! as its `Default`, and checks its ranges with [`check_range`] in a `validate` method.
 //! [`check_range`] and [`RangeError`] live in the leaf module [`checks`](crate::checks)
 //! (re-exported here), so `repr` and `td3` do not import this module while it imports their
-//! sections.
+//! sections. A field that moved to another section is refused by its old name with an error
+//! that names the new place ([`MOVED`]).
 
 pub use crate::checks::{RangeError, check_range};
+/// `[replay]` (defined beside the replay buffers, [`crate::replay::ReplayConfig`]).
+pub use crate::replay::ReplayConfig;
+
+/// The fields that moved to another section, `(old dotted key, new dotted key, when)`: a
+/// config that still sets an old one (in its file or by `--set`) is refused with an error
+/// naming the new place ([`moved_message`]), and [`rename_moved`] reads committed results
+/// written before.
+pub const MOVED: &[(&str, &str, &str)] = &[
+    // The knobs every algorithm shares left `[td3]`.
+    ("td3.hidden", "policy.hidden", "issue 34"),
+    ("td3.batch_size", "replay.batch_size", "issue 34"),
+    ("td3.buffer_size", "replay.buffer_size", "issue 34"),
+];
+
+/// Why a config that sets the field `old`, which moved to `new` (at `when`), is refused.
+pub fn moved_message(old: &str, new: &str, when: &str) -> String {
+    let (section, field) = new.split_once('.').unwrap_or(("", new));
+    format!(
+        "`{old}` moved to `{new}` ({when}): set `{field}` under `[{section}]` (or `--set {new}=…`); \
+         a config an earlier build wrote with it (a run folder's config.toml, a checkpoint's) is refused \
+         too, so its run cannot be resumed by this build"
+    )
+}
+
+/// Renames the [`MOVED`] fields of `table` (a config read from committed results, such as a
+/// grid cell folder's `config.toml` written before the move) to their new places, as
+/// `grid::cell::read_metrics` renames old metric names; a new key already set wins. Returns
+/// how many it moved.
+pub fn rename_moved(table: &mut toml::Table) -> usize {
+    let mut moved = 0;
+    for (old, new, _) in MOVED {
+        let (old_section, old_field) = old.split_once('.').expect("a dotted key");
+        let (new_section, new_field) = new.split_once('.').expect("a dotted key");
+        let Some(value) = table.get_mut(old_section).and_then(|t| t.as_table_mut()).and_then(|t| t.remove(old_field)) else {
+            continue;
+        };
+        let section = table
+            .entry(new_section.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        if let Some(section) = section.as_table_mut() {
+            section.entry(new_field.to_string()).or_insert(value);
+            moved += 1;
+        }
+    }
+    moved
+}
 
 /// The fields (dotted keys) a resumed run may change: `[actors]`, `[checkpoint]`,
 /// `run.total_env_steps` and `schedule.metrics_interval_s`; and the inputs of the budget's
@@ -108,6 +155,12 @@ pub struct LearnerConfig {
     /// `acr.k`.
     #[serde(default)]
     pub dyne: crate::repr::DyneConfig,
+    /// The policy's networks, whichever algorithm trains them.
+    #[serde(default)]
+    pub policy: PolicyConfig,
+    /// The policy buffer `D` and the update batches sampled from it.
+    #[serde(default)]
+    pub replay: ReplayConfig,
     /// TD3 in the latent space (or on raw actions with the identity representation).
     #[serde(default)]
     pub td3: crate::td3::Td3Config,
@@ -214,6 +267,30 @@ pub struct GymConfig {
 impl GymConfig {
     fn default_python() -> PathBuf {
         PathBuf::from("python3")
+    }
+}
+
+/// `[policy]`: the networks of the policy and of the algorithm's critics, whichever algorithm
+/// trains them. Until issue 34 this was `td3.hidden`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PolicyConfig {
+    /// Width of both hidden layers of the actor and of each critic (TD3: 256). One width for
+    /// both layers, not a list: TD3's fast kernel (`td3::fast`) and the actors' policy forward
+    /// are built for two hidden layers of one width. 1..=8192.
+    pub hidden: usize,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self { hidden: 256 }
+    }
+}
+
+impl PolicyConfig {
+    /// Checks every field's range; errors name the field as `policy.<field>`.
+    pub fn validate(&self) -> Result<(), RangeError> {
+        check_range("policy.hidden", self.hidden, 1..=8192)
     }
 }
 
@@ -342,7 +419,7 @@ pub struct ScheduleConfig {
     /// 10^4). Unset, with `schedule.from_budget`: `min(T / 3, schedule.max_random_steps)`
     /// environment steps as chunks of `acr.k` steps (1 for `identity`), at least 2. Stage 1's
     /// random steps (this × the chunk length) must leave stage 2 one TD3 batch of steps:
-    /// `random_chunks · k + td3.batch_size ≤ run.total_env_steps`, or the run is refused
+    /// `random_chunks · k + replay.batch_size ≤ run.total_env_steps`, or the run is refused
     /// naming the fields. 1..=10^7.
     pub random_chunks: u64,
     /// The most random steps the budget's derivation gives stage 1 (`schedule.from_budget`;
@@ -460,6 +537,13 @@ impl LearnerConfig {
         let blamed = |field: &str| {
             overrides.iter().rev().find(|arg| arg.split_once('=').is_some_and(|(key, _)| key.trim() == field))
         };
+        if let Some((old, new, when)) = MOVED.iter().find(|(old, ..)| is_set(&table, old)) {
+            let reason = moved_message(old, new, when);
+            return Err(match blamed(old) {
+                Some(arg) => ConfigError::Override { arg: arg.clone(), reason },
+                None => parse_error(reason),
+            });
+        }
         let merged = toml::to_string(&table).expect("a parsed TOML table serialises");
         let de = toml::Deserializer::parse(&merged)
             .map_err(|e| parse_error(e.message().to_string()))?;
@@ -499,7 +583,7 @@ impl LearnerConfig {
             k: self.acr.k,
             random_chunks: self.schedule.random_chunks,
             max_random_steps: self.schedule.max_random_steps,
-            batch_size: self.td3.batch_size,
+            batch_size: self.replay.batch_size,
         }
     }
 
@@ -555,13 +639,15 @@ impl LearnerConfig {
         check_range("checkpoint.keep", self.checkpoint.keep, 1..=1000)?;
         self.acr.validate()?;
         self.dyne.validate()?;
+        self.policy.validate()?;
+        self.replay.validate()?;
         self.td3.validate()?;
         self.bridge.validate()?;
         // Until `D` holds one batch no update can run, so the actors must be allowed that far.
-        if (s.max_lead_steps as usize) < self.td3.batch_size {
+        if (s.max_lead_steps as usize) < self.replay.batch_size {
             return Err(RangeError {
                 field: "schedule.max_lead_steps".into(),
-                expected: format!("at least td3.batch_size ({})", self.td3.batch_size),
+                expected: format!("at least replay.batch_size ({})", self.replay.batch_size),
                 found: s.max_lead_steps.to_string(),
             });
         }
@@ -671,7 +757,7 @@ fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError>
     let (key, raw) = arg.split_once('=').ok_or_else(|| bad("expected `section.field=value`"))?;
     let path: Vec<&str> = key.trim().split('.').collect();
     if path.iter().any(|p| p.is_empty()) {
-        return Err(bad("expected a dotted field name like `td3.batch_size`"));
+        return Err(bad("expected a dotted field name like `replay.batch_size`"));
     }
     let value = format!("v = {raw}")
         .parse::<toml::Table>()
@@ -806,14 +892,14 @@ mod tests {
 
     #[test]
     fn an_override_is_blamed_on_its_set_and_a_toml_error_keeps_its_caret() {
-        let err = parse(MINIMAL, &["td3.hiden=3"]).unwrap_err().to_string();
-        assert!(err.starts_with("override `td3.hiden=3`") && err.contains("unknown field `hiden`"), "{err}");
+        let err = parse(MINIMAL, &["policy.hiden=3"]).unwrap_err().to_string();
+        assert!(err.starts_with("override `policy.hiden=3`") && err.contains("unknown field `hiden`"), "{err}");
         assert!(!err.contains("test.toml"), "{err}");
-        let err = parse(MINIMAL, &["td3.batch_size=0"]).unwrap_err().to_string();
-        assert!(err.starts_with("override `td3.batch_size=0`") && err.contains("td3.batch_size"), "{err}");
+        let err = parse(MINIMAL, &["replay.batch_size=0"]).unwrap_err().to_string();
+        assert!(err.starts_with("override `replay.batch_size=0`") && err.contains("replay.batch_size"), "{err}");
         // A field the file got wrong stays the file's, whatever else was overridden.
-        let err = chain(parse("[run]\nenv = \"pusher\"\n[td3]\nbatch_size = 0\n", &["run.seed=4"]).unwrap_err());
-        assert!(err.contains("test.toml") && err.contains("td3.batch_size"), "{err}");
+        let err = chain(parse("[run]\nenv = \"pusher\"\n[replay]\nbatch_size = 0\n", &["run.seed=4"]).unwrap_err());
+        assert!(err.contains("test.toml") && err.contains("replay.batch_size"), "{err}");
         let err = parse("[run]\nenv = \"pusher\"\nseed = = 3\n", &[]).unwrap_err().to_string();
         assert!(err.contains("line 3") && err.contains("seed = = 3") && err.contains('^'), "{err}");
         assert!(err.lines().count() >= 4, "TOML's message keeps its lines: {err}");
@@ -893,7 +979,7 @@ mod tests {
         std::fs::write(&path, "[run]\nenv = \"thrower\"\ntotal_env_steps = 3000\n[acr]\nk = 8\n[schedule]\nrandom_chunks = 10000\n").unwrap();
         let err = chain(LearnerConfig::load(&path, &[]).unwrap_err());
         assert!(err.starts_with(&format!("config file {}: the schedule does not fit run.total_env_steps = 3000", path.display())), "{err}");
-        assert!(err.contains("schedule.random_chunks = 10000 × acr.k = 8 = 80000") && err.contains("td3.batch_size = 100"), "{err}");
+        assert!(err.contains("schedule.random_chunks = 10000 × acr.k = 8 = 80000") && err.contains("replay.batch_size = 100"), "{err}");
         assert!(err.contains("need 80100 environment steps, 77100 more than run.total_env_steps"), "{err}");
         assert!(err.contains("derives it from the budget: 125"), "{err}");
         // The same schedule is read (not refused) where a stored config is read back...
@@ -907,12 +993,17 @@ mod tests {
     /// A run folder's `config.toml` written by a build before `schedule.from_budget` existed
     /// (a grid cell of deploy/results): read as it was, every derived field as written, and a
     /// resume with it (its budget raised, or the switch given either way) matches the
-    /// checkpoint's copy of it.
+    /// checkpoint's copy of it. It predates issue 34 too, so it is read as committed results
+    /// are, its moved fields renamed ([`rename_moved`]); as it is, it is refused with the hint.
     #[test]
     fn a_config_written_before_the_budget_switch_reads_and_resumes_as_it_was() {
-        let text = include_str!("../../deploy/results/issue33/issue33-parity/cells/maze-medium/td3/seed-101/config.toml");
+        let committed = include_str!("../../deploy/results/issue33/issue33-parity/cells/maze-medium/td3/seed-101/config.toml");
+        let err = chain(parse(committed, &[]).unwrap_err());
+        assert!(err.contains("`td3.hidden` moved to `policy.hidden` (issue 34)"), "{err}");
+        let mut old: toml::Table = committed.parse().unwrap();
+        assert_eq!(rename_moved(&mut old), 3);
+        let text = &toml::to_string(&old).unwrap();
         assert!(!text.contains("from_budget") && !text.contains("max_random_steps"));
-        let old: toml::Table = text.parse().unwrap();
         let stored = parse(text, &[]).unwrap();
         let int = |section: &str, key: &str| old[section][key].as_integer().unwrap() as u64;
         assert_eq!(
@@ -944,7 +1035,59 @@ mod tests {
         let (field, ours, theirs) = config.resume_mismatch(&other).unwrap();
         assert_eq!(field, "run.env");
         assert!(ours.contains("pusher") && theirs.contains("thrower"), "{ours} {theirs}");
-        let narrower = parse(MINIMAL, &["td3.hidden=64"]).unwrap();
-        assert_eq!(config.resume_mismatch(&narrower).unwrap().0, "td3.hidden");
+        let narrower = parse(MINIMAL, &["policy.hidden=64"]).unwrap();
+        assert_eq!(config.resume_mismatch(&narrower).unwrap().0, "policy.hidden");
+    }
+
+    #[test]
+    fn the_moved_fields_are_refused_naming_their_new_place_in_a_file_and_an_override() {
+        for (old, new, _) in MOVED {
+            let (section, field) = old.split_once('.').unwrap();
+            let hint = format!("`{old}` moved to `{new}` (issue 34)");
+            // In the file: the file is blamed, with the hint.
+            let text = format!("{MINIMAL}[{section}]\n{field} = 64\n");
+            let err = chain(parse(&text, &["run.seed=4"]).unwrap_err());
+            assert!(err.starts_with("config file test.toml: ") && err.contains(&hint), "{err}");
+            assert!(err.contains(&format!("--set {new}=")), "{err}");
+            // By `--set`: the override is blamed, with the hint.
+            let arg = format!("{old}=64");
+            let err = chain(parse(MINIMAL, &[&arg]).unwrap_err());
+            assert!(err.starts_with(&format!("override `{arg}`: ")) && err.contains(&hint), "{err}");
+            assert!(!err.contains("test.toml"), "{err}");
+            // The new place reads.
+            let config = parse(MINIMAL, &[&format!("{new}=64")]).unwrap();
+            let value = match *new {
+                "policy.hidden" => config.policy.hidden,
+                "replay.batch_size" => config.replay.batch_size,
+                "replay.buffer_size" => config.replay.buffer_size,
+                other => panic!("a moved field without a check: {other}"),
+            };
+            assert_eq!(value, 64, "{new}");
+        }
+        // The new sections in a file, and out of range there, named by their new names.
+        let config = parse(&format!("{MINIMAL}[policy]\nhidden = 48\n[replay]\nbatch_size = 32\nbuffer_size = 5000\n"), &[]).unwrap();
+        assert_eq!((config.policy.hidden, config.replay.batch_size, config.replay.buffer_size), (48, 32, 5000));
+        assert_eq!(parse(&config.to_toml(), &[]).unwrap(), config);
+        for (set, field) in [("policy.hidden=0", "policy.hidden"), ("replay.batch_size=0", "replay.batch_size"), ("replay.buffer_size=0", "replay.buffer_size")] {
+            let err = chain(parse(MINIMAL, &[set]).unwrap_err());
+            assert!(err.contains(&format!("field `{field}`")) && err.contains("found 0"), "{err}");
+        }
+    }
+
+    #[test]
+    fn the_moved_fields_keep_their_defaults() {
+        let config = parse(MINIMAL, &[]).unwrap();
+        assert_eq!((config.policy.hidden, config.replay.batch_size, config.replay.buffer_size), (256, 100, 100_000));
+        assert_eq!(config.replay.buffer_chunks(4), 25_000);
+        // A config that writes the old defaults out under the old names, renamed, is the
+        // default config: nothing else changed.
+        let mut old: toml::Table = format!("{MINIMAL}[td3]\nhidden = 256\nbatch_size = 100\nbuffer_size = 100000\n").parse().unwrap();
+        assert_eq!(rename_moved(&mut old), 3);
+        assert!(old["td3"].as_table().unwrap().is_empty());
+        assert_eq!(parse(&toml::to_string(&old).unwrap(), &[]).unwrap(), config);
+        // A new key already set wins over the old one.
+        let mut both: toml::Table = "[td3]\nhidden = 32\n[policy]\nhidden = 64\n".parse().unwrap();
+        rename_moved(&mut both);
+        assert_eq!(both["policy"]["hidden"].as_integer(), Some(64));
     }
 }

@@ -45,7 +45,7 @@ struct Args {
     #[arg(long, value_name = "DIR")]
     resume: Option<PathBuf>,
 
-    /// Override one config field, e.g. `--set td3.batch_size=256` or
+    /// Override one config field, e.g. `--set replay.batch_size=256` or
     /// `--set run.env=thrower`. May be given many times; applied in order, after the file.
     #[arg(long = "set", value_name = "SECTION.FIELD=VALUE")]
     overrides: Vec<String>,

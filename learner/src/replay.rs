@@ -21,7 +21,7 @@
 //!
 //! # Deviations and decisions
 //! - Capacity is counted in chunks, not environment steps. The paper's `D` holds `10^5`
-//!   transitions; [`crate::td3::Td3Config::buffer_chunks`] converts that into
+//!   transitions; [`ReplayConfig::buffer_chunks`] converts that into
 //!   `ceil(10^5 / k)` chunk slots, which is the same number of env steps when chunks run
 //!   their full length.
 //! - A chunk cut short by the episode's end stores its real length `k_exec < k`; its raw chunk
@@ -53,7 +53,40 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::batch::{ChunkBatch, TransitionBatch};
+use crate::checks::{RangeError, check_range};
 use crate::frame::{FrameError, FrameReader, FrameWriter, Kind};
+
+/// `[replay]`: the policy buffer `D` and the batches every algorithm's update samples from it
+/// (the paper's sizes). Until issue 34 these were `td3.batch_size` and `td3.buffer_size`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReplayConfig {
+    /// Samples per update `N` (the paper: 100). 1..=2^20.
+    pub batch_size: usize,
+    /// Capacity of the policy buffer `D` in environment steps (the paper: 10^5). 1..=2^31.
+    pub buffer_size: usize,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self { batch_size: 100, buffer_size: 100_000 }
+    }
+}
+
+impl ReplayConfig {
+    /// Checks every field's range; errors name the field as `replay.<field>`.
+    pub fn validate(&self) -> Result<(), RangeError> {
+        check_range("replay.batch_size", self.batch_size, 1..=1 << 20)?;
+        check_range("replay.buffer_size", self.buffer_size, 1..=1 << 31)?;
+        Ok(())
+    }
+
+    /// Chunk slots of `D` for chunk length `k`: `ceil(buffer_size / k)`, the same number of
+    /// environment steps when chunks run their full length.
+    pub fn buffer_chunks(&self, k: usize) -> usize {
+        self.buffer_size.div_ceil(k.max(1))
+    }
+}
 
 /// The sizes every record of a buffer shares.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

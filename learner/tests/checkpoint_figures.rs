@@ -38,7 +38,7 @@ fn full_replay(seed: f32) -> ChunkReplay {
 #[test]
 #[ignore = "a figure, not a check: run with --ignored --nocapture"]
 fn a_paper_sized_checkpoint_is_written_and_read_in() {
-    let td3 = Td3State::new(Td3Config::default(), Td3Dims { obs_dim: 23, latent_dim: 7, k: 4 }, 1.0, 1).unwrap();
+    let td3 = Td3State::new(Td3Config::default(), 256, Td3Dims { obs_dim: 23, latent_dim: 7, k: 4 }, 1.0, 1).unwrap();
     let meta = CheckpointMeta {
         seq: 1,
         env: "pusher".into(),

@@ -17,7 +17,7 @@ use std::path::Path;
 
 fn config(representation: &str) -> LearnerConfig {
     let text = format!(
-        "[run]\nname = \"k1\"\nenv = \"reacher-vertical\"\nseed = 7\nrepresentation = \"{representation}\"\n[acr]\nk = 1\n[td3]\nhidden = 32\nbatch_size = 16\n"
+        "[run]\nname = \"k1\"\nenv = \"reacher-vertical\"\nseed = 7\nrepresentation = \"{representation}\"\n[acr]\nk = 1\n[policy]\nhidden = 32\n[replay]\nbatch_size = 16\n"
     );
     LearnerConfig::from_toml(&text, &[], Path::new("k1.toml")).expect("a valid config")
 }
@@ -78,11 +78,11 @@ fn chunks_of_one_action_train_exactly_as_plain_td3() {
         }
     }
 
-    let td3 = Td3Config { hidden: 32, batch_size: 16, ..Td3Config::default() };
+    let td3 = Td3Config::default();
     let td3_dims = Td3Dims { obs_dim, latent_dim: act_dim, k: 1 };
     let mut states = [
-        Td3State::new(td3.clone(), td3_dims, identity.range().b, 5).unwrap(),
-        Td3State::new(td3.clone(), td3_dims, chunks.range().b, 5).unwrap(),
+        Td3State::new(td3.clone(), 32, td3_dims, identity.range().b, 5).unwrap(),
+        Td3State::new(td3.clone(), 32, td3_dims, chunks.range().b, 5).unwrap(),
     ];
     let layout = identity.snapshot_layout(&[32, 32]);
     assert_eq!(layout, chunks.snapshot_layout(&[32, 32]));

@@ -2,7 +2,8 @@
 //! the exported policy, and a small learning problem.
 
 use learner::batch::TransitionBatch;
-use learner::replay::{ChunkRecord, ChunkReplay, ReplayDims};
+use learner::config::PolicyConfig;
+use learner::replay::{ChunkRecord, ChunkReplay, ReplayConfig, ReplayDims};
 use learner::td3::{FlatMlp, Refused, Td3Backend, Td3Config, Td3Dims, Td3State, update};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -15,12 +16,11 @@ const DIMS: Td3Dims = Td3Dims {
 
 const BACKENDS: [Td3Backend; 2] = [Td3Backend::Fast, Td3Backend::Burn];
 
+/// The hidden width of the small networks (`policy.hidden`).
+const HIDDEN: usize = 32;
+
 fn small_config() -> Td3Config {
-    Td3Config {
-        hidden: 32,
-        batch_size: 16,
-        ..Td3Config::default()
-    }
+    Td3Config::default()
 }
 
 /// Plain-Rust MLP forward over the flat convention (ReLU between layers, no output map).
@@ -58,7 +58,7 @@ fn q(flat: &FlatMlp, s: &[f32], z: &[f32], step: f32, k: usize) -> f32 {
 #[test]
 fn the_exported_policy_matches_the_training_forward_and_the_snapshot_forward() {
     for backend in BACKENDS {
-        let state = Td3State::with_backend(small_config(), DIMS, 1.7, 3, backend).unwrap();
+        let state = Td3State::with_backend(small_config(), HIDDEN, DIMS, 1.7, 3, backend).unwrap();
         let flat = state.policy_flat();
         assert_eq!(flat.dims, [3, 32, 32, 2]);
         assert_eq!(flat.params.len(), 3 * 32 + 32 + 32 * 32 + 32 + 32 * 2 + 2);
@@ -138,7 +138,7 @@ fn the_critic_target_matches_a_hand_computation_for_every_i() {
             ..small_config()
         };
         let b = 1.3;
-        let state = Td3State::with_backend(config.clone(), DIMS, b, 5, backend).unwrap();
+        let state = Td3State::with_backend(config.clone(), HIDDEN, DIMS, b, 5, backend).unwrap();
         let (batch, chunks) = three_chunk_batch(config.gamma, 400);
         let actor_t = state.policy_target_flat();
         let critics_t = [state.critic_target_flat(0), state.critic_target_flat(1)];
@@ -211,7 +211,7 @@ fn a_truncated_chunk_bootstraps_and_a_terminal_one_does_not() {
             s_t: vec![0.0; 3],
             slot: Vec::new(),
         };
-        let state = Td3State::with_backend(config.clone(), DIMS, b, 9, backend).unwrap();
+        let state = Td3State::with_backend(config.clone(), HIDDEN, DIMS, b, 9, backend).unwrap();
         let z_next = policy(&state.policy_target_flat(), &s_next, b);
         let q_min = q(&state.critic_target_flat(0), &s_next, &z_next, 0.0, 4).min(q(
             &state.critic_target_flat(1),
@@ -225,11 +225,11 @@ fn a_truncated_chunk_bootstraps_and_a_terminal_one_does_not() {
             "a bootstrap value that can be told from zero"
         );
 
-        let mut truncated = Td3State::with_backend(config.clone(), DIMS, b, 9, backend).unwrap();
+        let mut truncated = Td3State::with_backend(config.clone(), HIDDEN, DIMS, b, 9, backend).unwrap();
         let m = update(&mut truncated, &one(0.99f32.powi(2))).unwrap();
         assert!((m.target_mean - (1.0 + 0.99f32.powi(2) * q_min)).abs() < 1e-5);
 
-        let mut terminal = Td3State::with_backend(config.clone(), DIMS, b, 9, backend).unwrap();
+        let mut terminal = Td3State::with_backend(config.clone(), HIDDEN, DIMS, b, 9, backend).unwrap();
         let m = update(&mut terminal, &one(0.0)).unwrap();
         assert_eq!(m.target_mean, 1.0);
     }
@@ -242,7 +242,7 @@ fn the_actor_moves_only_every_second_update_and_tau_one_copies() {
             tau: 1.0,
             ..small_config()
         };
-        let mut state = Td3State::with_backend(config.clone(), DIMS, 1.0, 1, backend).unwrap();
+        let mut state = Td3State::with_backend(config.clone(), HIDDEN, DIMS, 1.0, 1, backend).unwrap();
         let (batch, _) = three_chunk_batch(config.gamma, 16);
         let actor0 = state.policy_flat();
         let critic0 = state.critic_flat(0);
@@ -296,7 +296,7 @@ fn soft_updates_mix_with_tau() {
             tau: 0.25,
             ..small_config()
         };
-        let mut state = Td3State::with_backend(config.clone(), DIMS, 1.0, 2, backend).unwrap();
+        let mut state = Td3State::with_backend(config.clone(), HIDDEN, DIMS, 1.0, 2, backend).unwrap();
         let (batch, _) = three_chunk_batch(config.gamma, 16);
         let before = state.critic_target_flat(1);
         update(&mut state, &batch).unwrap();
@@ -311,22 +311,25 @@ fn soft_updates_mix_with_tau() {
 
 #[test]
 fn bad_batches_and_configs_are_clear_errors() {
-    let mut state = Td3State::new(small_config(), DIMS, 1.0, 0).unwrap();
+    let mut state = Td3State::new(small_config(), HIDDEN, DIMS, 1.0, 0).unwrap();
     let (mut batch, _) = three_chunk_batch(0.99, 8);
     batch.discount.pop();
     let err = update(&mut state, &batch).unwrap_err();
     assert!(err.to_string().contains("`discount`"), "{err}");
 
-    let bad = Td3Config {
+    let bad = ReplayConfig {
         batch_size: 0,
-        ..Td3Config::default()
+        ..ReplayConfig::default()
     };
     let err = bad.validate().unwrap_err();
-    assert!(err.to_string().contains("td3.batch_size"), "{err}");
-    assert!(Td3State::new(Td3Config::default(), DIMS, f32::NAN, 0).is_err());
+    assert!(err.to_string().contains("replay.batch_size"), "{err}");
+    assert!(Td3State::new(Td3Config::default(), HIDDEN, DIMS, f32::NAN, 0).is_err());
+    let err = Td3State::new(Td3Config::default(), 0, DIMS, 1.0, 0).err().unwrap();
+    assert!(err.to_string().contains("policy.hidden"), "{err}");
 
     // The official TD3 values, and the config file's strictness.
     let d = Td3Config::default();
+    let (policy, replay) = (PolicyConfig::default(), ReplayConfig::default());
     assert_eq!(
         (d.actor_lr, d.critic_lr, d.gamma, d.tau),
         (3e-4, 3e-4, 0.99, 0.005)
@@ -336,7 +339,7 @@ fn bad_batches_and_configs_are_clear_errors() {
         (0.2, 0.5, 2)
     );
     assert_eq!(
-        (d.exploration_noise, d.hidden, d.batch_size, d.buffer_size),
+        (d.exploration_noise, policy.hidden, replay.batch_size, replay.buffer_size),
         (0.1, 256, 100, 100_000)
     );
     assert_eq!(d.adam_epsilon, 1e-8);
@@ -344,8 +347,8 @@ fn bad_batches_and_configs_are_clear_errors() {
     assert_eq!(parsed.tau, 0.01);
     assert_eq!(parsed.gamma, 0.99);
     assert!(toml::from_str::<Td3Config>("tua = 0.01").is_err());
-    assert_eq!(d.buffer_chunks(4), 25_000);
-    assert_eq!(d.buffer_chunks(8), 12_500);
+    assert_eq!(replay.buffer_chunks(4), 25_000);
+    assert_eq!(replay.buffer_chunks(8), 12_500);
 }
 
 /// A one-step bandit in the latent space: `s` is one of four fixed states, the reward is
@@ -359,9 +362,8 @@ fn td3_finds_the_known_optimal_action_on_a_tiny_problem() {
             latent_dim: 2,
             k: 1,
         };
+        let (hidden, n) = (64, 64);
         let config = Td3Config {
-            hidden: 64,
-            batch_size: 64,
             actor_lr: 1e-3,
             critic_lr: 1e-3,
             ..Td3Config::default()
@@ -369,9 +371,8 @@ fn td3_finds_the_known_optimal_action_on_a_tiny_problem() {
         let b = 1.0;
         let states: [[f32; 2]; 4] = [[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]];
         let optimal: [[f32; 2]; 4] = [[0.5, -0.3], [-0.6, 0.2], [0.1, 0.7], [-0.2, -0.5]];
-        let mut state = Td3State::with_backend(config.clone(), dims, b, 42, backend).unwrap();
+        let mut state = Td3State::with_backend(config.clone(), hidden, dims, b, 42, backend).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(42);
-        let n = config.batch_size;
         let mut batch = TransitionBatch {
             n,
             k: 1,
@@ -426,14 +427,14 @@ fn the_fast_backend_computes_what_the_burn_backend_computes() {
         latent_dim: 3,
         k: 4,
     };
+    let hidden = 48;
     let config = Td3Config {
-        hidden: 48,
         tau: 0.1,
         ..Td3Config::default()
     };
     let b = 1.4;
-    let mut fast = Td3State::with_backend(config.clone(), dims, b, 77, Td3Backend::Fast).unwrap();
-    let mut burn = Td3State::with_backend(config.clone(), dims, b, 77, Td3Backend::Burn).unwrap();
+    let mut fast = Td3State::with_backend(config.clone(), hidden, dims, b, 77, Td3Backend::Fast).unwrap();
+    let mut burn = Td3State::with_backend(config.clone(), hidden, dims, b, 77, Td3Backend::Burn).unwrap();
     assert_eq!(fast.policy_flat(), burn.policy_flat());
     assert_eq!(fast.critic_flat(1), burn.critic_flat(1));
 
@@ -548,7 +549,7 @@ fn exploration_noise_is_scaled_by_its_unit_and_clipped_to_the_box() {
     assert!(z.iter().any(|&v| v < b));
 
     // A new range moves the policy's box with it.
-    let mut state = Td3State::new(small_config(), DIMS, 1.0, 4).unwrap();
+    let mut state = Td3State::new(small_config(), HIDDEN, DIMS, 1.0, 4).unwrap();
     state.set_range(0.3).unwrap();
     assert_eq!(state.range(), 0.3);
     let out = state.policy(&[5.0, -5.0, 5.0, -3.0, 3.0, 9.0], 2);
@@ -559,7 +560,7 @@ fn exploration_noise_is_scaled_by_its_unit_and_clipped_to_the_box() {
 #[test]
 fn a_checkpointed_state_continues_exactly_where_it_stopped() {
     let config = small_config();
-    let mut state = Td3State::new(config.clone(), DIMS, 1.2, 21).unwrap();
+    let mut state = Td3State::new(config.clone(), HIDDEN, DIMS, 1.2, 21).unwrap();
     let (batch, _) = three_chunk_batch(config.gamma, 16);
     for _ in 0..3 {
         update(&mut state, &batch).unwrap();
@@ -569,6 +570,7 @@ fn a_checkpointed_state_continues_exactly_where_it_stopped() {
     assert_eq!(restored.n_updates(), 3);
     assert_eq!(restored.range(), 1.2);
     assert_eq!(restored.config(), state.config());
+    assert_eq!(restored.hidden(), HIDDEN);
     // The next updates (one with the actor, one without) are bit for bit the same: parameters,
     // Adam moments, counters and the noise RNG all came back.
     for _ in 0..2 {
@@ -596,7 +598,7 @@ fn a_checkpointed_state_continues_exactly_where_it_stopped() {
     old[8..12].copy_from_slice(&1u32.to_le_bytes());
     let err = Td3State::from_bytes(&old).err().unwrap();
     assert!(err.to_string().contains("format version 1 is no longer read; this build reads version 2"), "{err}");
-    let burn = Td3State::with_backend(config, DIMS, 1.0, 0, Td3Backend::Burn).unwrap();
+    let burn = Td3State::with_backend(config, HIDDEN, DIMS, 1.0, 0, Td3Backend::Burn).unwrap();
     assert!(burn.to_bytes().is_err());
 }
 
@@ -616,7 +618,7 @@ fn all_nets(state: &Td3State) -> Vec<FlatMlp> {
 fn a_non_finite_critic_loss_is_refused_and_changes_nothing() {
     for backend in BACKENDS {
         let config = small_config();
-        let mut state = Td3State::with_backend(config.clone(), DIMS, 1.0, 1, backend).unwrap();
+        let mut state = Td3State::with_backend(config.clone(), HIDDEN, DIMS, 1.0, 1, backend).unwrap();
         let (mut batch, _) = three_chunk_batch(config.gamma, 16);
         // One finite update first, so that Adam's moments are not zero.
         assert_eq!(update(&mut state, &batch).unwrap().refused, None);
@@ -646,7 +648,7 @@ fn a_nan_in_the_policy_or_a_critic_is_refused_at_the_next_step_and_named() {
     // A NaN in the policy (an output bias): the critic steps go on (they read only the target
     // policy), the actor step is refused (its gradient is NaN through tanh) and neither the
     // policy's target nor anything else takes the NaN.
-    let mut state = Td3State::new(config.clone(), DIMS, 1.0, 1).unwrap();
+    let mut state = Td3State::new(config.clone(), HIDDEN, DIMS, 1.0, 1).unwrap();
     state.poison(true).unwrap();
     assert_eq!(state.non_finite_part(), Some("the policy"));
     assert_eq!(update(&mut state, &batch).unwrap().refused, None);
@@ -658,7 +660,7 @@ fn a_nan_in_the_policy_or_a_critic_is_refused_at_the_next_step_and_named() {
     assert!(state.critic_flat(0).params.iter().all(|v| v.is_finite()));
 
     // A NaN in a critic: every update is refused whole.
-    let mut state = Td3State::new(config.clone(), DIMS, 1.0, 1).unwrap();
+    let mut state = Td3State::new(config.clone(), HIDDEN, DIMS, 1.0, 1).unwrap();
     state.poison(false).unwrap();
     assert_eq!(state.non_finite_part(), Some("a critic"));
     let before = all_nets(&state);
@@ -672,6 +674,6 @@ fn a_nan_in_the_policy_or_a_critic_is_refused_at_the_next_step_and_named() {
     assert!(state.critic_target_flat(1).params.iter().all(|v| v.is_finite()));
 
     // The reference backend cannot be poisoned (the fault is injected on the fast path only).
-    let mut burn = Td3State::with_backend(config, DIMS, 1.0, 1, Td3Backend::Burn).unwrap();
+    let mut burn = Td3State::with_backend(config, HIDDEN, DIMS, 1.0, 1, Td3Backend::Burn).unwrap();
     assert!(burn.poison(false).unwrap_err().to_string().contains("not supported"));
 }

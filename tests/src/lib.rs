@@ -69,7 +69,7 @@ pub fn stdout(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-/// The `[schedule]`, `[acr]` and `[td3]` sections of a tiny run that trains in seconds (200
+/// The `[schedule]`, `[acr]`, `[policy]` and `[replay]` sections of a tiny run that trains in seconds (200
 /// random chunks, 20 pre-training steps, 32-unit networks; no evaluation until the end), for
 /// tests that need a real run rather than a good policy. Append `[run]` and `[actors]`.
 pub const TINY_TRAINING: &str = r#"
@@ -91,8 +91,10 @@ model_hidden = 32
 decoder_hidden = 32
 update_interval = 200
 
-[td3]
+[policy]
 hidden = 32
+
+[replay]
 batch_size = 32
 buffer_size = 10000
 "#;

@@ -41,7 +41,7 @@ fn a_short_run_of_a_task_config_derives_its_schedule_and_stops_at_its_budget() {
         "acr.d_ff=64".into(),
         "acr.model_hidden=64".into(),
         "acr.decoder_hidden=64".into(),
-        "td3.hidden=64".into(),
+        "policy.hidden=64".into(),
         "schedule.eval_episodes=2".into(),
     ]
     .into();
@@ -113,7 +113,7 @@ fn a_schedule_that_cannot_fit_its_budget_is_refused_naming_the_fields() {
         for part in [
             "the schedule does not fit run.total_env_steps = 3000",
             "schedule.random_chunks = 10000 × acr.k = 8 = 80000",
-            "td3.batch_size = 100",
+            "replay.batch_size = 100",
             "need 80100 environment steps, 77100 more than run.total_env_steps",
             "derives it from the budget: 125",
         ] {

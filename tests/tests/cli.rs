@@ -127,11 +127,42 @@ fn learner_check_refuses_replay_buffers_beyond_memory() {
     let out = run_in(
         dir.path(),
         "learner",
-        &["--config", path.to_str().unwrap(), "--check", "--set", "td3.buffer_size=2147483648"],
+        &["--config", path.to_str().unwrap(), "--check", "--set", "replay.buffer_size=2147483648"],
     );
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     let err = stderr(&out);
-    assert!(err.contains("td3.buffer_size = 2147483648") && err.contains("available"), "{err}");
+    assert!(err.contains("replay.buffer_size = 2147483648") && err.contains("available"), "{err}");
+}
+
+/// Issue 34 moved `td3.hidden` to `[policy]`, `td3.batch_size` and `td3.buffer_size` to
+/// `[replay]`: the old names are refused naming the new place, in a file, by `--set`, and in a
+/// run folder's config.toml written before the move (a committed grid cell); the new ones read.
+#[test]
+fn the_moved_fields_are_refused_by_their_old_names_naming_the_new_place() {
+    let dir = Scratch::new("check-moved");
+    let only_error = |out: &std::process::Output| {
+        assert_eq!(out.status.code(), Some(2), "{}", stderr(out));
+        stderr(out)
+    };
+    let old = dir.write("old.toml", &format!("{GOOD}\n[td3]\nbatch_size = 100\n"));
+    let err = only_error(&run_in(dir.path(), "learner", &["--config", old.to_str().unwrap(), "--check"]));
+    assert!(err.contains("old.toml") && err.contains("`td3.batch_size` moved to `replay.batch_size` (issue 34)"), "{err}");
+    let good = dir.write("good.toml", GOOD);
+    let err = only_error(&run_in(dir.path(), "learner", &["--config", good.to_str().unwrap(), "--set", "td3.hidden=64", "--check"]));
+    assert!(err.contains("override `td3.hidden=64`") && err.contains("moved to `policy.hidden`") && !err.contains("good.toml"), "{err}");
+    let committed = acr_tests::repo_root().join("deploy/results/issue33/issue33-parity/cells/maze-medium/td3/seed-101/config.toml");
+    let err = only_error(&run_in(dir.path(), "learner", &["--config", committed.to_str().unwrap(), "--check"]));
+    assert!(err.contains("`td3.hidden` moved to `policy.hidden` (issue 34)"), "{err}");
+    // The new places read, and the resolved config writes them out.
+    let out = run_in(
+        dir.path(),
+        "learner",
+        &["--config", good.to_str().unwrap(), "--set", "policy.hidden=64", "--set", "replay.buffer_size=5000", "--check"],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let resolved = stdout(&out);
+    assert!(resolved.contains("[policy]\nhidden = 64\n"), "{resolved}");
+    assert!(resolved.contains("[replay]\nbatch_size = 100\nbuffer_size = 5000\n"), "{resolved}");
 }
 
 #[test]
@@ -366,8 +397,8 @@ fn learner_errors_name_their_cause_and_a_refused_resume_leaves_nothing() {
     let left: Vec<_> = std::fs::read_dir(dir.path().join("notarun")).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert!(left.is_empty(), "a refused --resume left {left:?} behind");
 
-    let err = only_error(&run_in(dir.path(), "learner", &["--config", config.to_str().unwrap(), "--set", "td3.hiden=3", "--check"]));
-    assert!(err.contains("override `td3.hiden=3`") && err.contains("hiden") && !err.contains("good.toml"), "{err}");
+    let err = only_error(&run_in(dir.path(), "learner", &["--config", config.to_str().unwrap(), "--set", "policy.hiden=3", "--check"]));
+    assert!(err.contains("override `policy.hiden=3`") && err.contains("hiden") && !err.contains("good.toml"), "{err}");
     let bad = dir.write("syntax.toml", &GOOD.replace("seed = 3", "seed = = 3"));
     let err = only_error(&run_in(dir.path(), "learner", &["--config", bad.to_str().unwrap(), "--check"]));
     assert!(err.contains("syntax.toml") && err.contains("line 5") && err.contains("seed = = 3"), "{err}");

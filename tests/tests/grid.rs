@@ -364,11 +364,11 @@ fn a_grid_killed_mid_way_runs_again_and_every_cell_finishes_exactly_once() {
     assert!(record["finished_from_checkpoint"].is_string(), "{record}");
 
     // The grid changed under finished cells: refused, naming the cell and the field.
-    scratch.write("grid.toml", &grid_text(grid, ", \"td3.hidden=48\""));
+    scratch.write("grid.toml", &grid_text(grid, ", \"policy.hidden=48\""));
     let out = acr_grid(dir, &["run", "grid.toml", "--runs-dir", "runs"]);
     let err = acr_tests::stderr(&out);
     assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(err.contains("cell reacher-vertical/td3/seed-0: `td3.hidden` is 48 in the grid but 32"), "{err}");
+    assert!(err.contains("cell reacher-vertical/td3/seed-0: `policy.hidden` is 48 in the grid but 32"), "{err}");
 
     // plot: the curves of one run.
     let out = acr_grid(dir, &["plot", &cells[victim].display().to_string(), "-o", "victim.png"]);
@@ -392,7 +392,7 @@ fn a_bad_override_is_refused_naming_the_cell_before_anything_runs() {
     let scratch = Scratch::new("grid-bad");
     let dir = scratch.path();
     scratch.write("task.toml", &task());
-    scratch.write("grid.toml", &grid_text("bad", ", \"td3.hiden=48\""));
+    scratch.write("grid.toml", &grid_text("bad", ", \"policy.hiden=48\""));
     let out = acr_grid(dir, &["run", "grid.toml", "--runs-dir", "runs"]);
     let err = acr_tests::stderr(&out);
     assert_eq!(out.status.code(), Some(2), "{err}");

@@ -29,8 +29,10 @@ eval_episodes = 1
 max_lead_steps = 200
 metrics_interval_s = 0.3
 
-[td3]
+[policy]
 hidden = 32
+
+[replay]
 batch_size = 32
 buffer_size = 10000
 "#;

@@ -45,8 +45,10 @@ update_interval = 100
 
 [dyne]
 
-[td3]
+[policy]
 hidden = 64
+
+[replay]
 batch_size = 32
 buffer_size = 10000
 "#

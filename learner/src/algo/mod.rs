@@ -143,15 +143,17 @@ pub trait Algorithm {
     fn extra_tensors(&self) -> (Vec<NamedTensor>, &'static str);
 }
 
-/// Builds the algorithm `kind` names, with networks for `dims`, the range `b` and `seed`.
+/// Builds the algorithm `kind` names, with networks for `dims` whose hidden layers are
+/// `hidden` wide (`policy.hidden`, every algorithm's), the range `b` and `seed`.
 pub fn build(
     kind: AlgorithmKind,
     td3: &td3::Td3Config,
+    hidden: usize,
     dims: PolicyDims,
     b: f32,
     seed: u64,
 ) -> Result<Box<dyn Algorithm + Send>, AlgoError> {
     Ok(match kind {
-        AlgorithmKind::Td3 => Box::new(td3::Td3State::new(td3.clone(), dims, b, seed)?),
+        AlgorithmKind::Td3 => Box::new(td3::Td3State::new(td3.clone(), hidden, dims, b, seed)?),
     })
 }

@@ -352,11 +352,18 @@ fn resolved(config: &toml::Table) -> toml::Value {
         .map_or_else(|| toml::Value::Table(config.clone()), toml::Value::Table)
 }
 
-/// The cell folder's `config.toml` (the config its learner resolved), if it has one.
+/// The cell folder's `config.toml` (the config its learner resolved), if it has one, with the
+/// fields that moved since it was written under their new names
+/// ([`crate::config::rename_moved`], as [`read_metrics`] renames old metrics), so that a folder
+/// an older build ran compares with the grid's config field by field.
 pub fn folder_config(dir: &Path) -> anyhow::Result<Option<toml::Table>> {
     let path = dir.join("config.toml");
     match std::fs::read_to_string(&path) {
-        Ok(text) => Ok(Some(text.parse().with_context(|| format!("{} is not TOML", path.display()))?)),
+        Ok(text) => {
+            let mut config: toml::Table = text.parse().with_context(|| format!("{} is not TOML", path.display()))?;
+            crate::config::rename_moved(&mut config);
+            Ok(Some(config))
+        }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
         Err(e) => Err(e).with_context(|| format!("cannot read {}", path.display())),
     }
@@ -458,6 +465,32 @@ mod tests {
         assert_eq!(config_mismatch(&planned, &in_folder), None);
     }
 
+    /// A folder run before issue 34 moved `td3.hidden`, `td3.batch_size` and `td3.buffer_size`
+    /// (every committed cell of deploy/results) compares under their new names.
+    #[test]
+    fn a_folder_run_before_the_shared_knobs_moved_compares_under_their_new_names() {
+        let d = Dir::new("folder-config-moved");
+        let text = "[run]\nenv = \"pusher\"\n[policy]\nhidden = 64\n";
+        let config = crate::config::LearnerConfig::from_toml(text, &[], Path::new("t.toml")).unwrap();
+        let planned: toml::Table = config.to_toml().parse().unwrap();
+        // What a build before the move wrote: the same values, under [td3].
+        let mut older = planned.clone();
+        let mut td3 = older.remove("td3").unwrap().as_table().unwrap().clone();
+        for section in ["policy", "replay"] {
+            td3.extend(older.remove(section).unwrap().as_table().unwrap().clone());
+        }
+        assert_eq!(td3["hidden"].as_integer(), Some(64));
+        older.insert("td3".into(), toml::Value::Table(td3));
+        std::fs::write(d.0.join("config.toml"), toml::to_string(&older).unwrap()).unwrap();
+        let in_folder = folder_config(&d.0).unwrap().unwrap();
+        assert_eq!(in_folder["policy"]["hidden"].as_integer(), Some(64));
+        assert_eq!(config_mismatch(&planned, &in_folder), None);
+        // A grid that changed one of them now is told so, under the new name.
+        let narrower = crate::config::LearnerConfig::from_toml(text, &["policy.hidden=32".into()], Path::new("t.toml")).unwrap();
+        let narrower: toml::Table = narrower.to_toml().parse().unwrap();
+        assert_eq!(config_mismatch(&narrower, &in_folder), Some(("policy.hidden".into(), "32".into(), "64".into())));
+    }
+
     #[test]
     fn states_follow_the_files_the_learner_writes() {
         let d = Dir::new("states");
@@ -512,11 +545,11 @@ mod tests {
 
     #[test]
     fn config_mismatches_ignore_what_a_resume_may_change() {
-        let a: toml::Table = "[run]\nname = \"a\"\nseed = 0\ntotal_env_steps = 10\n[actors]\nprocesses = 2\n[td3]\nhidden = 32\n".parse().unwrap();
-        let b: toml::Table = "[run]\nname = \"b\"\nseed = 0\ntotal_env_steps = 99\n[actors]\nprocesses = 1\n[td3]\nhidden = 32\n".parse().unwrap();
+        let a: toml::Table = "[run]\nname = \"a\"\nseed = 0\ntotal_env_steps = 10\n[actors]\nprocesses = 2\n[policy]\nhidden = 32\n".parse().unwrap();
+        let b: toml::Table = "[run]\nname = \"b\"\nseed = 0\ntotal_env_steps = 99\n[actors]\nprocesses = 1\n[policy]\nhidden = 32\n".parse().unwrap();
         assert_eq!(config_mismatch(&a, &b), None);
-        let c: toml::Table = "[run]\nname = \"a\"\nseed = 0\n[td3]\nhidden = 64\n".parse().unwrap();
-        assert_eq!(config_mismatch(&a, &c), Some(("td3.hidden".into(), "32".into(), "64".into())));
+        let c: toml::Table = "[run]\nname = \"a\"\nseed = 0\n[policy]\nhidden = 64\n".parse().unwrap();
+        assert_eq!(config_mismatch(&a, &c), Some(("policy.hidden".into(), "32".into(), "64".into())));
     }
 
     /// A folder run by an older build lacks fields added since (at their defaults) and spells

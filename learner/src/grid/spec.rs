@@ -274,7 +274,10 @@ fn check_overrides(overrides: &[String]) -> Result<(), (usize, String)> {
         };
         let key = key.trim();
         if key.split('.').count() < 2 || key.split('.').any(str::is_empty) {
-            return Err((i, format!("expected a dotted field name like `td3.batch_size` before `=`, found {key:?}")));
+            return Err((i, format!("expected a dotted field name like `replay.batch_size` before `=`, found {key:?}")));
+        }
+        if let Some((old, new, when)) = crate::config::MOVED.iter().find(|(old, ..)| *old == key) {
+            return Err((i, format!("{}, found {arg:?}", crate::config::moved_message(old, new, when))));
         }
         if let Some((_, why)) = GRID_OWNED_FIELDS.iter().find(|(f, _)| *f == key) {
             return Err((i, format!("`{key}` is set by the grid for every cell ({why}), found {arg:?}")));
@@ -321,7 +324,7 @@ mod tests {
     const GOOD: &str = r##"
 name = "g"
 seeds = [0, 1]
-overrides = ["td3.hidden=32"]
+overrides = ["policy.hidden=32"]
 [[tasks]]
 name = "reacher-vertical"
 budget = 3000
@@ -391,8 +394,9 @@ overrides = ['run.representation="identity"']
             ("seeds = [0, 1]", "seeds = []", "field `seeds`"),
             ("budget = 3000", "budget = 0", "field `tasks[0].budget`"),
             ("name = \"g\"", "name = \"a/b\"", "field `name`"),
-            ("overrides = [\"td3.hidden=32\"]", "overrides = [\"td3.hidden\"]", "field `overrides[0]`"),
-            ("overrides = [\"td3.hidden=32\"]", "overrides = [\"run.seed=3\"]", "set the seeds with `seeds`"),
+            ("overrides = [\"policy.hidden=32\"]", "overrides = [\"policy.hidden\"]", "field `overrides[0]`"),
+            ("overrides = [\"policy.hidden=32\"]", "overrides = [\"run.seed=3\"]", "set the seeds with `seeds`"),
+            ("overrides = [\"policy.hidden=32\"]", "overrides = [\"td3.hidden=32\"]", "`td3.hidden` moved to `policy.hidden` (issue 34)"),
             ("\"#1f77b4\"", "\"blue\"", "field `methods[1].color`"),
             ("name = \"td3\"", "name = \"acr-td3\"", "method `acr-td3` is listed twice"),
             ("name = \"reacher-vertical\"", "name = \"pusher\"", "field `tasks[0].name`: expected the task config"),

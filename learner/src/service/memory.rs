@@ -1,5 +1,5 @@
 //! The replay buffers' memory against the machine's, before anything is allocated: a
-//! `td3.buffer_size` far beyond memory is refused with the figures, not found out by the
+//! `replay.buffer_size` far beyond memory is refused with the figures, not found out by the
 //! allocator (or, with Linux's overcommit, by the OOM killer hours into the run).
 
 use anyhow::bail;
@@ -12,7 +12,7 @@ use crate::replay::ReplayDims;
 pub struct ReplayMemory {
     /// `D_r`: `schedule.random_chunks` chunks.
     pub d_r: u128,
-    /// `D`: `td3.buffer_size` environment steps, in chunks of `k`.
+    /// `D`: `replay.buffer_size` environment steps, in chunks of `k`.
     pub d: u128,
 }
 
@@ -20,7 +20,7 @@ impl ReplayMemory {
     pub fn of(cfg: &LearnerConfig, dims: ReplayDims) -> Self {
         Self {
             d_r: dims.bytes(cfg.schedule.random_chunks as usize),
-            d: dims.bytes(cfg.td3.buffer_chunks(dims.k)),
+            d: dims.bytes(cfg.replay.buffer_chunks(dims.k)),
         }
     }
 
@@ -45,10 +45,10 @@ impl ReplayMemory {
         let Some(available) = available else { return Ok(()) };
         if self.total() > available {
             bail!(
-                "the replay buffers need {} but this machine has {} available (MemAvailable): D (td3.buffer_size = {} steps) takes {}, D_r (schedule.random_chunks = {} chunks) {}; lower td3.buffer_size or schedule.random_chunks",
+                "the replay buffers need {} but this machine has {} available (MemAvailable): D (replay.buffer_size = {} steps) takes {}, D_r (schedule.random_chunks = {} chunks) {}; lower replay.buffer_size or schedule.random_chunks",
                 gib(self.total()),
                 gib(available),
-                cfg.td3.buffer_size,
+                cfg.replay.buffer_size,
                 gib(self.d),
                 cfg.schedule.random_chunks,
                 gib(self.d_r)
@@ -93,16 +93,16 @@ mod tests {
     #[test]
     fn buffers_beyond_memory_are_refused_with_the_fields_named() {
         let mut cfg = config();
-        cfg.td3.buffer_size = 100_000;
+        cfg.replay.buffer_size = 100_000;
         let mem = ReplayMemory::of(&cfg, dims());
         // 25000 chunks of (5·23 + 14 + 28 + 4 + 14) f32 + 21 bytes each.
         assert_eq!(mem.d, 25_000 * (4 * 175 + 21));
         assert!(mem.check_fits(&cfg, Some(mem.total())).is_ok());
         assert!(mem.check_fits(&cfg, None).is_ok());
-        cfg.td3.buffer_size = 1 << 50;
+        cfg.replay.buffer_size = 1 << 50;
         let huge = ReplayMemory::of(&cfg, dims());
         let err = huge.check_fits(&cfg, Some(16 << 30)).unwrap_err().to_string();
-        assert!(err.contains("td3.buffer_size = 1125899906842624"), "{err}");
+        assert!(err.contains("replay.buffer_size = 1125899906842624"), "{err}");
         assert!(err.contains("16.00 GiB available"), "{err}");
     }
 

@@ -110,7 +110,7 @@ pub fn snapshot_values(repr: &dyn Representation, algo: &dyn Algorithm, layout: 
 /// `k` over `env`, with the range `b` and the run seed's algorithm stream.
 pub(crate) fn build_algorithm(cfg: &LearnerConfig, env: &EnvSpec, latent_dim: usize, k: usize, b: f32) -> anyhow::Result<Box<dyn Algorithm + Send>> {
     let kind = cfg.run.algorithm;
-    algo::build(kind, &cfg.td3, PolicyDims { obs_dim: env.obs_dim, latent_dim, k }, b, derive_seed(cfg.run.seed, 2))
+    algo::build(kind, &cfg.td3, cfg.policy.hidden, PolicyDims { obs_dim: env.obs_dim, latent_dim, k }, b, derive_seed(cfg.run.seed, 2))
         .map_err(|e| anyhow::anyhow!("cannot build {}: {e}", kind.label()))
 }
 
@@ -152,9 +152,9 @@ impl Trainer {
         tracing::info!("{}", memory.describe(available));
         let d_r = ChunkReplay::new(replay_dims, cfg.schedule.random_chunks as usize)
             .context("cannot allocate the random buffer D_r")?;
-        let d = ChunkReplay::new(replay_dims, cfg.td3.buffer_chunks(k))
+        let d = ChunkReplay::new(replay_dims, cfg.replay.buffer_chunks(k))
             .context("cannot allocate the policy buffer D")?;
-        let layout = repr.snapshot_layout(&[cfg.td3.hidden, cfg.td3.hidden]);
+        let layout = repr.snapshot_layout(&[cfg.policy.hidden, cfg.policy.hidden]);
         let layout_id = LayoutId(layout.layout_id());
         Ok(Self {
             rng: ChaCha8Rng::seed_from_u64(derive_seed(seed, 3)),
@@ -819,7 +819,7 @@ impl Loop {
     /// One update of the algorithm if the replay ratio allows one; `true` if it ran.
     fn maybe_update_policy(&mut self) -> anyhow::Result<bool> {
         let allowed = (self.t.cfg.schedule.replay_ratio * self.stage2_env_steps as f64).floor() as u64;
-        let batch_size = self.t.cfg.td3.batch_size;
+        let batch_size = self.t.cfg.replay.batch_size;
         if self.updates >= allowed || self.t.d.n_transitions() < batch_size {
             return Ok(false);
         }

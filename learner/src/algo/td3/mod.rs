@@ -84,8 +84,10 @@ use crate::batch::TransitionBatch;
 use crate::checks::{RangeError, check_range};
 use crate::frame::{self, FrameError, FrameReader, Kind};
 
-/// TD3's hyperparameters; the defaults are the official implementation's (and the paper's
-/// batch and buffer sizes).
+/// TD3's hyperparameters; the defaults are the official implementation's. The knobs every
+/// algorithm shares are not here (issue 34): the networks' width is `policy.hidden` (passed to
+/// [`Td3State::new`]), the batch and buffer sizes are `[replay]`'s
+/// (`replay::ReplayConfig`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Td3Config {
@@ -123,12 +125,6 @@ pub struct Td3Config {
     /// sampled in-chunk state `s_{t+i}` itself, as DynE's official code does: its policy acts at
     /// chunk boundaries only but is trained at every state of its buffer).
     pub actor_states: ActorStates,
-    /// Width of both hidden layers of the actor and of each critic (TD3: 256).
-    pub hidden: usize,
-    /// Samples per update `N` (the paper: 100).
-    pub batch_size: usize,
-    /// Capacity of the policy buffer `D` in environment steps (the paper: 10^5).
-    pub buffer_size: usize,
 }
 
 /// The unit of TD3's noise scales ([`Td3Config::noise_unit`]); the actors share it.
@@ -185,9 +181,6 @@ impl Default for Td3Config {
             noise_unit: NoiseUnit::B,
             smoothing_unit: SmoothingUnit::Same,
             actor_states: ActorStates::ChunkStart,
-            hidden: 256,
-            batch_size: 100,
-            buffer_size: 100_000,
         }
     }
 }
@@ -204,16 +197,7 @@ impl Td3Config {
         check_range("td3.noise_clip", self.noise_clip, 0.0..=10.0)?;
         check_range("td3.policy_frequency", self.policy_frequency, 1..=1000)?;
         check_range("td3.exploration_noise", self.exploration_noise, 0.0..=10.0)?;
-        check_range("td3.hidden", self.hidden, 1..=8192)?;
-        check_range("td3.batch_size", self.batch_size, 1..=1 << 20)?;
-        check_range("td3.buffer_size", self.buffer_size, 1..=1 << 31)?;
         Ok(())
-    }
-
-    /// Chunk slots of `D` for chunk length `k`: `ceil(buffer_size / k)`, the same number of
-    /// environment steps when chunks run their full length.
-    pub fn buffer_chunks(&self, k: usize) -> usize {
-        self.buffer_size.div_ceil(k.max(1))
     }
 }
 
@@ -265,6 +249,7 @@ pub const STATE_KIND: Kind = Kind {
 struct StateHead {
     /// The config as JSON text, not bincode: bincode is positional, JSON lets a build that
     /// added a config field (with its default) still read the state (see [`crate::frame`]).
+    /// It holds the hidden width too, as `hidden` beside the `[td3]` fields ([`config_json`]).
     config: String,
     obs_dim: usize,
     latent_dim: usize,
@@ -446,6 +431,8 @@ impl Nets {
 /// All of TD3's training state.
 pub struct Td3State {
     config: Td3Config,
+    /// Width of both hidden layers of the actor and of each critic (`policy.hidden`).
+    hidden: usize,
     dims: Td3Dims,
     /// Half-width of the policy's box `[-b, b]^latent_dim` (the adaptive range).
     b: f32,
@@ -460,28 +447,31 @@ pub struct Td3State {
 }
 
 impl Td3State {
-    /// Fresh networks drawn from `seed`; `b` is the current range (1 for plain TD3). Runs on
-    /// the default (fast) backend.
-    pub fn new(config: Td3Config, dims: Td3Dims, b: f32, seed: u64) -> Result<Self, Td3Error> {
-        Self::with_backend(config, dims, b, seed, Td3Backend::default())
+    /// Fresh networks drawn from `seed`, both hidden layers of the actor and of each critic
+    /// `hidden` wide (`policy.hidden`: one width, which the fast backend's kernels are built
+    /// for); `b` is the current range (1 for plain TD3). Runs on the default (fast) backend.
+    pub fn new(config: Td3Config, hidden: usize, dims: Td3Dims, b: f32, seed: u64) -> Result<Self, Td3Error> {
+        Self::with_backend(config, hidden, dims, b, seed, Td3Backend::default())
     }
 
     /// As [`Td3State::new`], on the given backend; the same seed gives the same networks on
     /// both.
     pub fn with_backend(
         config: Td3Config,
+        hidden: usize,
         dims: Td3Dims,
         b: f32,
         seed: u64,
         backend: Td3Backend,
     ) -> Result<Self, Td3Error> {
         config.validate()?;
+        check_range("policy.hidden", hidden, 1..=8192)?;
         if dims.obs_dim == 0 || dims.latent_dim == 0 || dims.k == 0 {
             return Err(Td3Error::Dims(dims));
         }
         check_b(b)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let h = config.hidden;
+        let h = hidden;
         let actor = FlatMlp::init(&[dims.obs_dim, h, h, dims.latent_dim], &mut rng);
         let critic_dims = [dims.critic_in(), h, h, 1];
         let critics = [
@@ -500,6 +490,7 @@ impl Td3State {
         };
         Ok(Self {
             config,
+            hidden,
             dims,
             b,
             backend,
@@ -513,6 +504,11 @@ impl Td3State {
 
     pub fn config(&self) -> &Td3Config {
         &self.config
+    }
+
+    /// Width of the hidden layers (`policy.hidden`).
+    pub fn hidden(&self) -> usize {
+        self.hidden
     }
 
     pub fn dims(&self) -> Td3Dims {
@@ -628,7 +624,7 @@ impl Td3State {
         };
         let buffers = nets.buffers();
         let head = StateHead {
-            config: serde_json::to_string(&self.config).expect("a config always serialises"),
+            config: config_json(&self.config, self.hidden),
             obs_dim: self.dims.obs_dim,
             latent_dim: self.dims.latent_dim,
             k: self.dims.k,
@@ -655,13 +651,9 @@ impl Td3State {
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, Td3Error> {
         let mut r = FrameReader::open_slice(bytes, &STATE_KIND, "TD3 state")?;
         let head: StateHead = r.structured("head: config, dims, counters, RNG")?;
-        let config: Td3Config = serde_json::from_str(&head.config).map_err(|e| Td3Error::Checkpoint {
-            what: "config",
-            expected: "a TD3 config as JSON".into(),
-            found: e.to_string(),
-        })?;
+        let (config, hidden) = config_from_json(&head.config)?;
         let dims = Td3Dims { obs_dim: head.obs_dim, latent_dim: head.latent_dim, k: head.k };
-        let mut state = Self::with_backend(config, dims, head.b, 0, Td3Backend::Fast)?;
+        let mut state = Self::with_backend(config, hidden, dims, head.b, 0, Td3Backend::Fast)?;
         let Nets::Fast(nets) = &mut state.nets else {
             unreachable!("built on the fast backend")
         };
@@ -683,6 +675,28 @@ impl Td3State {
         state.rng.set_word_pos(head.rng_word_pos);
         Ok(state)
     }
+}
+
+/// The state's config as JSON: the `[td3]` fields and the hidden width as `hidden` (the field
+/// the TD3 config had until issue 34 moved it to `policy.hidden`, so a state written before
+/// reads the same).
+fn config_json(config: &Td3Config, hidden: usize) -> String {
+    let mut value = serde_json::to_value(config).expect("a config always serialises");
+    value.as_object_mut().expect("a config is a JSON object").insert("hidden".into(), hidden.into());
+    value.to_string()
+}
+
+/// The inverse of [`config_json`]. A state written before issue 34 also has `batch_size` and
+/// `buffer_size` there (now `[replay]`'s, which shape no part of the state): they are dropped.
+fn config_from_json(text: &str) -> Result<(Td3Config, usize), Td3Error> {
+    let bad = |found: String| Td3Error::Checkpoint { what: "config", expected: "a TD3 config as JSON, with `hidden`".into(), found };
+    let mut value: serde_json::Value = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
+    let fields = value.as_object_mut().ok_or_else(|| bad(format!("{text:.80}")))?;
+    let hidden = fields.remove("hidden").and_then(|h| h.as_u64()).ok_or_else(|| bad("no `hidden` width".into()))?;
+    fields.remove("batch_size");
+    fields.remove("buffer_size");
+    let config = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
+    Ok((config, hidden as usize))
 }
 
 fn check_b(b: f32) -> Result<(), Td3Error> {
@@ -797,4 +811,27 @@ fn check_batch(dims: Td3Dims, batch: &TransitionBatch) -> Result<(), Td3Error> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A TD3 state written before issue 34 holds `hidden`, `batch_size` and `buffer_size` in
+    /// its config: it reads, its width kept; today's states round-trip theirs.
+    #[test]
+    fn a_state_config_from_before_the_shared_knobs_moved_reads() {
+        let mut old = serde_json::to_value(Td3Config { tau: 0.01, ..Td3Config::default() }).unwrap();
+        let fields = old.as_object_mut().unwrap();
+        fields.insert("hidden".into(), 48.into());
+        fields.insert("batch_size".into(), 100.into());
+        fields.insert("buffer_size".into(), 100_000.into());
+        let (config, hidden) = config_from_json(&old.to_string()).unwrap();
+        assert_eq!((config.tau, hidden), (0.01, 48));
+        let again = config_json(&config, hidden);
+        assert!(!again.contains("batch_size") && !again.contains("buffer_size"), "{again}");
+        assert_eq!(config_from_json(&again).unwrap(), (config, 48));
+        let err = config_from_json(&serde_json::to_string(&Td3Config::default()).unwrap()).unwrap_err();
+        assert!(err.to_string().contains("no `hidden` width"), "{err}");
+    }
 }

@@ -105,6 +105,9 @@ impl Algorithm for Td3State {
             )
             .into());
         }
+        if state.hidden() != self.hidden() {
+            return Err(format!("the TD3 state's config differs from this run's: policy.hidden {} vs {}", state.hidden(), self.hidden()).into());
+        }
         if state.dims() != self.dims() {
             return Err(format!("the TD3 state's sizes differ from this run's: {:?} vs {:?}", state.dims(), self.dims()).into());
         }
