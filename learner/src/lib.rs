@@ -7,7 +7,8 @@
 //!
 //! # Layout
 //! - [`config`]: the TOML run configuration, validated field by field; it composes the
-//!   `[acr]` and `[td3]` sections that [`repr`] and [`td3`] define.
+//!   representations' sections (`[acr]`, `[dyne]`, defined in [`repr`]), the algorithms'
+//!   (`[td3]`, in [`algo`]) and the shared ones (`[policy]`, `[replay]`, `[schedule]`, …).
 //! - [`budget`]: the schedule a budget implies (stage 1, pre-training, the range batch, the
 //!   evaluation period) and the rule a schedule keeps to fit its budget; the one code that the
 //!   config (`schedule.from_budget`) and the grid (`schedule_from_budget`) derive with.

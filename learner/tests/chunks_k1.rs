@@ -84,8 +84,8 @@ fn chunks_of_one_action_train_exactly_as_plain_td3() {
         Td3State::new(td3.clone(), 32, td3_dims, identity.range().b, 5).unwrap(),
         Td3State::new(td3.clone(), 32, td3_dims, chunks.range().b, 5).unwrap(),
     ];
-    let layout = identity.snapshot_layout(&[32, 32]);
-    assert_eq!(layout, chunks.snapshot_layout(&[32, 32]));
+    let layout = identity.snapshot_layout(&protocol::snapshot::PolicyLayout::deterministic(&[32, 32]));
+    assert_eq!(layout, chunks.snapshot_layout(&protocol::snapshot::PolicyLayout::deterministic(&[32, 32])));
     let mut rngs = [ChaCha8Rng::seed_from_u64(9), ChaCha8Rng::seed_from_u64(9)];
     let mut batches = [TransitionBatch::default(), TransitionBatch::default()];
     for u in 0..60 {

@@ -66,10 +66,8 @@ fn the_exported_policy_matches_the_training_forward_and_the_snapshot_forward() {
         let burn = state.policy(&states, 2);
 
         // The actors' forward over the same flat weights (protocol::snapshot).
-        let layout = protocol::snapshot::MlpLayout {
-            dims: flat.dims.clone(),
-            activation: protocol::snapshot::Activation::Relu,
-        };
+        let d = &flat.dims;
+        let layout = protocol::snapshot::MlpLayout::relu(d[0], &d[1..d.len() - 1], d[d.len() - 1]);
         let mut scratch = protocol::snapshot::ForwardScratch::for_mlp(&layout, 2);
         let mut pre = [0.0f32; 4];
         protocol::snapshot::mlp_forward(&layout, &flat.params, &states, 2, &mut scratch, &mut pre)

@@ -17,6 +17,7 @@
 pub mod td3;
 
 use protocol::policy_file::NamedTensor;
+use protocol::snapshot::PolicyLayout;
 use serde::{Deserialize, Serialize};
 
 use crate::batch::TransitionBatch;
@@ -118,6 +119,14 @@ pub trait Algorithm {
     /// over `s_t`).
     fn update(&mut self, batch: &mut TransitionBatch, report: &mut UpdateReport) -> Result<(), AlgoError>;
 
+    /// The discount `γ` its targets use, which the replay's sampled `k`-step returns are
+    /// discounted with too (TD3: `td3.gamma`).
+    fn discount(&self) -> f32;
+
+    /// The latent policy's architecture in the snapshot: its head and hidden layers (TD3: a
+    /// deterministic `b·tanh` head over two ReLU layers of `policy.hidden`).
+    fn policy_layout(&self) -> PolicyLayout;
+
     /// Writes the policy's parameters into the snapshot's policy section (`out`, laid out as
     /// [`protocol::snapshot`] says for the layout's policy).
     fn export_policy(&self, out: &mut [f32]) -> Result<(), AlgoError>;
@@ -141,6 +150,12 @@ pub trait Algorithm {
     /// The networks beyond the policy (TD3: both critics), as named tensors for `learner
     /// export --critics`, and what their input is (`obs,z,i/k`).
     fn extra_tensors(&self) -> (Vec<NamedTensor>, &'static str);
+}
+
+/// Every algorithm's named scalars with their meanings, for the metrics table (`docs/metrics.md`)
+/// and its checks: the trainer and the metrics name no algorithm.
+pub fn scalars() -> impl Iterator<Item = &'static (&'static str, &'static str)> {
+    td3::seam::SCALARS.iter()
 }
 
 /// Builds the algorithm `kind` names, with networks for `dims` whose hidden layers are

@@ -79,7 +79,7 @@ pub fn policy_of(path: &Path, checkpoint: &Checkpoint, critics: bool) -> anyhow:
     let mut algo = build_algorithm(&cfg, &env, repr.latent_dim(), repr.k(), repr.range().b)?;
     algo.load_state(algo_bytes)
         .map_err(|e| anyhow::anyhow!("the checkpoint's {} state: {e}", cfg.run.algorithm.label()))?;
-    let layout = repr.snapshot_layout(&[cfg.policy.hidden, cfg.policy.hidden]);
+    let layout = repr.snapshot_layout(&algo.policy_layout());
     let values = snapshot_values(repr.as_ref(), algo.as_ref(), &layout)?;
 
     let mut meta = BTreeMap::new();

@@ -223,7 +223,7 @@ pub fn table_markdown() -> String {
     );
     let rows = FIELDS
         .iter()
-        .chain(crate::algo::td3::seam::SCALARS.iter())
+        .chain(crate::algo::scalars())
         .chain(crate::repr::ReprMetrics::SCALARS.iter());
     for (name, meaning) in rows {
         let tag = if *name == "stage" { "–".to_string() } else if *name == "env_steps" { "(the step)".to_string() } else { format!("`{}`", tensorboard_tag(name)) };
@@ -591,7 +591,7 @@ mod tests {
     /// A line with every optional value present and one scalar of each algorithm and
     /// representation.
     fn full_line() -> MetricsLine {
-        let named = crate::algo::td3::seam::SCALARS.iter().chain(crate::repr::ReprMetrics::SCALARS.iter());
+        let named = crate::algo::scalars().chain(crate::repr::ReprMetrics::SCALARS.iter());
         MetricsLine {
             policy_lag: Some(1.5),
             policy_lag_max: Some(3),
@@ -608,7 +608,7 @@ mod tests {
     fn the_table_names_every_field_of_the_line_and_nothing_else() {
         let v = serde_json::to_value(full_line()).unwrap();
         let written: std::collections::BTreeSet<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
-        let named = crate::algo::td3::seam::SCALARS.iter().chain(crate::repr::ReprMetrics::SCALARS.iter());
+        let named = crate::algo::scalars().chain(crate::repr::ReprMetrics::SCALARS.iter());
         let table: std::collections::BTreeSet<&str> = FIELDS.iter().chain(named).map(|(name, _)| *name).collect();
         assert_eq!(written, table, "metrics.jsonl's fields against FIELDS and the SCALARS");
         assert!(written.contains("SPS") && written.contains("losses/qf_loss") && !written.contains("env_steps_per_s"));

@@ -154,7 +154,7 @@ impl Trainer {
             .context("cannot allocate the random buffer D_r")?;
         let d = ChunkReplay::new(replay_dims, cfg.replay.buffer_chunks(k))
             .context("cannot allocate the policy buffer D")?;
-        let layout = repr.snapshot_layout(&[cfg.policy.hidden, cfg.policy.hidden]);
+        let layout = repr.snapshot_layout(&algo.policy_layout());
         let layout_id = LayoutId(layout.layout_id());
         Ok(Self {
             rng: ChaCha8Rng::seed_from_u64(derive_seed(seed, 3)),
@@ -824,7 +824,7 @@ impl Loop {
             return Ok(false);
         }
         let started = Instant::now();
-        self.t.d.sample_transitions(batch_size, self.t.cfg.td3.gamma, &mut self.t.rng, &mut self.transitions)?;
+        self.t.d.sample_transitions(batch_size, self.t.algo.discount(), &mut self.t.rng, &mut self.transitions)?;
         self.relabel()?;
         self.t
             .algo

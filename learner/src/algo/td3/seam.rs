@@ -64,6 +64,14 @@ impl Algorithm for Td3State {
         Ok(())
     }
 
+    fn discount(&self) -> f32 {
+        self.config.gamma
+    }
+
+    fn policy_layout(&self) -> protocol::snapshot::PolicyLayout {
+        protocol::snapshot::PolicyLayout::deterministic(&[self.hidden(), self.hidden()])
+    }
+
     fn export_policy(&self, out: &mut [f32]) -> Result<(), AlgoError> {
         let policy = self.policy_flat();
         if out.len() != policy.params.len() {
