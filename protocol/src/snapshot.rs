@@ -85,9 +85,11 @@ pub enum Activation {
     Tanh,
 }
 
-/// SeLU's `λ` (PyTorch's `torch.nn.SELU`, in `f32`).
+/// SeLU's `λ` (PyTorch's `torch.nn.SELU`, written in full, rounded to `f32`).
+#[allow(clippy::excessive_precision)]
 pub const SELU_SCALE: f32 = 1.050_700_987_355_480_5;
 /// SeLU's `α`.
+#[allow(clippy::excessive_precision)]
 pub const SELU_ALPHA: f32 = 1.673_263_242_354_377_2;
 /// Layer norm's `ε` (PyTorch's and burn's default), added to the biased variance.
 pub const LAYER_NORM_EPS: f32 = 1e-5;
