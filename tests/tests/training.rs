@@ -68,15 +68,20 @@ fn run_training(tag: &str, representation: &str) -> (Vec<Value>, Value, String) 
     run_training_with(tag, representation, &[])
 }
 
-/// [`run_training`] with settings added to the tiny config: `("section", "key = value")`.
+/// [`run_training`] with settings added to the tiny config: `("section", "key = value")`, the
+/// section appended when the tiny config has none.
 fn run_training_with(tag: &str, representation: &str, settings: &[(&str, &str)]) -> (Vec<Value>, Value, String) {
     let dir = Scratch::new(tag);
     let name = unique_name(tag);
     let mut text = tiny_config(&name, representation);
     for (section, line) in settings {
         let header = format!("[{section}]\n");
-        assert!(text.contains(&header), "the tiny config has no [{section}]");
-        text = text.replacen(&header, &format!("{header}{line}\n"), 1);
+        if text.contains(&header) {
+            text = text.replacen(&header, &format!("{header}{line}\n"), 1);
+        } else {
+            // A section the tiny config leaves at its defaults (`[td3]` since issue 34).
+            text.push_str(&format!("\n{header}{line}\n"));
+        }
     }
     let config = dir.write("run.toml", &text);
     let run_dir = dir.path().join("run");
