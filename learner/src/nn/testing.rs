@@ -42,5 +42,5 @@ pub fn tensor2(data: &[f32], rows: usize, cols: usize, device: &Device) -> Tenso
 
 /// A tensor's values, row-major.
 pub fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().to_vec::<f32>().expect("f32 values")
+    t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 values")
 }
