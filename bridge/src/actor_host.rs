@@ -230,9 +230,18 @@ fn wait_for_description(opts: &ActorHostOptions, link: &Link, stop: &AtomicBool)
         let left = deadline.saturating_duration_since(Instant::now());
         anyhow::ensure!(
             !left.is_zero(),
-            "no learner's host of run `{run}` answered within {:.0} s (endpoints {:?})",
+            "no learner's host of run `{run}` answered within {:.0} s (endpoints {:?}){}",
             opts.learner_timeout.as_secs_f64(),
-            opts.net.connect
+            opts.net.connect,
+            if opts.net.uses_tls() {
+                // The learner's host ends a refused handshake inside the transport: from here a
+                // certificate of another CA looks like no answer.
+                "; over tls/ the learner's host also refuses a host whose certificate is not signed by the \
+                 run's CA: check that this host's certificate and --tls-root-ca are the ones `bridge certs` \
+                 made for this run"
+            } else {
+                ""
+            }
         );
         if let Ok(Inbound::Down(bytes)) = link.rx.recv_timeout(left.min(Duration::from_millis(100))) {
             for frame in Reader::new(run_tag, &bytes).flatten() {

@@ -84,6 +84,10 @@ pub struct LearnerHostStats {
     pub chunks_lost_with_host: u64,
     /// Remote actors refused because their id was live here already.
     pub remote_ids_refused: u64,
+    /// Mutual TLS: connections refused in the handshake (a host whose certificate is not
+    /// signed by the run's CA, or that has none; each logged as a warning, "refused a TLS
+    /// connection from …"). Zenoh retries such a host's connection, so one host counts many.
+    pub tls_handshakes_refused: u64,
     /// The newest policy version seen in each remote actor's chunks (did new weights reach it).
     pub remote_policy_versions: BTreeMap<u32, u64>,
     pub hosts: Vec<String>,
@@ -344,10 +348,12 @@ pub fn run(opts: &LearnerHostOptions, stop: &AtomicBool) -> anyhow::Result<Learn
         if last_stats_write.elapsed() >= Duration::from_secs(1) {
             last_stats_write = Instant::now();
             stats.hosts = hosts.keys().cloned().collect();
+            stats.tls_handshakes_refused = zenoh_link_tls::refused_handshakes();
             crate::write_stats(opts.stats_file.as_deref(), &stats);
         }
     };
     stats.hosts = hosts.keys().cloned().collect();
+    stats.tls_handshakes_refused = zenoh_link_tls::refused_handshakes();
     crate::write_stats(opts.stats_file.as_deref(), &stats);
     drop(proxies);
     let _ = session.close().wait();
