@@ -461,9 +461,9 @@ pub struct BatchedPolicy {
     max_rows: usize,
     /// States `s_t`, written by the caller. // [max_rows, obs_dim]
     obs: Vec<f32>,
-    /// The policy MLP's outputs before the head's map: for a squashed Gaussian head the mean
-    /// and the raw log-std of each row, which [`BatchedPolicy::sample_row`] draws from.
-    /// // [max_rows, head outputs]
+    /// A squashed Gaussian head's outputs: the mean and the raw log-std of each row, which
+    /// [`BatchedPolicy::sample_row`] draws from (empty for a deterministic head).
+    /// // [max_rows, 2 · latent_dim]
     head: Vec<f32>,
     /// Latent actions `z`. // [max_rows, latent_dim]
     z: Vec<f32>,
@@ -481,7 +481,7 @@ impl BatchedPolicy {
         let policy_mlp = layout.policy_mlp();
         Ok(Self {
             sections: layout.sections(),
-            head: vec![0.0; max_rows * policy_mlp.output_dim()],
+            head: vec![0.0; if layout.policy.head.is_stochastic() { max_rows * policy_mlp.output_dim() } else { 0 }],
             policy_mlp,
             decoder_mlp: layout.decoder_mlp(),
             packed: vec![0.0; layout.sections().decoder.end],
@@ -583,7 +583,10 @@ impl BatchedPolicy {
         self.prepare(snapshot, version);
         let (obs_dim, latent_dim) = (self.layout.obs_dim, self.layout.latent_dim);
         let outputs = self.policy_mlp.output_dim();
-        let head = &mut self.head[..rows * outputs]; // [rows, outputs]
+        let stochastic = self.stochastic();
+        // A deterministic head's outputs are `z` itself (its map runs in place); a Gaussian
+        // head's go to `head`, kept for the draws, and `z` is the mean's map.
+        let out = if stochastic { &mut self.head[..rows * outputs] } else { &mut self.z[..rows * latent_dim] };
         let policy = self.sections.policy.clone();
         mlp_batched(
             &self.policy_mlp,
@@ -593,14 +596,19 @@ impl BatchedPolicy {
             rows,
             &mut self.hidden_a,
             &mut self.hidden_b,
-            head,
+            out,
         );
         let b = snapshot[self.sections.b];
         let z = &mut self.z[..rows * latent_dim];
-        for (z_row, head_row) in z.chunks_exact_mut(latent_dim).zip(head.chunks_exact(outputs)) {
-            // The deterministic head's outputs, or the Gaussian's mean (its first half).
-            for (v, &y) in z_row.iter_mut().zip(head_row) {
-                *v = b * y.tanh();
+        if stochastic {
+            for (z_row, head_row) in z.chunks_exact_mut(latent_dim).zip(self.head.chunks_exact(outputs)) {
+                for (v, &mean) in z_row.iter_mut().zip(head_row) {
+                    *v = b * mean.tanh();
+                }
+            }
+        } else {
+            for v in z.iter_mut() {
+                *v = b * v.tanh();
             }
         }
         Ok(())

@@ -169,11 +169,11 @@ pub fn selu_bwd(g: &mut [f32], y: &[f32]) {
     }
 }
 
-/// `x = elu(x)` with `α = 1`: `x` for `x > 0`, `eˣ − 1` otherwise.
+/// `x = elu(x)` with `α = 1`: `x` for `x > 0`, `eˣ − 1` otherwise ([`protocol::snapshot::elu`]).
 #[inline(always)]
 pub fn elu(x: &mut [f32]) {
     for v in x {
-        *v = if *v > 0.0 { *v } else { v.exp_m1() };
+        *v = protocol::snapshot::elu(*v);
     }
 }
 
