@@ -519,10 +519,10 @@ fn a_host_with_a_foreign_certificate_is_refused() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("no learner's host of run") && err.contains("not signed by the run's CA"), "{err}");
-    let a = read_stats(&hosts.stats("a.json")).unwrap();
+    // The learner's host refused it in the handshake, counted it (its counters are written
+    // every second: waited for) and said so in its log.
+    let a = wait_for(&hosts, "a.json", "the refused handshake counted", |v| n(v, "tls_handshakes_refused") >= 1);
     assert_eq!(n(&a, "hosts_joined"), 0, "{}", hosts.logs());
-    // The learner's host refused it in the handshake, counted it, and said so in its log.
-    assert!(n(&a, "tls_handshakes_refused") >= 1, "{a}\n{}", hosts.logs());
     assert!(hosts.logs().contains("refused a TLS connection from"), "{}", hosts.logs());
     // The run's own certificate is let in.
     let mut bridge_b = hosts.actor_bridge("bridge-b.log");
