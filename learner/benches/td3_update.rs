@@ -292,7 +292,7 @@ fn seam_ratio(n: usize, buf: &ChunkReplay, rng: &mut ChaCha8Rng) -> (f64, f64, f
     let hidden = learner::config::PolicyConfig::default().hidden;
     let dims = Td3Dims { obs_dim: OBS, latent_dim: LATENT, k: K };
     let mut direct = Td3State::new(config.clone(), hidden, dims, 1.0, 0).unwrap();
-    let mut seam = learner::algo::build(learner::algo::AlgorithmKind::Td3, &config, hidden, dims, 1.0, 0).unwrap();
+    let mut seam = learner::algo::build(&config, hidden, dims, 1.0, 0).unwrap();
     let mut report = learner::algo::UpdateReport::default();
     let mut batches: Vec<TransitionBatch> = (0..8)
         .map(|_| {

@@ -497,12 +497,17 @@ pub enum RandomInPolicyBuffer {
 }
 
 impl LearnerConfig {
+    /// The config section of the run's algorithm (`run.algorithm`): one arm per algorithm.
+    pub fn algorithm_section(&self) -> &dyn crate::algo::Section {
+        match self.run.algorithm {
+            AlgorithmKind::Td3 => &self.td3,
+        }
+    }
+
     /// The Gaussian exploration noise the actors add at acting time, and its unit, as the
     /// run's algorithm sets it (TD3: `td3.exploration_noise` in `td3.noise_unit`).
     pub fn acting_noise(&self) -> (f32, crate::td3::NoiseUnit) {
-        match self.run.algorithm {
-            AlgorithmKind::Td3 => (self.td3.exploration_noise, self.td3.noise_unit),
-        }
+        self.algorithm_section().acting_noise()
     }
 
     /// Reads `path`, applies `--set section.field=value` overrides, derives what the budget

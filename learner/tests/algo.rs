@@ -2,7 +2,7 @@
 //! as named scalars and applied/refused parts; its state goes through bytes and a mismatched
 //! one is refused without a change.
 
-use learner::algo::{self, AlgorithmKind, PolicyDims, Refusal, UpdateReport};
+use learner::algo::{self, PolicyDims, Refusal, UpdateReport};
 use learner::batch::TransitionBatch;
 use learner::td3::{Td3Config, Td3State, update};
 use rand::{Rng, SeedableRng};
@@ -44,7 +44,7 @@ fn scalar(report: &UpdateReport, key: &str) -> Option<f32> {
 #[test]
 fn td3_through_the_seam_is_td3s_own_update_with_its_values_named() {
     let mut direct = Td3State::new(config(), HIDDEN, DIMS, 1.5, 9).unwrap();
-    let mut seam = algo::build(AlgorithmKind::Td3, &config(), HIDDEN, DIMS, 1.5, 9).unwrap();
+    let mut seam = algo::build(&config(), HIDDEN, DIMS, 1.5, 9).unwrap();
     assert_eq!(seam.name(), "td3");
     let mut report = UpdateReport::default();
     for u in 1..=4u64 {
@@ -72,7 +72,7 @@ fn td3_through_the_seam_is_td3s_own_update_with_its_values_named() {
 #[test]
 fn every_step_actor_states_take_the_sampled_step_s_state() {
     let every = Td3Config { actor_states: learner::td3::ActorStates::EveryStep, ..config() };
-    let mut seam = algo::build(AlgorithmKind::Td3, &every, HIDDEN, DIMS, 1.0, 3).unwrap();
+    let mut seam = algo::build(&every, HIDDEN, DIMS, 1.0, 3).unwrap();
     let mut direct = Td3State::new(every, HIDDEN, DIMS, 1.0, 3).unwrap();
     let mut report = UpdateReport::default();
     for u in 1..=2 {
@@ -88,7 +88,7 @@ fn every_step_actor_states_take_the_sampled_step_s_state() {
 
 #[test]
 fn a_refused_critic_step_applies_nothing_and_names_its_part() {
-    let mut seam = algo::build(AlgorithmKind::Td3, &config(), HIDDEN, DIMS, 1.0, 1).unwrap();
+    let mut seam = algo::build(&config(), HIDDEN, DIMS, 1.0, 1).unwrap();
     let mut report = UpdateReport::default();
     seam.update(&mut batch(16, 1), &mut report).unwrap();
     let mut bad = batch(16, 2);
@@ -105,13 +105,13 @@ fn a_refused_critic_step_applies_nothing_and_names_its_part() {
 
 #[test]
 fn the_state_goes_through_bytes_and_a_mismatched_one_changes_nothing() {
-    let mut a = algo::build(AlgorithmKind::Td3, &config(), HIDDEN, DIMS, 1.0, 5).unwrap();
+    let mut a = algo::build(&config(), HIDDEN, DIMS, 1.0, 5).unwrap();
     let mut report = UpdateReport::default();
     for u in 0..3 {
         a.update(&mut batch(16, u), &mut report).unwrap();
     }
     let bytes = a.state_to_bytes().unwrap();
-    let mut b = algo::build(AlgorithmKind::Td3, &config(), HIDDEN, DIMS, 1.0, 77).unwrap();
+    let mut b = algo::build(&config(), HIDDEN, DIMS, 1.0, 77).unwrap();
     b.load_state(&bytes).unwrap();
     assert_eq!(b.n_updates(), 3);
     let (mut ra, mut rb) = (UpdateReport::default(), UpdateReport::default());
@@ -120,7 +120,7 @@ fn the_state_goes_through_bytes_and_a_mismatched_one_changes_nothing() {
     assert_eq!(ra, rb, "the restored state's next update is the original's");
 
     // Another config's state (wider networks) is refused by what differs, and changes nothing.
-    let other = algo::build(AlgorithmKind::Td3, &config(), 48, DIMS, 1.0, 5).unwrap().state_to_bytes().unwrap();
+    let other = algo::build(&config(), 48, DIMS, 1.0, 5).unwrap().state_to_bytes().unwrap();
     let before = b.state_to_bytes().unwrap();
     let err = b.load_state(&other).unwrap_err().to_string();
     assert!(err.contains("config differs"), "{err}");

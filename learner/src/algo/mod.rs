@@ -11,8 +11,11 @@
 //! Pure: no IPC, no files, no clocks (as [`crate::repr`]).
 //!
 //! # Adding an algorithm
-//! A module under `algo/` with its config section (validated with [`crate::checks`]), an
-//! `impl Algorithm` for its state, a variant of [`AlgorithmKind`] and its line in [`build`].
+//! A module under `algo/` with its config section (a struct that implements [`Section`]:
+//! validation with [`crate::checks`], the acting noise, the builder) and an `impl Algorithm`
+//! for its state; then the registration lines: a variant of [`AlgorithmKind`] (with its
+//! spellings), its [`SCALARS`](td3::seam::SCALARS) in [`scalars`], and in `crate::config` the
+//! section's field and its arm of `LearnerConfig::algorithm_section`.
 
 pub mod td3;
 
@@ -21,6 +24,7 @@ use protocol::snapshot::PolicyLayout;
 use serde::{Deserialize, Serialize};
 
 use crate::batch::TransitionBatch;
+use crate::checks::RangeError;
 pub use crate::scalars::Scalar;
 
 /// Which algorithm trains the policy (`run.algorithm`); orthogonal to `run.representation`.
@@ -152,23 +156,45 @@ pub trait Algorithm {
     fn extra_tensors(&self) -> (Vec<NamedTensor>, &'static str);
 }
 
-/// Every algorithm's named scalars with their meanings, for the metrics table (`docs/metrics.md`)
-/// and its checks: the trainer and the metrics name no algorithm.
-pub fn scalars() -> impl Iterator<Item = &'static (&'static str, &'static str)> {
-    td3::seam::SCALARS.iter()
+/// An algorithm's config section (`[td3]`, …): what the learner asks of it before any
+/// network exists.
+pub trait Section {
+    /// Checks every field's range; errors name the field as `<section>.<field>`.
+    fn validate(&self) -> Result<(), RangeError>;
+
+    /// The Gaussian exploration noise the actors add to the policy's output at acting time,
+    /// and its unit (TD3: `td3.exploration_noise` in `td3.noise_unit`).
+    fn acting_noise(&self) -> (f32, protocol::snapshot::NoiseUnit);
+
+    /// The algorithm, with networks for `dims` whose hidden layers are `hidden` wide
+    /// (`policy.hidden`, every algorithm's), the range `b` and `seed`.
+    fn build(&self, hidden: usize, dims: PolicyDims, b: f32, seed: u64) -> Result<Box<dyn Algorithm + Send>, AlgoError>;
 }
 
-/// Builds the algorithm `kind` names, with networks for `dims` whose hidden layers are
-/// `hidden` wide (`policy.hidden`, every algorithm's), the range `b` and `seed`.
+/// Every algorithm's named scalars with their meanings, for the metrics table (`docs/metrics.md`)
+/// and its checks: the trainer and the metrics name no algorithm. A name two algorithms share
+/// (one name per quantity) is listed once, its meanings joined.
+pub fn scalars() -> Vec<(&'static str, String)> {
+    let mut out: Vec<(&'static str, String)> = Vec::new();
+    for (name, meaning) in td3::seam::SCALARS.iter() {
+        match out.iter_mut().find(|(n, _)| n == name) {
+            Some((_, m)) => {
+                m.push_str("; ");
+                m.push_str(meaning);
+            }
+            None => out.push((name, meaning.to_string())),
+        }
+    }
+    out
+}
+
+/// Builds the algorithm a section describes (as [`Section::build`]).
 pub fn build(
-    kind: AlgorithmKind,
-    td3: &td3::Td3Config,
+    section: &dyn Section,
     hidden: usize,
     dims: PolicyDims,
     b: f32,
     seed: u64,
 ) -> Result<Box<dyn Algorithm + Send>, AlgoError> {
-    Ok(match kind {
-        AlgorithmKind::Td3 => Box::new(td3::Td3State::new(td3.clone(), hidden, dims, b, seed)?),
-    })
+    section.build(hidden, dims, b, seed)
 }

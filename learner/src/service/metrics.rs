@@ -205,6 +205,14 @@ pub const RENAMED: &[(&str, &str)] = &[
     ("losses/q1_mean", "losses/qf1_values"),
 ];
 
+/// Every algorithm's and representation's named scalars with their meanings (the table's rows
+/// after [`FIELDS`]).
+fn named_scalars() -> Vec<(&'static str, String)> {
+    let mut rows = crate::algo::scalars();
+    rows.extend(crate::repr::ReprMetrics::SCALARS.iter().map(|&(name, meaning)| (name, meaning.to_string())));
+    rows
+}
+
 /// The metrics table: every field of the line, then every algorithm's and representation's
 /// named scalars, each with its TensorBoard tag and meaning (`docs/metrics.md` is this).
 pub fn table_markdown() -> String {
@@ -221,12 +229,9 @@ pub fn table_markdown() -> String {
          non-finite one is the text `\"NaN\"`, `\"inf\"` or `\"-inf\"`.\n\n\
          | name | TensorBoard | meaning |\n|---|---|---|\n",
     );
-    let rows = FIELDS
-        .iter()
-        .chain(crate::algo::scalars())
-        .chain(crate::repr::ReprMetrics::SCALARS.iter());
+    let rows = FIELDS.iter().map(|&(name, meaning)| (name, meaning.to_string())).chain(named_scalars());
     for (name, meaning) in rows {
-        let tag = if *name == "stage" { "–".to_string() } else if *name == "env_steps" { "(the step)".to_string() } else { format!("`{}`", tensorboard_tag(name)) };
+        let tag = if name == "stage" { "–".to_string() } else if name == "env_steps" { "(the step)".to_string() } else { format!("`{}`", tensorboard_tag(name)) };
         let _ = writeln!(md, "| `{name}` | {tag} | {meaning} |");
     }
     md.push_str("\nRenamed on 2026-12-24 (older run folders are read under the new names): ");
@@ -591,7 +596,7 @@ mod tests {
     /// A line with every optional value present and one scalar of each algorithm and
     /// representation.
     fn full_line() -> MetricsLine {
-        let named = crate::algo::scalars().chain(crate::repr::ReprMetrics::SCALARS.iter());
+        let named = named_scalars();
         MetricsLine {
             policy_lag: Some(1.5),
             policy_lag_max: Some(3),
@@ -599,7 +604,7 @@ mod tests {
             eval_return: Some(2.0),
             eval_return_std: Some(0.5),
             env_steps_per_s: 123.0,
-            losses: Losses(named.map(|(key, _)| Mean { key, value: 1.0 }).collect()),
+            losses: Losses(named.into_iter().map(|(key, _)| Mean { key, value: 1.0 }).collect()),
             ..MetricsLine::default()
         }
     }
@@ -608,8 +613,8 @@ mod tests {
     fn the_table_names_every_field_of_the_line_and_nothing_else() {
         let v = serde_json::to_value(full_line()).unwrap();
         let written: std::collections::BTreeSet<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
-        let named = crate::algo::scalars().chain(crate::repr::ReprMetrics::SCALARS.iter());
-        let table: std::collections::BTreeSet<&str> = FIELDS.iter().chain(named).map(|(name, _)| *name).collect();
+        let named = named_scalars();
+        let table: std::collections::BTreeSet<&str> = FIELDS.iter().map(|(name, _)| *name).chain(named.iter().map(|(name, _)| *name)).collect();
         assert_eq!(written, table, "metrics.jsonl's fields against FIELDS and the SCALARS");
         assert!(written.contains("SPS") && written.contains("losses/qf_loss") && !written.contains("env_steps_per_s"));
         for (old, new) in RENAMED {

@@ -110,7 +110,7 @@ pub fn snapshot_values(repr: &dyn Representation, algo: &dyn Algorithm, layout: 
 /// `k` over `env`, with the range `b` and the run seed's algorithm stream.
 pub(crate) fn build_algorithm(cfg: &LearnerConfig, env: &EnvSpec, latent_dim: usize, k: usize, b: f32) -> anyhow::Result<Box<dyn Algorithm + Send>> {
     let kind = cfg.run.algorithm;
-    algo::build(kind, &cfg.td3, cfg.policy.hidden, PolicyDims { obs_dim: env.obs_dim, latent_dim, k }, b, derive_seed(cfg.run.seed, 2))
+    algo::build(cfg.algorithm_section(), cfg.policy.hidden, PolicyDims { obs_dim: env.obs_dim, latent_dim, k }, b, derive_seed(cfg.run.seed, 2))
         .map_err(|e| anyhow::anyhow!("cannot build {}: {e}", kind.label()))
 }
 

@@ -2,8 +2,9 @@
 
 use protocol::policy_file::NamedTensor;
 
-use super::{ActorStates, Td3State, update};
-use crate::algo::{AlgoError, Algorithm, Refusal, Scalar, UpdateReport};
+use super::{ActorStates, Td3Config, Td3State, update};
+use crate::algo::{AlgoError, Algorithm, PolicyDims, Refusal, Scalar, Section, UpdateReport};
+use crate::checks::RangeError;
 use crate::batch::TransitionBatch;
 
 /// TD3's named scalars (cleanrl's names, `docs/metrics.md`).
@@ -21,6 +22,20 @@ pub const SCALARS: [(&str, &str); 3] = [
 /// The divergence guard's names for TD3's two steps.
 const CRITIC: &str = "critic steps";
 const ACTOR: &str = "actor steps";
+
+impl Section for Td3Config {
+    fn validate(&self) -> Result<(), RangeError> {
+        Td3Config::validate(self)
+    }
+
+    fn acting_noise(&self) -> (f32, protocol::snapshot::NoiseUnit) {
+        (self.exploration_noise, self.noise_unit)
+    }
+
+    fn build(&self, hidden: usize, dims: PolicyDims, b: f32, seed: u64) -> Result<Box<dyn Algorithm + Send>, AlgoError> {
+        Ok(Box::new(Td3State::new(self.clone(), hidden, dims, b, seed)?))
+    }
+}
 
 impl Algorithm for Td3State {
     fn name(&self) -> &'static str {
@@ -125,7 +140,7 @@ impl Algorithm for Td3State {
 
     fn extra_tensors(&self) -> (Vec<NamedTensor>, &'static str) {
         let mut out = Vec::new();
-        for c in 0..2 {
+        for c in 0..self.critics() {
             let flat = self.critic_flat(c);
             for l in 0..flat.n_layers() {
                 let (w, b) = flat.layer(l);
