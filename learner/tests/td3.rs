@@ -474,7 +474,7 @@ fn the_fast_backend_computes_what_the_burn_backend_computes() {
             mb.critic_loss
         );
         assert!(
-            rel(mf.q1_mean, mb.q1_mean) && rel(mf.q2_mean, mb.q2_mean),
+            rel(mf.q1_mean, mb.q1_mean) && rel(mf.q2_mean.unwrap(), mb.q2_mean.unwrap()),
             "update {u}: q means"
         );
         assert_eq!(mf.actor_loss.is_some(), mb.actor_loss.is_some());

@@ -12,8 +12,9 @@
 //!
 //! Layouts (all row-major):
 //! - actor: the flat snapshot convention itself, `W1 [obs, h], b1, W2 [h, h], b2, W3 [h, L], b3`;
-//! - critics, stacked: `W1 [in, 2h]` (critic 1's columns, then critic 2's), `b1 [2h]`,
-//!   `W2 [2, h, h]`, `b2 [2, h]`, `w3 [2, h]`, `b3 [2]`.
+//! - critics, stacked (`nc` of them: TD3's two, DDPG's one): `W1 [in, nc·h]` (critic 1's
+//!   columns, then critic 2's), `b1 [nc·h]`, `W2 [nc, h, h]`, `b2 [nc, h]`, `w3 [nc, h]`,
+//!   `b3 [nc]`.
 
 use super::{FlatMlp, Refused, Step, Td3Metrics};
 use crate::batch::TransitionBatch;
@@ -113,6 +114,8 @@ impl ActorLayout {
 struct CriticLayout {
     cin: usize,
     h: usize,
+    /// How many critics are stacked (TD3: 2, DDPG: 1).
+    nc: usize,
     w1: usize,
     b1: usize,
     w2: usize,
@@ -123,33 +126,35 @@ struct CriticLayout {
 }
 
 impl CriticLayout {
-    fn new(cin: usize, h: usize) -> Self {
+    fn new(cin: usize, h: usize, nc: usize) -> Self {
         let w1 = 0;
-        let b1 = w1 + cin * 2 * h;
-        let w2 = b1 + 2 * h;
-        let b2 = w2 + 2 * h * h;
-        let w3 = b2 + 2 * h;
-        let b3 = w3 + 2 * h;
+        let b1 = w1 + cin * nc * h;
+        let w2 = b1 + nc * h;
+        let b2 = w2 + nc * h * h;
+        let w3 = b2 + nc * h;
+        let b3 = w3 + nc * h;
         Self {
             cin,
             h,
+            nc,
             w1,
             b1,
             w2,
             b2,
             w3,
             b3,
-            len: b3 + 2,
+            len: b3 + nc,
         }
     }
 
-    fn pack(&self, critics: &[FlatMlp; 2]) -> Vec<f32> {
-        let (cin, h) = (self.cin, self.h);
+    fn pack(&self, critics: &[FlatMlp]) -> Vec<f32> {
+        let (cin, h, nc) = (self.cin, self.h, self.nc);
+        assert_eq!(critics.len(), nc);
         let mut p = vec![0.0; self.len];
         for (m, c) in critics.iter().enumerate() {
             let (w, b) = c.layer(0);
             for r in 0..cin {
-                p[self.w1 + r * 2 * h + m * h..self.w1 + r * 2 * h + (m + 1) * h]
+                p[self.w1 + r * nc * h + m * h..self.w1 + r * nc * h + (m + 1) * h]
                     .copy_from_slice(&w[r * h..(r + 1) * h]);
             }
             p[self.b1 + m * h..self.b1 + (m + 1) * h].copy_from_slice(b);
@@ -164,11 +169,11 @@ impl CriticLayout {
     }
 
     fn unpack(&self, p: &[f32], m: usize) -> FlatMlp {
-        let (cin, h) = (self.cin, self.h);
+        let (cin, h, nc) = (self.cin, self.h, self.nc);
         let mut params = Vec::with_capacity(cin * h + h + h * h + h + h + 1);
         for r in 0..cin {
             params.extend_from_slice(
-                &p[self.w1 + r * 2 * h + m * h..self.w1 + r * 2 * h + (m + 1) * h],
+                &p[self.w1 + r * nc * h + m * h..self.w1 + r * nc * h + (m + 1) * h],
             );
         }
         params.extend_from_slice(&p[self.b1 + m * h..self.b1 + (m + 1) * h]);
@@ -192,23 +197,23 @@ struct Scratch {
     a2: Vec<f32>, // [n, h]
     u: Vec<f32>,  // [n, latent]
     z: Vec<f32>,  // [n, latent]
-    // Critic input and both critics' activations.
+    // Critic input and the critics' activations (`nc` critics).
     x: Vec<f32>,  // [n, cin]
-    h1: Vec<f32>, // [n, 2h]
-    h2: Vec<f32>, // [n, 2h]
-    q: Vec<f32>,  // [2, n]
+    h1: Vec<f32>, // [n, nc·h]
+    h2: Vec<f32>, // [n, nc·h]
+    q: Vec<f32>,  // [nc, n]
     y: Vec<f32>,  // [n]
     // Backward.
-    dq: Vec<f32>,  // [2, n]
-    dh2: Vec<f32>, // [n, 2h]
-    dh1: Vec<f32>, // [n, 2h]
+    dq: Vec<f32>,  // [nc, n]
+    dh2: Vec<f32>, // [n, nc·h]
+    dh1: Vec<f32>, // [n, nc·h]
     dz: Vec<f32>,  // [n, latent]
     da2: Vec<f32>, // [n, h]
     da1: Vec<f32>, // [n, h]
 }
 
 impl Scratch {
-    fn resize(&mut self, n: usize, h: usize, latent: usize, cin: usize) {
+    fn resize(&mut self, n: usize, h: usize, latent: usize, cin: usize, nc: usize) {
         self.n = n;
         for (v, len) in [
             (&mut self.a1, n * h),
@@ -216,13 +221,13 @@ impl Scratch {
             (&mut self.u, n * latent),
             (&mut self.z, n * latent),
             (&mut self.x, n * cin),
-            (&mut self.h1, n * 2 * h),
-            (&mut self.h2, n * 2 * h),
-            (&mut self.q, 2 * n),
+            (&mut self.h1, n * nc * h),
+            (&mut self.h2, n * nc * h),
+            (&mut self.q, nc * n),
             (&mut self.y, n),
-            (&mut self.dq, 2 * n),
-            (&mut self.dh2, n * 2 * h),
-            (&mut self.dh1, n * 2 * h),
+            (&mut self.dq, nc * n),
+            (&mut self.dh2, n * nc * h),
+            (&mut self.dh1, n * nc * h),
             (&mut self.dz, n * latent),
             (&mut self.da2, n * h),
             (&mut self.da1, n * h),
@@ -278,7 +283,7 @@ fn actor_forward(
     }
 }
 
-/// Both critics over `x` (`[n, cin]`): fills `h1`, `h2` (`[n, 2h]`) and `q` (`[2, n]`).
+/// The critics over `x` (`[n, cin]`): fills `h1`, `h2` (`[n, nc·h]`) and `q` (`[nc, n]`).
 #[inline(always)]
 fn critics_forward(
     cl: &CriticLayout,
@@ -289,21 +294,22 @@ fn critics_forward(
     h2: &mut [f32],
     q: &mut [f32],
 ) {
-    let (cin, h) = (cl.cin, cl.h);
-    // Both first layers in one product: [n, cin] · [cin, 2h] → [n, 2h]
+    let (cin, h, nc) = (cl.cin, cl.h, cl.nc);
+    let ch = nc * h;
+    // All first layers in one product: [n, cin] · [cin, nc·h] → [n, nc·h]
     gemm(
-        Dst::at(h1, 0, 2 * h),
+        Dst::at(h1, 0, ch),
         Write::Overwrite,
         View::rows(x, 0, n, cin, cin),
-        View::rows(p, cl.w1, cin, 2 * h, 2 * h),
+        View::rows(p, cl.w1, cin, ch, ch),
     );
-    bias_relu(h1, 0, n, 2 * h, 2 * h, &p[cl.b1..cl.b1 + 2 * h]);
-    for m in 0..2 {
+    bias_relu(h1, 0, n, ch, ch, &p[cl.b1..cl.b1 + ch]);
+    for m in 0..nc {
         // [n, h] · [h, h] → [n, h], critic m's columns of h2
         gemm(
-            Dst::at(h2, m * h, 2 * h),
+            Dst::at(h2, m * h, ch),
             Write::Overwrite,
-            View::rows(h1, m * h, n, h, 2 * h),
+            View::rows(h1, m * h, n, h, ch),
             View::rows(p, cl.w2 + m * h * h, h, h, h),
         );
         bias_relu(
@@ -311,13 +317,13 @@ fn critics_forward(
             m * h,
             n,
             h,
-            2 * h,
+            ch,
             &p[cl.b2 + m * h..cl.b2 + (m + 1) * h],
         );
         let w3 = &p[cl.w3 + m * h..cl.w3 + (m + 1) * h];
         let b3 = p[cl.b3 + m];
         for r in 0..n {
-            let row = &h2[r * 2 * h + m * h..r * 2 * h + (m + 1) * h];
+            let row = &h2[r * ch + m * h..r * ch + (m + 1) * h];
             q[m * n + r] = b3 + row.iter().zip(w3).map(|(a, w)| a * w).sum::<f32>();
         }
     }
@@ -336,10 +342,10 @@ fn boundary_input(x: &mut [f32], s: &[f32], z: &[f32], n: usize, obs: usize, l: 
 }
 
 impl FastNets {
-    pub(super) fn new(adam_epsilon: f32, actor: &FlatMlp, critics: &[FlatMlp; 2]) -> Self {
+    pub(super) fn new(adam_epsilon: f32, actor: &FlatMlp, critics: &[FlatMlp]) -> Self {
         let (obs, h, latent) = (actor.dims[0], actor.dims[1], actor.dims[3]);
         let al = ActorLayout::new(obs, h, latent);
-        let cl = CriticLayout::new(critics[0].dims[0], h);
+        let cl = CriticLayout::new(critics[0].dims[0], h, critics.len());
         assert_eq!(actor.params.len(), al.len);
         let critic = cl.pack(critics);
         Self {
@@ -443,11 +449,12 @@ impl FastNets {
     }
 
     pub(super) fn q_values(&self, m: usize, x: &[f32], rows: usize) -> Vec<f32> {
-        let h = self.cl.h;
+        let (h, nc) = (self.cl.h, self.cl.nc);
+        let ch = nc * h;
         let (mut h1, mut h2, mut q) = (
-            vec![0.0; rows * 2 * h],
-            vec![0.0; rows * 2 * h],
-            vec![0.0; 2 * rows],
+            vec![0.0; rows * ch],
+            vec![0.0; rows * ch],
+            vec![0.0; nc * rows],
         );
         critics_forward(&self.cl, &self.critic, x, rows, &mut h1, &mut h2, &mut q);
         q[m * rows..(m + 1) * rows].to_vec()
@@ -503,8 +510,9 @@ impl FastNets {
     ) -> Td3Metrics {
         let (n, b) = (step.n, step.b);
         let (al, cl) = (self.al, self.cl);
-        let (obs, h, l, cin) = (al.obs, al.h, al.latent, cl.cin);
-        self.s.resize(n, h, l, cin);
+        let (obs, h, l, cin, nc) = (al.obs, al.h, al.latent, cl.cin, cl.nc);
+        let ch = nc * h;
+        self.s.resize(n, h, l, cin, nc);
         let s = &mut self.s;
 
         // Target action with clipped noise: z' = clip(π̄(s_{t+k}) + ε̃, −b, b).  [n, latent]
@@ -522,7 +530,7 @@ impl FastNets {
         for (z, e) in s.z.iter_mut().zip(noise) {
             *z = (*z + e).clamp(-b, b);
         }
-        // Eq. 5: y = R + γ^{k−i}·notdone·min_n Q̄_n(s_{t+k}, z', 0).  [n]
+        // Eq. 5: y = R + γ^{k−i}·notdone·min_n Q̄_n(s_{t+k}, z', 0) (one critic: Q̄_1).  [n]
         boundary_input(&mut s.x, &batch.s_next, &s.z, n, obs, l);
         critics_forward(
             &cl,
@@ -534,7 +542,8 @@ impl FastNets {
             &mut s.q,
         );
         for r in 0..n {
-            s.y[r] = batch.reward_sum[r] + batch.discount[r] * s.q[r].min(s.q[n + r]);
+            let q_min = (1..nc).fold(s.q[r], |q, m| q.min(s.q[m * n + r]));
+            s.y[r] = batch.reward_sum[r] + batch.discount[r] * q_min;
         }
 
         // Critic loss (Eq. 5): Σ_m mean (Q_m(s_{t+i}, z, i) − y)².
@@ -548,7 +557,7 @@ impl FastNets {
             &mut s.q,
         );
         let mut critic_loss = 0.0f32;
-        for m in 0..2 {
+        for m in 0..nc {
             for r in 0..n {
                 let d = s.q[m * n + r] - s.y[r];
                 critic_loss += d * d;
@@ -557,7 +566,7 @@ impl FastNets {
         }
         critic_loss /= n as f32;
         let q1_mean = s.q[..n].iter().sum::<f32>() / n as f32;
-        let q2_mean = s.q[n..].iter().sum::<f32>() / n as f32;
+        let q2_mean = (nc > 1).then(|| s.q[n..2 * n].iter().sum::<f32>() / n as f32);
         let target_mean = s.y.iter().sum::<f32>() / n as f32;
         let mut metrics = Td3Metrics {
             critic_loss,
@@ -574,9 +583,9 @@ impl FastNets {
             return metrics;
         }
 
-        // Backward through both critics.
+        // Backward through the critics.
         let (p, g) = (&self.critic, &mut self.critic_grad);
-        for m in 0..2 {
+        for m in 0..nc {
             // Layer 3: gw3 = h2ᵀ dq, gb3 = Σ dq, dh2 = dq w3ᵀ ⊙ [h2 > 0].
             let w3 = &p[cl.w3 + m * h..cl.w3 + (m + 1) * h];
             let gw3 = &mut g[cl.w3 + m * h..cl.w3 + (m + 1) * h];
@@ -585,8 +594,8 @@ impl FastNets {
             for r in 0..n {
                 let dq = s.dq[m * n + r];
                 gb3 += dq;
-                let h2 = &s.h2[r * 2 * h + m * h..r * 2 * h + (m + 1) * h];
-                let dh2 = &mut s.dh2[r * 2 * h + m * h..r * 2 * h + (m + 1) * h];
+                let h2 = &s.h2[r * ch + m * h..r * ch + (m + 1) * h];
+                let dh2 = &mut s.dh2[r * ch + m * h..r * ch + (m + 1) * h];
                 for j in 0..h {
                     gw3[j] += h2[j] * dq;
                     dh2[j] = if h2[j] > 0.0 { dq * w3[j] } else { 0.0 };
@@ -597,33 +606,33 @@ impl FastNets {
             gemm(
                 Dst::at(g, cl.w2 + m * h * h, h),
                 Write::Overwrite,
-                View::transposed(&s.h1, m * h, h, n, 2 * h),
-                View::rows(&s.dh2, m * h, n, h, 2 * h),
+                View::transposed(&s.h1, m * h, h, n, ch),
+                View::rows(&s.dh2, m * h, n, h, ch),
             );
             col_sum(
                 &s.dh2,
                 m * h,
                 n,
                 h,
-                2 * h,
+                ch,
                 &mut g[cl.b2 + m * h..cl.b2 + (m + 1) * h],
             );
             gemm(
-                Dst::at(&mut s.dh1, m * h, 2 * h),
+                Dst::at(&mut s.dh1, m * h, ch),
                 Write::Overwrite,
-                View::rows(&s.dh2, m * h, n, h, 2 * h),
+                View::rows(&s.dh2, m * h, n, h, ch),
                 View::rows(p, cl.w2 + m * h * h, h, h, h).t(),
             );
         }
         relu_bwd(&mut s.dh1, &s.h1);
-        // Layer 1, both critics at once: gW1 = xᵀ dh1 ([cin, n] · [n, 2h]), gb1 = Σ dh1.
+        // Layer 1, all critics at once: gW1 = xᵀ dh1 ([cin, n] · [n, nc·h]), gb1 = Σ dh1.
         gemm(
-            Dst::at(g, cl.w1, 2 * h),
+            Dst::at(g, cl.w1, ch),
             Write::Overwrite,
             View::transposed(critic_input, 0, cin, n, cin),
-            View::rows(&s.dh1, 0, n, 2 * h, 2 * h),
+            View::rows(&s.dh1, 0, n, ch, ch),
         );
-        col_sum(&s.dh1, 0, n, 2 * h, 2 * h, &mut g[cl.b1..cl.b1 + 2 * h]);
+        col_sum(&s.dh1, 0, n, ch, ch, &mut g[cl.b1..cl.b1 + ch]);
         if !all_finite(g) {
             metrics.refused = Some(Refused::CriticGradient);
             return metrics;
@@ -658,7 +667,7 @@ impl FastNets {
             Dst::at(&mut s.h1, 0, h),
             Write::Overwrite,
             View::rows(&s.x, 0, n, cin, cin),
-            View::rows(c, cl.w1, cin, h, 2 * h),
+            View::rows(c, cl.w1, cin, h, ch),
         );
         bias_relu(&mut s.h1, 0, n, h, h, &c[cl.b1..cl.b1 + h]);
         gemm(
@@ -700,7 +709,7 @@ impl FastNets {
             Dst::at(&mut s.dz, 0, l),
             Write::Overwrite,
             View::rows(&s.dh1, 0, n, h, h),
-            View::rows(c, cl.w1 + obs * 2 * h, l, h, 2 * h).t(),
+            View::rows(c, cl.w1 + obs * ch, l, h, ch).t(),
         );
         // Through z = b·tanh(u): ∂z/∂u = b (1 − (z/b)²).
         for (dz, &z) in s.dz.iter_mut().zip(&s.z) {

@@ -273,8 +273,8 @@ pub struct Td3Metrics {
     pub actor_loss: Option<f32>,
     /// Mean of `Q_1(s_{t+i}, z, i)` over the batch.
     pub q1_mean: f32,
-    /// Mean of `Q_2(s_{t+i}, z, i)` over the batch.
-    pub q2_mean: f32,
+    /// Mean of `Q_2(s_{t+i}, z, i)` over the batch (`None` with one critic: DDPG).
+    pub q2_mean: Option<f32>,
     /// Mean of the target `y`.
     pub target_mean: f32,
     /// Updates done so far, this one included.
@@ -431,6 +431,9 @@ impl Nets {
 /// All of TD3's training state.
 pub struct Td3State {
     config: Td3Config,
+    /// How many critics (TD3: 2, the min of both in the target; DDPG, built on this update
+    /// with one critic, no smoothing and no delay: 1).
+    critics: usize,
     /// Width of both hidden layers of the actor and of each critic (`policy.hidden`).
     hidden: usize,
     dims: Td3Dims,
@@ -464,7 +467,23 @@ impl Td3State {
         seed: u64,
         backend: Td3Backend,
     ) -> Result<Self, Td3Error> {
+        Self::with_critics(config, 2, hidden, dims, b, seed, backend)
+    }
+
+    /// The update's general form, with `critics` critics (1 or 2): TD3 is 2 (the target takes
+    /// their minimum), DDPG 1 ([`crate::algo::ddpg`]). The same seed gives the same networks
+    /// on both backends.
+    pub fn with_critics(
+        config: Td3Config,
+        critics: usize,
+        hidden: usize,
+        dims: Td3Dims,
+        b: f32,
+        seed: u64,
+        backend: Td3Backend,
+    ) -> Result<Self, Td3Error> {
         config.validate()?;
+        check_range("critics", critics, 1..=2)?;
         check_range("policy.hidden", hidden, 1..=8192)?;
         if dims.obs_dim == 0 || dims.latent_dim == 0 || dims.k == 0 {
             return Err(Td3Error::Dims(dims));
@@ -474,22 +493,20 @@ impl Td3State {
         let h = hidden;
         let actor = FlatMlp::init(&[dims.obs_dim, h, h, dims.latent_dim], &mut rng);
         let critic_dims = [dims.critic_in(), h, h, 1];
-        let critics = [
-            FlatMlp::init(&critic_dims, &mut rng),
-            FlatMlp::init(&critic_dims, &mut rng),
-        ];
+        let nets: Vec<FlatMlp> = (0..critics).map(|_| FlatMlp::init(&critic_dims, &mut rng)).collect();
         let nets = match backend {
             Td3Backend::Fast => Nets::Fast(Box::new(fast::FastNets::new(
                 config.adam_epsilon,
                 &actor,
-                &critics,
+                &nets,
             ))),
             Td3Backend::Burn => Nets::Burn(Box::new(reference::BurnNets::new(
-                &config, &actor, &critics,
+                &config, &actor, &nets,
             ))),
         };
         Ok(Self {
             config,
+            critics,
             hidden,
             dims,
             b,
@@ -504,6 +521,11 @@ impl Td3State {
 
     pub fn config(&self) -> &Td3Config {
         &self.config
+    }
+
+    /// How many critics (TD3: 2, DDPG: 1).
+    pub fn critics(&self) -> usize {
+        self.critics
     }
 
     /// Width of the hidden layers (`policy.hidden`).
@@ -546,7 +568,7 @@ impl Td3State {
         self.nets.actor_flat(true)
     }
 
-    /// Critic `m ∈ {0, 1}` (`Q_θ1`, `Q_θ2`), flat, input `(s, z, i/k)`.
+    /// Critic `m < critics()` (`Q_θ1`, `Q_θ2`), flat, input `(s, z, i/k)`.
     pub fn critic_flat(&self, m: usize) -> FlatMlp {
         self.nets.critic_flat(m, false)
     }
@@ -565,9 +587,9 @@ impl Td3State {
             Some("the policy")
         } else if !finite(self.policy_target_flat()) {
             Some("the target policy")
-        } else if !finite(self.critic_flat(0)) || !finite(self.critic_flat(1)) {
+        } else if !(0..self.critics).all(|m| finite(self.critic_flat(m))) {
             Some("a critic")
-        } else if !finite(self.critic_target_flat(0)) || !finite(self.critic_target_flat(1)) {
+        } else if !(0..self.critics).all(|m| finite(self.critic_target_flat(m))) {
             Some("a target critic")
         } else {
             None
@@ -624,7 +646,7 @@ impl Td3State {
         };
         let buffers = nets.buffers();
         let head = StateHead {
-            config: config_json(&self.config, self.hidden),
+            config: config_json(&self.config, self.hidden, self.critics),
             obs_dim: self.dims.obs_dim,
             latent_dim: self.dims.latent_dim,
             k: self.dims.k,
@@ -651,9 +673,9 @@ impl Td3State {
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, Td3Error> {
         let mut r = FrameReader::open_slice(bytes, &STATE_KIND, "TD3 state")?;
         let head: StateHead = r.structured("head: config, dims, counters, RNG")?;
-        let (config, hidden) = config_from_json(&head.config)?;
+        let (config, hidden, critics) = config_from_json(&head.config)?;
         let dims = Td3Dims { obs_dim: head.obs_dim, latent_dim: head.latent_dim, k: head.k };
-        let mut state = Self::with_backend(config, hidden, dims, head.b, 0, Td3Backend::Fast)?;
+        let mut state = Self::with_critics(config, critics, hidden, dims, head.b, 0, Td3Backend::Fast)?;
         let Nets::Fast(nets) = &mut state.nets else {
             unreachable!("built on the fast backend")
         };
@@ -677,26 +699,32 @@ impl Td3State {
     }
 }
 
-/// The state's config as JSON: the `[td3]` fields and the hidden width as `hidden` (the field
+/// The state's config as JSON: the `[td3]` fields, the hidden width as `hidden` (the field
 /// the TD3 config had until issue 34 moved it to `policy.hidden`, so a state written before
-/// reads the same).
-fn config_json(config: &Td3Config, hidden: usize) -> String {
+/// reads the same) and the number of critics as `critics` (absent before DDPG: 2).
+fn config_json(config: &Td3Config, hidden: usize, critics: usize) -> String {
     let mut value = serde_json::to_value(config).expect("a config always serialises");
-    value.as_object_mut().expect("a config is a JSON object").insert("hidden".into(), hidden.into());
+    let fields = value.as_object_mut().expect("a config is a JSON object");
+    fields.insert("hidden".into(), hidden.into());
+    fields.insert("critics".into(), critics.into());
     value.to_string()
 }
 
 /// The inverse of [`config_json`]. A state written before issue 34 also has `batch_size` and
 /// `buffer_size` there (now `[replay]`'s, which shape no part of the state): they are dropped.
-fn config_from_json(text: &str) -> Result<(Td3Config, usize), Td3Error> {
+fn config_from_json(text: &str) -> Result<(Td3Config, usize, usize), Td3Error> {
     let bad = |found: String| Td3Error::Checkpoint { what: "config", expected: "a TD3 config as JSON, with `hidden`".into(), found };
     let mut value: serde_json::Value = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
     let fields = value.as_object_mut().ok_or_else(|| bad(format!("{text:.80}")))?;
     let hidden = fields.remove("hidden").and_then(|h| h.as_u64()).ok_or_else(|| bad("no `hidden` width".into()))?;
+    let critics = match fields.remove("critics") {
+        None => 2,
+        Some(c) => c.as_u64().ok_or_else(|| bad(format!("`critics` {c}")))? as usize,
+    };
     fields.remove("batch_size");
     fields.remove("buffer_size");
     let config = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
-    Ok((config, hidden as usize))
+    Ok((config, hidden as usize, critics))
 }
 
 fn check_b(b: f32) -> Result<(), Td3Error> {
@@ -724,8 +752,13 @@ pub fn update(state: &mut Td3State, batch: &TransitionBatch) -> Result<Td3Metric
     state.noise.resize(n * latent_dim, 0.0);
     let unit = cfg.smoothing_unit.scale(b, k, cfg.noise_unit);
     let (std, clip) = (cfg.policy_noise * unit, cfg.noise_clip * unit);
-    for e in state.noise.iter_mut() {
-        *e = (standard_normal(&mut state.rng) * std).clamp(-clip, clip);
+    if std == 0.0 {
+        // No smoothing (DDPG): nothing to draw, and the RNG draws nothing else.
+        state.noise.fill(0.0);
+    } else {
+        for e in state.noise.iter_mut() {
+            *e = (standard_normal(&mut state.rng) * std).clamp(-clip, clip);
+        }
     }
 
     // Critic input (s_{t+i}, z, i/k).  [n, critic_in]
@@ -826,11 +859,11 @@ mod tests {
         fields.insert("hidden".into(), 48.into());
         fields.insert("batch_size".into(), 100.into());
         fields.insert("buffer_size".into(), 100_000.into());
-        let (config, hidden) = config_from_json(&old.to_string()).unwrap();
-        assert_eq!((config.tau, hidden), (0.01, 48));
-        let again = config_json(&config, hidden);
+        let (config, hidden, critics) = config_from_json(&old.to_string()).unwrap();
+        assert_eq!((config.tau, hidden, critics), (0.01, 48, 2));
+        let again = config_json(&config, hidden, 1);
         assert!(!again.contains("batch_size") && !again.contains("buffer_size"), "{again}");
-        assert_eq!(config_from_json(&again).unwrap(), (config, 48));
+        assert_eq!(config_from_json(&again).unwrap(), (config, 48, 1));
         let err = config_from_json(&serde_json::to_string(&Td3Config::default()).unwrap()).unwrap_err();
         assert!(err.to_string().contains("no `hidden` width"), "{err}");
     }

@@ -1,8 +1,9 @@
 //! The TD3 update on burn-flex tensors: autodiff for the gradients, burn's Adam for the steps.
 //!
-//! Both critics live in one module ([`TwinCritic`]): their first layers side by side as one
-//! `[in, 2·hidden]` matmul, the second and third layers as batched `[2, ·, ·]` matmuls, so the
-//! twin critic costs three matmuls instead of six. The targets are plain (non-autodiff) copies.
+//! The critics live in one module ([`Critics`], `nc` of them: TD3's two, DDPG's one): their
+//! first layers side by side as one `[in, nc·hidden]` matmul, the second and third layers as
+//! batched `[nc, ·, ·]` matmuls, so the twin critic costs three matmuls instead of six. The
+//! targets are plain (non-autodiff) copies.
 
 // burn's `slice` takes one range per leading dimension: `[0..1]` selects critic 1.
 #![allow(clippy::single_range_in_vec_init)]
@@ -112,27 +113,28 @@ impl Actor {
     }
 }
 
-/// `Q_θ1, Q_θ2`: each `critic_in → hidden → hidden → 1`, ReLU, stored stacked.
+/// `Q_θ1, Q_θ2` (or `Q_θ1` alone): each `critic_in → hidden → hidden → 1`, ReLU, stored
+/// stacked.
 #[derive(Module, Debug)]
-pub(super) struct TwinCritic {
-    w1: Param<Tensor<2>>, // [critic_in, 2·hidden]: critic 1's columns, then critic 2's
-    b1: Param<Tensor<1>>, // [2·hidden]
-    w2: Param<Tensor<3>>, // [2, hidden, hidden]
-    b2: Param<Tensor<3>>, // [2, 1, hidden]
-    w3: Param<Tensor<3>>, // [2, hidden, 1]
-    b3: Param<Tensor<3>>, // [2, 1, 1]
+pub(super) struct Critics {
+    w1: Param<Tensor<2>>, // [critic_in, nc·hidden]: critic 1's columns, then critic 2's
+    b1: Param<Tensor<1>>, // [nc·hidden]
+    w2: Param<Tensor<3>>, // [nc, hidden, hidden]
+    b2: Param<Tensor<3>>, // [nc, 1, hidden]
+    w3: Param<Tensor<3>>, // [nc, hidden, 1]
+    b3: Param<Tensor<3>>, // [nc, 1, 1]
 }
 
-impl TwinCritic {
-    fn from_flat(critics: &[FlatMlp; 2], device: &Device) -> Self {
-        let (d_in, h) = (critics[0].dims[0], critics[0].dims[1]);
-        let mut w1 = vec![0.0; d_in * 2 * h];
-        let mut b1 = Vec::with_capacity(2 * h);
+impl Critics {
+    fn from_flat(critics: &[FlatMlp], device: &Device) -> Self {
+        let (d_in, h, nc) = (critics[0].dims[0], critics[0].dims[1], critics.len());
+        let mut w1 = vec![0.0; d_in * nc * h];
+        let mut b1 = Vec::with_capacity(nc * h);
         let (mut w2, mut b2, mut w3, mut b3) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for (m, c) in critics.iter().enumerate() {
             let (w, b) = c.layer(0);
             for r in 0..d_in {
-                w1[r * 2 * h + m * h..r * 2 * h + (m + 1) * h]
+                w1[r * nc * h + m * h..r * nc * h + (m + 1) * h]
                     .copy_from_slice(&w[r * h..(r + 1) * h]);
             }
             b1.extend_from_slice(b);
@@ -144,18 +146,23 @@ impl TwinCritic {
             b3.extend_from_slice(b);
         }
         Self {
-            w1: param(w1, [d_in, 2 * h], device),
-            b1: param(b1, [2 * h], device),
-            w2: param(w2, [2, h, h], device),
-            b2: param(b2, [2, 1, h], device),
-            w3: param(w3, [2, h, 1], device),
-            b3: param(b3, [2, 1, 1], device),
+            w1: param(w1, [d_in, nc * h], device),
+            b1: param(b1, [nc * h], device),
+            w2: param(w2, [nc, h, h], device),
+            b2: param(b2, [nc, 1, h], device),
+            w3: param(w3, [nc, h, 1], device),
+            b3: param(b3, [nc, 1, 1], device),
         }
+    }
+
+    /// How many critics are stacked.
+    fn count(&self) -> usize {
+        self.w2.dims()[0]
     }
 
     fn to_flat(&self, m: usize) -> FlatMlp {
         let [d_in, h2] = self.w1.dims();
-        let h = h2 / 2;
+        let h = h2 / self.count();
         let w1 = to_vec(&self.w1);
         let mut params = Vec::new();
         for r in 0..d_in {
@@ -172,21 +179,22 @@ impl TwinCritic {
         }
     }
 
-    /// Both critics at once.  [n, critic_in] → [2, n, 1]
+    /// All critics at once.  [n, critic_in] → [nc, n, 1]
     fn forward(&self, x: Tensor<2>) -> Tensor<3> {
         let [n, _] = x.dims();
         let [_, h2] = self.w1.dims();
-        let h1 = relu(x.matmul(self.w1.val()) + self.b1.val().unsqueeze_dim(0)); // [n, 2·hidden]
-        let h1 = h1.reshape([n, 2, h2 / 2]).swap_dims(0, 1); // [2, n, hidden]
-        let h2 = relu(h1.matmul(self.w2.val()) + self.b2.val()); // [2, n, hidden]
-        h2.matmul(self.w3.val()) + self.b3.val() // [2, n, 1]
+        let nc = self.count();
+        let h1 = relu(x.matmul(self.w1.val()) + self.b1.val().unsqueeze_dim(0)); // [n, nc·hidden]
+        let h1 = h1.reshape([n, nc, h2 / nc]).swap_dims(0, 1); // [nc, n, hidden]
+        let h2 = relu(h1.matmul(self.w2.val()) + self.b2.val()); // [nc, n, hidden]
+        h2.matmul(self.w3.val()) + self.b3.val() // [nc, n, 1]
     }
 
     /// `Q_1` alone with its weights held constant, so that a loss on it moves only what
     /// produced `x` (the actor).  [n, critic_in] → [n, 1]
     fn q1_constant_weights(&self, x: Tensor<2>) -> Tensor<2> {
         let [d_in, h2] = self.w1.dims();
-        let h = h2 / 2;
+        let h = h2 / self.count();
         let w1 = self.w1.val().detach().slice([0..d_in, 0..h]); // [critic_in, hidden]
         let b1 = self.b1.val().detach().slice([0..h]); // [hidden]
         let w2 = self.w2.val().detach().slice([0..1]).reshape([h, h]);
@@ -218,22 +226,22 @@ pub(super) struct BurnNets {
     plain: Device,
     actor: Actor,
     actor_target: Actor,
-    critic: TwinCritic,
-    critic_target: TwinCritic,
+    critic: Critics,
+    critic_target: Critics,
     actor_optim: burn::optim::ModuleOptimizer,
     critic_optim: burn::optim::ModuleOptimizer,
 }
 
 impl BurnNets {
-    pub(super) fn new(config: &Td3Config, actor: &FlatMlp, critics: &[FlatMlp; 2]) -> Self {
+    pub(super) fn new(config: &Td3Config, actor: &FlatMlp, critics: &[FlatMlp]) -> Self {
         let plain = Device::flex();
         let device = Device::flex().autodiff();
         let adam = AdamConfig::new().with_epsilon(config.adam_epsilon);
         Self {
             actor: Actor::from_flat(actor, &device),
             actor_target: Actor::from_flat(actor, &plain),
-            critic: TwinCritic::from_flat(critics, &device),
-            critic_target: TwinCritic::from_flat(critics, &plain),
+            critic: Critics::from_flat(critics, &device),
+            critic_target: Critics::from_flat(critics, &plain),
             actor_optim: adam.init(),
             critic_optim: adam.init(),
             device,
@@ -273,7 +281,7 @@ impl BurnNets {
         let q = self
             .critic
             .valid()
-            .forward(tensor2(x, [rows, width], &self.plain)); // [2, n, 1]
+            .forward(tensor2(x, [rows, width], &self.plain)); // [nc, n, 1]
         q.slice([m..m + 1])
             .into_data()
             .try_into_vec::<f32>()
@@ -295,13 +303,12 @@ impl BurnNets {
         let s_next = tensor2(&batch.s_next, [n, obs_dim], plain);
         let eps = tensor2(noise, [n, latent_dim], plain);
         let z_next = (self.actor_target.forward(s_next.clone(), b) + eps).clamp(-b, b);
-        // Eq. 5: y = R + γ^{k−i}·notdone·min_n Q̄_n(s_{t+k}, z', 0).  [n]
+        // Eq. 5: y = R + γ^{k−i}·notdone·min_n Q̄_n(s_{t+k}, z', 0) (one critic: Q̄_1).  [n]
         let x_next = Tensor::cat(vec![s_next, z_next, Tensor::zeros([n, 1], plain)], 1);
-        let q_next = self.critic_target.forward(x_next); // [2, n, 1]
-        let q_min = q_next
-            .clone()
-            .slice([0..1])
-            .min_pair(q_next.slice([1..2]))
+        let q_next = self.critic_target.forward(x_next); // [nc, n, 1]
+        let nc = self.critic.count();
+        let q_min = (1..nc)
+            .fold(q_next.clone().slice([0..1]), |q, m| q.min_pair(q_next.clone().slice([m..m + 1])))
             .reshape([n]);
         let reward_sum =
             Tensor::<1>::from_data(TensorData::new(batch.reward_sum.clone(), [n]), plain);
@@ -311,12 +318,12 @@ impl BurnNets {
         // Critic loss (Eq. 5): Σ_m mean (Q_m(s_{t+i}, z, i) − y)².
         let width = critic_input.len() / n;
         let x = tensor2(critic_input, [n, width], &self.device);
-        let q = self.critic.forward(x); // [2, n, 1]
+        let q = self.critic.forward(x); // [nc, n, 1]
         let y_const = y.clone().reshape([1, n, 1]).autodiff(); // [1, n, 1], no gradient
         let critic_loss = (q.clone() - y_const).square().sum().div_scalar(n as f32);
         let q_plain = q.inner();
         let q1_mean = q_plain.clone().slice([0..1]).mean().into_scalar::<f32>();
-        let q2_mean = q_plain.slice([1..2]).mean().into_scalar::<f32>();
+        let q2_mean = (nc > 1).then(|| q_plain.slice([1..2]).mean().into_scalar::<f32>());
         let mut metrics = Td3Metrics {
             critic_loss: critic_loss.clone().inner().into_scalar::<f32>(),
             actor_loss: None,
