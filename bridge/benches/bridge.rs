@@ -2,9 +2,10 @@
 //!
 //! The learner side runs in this process (a real `LearnerEndpoint`); the actor side is this
 //! same binary started again as a child process (a real `ActorEndpoint`). `direct`: both in
-//! one iceoryx2 namespace. `tcp` and `tls`: the child in namespace `ACR_IOX_NAMESPACE=…`,
-//! joined by the real `bridge learner-host` and `bridge actor-host` over loopback, clear TCP or
-//! mutual TLS (certificates made by `bridge certs` for the run). For each:
+//! one iceoryx2 namespace. `tcp`, `tls` and `quic`: the child in namespace
+//! `ACR_IOX_NAMESPACE=…`, joined by the real `bridge learner-host` and `bridge actor-host` over
+//! loopback, clear TCP, mutual TLS over TCP, or QUIC with the same mutual TLS (certificates
+//! made by `bridge certs` for the run). For each:
 //!
 //! 1. **throughput**: the actor sends `N` chunk transitions (Pusher's shapes: obs 23, act 7,
 //!    latent 7, k 4: 154 floats, 688 bytes with the header) as fast as it can; chunks/s from
@@ -17,12 +18,16 @@
 //! host go, from its counters) and the messages it sent again (`messages_resent`).
 //!
 //! Prints one line per figure and a final JSON line with `tcp_chunks_per_s`,
-//! `tls_chunks_per_s`, `tls_lost`, `tls_link_drops` beside the full figures. Options (after
-//! `--`): `--chunks N` (default 400000), `--rtt M` (2000), `--weights W` (20), `--only
-//! direct|tcp|tls` (`bridge`: tcp), `--logs DIR` (the bridges' stderr there, filtered by
-//! `BRIDGE_BENCH_LOG`, default `warn`, e.g. `zenoh_transport=debug,zenoh_link_tls=debug`).
+//! `tls_chunks_per_s`, `tls_lost`, `tls_link_drops`, `quic_chunks_per_s`, `quic_lost`,
+//! `quic_link_drops` (each link's `…_lost` and `…_link_drops`) and `tls_over_tcp_throughput`,
+//! `quic_over_tcp_throughput` beside the full figures. Options (after `--`): `--chunks N`
+//! (default 400000), `--rtt M` (2000), `--weights W` (20), `--only direct|tcp|tls|quic`
+//! (`bridge`: tcp; a comma-separated list, e.g. `tcp,tls,quic`), `--logs DIR` (the bridges'
+//! stderr there, filtered by `BRIDGE_BENCH_LOG`, default `warn`, e.g.
+//! `zenoh_transport=debug,zenoh_link_tls=debug`).
 //! Targets (issues 17, 36): ≥ 200k chunks/s through one bridge, none lost; over TLS no link
-//! drop and ≥ 200k chunks/s or ≥ 70 % of TCP's rate, whichever is lower.
+//! drop and ≥ 200k chunks/s or ≥ 70 % of TCP's rate, whichever is lower. QUIC has no target:
+//! measured beside them.
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -32,6 +37,9 @@ use protocol::snapshot::{Activation, DecoderLayout, PolicyLayout, SnapshotLayout
 use protocol::*;
 
 const DIMS: Dims = Dims { obs_dim: 23, act_dim: 7, latent_dim: 7, k: 4 };
+
+/// What is measured, in this order: iceoryx2 alone, then the bridge over each link.
+const MODES: [&str; 4] = ["direct", "tcp", "tls", "quic"];
 
 fn layout() -> SnapshotLayout {
     SnapshotLayout {
@@ -67,12 +75,18 @@ fn main() -> anyhow::Result<()> {
     let chunks = arg(&args, "--chunks", 400_000);
     let rtt = arg(&args, "--rtt", 2000);
     let weights = arg(&args, "--weights", 20);
-    let only = args.iter().position(|a| a == "--only").and_then(|i| args.get(i + 1)).cloned();
-    let only = only.map(|o| if o == "bridge" { "tcp".to_string() } else { o });
+    let only: Option<Vec<String>> = args.iter().position(|a| a == "--only").and_then(|i| args.get(i + 1)).map(|o| {
+        o.split(',').map(|m| if m == "bridge" { "tcp".to_string() } else { m.to_string() }).collect()
+    });
+    if let Some(modes) = &only {
+        for m in modes {
+            anyhow::ensure!(MODES.contains(&m.as_str()), "--only {m}: expected direct, tcp, tls or quic");
+        }
+    }
     let logs = args.iter().position(|a| a == "--logs").and_then(|i| args.get(i + 1)).map(std::path::PathBuf::from);
     let mut results = serde_json::Map::new();
-    for mode in ["direct", "tcp", "tls"] {
-        if only.as_deref().is_some_and(|o| o != mode) {
+    for mode in MODES {
+        if only.as_ref().is_some_and(|o| !o.iter().any(|m| m == mode)) {
             continue;
         }
         let started = Instant::now();
@@ -93,15 +107,17 @@ fn main() -> anyhow::Result<()> {
         );
         results.insert(mode.into(), r);
     }
-    let rates: Vec<Option<f64>> = ["direct", "tcp", "tls"].iter().map(|m| results.get(*m).and_then(|r| r["chunks_per_s"].as_f64())).collect();
-    let rate = |m: &str| rates[["direct", "tcp", "tls"].iter().position(|x| *x == m).unwrap()];
+    let rates: Vec<Option<f64>> = MODES.iter().map(|m| results.get(*m).and_then(|r| r["chunks_per_s"].as_f64())).collect();
+    let rate = |m: &str| rates[MODES.iter().position(|x| *x == m).unwrap()];
     if let (Some(d), Some(b)) = (rate("direct"), rate("tcp")) {
         results.insert("bridge_over_direct_throughput".into(), (b / d).into());
     }
-    if let (Some(t), Some(s)) = (rate("tcp"), rate("tls")) {
-        results.insert("tls_over_tcp_throughput".into(), (s / t).into());
+    for secure in ["tls", "quic"] {
+        if let (Some(t), Some(s)) = (rate("tcp"), rate(secure)) {
+            results.insert(format!("{secure}_over_tcp_throughput"), (s / t).into());
+        }
     }
-    for mode in ["tcp", "tls"] {
+    for mode in ["tcp", "tls", "quic"] {
         if let Some(r) = results.get(mode).cloned() {
             results.insert(format!("{mode}_chunks_per_s"), r["chunks_per_s"].clone());
             results.insert(format!("{mode}_lost"), r["lost"].clone());
@@ -144,9 +160,14 @@ fn measure(mode: &str, chunks: u64, rtt: u64, weights: u64, logs: Option<&std::p
     std::fs::create_dir_all(&scratch)?;
     let stats_b = scratch.join("b.json");
     if bridged {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+        // A free port of the link's own kind: QUIC is UDP.
+        let port = if mode == "quic" {
+            std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port()
+        } else {
+            std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port()
+        };
         let bin = env!("CARGO_BIN_EXE_bridge");
-        let (endpoint, tls_a, tls_b) = if mode == "tls" {
+        let (endpoint, tls_a, tls_b) = if mode == "tls" || mode == "quic" {
             let certs = scratch.join("certs");
             let out = Command::new(bin).args(["certs", "--out", certs.to_str().unwrap(), "--hosts", "localhost,bench"]).output()?;
             anyhow::ensure!(out.status.success(), "bridge certs: {}", String::from_utf8_lossy(&out.stderr));
@@ -158,7 +179,8 @@ fn measure(mode: &str, chunks: u64, rtt: u64, weights: u64, logs: Option<&std::p
                     certs.join(format!("{h}-key.pem")).display().to_string(),
                 ]
             };
-            (format!("tls/localhost:{port}"), files("localhost"), files("bench"))
+            // QUIC takes the same certificates (and the same mutual TLS) as the TLS link.
+            (format!("{mode}/localhost:{port}"), files("localhost"), files("bench"))
         } else {
             (format!("tcp/127.0.0.1:{port}"), Vec::new(), Vec::new())
         };

@@ -236,8 +236,8 @@ fn wait_for_description(opts: &ActorHostOptions, link: &Link, stop: &AtomicBool)
             if opts.net.uses_tls() {
                 // The learner's host ends a refused handshake inside the transport: from here a
                 // certificate of another CA looks like no answer.
-                "; over tls/ the learner's host also refuses a host whose certificate is not signed by the \
-                 run's CA: check that this host's certificate and --tls-root-ca are the ones `bridge certs` \
+                "; over tls/ and quic/ the learner's host also refuses a host whose certificate is not signed \
+                 by the run's CA: check that this host's certificate and --tls-root-ca are the ones `bridge certs` \
                  made for this run"
             } else {
                 ""

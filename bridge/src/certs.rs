@@ -12,9 +12,9 @@
 //! Each host certificate names its host (subject CN and subject alternative name: a DNS name,
 //! or an IP address if the name is one) and serves both ends of a link (server and client
 //! authentication), so a host may listen or connect. The learner's host must be named as the
-//! actor hosts reach it (`tls/learner.lan:7447` needs `learner.lan`); an actor host's
-//! certificate is checked for its CA only. Keys are ECDSA P-256; certificates are valid from
-//! a day ago for `--days` (365).
+//! actor hosts reach it (`tls/learner.lan:7447` or `quic/learner.lan:7447` needs
+//! `learner.lan`); an actor host's certificate is checked for its CA only. Keys are ECDSA
+//! P-256; certificates are valid from a day ago for `--days` (365).
 //!
 //! A `DIR` that already holds `ca.pem` and `ca-key.pem` keeps its CA: the new hosts are signed
 //! by it (a host added to a running run). An existing host file is never overwritten.

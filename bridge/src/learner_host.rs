@@ -86,7 +86,8 @@ pub struct LearnerHostStats {
     pub remote_ids_refused: u64,
     /// Mutual TLS: connections refused in the handshake (a host whose certificate is not
     /// signed by the run's CA, or that has none; each logged as a warning, "refused a TLS
-    /// connection from …"). Zenoh retries such a host's connection, so one host counts many.
+    /// connection from …" over `tls/…`, "refused a QUIC connection: …" over `quic/…`). Zenoh
+    /// retries such a host's connection, so one host counts many.
     pub tls_handshakes_refused: u64,
     /// The newest policy version seen in each remote actor's chunks (did new weights reach it).
     pub remote_policy_versions: BTreeMap<u32, u64>,
@@ -348,12 +349,12 @@ pub fn run(opts: &LearnerHostOptions, stop: &AtomicBool) -> anyhow::Result<Learn
         if last_stats_write.elapsed() >= Duration::from_secs(1) {
             last_stats_write = Instant::now();
             stats.hosts = hosts.keys().cloned().collect();
-            stats.tls_handshakes_refused = zenoh_link_tls::refused_handshakes();
+            stats.tls_handshakes_refused = crate::net::tls_handshakes_refused();
             crate::write_stats(opts.stats_file.as_deref(), &stats);
         }
     };
     stats.hosts = hosts.keys().cloned().collect();
-    stats.tls_handshakes_refused = zenoh_link_tls::refused_handshakes();
+    stats.tls_handshakes_refused = crate::net::tls_handshakes_refused();
     crate::write_stats(opts.stats_file.as_deref(), &stats);
     drop(proxies);
     let _ = session.close().wait();

@@ -1,8 +1,8 @@
 //! `bridge`: a run's actors on other hosts, over Zenoh.
 //!
 //! iceoryx2 is shared memory, one host. A bridge runs on each host beside the local iceoryx2
-//! services and carries the run's messages over Zenoh (TCP, optionally TLS and user/password
-//! authentication):
+//! services and carries the run's messages over Zenoh (TCP in clear, or mutual TLS over TCP
+//! or QUIC; optionally user/password authentication):
 //!
 //! ```text
 //!  host A (learner)                                   host B (actors)
@@ -18,8 +18,8 @@
 //!   receipt, sequence numbers and acknowledgements).
 //! - [`net`]: the Zenoh session's configuration and the run's key expressions.
 //!
-//! A crate of its own so that Zenoh (about 240 crates with TLS) is built only for the bridge:
-//! the learner and the actors do not link it.
+//! A crate of its own so that Zenoh (about 240 crates with TLS, 18 more with QUIC) is built only
+//! for the bridge: the learner and the actors do not link it.
 
 pub mod actor_host;
 pub mod certs;

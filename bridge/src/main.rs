@@ -10,8 +10,9 @@
 //!   --tls-certificate certs/b1.pem --tls-private-key certs/b1-key.pem
 //! ```
 //!
-//! `tls/…` endpoints are mutual TLS (`bridge::certs`, `bridge::net`); `tcp/…` is clear text,
-//! for a trusted network only.
+//! `tls/…` (TLS over TCP) and `quic/…` (QUIC over UDP) endpoints are mutual TLS with the same
+//! certificates (`bridge::certs`, `bridge::net`); `tcp/…` is clear text, for a trusted network
+//! only.
 //!
 //! Exits 0 when the run ends (the learner's shutdown) or on SIGINT/SIGTERM, 2 on bad input
 //! (arguments, a Zenoh configuration or key file that cannot be used), 1 on a failed run (no
@@ -30,6 +31,7 @@ use clap::{Args, Parser, Subcommand};
 use protocol::RunId;
 use protocol::exit::BadInput;
 use tracing_subscriber::EnvFilter;
+use tracing_subscriber::prelude::*;
 
 /// Carries an ACR run's messages between hosts over Zenoh.
 ///
@@ -50,8 +52,8 @@ enum Side {
     LearnerHost {
         #[command(flatten)]
         common: Common,
-        /// Where the actor hosts connect, e.g. tcp/10.0.0.5:7447 or tls/learner.lan:7447.
-        /// Nothing listens anywhere else.
+        /// Where the actor hosts connect, e.g. tcp/10.0.0.5:7447, tls/learner.lan:7447 or
+        /// quic/learner.lan:7447. Nothing listens anywhere else.
         #[arg(long, value_name = "ENDPOINT", required = true)]
         listen: Vec<String>,
         /// User/password authentication: a file of `user:password` lines the actor hosts must
@@ -67,7 +69,8 @@ enum Side {
         /// This host's name in the run: 1-32 characters of a-z, 0-9, - and _ (unique per run).
         #[arg(long, value_name = "NAME")]
         host: String,
-        /// The learner's host bridge, e.g. tcp/10.0.0.5:7447.
+        /// The learner's host bridge, e.g. tcp/10.0.0.5:7447, tls/learner.lan:7447 or
+        /// quic/learner.lan:7447 (the learner's host listening on the same kind).
         #[arg(long, value_name = "ENDPOINT", required = true)]
         connect: Vec<String>,
         /// Most frames (chunks, reports) sent and not yet acknowledged; when it is reached the
@@ -80,9 +83,9 @@ enum Side {
         #[arg(long, value_name = "FILE")]
         password_file: Option<PathBuf>,
     },
-    /// Makes a run's CA and a certificate for each host, for mutual TLS (`tls/…` endpoints):
-    /// DIR/ca.pem, DIR/ca-key.pem, DIR/<host>.pem and DIR/<host>-key.pem, every file 0600. A
-    /// DIR that holds a CA already keeps it and signs the new hosts with it.
+    /// Makes a run's CA and a certificate for each host, for mutual TLS (`tls/…` and `quic/…`
+    /// endpoints): DIR/ca.pem, DIR/ca-key.pem, DIR/<host>.pem and DIR/<host>-key.pem, every
+    /// file 0600. A DIR that holds a CA already keeps it and signs the new hosts with it.
     Certs {
         /// The folder for the files (created if missing).
         #[arg(long, value_name = "DIR")]
@@ -112,7 +115,7 @@ struct Common {
     /// A Zenoh JSON5 configuration to start from (the options here are set on top).
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
-    /// Mutual TLS (tls/… endpoints, both sides): this host's certificate, PEM, signed by the
+    /// Mutual TLS (tls/… and quic/… endpoints, both sides): this host's certificate, PEM, signed by the
     /// run's CA (`bridge certs`).
     #[arg(long, value_name = "FILE", requires = "tls_private_key")]
     tls_certificate: Option<PathBuf>,
@@ -130,11 +133,16 @@ struct Common {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
+    // The log, filtered by RUST_LOG; beside it, under its own filter, the count of refused QUIC
+    // handshakes (`bridge::net::QuicRefusals`).
+    let log = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
         .with_ansi(protocol::terminal::log_in_colour())
-        .init();
+        .with_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")));
+    let quic_refusals = bridge::net::QuicRefusals.with_filter(tracing_subscriber::filter::filter_fn(|m| {
+        m.target() == bridge::net::QUIC_ACCEPT_TARGET && *m.level() == tracing::Level::WARN
+    }));
+    tracing_subscriber::registry().with(log).with(quic_refusals).init();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

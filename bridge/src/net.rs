@@ -13,6 +13,11 @@
 //! - Zenoh's lease, 10 s by default (`--lease-ms`): a host that vanishes without closing its
 //!   sockets is seen gone within it. A killed process is seen at once (its sockets close).
 //!   Shorter leases dropped links on this loaded 2-core machine.
+//! - Three links: `tcp/…` (clear text, for a trusted network), `tls/…` (TLS over TCP) and
+//!   `quic/…` (QUIC over UDP: TLS 1.3 inside). Zenoh's QUIC link reads the same
+//!   `transport/link/tls/…` settings as its TLS link, so both are mutual TLS with the run's CA
+//!   and the same files from `bridge certs`; Zenoh's `unsecure_quic` (QUIC without
+//!   certificates) is not built.
 
 use std::path::PathBuf;
 
@@ -36,7 +41,7 @@ pub struct NetOptions {
     pub password_file: Option<PathBuf>,
     /// User/password authentication, listening side: a file of `user:password` lines.
     pub auth_dictionary: Option<PathBuf>,
-    /// Mutual TLS (endpoints `tls/…`): this host's certificate and private key (PEM, signed by
+    /// Mutual TLS (endpoints `tls/…` and `quic/…`): this host's certificate and private key (PEM, signed by
     /// the run's CA: `bridge certs`), and the run's CA, the only one trusted. Without
     /// `tls_root_ca`, `ca.pem` beside the certificate ([`crate::certs::CA_FILE`]).
     pub tls_certificate: Option<PathBuf>,
@@ -78,7 +83,8 @@ impl NetOptions {
         if let Some(tls) = self.tls()? {
             // Mutual TLS both ways: the learner's host asks every actor host for a certificate
             // signed by the run's CA, and an actor host accepts only a learner's host whose
-            // certificate that CA signed and that names the host of the endpoint.
+            // certificate that CA signed and that names the host of the endpoint. The QUIC link
+            // reads the same keys (zenoh-link-commons's `quic::TlsConfigurator`).
             set("transport/link/tls/root_ca_certificate", quote(&tls.root_ca))?;
             set("transport/link/tls/enable_mtls", "true".into())?;
             if !self.listen.is_empty() {
@@ -93,18 +99,18 @@ impl NetOptions {
         Ok(config)
     }
 
-    /// Whether any endpoint is a TLS one.
+    /// Whether any endpoint is a TLS one: `tls/…`, or `quic/…` (TLS 1.3 inside QUIC).
     pub fn uses_tls(&self) -> bool {
-        self.listen.iter().chain(&self.connect).any(|e| e.starts_with("tls/"))
+        self.listen.iter().chain(&self.connect).any(|e| e.starts_with("tls/") || e.starts_with("quic/"))
     }
 
     /// The mutual-TLS files, checked (bad input if one is missing or unusable); `None` when no
-    /// endpoint is `tls/…`.
+    /// endpoint is `tls/…` or `quic/…`.
     pub fn tls(&self) -> anyhow::Result<Option<TlsFiles>> {
         if !self.uses_tls() {
             return Ok(None);
         }
-        let need = "tls/… endpoints are mutual TLS: give --tls-certificate and --tls-private-key (this host's, \
+        let need = "tls/… and quic/… endpoints are mutual TLS: give --tls-certificate and --tls-private-key (this host's, \
                     from `bridge certs`) and the run's CA (--tls-root-ca, or ca.pem beside the certificate)";
         let (Some(certificate), Some(private_key)) = (&self.tls_certificate, &self.tls_private_key) else {
             anyhow::bail!(protocol::exit::BadInput::new(need));
@@ -211,4 +217,52 @@ pub fn incarnation() -> u32 {
     let mut bytes = t.as_nanos().to_le_bytes().to_vec();
     bytes.extend_from_slice(&std::process::id().to_le_bytes());
     (protocol::ids::fnv1a64(&bytes) as u32).max(1)
+}
+
+/// QUIC handshakes this process's listeners refused so far ([`QuicRefusals`]).
+static QUIC_REFUSED_HANDSHAKES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// The handshakes this process's listeners refused under mutual TLS, over `tls/…` (the
+/// patched zenoh-link-tls counts them, `bridge/vendor/README.md`) and `quic/…`
+/// ([`QuicRefusals`]).
+pub fn tls_handshakes_refused() -> u64 {
+    zenoh_link_tls::refused_handshakes() + QUIC_REFUSED_HANDSHAKES.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// A `tracing` layer that counts the QUIC handshakes the listener refused and says why in
+/// plain words. zenoh-link-commons 1.10.2 (the QUIC link's accept loop) counts nothing and
+/// logs a refused certificate as `QUIC acceptor failed: ConnectionClosed(… Code::crypto(…),
+/// reason: b"invalid peer certificate: UnknownIssuer" …). Hint: increase the system open file
+/// limit.`; a TLS alert in a QUIC close is a `crypto` code, so an accept error that carries one
+/// is a refused handshake. Installed beside the log's own layer by `bridge`'s `main`, under
+/// its own filter (it sees these warnings whatever `RUST_LOG` says).
+pub struct QuicRefusals;
+
+/// The target of zenoh-link-commons's QUIC accept-loop warnings.
+pub const QUIC_ACCEPT_TARGET: &str = "zenoh_link_commons::quic::unicast";
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for QuicRefusals {
+    fn on_event(&self, event: &tracing::Event<'_>, _ctx: tracing_subscriber::layer::Context<'_, S>) {
+        struct Message(String);
+        impl tracing::field::Visit for Message {
+            fn record_debug(&mut self, field: &tracing::field::Field, value: &dyn std::fmt::Debug) {
+                if field.name() == "message" {
+                    self.0 = format!("{value:?}");
+                }
+            }
+        }
+        if event.metadata().target() != QUIC_ACCEPT_TARGET {
+            return;
+        }
+        let mut message = Message(String::new());
+        event.record(&mut message);
+        if message.0.starts_with("QUIC acceptor failed") && message.0.contains("crypto") {
+            QUIC_REFUSED_HANDSHAKES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let reason = message.0.split("reason: b\"").nth(1).and_then(|r| r.split('"').next()).unwrap_or("a TLS alert");
+            tracing::warn!(
+                "refused a QUIC connection: {reason} (mutual TLS: a host whose certificate is not signed by this run's CA, \
+                 or that has none, or that does not trust this host's)"
+            );
+        }
+    }
 }
