@@ -3,9 +3,9 @@
 //! Two "hosts" on this machine: the learner's host is the default iceoryx2 namespace, the
 //! actor host is `ACR_IOX_NAMESPACE=<ns>` (its own services, nodes and /dev/shm files, which
 //! the learner's host cannot see), and the two bridges talk Zenoh over loopback TCP, or mutual
-//! TLS with certificates `bridge certs` makes for the test's run (issue 36). Network
-//! namespaces would need privileges CI does not have; the iceoryx2 namespaces separate exactly
-//! what the bridge must carry.
+//! TLS with certificates `bridge certs` makes for the test's run, over TCP or QUIC (issue 36).
+//! Network namespaces would need privileges CI does not have; the iceoryx2 namespaces separate
+//! exactly what the bridge must carry.
 //!
 //! Real processes throughout: `learner` with one local actor it starts itself, `bridge
 //! learner-host`, `bridge actor-host`, and a hand-started `actor` on the actor host.
@@ -38,6 +38,11 @@ envs_per_actor = 1
 
 fn free_port() -> u16 {
     TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A free UDP port (QUIC's).
+fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
 /// A child process killed (if still running) when the test ends, however it ends.
@@ -99,6 +104,8 @@ struct Hosts {
     /// Mutual TLS between the bridges: `certs/` of the scratch folder, from `bridge certs`
     /// (`localhost` for the learner's host, `hb` for the actor host).
     tls: bool,
+    /// The same mutual TLS over QUIC (`quic/…` endpoints, UDP) instead of TCP.
+    quic: bool,
 }
 
 /// A test that fails still removes its run's iceoryx2 files (its processes, `Proc`s declared
@@ -117,7 +124,7 @@ impl Hosts {
         let name = unique_name(tag);
         let ns = format!("hb{}", std::process::id() % 100_000);
         let port = free_port();
-        Self { dir: Scratch::new(tag), name, ns, port, connect_port: port, auth: false, tls: false }
+        Self { dir: Scratch::new(tag), name, ns, port, connect_port: port, auth: false, tls: false, quic: false }
     }
 
     /// Mutual TLS from now on: the run's CA and both hosts' certificates in `certs/`.
@@ -127,8 +134,22 @@ impl Hosts {
         self
     }
 
+    /// Mutual TLS over QUIC: the certificates of [`Hosts::with_tls`], `quic/…` endpoints on a
+    /// free UDP port.
+    fn with_quic(mut self) -> Self {
+        self = self.with_tls();
+        self.quic = true;
+        self.port = free_udp_port();
+        self.connect_port = self.port;
+        self
+    }
+
     fn endpoint(&self, port: u16) -> String {
-        if self.tls { format!("tls/localhost:{port}") } else { format!("tcp/127.0.0.1:{port}") }
+        match (self.quic, self.tls) {
+            (true, _) => format!("quic/localhost:{port}"),
+            (false, true) => format!("tls/localhost:{port}"),
+            (false, false) => format!("tcp/127.0.0.1:{port}"),
+        }
     }
 
     /// `--tls-certificate`/`--tls-private-key` of `host` in `certs` (the CA is found beside them).
@@ -478,7 +499,16 @@ fn link_cut_three_times(mut hosts: Hosts) {
 
 #[test]
 fn a_remote_actor_trains_across_a_mutual_tls_link() {
-    let hosts = Hosts::new("bridge-tls-run").with_tls();
+    remote_actor_trains_across(Hosts::new("bridge-tls-run").with_tls());
+}
+
+#[test]
+fn a_remote_actor_trains_across_a_quic_link() {
+    remote_actor_trains_across(Hosts::new("bridge-quic-run").with_quic());
+}
+
+/// A remote actor trains to the end across the hosts' link (mutual TLS, over TCP or QUIC).
+fn remote_actor_trains_across(hosts: Hosts) {
     let mut learner = hosts.learner(40_000, 0);
     let mut bridge_a = hosts.learner_bridge();
     let mut bridge_b = hosts.actor_bridge("bridge-b.log");
@@ -489,7 +519,8 @@ fn a_remote_actor_trains_across_a_mutual_tls_link() {
     assert!(summary["env_steps"].as_u64().unwrap() >= 40_000, "{summary}");
     let (a, b) = bridges_end(&hosts, &mut actor, &mut bridge_a, &mut bridge_b);
     // The host joined over the mutual-TLS link. (Whether the link ever dropped is the bench's
-    // `tls_link_drops`: under a busy machine's load a link may miss its lease.)
+    // `tls_link_drops`, `quic_link_drops`: under a busy machine's load a link may miss its
+    // lease.)
     assert!(n(&a, "hosts_joined") >= 1, "{a} {b}\n{}", hosts.logs());
     eprintln!("the actor host lost the link {} times", n(&b, "learner_host_lost"));
     assert!(a["remote_policy_versions"]["0"].as_u64().unwrap() >= 1, "the remote actor never acted with new weights: {a}");
@@ -499,7 +530,17 @@ fn a_remote_actor_trains_across_a_mutual_tls_link() {
 
 #[test]
 fn a_host_with_a_foreign_certificate_is_refused() {
-    let hosts = Hosts::new("bridge-tls-foreign").with_tls();
+    foreign_certificate_refused(Hosts::new("bridge-tls-foreign").with_tls());
+}
+
+#[test]
+fn a_host_with_a_foreign_certificate_is_refused_over_quic() {
+    foreign_certificate_refused(Hosts::new("bridge-quic-foreign").with_quic());
+}
+
+/// A host without a certificate is bad input; one with another CA's is refused in the
+/// handshake, said and counted on the learner's host; the run's own is let in.
+fn foreign_certificate_refused(hosts: Hosts) {
     let mut learner = hosts.learner(10_000_000, 0);
     let mut bridge_a = hosts.learner_bridge();
     wait_for(&hosts, "a.json", "the learner-host bridge up", |v| v["hosts_joined"] == 0);
@@ -523,7 +564,8 @@ fn a_host_with_a_foreign_certificate_is_refused() {
     // every second: waited for) and said so in its log.
     let a = wait_for(&hosts, "a.json", "the refused handshake counted", |v| n(v, "tls_handshakes_refused") >= 1);
     assert_eq!(n(&a, "hosts_joined"), 0, "{}", hosts.logs());
-    assert!(hosts.logs().contains("refused a TLS connection from"), "{}", hosts.logs());
+    let said = if hosts.quic { "refused a QUIC connection: " } else { "refused a TLS connection from" };
+    assert!(hosts.logs().contains(said), "{}", hosts.logs());
     // The run's own certificate is let in.
     let mut bridge_b = hosts.actor_bridge("bridge-b.log");
     wait_for(&hosts, "a.json", "the actor host with the run's certificate", |v| n(v, "hosts_joined") >= 1);
