@@ -17,6 +17,7 @@ SECTIONS = [
     ("policy", "learner/src/config.rs", "PolicyConfig"),
     ("replay", "learner/src/replay.rs", "ReplayConfig"),
     ("td3", "learner/src/algo/td3/mod.rs", "Td3Config"),
+    ("ddpg", "learner/src/algo/ddpg/mod.rs", "DdpgConfig"),
     ("checkpoint", "learner/src/config.rs", "CheckpointConfig"),
     ("bridge", "learner/src/config.rs", "BridgeConfig"),
 ]

@@ -16,7 +16,9 @@
 //! plain-Rust kernels never spawn; the bench prints the process's OS thread count at the end
 //! as a check. One line more: the divergence guard's gradient scans (`guard_ms`), alone; and
 //! the algorithm seam's cost (`seam_over_direct_b100`: the update through `Box<dyn Algorithm>`
-//! over the direct call, alternating in one process).
+//! over the direct call, alternating in one process). And DDPG's update at the same sizes
+//! (`ddpg_b100_ms`, `ddpg_b256_ms` and their on-CPU `ddpg_b100_cpu_ms`, `ddpg_b256_cpu_ms`):
+//! TD3's update with one critic, no smoothing, the actor and targets every update.
 
 use std::time::Instant;
 
@@ -247,23 +249,39 @@ fn time_update(
     rng: &mut ChaCha8Rng,
 ) -> (f64, f64) {
     let config = Td3Config::default();
-    let dims = Td3Dims {
-        obs_dim: OBS,
-        latent_dim: LATENT,
-        k: K,
-    };
-    let mut state = Td3State::with_backend(config.clone(), learner::config::PolicyConfig::default().hidden, dims, 1.0, 0, backend).unwrap();
+    let mut state = Td3State::with_backend(config.clone(), learner::config::PolicyConfig::default().hidden, DIMS, 1.0, 0, backend).unwrap();
+    time_steps(n, config.gamma, buf, rng, |b| {
+        std::hint::black_box(update(&mut state, b).unwrap());
+    })
+}
+
+/// DDPG's update (`OurDDPG`: one critic, actor and targets every update) at batch `n`, as
+/// [`time_update`] times TD3's.
+fn time_ddpg(n: usize, buf: &ChunkReplay, rng: &mut ChaCha8Rng) -> (f64, f64) {
+    let config = learner::algo::ddpg::DdpgConfig::default();
+    let mut state = learner::algo::ddpg::DdpgState::new(&config, learner::config::PolicyConfig::default().hidden, DIMS, 1.0, 0).unwrap();
+    time_steps(n, config.gamma, buf, rng, |b| {
+        std::hint::black_box(state.step(b).unwrap());
+    })
+}
+
+/// The sizes every timed update is built for (Pusher's).
+const DIMS: Td3Dims = Td3Dims { obs_dim: OBS, latent_dim: LATENT, k: K };
+
+/// Median milliseconds (wall, on-CPU) of one `step` at batch `n` over batches sampled from
+/// `buf`, after 20 warm-up steps.
+fn time_steps(n: usize, gamma: f32, buf: &ChunkReplay, rng: &mut ChaCha8Rng, mut step: impl FnMut(&TransitionBatch)) -> (f64, f64) {
     // A few distinct batches, sampled outside the timed region.
     let batches: Vec<TransitionBatch> = (0..8)
         .map(|_| {
             let mut b = TransitionBatch::default();
-            buf.sample_transitions(n, config.gamma, rng, &mut b)
+            buf.sample_transitions(n, gamma, rng, &mut b)
                 .unwrap();
             b
         })
         .collect();
     for i in 0..20 {
-        update(&mut state, &batches[i % batches.len()]).unwrap();
+        step(&batches[i % batches.len()]);
     }
     let per_repeat = 100; // even: 50 actor updates and 50 without
     let (mut wall, mut cpu) = (Vec::new(), Vec::new());
@@ -271,8 +289,7 @@ fn time_update(
         let c0 = thread_cpu_ns();
         let t0 = Instant::now();
         for i in 0..per_repeat {
-            let m = update(&mut state, &batches[i % batches.len()]).unwrap();
-            std::hint::black_box(m);
+            step(&batches[i % batches.len()]);
         }
         wall.push(t0.elapsed().as_secs_f64() * 1e3 / per_repeat as f64);
         cpu.push(match (c0, thread_cpu_ns()) {
@@ -358,6 +375,8 @@ fn main() {
     let (burn100, burn_c100) = time_update(100, Td3Backend::Burn, &buf, &mut rng);
     let (burn256, burn_c256) = time_update(256, Td3Backend::Burn, &buf, &mut rng);
     let (direct100, seam100, seam_ratio100) = seam_ratio(100, &buf, &mut rng);
+    let (ddpg100, ddpg_c100) = time_ddpg(100, &buf, &mut rng);
+    let (ddpg256, ddpg_c256) = time_ddpg(256, &buf, &mut rng);
     let flops100 = update_flops(100);
     let flops256 = update_flops(256);
     let floor100 = (flops100 / speed + adam) * 1e3;
@@ -399,6 +418,9 @@ fn main() {
     println!(
         "the algorithm seam (b100, alternating in one process, median on-CPU ms): direct {direct100:.3}, through Box<dyn Algorithm> {seam100:.3}, ratio {seam_ratio100:.3}"
     );
+    println!(
+        "DDPG (OurDDPG: one critic, actor and targets every update), fast backend: b100 {ddpg100:.3} ms wall, {ddpg_c100:.3} ms on-CPU; b256 {ddpg256:.3} ms wall, {ddpg_c256:.3} ms on-CPU"
+    );
     println!("os threads of this process: {}", os_threads());
     println!(
         "load average (1 min) before / after: {load_before} / {} on {} cores",
@@ -406,6 +428,6 @@ fn main() {
         std::thread::available_parallelism().map_or(0, |n| n.get())
     );
     println!(
-        "{{\"bench\":\"td3_update\",\"b100_ms\":{b100:.3},\"b256_ms\":{b256:.3},\"floor_b100_ms\":{floor100:.3},\"burn_b100_ms\":{burn100:.3},\"burn_b256_ms\":{burn256:.3},\"b100_cpu_ms\":{c100:.3},\"b256_cpu_ms\":{c256:.3},\"guard_ms\":{:.4},\"seam_over_direct_b100\":{seam_ratio100:.3}}}", guard * 1e3
+        "{{\"bench\":\"td3_update\",\"b100_ms\":{b100:.3},\"b256_ms\":{b256:.3},\"floor_b100_ms\":{floor100:.3},\"burn_b100_ms\":{burn100:.3},\"burn_b256_ms\":{burn256:.3},\"b100_cpu_ms\":{c100:.3},\"b256_cpu_ms\":{c256:.3},\"guard_ms\":{:.4},\"seam_over_direct_b100\":{seam_ratio100:.3},\"ddpg_b100_ms\":{ddpg100:.3},\"ddpg_b256_ms\":{ddpg256:.3},\"ddpg_b100_cpu_ms\":{ddpg_c100:.3},\"ddpg_b256_cpu_ms\":{ddpg_c256:.3}}}", guard * 1e3
     );
 }

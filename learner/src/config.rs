@@ -164,6 +164,9 @@ pub struct LearnerConfig {
     /// TD3 in the latent space (or on raw actions with the identity representation).
     #[serde(default)]
     pub td3: crate::td3::Td3Config,
+    /// DDPG (`run.algorithm = "ddpg"`), as TD3 over any representation.
+    #[serde(default)]
+    pub ddpg: crate::algo::ddpg::DdpgConfig,
     /// Checkpoints of the whole run (what `--resume` continues from).
     #[serde(default)]
     pub checkpoint: CheckpointConfig,
@@ -345,8 +348,8 @@ pub struct RunConfig {
     /// `acr.k`-step chunks, `[dyne]`).
     #[serde(default = "RunConfig::default_representation")]
     pub representation: RepresentationKind,
-    /// The RL algorithm that trains the policy over the representation: `td3` (the default
-    /// and, so far, the only one; `[td3]`).
+    /// The RL algorithm that trains the policy over the representation: `td3` (the default,
+    /// `[td3]`) or `ddpg` (the TD3 repository's `OurDDPG`, `[ddpg]`).
     #[serde(default = "RunConfig::default_algorithm")]
     pub algorithm: AlgorithmKind,
 }
@@ -501,6 +504,7 @@ impl LearnerConfig {
     pub fn algorithm_section(&self) -> &dyn crate::algo::Section {
         match self.run.algorithm {
             AlgorithmKind::Td3 => &self.td3,
+            AlgorithmKind::Ddpg => &self.ddpg,
         }
     }
 
@@ -647,6 +651,7 @@ impl LearnerConfig {
         self.policy.validate()?;
         self.replay.validate()?;
         self.td3.validate()?;
+        self.ddpg.validate()?;
         self.bridge.validate()?;
         // Until `D` holds one batch no update can run, so the actors must be allowed that far.
         if (s.max_lead_steps as usize) < self.replay.batch_size {

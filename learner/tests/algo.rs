@@ -138,3 +138,45 @@ fn the_state_goes_through_bytes_and_a_mismatched_one_changes_nothing() {
     assert_eq!(tensors[0].name, "critic1.0.weight");
     assert_eq!(tensors[0].shape, [DIMS.critic_in(), 32]);
 }
+
+/// DDPG through the seam: its own update, named as TD3's values are, the actor every update;
+/// its state round-trips, and a TD3 state is refused by a DDPG run (and the other way) with
+/// what differs, changing nothing.
+#[test]
+fn ddpg_through_the_seam_updates_every_step_and_refuses_a_td3_state() {
+    use learner::algo::ddpg::{DdpgConfig, DdpgState};
+    let ddpg = DdpgConfig::default();
+    let mut direct = DdpgState::new(&ddpg, HIDDEN, DIMS, 1.5, 9).unwrap();
+    let mut seam = algo::build(&ddpg, HIDDEN, DIMS, 1.5, 9).unwrap();
+    assert_eq!(seam.name(), "ddpg");
+    let mut report = UpdateReport::default();
+    for u in 1..=3u64 {
+        let b = batch(16, u);
+        let m = direct.step(&b).unwrap();
+        seam.update(&mut b.clone(), &mut report).unwrap();
+        assert_eq!(scalar(&report, "losses/qf_loss"), Some(m.critic_loss));
+        assert_eq!(scalar(&report, "losses/actor_loss"), m.actor_loss);
+        assert_eq!(report.applied, vec!["critic steps", "actor steps"], "update {u}");
+    }
+    let bytes = seam.state_to_bytes().unwrap();
+    let mut again = algo::build(&ddpg, HIDDEN, DIMS, 1.5, 1).unwrap();
+    again.load_state(&bytes).unwrap();
+    assert_eq!(again.state_to_bytes().unwrap(), bytes);
+    let (tensors, _) = again.extra_tensors();
+    assert_eq!(tensors.len(), 6, "one critic: three layers");
+
+    let td3 = algo::build(&config(), HIDDEN, DIMS, 1.5, 9).unwrap().state_to_bytes().unwrap();
+    let err = again.load_state(&td3).unwrap_err().to_string();
+    assert!(err.contains("the DDPG state has 2 critics, this run's DDPG has 1"), "{err}");
+    assert_eq!(again.state_to_bytes().unwrap(), bytes, "nothing changed");
+    let mut td3_run = algo::build(&config(), HIDDEN, DIMS, 1.5, 9).unwrap();
+    let err = td3_run.load_state(&bytes).unwrap_err().to_string();
+    assert!(err.contains("the TD3 state has 1 critics, this run's TD3 has 2"), "{err}");
+    // The divergence guard's part names hold for DDPG: a poisoned actor is refused at its
+    // next step and named, the critic's step standing.
+    again.poison("actor").unwrap();
+    assert_eq!(again.non_finite_part(), Some("the policy"));
+    again.update(&mut batch(16, 8), &mut report).unwrap();
+    assert_eq!(report.applied, vec!["critic steps"]);
+    assert_eq!(report.refused.as_ref().map(|r| r.part), Some("actor steps"), "{report:?}");
+}

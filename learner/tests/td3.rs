@@ -675,3 +675,146 @@ fn a_nan_in_the_policy_or_a_critic_is_refused_at_the_next_step_and_named() {
     let mut burn = Td3State::with_backend(config, HIDDEN, DIMS, 1.0, 1, Td3Backend::Burn).unwrap();
     assert!(burn.poison(false).unwrap_err().to_string().contains("not supported"));
 }
+
+// DDPG (`learner::algo::ddpg`): TD3's update with one critic, no smoothing and no delay.
+
+use learner::algo::ddpg::{DdpgConfig, DdpgState};
+
+#[test]
+fn ddpgs_target_is_its_one_target_critic_at_the_target_policy_by_hand() {
+    for backend in BACKENDS {
+        let config = DdpgConfig::default();
+        let b = 1.3;
+        let mut state = DdpgState::with_backend(&config, HIDDEN, DIMS, b, 5, backend).unwrap();
+        assert_eq!(state.core().critics(), 1);
+        let (batch, chunks) = three_chunk_batch(config.gamma, 400);
+        let actor_t = state.core().policy_target_flat();
+        let critic_t = state.core().critic_target_flat(0);
+        // y = Σ_{j<k_exec−i} γ^j r_{t+i+j} + γ^{k_exec−i}·notdone·Q̄(s_{t+k_exec}, π̄(s'), 0):
+        // no noise (DDPG smooths nothing), no minimum (one critic).
+        let gamma = config.gamma;
+        let mut expected = 0.0f64;
+        for r in 0..batch.n {
+            let (states, rewards, terminated) = &chunks[batch.s_t[r * 3] as usize];
+            let i = batch.step[r] as usize;
+            let k_exec = rewards.len();
+            let mut y: f32 = (0..k_exec - i).map(|j| gamma.powi(j as i32) * rewards[i + j]).sum();
+            let s_next = &states[k_exec * 3..(k_exec + 1) * 3];
+            if !terminated {
+                y += gamma.powi((k_exec - i) as i32) * q(&critic_t, s_next, &policy(&actor_t, s_next, b), 0.0, 4);
+            }
+            expected += y as f64;
+        }
+        let expected = (expected / batch.n as f64) as f32;
+        let m = state.step(&batch).unwrap();
+        assert!((m.target_mean - expected).abs() < 1e-4 * (1.0 + expected.abs()), "target mean {} against {expected}", m.target_mean);
+        assert_eq!(m.q2_mean, None, "one critic");
+    }
+}
+
+#[test]
+fn ddpg_moves_its_actor_and_both_targets_on_every_update() {
+    for backend in BACKENDS {
+        let config = DdpgConfig { tau: 1.0, ..DdpgConfig::default() };
+        let mut state = DdpgState::with_backend(&config, HIDDEN, DIMS, 1.0, 1, backend).unwrap();
+        let (batch, _) = three_chunk_batch(config.gamma, 16);
+        let mut actor = state.core().policy_flat();
+        for u in 1..=3 {
+            let m = state.step(&batch).unwrap();
+            assert!(m.actor_loss.is_some(), "update {u}: the actor moves (no delay)");
+            let now = state.core().policy_flat();
+            assert_ne!(now, actor, "update {u}");
+            // τ = 1: both targets are exact copies after every update.
+            assert_eq!(state.core().policy_target_flat(), now);
+            assert_eq!(state.core().critic_target_flat(0), state.core().critic_flat(0));
+            actor = now;
+        }
+    }
+}
+
+/// DDPG's fast backend against its burn reference, parameter by parameter, as TD3's.
+#[test]
+fn the_fast_ddpg_computes_what_the_burn_ddpg_computes() {
+    let dims = Td3Dims { obs_dim: 5, latent_dim: 3, k: 4 };
+    let config = DdpgConfig { tau: 0.1, ..DdpgConfig::default() };
+    let b = 1.4;
+    let mut fast = DdpgState::with_backend(&config, 48, dims, b, 77, Td3Backend::Fast).unwrap();
+    let mut burn = DdpgState::with_backend(&config, 48, dims, b, 77, Td3Backend::Burn).unwrap();
+    assert_eq!(fast.core().critic_flat(0), burn.core().critic_flat(0));
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let n = 37;
+    for u in 0..6 {
+        let s_i: Vec<f32> = (0..n * 5).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let batch = TransitionBatch {
+            n,
+            k: 4,
+            obs_dim: 5,
+            latent_dim: 3,
+            s_t: s_i.clone(),
+            s_i,
+            z: (0..n * 3).map(|_| rng.random_range(-b..b)).collect(),
+            step: (0..n).map(|_| rng.random_range(0..4) as f32).collect(),
+            reward_sum: (0..n).map(|_| rng.random_range(-2.0..2.0)).collect(),
+            s_next: (0..n * 5).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            discount: (0..n).map(|_| if rng.random_bool(0.2) { 0.0 } else { 0.97 }).collect(),
+            slot: Vec::new(),
+        };
+        let (mf, mb) = (fast.step(&batch).unwrap(), burn.step(&batch).unwrap());
+        let rel = |a: f32, b: f32| (a - b).abs() <= 1e-4 * (1.0 + b.abs());
+        assert!(rel(mf.target_mean, mb.target_mean) && rel(mf.critic_loss, mb.critic_loss) && rel(mf.q1_mean, mb.q1_mean), "update {u}");
+        assert!(rel(mf.actor_loss.unwrap(), mb.actor_loss.unwrap()), "update {u}: actor loss");
+    }
+    let worst = |a: &FlatMlp, c: &FlatMlp| a.params.iter().zip(&c.params).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    let (f, r) = (fast.core(), burn.core());
+    for (what, a, c) in [
+        ("actor", f.policy_flat(), r.policy_flat()),
+        ("actor target", f.policy_target_flat(), r.policy_target_flat()),
+        ("critic", f.critic_flat(0), r.critic_flat(0)),
+        ("critic target", f.critic_target_flat(0), r.critic_target_flat(0)),
+    ] {
+        assert!(worst(&a, &c) < 2e-5, "{what}: the backends differ by up to {}", worst(&a, &c));
+    }
+}
+
+#[test]
+fn ddpg_finds_the_known_optimal_action_on_a_tiny_problem() {
+    let dims = Td3Dims { obs_dim: 2, latent_dim: 2, k: 1 };
+    let n = 64;
+    let config = DdpgConfig { actor_lr: 1e-3, critic_lr: 1e-3, ..DdpgConfig::default() };
+    let states: [[f32; 2]; 4] = [[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]];
+    let optimal: [[f32; 2]; 4] = [[0.5, -0.3], [-0.6, 0.2], [0.1, 0.7], [-0.2, -0.5]];
+    let mut state = DdpgState::new(&config, 64, dims, 1.0, 42).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(42);
+    let mut batch = TransitionBatch {
+        n,
+        k: 1,
+        obs_dim: 2,
+        latent_dim: 2,
+        s_i: vec![0.0; n * 2],
+        z: vec![0.0; n * 2],
+        step: vec![0.0; n],
+        reward_sum: vec![0.0; n],
+        s_next: vec![0.0; n * 2],
+        discount: vec![0.0; n],
+        s_t: vec![0.0; n * 2],
+        slot: Vec::new(),
+    };
+    for _ in 0..1500 {
+        for r in 0..n {
+            let c = rng.random_range(0..4);
+            let z = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+            batch.reward_sum[r] = -((z[0] - optimal[c][0]).powi(2) + (z[1] - optimal[c][1]).powi(2));
+            batch.s_i[r * 2..r * 2 + 2].copy_from_slice(&states[c]);
+            batch.s_t[r * 2..r * 2 + 2].copy_from_slice(&states[c]);
+            batch.s_next[r * 2..r * 2 + 2].copy_from_slice(&states[(c + 1) % 4]);
+            batch.z[r * 2..r * 2 + 2].copy_from_slice(&z);
+        }
+        state.step(&batch).unwrap();
+    }
+    let z = state.core().policy(&states.concat(), 4);
+    for c in 0..4 {
+        for j in 0..2 {
+            assert!((z[c * 2 + j] - optimal[c][j]).abs() < 0.1, "state {c}: π = {:?}, optimal {:?}", &z[c * 2..c * 2 + 2], optimal[c]);
+        }
+    }
+}

@@ -396,3 +396,75 @@ fn a_learner_waiting_for_its_actors_says_so() {
     assert!(status.success(), "{status:?}\n{}", std::fs::read_to_string(&log_path).unwrap_or_default());
     assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
 }
+
+/// Trains the tiny config with `settings` to its end, then resumes the finished run with a
+/// larger budget (`--resume … --set run.total_env_steps=…`): returns both runs' metrics lines
+/// and summaries.
+fn train_then_resume(tag: &str, representation: &str, settings: &[(&str, &str)], more_steps: u64) -> [(Vec<Value>, Value, String); 2] {
+    let dir = Scratch::new(tag);
+    let name = unique_name(tag);
+    let mut text = tiny_config(&name, representation);
+    for (section, line) in settings {
+        let header = format!("[{section}]\n");
+        text = text.replacen(&header, &format!("{header}{line}\n"), 1);
+    }
+    let config = dir.write("run.toml", &text);
+    let run_dir = dir.path().join("run");
+    let first = run_in(dir.path(), "learner", &["--config", config.to_str().unwrap(), "--run-dir", run_dir.to_str().unwrap()]);
+    let first_log = stderr(&first);
+    assert!(first.status.success(), "learner failed:\n{first_log}");
+    let first_lines = read_metrics(&run_dir);
+    let total = format!("run.total_env_steps={}", 3600 + more_steps);
+    let second = run_in(dir.path(), "learner", &["--resume", run_dir.to_str().unwrap(), "--set", &total]);
+    let second_log = stderr(&second);
+    assert!(second.status.success(), "the resumed learner failed:\n{second_log}");
+    let all = read_metrics(&run_dir);
+    assert!(all.len() > first_lines.len() && all[..first_lines.len()] == first_lines[..], "metrics.jsonl was appended to");
+    let resumed = all[first_lines.len()..].to_vec();
+    assert!(shm_files_of(&name).is_empty(), "left behind: {:?}", shm_files_of(&name));
+    let summary = |out: &std::process::Output| -> Value { serde_json::from_str(stdout(out).trim()).expect("the summary line is JSON") };
+    [(first_lines, summary(&first), first_log), (resumed, summary(&second), second_log)]
+}
+
+/// What a DDPG run and its resumption must show: DDPG trained (its critic's loss reported, the
+/// policy published and taken up by the actors), and the resumed run went on from the
+/// checkpoint's counters to the larger budget.
+fn check_ddpg_run_and_resume(runs: &[(Vec<Value>, Value, String); 2], representation: &str) {
+    let [(lines, summary, log), (resumed, summary2, log2)] = runs;
+    assert_eq!(summary["algorithm"], "ddpg", "{summary}");
+    assert_eq!(summary["representation"], representation, "{summary}");
+    let last = lines.last().unwrap();
+    assert!(last["env_steps"].as_u64().unwrap() >= 3600, "{last}\n{log}");
+    assert!(lines.iter().any(|l| l["losses/qf_loss"].is_f64()) && lines.iter().any(|l| l["losses/actor_loss"].is_f64()), "{last}");
+    assert!(max_u64(lines, "actor_policy_version") >= 5, "{last}");
+    assert!(summary["eval_returns"].as_array().unwrap().iter().all(|r| r.as_f64().unwrap().is_finite()), "{summary}");
+
+    let first = &resumed[0];
+    assert_eq!(first["stage"], "resume", "{first}\n{log2}");
+    // The run's last checkpoint is its end: the resumed run starts from its counters and buffers.
+    for field in ["env_steps", "updates", "replay_size", "random_replay_size", "policy_version"] {
+        assert_eq!(first[field], last[field], "{field}: {first} after {last}");
+    }
+    let end = resumed.last().unwrap();
+    assert!(end["env_steps"].as_u64().unwrap() >= 4800, "{end}\n{log2}");
+    assert!(end["updates"].as_u64().unwrap() > last["updates"].as_u64().unwrap(), "DDPG kept training: {end}");
+    assert!(resumed.iter().all(|l| l["replay_ratio"].as_f64().unwrap() <= 1.0 + 1e-9), "no burst of updates");
+    assert_eq!(summary2["algorithm"], "ddpg");
+}
+
+#[test]
+fn plain_ddpg_on_raw_actions_trains_with_two_actors_and_resumes() {
+    let runs = train_then_resume("e2e-ddpg", "identity", &[("run", "algorithm = \"ddpg\"")], 1200);
+    check_ddpg_run_and_resume(&runs, "identity");
+}
+
+#[test]
+fn acr_ddpg_runs_both_stages_with_two_actors_and_resumes() {
+    let runs = train_then_resume("e2e-acr-ddpg", "acr", &[("run", "algorithm = \"ddpg\"")], 1200);
+    check_ddpg_run_and_resume(&runs, "acr");
+    let stages: BTreeSet<&str> = runs[0].0.iter().filter_map(|l| l["stage"].as_str()).collect();
+    for stage in ["random", "pretrain", "policy", "evaluate"] {
+        assert!(stages.contains(stage), "stage {stage} never appeared: {stages:?}");
+    }
+    assert!(max_u64(&runs[0].0, "representation_version") >= 10, "periodic updates ran");
+}

@@ -17,6 +17,7 @@
 //! spellings), its [`SCALARS`](td3::seam::SCALARS) in [`scalars`], and in `crate::config` the
 //! section's field and its arm of `LearnerConfig::algorithm_section`.
 
+pub mod ddpg;
 pub mod td3;
 
 use protocol::policy_file::NamedTensor;
@@ -33,6 +34,8 @@ pub use crate::scalars::Scalar;
 pub enum AlgorithmKind {
     /// TD3 (Fujimoto et al., 2018) in the representation's latent space, `[td3]`.
     Td3,
+    /// DDPG (Lillicrap et al., 2016) as the TD3 repository's `OurDDPG`, `[ddpg]`.
+    Ddpg,
 }
 
 impl AlgorithmKind {
@@ -40,6 +43,7 @@ impl AlgorithmKind {
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Td3 => "td3",
+            Self::Ddpg => "ddpg",
         }
     }
 
@@ -47,6 +51,7 @@ impl AlgorithmKind {
     pub fn label(self) -> &'static str {
         match self {
             Self::Td3 => "TD3",
+            Self::Ddpg => "DDPG",
         }
     }
 }
@@ -176,7 +181,7 @@ pub trait Section {
 /// (one name per quantity) is listed once, its meanings joined.
 pub fn scalars() -> Vec<(&'static str, String)> {
     let mut out: Vec<(&'static str, String)> = Vec::new();
-    for (name, meaning) in td3::seam::SCALARS.iter() {
+    for (name, meaning) in td3::seam::SCALARS.iter().chain(&ddpg::SCALARS) {
         match out.iter_mut().find(|(n, _)| n == name) {
             Some((_, m)) => {
                 m.push_str("; ");

@@ -23,6 +23,29 @@ pub const SCALARS: [(&str, &str); 3] = [
 const CRITIC: &str = "critic steps";
 const ACTOR: &str = "actor steps";
 
+impl Td3State {
+    /// Restores a state written by [`Td3State::to_bytes`] if it was written with this state's
+    /// config, critics, width and sizes; otherwise an error naming what differs (the state as
+    /// `label`'s: TD3, DDPG) and nothing changes.
+    pub(crate) fn load_checked(&mut self, bytes: &[u8], label: &str) -> Result<(), AlgoError> {
+        let state = Td3State::from_bytes(bytes)?;
+        if state.critics() != self.critics() {
+            return Err(format!("the {label} state has {} critics, this run's {label} has {}", state.critics(), self.critics()).into());
+        }
+        if state.config() != self.config() {
+            return Err(format!("the {label} state's config differs from this run's: {:?} vs {:?}", state.config(), self.config()).into());
+        }
+        if state.hidden() != self.hidden() {
+            return Err(format!("the {label} state's config differs from this run's: policy.hidden {} vs {}", state.hidden(), self.hidden()).into());
+        }
+        if state.dims() != self.dims() {
+            return Err(format!("the {label} state's sizes differ from this run's: {:?} vs {:?}", state.dims(), self.dims()).into());
+        }
+        *self = state;
+        Ok(())
+    }
+}
+
 impl Section for Td3Config {
     fn validate(&self) -> Result<(), RangeError> {
         Td3Config::validate(self)
@@ -119,23 +142,7 @@ impl Algorithm for Td3State {
     }
 
     fn load_state(&mut self, bytes: &[u8]) -> Result<(), AlgoError> {
-        let state = Td3State::from_bytes(bytes)?;
-        if state.config() != self.config() {
-            return Err(format!(
-                "the TD3 state's config differs from this run's: {:?} vs {:?}",
-                state.config(),
-                self.config()
-            )
-            .into());
-        }
-        if state.hidden() != self.hidden() {
-            return Err(format!("the TD3 state's config differs from this run's: policy.hidden {} vs {}", state.hidden(), self.hidden()).into());
-        }
-        if state.dims() != self.dims() {
-            return Err(format!("the TD3 state's sizes differ from this run's: {:?} vs {:?}", state.dims(), self.dims()).into());
-        }
-        *self = state;
-        Ok(())
+        self.load_checked(bytes, "TD3")
     }
 
     fn extra_tensors(&self) -> (Vec<NamedTensor>, &'static str) {
