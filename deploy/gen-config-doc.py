@@ -18,6 +18,7 @@ SECTIONS = [
     ("replay", "learner/src/replay.rs", "ReplayConfig"),
     ("td3", "learner/src/algo/td3/mod.rs", "Td3Config"),
     ("ddpg", "learner/src/algo/ddpg/mod.rs", "DdpgConfig"),
+    ("sac", "learner/src/algo/sac/mod.rs", "SacConfig"),
     ("checkpoint", "learner/src/config.rs", "CheckpointConfig"),
     ("bridge", "learner/src/config.rs", "BridgeConfig"),
 ]

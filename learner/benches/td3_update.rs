@@ -18,7 +18,10 @@
 //! the algorithm seam's cost (`seam_over_direct_b100`: the update through `Box<dyn Algorithm>`
 //! over the direct call, alternating in one process). And DDPG's update at the same sizes
 //! (`ddpg_b100_ms`, `ddpg_b256_ms` and their on-CPU `ddpg_b100_cpu_ms`, `ddpg_b256_cpu_ms`):
-//! TD3's update with one critic, no smoothing, the actor and targets every update.
+//! TD3's update with one critic, no smoothing, the actor and targets every update. And SAC's
+//! (`sac_b100_ms`, `sac_b256_ms`, on-CPU `sac_b100_cpu_ms`, `sac_b256_cpu_ms`): twin critics,
+//! the squashed Gaussian actor and the temperature, the critics' soft target update, every
+//! update, at the same sizes.
 
 use std::time::Instant;
 
@@ -265,6 +268,17 @@ fn time_ddpg(n: usize, buf: &ChunkReplay, rng: &mut ChaCha8Rng) -> (f64, f64) {
     })
 }
 
+/// SAC's update (critics, actor, temperature and the critics' targets, every update) at batch
+/// `n`, as [`time_update`] times TD3's.
+fn time_sac(n: usize, buf: &ChunkReplay, rng: &mut ChaCha8Rng) -> (f64, f64) {
+    let config = learner::algo::sac::SacConfig::default();
+    let gamma = config.gamma;
+    let mut state = learner::algo::sac::SacState::new(config, learner::config::PolicyConfig::default().hidden, DIMS, 1.0, 0).unwrap();
+    time_steps(n, gamma, buf, rng, |b| {
+        std::hint::black_box(learner::algo::sac::update(&mut state, b).unwrap());
+    })
+}
+
 /// The sizes every timed update is built for (Pusher's).
 const DIMS: Td3Dims = Td3Dims { obs_dim: OBS, latent_dim: LATENT, k: K };
 
@@ -377,6 +391,8 @@ fn main() {
     let (direct100, seam100, seam_ratio100) = seam_ratio(100, &buf, &mut rng);
     let (ddpg100, ddpg_c100) = time_ddpg(100, &buf, &mut rng);
     let (ddpg256, ddpg_c256) = time_ddpg(256, &buf, &mut rng);
+    let (sac100, sac_c100) = time_sac(100, &buf, &mut rng);
+    let (sac256, sac_c256) = time_sac(256, &buf, &mut rng);
     let flops100 = update_flops(100);
     let flops256 = update_flops(256);
     let floor100 = (flops100 / speed + adam) * 1e3;
@@ -421,6 +437,9 @@ fn main() {
     println!(
         "DDPG (OurDDPG: one critic, actor and targets every update), fast backend: b100 {ddpg100:.3} ms wall, {ddpg_c100:.3} ms on-CPU; b256 {ddpg256:.3} ms wall, {ddpg_c256:.3} ms on-CPU"
     );
+    println!(
+        "SAC (twin critics, squashed Gaussian actor, learned temperature, every update), fast backend: b100 {sac100:.3} ms wall, {sac_c100:.3} ms on-CPU; b256 {sac256:.3} ms wall, {sac_c256:.3} ms on-CPU"
+    );
     println!("os threads of this process: {}", os_threads());
     println!(
         "load average (1 min) before / after: {load_before} / {} on {} cores",
@@ -428,6 +447,6 @@ fn main() {
         std::thread::available_parallelism().map_or(0, |n| n.get())
     );
     println!(
-        "{{\"bench\":\"td3_update\",\"b100_ms\":{b100:.3},\"b256_ms\":{b256:.3},\"floor_b100_ms\":{floor100:.3},\"burn_b100_ms\":{burn100:.3},\"burn_b256_ms\":{burn256:.3},\"b100_cpu_ms\":{c100:.3},\"b256_cpu_ms\":{c256:.3},\"guard_ms\":{:.4},\"seam_over_direct_b100\":{seam_ratio100:.3},\"ddpg_b100_ms\":{ddpg100:.3},\"ddpg_b256_ms\":{ddpg256:.3},\"ddpg_b100_cpu_ms\":{ddpg_c100:.3},\"ddpg_b256_cpu_ms\":{ddpg_c256:.3}}}", guard * 1e3
+        "{{\"bench\":\"td3_update\",\"b100_ms\":{b100:.3},\"b256_ms\":{b256:.3},\"floor_b100_ms\":{floor100:.3},\"burn_b100_ms\":{burn100:.3},\"burn_b256_ms\":{burn256:.3},\"b100_cpu_ms\":{c100:.3},\"b256_cpu_ms\":{c256:.3},\"guard_ms\":{:.4},\"seam_over_direct_b100\":{seam_ratio100:.3},\"ddpg_b100_ms\":{ddpg100:.3},\"ddpg_b256_ms\":{ddpg256:.3},\"ddpg_b100_cpu_ms\":{ddpg_c100:.3},\"ddpg_b256_cpu_ms\":{ddpg_c256:.3},\"sac_b100_ms\":{sac100:.3},\"sac_b256_ms\":{sac256:.3},\"sac_b100_cpu_ms\":{sac_c100:.3},\"sac_b256_cpu_ms\":{sac_c256:.3}}}", guard * 1e3
     );
 }

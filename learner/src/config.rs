@@ -167,6 +167,9 @@ pub struct LearnerConfig {
     /// DDPG (`run.algorithm = "ddpg"`), as TD3 over any representation.
     #[serde(default)]
     pub ddpg: crate::algo::ddpg::DdpgConfig,
+    /// SAC (`run.algorithm = "sac"`), with a learned temperature, over any representation.
+    #[serde(default)]
+    pub sac: crate::algo::sac::SacConfig,
     /// Checkpoints of the whole run (what `--resume` continues from).
     #[serde(default)]
     pub checkpoint: CheckpointConfig,
@@ -349,7 +352,8 @@ pub struct RunConfig {
     #[serde(default = "RunConfig::default_representation")]
     pub representation: RepresentationKind,
     /// The RL algorithm that trains the policy over the representation: `td3` (the default,
-    /// `[td3]`) or `ddpg` (the TD3 repository's `OurDDPG`, `[ddpg]`).
+    /// `[td3]`), `ddpg` (the TD3 repository's `OurDDPG`, `[ddpg]`) or `sac` (SAC with a learned
+    /// temperature and a squashed Gaussian policy, `[sac]`).
     #[serde(default = "RunConfig::default_algorithm")]
     pub algorithm: AlgorithmKind,
 }
@@ -505,6 +509,7 @@ impl LearnerConfig {
         match self.run.algorithm {
             AlgorithmKind::Td3 => &self.td3,
             AlgorithmKind::Ddpg => &self.ddpg,
+            AlgorithmKind::Sac => &self.sac,
         }
     }
 
@@ -652,6 +657,7 @@ impl LearnerConfig {
         self.replay.validate()?;
         self.td3.validate()?;
         self.ddpg.validate()?;
+        self.sac.validate()?;
         self.bridge.validate()?;
         // Until `D` holds one batch no update can run, so the actors must be allowed that far.
         if (s.max_lead_steps as usize) < self.replay.batch_size {

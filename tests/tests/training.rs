@@ -426,12 +426,12 @@ fn train_then_resume(tag: &str, representation: &str, settings: &[(&str, &str)],
     [(first_lines, summary(&first), first_log), (resumed, summary(&second), second_log)]
 }
 
-/// What a DDPG run and its resumption must show: DDPG trained (its critic's loss reported, the
-/// policy published and taken up by the actors), and the resumed run went on from the
-/// checkpoint's counters to the larger budget.
-fn check_ddpg_run_and_resume(runs: &[(Vec<Value>, Value, String); 2], representation: &str) {
+/// What a DDPG or SAC run and its resumption must show: the algorithm trained (its critic's
+/// loss reported, the policy published and taken up by the actors), and the resumed run went
+/// on from the checkpoint's counters to the larger budget.
+fn check_run_and_resume(runs: &[(Vec<Value>, Value, String); 2], algorithm: &str, representation: &str) {
     let [(lines, summary, log), (resumed, summary2, log2)] = runs;
-    assert_eq!(summary["algorithm"], "ddpg", "{summary}");
+    assert_eq!(summary["algorithm"], algorithm, "{summary}");
     assert_eq!(summary["representation"], representation, "{summary}");
     let last = lines.last().unwrap();
     assert!(last["env_steps"].as_u64().unwrap() >= 3600, "{last}\n{log}");
@@ -447,24 +447,53 @@ fn check_ddpg_run_and_resume(runs: &[(Vec<Value>, Value, String); 2], representa
     }
     let end = resumed.last().unwrap();
     assert!(end["env_steps"].as_u64().unwrap() >= 4800, "{end}\n{log2}");
-    assert!(end["updates"].as_u64().unwrap() > last["updates"].as_u64().unwrap(), "DDPG kept training: {end}");
+    assert!(end["updates"].as_u64().unwrap() > last["updates"].as_u64().unwrap(), "{algorithm} kept training: {end}");
     assert!(resumed.iter().all(|l| l["replay_ratio"].as_f64().unwrap() <= 1.0 + 1e-9), "no burst of updates");
-    assert_eq!(summary2["algorithm"], "ddpg");
+    assert_eq!(summary2["algorithm"], algorithm);
 }
 
 #[test]
 fn plain_ddpg_on_raw_actions_trains_with_two_actors_and_resumes() {
     let runs = train_then_resume("e2e-ddpg", "identity", &[("run", "algorithm = \"ddpg\"")], 1200);
-    check_ddpg_run_and_resume(&runs, "identity");
+    check_run_and_resume(&runs, "ddpg", "identity");
 }
 
 #[test]
 fn acr_ddpg_runs_both_stages_with_two_actors_and_resumes() {
     let runs = train_then_resume("e2e-acr-ddpg", "acr", &[("run", "algorithm = \"ddpg\"")], 1200);
-    check_ddpg_run_and_resume(&runs, "acr");
+    check_run_and_resume(&runs, "ddpg", "acr");
     let stages: BTreeSet<&str> = runs[0].0.iter().filter_map(|l| l["stage"].as_str()).collect();
     for stage in ["random", "pretrain", "policy", "evaluate"] {
         assert!(stages.contains(stage), "stage {stage} never appeared: {stages:?}");
     }
     assert!(max_u64(&runs[0].0, "representation_version") >= 10, "periodic updates ran");
+}
+
+/// SAC's own values: the temperature it used (moving from 1 with `sac.autotune`), the
+/// policy's entropy, both finite on every line that has them.
+fn check_sac_values(lines: &[Value]) {
+    let alphas: Vec<f64> = lines.iter().filter_map(|l| l["losses/alpha"].as_f64()).collect();
+    assert!(!alphas.is_empty() && alphas.iter().all(|a| a.is_finite() && *a > 0.0), "{alphas:?}");
+    assert!(alphas.iter().any(|a| (a - 1.0).abs() > 1e-4), "α moved: {alphas:?}");
+    let entropies: Vec<f64> = lines.iter().filter_map(|l| l["losses/entropy"].as_f64()).collect();
+    assert!(!entropies.is_empty() && entropies.iter().all(|e| e.is_finite()), "{entropies:?}");
+}
+
+#[test]
+fn plain_sac_on_raw_actions_trains_with_two_actors_and_resumes() {
+    let runs = train_then_resume("e2e-sac", "identity", &[("run", "algorithm = \"sac\"")], 1200);
+    check_run_and_resume(&runs, "sac", "identity");
+    check_sac_values(&runs[0].0);
+    check_sac_values(&runs[1].0);
+}
+
+#[test]
+fn acr_sac_runs_both_stages_with_two_actors_and_resumes() {
+    let runs = train_then_resume("e2e-acr-sac", "acr", &[("run", "algorithm = \"sac\"")], 1200);
+    check_run_and_resume(&runs, "sac", "acr");
+    check_sac_values(&runs[0].0);
+    let stages: BTreeSet<&str> = runs[0].0.iter().filter_map(|l| l["stage"].as_str()).collect();
+    for stage in ["random", "pretrain", "policy", "evaluate"] {
+        assert!(stages.contains(stage), "stage {stage} never appeared: {stages:?}");
+    }
 }

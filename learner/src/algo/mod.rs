@@ -1,5 +1,7 @@
 //! The RL algorithms that train the latent policy: one interface, [`Algorithm`], with TD3
-//! ([`td3`]) behind it. It mirrors [`crate::repr::Representation`]: the trainer holds a
+//! ([`td3`]), DDPG ([`ddpg`]) and SAC ([`sac`]) behind it, on the shared networks (`nets`:
+//! the flat MLP, the actor's layout and the stacked critics' passes; `nets_burn`: their burn
+//! form for the reference updates). It mirrors [`crate::repr::Representation`]: the trainer holds a
 //! `Box<dyn Algorithm>` that [`build`] made from `run.algorithm`, and never names the kind.
 //!
 //! What the trainer asks of an algorithm: one update on a batch of `(chunk, i)` samples of
@@ -18,6 +20,9 @@
 //! section's field and its arm of `LearnerConfig::algorithm_section`.
 
 pub mod ddpg;
+mod nets;
+mod nets_burn;
+pub mod sac;
 pub mod td3;
 
 use protocol::policy_file::NamedTensor;
@@ -36,6 +41,8 @@ pub enum AlgorithmKind {
     Td3,
     /// DDPG (Lillicrap et al., 2016) as the TD3 repository's `OurDDPG`, `[ddpg]`.
     Ddpg,
+    /// SAC (Haarnoja et al., 2018) with a learned temperature, `[sac]`.
+    Sac,
 }
 
 impl AlgorithmKind {
@@ -44,6 +51,7 @@ impl AlgorithmKind {
         match self {
             Self::Td3 => "td3",
             Self::Ddpg => "ddpg",
+            Self::Sac => "sac",
         }
     }
 
@@ -52,6 +60,7 @@ impl AlgorithmKind {
         match self {
             Self::Td3 => "TD3",
             Self::Ddpg => "DDPG",
+            Self::Sac => "SAC",
         }
     }
 }
@@ -181,7 +190,7 @@ pub trait Section {
 /// (one name per quantity) is listed once, its meanings joined.
 pub fn scalars() -> Vec<(&'static str, String)> {
     let mut out: Vec<(&'static str, String)> = Vec::new();
-    for (name, meaning) in td3::seam::SCALARS.iter().chain(&ddpg::SCALARS) {
+    for (name, meaning) in td3::seam::SCALARS.iter().chain(&ddpg::SCALARS).chain(&sac::seam::SCALARS) {
         match out.iter_mut().find(|(n, _)| n == name) {
             Some((_, m)) => {
                 m.push_str("; ");

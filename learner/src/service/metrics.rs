@@ -219,8 +219,8 @@ pub fn table_markdown() -> String {
     use std::fmt::Write as _;
     let mut md = String::from(
         "# The metrics vocabulary\n\n\
-         Generated from `learner/src/service/metrics.rs` (`FIELDS`), `learner/src/algo/td3/seam.rs` and\n\
-         `learner/src/repr/mod.rs` (`SCALARS`) by `ACR_BLESS=1 cargo test -p learner --lib metrics_table`;\n\
+         Generated from `learner/src/service/metrics.rs` (`FIELDS`), the algorithms' `SCALARS` (`algo::scalars`) and\n\
+         `learner/src/repr/mod.rs`'s by `ACR_BLESS=1 cargo test -p learner --lib metrics_table`;\n\
          a test fails when it differs from the code. One name per quantity: the key in `metrics.jsonl`,\n\
          the TensorBoard tag (a name without a group goes under `charts/`) and the `--metric` of\n\
          `acr-grid plot` are the same, cleanrl's where cleanrl has one (`SPS`, `episodic_return`,\n\

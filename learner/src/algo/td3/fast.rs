@@ -10,183 +10,15 @@
 //! the passes that need them, and the actor's backward pass goes through `Q_1` to `z` only.
 //! It computes exactly what `reference` computes; the tests check the two against each other.
 //!
-//! Layouts (all row-major):
-//! - actor: the flat snapshot convention itself, `W1 [obs, h], b1, W2 [h, h], b2, W3 [h, L], b3`;
-//! - critics, stacked (`nc` of them: TD3's two, DDPG's one): `W1 [in, nc·h]` (critic 1's
-//!   columns, then critic 2's), `b1 [nc·h]`, `W2 [nc, h, h]`, `b2 [nc, h]`, `w3 [nc, h]`,
-//!   `b3 [nc]`.
+//! The actor's layout and the stacked critics' passes are the shared networks'
+//! ([`crate::algo::nets`], whose docs give the layouts); this file is TD3's update over them.
 
-use super::{FlatMlp, Refused, Step, Td3Metrics};
-use crate::batch::TransitionBatch;
-use crate::nn::{
-    AdamConfig, Dense, Dst, InputGrad, Moments, SoftUpdate, View, Write, all_finite, gemm, relu, relu_bwd, simd,
+use super::{Refused, Step, Td3Metrics};
+use crate::algo::nets::{
+    ActorLayout, CriticLayout, FlatMlp, bias_relu, boundary_input, critics_backward, critics_forward,
 };
-
-/// `row += bias; row = max(row, 0)` for each of `n` rows of width `w` (row stride `ld`).
-#[inline(always)]
-fn bias_relu(x: &mut [f32], offset: usize, n: usize, w: usize, ld: usize, bias: &[f32]) {
-    for r in 0..n {
-        let row = &mut x[offset + r * ld..offset + r * ld + w];
-        for (v, b) in row.iter_mut().zip(bias) {
-            *v = (*v + b).max(0.0);
-        }
-    }
-}
-
-/// Column sums of `n` rows of width `w` (row stride `ld`) into `out`.
-#[inline(always)]
-fn col_sum(x: &[f32], offset: usize, n: usize, w: usize, ld: usize, out: &mut [f32]) {
-    out[..w].fill(0.0);
-    for r in 0..n {
-        for (o, v) in out[..w]
-            .iter_mut()
-            .zip(&x[offset + r * ld..offset + r * ld + w])
-        {
-            *o += v;
-        }
-    }
-}
-
-/// One dense layer of a flat buffer: its sizes, and the offset of its weight (`[din, dout]`,
-/// row-major), which its bias (`[dout]`) follows.
-#[derive(Clone, Copy, Debug)]
-struct Layer {
-    dense: Dense,
-    w: usize,
-}
-
-impl Layer {
-    /// The layer's weight and bias in `p`.
-    fn params(self, p: &[f32]) -> (&[f32], &[f32]) {
-        let len = self.dense.din * self.dense.dout;
-        p[self.w..self.w + len + self.dense.dout].split_at(len)
-    }
-
-    /// The same, writable (for gradient buffers of the same layout).
-    fn params_mut(self, p: &mut [f32]) -> (&mut [f32], &mut [f32]) {
-        let len = self.dense.din * self.dense.dout;
-        p[self.w..self.w + len + self.dense.dout].split_at_mut(len)
-    }
-}
-
-/// Sizes of the actor and where each weight starts in its flat vector (the snapshot
-/// convention: `W1, b1, W2, b2, W3, b3`, each bias right after its weight).
-#[derive(Clone, Copy, Debug)]
-struct ActorLayout {
-    obs: usize,
-    h: usize,
-    latent: usize,
-    w1: usize,
-    w2: usize,
-    w3: usize,
-    len: usize,
-}
-
-impl ActorLayout {
-    fn new(obs: usize, h: usize, latent: usize) -> Self {
-        let w1 = 0;
-        let w2 = w1 + obs * h + h;
-        let w3 = w2 + h * h + h;
-        Self {
-            obs,
-            h,
-            latent,
-            w1,
-            w2,
-            w3,
-            len: w3 + h * latent + latent,
-        }
-    }
-
-    /// The three layers: sizes and where each weight starts (its bias follows it).
-    fn layers(&self) -> [Layer; 3] {
-        let (obs, h, l) = (self.obs, self.h, self.latent);
-        [
-            Layer { dense: Dense { din: obs, dout: h }, w: self.w1 },
-            Layer { dense: Dense { din: h, dout: h }, w: self.w2 },
-            Layer { dense: Dense { din: h, dout: l }, w: self.w3 },
-        ]
-    }
-}
-
-/// Offsets of the stacked critics' parameters in their flat vector.
-#[derive(Clone, Copy, Debug)]
-struct CriticLayout {
-    cin: usize,
-    h: usize,
-    /// How many critics are stacked (TD3: 2, DDPG: 1).
-    nc: usize,
-    w1: usize,
-    b1: usize,
-    w2: usize,
-    b2: usize,
-    w3: usize,
-    b3: usize,
-    len: usize,
-}
-
-impl CriticLayout {
-    fn new(cin: usize, h: usize, nc: usize) -> Self {
-        let w1 = 0;
-        let b1 = w1 + cin * nc * h;
-        let w2 = b1 + nc * h;
-        let b2 = w2 + nc * h * h;
-        let w3 = b2 + nc * h;
-        let b3 = w3 + nc * h;
-        Self {
-            cin,
-            h,
-            nc,
-            w1,
-            b1,
-            w2,
-            b2,
-            w3,
-            b3,
-            len: b3 + nc,
-        }
-    }
-
-    fn pack(&self, critics: &[FlatMlp]) -> Vec<f32> {
-        let (cin, h, nc) = (self.cin, self.h, self.nc);
-        assert_eq!(critics.len(), nc);
-        let mut p = vec![0.0; self.len];
-        for (m, c) in critics.iter().enumerate() {
-            let (w, b) = c.layer(0);
-            for r in 0..cin {
-                p[self.w1 + r * nc * h + m * h..self.w1 + r * nc * h + (m + 1) * h]
-                    .copy_from_slice(&w[r * h..(r + 1) * h]);
-            }
-            p[self.b1 + m * h..self.b1 + (m + 1) * h].copy_from_slice(b);
-            let (w, b) = c.layer(1);
-            p[self.w2 + m * h * h..self.w2 + (m + 1) * h * h].copy_from_slice(w);
-            p[self.b2 + m * h..self.b2 + (m + 1) * h].copy_from_slice(b);
-            let (w, b) = c.layer(2);
-            p[self.w3 + m * h..self.w3 + (m + 1) * h].copy_from_slice(w);
-            p[self.b3 + m] = b[0];
-        }
-        p
-    }
-
-    fn unpack(&self, p: &[f32], m: usize) -> FlatMlp {
-        let (cin, h, nc) = (self.cin, self.h, self.nc);
-        let mut params = Vec::with_capacity(cin * h + h + h * h + h + h + 1);
-        for r in 0..cin {
-            params.extend_from_slice(
-                &p[self.w1 + r * nc * h + m * h..self.w1 + r * nc * h + (m + 1) * h],
-            );
-        }
-        params.extend_from_slice(&p[self.b1 + m * h..self.b1 + (m + 1) * h]);
-        params.extend_from_slice(&p[self.w2 + m * h * h..self.w2 + (m + 1) * h * h]);
-        params.extend_from_slice(&p[self.b2 + m * h..self.b2 + (m + 1) * h]);
-        params.extend_from_slice(&p[self.w3 + m * h..self.w3 + (m + 1) * h]);
-        params.push(p[self.b3 + m]);
-        FlatMlp {
-            dims: vec![cin, h, h, 1],
-            params,
-        }
-    }
-}
+use crate::batch::TransitionBatch;
+use crate::nn::{AdamConfig, Dst, InputGrad, Moments, SoftUpdate, View, Write, all_finite, gemm, relu, relu_bwd, simd};
 
 /// Activations and gradients of one update, sized for the largest batch seen.
 #[derive(Default)]
@@ -280,64 +112,6 @@ fn actor_forward(
     l3.dense.forward(a2, n, w, bias, u);
     for (z, &u) in z[..n * l3.dense.dout].iter_mut().zip(&u[..n * l3.dense.dout]) {
         *z = b * u.tanh();
-    }
-}
-
-/// The critics over `x` (`[n, cin]`): fills `h1`, `h2` (`[n, nc·h]`) and `q` (`[nc, n]`).
-#[inline(always)]
-fn critics_forward(
-    cl: &CriticLayout,
-    p: &[f32],
-    x: &[f32],
-    n: usize,
-    h1: &mut [f32],
-    h2: &mut [f32],
-    q: &mut [f32],
-) {
-    let (cin, h, nc) = (cl.cin, cl.h, cl.nc);
-    let ch = nc * h;
-    // All first layers in one product: [n, cin] · [cin, nc·h] → [n, nc·h]
-    gemm(
-        Dst::at(h1, 0, ch),
-        Write::Overwrite,
-        View::rows(x, 0, n, cin, cin),
-        View::rows(p, cl.w1, cin, ch, ch),
-    );
-    bias_relu(h1, 0, n, ch, ch, &p[cl.b1..cl.b1 + ch]);
-    for m in 0..nc {
-        // [n, h] · [h, h] → [n, h], critic m's columns of h2
-        gemm(
-            Dst::at(h2, m * h, ch),
-            Write::Overwrite,
-            View::rows(h1, m * h, n, h, ch),
-            View::rows(p, cl.w2 + m * h * h, h, h, h),
-        );
-        bias_relu(
-            h2,
-            m * h,
-            n,
-            h,
-            ch,
-            &p[cl.b2 + m * h..cl.b2 + (m + 1) * h],
-        );
-        let w3 = &p[cl.w3 + m * h..cl.w3 + (m + 1) * h];
-        let b3 = p[cl.b3 + m];
-        for r in 0..n {
-            let row = &h2[r * ch + m * h..r * ch + (m + 1) * h];
-            q[m * n + r] = b3 + row.iter().zip(w3).map(|(a, w)| a * w).sum::<f32>();
-        }
-    }
-}
-
-/// `x[r] = (s[r], z[r], step)` for a chunk boundary (`step = 0`).
-#[inline(always)]
-fn boundary_input(x: &mut [f32], s: &[f32], z: &[f32], n: usize, obs: usize, l: usize) {
-    let cin = obs + l + 1;
-    for r in 0..n {
-        let row = &mut x[r * cin..(r + 1) * cin];
-        row[..obs].copy_from_slice(&s[r * obs..(r + 1) * obs]);
-        row[obs..obs + l].copy_from_slice(&z[r * l..(r + 1) * l]);
-        row[cin - 1] = 0.0;
     }
 }
 
@@ -584,55 +358,8 @@ impl FastNets {
         }
 
         // Backward through the critics.
-        let (p, g) = (&self.critic, &mut self.critic_grad);
-        for m in 0..nc {
-            // Layer 3: gw3 = h2ᵀ dq, gb3 = Σ dq, dh2 = dq w3ᵀ ⊙ [h2 > 0].
-            let w3 = &p[cl.w3 + m * h..cl.w3 + (m + 1) * h];
-            let gw3 = &mut g[cl.w3 + m * h..cl.w3 + (m + 1) * h];
-            gw3.fill(0.0);
-            let mut gb3 = 0.0;
-            for r in 0..n {
-                let dq = s.dq[m * n + r];
-                gb3 += dq;
-                let h2 = &s.h2[r * ch + m * h..r * ch + (m + 1) * h];
-                let dh2 = &mut s.dh2[r * ch + m * h..r * ch + (m + 1) * h];
-                for j in 0..h {
-                    gw3[j] += h2[j] * dq;
-                    dh2[j] = if h2[j] > 0.0 { dq * w3[j] } else { 0.0 };
-                }
-            }
-            g[cl.b3 + m] = gb3;
-            // Layer 2: gW2 = h1ᵀ dh2 ([h, n] · [n, h]), gb2 = Σ dh2, dh1 = dh2 W2ᵀ.
-            gemm(
-                Dst::at(g, cl.w2 + m * h * h, h),
-                Write::Overwrite,
-                View::transposed(&s.h1, m * h, h, n, ch),
-                View::rows(&s.dh2, m * h, n, h, ch),
-            );
-            col_sum(
-                &s.dh2,
-                m * h,
-                n,
-                h,
-                ch,
-                &mut g[cl.b2 + m * h..cl.b2 + (m + 1) * h],
-            );
-            gemm(
-                Dst::at(&mut s.dh1, m * h, ch),
-                Write::Overwrite,
-                View::rows(&s.dh2, m * h, n, h, ch),
-                View::rows(p, cl.w2 + m * h * h, h, h, h).t(),
-            );
-        }
-        relu_bwd(&mut s.dh1, &s.h1);
-        // Layer 1, all critics at once: gW1 = xᵀ dh1 ([cin, n] · [n, nc·h]), gb1 = Σ dh1.
-        gemm(
-            Dst::at(g, cl.w1, ch),
-            Write::Overwrite,
-            View::transposed(critic_input, 0, cin, n, cin),
-            View::rows(&s.dh1, 0, n, ch, ch),
-        );
-        col_sum(&s.dh1, 0, n, ch, ch, &mut g[cl.b1..cl.b1 + ch]);
+        let g = &mut self.critic_grad;
+        critics_backward(&cl, &self.critic, g, critic_input, n, &s.h1, &s.h2, &s.dq, &mut s.dh1, &mut s.dh2);
         if !all_finite(g) {
             metrics.refused = Some(Refused::CriticGradient);
             return metrics;

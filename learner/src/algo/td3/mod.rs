@@ -208,19 +208,19 @@ pub use crate::algo::PolicyDims as Td3Dims;
 /// Errors of the TD3 module.
 #[derive(Debug, thiserror::Error)]
 pub enum Td3Error {
-    #[error("td3 batch field `{field}`: expected {expected}, found {found}")]
+    #[error("batch field `{field}`: expected {expected}, found {found}")]
     Batch {
         field: &'static str,
         expected: String,
         found: String,
     },
-    #[error("td3 dims: expected obs_dim, latent_dim, k ≥ 1, found {0:?}")]
+    #[error("policy dims: expected obs_dim, latent_dim, k ≥ 1, found {0:?}")]
     Dims(Td3Dims),
-    #[error("td3 range b: expected a finite value > 0, found {0}")]
+    #[error("range b: expected a finite value > 0, found {0}")]
     Range(f32),
     #[error(transparent)]
     Config(#[from] RangeError),
-    #[error("td3 state checkpoint: {what}: expected {expected}, found {found}")]
+    #[error("algorithm state: {what}: expected {expected}, found {found}")]
     Checkpoint {
         what: &'static str,
         expected: String,
@@ -229,7 +229,7 @@ pub enum Td3Error {
     /// The state's bytes are not a readable TD3 state frame (names what was wrong).
     #[error(transparent)]
     State(#[from] FrameError),
-    #[error("td3: {0} is not supported")]
+    #[error("{0} is not supported")]
     Unsupported(&'static str),
 }
 
@@ -313,50 +313,8 @@ impl std::fmt::Display for Refused {
     }
 }
 
-/// Flat parameters in the team's convention: for each linear layer in order, the weight
-/// `[d_in, d_out]` row-major, then the bias `[d_out]`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct FlatMlp {
-    /// `[d_0, d_1, …, d_L]`.
-    pub dims: Vec<usize>,
-    pub params: Vec<f32>,
-}
-
-impl FlatMlp {
-    /// PyTorch's `nn.Linear` default init: weight and bias `U(±1/√d_in)`.
-    fn init(dims: &[usize], rng: &mut ChaCha8Rng) -> Self {
-        let mut params = Vec::new();
-        for w in dims.windows(2) {
-            let (d_in, d_out) = (w[0], w[1]);
-            let bound = 1.0 / (d_in as f32).sqrt();
-            for _ in 0..d_in * d_out + d_out {
-                params.push(rng.random_range(-bound..bound));
-            }
-        }
-        Self {
-            dims: dims.to_vec(),
-            params,
-        }
-    }
-
-    /// `(weight, bias)` of layer `l`.
-    pub fn layer(&self, l: usize) -> (&[f32], &[f32]) {
-        let mut offset = 0;
-        for w in self.dims.windows(2).take(l) {
-            offset += w[0] * w[1] + w[1];
-        }
-        let (d_in, d_out) = (self.dims[l], self.dims[l + 1]);
-        (
-            &self.params[offset..offset + d_in * d_out],
-            &self.params[offset + d_in * d_out..offset + d_in * d_out + d_out],
-        )
-    }
-
-    /// Number of linear layers.
-    pub fn n_layers(&self) -> usize {
-        self.dims.len() - 1
-    }
-}
+/// Flat parameters in the snapshot convention (the shared networks' [`crate::algo::nets`]).
+pub use crate::algo::nets::FlatMlp;
 
 /// Which implementation runs [`update`]. Both compute the same update from the same state;
 /// the tests hold them to each other.
@@ -801,7 +759,7 @@ pub fn explore<R: Rng + ?Sized>(z: &mut [f32], b: f32, std: f32, rng: &mut R) {
 /// One `N(0, 1)` draw in `f32` (Box–Muller; the shared one in `protocol::draws`).
 pub use protocol::draws::standard_normal_f32 as standard_normal;
 
-fn check_batch(dims: Td3Dims, batch: &TransitionBatch) -> Result<(), Td3Error> {
+pub(crate) fn check_batch(dims: Td3Dims, batch: &TransitionBatch) -> Result<(), Td3Error> {
     let bad = |field: &'static str, expected: String, found: String| {
         Err(Td3Error::Batch {
             field,
