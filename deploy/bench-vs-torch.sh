@@ -19,7 +19,7 @@ rounds=${1:-3}
 peers=${PEERS_DIR:-../shared/peers}
 venv=$(bash "$peers/setup.sh" ${PEERS_VENV:-} | tail -1)
 cargo bench -p learner --bench td3_update --bench acr_update --no-run 2>/dev/null
-bin() { ls -t target/release/deps/"$1"-* | grep -v '\.d$' | head -1; }
+bin() { ls -t "${CARGO_TARGET_DIR:-target}"/release/deps/"$1"-* | grep -v '\.d$' | head -1; }
 td3=$(bin td3_update); acr=$(bin acr_update)
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 field() { python3 -c "import json,sys; print(json.loads(sys.stdin.read().strip().splitlines()[-1])['$1'])"; }
