@@ -17,7 +17,8 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::nn::{Dense, Dst, View, Write, gemm, relu_bwd};
+use crate::nn::reduce::{col_sum, dot};
+use crate::nn::{Dense, Dst, View, Write, gemm, relu, relu_bwd};
 
 /// Flat parameters in the team's convention: for each linear layer in order, the weight
 /// `[d_in, d_out]` row-major, then the bias `[d_out]`.
@@ -81,28 +82,15 @@ pub(crate) fn mlp_relu(flat: &FlatMlp, x: &[f32], rows: usize) -> Vec<f32> {
     a
 }
 
-/// `row += bias; row = max(row, 0)` for each of `n` rows of width `w` (row stride `ld`).
+/// `row += bias`, then the kit's ReLU, for each of `n` rows of width `w` (row stride `ld`).
 #[inline(always)]
 pub(crate) fn bias_relu(x: &mut [f32], offset: usize, n: usize, w: usize, ld: usize, bias: &[f32]) {
     for r in 0..n {
         let row = &mut x[offset + r * ld..offset + r * ld + w];
         for (v, b) in row.iter_mut().zip(bias) {
-            *v = (*v + b).max(0.0);
+            *v += b;
         }
-    }
-}
-
-/// Column sums of `n` rows of width `w` (row stride `ld`) into `out`.
-#[inline(always)]
-pub(crate) fn col_sum(x: &[f32], offset: usize, n: usize, w: usize, ld: usize, out: &mut [f32]) {
-    out[..w].fill(0.0);
-    for r in 0..n {
-        for (o, v) in out[..w]
-            .iter_mut()
-            .zip(&x[offset + r * ld..offset + r * ld + w])
-        {
-            *o += v;
-        }
+        relu(row);
     }
 }
 
@@ -288,7 +276,7 @@ pub(crate) fn critics_forward(
         let b3 = p[cl.b3 + m];
         for r in 0..n {
             let row = &h2[r * ch + m * h..r * ch + (m + 1) * h];
-            q[m * n + r] = b3 + row.iter().zip(w3).map(|(a, w)| a * w).sum::<f32>();
+            q[m * n + r] = b3 + dot(row, w3);
         }
     }
 }
@@ -350,7 +338,7 @@ pub(crate) fn critics_backward(
             View::transposed(h1, m * h, h, n, ch),
             View::rows(dh2, m * h, n, h, ch),
         );
-        col_sum(dh2, m * h, n, h, ch, &mut g[cl.b2 + m * h..cl.b2 + (m + 1) * h]);
+        col_sum(dh2, m * h, n, h, ch, &mut g[cl.b2 + m * h..cl.b2 + (m + 1) * h], Write::Overwrite);
         gemm(
             Dst::at(dh1, m * h, ch),
             Write::Overwrite,
@@ -366,7 +354,7 @@ pub(crate) fn critics_backward(
         View::transposed(x, 0, cin, n, cin),
         View::rows(dh1, 0, n, ch, ch),
     );
-    col_sum(dh1, 0, n, ch, ch, &mut g[cl.b1..cl.b1 + ch]);
+    col_sum(dh1, 0, n, ch, ch, &mut g[cl.b1..cl.b1 + ch], Write::Overwrite);
 }
 
 /// The backward pass of an actor loss through every critic to the `z` part of their input,

@@ -2,6 +2,7 @@
 //! `[din, dout]` and `y = x·W + b`. The products are the kit's [`gemm()`].
 
 use super::gemm::{Dst, View, Write, gemm};
+use super::reduce::col_sum;
 
 /// The sizes of a dense layer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -81,19 +82,7 @@ impl Dense {
             View::transposed(x, 0, din, rows, din),
             View::rows(dy, 0, rows, dout, dout),
         );
-        let db = &mut db[..dout];
-        let mut dy_rows = dy[..rows * dout].chunks_exact(dout);
-        if params == Write::Overwrite {
-            match dy_rows.next() {
-                Some(first) => db.copy_from_slice(first),
-                None => db.fill(0.0),
-            }
-        }
-        for row in dy_rows {
-            for (d, v) in db.iter_mut().zip(row) {
-                *d += v;
-            }
-        }
+        col_sum(dy, 0, rows, dout, dout, db, params);
         if let InputGrad::Into(dx, write) = dx {
             gemm(
                 Dst::rows(dx, din),

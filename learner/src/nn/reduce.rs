@@ -1,10 +1,13 @@
-//! The fixed-order reductions of the kit's loops: sums, dot products, `y += αx`.
+//! The fixed-order reductions of the kit's loops: sums, dot products, `y += αx`, and the
+//! column sums of a strided block (a bias's gradient).
 //!
 //! The sums keep eight partial sums (element `i` into lane `i mod 8`, the tail after the last
 //! full eight added in order) and add them up at the end: an order the compiler can vectorise,
 //! where a running sum (which Rust never reorders) stays one add at a time. The order is fixed,
 //! so the plain and the AVX2 build of a caller give the same bits. All `#[inline(always)]`, so
 //! they compile into the caller's build.
+
+use super::gemm::Write;
 
 /// `Σ f(x_i)`.
 #[inline(always)]
@@ -68,6 +71,21 @@ pub fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
     }
 }
 
+/// The column sums of `rows` rows of width `w` (row `r` at `x[offset + r·ld ..][..w]`) into
+/// `out[..w]`, overwritten or added to as `write` says; rows are added in order.
+#[inline(always)]
+pub fn col_sum(x: &[f32], offset: usize, rows: usize, w: usize, ld: usize, out: &mut [f32], write: Write) {
+    let out = &mut out[..w];
+    if write == Write::Overwrite {
+        out.fill(0.0);
+    }
+    for r in 0..rows {
+        for (o, v) in out.iter_mut().zip(&x[offset + r * ld..offset + r * ld + w]) {
+            *o += v;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -85,6 +103,16 @@ mod tests {
             assert!(close(dot(&a, &b), ab), "dot, n = {n}");
             let abc: f64 = (0..n).map(|i| a[i] as f64 * b[i] as f64 * c[i] as f64).sum();
             assert!(close(dot3(&a, &b, &c), abc), "dot3, n = {n}");
+            // Columns of a strided block: a as rows of 3 at stride 5 from 1.
+            let rows = n.saturating_sub(1) / 5;
+            let mut sums = vec![f32::NAN; 3];
+            col_sum(&a, 1, rows, 3, 5, &mut sums, Write::Overwrite);
+            for j in 0..3 {
+                let want: f32 = (0..rows).map(|r| a[1 + r * 5 + j]).fold(0.0, |s, v| s + v);
+                assert_eq!(sums[j], want, "col_sum, n = {n}, column {j}");
+            }
+            col_sum(&a, 1, rows, 3, 5, &mut sums, Write::Accumulate);
+            assert!((0..3).all(|j| (sums[j] - 2.0 * (0..rows).map(|r| a[1 + r * 5 + j]).sum::<f32>()).abs() < 1e-6));
             let mut y = c.clone();
             axpy(-2.0, &a, &mut y);
             for i in 0..n {

@@ -18,6 +18,7 @@ use crate::algo::nets::{
     ActorLayout, CriticLayout, FlatMlp, bias_relu, boundary_input, critics_backward, critics_forward,
 };
 use crate::batch::TransitionBatch;
+use crate::nn::reduce::dot;
 use crate::nn::{AdamConfig, Dst, InputGrad, Moments, SoftUpdate, View, Write, all_finite, gemm, relu, relu_bwd, simd};
 
 /// Activations and gradients of one update, sized for the largest batch seen.
@@ -236,8 +237,8 @@ impl FastNets {
 
     /// Overwrites the last parameter of the actor (`actor`) or of the critics (an output
     /// bias, which no ReLU follows) with NaN: the fault the divergence guard's tests inject
-    /// (`ACR_FAULT_POISON`). A NaN before a ReLU would vanish from the forward: `f32::max`
-    /// returns its other operand.
+    /// (`ACR_FAULT_POISON`). A NaN before a ReLU would vanish from the forward: the kit's ReLU
+    /// maps it to 0.
     pub(super) fn poison(&mut self, actor: bool) {
         let params = if actor { &mut self.actor } else { &mut self.critic };
         if let Some(last) = params.last_mut() {
@@ -408,7 +409,7 @@ impl FastNets {
         let mut q_sum = 0.0f32;
         for r in 0..n {
             let row = &s.h2[r * h..(r + 1) * h];
-            q_sum += c[cl.b3] + row.iter().zip(w3).map(|(a, w)| a * w).sum::<f32>();
+            q_sum += c[cl.b3] + dot(row, w3);
         }
         let actor_loss = -q_sum / n as f32;
         metrics.actor_loss = Some(actor_loss);
