@@ -65,6 +65,23 @@ impl FlatMlp {
     }
 }
 
+/// The critics as named tensors for `learner export --critics`: `critic<m>.<layer>.weight`
+/// (`[d_in, d_out]`) and `.bias`, critic by critic from 1.
+pub(crate) fn critic_tensors(critics: impl IntoIterator<Item = FlatMlp>) -> Vec<protocol::policy_file::NamedTensor> {
+    use protocol::policy_file::NamedTensor;
+    let mut out = Vec::new();
+    for (c, flat) in critics.into_iter().enumerate() {
+        for l in 0..flat.n_layers() {
+            let (w, b) = flat.layer(l);
+            let (d_in, d_out) = (flat.dims[l], flat.dims[l + 1]);
+            let name = format!("critic{}.{l}", c + 1);
+            out.push(NamedTensor { name: format!("{name}.weight"), shape: vec![d_in, d_out], values: w.to_vec() });
+            out.push(NamedTensor { name: format!("{name}.bias"), shape: vec![d_out], values: b.to_vec() });
+        }
+    }
+    out
+}
+
 /// `flat(x)` for `rows` inputs: ReLU after every layer but the last, no output map; plain and
 /// allocating, for inspection and tests.
 pub(crate) fn mlp_relu(flat: &FlatMlp, x: &[f32], rows: usize) -> Vec<f32> {

@@ -62,7 +62,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algo::nets::FlatMlp;
-use crate::algo::td3::{Refused, Td3Error};
+use crate::algo::td3::{Refused, Td3Error, check_b};
 use crate::algo::PolicyDims;
 use crate::batch::TransitionBatch;
 use crate::checks::{RangeError, check_range};
@@ -462,10 +462,6 @@ fn config_from_json(text: &str) -> Result<(SacConfig, usize), Td3Error> {
     let hidden = fields.remove("hidden").and_then(|h| h.as_u64()).ok_or_else(|| bad("no `hidden` width".into()))?;
     let config = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
     Ok((config, hidden as usize))
-}
-
-fn check_b(b: f32) -> Result<(), Td3Error> {
-    if b.is_finite() && b > 0.0 { Ok(()) } else { Err(Td3Error::Range(b)) }
 }
 
 /// One SAC update (see the module docs for the steps).

@@ -134,16 +134,6 @@ impl Algorithm for SacState {
     }
 
     fn extra_tensors(&self) -> (Vec<NamedTensor>, &'static str) {
-        let mut out = Vec::new();
-        for c in 0..2 {
-            let flat = self.critic_flat(c);
-            for l in 0..flat.n_layers() {
-                let (w, b) = flat.layer(l);
-                let name = format!("critic{}.{l}", c + 1);
-                out.push(NamedTensor { name: format!("{name}.weight"), shape: vec![flat.dims[l], flat.dims[l + 1]], values: w.to_vec() });
-                out.push(NamedTensor { name: format!("{name}.bias"), shape: vec![flat.dims[l + 1]], values: b.to_vec() });
-            }
-        }
-        (out, "obs,z,i/k")
+        (crate::algo::nets::critic_tensors((0..2).map(|c| self.critic_flat(c))), "obs,z,i/k")
     }
 }

@@ -685,7 +685,7 @@ fn config_from_json(text: &str) -> Result<(Td3Config, usize, usize), Td3Error> {
     Ok((config, hidden as usize, critics))
 }
 
-fn check_b(b: f32) -> Result<(), Td3Error> {
+pub(crate) fn check_b(b: f32) -> Result<(), Td3Error> {
     if b.is_finite() && b > 0.0 {
         Ok(())
     } else {

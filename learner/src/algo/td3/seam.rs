@@ -146,17 +146,6 @@ impl Algorithm for Td3State {
     }
 
     fn extra_tensors(&self) -> (Vec<NamedTensor>, &'static str) {
-        let mut out = Vec::new();
-        for c in 0..self.critics() {
-            let flat = self.critic_flat(c);
-            for l in 0..flat.n_layers() {
-                let (w, b) = flat.layer(l);
-                let (d_in, d_out) = (flat.dims[l], flat.dims[l + 1]);
-                let name = format!("critic{}.{l}", c + 1);
-                out.push(NamedTensor { name: format!("{name}.weight"), shape: vec![d_in, d_out], values: w.to_vec() });
-                out.push(NamedTensor { name: format!("{name}.bias"), shape: vec![d_out], values: b.to_vec() });
-            }
-        }
-        (out, "obs,z,i/k")
+        (crate::algo::nets::critic_tensors((0..self.critics()).map(|c| self.critic_flat(c))), "obs,z,i/k")
     }
 }
