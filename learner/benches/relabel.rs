@@ -77,7 +77,7 @@ fn main() {
             .unwrap();
     }
     let mut batch = TransitionBatch::default();
-    let mut encode = |c: &[f32], n: usize| -> Result<Vec<f32>, ReprError> { acr.encode(c, n) };
+    let mut encode = |s: &[f32], c: &[f32], n: usize| -> Result<Vec<f32>, ReprError> { acr.encode(s, c, n) };
 
     // One update's relabel, every sampled chunk stale (max_age 0 right after a change; with
     // max_age 0 and a change every 100 steps almost every sample is stale in a large D).
@@ -108,7 +108,7 @@ fn main() {
                 *version += 1;
             }
             d.sample_transitions(BATCH, 0.99, rng, batch).unwrap();
-            let mut encode = |c: &[f32], n: usize| -> Result<Vec<f32>, ReprError> { acr.encode(c, n) };
+            let mut encode = |s: &[f32], c: &[f32], n: usize| -> Result<Vec<f32>, ReprError> { acr.encode(s, c, n) };
             n += d.relabel(batch, *version, max_age, &mut encode).unwrap();
             acr.range().standardise(&mut batch.z);
         }
@@ -126,7 +126,7 @@ fn main() {
     // Bulk: every chunk of D at once.
     let all: Vec<f32> = (0..D_CHUNKS).flat_map(|i| d.record(i).unwrap().chunk.to_vec()).collect();
     let bulk = ms(1, || {
-        std::hint::black_box(acr.encode(&all, D_CHUNKS).unwrap());
+        std::hint::black_box(acr.encode_chunks(&all, D_CHUNKS).unwrap());
     });
 
     // The TD3 update at the same shapes.

@@ -57,9 +57,9 @@ fn main() -> anyhow::Result<()> {
                 z_n += 1;
             }
             let latent = range.latent_from_z(&z);
-            let chunk = repr.decode(&latent, 1)?;
+            let chunk = repr.decode(&obs, &latent, 1)?;
             if is_acr {
-                let mut again = repr.encode(&chunk, 1)?;
+                let mut again = repr.encode(&obs, &chunk, 1)?;
                 range.standardise(&mut again);
                 for (a, b) in again.iter().zip(&z) {
                     inv_sq += ((a - b) as f64).powi(2);

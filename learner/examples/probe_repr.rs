@@ -109,7 +109,7 @@ fn main() {
     // |z| of random chunks under the range.
     let m = 2000;
     let c: Vec<f32> = (0..m).flat_map(|_| random_chunk(&mut rng)).collect();
-    let mut lat = acr.encode(&c, m).unwrap();
+    let mut lat = acr.encode_chunks(&c, m).unwrap();
     let raw = lat.clone();
     for row in lat.chunks_mut(ld) {
         for ((v, mu), s) in row.iter_mut().zip(&r.mu).zip(&r.sigma) {
@@ -122,22 +122,22 @@ fn main() {
     // The chunks of the policy's box, of the zero chunk, and of random chunks.
     let sq = |x: &[f32]| x.iter().map(|a| a * a).sum::<f32>() as f64 / x.len() as f64;
     let zs: Vec<f32> = (0..m * ld).map(|_| rng.random_range(-r.b..=r.b)).collect();
-    let boxed = acr.decode(&r.latent_from_z(&zs), m).unwrap();
+    let boxed = acr.decode_latents(&r.latent_from_z(&zs), m).unwrap();
     let box_a2 = boxed.chunks(kd).map(sq).sum::<f64>() / m as f64;
     let box_min_a2 = boxed.chunks(kd).map(sq).fold(f64::MAX, f64::min);
     // The one-sided inverse over the box: how far E(D(μ + σu)) lands from μ + σu, in the
     // standardised coordinates the policy and (with relabelling) the critic use: RMS of
     // z' − u per dimension, and the RMS of u itself for scale.
-    let mut z_again = acr.encode(&boxed, m).unwrap();
+    let mut z_again = acr.encode_chunks(&boxed, m).unwrap();
     r.standardise(&mut z_again);
     let rms = |v: &mut dyn Iterator<Item = f64>| { let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1)); (s / n as f64).sqrt() };
     let box_inverse_rms = rms(&mut z_again.iter().zip(&zs).map(|(a, b)| f64::from(a - b)));
     let box_rms = rms(&mut zs.iter().map(|&v| f64::from(v)));
     let box_again_rms = rms(&mut z_again.iter().map(|&v| f64::from(v)));
     let zero = vec![0.0f32; kd];
-    let zero_a2 = sq(&acr.decode(&acr.encode(&zero, 1).unwrap(), 1).unwrap());
+    let zero_a2 = sq(&acr.decode_latents(&acr.encode_chunks(&zero, 1).unwrap(), 1).unwrap());
     let random_a2 = sq(&c);
-    let through = acr.decode(&raw, m).unwrap();
+    let through = acr.decode_latents(&raw, m).unwrap();
     let recon_mse = through.iter().zip(&c).map(|(a, b)| f64::from(a - b).powi(2)).sum::<f64>() / c.len() as f64;
 
     // Effect fidelity: from the same state, run c, D(E(c)) and a random c', for chunks at the
@@ -172,7 +172,7 @@ fn main() {
     let mut fidelity_at = |scale: f32, rng: &mut ChaCha8Rng| -> (f64, f64, f64) {
         let originals = scaled((0..trials).flat_map(|_| random_chunk(rng)).collect(), scale);
         let others = scaled((0..trials).flat_map(|_| random_chunk(rng)).collect(), scale);
-        let decoded = acr.decode(&acr.encode(&originals, trials).unwrap(), trials).unwrap();
+        let decoded = acr.decode_latents(&acr.encode_chunks(&originals, trials).unwrap(), trials).unwrap();
         let (mut e_rec, mut e_alt, mut r_rec, mut r_alt) = (0.0, 0.0, 0.0, 0.0);
         for t in 0..trials {
             let state_seed = 1000 + 7919 * seed + t as u64;

@@ -111,9 +111,10 @@ impl ReplayDims {
     }
 }
 
-/// The current encoder as [`ChunkReplay::relabel`] calls it: `chunks [m, k, act_dim], m →
-/// latents [m, latent_dim]`.
-pub type Encoder<'a, E> = dyn FnMut(&[f32], usize) -> Result<Vec<f32>, E> + 'a;
+/// The current encoder as [`ChunkReplay::relabel`] calls it: `(states [m, obs_dim], chunks
+/// [m, k, act_dim], m) → latents [m, latent_dim]`, each chunk with the state `s_t` it started
+/// from ([`crate::repr::Representation::encode`]).
+pub type Encoder<'a, E> = dyn FnMut(&[f32], &[f32], usize) -> Result<Vec<f32>, E> + 'a;
 
 /// One executed chunk, borrowed: what an actor sends and what [`ChunkReplay::push`] copies in.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -484,7 +485,8 @@ impl ChunkReplay {
     /// under the current representation (HyAR's representation-shift correction): the caller
     /// then standardises it with the current range ([`crate::repr::LatentRange::standardise`]).
     ///
-    /// `encode(chunks [m, k, act_dim], m) → [m, latent_dim]` is the current encoder; `version`
+    /// `encode(states [m, obs_dim], chunks [m, k, act_dim], m) → [m, latent_dim]` is the
+    /// current encoder, given each chunk's stored `s_t`; `version`
     /// names the representation it belongs to (≥ 1, raised at every change). A slot's encoding
     /// is cached with its version and recomputed when it is more than `max_age` versions old
     /// (`max_age = 0`: always the current one), so each distinct stale chunk of the batch is
@@ -496,7 +498,7 @@ impl ChunkReplay {
         max_age: u64,
         encode: &mut Encoder<'_, E>,
     ) -> Result<usize, E> {
-        let ReplayDims { k, act_dim, latent_dim, .. } = self.dims;
+        let ReplayDims { k, obs_dim, act_dim, latent_dim } = self.dims;
         assert_eq!(batch.slot.len(), batch.n, "relabel needs a batch drawn by sample_transitions");
         assert_eq!(batch.latent_dim, latent_dim, "relabel: the batch is of another buffer");
         let stale = |v: u64| v == 0 || version.saturating_sub(v) > max_age;
@@ -512,11 +514,14 @@ impl ChunkReplay {
         }
         if !todo.is_empty() {
             let chunk_len = k * act_dim;
+            let states_row = (k + 1) * obs_dim;
             let mut chunks = Vec::with_capacity(todo.len() * chunk_len);
+            let mut states = Vec::with_capacity(todo.len() * obs_dim);
             for &slot in &todo {
                 chunks.extend_from_slice(&self.chunk[slot * chunk_len..(slot + 1) * chunk_len]);
+                states.extend_from_slice(&self.states[slot * states_row..slot * states_row + obs_dim]);
             }
-            let latents = encode(&chunks, todo.len())?;
+            let latents = encode(&states, &chunks, todo.len())?;
             assert_eq!(latents.len(), todo.len() * latent_dim, "relabel: the encoder returned the wrong shape");
             for (&slot, latent) in todo.iter().zip(latents.chunks_exact(latent_dim)) {
                 self.latent_cache[slot * latent_dim..(slot + 1) * latent_dim].copy_from_slice(latent);

@@ -60,9 +60,9 @@ fn chunks_of_one_action_train_exactly_as_plain_td3() {
         assert!(identity.random_chunk_latent(&action, &mut za));
         assert!(chunks.random_chunk_latent(&action, &mut zb));
         assert_eq!(za, zb, "a random step's latent at step {step}");
-        let decoded = [identity.decode(&za, 1).unwrap(), chunks.decode(&zb, 1).unwrap()];
+        let decoded = [identity.decode(&states[..obs_dim], &za, 1).unwrap(), chunks.decode(&states[..obs_dim], &zb, 1).unwrap()];
         assert_eq!(decoded[0], decoded[1], "decoding at step {step}");
-        assert_eq!(identity.encode(&action, 1).unwrap(), chunks.encode(&action, 1).unwrap());
+        assert_eq!(identity.encode(&states[..obs_dim], &action, 1).unwrap(), chunks.encode(&states[..obs_dim], &action, 1).unwrap());
         for (buffer, z) in buffers.iter_mut().zip([&za, &zb]) {
             buffer
                 .push(ChunkRecord {

@@ -75,13 +75,13 @@ fn expected_z(acr: &Acr, d: &ChunkReplay, batch: &TransitionBatch) -> Vec<f32> {
             d.record(slot).unwrap().chunk.to_vec()
         })
         .collect();
-    let mut z = acr.encode(&chunks, batch.n).unwrap();
+    let mut z = acr.encode_chunks(&chunks, batch.n).unwrap();
     acr.range().standardise(&mut z);
     z
 }
 
 fn relabel(d: &mut ChunkReplay, batch: &mut TransitionBatch, acr: &Acr, version: u64, max_age: u64) -> usize {
-    let mut encode = |c: &[f32], n: usize| -> Result<Vec<f32>, ReprError> { acr.encode(c, n) };
+    let mut encode = |s: &[f32], c: &[f32], n: usize| -> Result<Vec<f32>, ReprError> { acr.encode(s, c, n) };
     let n = d.relabel(batch, version, max_age, &mut encode).unwrap();
     acr.range().standardise(&mut batch.z);
     n
@@ -148,4 +148,29 @@ fn an_overwritten_slot_forgets_its_cached_encoding() {
     assert_eq!(relabel(&mut d, &mut batch, &acr, 1, 1000), distinct.len());
     // After a full wrap the buffer's oldest record is at the head slot, which is 0 again.
     assert!(close(&batch.z, &expected_z(&acr, &d, &batch)));
+}
+
+#[test]
+fn the_encoder_is_given_each_chunk_with_the_state_it_started_from() {
+    // A state-conditioned encoder (a CVAE's `q(z | s, c)`) needs `s_t` beside the chunk: an
+    // encoder that returns the first `LATENT` coordinates of the state it is given shows which
+    // state relabelling handed it for each slot.
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let mdp = ChunkMdp::new(OBS, ACT, K, &mut rng);
+    let mut d = filled(&mdp, 40, 100, &mut rng);
+    let mut batch = TransitionBatch::default();
+    d.sample_transitions(32, 0.99, &mut rng, &mut batch).unwrap();
+    let mut seen = 0;
+    let mut encode = |s: &[f32], c: &[f32], n: usize| -> Result<Vec<f32>, ReprError> {
+        assert_eq!((s.len(), c.len()), (n * OBS, n * K * ACT), "one state and one chunk per row");
+        seen += n;
+        Ok(s.chunks_exact(OBS).flat_map(|row| row[..LATENT].to_vec()).collect())
+    };
+    d.relabel(&mut batch, 1, 0, &mut encode).unwrap();
+    assert!(seen > 0);
+    for (b, &slot) in batch.slot.iter().enumerate() {
+        let s_t = &d.record(slot).unwrap().states[..LATENT];
+        assert_eq!(&batch.z[b * LATENT..(b + 1) * LATENT], s_t, "sample {b} (slot {slot}) got its chunk's s_t");
+        assert_eq!(&batch.s_t[b * OBS..b * OBS + LATENT], s_t);
+    }
 }

@@ -114,7 +114,7 @@ fn pearson(x: &[f32], y: &[f32]) -> f32 {
 }
 
 fn encode_one(acr: &Acr, chunk: &[f32]) -> Vec<f32> {
-    acr.encode(chunk, 1).unwrap()
+    acr.encode_chunks(chunk, 1).unwrap()
 }
 
 #[test]
@@ -190,9 +190,9 @@ fn pretrained_acr_groups_equal_effect_chunks_and_inverts_on_held_out_latents() {
     // One-sided inverse on held-out latents: E(D(c̄)) ≈ c̄.
     let n = 500;
     let chunks: Vec<f32> = (0..n).flat_map(|_| random_chunk(&mut held)).collect();
-    let latents = acr.encode(&chunks, n).unwrap();
-    let decoded = acr.decode(&latents, n).unwrap();
-    let re_encoded = acr.encode(&decoded, n).unwrap();
+    let latents = acr.encode_chunks(&chunks, n).unwrap();
+    let decoded = acr.decode_latents(&latents, n).unwrap();
+    let re_encoded = acr.encode_chunks(&decoded, n).unwrap();
     let range = acr.range().clone();
     let spread: f32 = latents
         .chunks(ACT_DIM)
@@ -217,7 +217,7 @@ fn pretrained_acr_groups_equal_effect_chunks_and_inverts_on_held_out_latents() {
     }
     z.extend_from_slice(&[range.b, -range.b, -range.b, range.b, 1e4, -1e4, -1e4, 1e4]);
     let rows = z.len() / ACT_DIM;
-    let c = acr.decode(&range.latent_from_z(&z), rows).unwrap();
+    let c = acr.decode_latents(&range.latent_from_z(&z), rows).unwrap();
     assert!(c.iter().all(|a| (-1.0..=1.0).contains(a) && a.is_finite()));
 }
 
@@ -228,7 +228,7 @@ fn adaptive_range_matches_a_direct_computation() {
     let n = 777;
     let chunks: Vec<f32> = (0..n).flat_map(|_| random_chunk(&mut rng)).collect();
     let range = acr.update_range(&chunks, n).unwrap().clone();
-    let latents = acr.encode(&chunks, n).unwrap();
+    let latents = acr.encode_chunks(&chunks, n).unwrap();
     let d = acr.latent_dim();
     for dim in 0..d {
         let col: Vec<f64> = latents.chunks(d).map(|z| f64::from(z[dim])).collect();
@@ -271,9 +271,9 @@ fn periodic_update_recomputes_the_range_and_ablations_switch_it_off() {
     let mut frozen = Acr::new(frozen_cfg, env(), &Device::flex(), 1).unwrap();
     frozen.pretrain(sampler, &mut rng).unwrap();
     let probe = random_chunk(&mut rng);
-    let (z0, r0) = (frozen.encode(&probe, 1).unwrap(), frozen.range().clone());
+    let (z0, r0) = (frozen.encode_chunks(&probe, 1).unwrap(), frozen.range().clone());
     assert_eq!(frozen.periodic_update(sampler, &mut rng).unwrap(), Default::default());
-    assert_eq!((frozen.encode(&probe, 1).unwrap(), frozen.range().clone()), (z0, r0));
+    assert_eq!((frozen.encode_chunks(&probe, 1).unwrap(), frozen.range().clone()), (z0, r0));
 
     // w/o adaptive constraint: μ = 0, σ = 1, b fixed.
     let fixed_cfg = AcrConfig { adaptive_range: false, fixed_b: 2.0, ..cfg.clone() };
@@ -307,12 +307,12 @@ fn a_frozen_range_holds_still_and_a_tracked_one_follows_slowly() {
 
     let (mut frozen, mut rng) = build(RangeUpdate::Frozen, 4);
     let (stage1, probe) = (frozen.range().clone(), random_chunk(&mut rng));
-    let z0 = frozen.encode(&probe, 1).unwrap();
+    let z0 = frozen.encode_chunks(&probe, 1).unwrap();
     for _ in 0..3 {
         let m = frozen.periodic_update(sampler, &mut rng).unwrap();
         assert!(m.encoder_loss.is_some() && m.decoder_loss.is_some(), "E and D still learn");
     }
-    assert_ne!(frozen.encode(&probe, 1).unwrap(), z0, "the encoder moved");
+    assert_ne!(frozen.encode_chunks(&probe, 1).unwrap(), z0, "the encoder moved");
     assert_eq!(frozen.range(), &stage1, "the range did not");
 
     // Same seeds, so the same encoder after one update: tracked = held + rate · (fresh − held).
@@ -382,7 +382,7 @@ fn the_reference_range_is_recomputed_on_the_chunks_of_stage_1() {
     };
     acr.periodic_update(&mut corner, &mut rng).unwrap();
     let direct = LatentRange::from_latents(
-        &acr.encode(&reference, 300).unwrap(),
+        &acr.encode_chunks(&reference, 300).unwrap(),
         ACT_DIM,
         cfg.sigma_floor,
     );
@@ -436,8 +436,14 @@ fn bad_batches_are_refused_with_the_field_named() {
     b.chunk.pop();
     let err = acr.encoder_model_step(&b, None, &mut rng).unwrap_err().to_string();
     assert!(err.contains("chunk batch chunk length") && err.contains("80"), "{err}");
-    let err = acr.encode(&[0.0; 7], 1).unwrap_err().to_string();
+    let err = acr.encode_chunks(&[0.0; 7], 1).unwrap_err().to_string();
     assert!(err.contains("chunks to encode"), "{err}");
+    // Through the trait, each chunk comes with its state: a wrong number of them is named.
+    let chunk = vec![0.0; test_cfg().k * env().act_dim];
+    let err = Representation::encode(&acr, &[0.0; 3], &chunk, 1).unwrap_err().to_string();
+    assert!(err.contains("each chunk's s_t") && err.contains('3'), "{err}");
+    let err = Representation::decode(&acr, &[0.0; 3], &vec![0.0; acr.latent_dim()], 1).unwrap_err().to_string();
+    assert!(err.contains("each chunk's s_t"), "{err}");
     let bad_env = EnvDims { act_low: vec![1.0, -1.0], ..env() };
     assert!(Acr::new(test_cfg(), bad_env, &Device::flex(), 1).is_err());
 }

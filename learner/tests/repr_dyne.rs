@@ -16,6 +16,11 @@ const K: usize = 4;
 const ACT_DIM: usize = 2;
 const OBS_DIM: usize = 3;
 
+/// `s_t` for `n` chunks: DynE's encoder and decoder read no state, so any will do.
+fn states(n: usize) -> Vec<f32> {
+    vec![0.0; n * OBS_DIM]
+}
+
 fn env() -> EnvDims {
     EnvDims { obs_dim: OBS_DIM, act_dim: ACT_DIM, act_low: vec![-1.0; ACT_DIM], act_high: vec![1.0; ACT_DIM] }
 }
@@ -84,7 +89,7 @@ fn pretraining_whitens_the_latent_bounds_it_and_follows_the_effect() {
     let (dyne, mut rng) = pretrained(3);
     let n = 2000;
     let batch = sample(n, &mut rng);
-    let z = dyne.encode(&batch.chunk, n).unwrap();
+    let z = dyne.encode(&states(n), &batch.chunk, n).unwrap();
     for d in 0..ACT_DIM {
         let col: Vec<f32> = z.iter().skip(d).step_by(ACT_DIM).copied().collect();
         let mean = col.iter().sum::<f32>() / n as f32;
@@ -113,10 +118,10 @@ fn pretraining_whitens_the_latent_bounds_it_and_follows_the_effect() {
 fn the_decoder_inverts_the_encoder_and_the_actors_decode_it_alike() {
     let (dyne, mut rng) = pretrained(5);
     let n = 400;
-    let z = dyne.encode(&sample(n, &mut rng).chunk, n).unwrap();
-    let decoded = dyne.decode(&z, n).unwrap();
+    let z = dyne.encode(&states(n), &sample(n, &mut rng).chunk, n).unwrap();
+    let decoded = dyne.decode(&states(n), &z, n).unwrap();
     assert!(decoded.iter().all(|a| (-1.0..=1.0).contains(a)));
-    let again = dyne.encode(&decoded, n).unwrap();
+    let again = dyne.encode(&states(n), &decoded, n).unwrap();
     let rms = (z.iter().zip(&again).map(|(a, b)| (a - b).powi(2)).sum::<f32>() / z.len() as f32).sqrt();
     assert!(rms < 0.35, "E(D(z)) misses z by {rms} (the latent's std is 1)");
 
@@ -144,23 +149,23 @@ fn a_saved_state_restores_exactly_and_a_foreign_one_is_refused() {
     let bytes = dyne.state_to_bytes();
     let mut fresh = Dyne::new(cfg(), K, env(), &Device::flex(), 99).unwrap();
     let probe = sample(50, &mut rng).chunk;
-    assert_ne!(fresh.encode(&probe, 50).unwrap(), dyne.encode(&probe, 50).unwrap());
+    assert_ne!(fresh.encode(&states(50), &probe, 50).unwrap(), dyne.encode(&states(50), &probe, 50).unwrap());
     fresh.load_state(&bytes).unwrap();
-    assert_eq!(fresh.encode(&probe, 50).unwrap(), dyne.encode(&probe, 50).unwrap());
-    let z = dyne.encode(&probe, 50).unwrap();
-    assert_eq!(fresh.decode(&z, 50).unwrap(), dyne.decode(&z, 50).unwrap());
+    assert_eq!(fresh.encode(&states(50), &probe, 50).unwrap(), dyne.encode(&states(50), &probe, 50).unwrap());
+    let z = dyne.encode(&states(50), &probe, 50).unwrap();
+    assert_eq!(fresh.decode(&states(50), &z, 50).unwrap(), dyne.decode(&states(50), &z, 50).unwrap());
     assert_eq!(fresh.range(), dyne.range());
 
     // Another config, a damaged state: refused, and nothing changed.
     let mut other = Dyne::new(DyneConfig { kl: 1e-3, ..cfg() }, K, env(), &Device::flex(), 1).unwrap();
-    let before = other.encode(&probe, 50).unwrap();
+    let before = other.encode(&states(50), &probe, 50).unwrap();
     let err = other.load_state(&bytes).unwrap_err().to_string();
     assert!(err.contains("config"), "{err}");
     let mut damaged = bytes.clone();
     let mid = damaged.len() / 2;
     damaged[mid] ^= 0x55;
     assert!(other.load_state(&damaged).is_err());
-    assert_eq!(other.encode(&probe, 50).unwrap(), before);
+    assert_eq!(other.encode(&states(50), &probe, 50).unwrap(), before);
 }
 
 /// With `model_state` the forward model reads `s_t` as well; it learns as the latent-only one
@@ -172,7 +177,7 @@ fn the_forward_model_may_read_the_state() {
     let mut fresh = Dyne::new(with_state, K, env(), &Device::flex(), 12).unwrap();
     fresh.load_state(&dyne.state_to_bytes()).unwrap();
     let probe = sample(40, &mut rng).chunk;
-    assert_eq!(fresh.encode(&probe, 40).unwrap(), dyne.encode(&probe, 40).unwrap());
+    assert_eq!(fresh.encode(&states(40), &probe, 40).unwrap(), dyne.encode(&states(40), &probe, 40).unwrap());
     // A latent-only state does not fit a model that reads the state.
     let (plain, _) = pretrained(13);
     assert!(fresh.load_state(&plain.state_to_bytes()).is_err());

@@ -128,7 +128,7 @@ fn acr_snapshot_decoder_and_policy_equal_burn() {
     snap.latent_from_z(&mut latent);
     let mut chunk = vec![0.0; rows * 4 * 7];
     snap.decode(&[], &latent, rows, &mut scratch, &mut chunk).unwrap();
-    let expected = acr.decode(&latent, rows).unwrap();
+    let expected = acr.decode_latents(&latent, rows).unwrap();
     let max_err = chunk
         .iter()
         .zip(&expected)

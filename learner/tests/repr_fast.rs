@@ -12,7 +12,7 @@ use std::sync::Mutex;
 
 use burn::tensor::Device;
 use learner::batch::ChunkBatch;
-use learner::repr::{Acr, AcrConfig, EnvDims, PairSource, Representation, StepBackend};
+use learner::repr::{Acr, AcrConfig, EnvDims, PairSource, StepBackend};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -242,7 +242,7 @@ fn fast_steps_track_burn_steps() {
         "same seed, different initial parameters"
     );
     let chunks = random_batch(50, cfg.k, &mut ChaCha8Rng::seed_from_u64(9)).chunk;
-    let enc_before = fast.encode(&chunks, 50).unwrap();
+    let enc_before = fast.encode_chunks(&chunks, 50).unwrap();
     let mut data = ChaCha8Rng::seed_from_u64(2);
     let mut r_fast = ChaCha8Rng::seed_from_u64(3);
     let mut r_burn = ChaCha8Rng::seed_from_u64(3);
@@ -281,8 +281,8 @@ fn fast_steps_track_burn_steps() {
         "fast and burn runs apart by {apart:e}, moved {moved:e}"
     );
     let (ef, eb) = (
-        fast.encode(&chunks, 50).unwrap(),
-        burn.encode(&chunks, 50).unwrap(),
+        fast.encode_chunks(&chunks, 50).unwrap(),
+        burn.encode_chunks(&chunks, 50).unwrap(),
     );
     let (apart, moved) = (l1(&ef, &eb), l1(&eb, &enc_before));
     println!("encodings: L1 apart {apart:e}, L1 moved {moved:e}");
@@ -325,9 +325,9 @@ fn the_fast_encode_matches_the_burn_forward() {
         let n = 300;
         let chunks = random_batch(n, k, &mut rng).chunk;
         assert_eq!(acr.step_backend(), StepBackend::Fast);
-        let fast = acr.encode(&chunks, n).unwrap();
+        let fast = acr.encode_chunks(&chunks, n).unwrap();
         acr.set_step_backend(StepBackend::Burn);
-        let burn = acr.encode(&chunks, n).unwrap();
+        let burn = acr.encode_chunks(&chunks, n).unwrap();
         assert_eq!(fast.len(), burn.len());
         let scale = burn.iter().fold(0.0f32, |m, v| m.max(v.abs()));
         let worst = fast.iter().zip(&burn).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
@@ -335,7 +335,7 @@ fn the_fast_encode_matches_the_burn_forward() {
         // Chunks on either side of a pass boundary encode alike in one pass of their own.
         acr.set_step_backend(StepBackend::Fast);
         let lat = fast.len() / n;
-        let alone = acr.encode(&chunks[255 * k * ACT_DIM..257 * k * ACT_DIM], 2).unwrap();
+        let alone = acr.encode_chunks(&chunks[255 * k * ACT_DIM..257 * k * ACT_DIM], 2).unwrap();
         for (a, b) in alone.iter().zip(&fast[255 * lat..257 * lat]) {
             assert!((a - b).abs() <= 1e-5 * scale + 1e-6, "k {k}: {a} alone against {b} in the long run");
         }

@@ -52,8 +52,9 @@ fn sampler() -> impl FnMut(usize, &mut dyn RngCore) -> Option<ChunkBatch> {
 fn probe(r: &dyn Representation) -> (Vec<f32>, Vec<f32>) {
     let mut rng = ChaCha8Rng::seed_from_u64(99);
     let chunks: Vec<f32> = (0..8 * K * ACT_DIM).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-    let latents = r.encode(&chunks, 8).unwrap();
-    let decoded = r.decode(&latents, 8).unwrap();
+    let states: Vec<f32> = (0..8 * r.env().obs_dim).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+    let latents = r.encode(&states, &chunks, 8).unwrap();
+    let decoded = r.decode(&states, &latents, 8).unwrap();
     (latents, decoded)
 }
 

@@ -58,7 +58,7 @@ use super::state::{LoadParams, collect_params};
 use super::range::LatentRange;
 use super::{
     ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_batch, check_env,
-    write_range_and_bounds,
+    check_states, write_range_and_bounds,
 };
 use crate::batch::ChunkBatch;
 use crate::checks::{RangeError, check_range};
@@ -415,7 +415,8 @@ impl Representation for Dyne {
     }
 
     /// The whitened `μ` of each chunk (the coordinates the policy and the decoder use).
-    fn encode(&self, chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+    fn encode(&self, states: &[f32], chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+        check_states(states, n, self.env.obs_dim)?;
         let len = n * self.k * self.env.act_dim;
         if chunks.len() != len {
             return Err(ReprError::Shape { what: "chunks to encode", expected: len.to_string(), found: chunks.len().to_string() });
@@ -430,7 +431,8 @@ impl Representation for Dyne {
         Ok(mu)
     }
 
-    fn decode(&self, latents: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+    fn decode(&self, states: &[f32], latents: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+        check_states(states, n, self.env.obs_dim)?;
         if latents.len() != n * self.latent_dim {
             return Err(ReprError::Shape { what: "latents to decode", expected: (n * self.latent_dim).to_string(), found: latents.len().to_string() });
         }

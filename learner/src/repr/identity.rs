@@ -24,7 +24,7 @@ use super::state;
 use crate::frame::{self, FrameReader, Kind};
 use super::{
     ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_env,
-    write_range_and_bounds,
+    check_states, write_range_and_bounds,
 };
 
 #[derive(Debug, Clone)]
@@ -84,7 +84,8 @@ impl Representation for Identity {
         &self.env
     }
 
-    fn encode(&self, chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+    fn encode(&self, states: &[f32], chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+        check_states(states, n, self.env.obs_dim)?;
         if chunks.len() != n * self.latent_dim() {
             return Err(ReprError::Shape {
                 what: "chunks to encode",
@@ -95,7 +96,8 @@ impl Representation for Identity {
         Ok(chunks.to_vec())
     }
 
-    fn decode(&self, latents: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+    fn decode(&self, states: &[f32], latents: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+        check_states(states, n, self.env.obs_dim)?;
         let act_dim = self.env.act_dim;
         if latents.len() != n * self.latent_dim() {
             return Err(ReprError::Shape {

@@ -246,10 +246,15 @@ pub trait Representation {
     fn latent_dim(&self) -> usize;
     fn env(&self) -> &EnvDims;
 
-    /// `c̄ = E(c)`: `chunks: [n, k, act_dim]` → `[n, latent_dim]`.
-    fn encode(&self, chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError>;
-    /// `c = D(c̄)`: `latents: [n, latent_dim]` → `[n, k, act_dim]`, inside the action bounds.
-    fn decode(&self, latents: &[f32], n: usize) -> Result<Vec<f32>, ReprError>;
+    /// `c̄ = E(s_t, c)`: `states: [n, obs_dim]` (the state each chunk started from),
+    /// `chunks: [n, k, act_dim]` → `[n, latent_dim]`. A representation whose encoder reads no
+    /// state (ACR's `E(c)`, DynE's) checks the states' length and ignores them; a
+    /// state-conditioned one (a CVAE's `q(z | s, a)`) reads them.
+    fn encode(&self, states: &[f32], chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError>;
+    /// `c = D(s_t, c̄)`: `states: [n, obs_dim]`, `latents: [n, latent_dim]` → `[n, k, act_dim]`,
+    /// inside the action bounds. What the actors' decoder computes, which reads the state where
+    /// [`Representation::decoder_layout`] says `DecoderInput::StateLatent`.
+    fn decode(&self, states: &[f32], latents: &[f32], n: usize) -> Result<Vec<f32>, ReprError>;
     /// The current `(μ, σ, b)`.
     fn range(&self) -> &LatentRange;
 
@@ -357,6 +362,12 @@ pub(crate) fn check_len(what: &'static str, found: usize, expected: usize) -> Re
             found: found.to_string(),
         })
     }
+}
+
+/// Checks the states handed to [`Representation::encode`] and [`Representation::decode`]:
+/// `[n, obs_dim]`, one `s_t` per chunk or latent.
+pub(crate) fn check_states(states: &[f32], n: usize, obs_dim: usize) -> Result<(), ReprError> {
+    check_len("states (each chunk's s_t)", states.len(), n * obs_dim)
 }
 
 /// Checks a batch against the representation's dimensions.

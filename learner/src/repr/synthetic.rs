@@ -89,7 +89,9 @@ pub fn effect_fidelity(
 ) -> Result<f64, ReprError> {
     let c = mdp.random_chunks(n, rng);
     let other = mdp.random_chunks(n, rng);
-    let decoded = repr.decode(&repr.encode(&c, n)?, n)?;
+    // The synthetic MDP has no state: every chunk starts from the same all-zero `s_t`.
+    let states = vec![0.0; n * repr.env().obs_dim];
+    let decoded = repr.decode(&states, &repr.encode(&states, &c, n)?, n)?;
     let kd = mdp.k * mdp.act_dim;
     let dist = |a: &[f32], b: &[f32]| {
         let (ea, eb) = (mdp.effect_of(a), mdp.effect_of(b));

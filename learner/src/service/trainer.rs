@@ -749,17 +749,21 @@ impl Loop {
         if self.t.cfg.schedule.random_in_policy_buffer != RandomInPolicyBuffer::All || !self.t.d.is_empty() {
             return Ok(());
         }
-        let (k, act_dim, latent_dim) = (self.t.k, self.t.env.act_dim, self.t.latent_dim);
+        let (k, obs_dim, act_dim, latent_dim) = (self.t.k, self.t.env.obs_dim, self.t.env.act_dim, self.t.latent_dim);
         let n = self.t.d_r.len();
         const BATCH: usize = 1024;
         let mut chunks = Vec::with_capacity(BATCH * k * act_dim);
+        let mut states = Vec::with_capacity(BATCH * obs_dim);
         for start in (0..n).step_by(BATCH) {
             let end = (start + BATCH).min(n);
             chunks.clear();
+            states.clear();
             for idx in start..end {
-                chunks.extend_from_slice(self.t.d_r.record(idx).expect("idx < len").chunk);
+                let record = self.t.d_r.record(idx).expect("idx < len");
+                chunks.extend_from_slice(record.chunk);
+                states.extend_from_slice(&record.states[..obs_dim]);
             }
-            let mut z = self.t.repr.encode(&chunks, end - start).context("encoding D_r's chunks for D")?;
+            let mut z = self.t.repr.encode(&states, &chunks, end - start).context("encoding D_r's chunks for D")?;
             self.t.repr.range().standardise(&mut z);
             for (idx, z) in (start..end).zip(z.chunks_exact(latent_dim)) {
                 let record = self.t.d_r.record(idx).expect("idx < len");
@@ -871,7 +875,7 @@ impl Loop {
         }
         let started = Instant::now();
         let repr = &self.t.repr;
-        let mut encode = |chunks: &[f32], n: usize| repr.encode(chunks, n);
+        let mut encode = |states: &[f32], chunks: &[f32], n: usize| repr.encode(states, chunks, n);
         let encoded = self
             .t
             .d
@@ -1036,7 +1040,8 @@ impl Loop {
                     if self.t.repr.random_chunk_latent(&chunk.chunk, &mut self.random_z) {
                         self.t.d.push(ChunkRecord { z: &self.random_z, ..record })?;
                     } else if policy == RandomInPolicyBuffer::All && self.representation_version > 0 {
-                        let mut z = self.t.repr.encode(&chunk.chunk, 1).context("encoding a late random chunk for D")?;
+                        let s_t = &chunk.states[..self.t.env.obs_dim];
+                        let mut z = self.t.repr.encode(s_t, &chunk.chunk, 1).context("encoding a late random chunk for D")?;
                         self.t.repr.range().standardise(&mut z);
                         self.t.d.push(ChunkRecord { z: &z, ..record })?;
                     }

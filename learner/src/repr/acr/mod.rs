@@ -83,7 +83,7 @@ use super::models::BisimModels;
 use super::range::LatentRange;
 use super::{
     ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_batch,
-    check_env, check_len, write_range_and_bounds,
+    check_env, check_len, check_states, write_range_and_bounds,
 };
 use crate::batch::ChunkBatch;
 
@@ -421,8 +421,8 @@ impl Acr {
             chunks_j.len(),
             n * k * act_dim,
         )?;
-        let c_i = self.encode(&batch.chunk, n)?;
-        let c_j = self.encode(chunks_j, n)?;
+        let c_i = self.encode_chunks(&batch.chunk, n)?;
+        let c_j = self.encode_chunks(chunks_j, n)?;
         let device = self.device.clone().inner();
         let models = self.models().valid();
         let t2 =
@@ -501,11 +501,50 @@ impl Acr {
         })
     }
 
+    /// `c̄ = E(c)`: ACR's encoder reads the chunk alone (Eq. 2), so the range pass and the
+    /// metric's steps, which hold no states, call this. `chunks: [n, k, act_dim]`.
+    pub fn encode_chunks(&self, chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+        let (k, act_dim) = (self.cfg.k, self.env.act_dim);
+        check_len("chunks to encode", chunks.len(), n * k * act_dim)?;
+        if let (ChunkEncoder::Transformer(t), StepBackend::Fast) = (self.encoder(), self.step_backend) {
+            // The plain-Rust forward (dropout off, the last block for the last token only):
+            // the range pass is most of what ACR adds to a TD3 cell's time (issue 33).
+            let host = HostParams::extract(t, self.models());
+            let mut out = Vec::with_capacity(n * self.latent_dim);
+            fast::encode(&host, chunks, n, k, &mut out);
+            return Ok(out);
+        }
+        let encoder = self.encoder().valid();
+        let device = self.device.clone().inner();
+        let mut out = Vec::with_capacity(n * self.latent_dim);
+        for start in (0..n).step_by(ENCODE_BLOCK) {
+            let rows = ENCODE_BLOCK.min(n - start);
+            let data = chunks[start * k * act_dim..(start + rows) * k * act_dim].to_vec();
+            let x = Tensor::<3>::from_data(TensorData::new(data, [rows, k, act_dim]), &device);
+            let latent = encoder.forward(x, None).into_data().convert::<f32>();
+            out.extend_from_slice(latent.as_slice::<f32>().expect("f32 latents"));
+        }
+        Ok(out)
+    }
+
+    /// `c = D(c̄)`: ACR's decoder reads the latent alone. `latents: [n, latent_dim]`.
+    pub fn decode_latents(&self, latents: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+        check_len("latents to decode", latents.len(), n * self.latent_dim)?;
+        let decoder = self.decoder().valid();
+        let device = self.device.clone().inner();
+        let x = Tensor::<2>::from_data(
+            TensorData::new(latents.to_vec(), [n, self.latent_dim]),
+            &device,
+        );
+        let chunks = decoder.forward(x).into_data().convert::<f32>();
+        Ok(chunks.as_slice::<f32>().expect("f32 chunks").to_vec())
+    }
+
     /// Recomputes `(μ, σ, b)` on `chunks` (`[n, k, act_dim]`), or resets it to the fixed range
     /// in the "w/o adaptive constraint" ablation.
     pub fn update_range(&mut self, chunks: &[f32], n: usize) -> Result<&LatentRange, ReprError> {
         if self.cfg.adaptive_range {
-            let latents = self.encode(chunks, n)?;
+            let latents = self.encode_chunks(chunks, n)?;
             self.range = LatentRange::from_latents_quantile(&latents, self.latent_dim, self.cfg.sigma_floor, self.cfg.range_quantile);
         } else {
             self.range = LatentRange::fixed(self.latent_dim, self.cfg.fixed_b);
@@ -689,40 +728,14 @@ impl Representation for Acr {
         &self.env
     }
 
-    fn encode(&self, chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
-        let (k, act_dim) = (self.cfg.k, self.env.act_dim);
-        check_len("chunks to encode", chunks.len(), n * k * act_dim)?;
-        if let (ChunkEncoder::Transformer(t), StepBackend::Fast) = (self.encoder(), self.step_backend) {
-            // The plain-Rust forward (dropout off, the last block for the last token only):
-            // the range pass is most of what ACR adds to a TD3 cell's time (issue 33).
-            let host = HostParams::extract(t, self.models());
-            let mut out = Vec::with_capacity(n * self.latent_dim);
-            fast::encode(&host, chunks, n, k, &mut out);
-            return Ok(out);
-        }
-        let encoder = self.encoder().valid();
-        let device = self.device.clone().inner();
-        let mut out = Vec::with_capacity(n * self.latent_dim);
-        for start in (0..n).step_by(ENCODE_BLOCK) {
-            let rows = ENCODE_BLOCK.min(n - start);
-            let data = chunks[start * k * act_dim..(start + rows) * k * act_dim].to_vec();
-            let x = Tensor::<3>::from_data(TensorData::new(data, [rows, k, act_dim]), &device);
-            let latent = encoder.forward(x, None).into_data().convert::<f32>();
-            out.extend_from_slice(latent.as_slice::<f32>().expect("f32 latents"));
-        }
-        Ok(out)
+    fn encode(&self, states: &[f32], chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+        check_states(states, n, self.env.obs_dim)?;
+        self.encode_chunks(chunks, n)
     }
 
-    fn decode(&self, latents: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
-        check_len("latents to decode", latents.len(), n * self.latent_dim)?;
-        let decoder = self.decoder().valid();
-        let device = self.device.clone().inner();
-        let x = Tensor::<2>::from_data(
-            TensorData::new(latents.to_vec(), [n, self.latent_dim]),
-            &device,
-        );
-        let chunks = decoder.forward(x).into_data().convert::<f32>();
-        Ok(chunks.as_slice::<f32>().expect("f32 chunks").to_vec())
+    fn decode(&self, states: &[f32], latents: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+        check_states(states, n, self.env.obs_dim)?;
+        self.decode_latents(latents, n)
     }
 
     fn range(&self) -> &LatentRange {
