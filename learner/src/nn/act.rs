@@ -108,6 +108,35 @@ pub enum Activation {
     Tanh,
 }
 
+impl From<protocol::snapshot::Activation> for Activation {
+    /// A snapshot layer's activation as the kit's (the same functions: the kit's SeLU is the
+    /// protocol's, and ReLU, ELU and tanh give the same bits, see the module docs).
+    fn from(a: protocol::snapshot::Activation) -> Self {
+        use protocol::snapshot::Activation as S;
+        match a {
+            S::Relu => Self::Relu,
+            S::Selu => Self::Selu,
+            S::Elu => Self::Elu,
+            S::Tanh => Self::Tanh,
+        }
+    }
+}
+
+impl Activation {
+    /// The snapshot's name for it: `None` for the identity, which a snapshot's hidden layer
+    /// cannot carry (its last layer is linear by definition).
+    pub fn to_snapshot(self) -> Option<protocol::snapshot::Activation> {
+        use protocol::snapshot::Activation as S;
+        match self {
+            Self::Identity => None,
+            Self::Relu => Some(S::Relu),
+            Self::Selu => Some(S::Selu),
+            Self::Elu => Some(S::Elu),
+            Self::Tanh => Some(S::Tanh),
+        }
+    }
+}
+
 impl Activation {
     /// `x = f(x)` in place.
     #[inline(always)]

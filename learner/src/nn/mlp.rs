@@ -123,6 +123,44 @@ impl Mlp {
         )
     }
 
+    /// The network a snapshot's [`MlpLayout`](protocol::snapshot::MlpLayout) describes: its
+    /// hidden layers with their norms and activations, then a linear output layer. The flat
+    /// parameter order ([`Flat`]) is the snapshot's (`W [d_in, d_out]`, `b`, then `γ`, `β`),
+    /// so a kit-trained network's flat vector is its snapshot section as it is.
+    pub fn from_layout(layout: &protocol::snapshot::MlpLayout) -> Self {
+        let layers = (0..layout.n_layers())
+            .map(|i| {
+                let (din, dout) = layout.layer(i);
+                match layout.after(i) {
+                    None => Layer::new(din, dout, Activation::Identity),
+                    Some(h) => {
+                        let layer = Layer::new(din, dout, h.activation.into());
+                        if h.layer_norm { layer.with_norm() } else { layer }
+                    }
+                }
+            })
+            .collect();
+        Self::new(layers)
+    }
+
+    /// The snapshot's description of this network, where it has one: every layer but the last
+    /// with an activation, the last one linear without a norm. `None` otherwise (a hidden
+    /// identity layer, an output activation or norm), which a snapshot cannot describe.
+    pub fn layout(&self) -> Option<protocol::snapshot::MlpLayout> {
+        let (hidden, last) = self.layers.split_at(self.layers.len() - 1);
+        if last[0].act != Activation::Identity || last[0].norm {
+            return None;
+        }
+        let hidden = hidden
+            .iter()
+            .map(|l| {
+                let activation = l.act.to_snapshot()?;
+                Some(protocol::snapshot::Hidden { width: l.dense.dout, layer_norm: l.norm, activation })
+            })
+            .collect::<Option<Vec<_>>>()?;
+        Some(protocol::snapshot::MlpLayout::new(self.din(), hidden, self.dout()))
+    }
+
     pub fn layers(&self) -> &[Layer] {
         &self.layers
     }
@@ -534,6 +572,48 @@ mod tests {
         assert_eq!(mlp.param_len(), (3 * 4 + 4 + 8) + (4 * 5 + 5 + 10) + (5 * 2 + 2));
         assert_eq!(mlp.cache_len(2), (2 * 8 + 2) + (2 * 10 + 2) + 4);
         assert_eq!(mlp.scratch_len(2), 2 * 2 * 5);
+    }
+
+    /// The kit's network and the snapshot's description are one: a layer list through the
+    /// snapshot's layout and back is itself, and the kit's forward over a flat vector is the
+    /// snapshot's reference forward (`mlp_forward`, what the actors and the export compute)
+    /// over the same vector.
+    #[test]
+    fn a_snapshot_layout_is_a_kit_mlp_and_both_forwards_agree() {
+        use protocol::snapshot::{Activation as S, ForwardScratch, Hidden, MlpLayout, mlp_forward};
+        let layout = MlpLayout::new(
+            6,
+            vec![
+                Hidden { width: 13, layer_norm: true, activation: S::Relu },
+                Hidden::new(9, S::Selu),
+                Hidden { width: 17, layer_norm: true, activation: S::Elu },
+                Hidden::new(8, S::Tanh),
+            ],
+            5,
+        );
+        let mlp = Mlp::from_layout(&layout);
+        assert_eq!(mlp.param_len(), layout.n_params());
+        assert_eq!(mlp.layout().as_ref(), Some(&layout));
+        assert_eq!(mlp.layers()[0], Layer::new(6, 13, Activation::Relu).with_norm());
+        assert_eq!(mlp.layers()[4], Layer::new(8, 5, Activation::Identity));
+
+        let rows = 7;
+        let flat = values(mlp.param_len(), 31, 0.4, 0.0);
+        let x = values(rows * 6, 32, 1.5, 0.0);
+        let mut cache = vec![0.0; mlp.cache_len(rows)];
+        mlp.forward(&mlp.flat(&flat), &x, rows, &mut cache);
+        let mut scratch = ForwardScratch::for_mlp(&layout, rows);
+        let mut reference = vec![0.0; rows * 5];
+        mlp_forward(&layout, &flat, &x, rows, &mut scratch, &mut reference).unwrap();
+        assert_close("kit forward against the snapshot's", mlp.output(&cache, rows), &reference, 1e-5);
+
+        // What a snapshot cannot say is refused rather than dropped.
+        assert_eq!(Mlp::new(vec![Layer::new(3, 4, Activation::Identity), Layer::new(4, 2, Activation::Identity)]).layout(), None);
+        assert_eq!(Mlp::new(vec![Layer::new(3, 2, Activation::Tanh)]).layout(), None);
+        assert_eq!(Mlp::new(vec![Layer::new(3, 2, Activation::Identity).with_norm()]).layout(), None);
+        for a in [S::Relu, S::Selu, S::Elu, S::Tanh] {
+            assert_eq!(Activation::from(a).to_snapshot(), Some(a));
+        }
     }
 
     #[test]
