@@ -1,4 +1,7 @@
-//! Where a run is: the stage of the training loop, as `metrics.jsonl` names it.
+//! Where a run is: the stage of the training loop, as `metrics.jsonl` names it, and what the
+//! actors are told in each ([`Stage::control`]): the one state the loop keeps.
+
+use protocol::messages::Phase;
 
 /// Where the run is: the `stage` of each `metrics.jsonl` line (`"random"`, `"pretrain"`,
 /// `"policy"`, `"evaluate"`, `"resume"`).
@@ -41,10 +44,38 @@ impl Stage {
     pub fn stage1_done(self) -> bool {
         matches!(self, Self::Policy | Self::Evaluate)
     }
+
+    /// What the actors are told in this stage, `(phase, paused)`: random chunks while `D_r`
+    /// fills, paused while the representation pre-trains; the policy with noise in stage 2,
+    /// paused once `finishing` (the budget is spent); evaluation episodes unpaused, finishing
+    /// or not (the final evaluation runs after the budget). `Resume` labels a line, never the
+    /// loop's stage; it is told what `Policy` is.
+    pub fn control(self, finishing: bool) -> (Phase, bool) {
+        match self {
+            Self::Random => (Phase::Random, false),
+            Self::Pretrain => (Phase::Random, true),
+            Self::Policy | Self::Resume => (Phase::Policy, finishing),
+            Self::Evaluate => (Phase::Evaluate, false),
+        }
+    }
 }
 
 impl std::fmt::Display for Stage {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.as_str())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_stage_tells_the_actors_one_thing() {
+        assert_eq!(Stage::Random.control(false), (Phase::Random, false));
+        assert_eq!(Stage::Pretrain.control(false), (Phase::Random, true));
+        assert_eq!(Stage::Policy.control(false), (Phase::Policy, false));
+        assert_eq!(Stage::Policy.control(true), (Phase::Policy, true), "the budget is spent");
+        assert_eq!(Stage::Evaluate.control(true), (Phase::Evaluate, false), "the final evaluation runs");
     }
 }

@@ -35,7 +35,7 @@ use protocol::snapshot::SnapshotLayout;
 use protocol::tasks::EnvSpec;
 
 use super::memory::{self, ReplayMemory};
-use protocol::{ChunkFlags, LayoutId, Phase, RepresentationVersion, WeightsMeta, WeightsVersion};
+use protocol::{ChunkFlags, LayoutId, RepresentationVersion, WeightsMeta, WeightsVersion};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -309,10 +309,9 @@ struct Loop {
     t: Trainer,
     io: TrainerIo,
     start: Instant,
-    /// Where the run is; also what decides whether stage 1 is over ([`Stage::stage1_done`]).
+    /// Where the run is: what decides whether stage 1 is over ([`Stage::stage1_done`]) and,
+    /// with `finishing`, what the actors are told ([`Stage::control`]).
     stage: Stage,
-    phase: Phase,
-    paused: bool,
     env_steps: u64,
     stage2_env_steps: u64,
     /// Environment steps that stage 2 has in the run: `T_max` minus what stage 1 used.
@@ -405,8 +404,6 @@ impl Loop {
             io,
             start: now,
             stage: Stage::Random,
-            phase: Phase::Random,
-            paused: false,
             env_steps: 0,
             stage2_env_steps: 0,
             updates: 0,
@@ -552,7 +549,7 @@ impl Loop {
     fn run(mut self) -> anyhow::Result<Summary> {
         let result = self.stages();
         // Whatever happened, tell the actors to finish.
-        self.control(self.phase, false, true);
+        self.control(true);
         let stopped_early = match result {
             Ok(stopped_early) => stopped_early,
             Err(e) => {
@@ -600,8 +597,7 @@ impl Loop {
                 "resumed in stage 2"
             );
             self.publish_weights()?;
-            self.stage = Stage::Policy;
-            self.control(Phase::Policy, false, false);
+            self.enter(Stage::Policy);
             if std::mem::take(&mut self.eval_pending) {
                 self.start_evaluation()?;
             }
@@ -626,8 +622,7 @@ impl Loop {
                 // owes (so the run ends at its ratio), then a final evaluation.
                 if !self.finishing {
                     self.finishing = true;
-                    self.paused = true;
-                    self.control(Phase::Policy, true, false);
+                    self.control(false);
                 }
                 if !self.maybe_update_policy()? {
                     self.start_evaluation()?;
@@ -651,7 +646,7 @@ impl Loop {
     /// Stage 1: random chunks into `D_r` (continuing a resumed collection), pre-training, the
     /// range, weights version 1, the switch to the policy phase. `Ok(false)` when stopped.
     fn stage1(&mut self) -> anyhow::Result<bool> {
-        self.control(Phase::Random, false, false);
+        self.enter(Stage::Random);
         let wanted = self.t.cfg.schedule.random_chunks as usize;
         tracing::info!(chunks = wanted, have = self.t.d_r.len(), "stage 1: collecting random chunks into D_r");
         let mut waiting = WaitingNotice::new();
@@ -665,7 +660,8 @@ impl Loop {
             }
             self.maybe_emit_line();
         }
-        self.control(Phase::Random, true, false);
+        // Collection is over: the actors pause while the representation pre-trains.
+        self.enter(Stage::Pretrain);
         if self.stage1_env_steps == 0 {
             self.stage1_env_steps = self.env_steps;
         }
@@ -674,11 +670,9 @@ impl Loop {
 
         // The state at the end of collection (checkpointed: pre-training takes minutes), then
         // stage 1, continued: pre-train the representation and compute its range (the
-        // "pretrain" line carries its losses).
-        self.stage = Stage::Random;
-        self.emit_line(None);
+        // "pretrain" line carries its losses). The first line is the collection's last.
+        self.emit_line_as(Stage::Random, None);
         self.checkpoint(false);
-        self.stage = Stage::Pretrain;
         if !self.pretrain()? {
             return Ok(false);
         }
@@ -688,7 +682,7 @@ impl Loop {
         // Stage 1 is over from here on (the checkpoint records it).
         self.stage = Stage::Policy;
         self.checkpoint(false);
-        self.control(Phase::Policy, false, false);
+        self.control(false);
         Ok(true)
     }
 
@@ -894,9 +888,7 @@ impl Loop {
             self.publish_weights()?;
         }
         self.eval = Some(EvalRound { version: self.weights_version, returns: Vec::new() });
-        self.stage = Stage::Evaluate;
-        self.phase = Phase::Evaluate;
-        self.control(Phase::Evaluate, false, false);
+        self.enter(Stage::Evaluate);
         Ok(())
     }
 
@@ -915,9 +907,7 @@ impl Loop {
         self.eval_returns.push(mean);
         tracing::info!(env_steps = self.env_steps, eval_return = mean, std, "evaluation");
         self.emit_line(Some((mean, std)));
-        self.stage = Stage::Policy;
-        self.phase = Phase::Policy;
-        self.control(Phase::Policy, self.paused, false);
+        self.enter(Stage::Policy);
         Ok(Some(true))
     }
 
@@ -948,9 +938,17 @@ impl Loop {
         Ok(())
     }
 
-    fn control(&mut self, phase: Phase, paused: bool, shutdown: bool) {
-        self.phase = phase;
-        self.send(Command::Control { phase, paused, shutdown });
+    /// Moves the loop to `stage` and tells the actors what it means.
+    fn enter(&mut self, stage: Stage) {
+        self.stage = stage;
+        self.control(false);
+    }
+
+    /// Tells the actors what the current stage means ([`Stage::control`]), or, with
+    /// `shutdown`, to finish (in the stage's phase, unpaused).
+    fn control(&self, shutdown: bool) {
+        let (phase, paused) = self.stage.control(self.finishing);
+        self.send(Command::Control { phase, paused: paused && !shutdown, shutdown });
     }
 
     fn send(&self, command: Command) {
