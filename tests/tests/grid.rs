@@ -488,3 +488,25 @@ fn a_cell_held_by_another_process_is_waited_for_and_run_once() {
     assert_eq!(line["cell"], "reacher-vertical/td3/seed-0", "{line}");
     assert!(line["env_steps"].as_u64().unwrap() >= 3000, "{line}");
 }
+
+#[test]
+fn status_into_a_closed_pipe_ends_quietly() {
+    // `acr-grid status | head -1`: the reader goes away before the table is written.
+    let scratch = Scratch::new("grid-pipe");
+    let dir = scratch.path();
+    scratch.write("task.toml", &task());
+    scratch.write("grid.toml", &grid_text("pipe", ""));
+    let mut child = Command::new(bin("acr-grid"))
+        .args(["status", "grid.toml", "--runs-dir", "runs"])
+        .current_dir(dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("acr-grid starts");
+    drop(child.stdout.take()); // the read end closes before the first line
+    let out = child.wait_with_output().expect("acr-grid ends");
+    let err = acr_tests::stderr(&out);
+    assert!(!err.contains("panicked") && !err.contains("Broken pipe"), "{err}");
+    use std::os::unix::process::ExitStatusExt;
+    assert!(out.status.success() || out.status.signal() == Some(13 /* SIGPIPE */), "{:?}: {err}", out.status);
+}

@@ -225,6 +225,15 @@ fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
+    if matches!(cli.command, Cmd::Check { .. } | Cmd::Status { .. }) {
+        // These only print: a closed stdout (`acr-grid status | head`) ends them quietly, as
+        // it ends `ls`, rather than as a panic in `println!`. (Not for the commands that run
+        // learners, which must not die on a write and leave their learners behind.)
+        // SAFETY: the first thing the program does, before any thread starts.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(Failure::Usage(e)) => {
