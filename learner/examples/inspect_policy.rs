@@ -34,7 +34,7 @@ fn main() -> anyhow::Result<()> {
     let mut env = actors::envs::make(&cfg.run.env)?;
     let spec = env.spec().clone();
     let dims = EnvDims { obs_dim: spec.obs_dim, act_dim: spec.act_dim, act_low: spec.act_low.clone(), act_high: spec.act_high.clone() };
-    let mut repr: Box<dyn Representation> = learner::repr::build(cfg.run.representation, &cfg.acr, &cfg.dyne, dims, 0)?;
+    let mut repr: Box<dyn Representation> = learner::repr::build(cfg.run.representation, &cfg.repr_sections(), dims, 0)?;
     if let Some(bytes) = &checkpoint.repr {
         repr.load_state(bytes)?;
     }

@@ -513,6 +513,11 @@ impl LearnerConfig {
         }
     }
 
+    /// The representations' config sections (`[acr]`, `[dyne]`), for [`crate::repr::build`].
+    pub fn repr_sections(&self) -> crate::repr::Sections {
+        crate::repr::Sections { acr: self.acr.clone(), dyne: self.dyne.clone() }
+    }
+
     /// The Gaussian exploration noise the actors add at acting time, and its unit, as the
     /// run's algorithm sets it (TD3: `td3.exploration_noise` in `td3.noise_unit`).
     pub fn acting_noise(&self) -> (f32, crate::td3::NoiseUnit) {

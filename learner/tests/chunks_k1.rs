@@ -39,8 +39,9 @@ fn chunks_of_one_action_train_exactly_as_plain_td3() {
     let env = config("identity").env_spec().unwrap();
     let dims = EnvDims { obs_dim: env.obs_dim, act_dim: env.act_dim, act_low: env.act_low.clone(), act_high: env.act_high.clone() };
     let acr = AcrConfig { k: 1, ..AcrConfig::default() };
-    let identity = repr::build(RepresentationKind::Identity, &acr, &Default::default(), dims.clone(), 11).unwrap();
-    let chunks = repr::build(RepresentationKind::Chunks, &acr, &Default::default(), dims.clone(), 11).unwrap();
+    let sections = repr::Sections { acr, ..Default::default() };
+    let identity = repr::build(RepresentationKind::Identity, &sections, dims.clone(), 11).unwrap();
+    let chunks = repr::build(RepresentationKind::Chunks, &sections, dims.clone(), 11).unwrap();
     assert_eq!((chunks.k(), chunks.latent_dim()), (identity.k(), identity.latent_dim()));
     assert_eq!(chunks.range(), identity.range());
     assert_eq!(chunks.decoder_layout(), identity.decoder_layout());

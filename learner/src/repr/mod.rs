@@ -99,17 +99,27 @@ impl RepresentationKind {
     }
 }
 
-/// Builds the representation `kind` names for `env`: ACR from `acr` on burn's flex device,
-/// seeded with `seed` (its parameter initialisation and own streams); the identity
-/// representation (`k = 1`); the raw chunks of `acr.k` actions; or DynE from `dyne` over
-/// chunks of `acr.k`. `seed` is not used by the identity representations.
+/// The config sections the representations are built from (the learner's config gives them,
+/// [`crate::config::LearnerConfig::repr_sections`]): a new representation adds its section
+/// here and to the config, and no caller of [`build`] changes. `[acr]` also holds the chunk
+/// length `k` every chunked representation uses.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Sections {
+    pub acr: AcrConfig,
+    pub dyne: DyneConfig,
+}
+
+/// Builds the representation `kind` names for `env` from its section: ACR from `acr` on
+/// burn's flex device, seeded with `seed` (its parameter initialisation and own streams); the
+/// identity representation (`k = 1`); the raw chunks of `acr.k` actions; or DynE from `dyne`
+/// over chunks of `acr.k`. `seed` is not used by the identity representations.
 pub fn build(
     kind: RepresentationKind,
-    acr: &AcrConfig,
-    dyne: &DyneConfig,
+    sections: &Sections,
     env: EnvDims,
     seed: u64,
 ) -> Result<Box<dyn Representation + Send>, ReprError> {
+    let Sections { acr, dyne } = sections;
     Ok(match kind {
         RepresentationKind::Acr => Box::new(Acr::new(
             acr.clone(),

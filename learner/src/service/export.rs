@@ -71,7 +71,7 @@ pub fn policy_of(path: &Path, checkpoint: &Checkpoint, critics: bool) -> anyhow:
         .with_context(|| format!("the config stored in {}", path.display()))?;
     let env = cfg.env_spec().context("the checkpoint's task")?;
     let kind = cfg.run.representation;
-    let mut repr = repr::build(kind, &cfg.acr, &cfg.dyne, env_dims(&env), 0)
+    let mut repr = repr::build(kind, &cfg.repr_sections(), env_dims(&env), 0)
         .with_context(|| format!("cannot build the {} representation", kind.label()))?;
     let repr_bytes = checkpoint.repr.as_deref().context("the checkpoint has no representation state after stage 1")?;
     repr.load_state(repr_bytes).context("the checkpoint's representation state")?;

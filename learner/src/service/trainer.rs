@@ -129,7 +129,7 @@ pub(crate) fn env_dims(env: &EnvSpec) -> EnvDims {
 pub fn replay_dims(cfg: &LearnerConfig, env: &EnvSpec) -> anyhow::Result<ReplayDims> {
     let env_dims = env_dims(env);
     let kind = cfg.run.representation;
-    let repr = repr::build(kind, &cfg.acr, &cfg.dyne, env_dims, 0)
+    let repr = repr::build(kind, &cfg.repr_sections(), env_dims, 0)
         .with_context(|| format!("cannot build the {} representation", kind.label()))?;
     Ok(ReplayDims { k: repr.k(), obs_dim: env.obs_dim, act_dim: env.act_dim, latent_dim: repr.latent_dim() })
 }
@@ -140,7 +140,7 @@ impl Trainer {
         let env_dims = env_dims(&env);
         let seed = cfg.run.seed;
         let kind = cfg.run.representation;
-        let repr = repr::build(kind, &cfg.acr, &cfg.dyne, env_dims, derive_seed(seed, 1))
+        let repr = repr::build(kind, &cfg.repr_sections(), env_dims, derive_seed(seed, 1))
             .with_context(|| format!("cannot build the {} representation", kind.label()))?;
         let k = repr.k();
         let latent_dim = repr.latent_dim();
