@@ -155,6 +155,10 @@ pub struct LearnerConfig {
     /// `acr.k`.
     #[serde(default)]
     pub dyne: crate::repr::DyneConfig,
+    /// CVAE (`run.representation = "cvae"`): HyAR's conditional VAE without its embedding
+    /// table, single-step.
+    #[serde(default)]
+    pub cvae: crate::repr::CvaeConfig,
     /// The policy's networks, whichever algorithm trains them.
     #[serde(default)]
     pub policy: PolicyConfig,
@@ -347,8 +351,9 @@ pub struct RunConfig {
     #[serde(default = "RunConfig::default_total_env_steps")]
     pub total_env_steps: u64,
     /// `acr` (the paper's method), `identity` (plain TD3 on raw actions), `chunks` (TD3 on
-    /// raw `acr.k`-step chunks, no representation: a control) or `dyne` (DynE's embedding of
-    /// `acr.k`-step chunks, `[dyne]`).
+    /// raw `acr.k`-step chunks, no representation: a control), `dyne` (DynE's embedding of
+    /// `acr.k`-step chunks, `[dyne]`) or `cvae` (HyAR's conditional VAE of single actions,
+    /// decoded with the state, `[cvae]`).
     #[serde(default = "RunConfig::default_representation")]
     pub representation: RepresentationKind,
     /// The RL algorithm that trains the policy over the representation: `td3` (the default,
@@ -415,7 +420,8 @@ pub struct ScheduleConfig {
     /// and evaluation that the config leaves unset (`schedule.random_chunks`,
     /// `schedule.eval_interval`, `acr.pretrain_encoder_steps`, `acr.pretrain_decoder_steps`,
     /// `acr.range_batch_size` with `run.representation = "acr"`; `dyne.vae_steps`,
-    /// `dyne.decoder_steps`, `dyne.marginal_batches`, `dyne.stat_samples` with `"dyne"`) get
+    /// `dyne.decoder_steps`, `dyne.marginal_batches`, `dyne.stat_samples` with `"dyne"`;
+    /// `cvae.pretrain_steps`, `cvae.stat_samples` with `"cvae"`) get
     /// their values from `run.total_env_steps` by the grid's rules (`learner::budget`; the
     /// README of deploy/configs has the table); fields set in the file or by `--set` win. At
     /// 3·10^5 steps and more these are the documented defaults. `false`: the defaults whatever
@@ -513,9 +519,10 @@ impl LearnerConfig {
         }
     }
 
-    /// The representations' config sections (`[acr]`, `[dyne]`), for [`crate::repr::build`].
+    /// The representations' config sections (`[acr]`, `[dyne]`, `[cvae]`), for
+    /// [`crate::repr::build`].
     pub fn repr_sections(&self) -> crate::repr::Sections {
-        crate::repr::Sections { acr: self.acr.clone(), dyne: self.dyne.clone() }
+        crate::repr::Sections { acr: self.acr.clone(), dyne: self.dyne.clone(), cvae: self.cvae.clone() }
     }
 
     /// The Gaussian exploration noise the actors add at acting time, and its unit, as the
@@ -619,6 +626,8 @@ impl LearnerConfig {
             "dyne.decoder_steps" => self.dyne.decoder_steps = n,
             "dyne.marginal_batches" => self.dyne.marginal_batches = n,
             "dyne.stat_samples" => self.dyne.stat_samples = n,
+            "cvae.pretrain_steps" => self.cvae.pretrain_steps = n,
+            "cvae.stat_samples" => self.cvae.stat_samples = n,
             other => unreachable!("budget::derive gives no field {other}"),
         }
     }
@@ -658,6 +667,7 @@ impl LearnerConfig {
         check_range("checkpoint.keep", self.checkpoint.keep, 1..=1000)?;
         self.acr.validate()?;
         self.dyne.validate()?;
+        self.cvae.validate()?;
         self.policy.validate()?;
         self.replay.validate()?;
         self.td3.validate()?;
@@ -977,13 +987,15 @@ mod tests {
     fn the_defaults_are_what_the_budget_gives_at_the_papers_scale() {
         // Without the derivation a config gets the defaults; at 10^6 steps the derivation gives
         // the same, for every representation, every field (so the task configs leave them out).
-        for kind in ["acr", "identity", "chunks", "dyne"] {
+        for kind in ["acr", "identity", "chunks", "dyne", "cvae"] {
             let off = parse(MINIMAL, &["schedule.from_budget=false", &format!("run.representation=\"{kind}\"")]).unwrap();
             let on = parse(MINIMAL, &[&format!("run.representation=\"{kind}\"")]).unwrap();
             assert_eq!(off.schedule.max_random_steps, crate::budget::PAPER_RANDOM_STEPS);
-            if kind == "identity" {
-                // Plain TD3 gets the same random steps as ACR: 40000 of one step.
+            if kind == "identity" || kind == "cvae" {
+                // Plain TD3 (and the single-step CVAE) get the same random steps as ACR:
+                // 40000 of one step; the CVAE's own derived fields are its defaults.
                 assert_eq!(on.schedule.random_chunks, 40_000);
+                assert_eq!((on.cvae.pretrain_steps, on.cvae.stat_samples), (off.cvae.pretrain_steps, off.cvae.stat_samples));
                 assert_eq!(first_difference(&toml::Value::try_from(&off).unwrap(), &toml::Value::try_from(&on).unwrap(), |k| k == "schedule.from_budget").unwrap().0, "schedule.random_chunks");
                 continue;
             }

@@ -45,6 +45,8 @@ update_interval = 100
 
 [dyne]
 
+[cvae]
+
 [policy]
 hidden = 64
 
@@ -496,4 +498,30 @@ fn acr_sac_runs_both_stages_with_two_actors_and_resumes() {
     for stage in ["random", "pretrain", "policy", "evaluate"] {
         assert!(stages.contains(stage), "stage {stage} never appeared: {stages:?}");
     }
+}
+
+/// The CVAE (issue 38): single-step latent actions from HyAR's conditional VAE, pre-trained on
+/// `D_r`, updated periodically in stage 2 with its percentile range recomputed, the actors
+/// decoding each action from the state and the latent through the snapshot's state-reading
+/// decoder; resumed from its checkpoint.
+#[test]
+fn cvae_td3_runs_both_stages_with_two_actors_and_resumes() {
+    let cvae = [
+        ("cvae", "hidden = 32"),
+        ("cvae", "pretrain_steps = 60"),
+        ("cvae", "stat_samples = 200"),
+        ("cvae", "range_samples = 200"),
+        ("cvae", "batch_size = 32"),
+    ];
+    let runs = train_then_resume("e2e-cvae", "cvae", &cvae, 1200);
+    check_run_and_resume(&runs, "td3", "cvae");
+    let lines = &runs[0].0;
+    let stages: BTreeSet<&str> = lines.iter().filter_map(|l| l["stage"].as_str()).collect();
+    for stage in ["random", "pretrain", "policy", "evaluate"] {
+        assert!(stages.contains(stage), "stage {stage} never appeared: {stages:?}");
+    }
+    // One environment step per chunk; periodic updates every acr.update_interval steps.
+    assert!(max_u64(lines, "representation_version") >= 10, "periodic updates ran: {:?}", lines.last());
+    assert!(lines.iter().filter(|l| l["stage"] == "policy").all(|l| l["b"].as_f64() == Some(1.0)), "HyAR's range has b = 1");
+    assert!(lines.iter().any(|l| l["losses/repr_decoder"].is_f64()), "the VAE's losses are reported");
 }

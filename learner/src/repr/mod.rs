@@ -35,6 +35,7 @@
 pub mod acr;
 pub mod adam;
 pub mod config;
+pub mod cvae;
 pub mod decoder;
 pub mod dyne;
 pub mod encoder;
@@ -49,6 +50,7 @@ pub(crate) mod state;
 pub mod synthetic;
 
 pub use acr::{Acr, StepBackend};
+pub use cvae::{Cvae, CvaeConfig};
 pub use dyne::{Dyne, DyneConfig};
 pub use config::{AcrConfig, EncoderKind, PairSource, RangeSource, RangeUpdate, StateScale};
 pub use identity::Identity;
@@ -75,6 +77,9 @@ pub enum RepresentationKind {
     /// DynE (Whitney et al., 2020): latent chunks of `acr.k` actions from a VAE trained on the
     /// chunks' effect, decoded by a SeLU action decoder; fixed after stage 1 (`[dyne]`).
     Dyne,
+    /// CVAE (HyAR's conditional VAE without its embedding table): single-step latent actions
+    /// `q(z | s, a)`, decoded with the state, updated periodically (`[cvae]`).
+    Cvae,
 }
 
 impl RepresentationKind {
@@ -85,6 +90,7 @@ impl RepresentationKind {
             Self::Identity => "identity",
             Self::Chunks => "chunks",
             Self::Dyne => "dyne",
+            Self::Cvae => "cvae",
         }
     }
 
@@ -95,6 +101,7 @@ impl RepresentationKind {
             Self::Identity => "identity",
             Self::Chunks => "raw-chunk",
             Self::Dyne => "DynE",
+            Self::Cvae => "CVAE",
         }
     }
 }
@@ -107,19 +114,21 @@ impl RepresentationKind {
 pub struct Sections {
     pub acr: AcrConfig,
     pub dyne: DyneConfig,
+    pub cvae: CvaeConfig,
 }
 
 /// Builds the representation `kind` names for `env` from its section: ACR from `acr` on
 /// burn's flex device, seeded with `seed` (its parameter initialisation and own streams); the
 /// identity representation (`k = 1`); the raw chunks of `acr.k` actions; or DynE from `dyne`
-/// over chunks of `acr.k`. `seed` is not used by the identity representations.
+/// over chunks of `acr.k`; or the CVAE from `cvae` (single-step). `seed` is not used by the
+/// identity representations.
 pub fn build(
     kind: RepresentationKind,
     sections: &Sections,
     env: EnvDims,
     seed: u64,
 ) -> Result<Box<dyn Representation + Send>, ReprError> {
-    let Sections { acr, dyne } = sections;
+    let Sections { acr, dyne, cvae } = sections;
     Ok(match kind {
         RepresentationKind::Acr => Box::new(Acr::new(
             acr.clone(),
@@ -130,6 +139,7 @@ pub fn build(
         RepresentationKind::Identity => Box::new(Identity::new(env)?),
         RepresentationKind::Chunks => Box::new(Identity::over_chunks(env, acr.k)?),
         RepresentationKind::Dyne => Box::new(Dyne::new(dyne.clone(), acr.k, env, &burn::tensor::Device::flex(), seed)?),
+        RepresentationKind::Cvae => Box::new(Cvae::new(cvae.clone(), env, &burn::tensor::Device::flex(), seed)?),
     })
 }
 
@@ -197,10 +207,10 @@ impl ReprMetrics {
     /// The representation's named scalars in the metrics line and what each is (the metrics
     /// table's rows): the newest update's losses.
     pub const SCALARS: [(&'static str, &'static str); 4] = [
-        ("losses/repr_encoder", "the representation's newest update: ACR's Eq. 2 loss (DynE: its VAE loss)"),
-        ("losses/repr_transition", "… the transition model's loss, `‖P̂(s_t, c̄) − s_{t+k}‖²` (DynE: its forward model's)"),
+        ("losses/repr_encoder", "the representation's newest update: ACR's Eq. 2 loss (DynE: its VAE loss; CVAE: its whole weighted loss)"),
+        ("losses/repr_transition", "… the transition model's loss, `‖P̂(s_t, c̄) − s_{t+k}‖²` (DynE: its forward model's; CVAE: its whitened state residual's MSE)"),
         ("losses/repr_reward", "… the reward model's loss, `(R̂(s_t, c̄) − R)²`"),
-        ("losses/repr_decoder", "… the decoder's loss (Eq. 4 for ACR)"),
+        ("losses/repr_decoder", "… the decoder's loss (Eq. 4 for ACR; CVAE: the action reconstruction's MSE)"),
     ];
 
     /// Every value for logging, under the metrics line's names (and `repr_mean_d_hat`).

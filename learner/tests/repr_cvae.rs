@@ -1,0 +1,244 @@
+//! The CVAE representation (HyAR's conditional VAE without its embedding table, docs/cvae.md)
+//! on a synthetic single-step MDP whose dynamics are known: a point moved by the action. Its
+//! loss against the formula at hand-made inputs, what pre-training must give (a decoder that
+//! reconstructs the action from the state and its latent, HyAR's percentile range), the
+//! actors' state-reading decoder equal to the learner's, and a state that restores exactly
+//! (the next update included). Small widths and step counts keep this to seconds.
+
+use burn::tensor::Device;
+use learner::batch::ChunkBatch;
+use learner::repr::cvae::percentile_bounds;
+use learner::repr::{Cvae, CvaeConfig, Dyne, DyneConfig, EnvDims, Representation};
+use protocol::snapshot::{Activation, DecoderInput, DecoderLayout, ForwardScratch, Hidden, PolicyLayout, Snapshot};
+use rand::{Rng, RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const ACT_DIM: usize = 2;
+const OBS_DIM: usize = 3;
+
+fn env() -> EnvDims {
+    EnvDims { obs_dim: OBS_DIM, act_dim: ACT_DIM, act_low: vec![-1.0; ACT_DIM], act_high: vec![1.0; ACT_DIM] }
+}
+
+/// `s' = s + 0.25 · (a_x, a_y, 0)`.
+fn sample(n: usize, rng: &mut dyn RngCore) -> ChunkBatch {
+    let mut b = ChunkBatch { n, k: 1, obs_dim: OBS_DIM, act_dim: ACT_DIM, ..ChunkBatch::default() };
+    for _ in 0..n {
+        let s = [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0), 0.5];
+        let a = [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0)];
+        b.s_tk.extend([s[0] + 0.25 * a[0], s[1] + 0.25 * a[1], s[2]]);
+        b.s_t.extend_from_slice(&s);
+        b.chunk.extend_from_slice(&a);
+        b.reward_sum.push(0.0);
+    }
+    b
+}
+
+fn cfg() -> CvaeConfig {
+    CvaeConfig {
+        hidden: 64,
+        lr: 1e-3,
+        batch_size: 64,
+        pretrain_steps: 1500,
+        stat_samples: 2000,
+        range_samples: 2000,
+        ..CvaeConfig::default()
+    }
+}
+
+fn pretrained(seed: u64) -> (Cvae, ChaCha8Rng) {
+    let mut cvae = Cvae::new(cfg(), env(), &Device::flex(), seed).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut sampler = |n: usize, rng: &mut dyn RngCore| Some(sample(n, rng));
+    let report = cvae.pretrain(&mut sampler, &mut rng).unwrap();
+    assert_eq!(report.encoder_steps, 1500);
+    let (first, last) = (report.first.decoder_loss.unwrap(), report.last.decoder_loss.unwrap());
+    assert!(last < 0.5 * first, "the action reconstruction did not improve: {first} → {last}");
+    (cvae, rng)
+}
+
+fn host(t: burn::tensor::Tensor<1>) -> Vec<f64> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap().into_iter().map(f64::from).collect()
+}
+
+/// `y = x W + b` for each row of `x` (`[n, din]`), burn's layout (`W: [din, dout]`), then ReLU
+/// where asked.
+fn linear(x: &[Vec<f64>], l: &burn::nn::Linear, relu: bool) -> Vec<Vec<f64>> {
+    let [din, dout] = l.weight.dims();
+    let w: Vec<f64> = l.weight.val().into_data().convert::<f32>().try_into_vec::<f32>().unwrap().into_iter().map(f64::from).collect();
+    let b = host(l.bias.as_ref().unwrap().val());
+    x.iter()
+        .map(|row| {
+            assert_eq!(row.len(), din);
+            (0..dout)
+                .map(|j| {
+                    let y = b[j] + (0..din).map(|i| row[i] * w[i * dout + j]).sum::<f64>();
+                    if relu { y.max(0.0) } else { y }
+                })
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn the_loss_is_the_formula_at_hand_made_inputs() {
+    // Bounds [−2, 2] × [0, 1], so that the squashing into them is part of what is checked.
+    let env = EnvDims { obs_dim: 2, act_dim: 2, act_low: vec![-2.0, 0.0], act_high: vec![2.0, 1.0] };
+    let cfg = CvaeConfig { hidden: 5, latent_dim: Some(3), kl: 0.7, action_weight: 1.5, residual_weight: 0.3, ..CvaeConfig::default() };
+    let cvae = Cvae::new(cfg.clone(), env.clone(), &Device::flex(), 4).unwrap();
+    let batch = ChunkBatch {
+        n: 2,
+        k: 1,
+        obs_dim: 2,
+        act_dim: 2,
+        s_t: vec![0.5, -1.0, 2.0, 0.25],
+        chunk: vec![1.5, 0.2, -0.75, 0.9],
+        reward_sum: vec![0.0, 0.0],
+        s_tk: vec![0.75, -0.5, 1.0, 0.5],
+    };
+    let eps = [0.3f32, -1.2, 0.8, 0.0, 2.0, -0.4];
+    let (_, [total, residual, action, kl]) = cvae.loss(cvae.nets(), &batch, &eps);
+
+    let nets = cvae.nets();
+    let rows = |v: &[f32], d: usize| v.chunks(d).map(|r| r.iter().map(|&x| f64::from(x)).collect::<Vec<f64>>()).collect::<Vec<_>>();
+    let (s, a, s2) = (rows(&batch.s_t, 2), rows(&batch.chunk, 2), rows(&batch.s_tk, 2));
+    let cat = |x: &[Vec<f64>], y: &[Vec<f64>]| x.iter().zip(y).map(|(p, q)| p.iter().chain(q).copied().collect()).collect::<Vec<Vec<f64>>>();
+    let h = linear(&linear(&cat(&s, &a), &nets.enc[0], true), &nets.enc[1], true);
+    let mean = linear(&h, &nets.mean, false);
+    let log_std: Vec<Vec<f64>> = linear(&h, &nets.log_std, false).into_iter().map(|r| r.into_iter().map(|v| v.clamp(-4.0, 15.0)).collect()).collect();
+    let z: Vec<Vec<f64>> = (0..2).map(|i| (0..3).map(|d| mean[i][d] + log_std[i][d].exp() * f64::from(eps[i * 3 + d])).collect()).collect();
+    let g = linear(&linear(&cat(&s, &z), &nets.dec[0], true), &nets.dec[1], true);
+    let raw = linear(&g, &nets.dec[2], false);
+    let (mid, half) = ([0.0, 0.5], [2.0, 0.5]);
+    let a_hat: Vec<Vec<f64>> = raw.iter().map(|r| (0..2).map(|j| mid[j] + half[j] * r[j].tanh()).collect()).collect();
+    let r_hat = linear(&linear(&g, &nets.residual[0], true), &nets.residual[1], false);
+    // Fresh: the residual's whitening is (0, 1), so the target is s' − s.
+    let (mut res, mut act, mut klsum) = (0.0, 0.0, 0.0);
+    for i in 0..2 {
+        for j in 0..2 {
+            res += (r_hat[i][j] - (s2[i][j] - s[i][j])).powi(2);
+            act += (a_hat[i][j] - a[i][j]).powi(2);
+        }
+        for d in 0..3 {
+            let lv = 2.0 * log_std[i][d];
+            klsum += 1.0 + lv - mean[i][d].powi(2) - lv.exp();
+        }
+    }
+    let (res, act, klv) = (res / 4.0, act / 4.0, -0.5 * klsum / 6.0);
+    let expected = 0.3 * res + 1.5 * act + 0.7 * klv;
+    let close = |what: &str, got: f32, want: f64| assert!((f64::from(got) - want).abs() <= 1e-5 * (1.0 + want.abs()), "{what}: {got} against {want}");
+    close("residual", residual, res);
+    close("action", action, act);
+    close("KL", kl, klv);
+    close("total", total, expected);
+}
+
+#[test]
+fn percentile_bounds_are_the_official_sorted_positions() {
+    // HyAR's z_range: border = int(2 · 5000 / 100) = 100, up = sorted[−101], down = sorted[100].
+    let sorted: Vec<f32> = (0..5000).map(|i| i as f32).collect();
+    assert_eq!(percentile_bounds(&sorted, 2.0), (100.0, 4899.0));
+    assert_eq!(percentile_bounds(&sorted, 0.0), (0.0, 4999.0));
+    assert_eq!(percentile_bounds(&[3.0, 7.0], 40.0), (3.0, 7.0));
+}
+
+#[test]
+fn pretraining_reconstructs_the_action_from_the_state_and_its_latent() {
+    let (cvae, mut rng) = pretrained(3);
+    let n = 1000;
+    let batch = sample(n, &mut rng);
+    let z = cvae.encode(&batch.s_t, &batch.chunk, n).unwrap();
+    let decoded = cvae.decode(&batch.s_t, &z, n).unwrap();
+    let rms = |x: &[f32], y: &[f32]| (x.iter().zip(y).map(|(a, b)| (a - b).powi(2)).sum::<f32>() / x.len() as f32).sqrt();
+    let other = sample(n, &mut rng).chunk;
+    let (kept, baseline) = (rms(&decoded, &batch.chunk), rms(&other, &batch.chunk));
+    assert!(kept < 0.35 * baseline, "D(s, E(s, a)) misses a by {kept} (two random actions: {baseline})");
+
+    // The range: b = 1, and the data's encodings mostly inside the per-dimension [P2, P98].
+    let range = cvae.range();
+    assert_eq!(range.b, 1.0);
+    assert!(range.sigma.iter().all(|&s| s > 0.0 && s.is_finite()));
+    let inside = z.chunks(ACT_DIM).filter(|row| row.iter().enumerate().all(|(d, v)| (v - range.mu[d]).abs() <= range.sigma[d])).count();
+    assert!(inside as f32 >= 0.85 * n as f32, "{inside} of {n} encodings inside the range");
+}
+
+#[test]
+fn the_actors_decode_with_the_state_as_the_learner_does() {
+    let (cvae, mut rng) = pretrained(5);
+    let layout = cvae.snapshot_layout(&PolicyLayout::deterministic(&[8, 8]));
+    assert_eq!(layout.k, 1);
+    assert_eq!(
+        layout.decoder,
+        DecoderLayout::Mlp { input: DecoderInput::StateLatent, hidden: vec![Hidden::new(64, Activation::Relu); 2] }
+    );
+    let mut values = vec![0.0f32; layout.len()];
+    cvae.export_into(&layout, &mut values).unwrap();
+    let snap = Snapshot::new(&layout, &values).unwrap();
+    let n = 300;
+    let states = sample(n, &mut rng).s_t;
+    let z: Vec<f32> = (0..n * ACT_DIM).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+    let mut latent = z.clone();
+    snap.latent_from_z(&mut latent);
+    assert_eq!(latent, cvae.range().latent_from_z(&z));
+    let mine = cvae.decode(&states, &latent, n).unwrap();
+    let mut scratch = ForwardScratch::new(&layout, n);
+    let mut theirs = vec![0.0f32; n * ACT_DIM];
+    snap.decode(&states, &latent, n, &mut scratch, &mut theirs).unwrap();
+    let worst = theirs.iter().zip(&mine).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst < 1e-5, "the actors' forward differs from the learner's by {worst}");
+    // The decoder reads the state: one latent under two states gives two actions.
+    let one = cvae.decode(&states[..OBS_DIM], &latent[..ACT_DIM], 1).unwrap();
+    let two = cvae.decode(&states[OBS_DIM..2 * OBS_DIM], &latent[..ACT_DIM], 1).unwrap();
+    assert_ne!(one, two);
+}
+
+#[test]
+fn a_saved_state_restores_exactly_and_the_next_update_is_the_same() {
+    let (mut cvae, mut rng) = pretrained(7);
+    let bytes = cvae.state_to_bytes();
+    let mut fresh = Cvae::new(cfg(), env(), &Device::flex(), 99).unwrap();
+    let probe = sample(50, &mut rng);
+    let enc = |r: &Cvae| r.encode(&probe.s_t, &probe.chunk, 50).unwrap();
+    assert_ne!(enc(&fresh), enc(&cvae));
+    fresh.load_state(&bytes).unwrap();
+    assert_eq!(enc(&fresh), enc(&cvae));
+    assert_eq!(fresh.range(), cvae.range());
+    assert_eq!(fresh.state_to_bytes(), bytes);
+
+    // The next periodic update (an Adam step with the restored moments, then the range) is
+    // bit-identical.
+    let mut sampler = |n: usize, rng: &mut dyn RngCore| Some(sample(n, rng));
+    let (mut r1, mut r2) = (ChaCha8Rng::seed_from_u64(1), ChaCha8Rng::seed_from_u64(1));
+    let m1 = cvae.periodic_update(&mut sampler, &mut r1).unwrap();
+    let m2 = fresh.periodic_update(&mut sampler, &mut r2).unwrap();
+    assert_eq!(m1, m2);
+    assert_eq!(cvae.state_to_bytes(), fresh.state_to_bytes());
+    assert_ne!(cvae.state_to_bytes(), bytes, "the update changed the state");
+
+    // Another config, another representation's state, a damaged state: refused, nothing changed.
+    let mut other = Cvae::new(CvaeConfig { kl: 0.25, ..cfg() }, env(), &Device::flex(), 1).unwrap();
+    let before = other.state_to_bytes();
+    let err = other.load_state(&bytes).unwrap_err().to_string();
+    assert!(err.contains("config"), "{err}");
+    let dyne = Dyne::new(DyneConfig { hidden: 8, ..DyneConfig::default() }, 1, env(), &Device::flex(), 1).unwrap();
+    let err = other.load_state(&dyne.state_to_bytes()).unwrap_err().to_string();
+    assert!(err.contains("CVAE"), "{err}");
+    let mut damaged = bytes.clone();
+    let mid = damaged.len() / 2;
+    damaged[mid] ^= 0x55;
+    assert!(other.load_state(&damaged).is_err());
+    assert_eq!(other.state_to_bytes(), before);
+}
+
+#[test]
+fn bad_configs_and_inputs_are_refused_by_name() {
+    let err = Cvae::new(CvaeConfig { hidden: 0, ..cfg() }, env(), &Device::flex(), 0).err().unwrap().to_string();
+    assert!(err.contains("cvae.hidden"), "{err}");
+    let err = Cvae::new(CvaeConfig { range_percentile: 60.0, ..cfg() }, env(), &Device::flex(), 0).err().unwrap().to_string();
+    assert!(err.contains("cvae.range_percentile"), "{err}");
+    let cvae = Cvae::new(cfg(), env(), &Device::flex(), 0).unwrap();
+    let err = cvae.decode(&[0.0; 2], &[0.0; ACT_DIM], 1).unwrap_err().to_string();
+    assert!(err.contains("s_t"), "{err}");
+    let err = cvae.encode(&[0.0; OBS_DIM], &[0.0; 3], 1).unwrap_err().to_string();
+    assert!(err.contains("chunks to encode"), "{err}");
+}
