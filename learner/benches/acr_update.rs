@@ -18,6 +18,10 @@
 //! `--profile SECS` runs only the default `k` 4 step, for SECS seconds, and prints its CPU time
 //! per step: a target for `perf record`.
 //!
+//! The CVAE's training step (issue 38: `cvae_b100_ms`, its wall `cvae_b100_wall_ms`) at the same
+//! sizes, single-step, batch 100, on burn-flex, and its periodic update with the range's 5000
+//! sampled encodings (`cvae_periodic_ms`).
+//!
 //! Prints a table, then one JSON line:
 //! `{"bench":"acr_update","k4_b100_ms":…,"k8_b100_ms":…,"decoder_b100_ms":…,"floor_k4_b100_ms":…}`.
 
@@ -26,7 +30,7 @@ use std::time::Instant;
 use burn::tensor::{Device, Tensor, TensorData};
 use learner::batch::ChunkBatch;
 use learner::service::alloc::retain_freed_memory;
-use learner::repr::{Acr, AcrConfig, EnvDims, PairSource, StepBackend};
+use learner::repr::{Acr, AcrConfig, Cvae, CvaeConfig, EnvDims, PairSource, Representation, StepBackend};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -315,6 +319,27 @@ fn main() {
         .map(|(_, g)| *g)
         .fold(0.0, f64::max);
 
+    // The CVAE's training step (issue 38) at the same sizes, single-step, batch 100, freed
+    // memory retained as in a training binary; and its whole periodic update (one step, then
+    // the range's 5000 sampled encodings).
+    let (cvae_step, cvae_periodic) = {
+        let mut cvae = Cvae::new(CvaeConfig::default(), pusher_env(), &device, 5).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let batch = random_batch(BATCH, 1, &mut rng);
+        let eps: Vec<f32> = (0..BATCH * ACT_DIM).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        let step = time_ms(|| {
+            std::hint::black_box(cvae.train_step(&batch, &eps));
+        });
+        let mut sampler = |n: usize, rng: &mut dyn rand::RngCore| {
+            let mut r = ChaCha8Rng::seed_from_u64(rng.next_u64());
+            Some(random_batch(n, 1, &mut r))
+        };
+        let periodic = time_ms(|| {
+            std::hint::black_box(cvae.periodic_update(&mut sampler, &mut rng).unwrap());
+        });
+        (step, periodic)
+    };
+
     let floor = |flops: f64| flops / (best_gflops * 1e6);
     let f_k4 = encoder_step_flops(&k4, latent, true);
     let f_k4_full = encoder_step_flops(&k4, latent, false);
@@ -380,6 +405,11 @@ fn main() {
             f_k4,
         );
     }
+    let (h, obs, act) = (256.0, OBS_DIM as f64, ACT_DIM as f64);
+    // Forward FLOPs per row: encoder, both heads, decoder, residual head; a step is about 3×.
+    let f_cvae = 3.0 * 2.0 * ((obs + act) * h + h * h + 2.0 * h * act + (obs + act) * h + h * h + h * act + h * h + h * obs) * BATCH as f64;
+    row("CVAE step b100 (burn-flex, single-step, Pusher sizes) [memory retained]", cvae_step, f_cvae);
+    row("CVAE periodic update: 1 step + range over 5000 sampled encodings [memory retained]", cvae_periodic, f_cvae);
     println!(
         "(unpruned network, all k tokens through every block: {:.3} GFLOP, floor {:.2} ms)",
         f_k4_full / 1e9,
@@ -388,7 +418,7 @@ fn main() {
     // The issue's keys: CPU time per step with the default allocator policy (conservative);
     // `_retained` keys: with freed memory retained; wall time of k4 for reference.
     println!(
-        "{{\"bench\":\"acr_update\",\"k4_b100_ms\":{:.3},\"k8_b100_ms\":{:.3},\"decoder_b100_ms\":{:.3},\"floor_k4_b100_ms\":{:.3},\"floor_k4_b100_unpruned_ms\":{:.3},\"k4_b100_independent_ms\":{:.3},\"k4_b100_wall_ms\":{:.3},\"k4_b100_retained_ms\":{:.3},\"k8_b100_retained_ms\":{:.3},\"decoder_b100_retained_ms\":{:.3},\"k4_b100_burn_ms\":{:.3},\"k4_b100_burn_retained_ms\":{:.3},\"gemm_gflops\":{best_gflops:.1},\"load_before\":\"{load_before}\"}}",
+        "{{\"bench\":\"acr_update\",\"k4_b100_ms\":{:.3},\"k8_b100_ms\":{:.3},\"decoder_b100_ms\":{:.3},\"floor_k4_b100_ms\":{:.3},\"floor_k4_b100_unpruned_ms\":{:.3},\"k4_b100_independent_ms\":{:.3},\"k4_b100_wall_ms\":{:.3},\"k4_b100_retained_ms\":{:.3},\"k8_b100_retained_ms\":{:.3},\"decoder_b100_retained_ms\":{:.3},\"k4_b100_burn_ms\":{:.3},\"k4_b100_burn_retained_ms\":{:.3},\"cvae_b100_ms\":{:.3},\"cvae_b100_wall_ms\":{:.3},\"cvae_periodic_ms\":{:.3},\"gemm_gflops\":{best_gflops:.1},\"load_before\":\"{load_before}\"}}",
         default_alloc[0].3,
         default_alloc[1].3,
         default_alloc[3].3,
@@ -400,6 +430,9 @@ fn main() {
         retained_alloc[1].3,
         retained_alloc[3].3,
         default_alloc[4].3,
-        retained_alloc[4].3
+        retained_alloc[4].3,
+        cvae_step.3,
+        cvae_step.0,
+        cvae_periodic.3
     );
 }

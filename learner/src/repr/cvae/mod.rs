@@ -356,11 +356,18 @@ impl Cvae {
     fn step(&mut self, sampler: &mut ChunkSampler<'_>, rng: &mut dyn RngCore) -> Result<ReprMetrics, ReprError> {
         let batch = self.draw(sampler, self.cfg.batch_size, rng)?;
         let eps = self.noise(batch.n, rng);
+        Ok(self.train_step(&batch, &eps))
+    }
+
+    /// One Adam step of the whole VAE on `batch` (single-step transitions, checked by the
+    /// caller) with the noise `eps` (`[n, latent]`): what pre-training and the periodic update
+    /// repeat, and what the `acr_update` bench times.
+    pub fn train_step(&mut self, batch: &ChunkBatch, eps: &[f32]) -> ReprMetrics {
         let nets = self.nets.take().expect("networks present");
-        let (loss, [total, residual, action, _kl]) = self.loss(&nets, &batch, &eps);
+        let (loss, [total, residual, action, _kl]) = self.loss(&nets, batch, eps);
         let grads = GradientsParams::from_grads(loss.backward(), &nets);
         self.nets = Some(self.optim.step(self.cfg.lr, nets, grads));
-        Ok(ReprMetrics { encoder_loss: Some(total), transition_loss: Some(residual), decoder_loss: Some(action), ..Default::default() })
+        ReprMetrics { encoder_loss: Some(total), transition_loss: Some(residual), decoder_loss: Some(action), ..Default::default() }
     }
 
     /// HyAR's range: the percentiles of `range_samples` sampled encodings per dimension.
