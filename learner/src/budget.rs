@@ -13,7 +13,7 @@
 //! 10000)`:
 //! - random steps before learning: `min(T / 3, C)` environment steps:
 //!   `schedule.random_chunks` is that many divided by the method's chunk length ([`chunk_len`]:
-//!   `acr.k` for `acr`, `chunks` and `dyne`, 1 for `identity` and `cvae`), at least 2 chunks. At
+//!   `acr.k` for `acr`, `chunks` and `dyne`, 1 for `identity`, `cvae` and `plas`), at least 2 chunks. At
 //!   `C` = 40000 and `k` = 4 this is the paper's 10^4 chunks of 4.
 //! - ACR's pre-training (`run.representation = "acr"` only) `T_E` = `T_D` = `P`
 //!   (`acr.pretrain_encoder_steps`, `acr.pretrain_decoder_steps`), and its range batch
@@ -25,8 +25,10 @@
 //!   as ACR's range batch.
 //! - The CVAE's pre-training (`run.representation = "cvae"` only): HyAR's 5000 steps scaled the
 //!   same way, `cvae.pretrain_steps` = `5000 · P / 10^4`, and its residual's whitening batch
-//!   `cvae.stat_samples` = `clamp(T / 30, 1000, 10000)`. The other representations pre-train
-//!   nothing.
+//!   `cvae.stat_samples` = `clamp(T / 30, 1000, 10000)`.
+//! - PLAS's (`run.representation = "plas"` only): `plas.pretrain_steps` = `P`, as ACR's `T_E`
+//!   (its official VAE trains offline for 500k steps, which has no online counterpart). The
+//!   other representations pre-train nothing.
 //! - evaluation period `schedule.eval_interval`: `clamp(T / 20, 1000, 5000)` environment steps.
 //!
 //! At `T ≥ 300k` (`T ≥ 200k` for all but the batches) these are the defaults, the paper's values
@@ -49,10 +51,10 @@ use crate::repr::RepresentationKind;
 pub const PAPER_RANDOM_STEPS: u64 = 40_000;
 
 /// The environment steps one chunk of `representation` takes: `acr.k` (`k`), but 1 for plain
-/// TD3 on raw actions (`identity`) and the single-step CVAE (`cvae`).
+/// TD3 on raw actions (`identity`) and the single-step CVAE and PLAS (`cvae`, `plas`).
 pub fn chunk_len(representation: RepresentationKind, k: usize) -> u64 {
     match representation {
-        RepresentationKind::Identity | RepresentationKind::Cvae => 1,
+        RepresentationKind::Identity | RepresentationKind::Cvae | RepresentationKind::Plas => 1,
         RepresentationKind::Acr | RepresentationKind::Chunks | RepresentationKind::Dyne => k.max(1) as u64,
     }
 }
@@ -72,7 +74,7 @@ impl Derived {
 }
 
 /// The dotted names of every field [`derive`] may give a value, in its order.
-pub const DERIVED_FIELDS: [&str; 11] = [
+pub const DERIVED_FIELDS: [&str; 12] = [
     "schedule.random_chunks",
     "schedule.eval_interval",
     "acr.pretrain_encoder_steps",
@@ -84,6 +86,7 @@ pub const DERIVED_FIELDS: [&str; 11] = [
     "dyne.stat_samples",
     "cvae.pretrain_steps",
     "cvae.stat_samples",
+    "plas.pretrain_steps",
 ];
 
 /// The schedule a budget of `total_env_steps` gives `representation` with chunks of `acr.k` =
@@ -115,6 +118,7 @@ pub fn derive(total_env_steps: u64, representation: RepresentationKind, k: usize
             Derived { key: "cvae.pretrain_steps", value: pretrain * 5000 / 10_000 },
             Derived { key: "cvae.stat_samples", value: big_batch },
         ]),
+        RepresentationKind::Plas => out.push(Derived { key: "plas.pretrain_steps", value: pretrain }),
         RepresentationKind::Identity | RepresentationKind::Chunks => {}
     }
     out
@@ -152,7 +156,7 @@ pub fn check_fits(cfg: &Inputs) -> Result<(), String> {
         return Ok(());
     }
     let chunk = match cfg.representation {
-        RepresentationKind::Identity | RepresentationKind::Cvae => {
+        RepresentationKind::Identity | RepresentationKind::Cvae | RepresentationKind::Plas => {
             format!("1 step (run.representation = \"{}\")", cfg.representation.as_str())
         }
         RepresentationKind::Acr | RepresentationKind::Chunks | RepresentationKind::Dyne => format!("acr.k = {}", cfg.k),
@@ -172,7 +176,7 @@ pub fn check_fits(cfg: &Inputs) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use RepresentationKind::{Acr, Chunks, Cvae, Dyne, Identity};
+    use RepresentationKind::{Acr, Chunks, Cvae, Dyne, Identity, Plas};
 
     fn values(t: u64, kind: RepresentationKind, k: usize) -> Vec<(&'static str, u64)> {
         derive(t, kind, k, PAPER_RANDOM_STEPS).into_iter().map(|d| (d.key, d.value)).collect()
@@ -200,6 +204,7 @@ mod tests {
             );
             // The CVAE's: HyAR's 5000 steps, and a whitening batch as ACR's range batch.
             assert_eq!(values(t, Cvae, 4)[2..], [("cvae.pretrain_steps", 5000), ("cvae.stat_samples", 10_000)], "T = {t}");
+            assert_eq!(values(t, Plas, 4)[2..], [("plas.pretrain_steps", 10_000)], "T = {t}");
             // Thrower (k = 8): the paper's 10^4 chunks need a cap of 80000 random steps.
             assert_eq!(derive(t, Acr, 8, 80_000)[0], Derived { key: "schedule.random_chunks", value: 10_000 }, "T = {t}");
         }
@@ -245,7 +250,7 @@ mod tests {
         let tiny = values(10, Acr, 4);
         assert_eq!(tiny[..3], [("schedule.random_chunks", 2), ("schedule.eval_interval", 1000), ("acr.pretrain_encoder_steps", 500)]);
         // Every derived key is one `apply` knows, in DERIVED_FIELDS' order.
-        for kind in [Acr, Identity, Chunks, Dyne, Cvae] {
+        for kind in [Acr, Identity, Chunks, Dyne, Cvae, Plas] {
             let keys: Vec<&str> = derive(1000, kind, 4, 100).iter().map(|d| d.key).collect();
             let order: Vec<&str> = DERIVED_FIELDS.iter().copied().filter(|k| keys.contains(k)).collect();
             assert_eq!(keys, order);

@@ -159,6 +159,9 @@ pub struct LearnerConfig {
     /// table, single-step.
     #[serde(default)]
     pub cvae: crate::repr::CvaeConfig,
+    /// PLAS (`run.representation = "plas"`): its state-conditioned VAE, single-step.
+    #[serde(default)]
+    pub plas: crate::repr::PlasConfig,
     /// The policy's networks, whichever algorithm trains them.
     #[serde(default)]
     pub policy: PolicyConfig,
@@ -352,8 +355,8 @@ pub struct RunConfig {
     pub total_env_steps: u64,
     /// `acr` (the paper's method), `identity` (plain TD3 on raw actions), `chunks` (TD3 on
     /// raw `acr.k`-step chunks, no representation: a control), `dyne` (DynE's embedding of
-    /// `acr.k`-step chunks, `[dyne]`) or `cvae` (HyAR's conditional VAE of single actions,
-    /// decoded with the state, `[cvae]`).
+    /// `acr.k`-step chunks, `[dyne]`), `cvae` (HyAR's conditional VAE of single actions,
+    /// decoded with the state, `[cvae]`) or `plas` (PLAS's, with its fixed range, `[plas]`).
     #[serde(default = "RunConfig::default_representation")]
     pub representation: RepresentationKind,
     /// The RL algorithm that trains the policy over the representation: `td3` (the default,
@@ -421,7 +424,8 @@ pub struct ScheduleConfig {
     /// `schedule.eval_interval`, `acr.pretrain_encoder_steps`, `acr.pretrain_decoder_steps`,
     /// `acr.range_batch_size` with `run.representation = "acr"`; `dyne.vae_steps`,
     /// `dyne.decoder_steps`, `dyne.marginal_batches`, `dyne.stat_samples` with `"dyne"`;
-    /// `cvae.pretrain_steps`, `cvae.stat_samples` with `"cvae"`) get
+    /// `cvae.pretrain_steps`, `cvae.stat_samples` with `"cvae"`; `plas.pretrain_steps` with
+    /// `"plas"`) get
     /// their values from `run.total_env_steps` by the grid's rules (`learner::budget`; the
     /// README of deploy/configs has the table); fields set in the file or by `--set` win. At
     /// 3·10^5 steps and more these are the documented defaults. `false`: the defaults whatever
@@ -519,10 +523,10 @@ impl LearnerConfig {
         }
     }
 
-    /// The representations' config sections (`[acr]`, `[dyne]`, `[cvae]`), for
+    /// The representations' config sections (`[acr]`, `[dyne]`, `[cvae]`, `[plas]`), for
     /// [`crate::repr::build`].
     pub fn repr_sections(&self) -> crate::repr::Sections {
-        crate::repr::Sections { acr: self.acr.clone(), dyne: self.dyne.clone(), cvae: self.cvae.clone() }
+        crate::repr::Sections { acr: self.acr.clone(), dyne: self.dyne.clone(), cvae: self.cvae.clone(), plas: self.plas.clone() }
     }
 
     /// The Gaussian exploration noise the actors add at acting time, and its unit, as the
@@ -628,6 +632,7 @@ impl LearnerConfig {
             "dyne.stat_samples" => self.dyne.stat_samples = n,
             "cvae.pretrain_steps" => self.cvae.pretrain_steps = n,
             "cvae.stat_samples" => self.cvae.stat_samples = n,
+            "plas.pretrain_steps" => self.plas.pretrain_steps = n,
             other => unreachable!("budget::derive gives no field {other}"),
         }
     }
@@ -667,7 +672,8 @@ impl LearnerConfig {
         check_range("checkpoint.keep", self.checkpoint.keep, 1..=1000)?;
         self.acr.validate()?;
         self.dyne.validate()?;
-        self.cvae.validate()?;
+        crate::repr::cond_vae::VaeSpec::validate(&self.cvae)?;
+        crate::repr::cond_vae::VaeSpec::validate(&self.plas)?;
         self.policy.validate()?;
         self.replay.validate()?;
         self.td3.validate()?;
@@ -987,15 +993,16 @@ mod tests {
     fn the_defaults_are_what_the_budget_gives_at_the_papers_scale() {
         // Without the derivation a config gets the defaults; at 10^6 steps the derivation gives
         // the same, for every representation, every field (so the task configs leave them out).
-        for kind in ["acr", "identity", "chunks", "dyne", "cvae"] {
+        for kind in ["acr", "identity", "chunks", "dyne", "cvae", "plas"] {
             let off = parse(MINIMAL, &["schedule.from_budget=false", &format!("run.representation=\"{kind}\"")]).unwrap();
             let on = parse(MINIMAL, &[&format!("run.representation=\"{kind}\"")]).unwrap();
             assert_eq!(off.schedule.max_random_steps, crate::budget::PAPER_RANDOM_STEPS);
-            if kind == "identity" || kind == "cvae" {
-                // Plain TD3 (and the single-step CVAE) get the same random steps as ACR:
-                // 40000 of one step; the CVAE's own derived fields are its defaults.
+            if kind == "identity" || kind == "cvae" || kind == "plas" {
+                // Plain TD3 (and the single-step CVAE and PLAS) get the same random steps as
+                // ACR: 40000 of one step; their own derived fields are their defaults.
                 assert_eq!(on.schedule.random_chunks, 40_000);
                 assert_eq!((on.cvae.pretrain_steps, on.cvae.stat_samples), (off.cvae.pretrain_steps, off.cvae.stat_samples));
+                assert_eq!(on.plas.pretrain_steps, off.plas.pretrain_steps);
                 assert_eq!(first_difference(&toml::Value::try_from(&off).unwrap(), &toml::Value::try_from(&on).unwrap(), |k| k == "schedule.from_budget").unwrap().0, "schedule.random_chunks");
                 continue;
             }

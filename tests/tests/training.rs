@@ -47,6 +47,8 @@ update_interval = 100
 
 [cvae]
 
+[plas]
+
 [policy]
 hidden = 64
 
@@ -524,4 +526,16 @@ fn cvae_td3_runs_both_stages_with_two_actors_and_resumes() {
     assert!(max_u64(lines, "representation_version") >= 10, "periodic updates ran: {:?}", lines.last());
     assert!(lines.iter().filter(|l| l["stage"] == "policy").all(|l| l["b"].as_f64() == Some(1.0)), "HyAR's range has b = 1");
     assert!(lines.iter().any(|l| l["losses/repr_decoder"].is_f64()), "the VAE's losses are reported");
+}
+
+/// PLAS (issue 38): single-step latent actions from its state-conditioned VAE, the policy in
+/// PLAS's fixed `2 · tanh`, the actors decoding from the state and the latent; resumed.
+#[test]
+fn plas_td3_runs_both_stages_with_two_actors_and_resumes() {
+    let plas = [("plas", "hidden = 32"), ("plas", "pretrain_steps = 60"), ("plas", "batch_size = 32")];
+    let runs = train_then_resume("e2e-plas", "plas", &plas, 1200);
+    check_run_and_resume(&runs, "td3", "plas");
+    let lines = &runs[0].0;
+    assert!(max_u64(lines, "representation_version") >= 10, "periodic updates ran: {:?}", lines.last());
+    assert!(lines.iter().filter(|l| l["stage"] == "policy").all(|l| l["b"].as_f64() == Some(2.0)), "PLAS's fixed range");
 }

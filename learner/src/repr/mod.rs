@@ -34,6 +34,7 @@
 
 pub mod acr;
 pub mod adam;
+pub mod cond_vae;
 pub mod config;
 pub mod cvae;
 pub mod decoder;
@@ -45,12 +46,14 @@ mod fast;
 mod reference;
 pub mod identity;
 pub mod models;
+pub mod plas;
 pub mod range;
 pub(crate) mod state;
 pub mod synthetic;
 
 pub use acr::{Acr, StepBackend};
 pub use cvae::{Cvae, CvaeConfig};
+pub use plas::{Plas, PlasConfig};
 pub use dyne::{Dyne, DyneConfig};
 pub use config::{AcrConfig, EncoderKind, PairSource, RangeSource, RangeUpdate, StateScale};
 pub use identity::Identity;
@@ -80,6 +83,9 @@ pub enum RepresentationKind {
     /// CVAE (HyAR's conditional VAE without its embedding table): single-step latent actions
     /// `q(z | s, a)`, decoded with the state, updated periodically (`[cvae]`).
     Cvae,
+    /// PLAS: a state-conditioned VAE of single actions whose decoder is the policy's action
+    /// space, a fixed range `2 · tanh` (`[plas]`).
+    Plas,
 }
 
 impl RepresentationKind {
@@ -91,6 +97,7 @@ impl RepresentationKind {
             Self::Chunks => "chunks",
             Self::Dyne => "dyne",
             Self::Cvae => "cvae",
+            Self::Plas => "plas",
         }
     }
 
@@ -102,6 +109,7 @@ impl RepresentationKind {
             Self::Chunks => "raw-chunk",
             Self::Dyne => "DynE",
             Self::Cvae => "CVAE",
+            Self::Plas => "PLAS",
         }
     }
 }
@@ -115,12 +123,14 @@ pub struct Sections {
     pub acr: AcrConfig,
     pub dyne: DyneConfig,
     pub cvae: CvaeConfig,
+    pub plas: PlasConfig,
 }
 
 /// Builds the representation `kind` names for `env` from its section: ACR from `acr` on
 /// burn's flex device, seeded with `seed` (its parameter initialisation and own streams); the
 /// identity representation (`k = 1`); the raw chunks of `acr.k` actions; or DynE from `dyne`
-/// over chunks of `acr.k`; or the CVAE from `cvae` (single-step). `seed` is not used by the
+/// over chunks of `acr.k`; or the CVAE from `cvae`, PLAS from `plas` (single-step). `seed` is
+/// not used by the
 /// identity representations.
 pub fn build(
     kind: RepresentationKind,
@@ -128,7 +138,7 @@ pub fn build(
     env: EnvDims,
     seed: u64,
 ) -> Result<Box<dyn Representation + Send>, ReprError> {
-    let Sections { acr, dyne, cvae } = sections;
+    let Sections { acr, dyne, cvae, plas } = sections;
     Ok(match kind {
         RepresentationKind::Acr => Box::new(Acr::new(
             acr.clone(),
@@ -140,6 +150,7 @@ pub fn build(
         RepresentationKind::Chunks => Box::new(Identity::over_chunks(env, acr.k)?),
         RepresentationKind::Dyne => Box::new(Dyne::new(dyne.clone(), acr.k, env, &burn::tensor::Device::flex(), seed)?),
         RepresentationKind::Cvae => Box::new(Cvae::new(cvae.clone(), env, &burn::tensor::Device::flex(), seed)?),
+        RepresentationKind::Plas => Box::new(Plas::new(plas.clone(), env, &burn::tensor::Device::flex(), seed)?),
     })
 }
 

@@ -141,3 +141,25 @@ impl LatentRange {
             .collect()
     }
 }
+
+/// Per-dimension mean and standard deviation (unbiased; a zero deviation becomes 1, as DynE's
+/// official `std[std == 0] = 1`) of `rows: [n, d]`: the whitening of DynE's effect and latent
+/// and of the CVAE's state residual.
+pub(crate) fn whitening(rows: &[f32], d: usize) -> (Vec<f32>, Vec<f32>) {
+    let n = rows.len() / d;
+    let mut mean = vec![0.0f64; d];
+    for row in rows.chunks_exact(d) {
+        for (m, &v) in mean.iter_mut().zip(row) {
+            *m += f64::from(v);
+        }
+    }
+    mean.iter_mut().for_each(|m| *m /= n as f64);
+    let mut var = vec![0.0f64; d];
+    for row in rows.chunks_exact(d) {
+        for ((s, &v), m) in var.iter_mut().zip(row).zip(&mean) {
+            *s += (f64::from(v) - m).powi(2);
+        }
+    }
+    let std = var.iter().map(|s| (s / (n.max(2) - 1) as f64).sqrt()).map(|s| if s > 0.0 { s } else { 1.0 });
+    (mean.iter().map(|&m| m as f32).collect(), std.map(|s| s as f32).collect())
+}

@@ -56,7 +56,7 @@ use rand::RngCore;
 use serde::{Deserialize, Serialize};
 
 use super::adam::FusedAdam;
-use super::range::LatentRange;
+use super::range::{LatentRange, whitening};
 use super::{
     ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_batch, check_env,
     check_states, write_range_and_bounds,
@@ -198,27 +198,6 @@ impl SeluMlp {
     fn hidden_dims(&self) -> Vec<usize> {
         self.layers[..self.layers.len() - 1].iter().map(|l| l.weight.dims()[1]).collect()
     }
-}
-
-/// Per-dimension mean and standard deviation (unbiased; a zero deviation becomes 1, as the
-/// official `std[std == 0] = 1`) of `rows: [n, d]`.
-fn whitening(rows: &[f32], d: usize) -> (Vec<f32>, Vec<f32>) {
-    let n = rows.len() / d;
-    let mut mean = vec![0.0f64; d];
-    for row in rows.chunks_exact(d) {
-        for (m, &v) in mean.iter_mut().zip(row) {
-            *m += f64::from(v);
-        }
-    }
-    mean.iter_mut().for_each(|m| *m /= n as f64);
-    let mut var = vec![0.0f64; d];
-    for row in rows.chunks_exact(d) {
-        for ((s, &v), m) in var.iter_mut().zip(row).zip(&mean) {
-            *s += (f64::from(v) - m).powi(2);
-        }
-    }
-    let std = var.iter().map(|s| (s / (n.max(2) - 1) as f64).sqrt()).map(|s| if s > 0.0 { s } else { 1.0 });
-    (mean.iter().map(|&m| m as f32).collect(), std.map(|s| s as f32).collect())
 }
 
 /// DynE (see the module docs).

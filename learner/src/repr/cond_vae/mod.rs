@@ -1,51 +1,24 @@
-//! CVAE, the paper's "forward prediction" baseline (appendix B.2.2, Table 2): HyAR's
-//! conditional VAE (Li et al., ICLR 2022) without its embedding table for discrete actions, as
-//! a single-step (`k = 1`), state-conditioned latent action space. `docs/cvae.md` is what this
-//! is held to: the official code (`TJU-DRL-LAB/self-supervised-rl`, `HyAR/`, commit `ece9562`),
-//! file by file.
+//! The state-conditioned VAE over single actions that the CVAE ([`super::cvae`], HyAR's) and
+//! PLAS ([`super::plas`]) baselines are made of: one engine, each method a config section and a
+//! [`VaeSpec`] that says its sizes, loss weights and range rule.
 //!
-//! The networks (Table 2):
-//! - the encoder `q(z | s, a)`: `[s, a] → 256 → 256` (ReLU), heads `μ` and `log σ` (clamped to
-//!   `[−4, 15]`, the official clamp), `z = μ + σ ε`;
-//! - the decoder `[s, z] → 256 → 256` (ReLU) with two heads on its last hidden layer: the action
-//!   `â = mid + half · tanh(·)` (the official `max_action · tanh` for the task's bounds), and the
-//!   cascaded residual head `256 → 256 (ReLU) → obs_dim` predicting the whitened state residual
-//!   `(s' − s − mean) / std`.
+//! - The encoder `q(z | s, a)`: `[s, a]` through the hidden ReLU layers, heads `μ` and `log σ`
+//!   (clamped to `[−4, 15]`, both official codes' clamp), `z = μ + σ ε`.
+//! - The decoder `[s, z]` through the hidden ReLU layers to the action, squashed into the bounds
+//!   (`mid + half · tanh`, the official `max_action · tanh`): the snapshot's decoder, which reads
+//!   the state (`DecoderInput::StateLatent`). With a residual head (CVAE), a cascade from the
+//!   decoder's last hidden layer, `hidden → hidden (ReLU) → obs_dim`, predicts the whitened state
+//!   residual `(s' − s − mean) / std`.
+//! - The loss, means: `residual_weight · MSE(Δŝ, Δs_w) + action_weight · MSE(â, a) + kl · KL`,
+//!   `KL = −½ mean(1 + log σ² − μ² − σ²)`; one persistent Adam.
+//! - Stage 1: the residual's whitening over `stat_samples` transitions of `D_r` (with a residual
+//!   head), `pretrain_steps` steps, then the range. Stage 2: the trainer's periodic update
+//!   (every `acr.update_interval` environment steps, as ACR's) takes `periodic_steps` steps on
+//!   the `β`-mix of `D_r` and `D`, then the range again.
+//! - The range ([`RangeRule`]): HyAR's per-dimension percentiles of sampled encodings onto which
+//!   the policy's `[−1, 1]` maps linearly, or PLAS's fixed `b · tanh` over the raw latent.
 //!
-//! The loss (the official `loss`, means): `residual_weight · MSE(Δŝ, Δs_w) + action_weight ·
-//! MSE(â, a) + kl · KL(q ‖ N(0, I))`, with `KL = −½ mean(1 + log σ² − μ² − σ²)`; defaults 1, 2,
-//! 0.5 as the code's live line. Adam, lr `1e-4`.
-//!
-//! Stage 1: the residual's whitening over `stat_samples` transitions of `D_r`, then
-//! `pretrain_steps` steps at `batch_size`, then the range. Stage 2: every `acr.update_interval`
-//! environment steps (the trainer's periodic update, as ACR's), `periodic_steps` steps on the
-//! `β`-mix of `D_r` and `D`, then the range again (HyAR recomputes its bounds after every VAE
-//! step).
-//!
-//! The range (HyAR's latent constraint): per latent dimension the `range_percentile`-th and
-//! `(100 − range_percentile)`-th percentiles (2 and 98) of `range_samples` sampled encodings
-//! `z = μ + σ ε` of `D`'s mix, and the policy's `z ∈ [−1, 1]` maps linearly onto them: in our
-//! terms `μ_range = (P_hi + P_lo) / 2`, `σ_range = (P_hi − P_lo) / 2`, `b = 1`.
-//!
-//! The snapshot's decoder reads the state: `DecoderInput::StateLatent`, `[s_t, c̄] → 256 → 256
-//! → act_dim`, squashed into the bounds by the actors as here.
-//!
-//! # Differences from the official code (each a decision, `docs/cvae.md`'s last section)
-//! - Table 2's network: `[s, a]` and `[s, z]` concatenated into two hidden layers, where the code
-//!   gates a `(s, e_k)` branch with the action's (or latent's) branch and has a third layer; the
-//!   gate exists to mix in the discrete embedding, which CVAE drops.
-//! - Latent size `act_dim` (Table 2), where HyAR uses twice the continuous parameters' size.
-//! - The residual target is whitened and predicted linearly: HyAR's `tanh(Δŝ)` relies on its
-//!   states scaled into `[−1, 1]`; raw MuJoCo residuals are not.
-//! - One persistent Adam (the code re-creates its Adam at every step, which makes each step
-//!   about `lr · sign(g)`).
-//! - Batch 100 (Table 2; the code's VAE uses 64). Pre-training data: `D_r`'s uniform random
-//!   actions (HyAR's 5000 random episodes), drawn with replacement.
-//! - The periodic update follows ACR's schedule, as issue 38 asks ("updated periodically as ACR
-//!   is"), where HyAR takes one step every 10 episodes from episode 1000.
-//! - HyAR's representation-shift correction (a sampled latent is re-encoded where the decoder's
-//!   residual prediction misses by more than 5× its mean error) is not done here; the trainer's
-//!   `acr.relabel` re-encodes sampled transitions unconditionally, with their state.
+//! Single-step: `k = 1`.
 
 mod state;
 
@@ -56,7 +29,8 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 use protocol::snapshot::{Activation, DecoderInput, DecoderLayout, Hidden, SnapshotLayout};
 use rand::RngCore;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
 
 use super::adam::FusedAdam;
 use super::range::LatentRange;
@@ -65,92 +39,70 @@ use super::{
     check_states, write_range_and_bounds,
 };
 use crate::batch::ChunkBatch;
-use crate::checks::{RangeError, check_range};
+use crate::checks::RangeError;
+use crate::frame::Kind;
 
-/// `log σ`'s clamp (the official `log_std.clamp(-4, 15)`).
+/// `log σ`'s clamp (both official codes' `log_std.clamp(-4, 15)`).
 const LOG_STD_MIN: f32 = -4.0;
 const LOG_STD_MAX: f32 = 15.0;
 
-/// `[cvae]`: the CVAE's hyperparameters (Table 2 and the official code, `docs/cvae.md`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct CvaeConfig {
-    /// Latent size; `None` means `act_dim` (Table 2).
-    pub latent_dim: Option<usize>,
-    /// Width of every hidden layer (256).
-    pub hidden: usize,
-    /// Weight of the KL term (0.5).
+/// What a method's section says to the engine: its sizes, loss weights and range rule.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Shape {
+    pub latent_dim: usize,
+    /// The hidden widths of the encoder and of the decoder.
+    pub hidden: Vec<usize>,
+    /// The decoder's cascaded head predicting the whitened state residual (CVAE's).
+    pub residual_head: bool,
     pub kl: f32,
-    /// Weight of the action reconstruction term (2.0).
     pub action_weight: f32,
-    /// Weight of the state-residual term (1.0).
     pub residual_weight: f32,
-    /// Adam's learning rate (1e-4).
     pub lr: f64,
-    /// Transitions per step (100, Table 2).
     pub batch_size: usize,
-    /// Gradient steps in stage 1 (5000, the official `vae_train(train_step=5000)`).
     pub pretrain_steps: usize,
-    /// Gradient steps per periodic update in stage 2 (1, as HyAR's and ACR's).
     pub periodic_steps: usize,
-    /// Transitions the residual's whitening is computed over (10000).
+    /// Transitions the residual's whitening is computed over (with a residual head).
     pub stat_samples: usize,
-    /// Sampled encodings the range's percentiles are computed over (5000, the official).
-    pub range_samples: usize,
-    /// The lower percentile of the range (2: the range is `[P2, P98]` per dimension).
-    pub range_percentile: f32,
+    pub range: RangeRule,
 }
 
-impl Default for CvaeConfig {
-    fn default() -> Self {
-        Self {
-            latent_dim: None,
-            hidden: 256,
-            kl: 0.5,
-            action_weight: 2.0,
-            residual_weight: 1.0,
-            lr: 1e-4,
-            batch_size: 100,
-            pretrain_steps: 5000,
-            periodic_steps: 1,
-            stat_samples: 10_000,
-            range_samples: 5000,
-            range_percentile: 2.0,
-        }
-    }
+/// Where the policy acts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RangeRule {
+    /// HyAR's: per latent dimension the `percentile`-th and `(100 − percentile)`-th percentiles
+    /// of `samples` sampled encodings `z = μ + σ ε` of the sampler's mix, recomputed after every
+    /// update, onto which the policy's `[−1, 1]` maps linearly: `μ_range = (P_hi + P_lo) / 2`,
+    /// `σ_range = (P_hi − P_lo) / 2`, `b = 1`.
+    Percentile { samples: usize, percentile: f32 },
+    /// PLAS's: `z ∈ [−b, b]` as the decoder reads it (`μ = 0`, `σ = 1`), never recomputed.
+    Fixed { b: f32 },
 }
 
-impl CvaeConfig {
-    /// Range-checks every field; errors name the field as `cvae.<name>`.
-    pub fn validate(&self) -> Result<(), RangeError> {
-        if let Some(d) = self.latent_dim {
-            check_range("cvae.latent_dim", d, 1..=4096)?;
-        }
-        check_range("cvae.hidden", self.hidden, 1..=65536)?;
-        check_range("cvae.kl", self.kl, 0.0..=1e3)?;
-        check_range("cvae.action_weight", self.action_weight, 0.0..=1e3)?;
-        check_range("cvae.residual_weight", self.residual_weight, 0.0..=1e3)?;
-        check_range("cvae.lr", self.lr, 1e-12..=1.0)?;
-        check_range("cvae.batch_size", self.batch_size, 2..=1_000_000)?;
-        check_range("cvae.pretrain_steps", self.pretrain_steps, 0..=100_000_000)?;
-        check_range("cvae.periodic_steps", self.periodic_steps, 0..=1_000_000)?;
-        check_range("cvae.stat_samples", self.stat_samples, 2..=10_000_000)?;
-        check_range("cvae.range_samples", self.range_samples, 2..=10_000_000)?;
-        check_range("cvae.range_percentile", self.range_percentile, 0.0..=49.0)?;
-        Ok(())
-    }
+/// A method on the engine: its config section (`[cvae]`, `[plas]`), as JSON in the state.
+pub trait VaeSpec: Clone + PartialEq + std::fmt::Debug + Serialize + DeserializeOwned + Send + 'static {
+    /// `run.representation`'s spelling and the logs' name.
+    const NAME: &'static str;
+    /// The name in errors and states.
+    const LABEL: &'static str;
+    /// The state's frame kind ([`crate::frame`]).
+    const STATE_KIND: Kind;
+    /// Range-checks every field; errors name the field as `<section>.<field>`.
+    fn validate(&self) -> Result<(), RangeError>;
+    /// The sizes and rules for an action of `act_dim`.
+    fn shape(&self, act_dim: usize) -> Shape;
 }
 
 /// The encoder, the decoder and its residual head, stepped together by one Adam.
 #[derive(Module, Debug)]
-pub struct CvaeNets {
-    /// `[s, a] → hidden → hidden`.
+pub struct VaeNets {
+    /// `[s, a]` through the hidden layers.
     pub enc: Vec<Linear>,
     pub mean: Linear,
     pub log_std: Linear,
-    /// `[s, z] → hidden → hidden → act_dim`: the snapshot's decoder.
+    /// `[s, z]` through the hidden layers to `act_dim`: the snapshot's decoder.
     pub dec: Vec<Linear>,
-    /// From the decoder's last hidden layer: `hidden → hidden → obs_dim`.
+    /// From the decoder's last hidden layer: `hidden → hidden → obs_dim`; empty without a
+    /// residual head.
     pub residual: Vec<Linear>,
 }
 
@@ -160,19 +112,26 @@ pub struct Forward {
     pub log_std: Tensor<2>,
     /// `â` inside the bounds.
     pub action: Tensor<2>,
-    /// `Δŝ_w`, the whitened residual.
-    pub residual: Tensor<2>,
+    /// `Δŝ_w`, the whitened residual (with a residual head).
+    pub residual: Option<Tensor<2>>,
 }
 
-impl CvaeNets {
-    fn new(obs: usize, act: usize, latent: usize, hidden: usize, device: &Device) -> Self {
-        let lin = |i, o| LinearConfig::new(i, o).init(device);
+impl VaeNets {
+    fn new(obs: usize, act: usize, shape: &Shape, device: &Device) -> Self {
+        let lin = |i: usize, o: usize| LinearConfig::new(i, o).init(device);
+        let stack = |input: usize, output: Option<usize>| {
+            let mut dims = vec![input];
+            dims.extend(&shape.hidden);
+            dims.extend(output);
+            dims.windows(2).map(|w| lin(w[0], w[1])).collect::<Vec<_>>()
+        };
+        let (latent, last) = (shape.latent_dim, *shape.hidden.last().expect("a hidden layer"));
         Self {
-            enc: vec![lin(obs + act, hidden), lin(hidden, hidden)],
-            mean: lin(hidden, latent),
-            log_std: lin(hidden, latent),
-            dec: vec![lin(obs + latent, hidden), lin(hidden, hidden), lin(hidden, act)],
-            residual: vec![lin(hidden, hidden), lin(hidden, obs)],
+            enc: stack(obs + act, None),
+            mean: lin(last, latent),
+            log_std: lin(last, latent),
+            dec: stack(obs + latent, Some(act)),
+            residual: if shape.residual_head { vec![lin(last, last), lin(last, obs)] } else { Vec::new() },
         }
     }
 
@@ -196,35 +155,14 @@ impl CvaeNets {
         (h, raw)
     }
 
-    fn residual_head(&self, h: Tensor<2>) -> Tensor<2> {
+    fn residual_head(&self, h: Tensor<2>) -> Option<Tensor<2>> {
+        let (last, hidden) = self.residual.split_last()?;
         let mut x = h;
-        let last = self.residual.len() - 1;
-        for layer in &self.residual[..last] {
+        for layer in hidden {
             x = relu(layer.forward(x));
         }
-        self.residual[last].forward(x)
+        Some(last.forward(x))
     }
-}
-
-/// Per-dimension mean and standard deviation (unbiased; a zero deviation becomes 1) of
-/// `rows: [n, d]`.
-fn whitening(rows: &[f32], d: usize) -> (Vec<f32>, Vec<f32>) {
-    let n = rows.len() / d;
-    let mut mean = vec![0.0f64; d];
-    for row in rows.chunks_exact(d) {
-        for (m, &v) in mean.iter_mut().zip(row) {
-            *m += f64::from(v);
-        }
-    }
-    mean.iter_mut().for_each(|m| *m /= n as f64);
-    let mut var = vec![0.0f64; d];
-    for row in rows.chunks_exact(d) {
-        for ((s, &v), m) in var.iter_mut().zip(row).zip(&mean) {
-            *s += (f64::from(v) - m).powi(2);
-        }
-    }
-    let std = var.iter().map(|s| (s / (n.max(2) - 1) as f64).sqrt()).map(|s| if s > 0.0 { s } else { 1.0 });
-    (mean.iter().map(|&m| m as f32).collect(), std.map(|s| s as f32).collect())
 }
 
 /// HyAR's bounds from sorted values: with `border = ⌊p · n / 100⌋`, the lower bound is the
@@ -236,36 +174,44 @@ pub fn percentile_bounds(sorted: &[f32], p: f32) -> (f32, f32) {
     (sorted[border], sorted[n - 1 - border])
 }
 
-/// The CVAE representation (see the module docs).
-pub struct Cvae {
-    cfg: CvaeConfig,
+/// A state-conditioned VAE representation (see the module docs): [`super::Cvae`] or
+/// [`super::Plas`].
+pub struct CondVae<C: VaeSpec> {
+    cfg: C,
+    shape: Shape,
     env: EnvDims,
     latent_dim: usize,
     /// The autodiff device the networks train on.
     device: Device,
-    nets: Option<CvaeNets>,
+    nets: Option<VaeNets>,
     optim: FusedAdam,
     /// Whitening of `s' − s`.
     residual_norm: (Vec<f32>, Vec<f32>),
-    /// `(center, half, 1)` from the percentiles.
+    /// The policy's range ([`RangeRule`]).
     range: LatentRange,
 }
 
-impl Cvae {
-    /// Fresh networks on `device` (autodiff enabled here), seeded with `seed`. The range is
-    /// `(0, 1, 1)` until pre-training computes it.
-    pub fn new(cfg: CvaeConfig, env: EnvDims, device: &Device, seed: u64) -> Result<Self, ReprError> {
+impl<C: VaeSpec> CondVae<C> {
+    /// Fresh networks on `device` (autodiff enabled here), seeded with `seed`. A percentile
+    /// range is `(0, 1, 1)` until pre-training computes it; a fixed one is `(0, 1, b)`.
+    pub fn new(cfg: C, env: EnvDims, device: &Device, seed: u64) -> Result<Self, ReprError> {
         cfg.validate()?;
         check_env(&env)?;
+        let shape = cfg.shape(env.act_dim);
         let device = device.clone().autodiff();
         device.seed(seed);
-        let latent_dim = cfg.latent_dim.unwrap_or(env.act_dim);
-        let nets = CvaeNets::new(env.obs_dim, env.act_dim, latent_dim, cfg.hidden, &device);
+        let latent_dim = shape.latent_dim;
+        let nets = VaeNets::new(env.obs_dim, env.act_dim, &shape, &device);
+        let b = match shape.range {
+            RangeRule::Percentile { .. } => 1.0,
+            RangeRule::Fixed { b } => b,
+        };
         Ok(Self {
             residual_norm: (vec![0.0; env.obs_dim], vec![1.0; env.obs_dim]),
-            range: LatentRange::fixed(latent_dim, 1.0),
+            range: LatentRange::fixed(latent_dim, b),
             optim: FusedAdam::adam(0.9, 0.999, 1e-8),
             cfg,
+            shape,
             env,
             latent_dim,
             device,
@@ -273,11 +219,16 @@ impl Cvae {
         })
     }
 
-    pub fn config(&self) -> &CvaeConfig {
+    pub fn config(&self) -> &C {
         &self.cfg
     }
 
-    pub fn nets(&self) -> &CvaeNets {
+    /// What the config resolved to.
+    pub fn shape(&self) -> &Shape {
+        &self.shape
+    }
+
+    pub fn nets(&self) -> &VaeNets {
         self.nets.as_ref().expect("networks present between steps")
     }
 
@@ -303,7 +254,7 @@ impl Cvae {
     }
 
     /// The VAE on `(s, a)` with the noise `eps` (`[n, latent]`): everything the loss reads.
-    pub fn forward(&self, nets: &CvaeNets, s: &[f32], a: &[f32], eps: &[f32], n: usize) -> Forward {
+    pub fn forward(&self, nets: &VaeNets, s: &[f32], a: &[f32], eps: &[f32], n: usize) -> Forward {
         let (obs, act, lat) = (self.env.obs_dim, self.env.act_dim, self.latent_dim);
         let s = self.tensor2(s.to_vec(), [n, obs]);
         let a = self.tensor2(a.to_vec(), [n, act]);
@@ -316,20 +267,26 @@ impl Cvae {
         Forward { mean, log_std, action, residual }
     }
 
-    /// The loss and its three terms `(total, residual MSE, action MSE, KL)` on a batch of
-    /// single-step transitions, with the noise `eps`.
-    pub fn loss(&self, nets: &CvaeNets, batch: &ChunkBatch, eps: &[f32]) -> (Tensor<1>, [f32; 4]) {
+    /// The loss and its terms `(total, residual MSE, action MSE, KL)` on a batch of
+    /// single-step transitions, with the noise `eps` (the residual `None` without its head).
+    pub fn loss(&self, nets: &VaeNets, batch: &ChunkBatch, eps: &[f32]) -> (Tensor<1>, f32, Option<f32>, f32, f32) {
         let n = batch.n;
+        let sh = &self.shape;
         let f = self.forward(nets, &batch.s_t, &batch.chunk, eps, n);
-        let target = self.tensor2(self.whitened_residual(batch), [n, self.env.obs_dim]);
         let a = self.tensor2(batch.chunk.clone(), [n, self.env.act_dim]);
-        let residual = (f.residual - target).square().mean();
         let action = (f.action - a).square().mean();
         let log_var = f.log_std.clone() * 2.0;
         let kl = (log_var.clone() + 1.0 - f.mean.square() - log_var.exp()).mean() * -0.5;
-        let total = residual.clone() * self.cfg.residual_weight + action.clone() * self.cfg.action_weight + kl.clone() * self.cfg.kl;
-        let values = [&total, &residual, &action, &kl].map(|t| t.clone().into_scalar::<f32>());
-        (total, values)
+        let mut total = action.clone() * sh.action_weight + kl.clone() * sh.kl;
+        let residual = f.residual.map(|predicted| {
+            let target = self.tensor2(self.whitened_residual(batch), [n, self.env.obs_dim]);
+            let residual = (predicted - target).square().mean();
+            total = total.clone() + residual.clone() * sh.residual_weight;
+            residual.into_scalar::<f32>()
+        });
+        let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>();
+        let (t, a, k) = (scalar(&total), scalar(&action), scalar(&kl));
+        (total, t, residual, a, k)
     }
 
     /// `(s' − s − mean) / std`, `[n, obs_dim]`.
@@ -354,7 +311,7 @@ impl Cvae {
 
     /// One Adam step of the whole VAE on a batch drawn by `sampler`.
     fn step(&mut self, sampler: &mut ChunkSampler<'_>, rng: &mut dyn RngCore) -> Result<ReprMetrics, ReprError> {
-        let batch = self.draw(sampler, self.cfg.batch_size, rng)?;
+        let batch = self.draw(sampler, self.shape.batch_size, rng)?;
         let eps = self.noise(batch.n, rng);
         Ok(self.train_step(&batch, &eps))
     }
@@ -364,15 +321,17 @@ impl Cvae {
     /// repeat, and what the `acr_update` bench times.
     pub fn train_step(&mut self, batch: &ChunkBatch, eps: &[f32]) -> ReprMetrics {
         let nets = self.nets.take().expect("networks present");
-        let (loss, [total, residual, action, _kl]) = self.loss(&nets, batch, eps);
+        let (loss, total, residual, action, _kl) = self.loss(&nets, batch, eps);
         let grads = GradientsParams::from_grads(loss.backward(), &nets);
-        self.nets = Some(self.optim.step(self.cfg.lr, nets, grads));
-        ReprMetrics { encoder_loss: Some(total), transition_loss: Some(residual), decoder_loss: Some(action), ..Default::default() }
+        self.nets = Some(self.optim.step(self.shape.lr, nets, grads));
+        ReprMetrics { encoder_loss: Some(total), transition_loss: residual, decoder_loss: Some(action), ..Default::default() }
     }
 
-    /// HyAR's range: the percentiles of `range_samples` sampled encodings per dimension.
+    /// The range by its rule: HyAR's percentiles of `samples` sampled encodings per dimension;
+    /// a fixed range stays as it is.
     fn update_range(&mut self, sampler: &mut ChunkSampler<'_>, rng: &mut dyn RngCore) -> Result<(), ReprError> {
-        let batch = self.draw(sampler, self.cfg.range_samples, rng)?;
+        let RangeRule::Percentile { samples, percentile } = self.shape.range else { return Ok(()) };
+        let batch = self.draw(sampler, samples, rng)?;
         let eps = self.noise(batch.n, rng);
         let z = self.sample_latents(&batch.s_t, &batch.chunk, &eps, batch.n);
         let lat = self.latent_dim;
@@ -380,7 +339,7 @@ impl Cvae {
         for d in 0..lat {
             let mut col: Vec<f32> = z.iter().skip(d).step_by(lat).copied().collect();
             col.sort_by(f32::total_cmp);
-            let (lo, hi) = percentile_bounds(&col, self.cfg.range_percentile);
+            let (lo, hi) = percentile_bounds(&col, percentile);
             mu.push(0.5 * (hi + lo));
             sigma.push((0.5 * (hi - lo)).max(1e-6));
         }
@@ -405,9 +364,9 @@ impl Cvae {
     }
 }
 
-impl Representation for Cvae {
+impl<C: VaeSpec> Representation for CondVae<C> {
     fn name(&self) -> &'static str {
-        "cvae"
+        C::NAME
     }
 
     /// Single-step: each "chunk" is one action.
@@ -447,17 +406,19 @@ impl Representation for Cvae {
     }
 
     fn pretrain(&mut self, sampler: &mut ChunkSampler<'_>, rng: &mut dyn RngCore) -> Result<PretrainReport, ReprError> {
-        let stats = self.draw(sampler, self.cfg.stat_samples, rng)?;
-        let deltas: Vec<f32> = stats.s_tk.iter().zip(&stats.s_t).map(|(a, b)| a - b).collect();
-        self.residual_norm = whitening(&deltas, self.env.obs_dim);
-        let mut trace = Vec::with_capacity(self.cfg.pretrain_steps);
-        for _ in 0..self.cfg.pretrain_steps {
+        if self.shape.residual_head {
+            let stats = self.draw(sampler, self.shape.stat_samples, rng)?;
+            let deltas: Vec<f32> = stats.s_tk.iter().zip(&stats.s_t).map(|(a, b)| a - b).collect();
+            self.residual_norm = super::range::whitening(&deltas, self.env.obs_dim);
+        }
+        let mut trace = Vec::with_capacity(self.shape.pretrain_steps);
+        for _ in 0..self.shape.pretrain_steps {
             trace.push(self.step(sampler, rng)?);
         }
         self.update_range(sampler, rng)?;
         let n = trace.len().min(100);
         Ok(PretrainReport {
-            encoder_steps: self.cfg.pretrain_steps,
+            encoder_steps: self.shape.pretrain_steps,
             decoder_steps: 0,
             first: mean_metrics(&trace[..n]),
             last: mean_metrics(&trace[trace.len() - n..]),
@@ -466,7 +427,7 @@ impl Representation for Cvae {
 
     fn periodic_update(&mut self, sampler: &mut ChunkSampler<'_>, rng: &mut dyn RngCore) -> Result<ReprMetrics, ReprError> {
         let mut last = ReprMetrics::default();
-        for _ in 0..self.cfg.periodic_steps {
+        for _ in 0..self.shape.periodic_steps {
             last = self.step(sampler, rng)?;
         }
         self.update_range(sampler, rng)?;

@@ -1,25 +1,18 @@
-//! The CVAE's training state as bytes, for checkpoints
+//! A state-conditioned VAE's training state as bytes, for checkpoints
 //! ([`crate::repr::Representation::state_to_bytes`], [`crate::repr::Representation::load_state`]):
-//! its frame kind, its head and the two directions. Laid out as ACR's (`acr/state.rs`): a
+//! its head and the two directions, in the method's own frame kind ([`VaeSpec::STATE_KIND`]).
+//! Laid out as ACR's (`acr/state.rs`): a
 //! structured head, then per parameter in visit order its values and, once it has had a step,
 //! its Adam moments, so that the next update after a load is bit-identical to the original's.
 
 use burn::module::{Module, ParamId};
 use serde::{Deserialize, Serialize};
 
-use super::{Cvae, CvaeConfig};
-use crate::frame::{self, FrameReader, Kind};
+use super::{CondVae, VaeSpec};
+use crate::frame::{self, FrameReader};
 use crate::repr::range::LatentRange;
 use crate::repr::state::{LoadParams, bad, collect_params};
 use crate::repr::ReprError;
-
-/// The CVAE state's frame ([`crate::frame`]).
-pub const CVAE_STATE_KIND: Kind = Kind {
-    magic: *b"CVAEREPR",
-    version: 1,
-    name: "a CVAE representation state",
-    old_version_hint: " (it was written by an older build: start a new run)",
-};
 
 #[derive(Serialize, Deserialize)]
 struct StateHead {
@@ -37,7 +30,7 @@ struct StateHead {
     params: Vec<(u64, Option<i32>)>,
 }
 
-impl Cvae {
+impl<C: VaeSpec> CondVae<C> {
     /// [`crate::repr::Representation::state_to_bytes`].
     pub(super) fn write_state(&self) -> Vec<u8> {
         let params = collect_params(self.nets());
@@ -53,7 +46,7 @@ impl Cvae {
             b: self.range.b,
             params: params.iter().map(|(id, v)| (v.len() as u64, self.optim.moments(*id).map(|(_, _, t)| t))).collect(),
         };
-        frame::to_vec(&CVAE_STATE_KIND, |w| {
+        frame::to_vec(&C::STATE_KIND, |w| {
             w.structured(&head)?;
             for (id, values) in &params {
                 w.f32s(&[values])?;
@@ -69,10 +62,11 @@ impl Cvae {
     /// [`crate::repr::Representation::load_state`]: everything is read and checked before
     /// anything changes.
     pub(super) fn read_state(&mut self, bytes: &[u8]) -> Result<(), ReprError> {
-        let mut r = FrameReader::open_slice(bytes, &CVAE_STATE_KIND, "CVAE representation state")?;
+        let what = format!("{} representation state", C::LABEL);
+        let mut r = FrameReader::open_slice(bytes, &C::STATE_KIND, &what)?;
         let head: StateHead = r.structured("head: config, env, whitening, range, parameter list")?;
-        let cfg: CvaeConfig =
-            serde_json::from_str(&head.config).map_err(|e| bad("config", "a CVAE config as JSON", e.to_string()))?;
+        let cfg: C = serde_json::from_str(&head.config)
+            .map_err(|e| bad("config", format!("a {} config as JSON", C::LABEL), e.to_string()))?;
         if cfg != self.cfg {
             return Err(bad("config", format!("{:?}", self.cfg), format!("{cfg:?}")));
         }

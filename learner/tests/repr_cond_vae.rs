@@ -1,14 +1,15 @@
-//! The CVAE representation (HyAR's conditional VAE without its embedding table, docs/cvae.md)
-//! on a synthetic single-step MDP whose dynamics are known: a point moved by the action. Its
-//! loss against the formula at hand-made inputs, what pre-training must give (a decoder that
-//! reconstructs the action from the state and its latent, HyAR's percentile range), the
-//! actors' state-reading decoder equal to the learner's, and a state that restores exactly
-//! (the next update included). Small widths and step counts keep this to seconds.
+//! The state-conditioned VAE representations, CVAE (HyAR's conditional VAE without its
+//! embedding table, docs/cvae.md) and PLAS (docs/plas.md), on a synthetic single-step MDP whose
+//! dynamics are known: a point moved by the action. Their losses against the formula at
+//! hand-made inputs, what pre-training must give (a decoder that reconstructs the action from
+//! the state and its latent; HyAR's percentile range, PLAS's fixed one), the actors'
+//! state-reading decoder equal to the learner's, and a state that restores exactly (the next
+//! update included). Small widths and step counts keep this to seconds.
 
 use burn::tensor::Device;
 use learner::batch::ChunkBatch;
-use learner::repr::cvae::percentile_bounds;
-use learner::repr::{Cvae, CvaeConfig, Dyne, DyneConfig, EnvDims, Representation};
+use learner::repr::cond_vae::{CondVae, VaeSpec, percentile_bounds};
+use learner::repr::{Cvae, CvaeConfig, Dyne, DyneConfig, EnvDims, Plas, PlasConfig, Representation};
 use protocol::snapshot::{Activation, DecoderInput, DecoderLayout, ForwardScratch, Hidden, PolicyLayout, Snapshot};
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -97,7 +98,8 @@ fn the_loss_is_the_formula_at_hand_made_inputs() {
         s_tk: vec![0.75, -0.5, 1.0, 0.5],
     };
     let eps = [0.3f32, -1.2, 0.8, 0.0, 2.0, -0.4];
-    let (_, [total, residual, action, kl]) = cvae.loss(cvae.nets(), &batch, &eps);
+    let (_, total, residual, action, kl) = cvae.loss(cvae.nets(), &batch, &eps);
+    let residual = residual.expect("the CVAE has a residual head");
 
     let nets = cvae.nets();
     let rows = |v: &[f32], d: usize| v.chunks(d).map(|r| r.iter().map(|&x| f64::from(x)).collect::<Vec<f64>>()).collect::<Vec<_>>();
@@ -162,34 +164,45 @@ fn pretraining_reconstructs_the_action_from_the_state_and_its_latent() {
     assert!(inside as f32 >= 0.85 * n as f32, "{inside} of {n} encodings inside the range");
 }
 
-#[test]
-fn the_actors_decode_with_the_state_as_the_learner_does() {
-    let (cvae, mut rng) = pretrained(5);
-    let layout = cvae.snapshot_layout(&PolicyLayout::deterministic(&[8, 8]));
+/// The snapshot's decoder, as the actors run it (reading the state), decodes what the
+/// representation decodes, from policy outputs `z` in `[−b, b]`.
+fn actors_decode_alike(r: &dyn Representation, rng: &mut ChaCha8Rng) {
+    let layout = r.snapshot_layout(&PolicyLayout::deterministic(&[8, 8]));
     assert_eq!(layout.k, 1);
-    assert_eq!(
-        layout.decoder,
-        DecoderLayout::Mlp { input: DecoderInput::StateLatent, hidden: vec![Hidden::new(64, Activation::Relu); 2] }
-    );
     let mut values = vec![0.0f32; layout.len()];
-    cvae.export_into(&layout, &mut values).unwrap();
+    r.export_into(&layout, &mut values).unwrap();
     let snap = Snapshot::new(&layout, &values).unwrap();
-    let n = 300;
-    let states = sample(n, &mut rng).s_t;
-    let z: Vec<f32> = (0..n * ACT_DIM).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+    assert_eq!(snap.b(), r.range().b);
+    let (n, lat) = (300, r.latent_dim());
+    let states = sample(n, rng).s_t;
+    let b = r.range().b;
+    let z: Vec<f32> = (0..n * lat).map(|_| rng.random_range(-b..b)).collect();
     let mut latent = z.clone();
     snap.latent_from_z(&mut latent);
-    assert_eq!(latent, cvae.range().latent_from_z(&z));
-    let mine = cvae.decode(&states, &latent, n).unwrap();
+    assert_eq!(latent, r.range().latent_from_z(&z));
+    let mine = r.decode(&states, &latent, n).unwrap();
     let mut scratch = ForwardScratch::new(&layout, n);
     let mut theirs = vec![0.0f32; n * ACT_DIM];
     snap.decode(&states, &latent, n, &mut scratch, &mut theirs).unwrap();
     let worst = theirs.iter().zip(&mine).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
     assert!(worst < 1e-5, "the actors' forward differs from the learner's by {worst}");
     // The decoder reads the state: one latent under two states gives two actions.
-    let one = cvae.decode(&states[..OBS_DIM], &latent[..ACT_DIM], 1).unwrap();
-    let two = cvae.decode(&states[OBS_DIM..2 * OBS_DIM], &latent[..ACT_DIM], 1).unwrap();
+    let one = r.decode(&states[..OBS_DIM], &latent[..lat], 1).unwrap();
+    let two = r.decode(&states[OBS_DIM..2 * OBS_DIM], &latent[..lat], 1).unwrap();
     assert_ne!(one, two);
+}
+
+#[test]
+fn the_actors_decode_with_the_state_as_the_learner_does() {
+    let (cvae, mut rng) = pretrained(5);
+    let layout = cvae.snapshot_layout(&PolicyLayout::deterministic(&[8, 8]));
+    assert_eq!(
+        layout.decoder,
+        DecoderLayout::Mlp { input: DecoderInput::StateLatent, hidden: vec![Hidden::new(64, Activation::Relu); 2] }
+    );
+    actors_decode_alike(&cvae, &mut rng);
+    let (plas, mut rng) = pretrained_plas(6);
+    actors_decode_alike(&plas, &mut rng);
 }
 
 #[test]
@@ -241,4 +254,109 @@ fn bad_configs_and_inputs_are_refused_by_name() {
     assert!(err.contains("s_t"), "{err}");
     let err = cvae.encode(&[0.0; OBS_DIM], &[0.0; 3], 1).unwrap_err().to_string();
     assert!(err.contains("chunks to encode"), "{err}");
+}
+
+fn plas_cfg() -> PlasConfig {
+    PlasConfig { hidden: 64, lr: 1e-3, batch_size: 64, pretrain_steps: 1500, ..PlasConfig::default() }
+}
+
+fn pretrained_plas(seed: u64) -> (Plas, ChaCha8Rng) {
+    let mut plas = Plas::new(plas_cfg(), env(), &Device::flex(), seed).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut sampler = |n: usize, rng: &mut dyn RngCore| Some(sample(n, rng));
+    let report = plas.pretrain(&mut sampler, &mut rng).unwrap();
+    let (first, last) = (report.first.decoder_loss.unwrap(), report.last.decoder_loss.unwrap());
+    assert!(last < 0.5 * first, "the action reconstruction did not improve: {first} → {last}");
+    assert_eq!(report.last.transition_loss, None, "PLAS has no residual head");
+    (plas, rng)
+}
+
+#[test]
+fn plas_loss_is_reconstruction_and_kl_at_hand_made_inputs() {
+    let env = EnvDims { obs_dim: 2, act_dim: 1, act_low: vec![-3.0], act_high: vec![1.0] };
+    let plas = Plas::new(PlasConfig { hidden: 4, kl: 0.5, ..PlasConfig::default() }, env, &Device::flex(), 8).unwrap();
+    assert_eq!(plas.latent_dim(), 2, "2 · act_dim");
+    assert!(plas.nets().residual.is_empty());
+    let batch = ChunkBatch { n: 2, k: 1, obs_dim: 2, act_dim: 1, s_t: vec![0.1, -0.7, 1.3, 0.4], chunk: vec![-2.5, 0.6], reward_sum: vec![0.0; 2], s_tk: vec![0.0; 4] };
+    let eps = [1.1f32, -0.3, -2.0, 0.5];
+    let (_, total, residual, action, kl) = plas.loss(plas.nets(), &batch, &eps);
+    assert_eq!(residual, None);
+    let nets = plas.nets();
+    let rows = |v: &[f32], d: usize| v.chunks(d).map(|r| r.iter().map(|&x| f64::from(x)).collect::<Vec<f64>>()).collect::<Vec<_>>();
+    let (s, a) = (rows(&batch.s_t, 2), rows(&batch.chunk, 1));
+    let cat = |x: &[Vec<f64>], y: &[Vec<f64>]| x.iter().zip(y).map(|(p, q)| p.iter().chain(q).copied().collect()).collect::<Vec<Vec<f64>>>();
+    let h = linear(&linear(&cat(&s, &a), &nets.enc[0], true), &nets.enc[1], true);
+    let mean = linear(&h, &nets.mean, false);
+    let log_std: Vec<Vec<f64>> = linear(&h, &nets.log_std, false).into_iter().map(|r| r.into_iter().map(|v| v.clamp(-4.0, 15.0)).collect()).collect();
+    let z: Vec<Vec<f64>> = (0..2).map(|i| (0..2).map(|d| mean[i][d] + log_std[i][d].exp() * f64::from(eps[i * 2 + d])).collect()).collect();
+    let g = linear(&linear(&cat(&s, &z), &nets.dec[0], true), &nets.dec[1], true);
+    let raw = linear(&g, &nets.dec[2], false);
+    // Bounds [−3, 1]: mid −1, half 2.
+    let act: f64 = (0..2).map(|i| (-1.0 + 2.0 * raw[i][0].tanh() - a[i][0]).powi(2)).sum::<f64>() / 2.0;
+    let klv = -0.5 * (0..2).flat_map(|i| (0..2).map(move |d| (i, d))).map(|(i, d)| 1.0 + 2.0 * log_std[i][d] - mean[i][d].powi(2) - (2.0 * log_std[i][d]).exp()).sum::<f64>() / 4.0;
+    let close = |what: &str, got: f32, want: f64| assert!((f64::from(got) - want).abs() <= 1e-5 * (1.0 + want.abs()), "{what}: {got} against {want}");
+    close("action", action, act);
+    close("KL", kl, klv);
+    close("total", total, act + 0.5 * klv);
+}
+
+#[test]
+fn plas_acts_in_its_fixed_range_and_reconstructs() {
+    let fresh = Plas::new(plas_cfg(), env(), &Device::flex(), 1).unwrap();
+    let fixed = |r: &Plas| {
+        let range = r.range();
+        assert_eq!((range.b, range.mu.len()), (2.0, 2 * ACT_DIM));
+        assert!(range.mu.iter().all(|&m| m == 0.0) && range.sigma.iter().all(|&s| s == 1.0));
+    };
+    fixed(&fresh);
+    let (mut plas, mut rng) = pretrained_plas(3);
+    fixed(&plas);
+    let mut sampler = |n: usize, rng: &mut dyn RngCore| Some(sample(n, rng));
+    plas.periodic_update(&mut sampler, &mut rng).unwrap();
+    fixed(&plas);
+    assert!(plas.learns_online());
+
+    let n = 1000;
+    let batch = sample(n, &mut rng);
+    let z = plas.encode(&batch.s_t, &batch.chunk, n).unwrap();
+    let decoded = plas.decode(&batch.s_t, &z, n).unwrap();
+    let rms = |x: &[f32], y: &[f32]| (x.iter().zip(y).map(|(a, b)| (a - b).powi(2)).sum::<f32>() / x.len() as f32).sqrt();
+    let other = sample(n, &mut rng).chunk;
+    let (kept, baseline) = (rms(&decoded, &batch.chunk), rms(&other, &batch.chunk));
+    assert!(kept < 0.35 * baseline, "D(s, E(s, a)) misses a by {kept} (two random actions: {baseline})");
+    // The prior's mass: most encodings lie inside the policy's [−2, 2].
+    let inside = z.iter().filter(|v| v.abs() <= 2.0).count();
+    assert!(inside as f32 >= 0.9 * z.len() as f32, "{inside} of {}", z.len());
+}
+
+#[test]
+fn a_plas_state_restores_exactly_and_another_methods_is_refused() {
+    let (plas, mut rng) = pretrained_plas(9);
+    let bytes = plas.state_to_bytes();
+    let mut fresh = Plas::new(plas_cfg(), env(), &Device::flex(), 98).unwrap();
+    fresh.load_state(&bytes).unwrap();
+    assert_eq!(fresh.state_to_bytes(), bytes);
+    let probe = sample(40, &mut rng);
+    assert_eq!(fresh.encode(&probe.s_t, &probe.chunk, 40).unwrap(), plas.encode(&probe.s_t, &probe.chunk, 40).unwrap());
+    // A CVAE's state is not a PLAS state (and the other way round), whatever its sizes.
+    let (cvae, _) = pretrained(10);
+    let err = fresh.load_state(&cvae.state_to_bytes()).unwrap_err().to_string();
+    assert!(err.contains("PLAS"), "{err}");
+    let mut other_cvae = Cvae::new(cfg(), env(), &Device::flex(), 2).unwrap();
+    let err = other_cvae.load_state(&bytes).unwrap_err().to_string();
+    assert!(err.contains("CVAE"), "{err}");
+    assert_eq!(fresh.state_to_bytes(), bytes, "nothing changed");
+    let err = Plas::new(PlasConfig { max_latent_action: 0.0, ..plas_cfg() }, env(), &Device::flex(), 0).err().unwrap().to_string();
+    assert!(err.contains("plas.max_latent_action"), "{err}");
+}
+
+/// Both methods name themselves as the config spells them.
+#[test]
+fn each_method_is_its_section() {
+    fn names<C: VaeSpec>(r: &CondVae<C>) -> (&'static str, &'static str) {
+        (r.name(), C::LABEL)
+    }
+    let env = env();
+    assert_eq!(names(&Cvae::new(cfg(), env.clone(), &Device::flex(), 0).unwrap()), ("cvae", "CVAE"));
+    assert_eq!(names(&Plas::new(plas_cfg(), env, &Device::flex(), 0).unwrap()), ("plas", "PLAS"));
 }
