@@ -115,7 +115,7 @@ impl RepresentationKind {
 }
 
 /// The config sections the representations are built from (the learner's config gives them,
-/// [`crate::config::LearnerConfig::repr_sections`]): a new representation adds its section
+/// `LearnerConfig::repr_sections` in the config): a new representation adds its section
 /// here and to the config, and no caller of [`build`] changes. `[acr]` also holds the chunk
 /// length `k` every chunked representation uses.
 #[derive(Debug, Clone, Default, PartialEq)]

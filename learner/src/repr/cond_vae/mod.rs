@@ -1,5 +1,5 @@
-//! The state-conditioned VAE over single actions that the CVAE ([`super::cvae`], HyAR's) and
-//! PLAS ([`super::plas`]) baselines are made of: one engine, each method a config section and a
+//! The state-conditioned VAE over single actions that the CVAE (`repr::cvae`, HyAR's) and
+//! PLAS (`repr::plas`) baselines are made of: one engine, each method a config section and a
 //! [`VaeSpec`] that says its sizes, loss weights and range rule.
 //!
 //! - The encoder `q(z | s, a)`: `[s, a]` through the hidden ReLU layers, heads `μ` and `log σ`
@@ -174,8 +174,8 @@ pub fn percentile_bounds(sorted: &[f32], p: f32) -> (f32, f32) {
     (sorted[border], sorted[n - 1 - border])
 }
 
-/// A state-conditioned VAE representation (see the module docs): [`super::Cvae`] or
-/// [`super::Plas`].
+/// A state-conditioned VAE representation (see the module docs): `Cvae` or
+/// `Plas`.
 pub struct CondVae<C: VaeSpec> {
     cfg: C,
     shape: Shape,
