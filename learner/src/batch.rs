@@ -1,4 +1,4 @@
-//! Batches that flow from the replay buffer ([`crate::replay`]) into the pure updates.
+//! Batches that flow from the replay buffer (`replay`) into the pure updates.
 //!
 //! Plain row-major `f32` buffers with their shapes, so that the replay buffer can fill them
 //! without allocating and the updates can turn them into tensors in one copy.
@@ -53,6 +53,6 @@ pub struct TransitionBatch {
     /// `s_t`, the state at which the chunk was chosen, for the actor update. `[n, obs_dim]`
     pub s_t: Vec<f32>,
     /// The buffer slot each sample was drawn from (for relabelling its `z`, see
-    /// [`crate::replay::ChunkReplay::relabel`]). `[n]`; empty for a batch built by hand.
+    /// `replay::ChunkReplay::relabel`). `[n]`; empty for a batch built by hand.
     pub slot: Vec<usize>,
 }

@@ -1,4 +1,4 @@
-//! Range checks of configuration values: the leaf that [`config`](crate::config) and the
+//! Range checks of configuration values: the leaf that `config` and the
 //! modules' own config structs (`repr::AcrConfig`, `td3::Td3Config`, `replay::ReplayConfig`)
 //! share.
 //!

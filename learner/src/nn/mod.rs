@@ -1,6 +1,6 @@
-//! The numerical kit of the learner's plain-Rust paths (TD3's update in [`crate::td3`], ACR's
-//! encoder + model step in [`crate::repr`]) and of the algorithms and representations to come
-//! (SAC, PLAS, CVAE, LASER …): what they need, in one place. It imports nothing of `repr` or
+//! The numerical kit of the learner's plain-Rust paths (the algorithms' updates in `algo`, ACR's
+//! encoder + model step in `repr`) and of the algorithms and representations to come
+//! (LASER, PGRA, MERLION …): what they need, in one place. It imports nothing of `repr` or
 //! `algo`; SeLU's definition comes from [`protocol::snapshot`], which the actors share.
 //!
 //! - [`simd`](mod@simd): the one run-time choice of the SIMD build ([`Simd`]), cached; every dispatch

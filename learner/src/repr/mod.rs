@@ -326,7 +326,7 @@ pub trait Representation {
     fn decoder_layout(&self) -> DecoderLayout;
 
     /// The snapshot layout for the latent policy `policy` (the RL algorithm's,
-    /// [`crate::algo::Algorithm::policy_layout`]) over this representation's decoder.
+    /// `algo::Algorithm::policy_layout`) over this representation's decoder.
     fn snapshot_layout(&self, policy: &PolicyLayout) -> SnapshotLayout {
         SnapshotLayout {
             obs_dim: self.env().obs_dim,
