@@ -2,7 +2,7 @@
 //! control subscribers, the listener of the learner's wake-ups, and the rules for what a
 //! receive hands on (the newest valid snapshot newer than the last one handed on; the newest
 //! valid control state with a `seq` not seen before). The actor
-//! ([`crate::actor::ActorEndpoint`]) and the observer ([`crate::observer::RunObserver`]) both
+//! (`actor::ActorEndpoint`) and the observer (`observer::RunObserver`) both
 //! read through one [`Downlink`].
 //!
 //! Also [`open_with_retry`], the one place that waits for a service the learner has not created

@@ -14,7 +14,7 @@ use crate::error::ProtocolError;
 pub const MAX_RUN_ID_LEN: usize = 40;
 
 /// The id of one training run. Every service name and the iceoryx2 file prefix are built from
-/// it (see [`crate::names`]), so two runs on one host, and tests running in parallel, never see
+/// it (see `names`), so two runs on one host, and tests running in parallel, never see
 /// each other's services.
 ///
 /// Allowed: 1 to [`MAX_RUN_ID_LEN`] characters from `a-z`, `0-9`, `-` and `_`.
@@ -166,7 +166,7 @@ id_newtype!(
     PolicyVersion(u64)
 );
 id_newtype!(
-    /// The id of a flat weights layout, defined by [`crate::snapshot`]; the actor rejects a
+    /// The id of a flat weights layout, defined by `snapshot`; the actor rejects a
     /// snapshot whose layout it does not expect.
     LayoutId(u64)
 );

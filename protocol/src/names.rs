@@ -152,7 +152,7 @@ pub struct ServiceNames {
     /// Control, learner → actors (publish-subscribe, [`crate::ControlMessage`]).
     pub control: String,
     /// The run description, learner → actors (publish-subscribe, `[u8]` JSON, history 1;
-    /// [`crate::describe`]).
+    /// `describe`).
     pub describe: String,
     /// Wake-ups for the learner: a chunk or report arrived, a notifier died (event).
     pub to_learner: String,

@@ -66,7 +66,7 @@ pub enum RejectReason {
     Flags,
     /// `k_executed` is 0, larger than `k`, or smaller than `k` without the episode ending.
     KExecuted,
-    /// An entry after the executed part of a short chunk is not zero (see [`crate::chunk`]).
+    /// An entry after the executed part of a short chunk is not zero (see `chunk`).
     Padding,
     /// A field holds a value outside its range (unknown phase, episode length 0, `b ≤ 0`).
     Value,
