@@ -11,6 +11,8 @@ use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::tensor::{Tensor, TensorData};
 
 use super::ReprError;
+use super::adam::FusedAdam;
+use crate::frame::{FrameReader, FrameWriter};
 
 /// A state that does not fit: `what` was `found`, the representation has `expected`.
 pub(crate) fn bad(what: &'static str, expected: impl Into<String>, found: impl Into<String>) -> ReprError {
@@ -51,4 +53,59 @@ impl ModuleMapper for LoadParams {
         }
         Param::from_mapped_value(id, updated, mapper)
     }
+}
+
+/// One saved parameter: its values and, if it has had an Adam step, `(t, m, v)`.
+pub(crate) type SavedParam = (Vec<f32>, Option<(i32, Vec<f32>, Vec<f32>)>);
+
+/// Writes one parameter as the states lay it out: its values, then, if `optim` has stepped it,
+/// its Adam `m` and `v` (`f32` sections each; the step count goes in the state's head).
+pub(crate) fn write_param<W: std::io::Write>(w: &mut FrameWriter<W>, optim: &FusedAdam, id: ParamId, values: &[f32]) -> std::io::Result<()> {
+    w.f32s(&[values])?;
+    if let Some((m, v, _)) = optim.moments(id) {
+        w.f32s(&[m])?;
+        w.f32s(&[v])?;
+    }
+    Ok(())
+}
+
+/// Reads one parameter written by [`write_param`], checking it against the current one's
+/// length: `saved_len` and `adam_step` are what the state's head recorded for it.
+pub(crate) fn read_param<R: std::io::Read + std::io::Seek>(
+    r: &mut FrameReader<R>,
+    current_len: usize,
+    saved_len: u64,
+    adam_step: Option<i32>,
+) -> Result<SavedParam, ReprError> {
+    if saved_len != current_len as u64 {
+        return Err(bad("parameter length", current_len.to_string(), saved_len.to_string()));
+    }
+    let mut v = vec![0.0; current_len];
+    r.f32s_into("parameter", &mut v)?;
+    let moments = match adam_step {
+        None => None,
+        Some(t) if t < 1 => return Err(bad("adam step", "t ≥ 1", t.to_string())),
+        Some(t) => {
+            let (mut m, mut mv) = (vec![0.0; current_len], vec![0.0; current_len]);
+            r.f32s_into("adam m", &mut m)?;
+            r.f32s_into("adam v", &mut mv)?;
+            Some((t, m, mv))
+        }
+    };
+    Ok((v, moments))
+}
+
+/// Hands `saved` (in visit order, `ids` the current parameters') back: the Adam moments into
+/// `optim`, and the values as a mapper that loads them into the module.
+pub(crate) fn restore_params(optim: &mut FusedAdam, ids: Vec<ParamId>, saved: Vec<SavedParam>) -> LoadParams {
+    let mut values = Vec::with_capacity(saved.len());
+    let mut moments = Vec::new();
+    for (id, (v, m)) in ids.into_iter().zip(saved) {
+        values.push(v);
+        if let Some((t, m, mv)) = m {
+            moments.push((id, m, mv, t));
+        }
+    }
+    optim.set_moments(moments);
+    LoadParams { values: values.into_iter() }
 }

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use super::Acr;
 use crate::frame::{self, FrameReader, Kind};
 use crate::repr::adam::FusedAdam;
-use crate::repr::state::{LoadParams, collect_params};
+use crate::repr::state::{SavedParam, collect_params, read_param, restore_params, write_param};
 use crate::repr::config::AcrConfig;
 use crate::repr::range::LatentRange;
 use crate::repr::ReprError;
@@ -51,9 +51,6 @@ struct ParamHead {
     adam_step: Option<i32>,
 }
 
-/// One parameter of a saved state: its values and, if it has had a step, its Adam moments.
-type SavedParam = (Vec<f32>, Option<(i32, Vec<f32>, Vec<f32>)>);
-
 /// Checkpoints ([`crate::repr::Representation::state_to_bytes`],
 /// [`crate::repr::Representation::load_state`]).
 impl Acr {
@@ -90,11 +87,7 @@ impl Acr {
             w.f32s(&[self.range_reference.as_deref().unwrap_or(&[])])?;
             for (params, optim) in &nets {
                 for (id, values) in params {
-                    w.f32s(&[values])?;
-                    if let Some((m, v, _)) = optim.moments(*id) {
-                        w.f32s(&[m])?;
-                        w.f32s(&[v])?;
-                    }
+                    write_param(w, optim, *id, values)?;
                 }
             }
             Ok(())
@@ -152,46 +145,19 @@ impl Acr {
             }
             let mut net = Vec::with_capacity(params.len());
             for ((_, values), p) in params.iter().zip(heads) {
-                if p.len != values.len() as u64 {
-                    return Err(bad("parameter length", values.len().to_string(), p.len.to_string()));
-                }
-                let mut v = vec![0.0; values.len()];
-                r.f32s_into("parameter", &mut v)?;
-                let moments = match p.adam_step {
-                    None => None,
-                    Some(t) if t < 1 => return Err(bad("adam step", "t ≥ 1", t.to_string())),
-                    Some(t) => {
-                        let (mut m, mut mv) = (vec![0.0; v.len()], vec![0.0; v.len()]);
-                        r.f32s_into("adam m", &mut m)?;
-                        r.f32s_into("adam v", &mut mv)?;
-                        Some((t, m, mv))
-                    }
-                };
-                net.push((v, moments));
+                net.push(read_param(&mut r, values.len(), p.len, p.adam_step)?);
             }
             saved.push(net);
         }
         r.finish()?;
 
         let mut saved = saved.into_iter();
-        let restore = |optim: &mut FusedAdam, ids: Vec<ParamId>, net: Vec<SavedParam>| {
-            let mut values = Vec::with_capacity(net.len());
-            let mut moments = Vec::new();
-            for (id, (v, m)) in ids.into_iter().zip(net) {
-                values.push(v);
-                if let Some((t, m, mv)) = m {
-                    moments.push((id, m, mv, t));
-                }
-            }
-            optim.set_moments(moments);
-            LoadParams { values: values.into_iter() }
-        };
         let [enc_ids, model_ids, dec_ids] = current.map(|p| p.into_iter().map(|(id, _)| id).collect::<Vec<_>>());
-        let mut load = restore(&mut self.encoder_optim, enc_ids, saved.next().expect("three nets"));
+        let mut load = restore_params(&mut self.encoder_optim, enc_ids, saved.next().expect("three nets"));
         self.encoder = self.encoder.take().map(|m| m.map(&mut load));
-        let mut load = restore(&mut self.model_optim, model_ids, saved.next().expect("three nets"));
+        let mut load = restore_params(&mut self.model_optim, model_ids, saved.next().expect("three nets"));
         self.models = self.models.take().map(|m| m.map(&mut load));
-        let mut load = restore(&mut self.decoder_optim, dec_ids, saved.next().expect("three nets"));
+        let mut load = restore_params(&mut self.decoder_optim, dec_ids, saved.next().expect("three nets"));
         self.decoder = self.decoder.take().map(|m| m.map(&mut load));
         self.range = LatentRange { mu, sigma, b };
         self.range_reference = (!reference.is_empty()).then_some(reference);

@@ -5,13 +5,13 @@
 //! structured head, then per parameter in visit order its values and, once it has had a step,
 //! its Adam moments, so that the next update after a load is bit-identical to the original's.
 
-use burn::module::{Module, ParamId};
+use burn::module::Module;
 use serde::{Deserialize, Serialize};
 
 use super::{CondVae, VaeSpec};
 use crate::frame::{self, FrameReader};
 use crate::repr::range::LatentRange;
-use crate::repr::state::{LoadParams, bad, collect_params};
+use crate::repr::state::{bad, collect_params, read_param, restore_params, write_param};
 use crate::repr::ReprError;
 
 #[derive(Serialize, Deserialize)]
@@ -49,11 +49,7 @@ impl<C: VaeSpec> CondVae<C> {
         frame::to_vec(&C::STATE_KIND, |w| {
             w.structured(&head)?;
             for (id, values) in &params {
-                w.f32s(&[values])?;
-                if let Some((m, v, _)) = self.optim.moments(*id) {
-                    w.f32s(&[m])?;
-                    w.f32s(&[v])?;
-                }
+                write_param(w, &self.optim, *id, values)?;
             }
             Ok(())
         })
@@ -86,29 +82,13 @@ impl<C: VaeSpec> CondVae<C> {
         if current.len() != head.params.len() {
             return Err(bad("parameter count", current.len().to_string(), head.params.len().to_string()));
         }
-        let mut values = Vec::with_capacity(current.len());
-        let mut moments: Vec<(ParamId, Vec<f32>, Vec<f32>, i32)> = Vec::new();
-        for ((id, now), &(len, step)) in current.iter().zip(&head.params) {
-            if len != now.len() as u64 {
-                return Err(bad("parameter length", now.len().to_string(), len.to_string()));
-            }
-            let mut v = vec![0.0; now.len()];
-            r.f32s_into("parameter", &mut v)?;
-            match step {
-                None => {}
-                Some(t) if t < 1 => return Err(bad("adam step", "t ≥ 1", t.to_string())),
-                Some(t) => {
-                    let (mut m, mut mv) = (vec![0.0; v.len()], vec![0.0; v.len()]);
-                    r.f32s_into("adam m", &mut m)?;
-                    r.f32s_into("adam v", &mut mv)?;
-                    moments.push((*id, m, mv, t));
-                }
-            }
-            values.push(v);
+        let mut saved = Vec::with_capacity(current.len());
+        for ((_, now), &(len, step)) in current.iter().zip(&head.params) {
+            saved.push(read_param(&mut r, now.len(), len, step)?);
         }
         r.finish()?;
-        self.optim.set_moments(moments);
-        let mut load = LoadParams { values: values.into_iter() };
+        let ids = current.into_iter().map(|(id, _)| id).collect();
+        let mut load = restore_params(&mut self.optim, ids, saved);
         self.nets = self.nets.take().map(|m| m.map(&mut load));
         self.residual_norm = head.residual_norm;
         self.range = LatentRange { mu: head.mu, sigma: head.sigma, b: head.b };
