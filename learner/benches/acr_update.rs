@@ -22,6 +22,13 @@
 //! sizes, single-step, batch 100, on burn-flex, and its periodic update with the range's 5000
 //! sampled encodings (`cvae_periodic_ms`).
 //!
+//! Every other representation's training step at batch 100 too (issue 38), on burn-flex, freed
+//! memory retained: PLAS's and LASER's VAE step (`plas_b100_ms`, `laser_b100_ms`), PGRA's
+//! (`pgra_b100_ms`), MERLION's encoder-and-models step plus its decoder step
+//! (`merlion_b100_ms`), and DynE's VAE step plus its decoder step (`dyne_b100_ms`: stage 1 of
+//! 60 of each, with its whitening over 1000 chunks and one marginal batch, divided by 60; DynE has
+//! no periodic update).
+//!
 //! Prints a table, then one JSON line:
 //! `{"bench":"acr_update","k4_b100_ms":…,"k8_b100_ms":…,"decoder_b100_ms":…,"floor_k4_b100_ms":…}`.
 
@@ -30,7 +37,10 @@ use std::time::Instant;
 use burn::tensor::{Device, Tensor, TensorData};
 use learner::batch::ChunkBatch;
 use learner::service::alloc::retain_freed_memory;
-use learner::repr::{Acr, AcrConfig, Cvae, CvaeConfig, EnvDims, PairSource, Representation, StepBackend};
+use learner::repr::{
+    Acr, AcrConfig, Cvae, CvaeConfig, Dyne, DyneConfig, EnvDims, Laser, LaserConfig, Merlion, MerlionConfig, PairSource, Pgra,
+    PgraConfig, Plas, PlasConfig, Representation, StepBackend,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -340,6 +350,8 @@ fn main() {
         (step, periodic)
     };
 
+    let others = other_representations(&device);
+
     let floor = |flops: f64| flops / (best_gflops * 1e6);
     let f_k4 = encoder_step_flops(&k4, latent, true);
     let f_k4_full = encoder_step_flops(&k4, latent, false);
@@ -410,6 +422,9 @@ fn main() {
     let f_cvae = 3.0 * 2.0 * ((obs + act) * h + h * h + 2.0 * h * act + (obs + act) * h + h * h + h * act + h * h + h * obs) * BATCH as f64;
     row("CVAE step b100 (burn-flex, single-step, Pusher sizes) [memory retained]", cvae_step, f_cvae);
     row("CVAE periodic update: 1 step + range over 5000 sampled encodings [memory retained]", cvae_periodic, f_cvae);
+    for (name, _, t, flops) in &others {
+        row(name, *t, *flops);
+    }
     println!(
         "(unpruned network, all k tokens through every block: {:.3} GFLOP, floor {:.2} ms)",
         f_k4_full / 1e9,
@@ -418,7 +433,7 @@ fn main() {
     // The issue's keys: CPU time per step with the default allocator policy (conservative);
     // `_retained` keys: with freed memory retained; wall time of k4 for reference.
     println!(
-        "{{\"bench\":\"acr_update\",\"k4_b100_ms\":{:.3},\"k8_b100_ms\":{:.3},\"decoder_b100_ms\":{:.3},\"floor_k4_b100_ms\":{:.3},\"floor_k4_b100_unpruned_ms\":{:.3},\"k4_b100_independent_ms\":{:.3},\"k4_b100_wall_ms\":{:.3},\"k4_b100_retained_ms\":{:.3},\"k8_b100_retained_ms\":{:.3},\"decoder_b100_retained_ms\":{:.3},\"k4_b100_burn_ms\":{:.3},\"k4_b100_burn_retained_ms\":{:.3},\"cvae_b100_ms\":{:.3},\"cvae_b100_wall_ms\":{:.3},\"cvae_periodic_ms\":{:.3},\"gemm_gflops\":{best_gflops:.1},\"load_before\":\"{load_before}\"}}",
+        "{{\"bench\":\"acr_update\",\"k4_b100_ms\":{:.3},\"k8_b100_ms\":{:.3},\"decoder_b100_ms\":{:.3},\"floor_k4_b100_ms\":{:.3},\"floor_k4_b100_unpruned_ms\":{:.3},\"k4_b100_independent_ms\":{:.3},\"k4_b100_wall_ms\":{:.3},\"k4_b100_retained_ms\":{:.3},\"k8_b100_retained_ms\":{:.3},\"decoder_b100_retained_ms\":{:.3},\"k4_b100_burn_ms\":{:.3},\"k4_b100_burn_retained_ms\":{:.3},\"cvae_b100_ms\":{:.3},\"cvae_b100_wall_ms\":{:.3},\"cvae_periodic_ms\":{:.3},{},\"gemm_gflops\":{best_gflops:.1},\"load_before\":\"{load_before}\"}}",
         default_alloc[0].3,
         default_alloc[1].3,
         default_alloc[3].3,
@@ -433,6 +448,91 @@ fn main() {
         retained_alloc[4].3,
         cvae_step.3,
         cvae_step.0,
-        cvae_periodic.3
+        cvae_periodic.3,
+        others.iter().map(|(_, key, t, _)| format!("\"{key}\":{:.3}", t.3)).collect::<Vec<_>>().join(",")
     );
+}
+
+/// The other representations' training steps at batch 100, Pusher sizes (issue 38): `(table
+/// row, JSON key, times, FLOPs)`. Their default widths (256), freed memory retained.
+fn other_representations(device: &Device) -> Vec<(String, &'static str, (f64, f64, f64, f64), f64)> {
+    let (h, obs, act) = (256.0, OBS_DIM as f64, ACT_DIM as f64);
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let batch = random_batch(BATCH, 1, &mut rng);
+    let mut out = Vec::new();
+    // Forward multiply-adds per row of a stack of linear layers through `dims`; a training step
+    // is about 3 forwards' worth, 2 FLOPs each.
+    let macs = |dims: &[f64]| dims.windows(2).map(|w| w[0] * w[1]).sum::<f64>();
+    let step_flops = |forward_macs: f64| 3.0 * 2.0 * forward_macs * BATCH as f64;
+
+    let mut plas = Plas::new(PlasConfig::default(), pusher_env(), device, 5).unwrap();
+    let lat = plas.latent_dim() as f64;
+    let eps: Vec<f32> = (0..BATCH * plas.latent_dim()).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+    let t = time_ms(|| {
+        std::hint::black_box(plas.train_step(&batch, &eps));
+    });
+    let f = step_flops(macs(&[obs + act, h, h]) + 2.0 * h * lat + macs(&[obs + lat, h, h, act]));
+    out.push(("PLAS step b100 (burn-flex, single-step) [memory retained]".to_string(), "plas_b100_ms", t, f));
+
+    let mut laser = Laser::new(LaserConfig::default(), pusher_env(), device, 5).unwrap();
+    let lat = laser.latent_dim() as f64;
+    let eps: Vec<f32> = (0..BATCH * laser.latent_dim()).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+    let t = time_ms(|| {
+        std::hint::black_box(laser.train_step(&batch, &eps));
+    });
+    let f = step_flops(macs(&[obs + act, h, h]) + 2.0 * h * lat + macs(&[obs + lat, h, act]) + macs(&[obs + lat, h, obs]));
+    out.push(("LASER step b100 (burn-flex, single-step) [memory retained]".to_string(), "laser_b100_ms", t, f));
+
+    let mut pgra = Pgra::new(PgraConfig::default(), pusher_env(), device, 5).unwrap();
+    let t = time_ms(|| {
+        std::hint::black_box(pgra.train_step(&batch));
+    });
+    let f = step_flops(macs(&[2.0 * obs, h, h, h, act]) + macs(&[act, h, h, act]));
+    out.push(("PGRA step b100 (burn-flex, single-step) [memory retained]".to_string(), "pgra_b100_ms", t, f));
+
+    let mut merlion = Merlion::new(MerlionConfig::default(), pusher_env(), device, 5).unwrap();
+    let pair: Vec<usize> = (0..BATCH).map(|i| (i + 1) % BATCH).collect();
+    let t = time_ms(|| {
+        std::hint::black_box(merlion.encoder_step(&batch, &pair));
+        std::hint::black_box(merlion.decoder_step(&batch));
+    });
+    let encoder = macs(&[obs + act, h, h, act]);
+    let models = macs(&[obs + act, h, obs]) + macs(&[obs + act, h, h, 1.0]);
+    let f = step_flops(2.0 * encoder + models) + step_flops(2.0 * encoder + macs(&[obs + act, h, h, act]));
+    out.push(("MERLION encoder+models step + decoder step b100 (burn-flex, single-step) [memory retained]".to_string(), "merlion_b100_ms", t, f));
+
+    // DynE has no step outside its stage 1: a stage 1 of STEPS VAE and STEPS decoder steps,
+    // built outside the timing, divided by STEPS (the first of REPEATS + 1 rounds warms up).
+    let k = 4;
+    let dyne_cfg = DyneConfig { vae_steps: STEPS, decoder_steps: STEPS, stat_samples: 1000, marginal_batches: 1, ..DyneConfig::default() };
+    let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+    for round in 0..REPEATS + 1 {
+        let mut dyne = Dyne::new(dyne_cfg.clone(), k, pusher_env(), device, round as u64).unwrap();
+        let mut sampler = |n: usize, rng: &mut dyn rand::RngCore| {
+            let mut r = ChaCha8Rng::seed_from_u64(rng.next_u64());
+            Some(random_batch(n, k, &mut r))
+        };
+        let (t0, c0) = (Instant::now(), cpu_seconds());
+        std::hint::black_box(dyne.pretrain(&mut sampler, &mut rng).unwrap());
+        if round > 0 {
+            wall.push(t0.elapsed().as_secs_f64() * 1e3 / STEPS as f64);
+            cpu.push((cpu_seconds() - c0) * 1e3 / STEPS as f64);
+        }
+    }
+    let (lo, hi) = (wall.iter().copied().fold(f64::MAX, f64::min), wall.iter().copied().fold(0.0, f64::max));
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let t = (median(&mut wall), lo, hi, median(&mut cpu));
+    let chunk = k as f64 * act;
+    let vae = macs(&[chunk, h, h]) + 2.0 * h * act + macs(&[act, h, h, obs]);
+    let dec = macs(&[act, h, h, chunk]) + 2.0 * (macs(&[chunk, h, h]) + h * act);
+    out.push((
+        format!("DynE VAE step + decoder step b100, k {k} (burn-flex; stage 1 of {STEPS} each / {STEPS}) [memory retained]"),
+        "dyne_b100_ms",
+        t,
+        step_flops(vae) + step_flops(dec),
+    ));
+    out
 }

@@ -77,7 +77,7 @@ fn main() {
             .unwrap();
     }
     let mut batch = TransitionBatch::default();
-    let mut encode = |s: &[f32], c: &[f32], n: usize| -> Result<Vec<f32>, ReprError> { acr.encode(s, c, n) };
+    let mut encode = |s: &[f32], c: &[f32], next: &[f32], n: usize| -> Result<Vec<f32>, ReprError> { acr.encode_transitions(s, c, next, n) };
 
     // One update's relabel, every sampled chunk stale (max_age 0 right after a change; with
     // max_age 0 and a change every 100 steps almost every sample is stale in a large D).
@@ -108,7 +108,7 @@ fn main() {
                 *version += 1;
             }
             d.sample_transitions(BATCH, 0.99, rng, batch).unwrap();
-            let mut encode = |s: &[f32], c: &[f32], n: usize| -> Result<Vec<f32>, ReprError> { acr.encode(s, c, n) };
+            let mut encode = |s: &[f32], c: &[f32], next: &[f32], n: usize| -> Result<Vec<f32>, ReprError> { acr.encode_transitions(s, c, next, n) };
             n += d.relabel(batch, *version, max_age, &mut encode).unwrap();
             acr.range().standardise(&mut batch.z);
         }

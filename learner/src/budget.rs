@@ -13,7 +13,8 @@
 //! 10000)`:
 //! - random steps before learning: `min(T / 3, C)` environment steps:
 //!   `schedule.random_chunks` is that many divided by the method's chunk length ([`chunk_len`]:
-//!   `acr.k` for `acr`, `chunks` and `dyne`, 1 for `identity`, `cvae` and `plas`), at least 2 chunks. At
+//!   `acr.k` for `acr`, `chunks` and `dyne`, 1 for `identity` and the single-step `cvae`,
+//!   `plas`, `laser`, `pgra` and `merlion`), at least 2 chunks. At
 //!   `C` = 40000 and `k` = 4 this is the paper's 10^4 chunks of 4.
 //! - ACR's pre-training (`run.representation = "acr"` only) `T_E` = `T_D` = `P`
 //!   (`acr.pretrain_encoder_steps`, `acr.pretrain_decoder_steps`), and its range batch
@@ -27,8 +28,12 @@
 //!   same way, `cvae.pretrain_steps` = `5000 · P / 10^4`, and its residual's whitening batch
 //!   `cvae.stat_samples` = `clamp(T / 30, 1000, 10000)`.
 //! - PLAS's (`run.representation = "plas"` only): `plas.pretrain_steps` = `P`, as ACR's `T_E`
-//!   (its official VAE trains offline for 500k steps, which has no online counterpart). The
-//!   other representations pre-train nothing.
+//!   (its official VAE trains offline for 500k steps, which has no online counterpart).
+//!   LASER's, PGRA's and MERLION's likewise (each only with its own `run.representation`):
+//!   `laser.pretrain_steps` = `P` with its whitening batch `laser.stat_samples` = `clamp(T / 30,
+//!   1000, 10000)`, `pgra.pretrain_steps` = `P`, `merlion.pretrain_encoder_steps` =
+//!   `merlion.pretrain_decoder_steps` = `P`, as ACR's `T_E` and `T_D`. The other
+//!   representations pre-train nothing.
 //! - evaluation period `schedule.eval_interval`: `clamp(T / 20, 1000, 5000)` environment steps.
 //!
 //! At `T ≥ 300k` (`T ≥ 200k` for all but the batches) these are the defaults, the paper's values
@@ -51,10 +56,16 @@ use crate::repr::RepresentationKind;
 pub const PAPER_RANDOM_STEPS: u64 = 40_000;
 
 /// The environment steps one chunk of `representation` takes: `acr.k` (`k`), but 1 for plain
-/// TD3 on raw actions (`identity`) and the single-step CVAE and PLAS (`cvae`, `plas`).
+/// TD3 on raw actions (`identity`) and the single-step representations (`cvae`, `plas`,
+/// `laser`, `pgra`, `merlion`).
 pub fn chunk_len(representation: RepresentationKind, k: usize) -> u64 {
     match representation {
-        RepresentationKind::Identity | RepresentationKind::Cvae | RepresentationKind::Plas => 1,
+        RepresentationKind::Identity
+        | RepresentationKind::Cvae
+        | RepresentationKind::Plas
+        | RepresentationKind::Laser
+        | RepresentationKind::Pgra
+        | RepresentationKind::Merlion => 1,
         RepresentationKind::Acr | RepresentationKind::Chunks | RepresentationKind::Dyne => k.max(1) as u64,
     }
 }
@@ -74,7 +85,7 @@ impl Derived {
 }
 
 /// The dotted names of every field [`derive`] may give a value, in its order.
-pub const DERIVED_FIELDS: [&str; 12] = [
+pub const DERIVED_FIELDS: [&str; 17] = [
     "schedule.random_chunks",
     "schedule.eval_interval",
     "acr.pretrain_encoder_steps",
@@ -87,6 +98,11 @@ pub const DERIVED_FIELDS: [&str; 12] = [
     "cvae.pretrain_steps",
     "cvae.stat_samples",
     "plas.pretrain_steps",
+    "laser.pretrain_steps",
+    "laser.stat_samples",
+    "pgra.pretrain_steps",
+    "merlion.pretrain_encoder_steps",
+    "merlion.pretrain_decoder_steps",
 ];
 
 /// The schedule a budget of `total_env_steps` gives `representation` with chunks of `acr.k` =
@@ -119,6 +135,15 @@ pub fn derive(total_env_steps: u64, representation: RepresentationKind, k: usize
             Derived { key: "cvae.stat_samples", value: big_batch },
         ]),
         RepresentationKind::Plas => out.push(Derived { key: "plas.pretrain_steps", value: pretrain }),
+        RepresentationKind::Laser => out.extend([
+            Derived { key: "laser.pretrain_steps", value: pretrain },
+            Derived { key: "laser.stat_samples", value: big_batch },
+        ]),
+        RepresentationKind::Pgra => out.push(Derived { key: "pgra.pretrain_steps", value: pretrain }),
+        RepresentationKind::Merlion => out.extend([
+            Derived { key: "merlion.pretrain_encoder_steps", value: pretrain },
+            Derived { key: "merlion.pretrain_decoder_steps", value: pretrain },
+        ]),
         RepresentationKind::Identity | RepresentationKind::Chunks => {}
     }
     out
@@ -155,11 +180,11 @@ pub fn check_fits(cfg: &Inputs) -> Result<(), String> {
     if needed <= total {
         return Ok(());
     }
-    let chunk = match cfg.representation {
-        RepresentationKind::Identity | RepresentationKind::Cvae | RepresentationKind::Plas => {
-            format!("1 step (run.representation = \"{}\")", cfg.representation.as_str())
-        }
-        RepresentationKind::Acr | RepresentationKind::Chunks | RepresentationKind::Dyne => format!("acr.k = {}", cfg.k),
+    let chunked = matches!(cfg.representation, RepresentationKind::Acr | RepresentationKind::Chunks | RepresentationKind::Dyne);
+    let chunk = if !chunked {
+        format!("1 step (run.representation = \"{}\")", cfg.representation.as_str())
+    } else {
+        format!("acr.k = {}", cfg.k)
     };
     let derived = derive(total, cfg.representation, cfg.k, cfg.max_random_steps)[0].value;
     Err(format!(

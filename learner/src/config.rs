@@ -162,6 +162,17 @@ pub struct LearnerConfig {
     /// PLAS (`run.representation = "plas"`): its state-conditioned VAE, single-step.
     #[serde(default)]
     pub plas: crate::repr::PlasConfig,
+    /// LASER (`run.representation = "laser"`): its VAE and transition model, single-step.
+    #[serde(default)]
+    pub laser: crate::repr::LaserConfig,
+    /// PGRA (`run.representation = "pgra"`): its inverse-dynamics encoder and action decoder,
+    /// single-step.
+    #[serde(default)]
+    pub pgra: crate::repr::PgraConfig,
+    /// MERLION (`run.representation = "merlion"`): its bisimulation encoder, models and decoder,
+    /// single-step.
+    #[serde(default)]
+    pub merlion: crate::repr::MerlionConfig,
     /// The policy's networks, whichever algorithm trains them.
     #[serde(default)]
     pub policy: PolicyConfig,
@@ -356,7 +367,10 @@ pub struct RunConfig {
     /// `acr` (the paper's method), `identity` (plain TD3 on raw actions), `chunks` (TD3 on
     /// raw `acr.k`-step chunks, no representation: a control), `dyne` (DynE's embedding of
     /// `acr.k`-step chunks, `[dyne]`), `cvae` (HyAR's conditional VAE of single actions,
-    /// decoded with the state, `[cvae]`) or `plas` (PLAS's, with its fixed range, `[plas]`).
+    /// decoded with the state, `[cvae]`), `plas` (PLAS's, with its fixed range, `[plas]`),
+    /// `laser` (LASER's VAE with a transition model, `[laser]`), `pgra` (PGRA's inverse-dynamics
+    /// representation, `[pgra]`) or `merlion` (MERLION's single-step bisimulation encoder,
+    /// `[merlion]`).
     #[serde(default = "RunConfig::default_representation")]
     pub representation: RepresentationKind,
     /// The RL algorithm that trains the policy over the representation: `td3` (the default,
@@ -425,7 +439,9 @@ pub struct ScheduleConfig {
     /// `acr.range_batch_size` with `run.representation = "acr"`; `dyne.vae_steps`,
     /// `dyne.decoder_steps`, `dyne.marginal_batches`, `dyne.stat_samples` with `"dyne"`;
     /// `cvae.pretrain_steps`, `cvae.stat_samples` with `"cvae"`; `plas.pretrain_steps` with
-    /// `"plas"`) get
+    /// `"plas"`; `laser.pretrain_steps`, `laser.stat_samples` with `"laser"`;
+    /// `pgra.pretrain_steps` with `"pgra"`; `merlion.pretrain_encoder_steps`,
+    /// `merlion.pretrain_decoder_steps` with `"merlion"`) get
     /// their values from `run.total_env_steps` by the grid's rules (`learner::budget`; the
     /// README of deploy/configs has the table); fields set in the file or by `--set` win. At
     /// 3·10^5 steps and more these are the documented defaults. `false`: the defaults whatever
@@ -523,10 +539,19 @@ impl LearnerConfig {
         }
     }
 
-    /// The representations' config sections (`[acr]`, `[dyne]`, `[cvae]`, `[plas]`), for
+    /// The representations' config sections (`[acr]`, `[dyne]`, `[cvae]`, `[plas]`, `[laser]`,
+    /// `[pgra]`, `[merlion]`), for
     /// [`crate::repr::build`].
     pub fn repr_sections(&self) -> crate::repr::Sections {
-        crate::repr::Sections { acr: self.acr.clone(), dyne: self.dyne.clone(), cvae: self.cvae.clone(), plas: self.plas.clone() }
+        crate::repr::Sections {
+            acr: self.acr.clone(),
+            dyne: self.dyne.clone(),
+            cvae: self.cvae.clone(),
+            plas: self.plas.clone(),
+            laser: self.laser.clone(),
+            pgra: self.pgra.clone(),
+            merlion: self.merlion.clone(),
+        }
     }
 
     /// The Gaussian exploration noise the actors add at acting time, and its unit, as the
@@ -633,6 +658,11 @@ impl LearnerConfig {
             "cvae.pretrain_steps" => self.cvae.pretrain_steps = n,
             "cvae.stat_samples" => self.cvae.stat_samples = n,
             "plas.pretrain_steps" => self.plas.pretrain_steps = n,
+            "laser.pretrain_steps" => self.laser.pretrain_steps = n,
+            "laser.stat_samples" => self.laser.stat_samples = n,
+            "pgra.pretrain_steps" => self.pgra.pretrain_steps = n,
+            "merlion.pretrain_encoder_steps" => self.merlion.pretrain_encoder_steps = n,
+            "merlion.pretrain_decoder_steps" => self.merlion.pretrain_decoder_steps = n,
             other => unreachable!("budget::derive gives no field {other}"),
         }
     }
@@ -674,6 +704,9 @@ impl LearnerConfig {
         self.dyne.validate()?;
         crate::repr::cond_vae::VaeSpec::validate(&self.cvae)?;
         crate::repr::cond_vae::VaeSpec::validate(&self.plas)?;
+        crate::repr::cond_vae::VaeSpec::validate(&self.laser)?;
+        self.pgra.validate()?;
+        self.merlion.validate()?;
         self.policy.validate()?;
         self.replay.validate()?;
         self.td3.validate()?;
@@ -993,16 +1026,19 @@ mod tests {
     fn the_defaults_are_what_the_budget_gives_at_the_papers_scale() {
         // Without the derivation a config gets the defaults; at 10^6 steps the derivation gives
         // the same, for every representation, every field (so the task configs leave them out).
-        for kind in ["acr", "identity", "chunks", "dyne", "cvae", "plas"] {
+        for kind in ["acr", "identity", "chunks", "dyne", "cvae", "plas", "laser", "pgra", "merlion"] {
             let off = parse(MINIMAL, &["schedule.from_budget=false", &format!("run.representation=\"{kind}\"")]).unwrap();
             let on = parse(MINIMAL, &[&format!("run.representation=\"{kind}\"")]).unwrap();
             assert_eq!(off.schedule.max_random_steps, crate::budget::PAPER_RANDOM_STEPS);
-            if kind == "identity" || kind == "cvae" || kind == "plas" {
+            if ["identity", "cvae", "plas", "laser", "pgra", "merlion"].contains(&kind) {
                 // Plain TD3 (and the single-step CVAE and PLAS) get the same random steps as
                 // ACR: 40000 of one step; their own derived fields are their defaults.
                 assert_eq!(on.schedule.random_chunks, 40_000);
                 assert_eq!((on.cvae.pretrain_steps, on.cvae.stat_samples), (off.cvae.pretrain_steps, off.cvae.stat_samples));
                 assert_eq!(on.plas.pretrain_steps, off.plas.pretrain_steps);
+                assert_eq!((on.laser.pretrain_steps, on.laser.stat_samples), (off.laser.pretrain_steps, off.laser.stat_samples));
+                assert_eq!(on.pgra.pretrain_steps, off.pgra.pretrain_steps);
+                assert_eq!((on.merlion.pretrain_encoder_steps, on.merlion.pretrain_decoder_steps), (off.merlion.pretrain_encoder_steps, off.merlion.pretrain_decoder_steps));
                 assert_eq!(first_difference(&toml::Value::try_from(&off).unwrap(), &toml::Value::try_from(&on).unwrap(), |k| k == "schedule.from_budget").unwrap().0, "schedule.random_chunks");
                 continue;
             }

@@ -112,9 +112,10 @@ impl ReplayDims {
 }
 
 /// The current encoder as [`ChunkReplay::relabel`] calls it: `(states [m, obs_dim], chunks
-/// [m, k, act_dim], m) → latents [m, latent_dim]`, each chunk with the state `s_t` it started
-/// from ([`crate::repr::Representation::encode`]).
-pub type Encoder<'a, E> = dyn FnMut(&[f32], &[f32], usize) -> Result<Vec<f32>, E> + 'a;
+/// [m, k, act_dim], next_states [m, obs_dim], m) → latents [m, latent_dim]`, each chunk with
+/// the state `s_t` it started from and the state it ended in
+/// ([`crate::repr::Representation::encode_transitions`]).
+pub type Encoder<'a, E> = dyn FnMut(&[f32], &[f32], &[f32], usize) -> Result<Vec<f32>, E> + 'a;
 
 /// One executed chunk, borrowed: what an actor sends and what [`ChunkReplay::push`] copies in.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -485,8 +486,8 @@ impl ChunkReplay {
     /// under the current representation (HyAR's representation-shift correction): the caller
     /// then standardises it with the current range ([`crate::repr::LatentRange::standardise`]).
     ///
-    /// `encode(states [m, obs_dim], chunks [m, k, act_dim], m) → [m, latent_dim]` is the
-    /// current encoder, given each chunk's stored `s_t`; `version`
+    /// `encode(states [m, obs_dim], chunks [m, k, act_dim], next_states [m, obs_dim], m) → [m,
+    /// latent_dim]` is the current encoder, given each chunk's stored `s_t` and last state; `version`
     /// names the representation it belongs to (≥ 1, raised at every change). A slot's encoding
     /// is cached with its version and recomputed when it is more than `max_age` versions old
     /// (`max_age = 0`: always the current one), so each distinct stale chunk of the batch is
@@ -517,11 +518,15 @@ impl ChunkReplay {
             let states_row = (k + 1) * obs_dim;
             let mut chunks = Vec::with_capacity(todo.len() * chunk_len);
             let mut states = Vec::with_capacity(todo.len() * obs_dim);
+            let mut next_states = Vec::with_capacity(todo.len() * obs_dim);
             for &slot in &todo {
                 chunks.extend_from_slice(&self.chunk[slot * chunk_len..(slot + 1) * chunk_len]);
-                states.extend_from_slice(&self.states[slot * states_row..slot * states_row + obs_dim]);
+                let row = slot * states_row;
+                states.extend_from_slice(&self.states[row..row + obs_dim]);
+                let last = row + self.k_executed[slot] as usize * obs_dim;
+                next_states.extend_from_slice(&self.states[last..last + obs_dim]);
             }
-            let latents = encode(&states, &chunks, todo.len())?;
+            let latents = encode(&states, &chunks, &next_states, todo.len())?;
             assert_eq!(latents.len(), todo.len() * latent_dim, "relabel: the encoder returned the wrong shape");
             for (&slot, latent) in todo.iter().zip(latents.chunks_exact(latent_dim)) {
                 self.latent_cache[slot * latent_dim..(slot + 1) * latent_dim].copy_from_slice(latent);

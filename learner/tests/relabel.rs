@@ -81,7 +81,7 @@ fn expected_z(acr: &Acr, d: &ChunkReplay, batch: &TransitionBatch) -> Vec<f32> {
 }
 
 fn relabel(d: &mut ChunkReplay, batch: &mut TransitionBatch, acr: &Acr, version: u64, max_age: u64) -> usize {
-    let mut encode = |s: &[f32], c: &[f32], n: usize| -> Result<Vec<f32>, ReprError> { acr.encode(s, c, n) };
+    let mut encode = |s: &[f32], c: &[f32], next: &[f32], n: usize| -> Result<Vec<f32>, ReprError> { acr.encode_transitions(s, c, next, n) };
     let n = d.relabel(batch, version, max_age, &mut encode).unwrap();
     acr.range().standardise(&mut batch.z);
     n
@@ -161,8 +161,8 @@ fn the_encoder_is_given_each_chunk_with_the_state_it_started_from() {
     let mut batch = TransitionBatch::default();
     d.sample_transitions(32, 0.99, &mut rng, &mut batch).unwrap();
     let mut seen = 0;
-    let mut encode = |s: &[f32], c: &[f32], n: usize| -> Result<Vec<f32>, ReprError> {
-        assert_eq!((s.len(), c.len()), (n * OBS, n * K * ACT), "one state and one chunk per row");
+    let mut encode = |s: &[f32], c: &[f32], next: &[f32], n: usize| -> Result<Vec<f32>, ReprError> {
+        assert_eq!((s.len(), c.len(), next.len()), (n * OBS, n * K * ACT, n * OBS), "one state, one chunk and one next state per row");
         seen += n;
         Ok(s.chunks_exact(OBS).flat_map(|row| row[..LATENT].to_vec()).collect())
     };
@@ -173,4 +173,19 @@ fn the_encoder_is_given_each_chunk_with_the_state_it_started_from() {
         assert_eq!(&batch.z[b * LATENT..(b + 1) * LATENT], s_t, "sample {b} (slot {slot}) got its chunk's s_t");
         assert_eq!(&batch.s_t[b * OBS..b * OBS + LATENT], s_t);
     }
+
+    // An encoder of transitions (PGRA's `(s_t, s_{t+k})`) gets each chunk's last state: its
+    // `s_{t+k_exec}`, the end of a chunk cut short included.
+    let mut encode = |_: &[f32], _: &[f32], next: &[f32], _: usize| -> Result<Vec<f32>, ReprError> {
+        Ok(next.chunks_exact(OBS).flat_map(|row| row[..LATENT].to_vec()).collect())
+    };
+    d.relabel(&mut batch, 2, 0, &mut encode).unwrap();
+    let mut short = 0;
+    for (b, &slot) in batch.slot.iter().enumerate() {
+        let record = d.record(slot).unwrap();
+        short += usize::from(record.k_executed() < K);
+        let last = &record.states[record.states.len() - OBS..][..LATENT];
+        assert_eq!(&batch.z[b * LATENT..(b + 1) * LATENT], last, "sample {b} (slot {slot}) got its chunk's last state");
+    }
+    eprintln!("{short} of {} samples from chunks cut short", batch.n);
 }

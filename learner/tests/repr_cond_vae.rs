@@ -1,5 +1,5 @@
 //! The state-conditioned VAE representations, CVAE (HyAR's conditional VAE without its
-//! embedding table, docs/cvae.md) and PLAS (docs/plas.md), on a synthetic single-step MDP whose
+//! embedding table, docs/cvae.md), PLAS (docs/plas.md) and LASER (`repr/laser.rs`), on a synthetic single-step MDP whose
 //! dynamics are known: a point moved by the action. Their losses against the formula at
 //! hand-made inputs, what pre-training must give (a decoder that reconstructs the action from
 //! the state and its latent; HyAR's percentile range, PLAS's fixed one), the actors'
@@ -9,7 +9,7 @@
 use burn::tensor::Device;
 use learner::batch::ChunkBatch;
 use learner::repr::cond_vae::{CondVae, VaeSpec, percentile_bounds};
-use learner::repr::{Cvae, CvaeConfig, Dyne, DyneConfig, EnvDims, Plas, PlasConfig, Representation};
+use learner::repr::{Cvae, CvaeConfig, Dyne, DyneConfig, EnvDims, Laser, LaserConfig, Plas, PlasConfig, Representation};
 use protocol::snapshot::{Activation, DecoderInput, DecoderLayout, ForwardScratch, Hidden, PolicyLayout, Snapshot};
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -358,5 +358,128 @@ fn each_method_is_its_section() {
     }
     let env = env();
     assert_eq!(names(&Cvae::new(cfg(), env.clone(), &Device::flex(), 0).unwrap()), ("cvae", "CVAE"));
-    assert_eq!(names(&Plas::new(plas_cfg(), env, &Device::flex(), 0).unwrap()), ("plas", "PLAS"));
+    assert_eq!(names(&Plas::new(plas_cfg(), env.clone(), &Device::flex(), 0).unwrap()), ("plas", "PLAS"));
+    assert_eq!(names(&Laser::new(laser_cfg(), env, &Device::flex(), 0).unwrap()), ("laser", "LASER"));
+}
+
+fn laser_cfg() -> LaserConfig {
+    LaserConfig { hidden: 64, lr: 1e-3, batch_size: 64, pretrain_steps: 1500, stat_samples: 2000, ..LaserConfig::default() }
+}
+
+fn pretrained_laser(seed: u64) -> (Laser, ChaCha8Rng) {
+    let mut laser = Laser::new(laser_cfg(), env(), &Device::flex(), seed).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut sampler = |n: usize, rng: &mut dyn RngCore| Some(sample(n, rng));
+    let report = laser.pretrain(&mut sampler, &mut rng).unwrap();
+    let (first, last) = (report.first.decoder_loss.unwrap(), report.last.decoder_loss.unwrap());
+    assert!(last < 0.5 * first, "the action reconstruction did not improve: {first} → {last}");
+    let (first, last) = (report.first.transition_loss.unwrap(), report.last.transition_loss.unwrap());
+    assert!(last < 0.5 * first, "the transition model did not improve: {first} → {last}");
+    (laser, rng)
+}
+
+/// `LayerNorm` over each row: `(x − mean) / sqrt(var + 1e-5) · γ + β` (burn's, biased variance).
+fn layer_norm(x: &[Vec<f64>], norm: &burn::nn::LayerNorm) -> Vec<Vec<f64>> {
+    let gamma = host(norm.gamma.val());
+    let beta = host(norm.beta.as_ref().unwrap().val());
+    x.iter()
+        .map(|row| {
+            let n = row.len() as f64;
+            let mean = row.iter().sum::<f64>() / n;
+            let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+            row.iter().enumerate().map(|(j, v)| (v - mean) / (var + 1e-5).sqrt() * gamma[j] + beta[j]).collect()
+        })
+        .collect()
+}
+
+#[test]
+fn laser_loss_is_reconstruction_transition_and_kl_at_hand_made_inputs() {
+    let env = EnvDims { obs_dim: 2, act_dim: 2, act_low: vec![-2.0, 0.0], act_high: vec![2.0, 1.0] };
+    let cfg = LaserConfig { hidden: 5, latent_dim: 3, kl: 0.7, transition_weight: 0.4, ..LaserConfig::default() };
+    let laser = Laser::new(cfg, env, &Device::flex(), 12).unwrap();
+    let nets = laser.nets();
+    assert_eq!((nets.enc.len(), nets.dec.len()), (2, 2), "Table 3: two encoder layers, one decoder hidden layer");
+    assert!(nets.residual.is_empty() && nets.transition.is_some(), "a transition model, no cascade");
+    let batch = ChunkBatch {
+        n: 2,
+        k: 1,
+        obs_dim: 2,
+        act_dim: 2,
+        s_t: vec![0.5, -1.0, 2.0, 0.25],
+        chunk: vec![1.5, 0.2, -0.75, 0.9],
+        reward_sum: vec![0.0, 0.0],
+        s_tk: vec![0.75, -0.5, 1.0, 0.5],
+    };
+    let eps = [0.3f32, -1.2, 0.8, 0.0, 2.0, -0.4];
+    let (_, total, transition, action, kl) = laser.loss(nets, &batch, &eps);
+    let transition = transition.expect("LASER predicts the state");
+
+    let rows = |v: &[f32], d: usize| v.chunks(d).map(|r| r.iter().map(|&x| f64::from(x)).collect::<Vec<f64>>()).collect::<Vec<_>>();
+    let (s, a, s2) = (rows(&batch.s_t, 2), rows(&batch.chunk, 2), rows(&batch.s_tk, 2));
+    let cat = |x: &[Vec<f64>], y: &[Vec<f64>]| x.iter().zip(y).map(|(p, q)| p.iter().chain(q).copied().collect()).collect::<Vec<Vec<f64>>>();
+    let h = linear(&linear(&cat(&s, &a), &nets.enc[0], true), &nets.enc[1], true);
+    let mean = linear(&h, &nets.mean, false);
+    let log_std: Vec<Vec<f64>> = linear(&h, &nets.log_std, false).into_iter().map(|r| r.into_iter().map(|v| v.clamp(-4.0, 15.0)).collect()).collect();
+    let z: Vec<Vec<f64>> = (0..2).map(|i| (0..3).map(|d| mean[i][d] + log_std[i][d].exp() * f64::from(eps[i * 3 + d])).collect()).collect();
+    let raw = linear(&linear(&cat(&s, &z), &nets.dec[0], true), &nets.dec[1], false);
+    let (mid, half) = ([0.0, 0.5], [2.0, 0.5]);
+    let a_hat: Vec<Vec<f64>> = raw.iter().map(|r| (0..2).map(|j| mid[j] + half[j] * r[j].tanh()).collect()).collect();
+    let t = nets.transition.as_ref().unwrap();
+    let normed: Vec<Vec<f64>> = layer_norm(&linear(&cat(&s, &z), &t.fc_in, false), &t.norm).into_iter().map(|r| r.into_iter().map(|v| v.max(0.0)).collect()).collect();
+    let s_hat = linear(&normed, &t.fc_out, false);
+    let (mut tr, mut act, mut klsum) = (0.0, 0.0, 0.0);
+    for i in 0..2 {
+        for j in 0..2 {
+            tr += (s_hat[i][j] - (s2[i][j] - s[i][j])).powi(2);
+            act += (a_hat[i][j] - a[i][j]).powi(2);
+        }
+        for d in 0..3 {
+            let lv = 2.0 * log_std[i][d];
+            klsum += 1.0 + lv - mean[i][d].powi(2) - lv.exp();
+        }
+    }
+    let (tr, act, klv) = (tr / 4.0, act / 4.0, -0.5 * klsum / 6.0);
+    let close = |what: &str, got: f32, want: f64| assert!((f64::from(got) - want).abs() <= 1e-5 * (1.0 + want.abs()), "{what}: {got} against {want}");
+    close("transition", transition, tr);
+    close("action", action, act);
+    close("KL", kl, klv);
+    close("total", total, act + 0.4 * tr + 0.7 * klv);
+}
+
+#[test]
+fn laser_learns_its_transition_acts_in_plas_range_and_restores_exactly() {
+    let (mut laser, mut rng) = pretrained_laser(13);
+    assert_eq!(laser.latent_dim(), 4, "Table 3's latent size");
+    let range = laser.range();
+    assert_eq!(range.b, 2.0);
+    assert!(range.mu.iter().all(|&m| m == 0.0) && range.sigma.iter().all(|&s| s == 1.0));
+    assert_eq!(
+        laser.snapshot_layout(&PolicyLayout::deterministic(&[8, 8])).decoder,
+        DecoderLayout::Mlp { input: DecoderInput::StateLatent, hidden: vec![Hidden::new(64, Activation::Relu)] }
+    );
+    actors_decode_alike(&laser, &mut rng);
+
+    let n = 1000;
+    let batch = sample(n, &mut rng);
+    let z = laser.encode(&batch.s_t, &batch.chunk, n).unwrap();
+    let decoded = laser.decode(&batch.s_t, &z, n).unwrap();
+    let rms = |x: &[f32], y: &[f32]| (x.iter().zip(y).map(|(a, b)| (a - b).powi(2)).sum::<f32>() / x.len() as f32).sqrt();
+    let other = sample(n, &mut rng).chunk;
+    let (kept, baseline) = (rms(&decoded, &batch.chunk), rms(&other, &batch.chunk));
+    assert!(kept < 0.35 * baseline, "D(s, E(s, a)) misses a by {kept} (two random actions: {baseline})");
+
+    let bytes = laser.state_to_bytes();
+    let mut fresh = Laser::new(laser_cfg(), env(), &Device::flex(), 77).unwrap();
+    fresh.load_state(&bytes).unwrap();
+    assert_eq!(fresh.state_to_bytes(), bytes);
+    let mut sampler = |n: usize, rng: &mut dyn RngCore| Some(sample(n, rng));
+    let (mut r1, mut r2) = (ChaCha8Rng::seed_from_u64(2), ChaCha8Rng::seed_from_u64(2));
+    assert_eq!(laser.periodic_update(&mut sampler, &mut r1).unwrap(), fresh.periodic_update(&mut sampler, &mut r2).unwrap());
+    assert_eq!(laser.state_to_bytes(), fresh.state_to_bytes());
+    // A PLAS state is not a LASER state.
+    let (plas, _) = pretrained_plas(14);
+    let err = fresh.load_state(&plas.state_to_bytes()).unwrap_err().to_string();
+    assert!(err.contains("LASER"), "{err}");
+    let err = Laser::new(LaserConfig { latent_dim: 0, ..laser_cfg() }, env(), &Device::flex(), 0).err().unwrap().to_string();
+    assert!(err.contains("laser.latent_dim"), "{err}");
 }

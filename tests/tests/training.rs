@@ -49,6 +49,12 @@ update_interval = 100
 
 [plas]
 
+[laser]
+
+[pgra]
+
+[merlion]
+
 [policy]
 hidden = 64
 
@@ -538,4 +544,48 @@ fn plas_td3_runs_both_stages_with_two_actors_and_resumes() {
     let lines = &runs[0].0;
     assert!(max_u64(lines, "representation_version") >= 10, "periodic updates ran: {:?}", lines.last());
     assert!(lines.iter().filter(|l| l["stage"] == "policy").all(|l| l["b"].as_f64() == Some(2.0)), "PLAS's fixed range");
+}
+
+/// LASER (issue 38): PLAS's VAE with a transition model `(s, z) → s'`, its fixed `2 · tanh`;
+/// resumed.
+#[test]
+fn laser_td3_runs_both_stages_with_two_actors_and_resumes() {
+    let laser = [("laser", "hidden = 32"), ("laser", "pretrain_steps = 60"), ("laser", "stat_samples = 200"), ("laser", "batch_size = 32")];
+    let runs = train_then_resume("e2e-laser", "laser", &laser, 1200);
+    check_run_and_resume(&runs, "td3", "laser");
+    let lines = &runs[0].0;
+    assert!(max_u64(lines, "representation_version") >= 10, "periodic updates ran: {:?}", lines.last());
+    assert!(lines.iter().filter(|l| l["stage"] == "policy").all(|l| l["b"].as_f64() == Some(2.0)), "PLAS's fixed range");
+    assert!(lines.iter().any(|l| l["losses/repr_transition"].is_f64()), "the transition model's loss is reported");
+}
+
+/// PGRA (issue 38): the inverse-dynamics encoder `(s_t, s_{t+1}) → z`, whose latents the
+/// trainer's relabelling (on in this config) computes from each stored chunk's next state, and
+/// the actors' latent-only decoder; resumed.
+#[test]
+fn pgra_td3_runs_both_stages_with_two_actors_and_resumes() {
+    let pgra = [("pgra", "hidden = 32"), ("pgra", "pretrain_steps = 60"), ("pgra", "range_samples = 200"), ("pgra", "batch_size = 32")];
+    let runs = train_then_resume("e2e-pgra", "pgra", &pgra, 1200);
+    check_run_and_resume(&runs, "td3", "pgra");
+    let lines = &runs[0].0;
+    assert!(max_u64(lines, "representation_version") >= 10, "periodic updates ran: {:?}", lines.last());
+    assert!(lines.iter().filter(|l| l["stage"] == "policy").all(|l| l["b"].as_f64() == Some(1.0)), "HyAR's range has b = 1");
+}
+
+/// MERLION (issue 38): the single-step bisimulation encoder with its models and state-reading
+/// decoder, updated periodically; resumed.
+#[test]
+fn merlion_td3_runs_both_stages_with_two_actors_and_resumes() {
+    let merlion = [
+        ("merlion", "hidden = 32"),
+        ("merlion", "pretrain_encoder_steps = 40"),
+        ("merlion", "pretrain_decoder_steps = 40"),
+        ("merlion", "range_samples = 200"),
+        ("merlion", "batch_size = 32"),
+    ];
+    let runs = train_then_resume("e2e-merlion", "merlion", &merlion, 1200);
+    check_run_and_resume(&runs, "td3", "merlion");
+    let lines = &runs[0].0;
+    assert!(max_u64(lines, "representation_version") >= 10, "periodic updates ran: {:?}", lines.last());
+    assert!(lines.iter().any(|l| l["losses/repr_encoder"].is_f64() && l["losses/repr_reward"].is_f64()), "the metric's losses are reported");
 }

@@ -41,7 +41,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::cond_vae::{CondVae, RangeRule, Shape, VaeSpec};
+use super::cond_vae::{CondVae, RangeRule, Shape, StateHead, VaeSpec};
 use crate::checks::{RangeError, check_range};
 use crate::frame::Kind;
 
@@ -128,8 +128,9 @@ impl VaeSpec for CvaeConfig {
     fn shape(&self, act_dim: usize) -> Shape {
         Shape {
             latent_dim: self.latent_dim.unwrap_or(act_dim),
-            hidden: vec![self.hidden; 2],
-            residual_head: true,
+            enc_hidden: vec![self.hidden; 2],
+            dec_hidden: vec![self.hidden; 2],
+            head: StateHead::Residual,
             kl: self.kl,
             action_weight: self.action_weight,
             residual_weight: self.residual_weight,

@@ -25,6 +25,9 @@
 //!   each other by `learner/tests/repr_fast.rs`; `draws`: the random draws both take.
 //! - [`adam`]: a fused Adam/AdamW (burn's arithmetic, one host pass per parameter).
 //! - [`identity`]: `k = 1`, `c̄ = a`.
+//! - The other representations of RQ2, each a module and a config section: [`dyne`] (over
+//!   chunks); the single-step [`cond_vae`] engine with [`cvae`], [`plas`] and [`laser`] on it;
+//!   [`pgra`] and [`merlion`], with what they share in `small` (private).
 //! - [`export`]: burn layers → the flat layout of [`protocol::snapshot`].
 //! - [`synthetic`]: a synthetic chunk MDP whose reward ignores the chunk, and the effect
 //!   fidelity of a representation on it (what its objective keeps of a chunk's effect).
@@ -45,14 +48,21 @@ mod draws;
 mod fast;
 mod reference;
 pub mod identity;
+pub mod laser;
+pub mod merlion;
 pub mod models;
+pub mod pgra;
 pub mod plas;
 pub mod range;
+mod small;
 pub(crate) mod state;
 pub mod synthetic;
 
 pub use acr::{Acr, StepBackend};
 pub use cvae::{Cvae, CvaeConfig};
+pub use laser::{Laser, LaserConfig};
+pub use merlion::{Merlion, MerlionConfig};
+pub use pgra::{Pgra, PgraConfig};
 pub use plas::{Plas, PlasConfig};
 pub use dyne::{Dyne, DyneConfig};
 pub use config::{AcrConfig, EncoderKind, PairSource, RangeSource, RangeUpdate, StateScale};
@@ -86,6 +96,15 @@ pub enum RepresentationKind {
     /// PLAS: a state-conditioned VAE of single actions whose decoder is the policy's action
     /// space, a fixed range `2 · tanh` (`[plas]`).
     Plas,
+    /// LASER: the CVAE of single actions with a transition model `(s, z) → s'` in place of the
+    /// cascaded residual head, PLAS's fixed range (`[laser]`).
+    Laser,
+    /// PGRA: an inverse-dynamics encoder `(s_t, s_{t+1}) → z` and a decoder `z → a`, trained on
+    /// the action's MSE; HyAR's percentile range (`[pgra]`).
+    Pgra,
+    /// MERLION: a bisimulation-metric encoder of single actions at their state, with its
+    /// transition and reward models and a state-reading decoder (`[merlion]`).
+    Merlion,
 }
 
 impl RepresentationKind {
@@ -98,6 +117,9 @@ impl RepresentationKind {
             Self::Dyne => "dyne",
             Self::Cvae => "cvae",
             Self::Plas => "plas",
+            Self::Laser => "laser",
+            Self::Pgra => "pgra",
+            Self::Merlion => "merlion",
         }
     }
 
@@ -110,6 +132,9 @@ impl RepresentationKind {
             Self::Dyne => "DynE",
             Self::Cvae => "CVAE",
             Self::Plas => "PLAS",
+            Self::Laser => "LASER",
+            Self::Pgra => "PGRA",
+            Self::Merlion => "MERLION",
         }
     }
 }
@@ -124,21 +149,25 @@ pub struct Sections {
     pub dyne: DyneConfig,
     pub cvae: CvaeConfig,
     pub plas: PlasConfig,
+    pub laser: LaserConfig,
+    pub pgra: PgraConfig,
+    pub merlion: MerlionConfig,
 }
 
 /// Builds the representation `kind` names for `env` from its section: ACR from `acr` on
 /// burn's flex device, seeded with `seed` (its parameter initialisation and own streams); the
 /// identity representation (`k = 1`); the raw chunks of `acr.k` actions; or DynE from `dyne`
-/// over chunks of `acr.k`; or the CVAE from `cvae`, PLAS from `plas` (single-step). `seed` is
-/// not used by the
-/// identity representations.
+/// over chunks of `acr.k`; or the single-step CVAE from `cvae`, PLAS from `plas`, LASER from
+/// `laser`, PGRA from `pgra`, MERLION from `merlion`. `seed` is not used by the identity
+/// representations.
 pub fn build(
     kind: RepresentationKind,
     sections: &Sections,
     env: EnvDims,
     seed: u64,
 ) -> Result<Box<dyn Representation + Send>, ReprError> {
-    let Sections { acr, dyne, cvae, plas } = sections;
+    let Sections { acr, dyne, cvae, plas, laser, pgra, merlion } = sections;
+    let flex = || burn::tensor::Device::flex();
     Ok(match kind {
         RepresentationKind::Acr => Box::new(Acr::new(
             acr.clone(),
@@ -150,7 +179,10 @@ pub fn build(
         RepresentationKind::Chunks => Box::new(Identity::over_chunks(env, acr.k)?),
         RepresentationKind::Dyne => Box::new(Dyne::new(dyne.clone(), acr.k, env, &burn::tensor::Device::flex(), seed)?),
         RepresentationKind::Cvae => Box::new(Cvae::new(cvae.clone(), env, &burn::tensor::Device::flex(), seed)?),
-        RepresentationKind::Plas => Box::new(Plas::new(plas.clone(), env, &burn::tensor::Device::flex(), seed)?),
+        RepresentationKind::Plas => Box::new(Plas::new(plas.clone(), env, &flex(), seed)?),
+        RepresentationKind::Laser => Box::new(Laser::new(laser.clone(), env, &flex(), seed)?),
+        RepresentationKind::Pgra => Box::new(Pgra::new(pgra.clone(), env, &flex(), seed)?),
+        RepresentationKind::Merlion => Box::new(Merlion::new(merlion.clone(), env, &flex(), seed)?),
     })
 }
 
@@ -188,6 +220,9 @@ pub enum ReprError {
     Snapshot(#[from] SnapshotError),
     #[error("interrupted: the chunk sampler asked to stop")]
     Interrupted,
+    /// An encoder of transitions (PGRA's, `(s_t, s_{t+k}) → z`) asked to encode actions alone.
+    #[error("{method} encodes a transition (s_t, s_{{t+k}}), not an action: its latents come from `encode_transitions`, with the next states")]
+    NeedsNextState { method: &'static str },
     #[error("representation state: {what}: expected {expected}, found {found}")]
     State {
         what: &'static str,
@@ -218,10 +253,10 @@ impl ReprMetrics {
     /// The representation's named scalars in the metrics line and what each is (the metrics
     /// table's rows): the newest update's losses.
     pub const SCALARS: [(&'static str, &'static str); 4] = [
-        ("losses/repr_encoder", "the representation's newest update: ACR's Eq. 2 loss (DynE: its VAE loss; CVAE: its whole weighted loss)"),
-        ("losses/repr_transition", "… the transition model's loss, `‖P̂(s_t, c̄) − s_{t+k}‖²` (DynE: its forward model's; CVAE: its whitened state residual's MSE)"),
-        ("losses/repr_reward", "… the reward model's loss, `(R̂(s_t, c̄) − R)²`"),
-        ("losses/repr_decoder", "… the decoder's loss (Eq. 4 for ACR; CVAE: the action reconstruction's MSE)"),
+        ("losses/repr_encoder", "the representation's newest update: ACR's Eq. 2 loss (MERLION's too; DynE: its VAE loss; CVAE, PLAS, LASER: the whole weighted VAE loss)"),
+        ("losses/repr_transition", "… the transition model's loss, `‖P̂(s_t, c̄) − s_{t+k}‖²` (MERLION's too; DynE: its forward model's; CVAE: its whitened state residual's MSE; LASER: its transition model's, in the same units)"),
+        ("losses/repr_reward", "… the reward model's loss, `(R̂(s_t, c̄) − R)²` (ACR, MERLION)"),
+        ("losses/repr_decoder", "… the decoder's loss (Eq. 4 for ACR and MERLION; CVAE, PLAS, LASER: the action reconstruction's MSE; PGRA: its whole loss, the action's MSE)"),
     ];
 
     /// Every value for logging, under the metrics line's names (and `repr_mean_d_hat`).
@@ -282,6 +317,15 @@ pub trait Representation {
     /// state (ACR's `E(c)`, DynE's) checks the states' length and ignores them; a
     /// state-conditioned one (a CVAE's `q(z | s, a)`) reads them.
     fn encode(&self, states: &[f32], chunks: &[f32], n: usize) -> Result<Vec<f32>, ReprError>;
+    /// `c̄` of whole stored transitions: `states` and `chunks` as [`Representation::encode`]'s,
+    /// and `next_states: [n, obs_dim]`, the state each chunk ended in (`s_{t+k}`, or the last
+    /// state of a chunk cut short). What the trainer encodes stored chunks with (`D_r`'s into
+    /// `D`, relabelling). Default: [`Representation::encode`], which reads no next state;
+    /// PGRA's inverse-dynamics encoder `(s_t, s_{t+k}) → z` reads it instead of the chunk.
+    fn encode_transitions(&self, states: &[f32], chunks: &[f32], next_states: &[f32], n: usize) -> Result<Vec<f32>, ReprError> {
+        check_states(next_states, n, self.env().obs_dim)?;
+        self.encode(states, chunks, n)
+    }
     /// `c = D(s_t, c̄)`: `states: [n, obs_dim]`, `latents: [n, latent_dim]` → `[n, k, act_dim]`,
     /// inside the action bounds. What the actors' decoder computes, which reads the state where
     /// [`Representation::decoder_layout`] says `DecoderInput::StateLatent`.

@@ -31,7 +31,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::cond_vae::{CondVae, RangeRule, Shape, VaeSpec};
+use super::cond_vae::{CondVae, RangeRule, Shape, StateHead, VaeSpec};
 use crate::checks::{RangeError, check_range};
 use crate::frame::Kind;
 
@@ -95,8 +95,9 @@ impl VaeSpec for PlasConfig {
     fn shape(&self, act_dim: usize) -> Shape {
         Shape {
             latent_dim: self.latent_dim.unwrap_or(2 * act_dim),
-            hidden: vec![self.hidden; 2],
-            residual_head: false,
+            enc_hidden: vec![self.hidden; 2],
+            dec_hidden: vec![self.hidden; 2],
+            head: StateHead::None,
             kl: self.kl,
             action_weight: 1.0,
             residual_weight: 0.0,

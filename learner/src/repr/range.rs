@@ -142,6 +142,33 @@ impl LatentRange {
     }
 }
 
+/// HyAR's bounds from sorted values: with `border = ⌊p · n / 100⌋`, the lower bound is the
+/// `border`-th smallest value and the upper the `border`-th largest (the official `z_range`:
+/// `sorted[border]`, `sorted[−border − 1]`).
+pub fn percentile_bounds(sorted: &[f32], p: f32) -> (f32, f32) {
+    let n = sorted.len();
+    let border = ((p as f64 * n as f64 / 100.0).floor() as usize).min((n - 1) / 2);
+    (sorted[border], sorted[n - 1 - border])
+}
+
+impl LatentRange {
+    /// HyAR's latent constraint over `latents: [n, latent_dim]`: per dimension the
+    /// `percentile`-th and `(100 − percentile)`-th percentiles ([`percentile_bounds`]), onto
+    /// which the policy's `[−1, 1]` maps linearly: `μ_d = (P_hi + P_lo) / 2`, `σ_d = (P_hi −
+    /// P_lo) / 2` (floored at `1e-6`), `b = 1`. The CVAE's, PGRA's and MERLION's range.
+    pub fn from_percentiles(latents: &[f32], latent_dim: usize, percentile: f32) -> Self {
+        let (mut mu, mut sigma) = (Vec::with_capacity(latent_dim), Vec::with_capacity(latent_dim));
+        for d in 0..latent_dim {
+            let mut col: Vec<f32> = latents.iter().skip(d).step_by(latent_dim).copied().collect();
+            col.sort_by(f32::total_cmp);
+            let (lo, hi) = percentile_bounds(&col, percentile);
+            mu.push(0.5 * (hi + lo));
+            sigma.push((0.5 * (hi - lo)).max(1e-6));
+        }
+        Self { mu, sigma, b: 1.0 }
+    }
+}
+
 /// Per-dimension mean and standard deviation (unbiased; a zero deviation becomes 1, as DynE's
 /// official `std[std == 0] = 1`) of `rows: [n, d]`: the whitening of DynE's effect and latent
 /// and of the CVAE's state residual.

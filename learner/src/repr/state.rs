@@ -1,7 +1,8 @@
 //! What the representations' training states ([`Representation::state_to_bytes`]) share:
 //! each is a [`crate::frame`] of its own kind (`ACRREPR`, `IDREPR`, `CHREPR`, `DYNEREPR`,
-//! `CVAEREPR`, `PLASREPR`), whose sections the implementation lays out (see `acr/state.rs`,
-//! `dyne/state.rs`, `cond_vae/state.rs` and `identity.rs`); this
+//! `CVAEREPR`, `PLASREPR`, `LASERREP`, `PGRAREPR`, `MERLIONR`), whose sections the
+//! implementation lays out (see `acr/state.rs`, `dyne/state.rs`, `cond_vae/state.rs`, `small.rs`
+//! and `identity.rs`); this
 //! module holds their error for a state that is well-formed but does not fit the
 //! representation, and the burn modules' parameters in and out in visit order.
 //!

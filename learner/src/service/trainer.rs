@@ -748,16 +748,19 @@ impl Loop {
         const BATCH: usize = 1024;
         let mut chunks = Vec::with_capacity(BATCH * k * act_dim);
         let mut states = Vec::with_capacity(BATCH * obs_dim);
+        let mut next_states = Vec::with_capacity(BATCH * obs_dim);
         for start in (0..n).step_by(BATCH) {
             let end = (start + BATCH).min(n);
             chunks.clear();
             states.clear();
+            next_states.clear();
             for idx in start..end {
                 let record = self.t.d_r.record(idx).expect("idx < len");
                 chunks.extend_from_slice(record.chunk);
                 states.extend_from_slice(&record.states[..obs_dim]);
+                next_states.extend_from_slice(&record.states[record.states.len() - obs_dim..]);
             }
-            let mut z = self.t.repr.encode(&states, &chunks, end - start).context("encoding D_r's chunks for D")?;
+            let mut z = self.t.repr.encode_transitions(&states, &chunks, &next_states, end - start).context("encoding D_r's chunks for D")?;
             self.t.repr.range().standardise(&mut z);
             for (idx, z) in (start..end).zip(z.chunks_exact(latent_dim)) {
                 let record = self.t.d_r.record(idx).expect("idx < len");
@@ -869,7 +872,7 @@ impl Loop {
         }
         let started = Instant::now();
         let repr = &self.t.repr;
-        let mut encode = |states: &[f32], chunks: &[f32], n: usize| repr.encode(states, chunks, n);
+        let mut encode = |states: &[f32], chunks: &[f32], next: &[f32], n: usize| repr.encode_transitions(states, chunks, next, n);
         let encoded = self
             .t
             .d
@@ -1038,8 +1041,9 @@ impl Loop {
                     if self.t.repr.random_chunk_latent(&chunk.chunk, &mut self.random_z) {
                         self.t.d.push(ChunkRecord { z: &self.random_z, ..record })?;
                     } else if policy == RandomInPolicyBuffer::All && self.representation_version > 0 {
-                        let s_t = &chunk.states[..self.t.env.obs_dim];
-                        let mut z = self.t.repr.encode(s_t, &chunk.chunk, 1).context("encoding a late random chunk for D")?;
+                        let obs_dim = self.t.env.obs_dim;
+                        let (s_t, last) = (&chunk.states[..obs_dim], &chunk.states[chunk.states.len() - obs_dim..]);
+                        let mut z = self.t.repr.encode_transitions(s_t, &chunk.chunk, last, 1).context("encoding a late random chunk for D")?;
                         self.t.repr.range().standardise(&mut z);
                         self.t.d.push(ChunkRecord { z: &z, ..record })?;
                     }

@@ -1,17 +1,19 @@
-//! The state-conditioned VAE over single actions that the CVAE (`repr::cvae`, HyAR's) and
-//! PLAS (`repr::plas`) baselines are made of: one engine, each method a config section and a
-//! [`VaeSpec`] that says its sizes, loss weights and range rule.
+//! The state-conditioned VAE over single actions that the CVAE (`repr::cvae`, HyAR's), PLAS
+//! (`repr::plas`) and LASER (`repr::laser`) baselines are made of: one engine, each method a
+//! config section and a [`VaeSpec`] that says its sizes, loss weights, state head and range
+//! rule.
 //!
 //! - The encoder `q(z | s, a)`: `[s, a]` through the hidden ReLU layers, heads `μ` and `log σ`
 //!   (clamped to `[−4, 15]`, both official codes' clamp), `z = μ + σ ε`.
 //! - The decoder `[s, z]` through the hidden ReLU layers to the action, squashed into the bounds
 //!   (`mid + half · tanh`, the official `max_action · tanh`): the snapshot's decoder, which reads
-//!   the state (`DecoderInput::StateLatent`). With a residual head (CVAE), a cascade from the
-//!   decoder's last hidden layer, `hidden → hidden (ReLU) → obs_dim`, predicts the whitened state
-//!   residual `(s' − s − mean) / std`.
+//!   the state (`DecoderInput::StateLatent`). A [`StateHead`] predicts the whitened state
+//!   residual `(s' − s − mean) / std`: CVAE's cascade from the decoder's last hidden layer,
+//!   `hidden → hidden (ReLU) → obs_dim`, or LASER's transition model of its own on `[s, z]`
+//!   (`Linear → LayerNorm → ReLU → Linear`); PLAS has none.
 //! - The loss, means: `residual_weight · MSE(Δŝ, Δs_w) + action_weight · MSE(â, a) + kl · KL`,
 //!   `KL = −½ mean(1 + log σ² − μ² − σ²)`; one persistent Adam.
-//! - Stage 1: the residual's whitening over `stat_samples` transitions of `D_r` (with a residual
+//! - Stage 1: the residual's whitening over `stat_samples` transitions of `D_r` (with a state
 //!   head), `pretrain_steps` steps, then the range. Stage 2: the trainer's periodic update
 //!   (every `acr.update_interval` environment steps, as ACR's) takes `periodic_steps` steps on
 //!   the `β`-mix of `D_r` and `D`, then the range again.
@@ -33,6 +35,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use super::adam::FusedAdam;
+use super::models::TransitionModel;
 use super::range::LatentRange;
 use super::{
     ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_batch, check_env,
@@ -50,10 +53,12 @@ const LOG_STD_MAX: f32 = 15.0;
 #[derive(Debug, Clone, PartialEq)]
 pub struct Shape {
     pub latent_dim: usize,
-    /// The hidden widths of the encoder and of the decoder.
-    pub hidden: Vec<usize>,
-    /// The decoder's cascaded head predicting the whitened state residual (CVAE's).
-    pub residual_head: bool,
+    /// The hidden widths of the encoder.
+    pub enc_hidden: Vec<usize>,
+    /// The hidden widths of the decoder.
+    pub dec_hidden: Vec<usize>,
+    /// What predicts the state's change, if anything ([`StateHead`]).
+    pub head: StateHead,
     pub kl: f32,
     pub action_weight: f32,
     pub residual_weight: f32,
@@ -61,9 +66,29 @@ pub struct Shape {
     pub batch_size: usize,
     pub pretrain_steps: usize,
     pub periodic_steps: usize,
-    /// Transitions the residual's whitening is computed over (with a residual head).
+    /// Transitions the residual's whitening is computed over (with a state head).
     pub stat_samples: usize,
     pub range: RangeRule,
+}
+
+/// What predicts the whitened state residual `(s' − s − mean) / std` beside the action.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StateHead {
+    /// Nothing (PLAS): the loss is the action's reconstruction and the KL.
+    None,
+    /// HyAR's cascade (CVAE's): from the decoder's last hidden layer, `hidden → hidden (ReLU) →
+    /// obs_dim`.
+    Residual,
+    /// LASER's transition model, a network of its own on `[s, z]`: `Linear(obs + latent →
+    /// hidden) → LayerNorm → ReLU → Linear(→ obs_dim)` (the paper's table 3).
+    Transition { hidden: usize },
+}
+
+impl StateHead {
+    /// Whether the loss has a state-prediction term (and the whitening is computed).
+    pub fn predicts_state(self) -> bool {
+        self != Self::None
+    }
 }
 
 /// Where the policy acts.
@@ -92,7 +117,7 @@ pub trait VaeSpec: Clone + PartialEq + std::fmt::Debug + Serialize + Deserialize
     fn shape(&self, act_dim: usize) -> Shape;
 }
 
-/// The encoder, the decoder and its residual head, stepped together by one Adam.
+/// The encoder, the decoder and the state head, stepped together by one Adam.
 #[derive(Module, Debug)]
 pub struct VaeNets {
     /// `[s, a]` through the hidden layers.
@@ -101,9 +126,11 @@ pub struct VaeNets {
     pub log_std: Linear,
     /// `[s, z]` through the hidden layers to `act_dim`: the snapshot's decoder.
     pub dec: Vec<Linear>,
-    /// From the decoder's last hidden layer: `hidden → hidden → obs_dim`; empty without a
-    /// residual head.
+    /// From the decoder's last hidden layer: `hidden → hidden → obs_dim`; empty without
+    /// [`StateHead::Residual`].
     pub residual: Vec<Linear>,
+    /// LASER's transition model on `[s, z]` ([`StateHead::Transition`]).
+    pub transition: Option<TransitionModel>,
 }
 
 /// What one forward of the VAE gives (every tensor `[n, ·]`).
@@ -112,26 +139,35 @@ pub struct Forward {
     pub log_std: Tensor<2>,
     /// `â` inside the bounds.
     pub action: Tensor<2>,
-    /// `Δŝ_w`, the whitened residual (with a residual head).
+    /// `Δŝ_w`, the whitened residual (with a state head).
     pub residual: Option<Tensor<2>>,
 }
 
 impl VaeNets {
     fn new(obs: usize, act: usize, shape: &Shape, device: &Device) -> Self {
         let lin = |i: usize, o: usize| LinearConfig::new(i, o).init(device);
-        let stack = |input: usize, output: Option<usize>| {
+        let stack = |input: usize, hidden: &[usize], output: Option<usize>| {
             let mut dims = vec![input];
-            dims.extend(&shape.hidden);
+            dims.extend(hidden);
             dims.extend(output);
             dims.windows(2).map(|w| lin(w[0], w[1])).collect::<Vec<_>>()
         };
-        let (latent, last) = (shape.latent_dim, *shape.hidden.last().expect("a hidden layer"));
+        let latent = shape.latent_dim;
+        let enc_last = *shape.enc_hidden.last().expect("an encoder hidden layer");
+        let dec_last = *shape.dec_hidden.last().expect("a decoder hidden layer");
         Self {
-            enc: stack(obs + act, None),
-            mean: lin(last, latent),
-            log_std: lin(last, latent),
-            dec: stack(obs + latent, Some(act)),
-            residual: if shape.residual_head { vec![lin(last, last), lin(last, obs)] } else { Vec::new() },
+            enc: stack(obs + act, &shape.enc_hidden, None),
+            mean: lin(enc_last, latent),
+            log_std: lin(enc_last, latent),
+            dec: stack(obs + latent, &shape.dec_hidden, Some(act)),
+            residual: match shape.head {
+                StateHead::Residual => vec![lin(dec_last, dec_last), lin(dec_last, obs)],
+                _ => Vec::new(),
+            },
+            transition: match shape.head {
+                StateHead::Transition { hidden } => Some(TransitionModel::new(obs, latent, hidden, device)),
+                _ => None,
+            },
         }
     }
 
@@ -155,7 +191,12 @@ impl VaeNets {
         (h, raw)
     }
 
-    fn residual_head(&self, h: Tensor<2>) -> Option<Tensor<2>> {
+    /// The predicted whitened residual: LASER's transition model on `[s, z]`, or CVAE's cascade
+    /// on the decoder's last hidden layer `h`; `None` without a state head.
+    fn state_prediction(&self, s: Tensor<2>, z: Tensor<2>, h: Tensor<2>) -> Option<Tensor<2>> {
+        if let Some(t) = &self.transition {
+            return Some(t.forward(Tensor::cat(vec![s, z], 1)));
+        }
         let (last, hidden) = self.residual.split_last()?;
         let mut x = h;
         for layer in hidden {
@@ -165,14 +206,7 @@ impl VaeNets {
     }
 }
 
-/// HyAR's bounds from sorted values: with `border = ⌊p · n / 100⌋`, the lower bound is the
-/// `border`-th smallest value and the upper the `border`-th largest (the official `z_range`:
-/// `sorted[border]`, `sorted[−border − 1]`).
-pub fn percentile_bounds(sorted: &[f32], p: f32) -> (f32, f32) {
-    let n = sorted.len();
-    let border = ((p as f64 * n as f64 / 100.0).floor() as usize).min((n - 1) / 2);
-    (sorted[border], sorted[n - 1 - border])
-}
+pub use super::range::percentile_bounds;
 
 /// A state-conditioned VAE representation (see the module docs): `Cvae` or
 /// `Plas`.
@@ -260,10 +294,10 @@ impl<C: VaeSpec> CondVae<C> {
         let a = self.tensor2(a.to_vec(), [n, act]);
         let (mean, log_std) = nets.encode(s.clone(), a);
         let z = mean.clone() + log_std.clone().exp() * self.tensor2(eps.to_vec(), [n, lat]);
-        let (h, raw) = nets.decode_raw(s, z);
+        let (h, raw) = nets.decode_raw(s.clone(), z.clone());
         let (mid, half) = self.bounds_rows();
         let action = raw.tanh() * half + mid;
-        let residual = nets.residual_head(h);
+        let residual = nets.state_prediction(s, z, h);
         Forward { mean, log_std, action, residual }
     }
 
@@ -334,16 +368,7 @@ impl<C: VaeSpec> CondVae<C> {
         let batch = self.draw(sampler, samples, rng)?;
         let eps = self.noise(batch.n, rng);
         let z = self.sample_latents(&batch.s_t, &batch.chunk, &eps, batch.n);
-        let lat = self.latent_dim;
-        let (mut mu, mut sigma) = (Vec::with_capacity(lat), Vec::with_capacity(lat));
-        for d in 0..lat {
-            let mut col: Vec<f32> = z.iter().skip(d).step_by(lat).copied().collect();
-            col.sort_by(f32::total_cmp);
-            let (lo, hi) = percentile_bounds(&col, percentile);
-            mu.push(0.5 * (hi + lo));
-            sigma.push((0.5 * (hi - lo)).max(1e-6));
-        }
-        self.range = LatentRange { mu, sigma, b: 1.0 };
+        self.range = LatentRange::from_percentiles(&z, self.latent_dim, percentile);
         Ok(())
     }
 
@@ -406,7 +431,7 @@ impl<C: VaeSpec> Representation for CondVae<C> {
     }
 
     fn pretrain(&mut self, sampler: &mut ChunkSampler<'_>, rng: &mut dyn RngCore) -> Result<PretrainReport, ReprError> {
-        if self.shape.residual_head {
+        if self.shape.head.predicts_state() {
             let stats = self.draw(sampler, self.shape.stat_samples, rng)?;
             let deltas: Vec<f32> = stats.s_tk.iter().zip(&stats.s_t).map(|(a, b)| a - b).collect();
             self.residual_norm = super::range::whitening(&deltas, self.env.obs_dim);
@@ -466,6 +491,9 @@ impl<C: VaeSpec> Representation for CondVae<C> {
         out.extend(super::export::named_tensors("encoder.log_std", &nets.log_std));
         for (i, l) in nets.residual.iter().enumerate() {
             out.extend(super::export::named_tensors(&format!("residual.{i}"), l));
+        }
+        if let Some(t) = &nets.transition {
+            out.extend(super::export::named_tensors("transition", t));
         }
         out
     }
