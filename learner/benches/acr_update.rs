@@ -25,9 +25,9 @@
 //! Every other representation's training step at batch 100 too (issue 38), on burn-flex, freed
 //! memory retained: PLAS's and LASER's VAE step (`plas_b100_ms`, `laser_b100_ms`), PGRA's
 //! (`pgra_b100_ms`), MERLION's encoder-and-models step plus its decoder step
-//! (`merlion_b100_ms`), and DynE's VAE step plus its decoder step (`dyne_b100_ms`: stage 1 of
-//! 60 of each, with its whitening over 1000 chunks and one marginal batch, divided by 60; DynE has
-//! no periodic update).
+//! (`merlion_b100_ms`), and DynE's VAE step and its action-decoder step (`dyne_vae_b100_ms`,
+//! `dyne_decoder_b100_ms`: DynE has no step outside its stage 1, so each is a stage 1 of 60 such
+//! steps less a stage 1 of none, divided by 60).
 //!
 //! Prints a table, then one JSON line:
 //! `{"bench":"acr_update","k4_b100_ms":…,"k8_b100_ms":…,"decoder_b100_ms":…,"floor_k4_b100_ms":…}`.
@@ -453,9 +453,12 @@ fn main() {
     );
 }
 
-/// The other representations' training steps at batch 100, Pusher sizes (issue 38): `(table
-/// row, JSON key, times, FLOPs)`. Their default widths (256), freed memory retained.
-fn other_representations(device: &Device) -> Vec<(String, &'static str, (f64, f64, f64, f64), f64)> {
+/// One bench line: `(table row, JSON key, times as `time_ms` gives them, FLOPs per step)`.
+type Line = (String, &'static str, (f64, f64, f64, f64), f64);
+
+/// The other representations' training steps at batch 100, Pusher sizes (issue 38). Their
+/// default widths (256), freed memory retained.
+fn other_representations(device: &Device) -> Vec<Line> {
     let (h, obs, act) = (256.0, OBS_DIM as f64, ACT_DIM as f64);
     let mut rng = ChaCha8Rng::seed_from_u64(21);
     let batch = random_batch(BATCH, 1, &mut rng);
@@ -501,38 +504,47 @@ fn other_representations(device: &Device) -> Vec<(String, &'static str, (f64, f6
     let f = step_flops(2.0 * encoder + models) + step_flops(2.0 * encoder + macs(&[obs + act, h, h, act]));
     out.push(("MERLION encoder+models step + decoder step b100 (burn-flex, single-step) [memory retained]".to_string(), "merlion_b100_ms", t, f));
 
-    // DynE has no step outside its stage 1: a stage 1 of STEPS VAE and STEPS decoder steps,
-    // built outside the timing, divided by STEPS (the first of REPEATS + 1 rounds warms up).
+    // DynE has no step outside its stage 1: stage 1 with STEPS VAE steps only, with STEPS
+    // decoder steps only, and with neither (its whitening over 1000 chunks and one marginal
+    // batch), each built outside the timing; a step is (with − without) / STEPS. The first of
+    // REPEATS + 1 rounds warms up.
     let k = 4;
-    let dyne_cfg = DyneConfig { vae_steps: STEPS, decoder_steps: STEPS, stat_samples: 1000, marginal_batches: 1, ..DyneConfig::default() };
-    let (mut wall, mut cpu) = (Vec::new(), Vec::new());
-    for round in 0..REPEATS + 1 {
-        let mut dyne = Dyne::new(dyne_cfg.clone(), k, pusher_env(), device, round as u64).unwrap();
-        let mut sampler = |n: usize, rng: &mut dyn rand::RngCore| {
-            let mut r = ChaCha8Rng::seed_from_u64(rng.next_u64());
-            Some(random_batch(n, k, &mut r))
-        };
-        let (t0, c0) = (Instant::now(), cpu_seconds());
-        std::hint::black_box(dyne.pretrain(&mut sampler, &mut rng).unwrap());
-        if round > 0 {
-            wall.push(t0.elapsed().as_secs_f64() * 1e3 / STEPS as f64);
-            cpu.push((cpu_seconds() - c0) * 1e3 / STEPS as f64);
+    let dyne_stage1 = |vae_steps: usize, decoder_steps: usize, rng: &mut ChaCha8Rng| {
+        let cfg = DyneConfig { vae_steps, decoder_steps, stat_samples: 1000, marginal_batches: 1, ..DyneConfig::default() };
+        let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+        for round in 0..REPEATS + 1 {
+            let mut dyne = Dyne::new(cfg.clone(), k, pusher_env(), device, round as u64).unwrap();
+            let mut sampler = |n: usize, rng: &mut dyn rand::RngCore| {
+                let mut r = ChaCha8Rng::seed_from_u64(rng.next_u64());
+                Some(random_batch(n, k, &mut r))
+            };
+            let (t0, c0) = (Instant::now(), cpu_seconds());
+            std::hint::black_box(dyne.pretrain(&mut sampler, rng).unwrap());
+            if round > 0 {
+                wall.push(t0.elapsed().as_secs_f64() * 1e3);
+                cpu.push((cpu_seconds() - c0) * 1e3);
+            }
         }
-    }
-    let (lo, hi) = (wall.iter().copied().fold(f64::MAX, f64::min), wall.iter().copied().fold(0.0, f64::max));
-    let median = |v: &mut Vec<f64>| {
+        (wall, cpu)
+    };
+    let median = |mut v: Vec<f64>| {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
-    let t = (median(&mut wall), lo, hi, median(&mut cpu));
+    let (fixed_wall, fixed_cpu) = dyne_stage1(0, 0, &mut rng);
+    let (fixed_wall, fixed_cpu) = (median(fixed_wall), median(fixed_cpu));
+    let per_step = |(wall, cpu): (Vec<f64>, Vec<f64>)| {
+        let lo = wall.iter().copied().fold(f64::MAX, f64::min);
+        let hi = wall.iter().copied().fold(0.0, f64::max);
+        let s = STEPS as f64;
+        ((median(wall) - fixed_wall) / s, (lo - fixed_wall) / s, (hi - fixed_wall) / s, (median(cpu) - fixed_cpu) / s)
+    };
     let chunk = k as f64 * act;
     let vae = macs(&[chunk, h, h]) + 2.0 * h * act + macs(&[act, h, h, obs]);
     let dec = macs(&[act, h, h, chunk]) + 2.0 * (macs(&[chunk, h, h]) + h * act);
-    out.push((
-        format!("DynE VAE step + decoder step b100, k {k} (burn-flex; stage 1 of {STEPS} each / {STEPS}) [memory retained]"),
-        "dyne_b100_ms",
-        t,
-        step_flops(vae) + step_flops(dec),
-    ));
+    let t = per_step(dyne_stage1(STEPS, 0, &mut rng));
+    out.push((format!("DynE VAE step b100, k {k} (burn-flex, AdamW with AMSGrad; from stage 1) [memory retained]"), "dyne_vae_b100_ms", t, step_flops(vae)));
+    let t = per_step(dyne_stage1(0, STEPS, &mut rng));
+    out.push((format!("DynE action-decoder step b100, k {k} (burn-flex; from stage 1) [memory retained]"), "dyne_decoder_b100_ms", t, step_flops(dec)));
     out
 }
