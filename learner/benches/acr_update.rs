@@ -25,7 +25,8 @@
 //! Every other representation's training step at batch 100 too (issue 38), on burn-flex, freed
 //! memory retained: PLAS's and LASER's VAE step (`plas_b100_ms`, `laser_b100_ms`), PGRA's
 //! (`pgra_b100_ms`), MERLION's encoder-and-models step plus its decoder step
-//! (`merlion_b100_ms`), and DynE's VAE step and its action-decoder step (`dyne_vae_b100_ms`,
+//! (`merlion_b100_ms`), and DynE's VAE step and its action-decoder step, at its width 400
+//! (`dyne_vae_b100_ms`,
 //! `dyne_decoder_b100_ms`: DynE has no step outside its stage 1, so each is a stage 1 of 60 such
 //! steps less a stage 1 of none, divided by 60).
 //!
@@ -457,7 +458,7 @@ fn main() {
 type Line = (String, &'static str, (f64, f64, f64, f64), f64);
 
 /// The other representations' training steps at batch 100, Pusher sizes (issue 38). Their
-/// default widths (256), freed memory retained.
+/// default widths (256; DynE's 400), freed memory retained.
 fn other_representations(device: &Device) -> Vec<Line> {
     let (h, obs, act) = (256.0, OBS_DIM as f64, ACT_DIM as f64);
     let mut rng = ChaCha8Rng::seed_from_u64(21);
@@ -510,7 +511,8 @@ fn other_representations(device: &Device) -> Vec<Line> {
     // REPEATS + 1 rounds warms up.
     let k = 4;
     let dyne_stage1 = |vae_steps: usize, decoder_steps: usize, rng: &mut ChaCha8Rng| {
-        let cfg = DyneConfig { vae_steps, decoder_steps, stat_samples: 1000, marginal_batches: 1, ..DyneConfig::default() };
+        // DynE's own width (400) at the bench's batch of 100 (its official batch is 128).
+        let cfg = DyneConfig { vae_steps, decoder_steps, batch_size: BATCH, stat_samples: 1000, marginal_batches: 1, ..DyneConfig::default() };
         let (mut wall, mut cpu) = (Vec::new(), Vec::new());
         for round in 0..REPEATS + 1 {
             let mut dyne = Dyne::new(cfg.clone(), k, pusher_env(), device, round as u64).unwrap();
@@ -539,7 +541,7 @@ fn other_representations(device: &Device) -> Vec<Line> {
         let s = STEPS as f64;
         ((median(wall) - fixed_wall) / s, (lo - fixed_wall) / s, (hi - fixed_wall) / s, (median(cpu) - fixed_cpu) / s)
     };
-    let chunk = k as f64 * act;
+    let (chunk, h) = (k as f64 * act, DyneConfig::default().hidden as f64);
     let vae = macs(&[chunk, h, h]) + 2.0 * h * act + macs(&[act, h, h, obs]);
     let dec = macs(&[act, h, h, chunk]) + 2.0 * (macs(&[chunk, h, h]) + h * act);
     let t = per_step(dyne_stage1(STEPS, 0, &mut rng));
