@@ -38,7 +38,9 @@ fn register_font() -> anyhow::Result<()> {
 }
 
 /// The colours of the methods this project names; the palette for any other name.
-const KNOWN: [(&str, (u8, u8, u8)); 8] = [
+/// Within each of the project's grids (RQ1's two, RQ2's seven representations, RQ3's
+/// ablations) no two methods share one.
+const KNOWN: [(&str, (u8, u8, u8)); 18] = [
     ("acr-td3", (214, 39, 40)),
     ("td3", (31, 119, 180)),
     ("acr-td3-no-acb", (255, 127, 14)),
@@ -47,6 +49,16 @@ const KNOWN: [(&str, (u8, u8, u8)); 8] = [
     ("acr-td3-no-adaptive-range", (140, 86, 75)),
     ("chunks-td3", (227, 119, 194)),
     ("td3-chunks", (227, 119, 194)),
+    ("dyne-td3", (23, 190, 207)),
+    ("cvae-td3", (188, 189, 34)),
+    ("plas-td3", (127, 127, 127)),
+    ("laser-td3", (255, 187, 120)),
+    ("pgra-td3", (57, 59, 121)),
+    ("merlion-td3", (44, 160, 44)),
+    ("ddpg", (174, 199, 232)),
+    ("acr-ddpg", (255, 152, 150)),
+    ("sac", (23, 118, 60)),
+    ("acr-sac", (148, 103, 189)),
 ];
 const PALETTE: [(u8, u8, u8); 10] = [
     (23, 190, 207),
@@ -452,5 +464,31 @@ mod tests {
         let other = method_color("my-new-method", None);
         assert_eq!(other, method_color("my-new-method", None));
         assert!(PALETTE.iter().any(|&(r, g, b)| RGBColor(r, g, b) == other));
+    }
+
+    /// Every grid file of the project draws its methods in colours of their own.
+    #[test]
+    fn no_two_methods_of_a_project_grid_share_a_colour() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/experiments");
+        let (mut checked, mut shared) = (0, Vec::new());
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().and_then(|e| e.to_str()) != Some("toml") {
+                continue;
+            }
+            let grid = super::super::spec::Grid::load(&path).unwrap();
+            let colours: Vec<(String, RGBColor)> =
+                grid.file.methods.iter().map(|m| (m.name.clone(), method_color(&m.name, m.color.as_deref()))).collect();
+            for (i, (a, ca)) in colours.iter().enumerate() {
+                for (b, cb) in &colours[i + 1..] {
+                    if ca == cb {
+                        shared.push(format!("{}: {a} and {b}", path.file_name().unwrap().to_string_lossy()));
+                    }
+                }
+            }
+            checked += 1;
+        }
+        assert!(checked >= 10, "{checked} grid files found in {}", dir.display());
+        assert!(shared.is_empty(), "methods sharing a colour: {shared:?}");
     }
 }
