@@ -24,7 +24,7 @@ use super::state;
 use crate::frame::{self, FrameReader, Kind};
 use super::{
     ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_env,
-    check_states, write_range_and_bounds,
+    check_states,
 };
 
 #[derive(Debug, Clone)]
@@ -148,15 +148,7 @@ impl Representation for Identity {
     }
 
     fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError> {
-        let expected = self.snapshot_layout(&layout.policy);
-        if &expected != layout {
-            return Err(ReprError::Shape {
-                what: "snapshot layout",
-                expected: format!("{expected:?}"),
-                found: format!("{layout:?}"),
-            });
-        }
-        write_range_and_bounds(layout, snapshot, &self.range, &self.env)
+        super::export_with_decoder(self, [], layout, snapshot)
     }
 
     /// Nothing is learnt: the state is the env's dims and bounds and `k`, checked on load

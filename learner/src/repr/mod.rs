@@ -426,6 +426,46 @@ pub(crate) fn write_range_and_bounds(
     Ok(())
 }
 
+/// What every representation's [`Representation::export_into`] does: checks that `layout` is
+/// `repr`'s own for its policy, fills the range and bounds sections, and writes `decoder` (its
+/// linear layers in order; none for the identity) into the decoder section.
+pub(crate) fn export_with_decoder<'a, R: Representation + ?Sized>(
+    repr: &R,
+    decoder: impl IntoIterator<Item = &'a burn::nn::Linear>,
+    layout: &SnapshotLayout,
+    snapshot: &mut [f32],
+) -> Result<(), ReprError> {
+    let expected = repr.snapshot_layout(&layout.policy);
+    if &expected != layout {
+        return Err(ReprError::Shape { what: "snapshot layout", expected: format!("{expected:?}"), found: format!("{layout:?}") });
+    }
+    write_range_and_bounds(layout, snapshot, repr.range(), repr.env())?;
+    let section = layout.sections().decoder;
+    let mut params = Vec::with_capacity(section.len());
+    export::push_mlp(decoder, &mut params);
+    snapshot[section].copy_from_slice(&params);
+    Ok(())
+}
+
+/// The snapshot's decoder layout of the ReLU stack `layers` (the hidden widths are every layer's
+/// output but the last's), reading `input`.
+pub(crate) fn relu_decoder_layout(layers: &[burn::nn::Linear], input: protocol::snapshot::DecoderInput) -> DecoderLayout {
+    let hidden = layers[..layers.len() - 1]
+        .iter()
+        .map(|l| protocol::snapshot::Hidden::new(l.weight.dims()[1], protocol::snapshot::Activation::Relu))
+        .collect();
+    DecoderLayout::Mlp { input, hidden }
+}
+
+/// Draws `n` chunks of `k` from `sampler` and checks them against `env` (`None` from the sampler
+/// is [`ReprError::Interrupted`]).
+pub(crate) fn draw(sampler: &mut ChunkSampler<'_>, n: usize, k: usize, env: &EnvDims, rng: &mut dyn RngCore) -> Result<ChunkBatch, ReprError> {
+    let batch = sampler(n, rng).ok_or(ReprError::Interrupted)?;
+    check_batch(&batch, k, env.obs_dim, env.act_dim)?;
+    check_len("sampled chunk batch n", batch.n, n)?;
+    Ok(batch)
+}
+
 /// `Ok` if `found` is `expected`, else the shape error naming `what`.
 pub(crate) fn check_len(what: &'static str, found: usize, expected: usize) -> Result<(), ReprError> {
     if found == expected {

@@ -32,7 +32,7 @@ use burn::module::Module;
 use burn::nn::Linear;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
-use protocol::snapshot::{Activation, DecoderInput, DecoderLayout, Hidden, SnapshotLayout};
+use protocol::snapshot::{DecoderInput, DecoderLayout, SnapshotLayout};
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
 
@@ -40,8 +40,8 @@ use super::adam::FusedAdam;
 use super::range::LatentRange;
 use super::small::{self, forward, rows, squash, stack};
 use super::{
-    ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_batch, check_env, check_len,
-    check_states, write_range_and_bounds,
+    ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_env, check_len,
+    check_states,
 };
 use crate::batch::ChunkBatch;
 use crate::checks::{RangeError, check_range};
@@ -192,10 +192,7 @@ impl Pgra {
     }
 
     fn draw(&self, sampler: &mut ChunkSampler<'_>, n: usize, rng: &mut dyn RngCore) -> Result<ChunkBatch, ReprError> {
-        let batch = sampler(n, rng).ok_or(ReprError::Interrupted)?;
-        check_batch(&batch, 1, self.env.obs_dim, self.env.act_dim)?;
-        check_len("sampled chunk batch n", batch.n, n)?;
-        Ok(batch)
+        super::draw(sampler, n, 1, &self.env, rng)
     }
 
     fn step(&mut self, sampler: &mut ChunkSampler<'_>, rng: &mut dyn RngCore) -> Result<ReprMetrics, ReprError> {
@@ -293,21 +290,11 @@ impl Representation for Pgra {
     }
 
     fn decoder_layout(&self) -> DecoderLayout {
-        let dec = &self.nets().dec;
-        let hidden = dec[..dec.len() - 1].iter().map(|l| Hidden::new(l.weight.dims()[1], Activation::Relu)).collect();
-        DecoderLayout::Mlp { input: DecoderInput::Latent, hidden }
+        super::relu_decoder_layout(&self.nets().dec, DecoderInput::Latent)
     }
 
     fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError> {
-        let expected = self.snapshot_layout(&layout.policy);
-        if &expected != layout {
-            return Err(ReprError::Shape { what: "snapshot layout", expected: format!("{expected:?}"), found: format!("{layout:?}") });
-        }
-        write_range_and_bounds(layout, snapshot, &self.range, &self.env)?;
-        let mut params = Vec::with_capacity(layout.sections().decoder.len());
-        super::export::push_mlp(&self.nets().dec, &mut params);
-        snapshot[layout.sections().decoder].copy_from_slice(&params);
-        Ok(())
+        super::export_with_decoder(self, &self.nets().dec, layout, snapshot)
     }
 
     fn extra_tensors(&self) -> Vec<protocol::policy_file::NamedTensor> {

@@ -83,7 +83,7 @@ use super::models::BisimModels;
 use super::range::LatentRange;
 use super::{
     ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_batch,
-    check_env, check_len, check_states, write_range_and_bounds,
+    check_env, check_len, check_states,
 };
 use crate::batch::ChunkBatch;
 
@@ -812,19 +812,7 @@ impl Representation for Acr {
     }
 
     fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError> {
-        let expected = self.snapshot_layout(&layout.policy);
-        if &expected != layout {
-            return Err(ReprError::Shape {
-                what: "snapshot layout",
-                expected: format!("{expected:?}"),
-                found: format!("{layout:?}"),
-            });
-        }
-        write_range_and_bounds(layout, snapshot, &self.range, &self.env)?;
-        let mut params = Vec::with_capacity(layout.sections().decoder.len());
-        super::export::push_mlp(&self.decoder().layers, &mut params);
-        snapshot[layout.sections().decoder].copy_from_slice(&params);
-        Ok(())
+        super::export_with_decoder(self, &self.decoder().layers, layout, snapshot)
     }
 
     fn extra_tensors(&self) -> Vec<protocol::policy_file::NamedTensor> {

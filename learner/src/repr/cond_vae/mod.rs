@@ -29,7 +29,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::optim::GradientsParams;
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
-use protocol::snapshot::{Activation, DecoderInput, DecoderLayout, Hidden, SnapshotLayout};
+use protocol::snapshot::{DecoderInput, DecoderLayout, SnapshotLayout};
 use rand::RngCore;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -38,8 +38,8 @@ use super::adam::FusedAdam;
 use super::models::TransitionModel;
 use super::range::LatentRange;
 use super::{
-    ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_batch, check_env,
-    check_states, write_range_and_bounds,
+    ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_env,
+    check_states,
 };
 use crate::batch::ChunkBatch;
 use crate::checks::RangeError;
@@ -331,12 +331,7 @@ impl<C: VaeSpec> CondVae<C> {
     }
 
     fn draw(&self, sampler: &mut ChunkSampler<'_>, n: usize, rng: &mut dyn RngCore) -> Result<ChunkBatch, ReprError> {
-        let batch = sampler(n, rng).ok_or(ReprError::Interrupted)?;
-        check_batch(&batch, 1, self.env.obs_dim, self.env.act_dim)?;
-        if batch.n != n {
-            return Err(ReprError::Shape { what: "sampled chunk batch n", expected: n.to_string(), found: batch.n.to_string() });
-        }
-        Ok(batch)
+        super::draw(sampler, n, 1, &self.env, rng)
     }
 
     fn noise(&self, n: usize, rng: &mut dyn RngCore) -> Vec<f32> {
@@ -464,21 +459,11 @@ impl<C: VaeSpec> Representation for CondVae<C> {
     }
 
     fn decoder_layout(&self) -> DecoderLayout {
-        let dec = &self.nets().dec;
-        let hidden = dec[..dec.len() - 1].iter().map(|l| Hidden::new(l.weight.dims()[1], Activation::Relu)).collect();
-        DecoderLayout::Mlp { input: DecoderInput::StateLatent, hidden }
+        super::relu_decoder_layout(&self.nets().dec, DecoderInput::StateLatent)
     }
 
     fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError> {
-        let expected = self.snapshot_layout(&layout.policy);
-        if &expected != layout {
-            return Err(ReprError::Shape { what: "snapshot layout", expected: format!("{expected:?}"), found: format!("{layout:?}") });
-        }
-        write_range_and_bounds(layout, snapshot, &self.range, &self.env)?;
-        let mut params = Vec::with_capacity(layout.sections().decoder.len());
-        super::export::push_mlp(&self.nets().dec, &mut params);
-        snapshot[layout.sections().decoder].copy_from_slice(&params);
-        Ok(())
+        super::export_with_decoder(self, &self.nets().dec, layout, snapshot)
     }
 
     fn extra_tensors(&self) -> Vec<protocol::policy_file::NamedTensor> {

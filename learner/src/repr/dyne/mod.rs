@@ -58,8 +58,8 @@ use serde::{Deserialize, Serialize};
 use super::adam::FusedAdam;
 use super::range::{LatentRange, whitening};
 use super::{
-    ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_batch, check_env,
-    check_states, write_range_and_bounds,
+    ChunkSampler, EnvDims, PretrainReport, ReprError, ReprMetrics, Representation, check_env,
+    check_states,
 };
 use crate::batch::ChunkBatch;
 use crate::checks::{RangeError, check_range};
@@ -283,12 +283,7 @@ impl Dyne {
     }
 
     fn draw(&self, sampler: &mut ChunkSampler<'_>, n: usize, rng: &mut dyn RngCore) -> Result<ChunkBatch, ReprError> {
-        let batch = sampler(n, rng).ok_or(ReprError::Interrupted)?;
-        check_batch(&batch, self.k, self.env.obs_dim, self.env.act_dim)?;
-        if batch.n != n {
-            return Err(ReprError::Shape { what: "sampled chunk batch n", expected: n.to_string(), found: batch.n.to_string() });
-        }
-        Ok(batch)
+        super::draw(sampler, n, self.k, &self.env, rng)
     }
 
     /// `Δs_w = (s_{t+k} − s_t − mean) / std` of a batch, `[n, obs_dim]`.
@@ -482,15 +477,7 @@ impl Representation for Dyne {
     }
 
     fn export_into(&self, layout: &SnapshotLayout, snapshot: &mut [f32]) -> Result<(), ReprError> {
-        let expected = self.snapshot_layout(&layout.policy);
-        if &expected != layout {
-            return Err(ReprError::Shape { what: "snapshot layout", expected: format!("{expected:?}"), found: format!("{layout:?}") });
-        }
-        write_range_and_bounds(layout, snapshot, &self.range, &self.env)?;
-        let mut params = Vec::with_capacity(layout.sections().decoder.len());
-        super::export::push_mlp(&self.decoder.as_ref().expect("decoder").layers, &mut params);
-        snapshot[layout.sections().decoder].copy_from_slice(&params);
-        Ok(())
+        super::export_with_decoder(self, &self.decoder.as_ref().expect("decoder").layers, layout, snapshot)
     }
 
     fn extra_tensors(&self) -> Vec<protocol::policy_file::NamedTensor> {
