@@ -6,34 +6,17 @@
 //! state-reading decoder equal to the learner's, and a state that restores exactly (the next
 //! update included). Small widths and step counts keep this to seconds.
 
+mod common;
+
 use burn::tensor::Device;
 use learner::batch::ChunkBatch;
 use learner::repr::cond_vae::{CondVae, VaeSpec, percentile_bounds};
 use learner::repr::{Cvae, CvaeConfig, Dyne, DyneConfig, EnvDims, Laser, LaserConfig, Plas, PlasConfig, Representation};
-use protocol::snapshot::{Activation, DecoderInput, DecoderLayout, ForwardScratch, Hidden, PolicyLayout, Snapshot};
-use rand::{Rng, RngCore, SeedableRng};
+use protocol::snapshot::{Activation, DecoderInput, DecoderLayout, Hidden, PolicyLayout};
+use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-const ACT_DIM: usize = 2;
-const OBS_DIM: usize = 3;
-
-fn env() -> EnvDims {
-    EnvDims { obs_dim: OBS_DIM, act_dim: ACT_DIM, act_low: vec![-1.0; ACT_DIM], act_high: vec![1.0; ACT_DIM] }
-}
-
-/// `s' = s + 0.25 · (a_x, a_y, 0)`.
-fn sample(n: usize, rng: &mut dyn RngCore) -> ChunkBatch {
-    let mut b = ChunkBatch { n, k: 1, obs_dim: OBS_DIM, act_dim: ACT_DIM, ..ChunkBatch::default() };
-    for _ in 0..n {
-        let s = [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0), 0.5];
-        let a = [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0)];
-        b.s_tk.extend([s[0] + 0.25 * a[0], s[1] + 0.25 * a[1], s[2]]);
-        b.s_t.extend_from_slice(&s);
-        b.chunk.extend_from_slice(&a);
-        b.reward_sum.push(0.0);
-    }
-    b
-}
+use common::*;
 
 fn cfg() -> CvaeConfig {
     CvaeConfig {
@@ -58,61 +41,26 @@ fn pretrained(seed: u64) -> (Cvae, ChaCha8Rng) {
     (cvae, rng)
 }
 
-fn host(t: burn::tensor::Tensor<1>) -> Vec<f64> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap().into_iter().map(f64::from).collect()
-}
-
-/// `y = x W + b` for each row of `x` (`[n, din]`), burn's layout (`W: [din, dout]`), then ReLU
-/// where asked.
-fn linear(x: &[Vec<f64>], l: &burn::nn::Linear, relu: bool) -> Vec<Vec<f64>> {
-    let [din, dout] = l.weight.dims();
-    let w: Vec<f64> = l.weight.val().into_data().convert::<f32>().try_into_vec::<f32>().unwrap().into_iter().map(f64::from).collect();
-    let b = host(l.bias.as_ref().unwrap().val());
-    x.iter()
-        .map(|row| {
-            assert_eq!(row.len(), din);
-            (0..dout)
-                .map(|j| {
-                    let y = b[j] + (0..din).map(|i| row[i] * w[i * dout + j]).sum::<f64>();
-                    if relu { y.max(0.0) } else { y }
-                })
-                .collect()
-        })
-        .collect()
-}
-
 #[test]
 fn the_loss_is_the_formula_at_hand_made_inputs() {
     // Bounds [−2, 2] × [0, 1], so that the squashing into them is part of what is checked.
-    let env = EnvDims { obs_dim: 2, act_dim: 2, act_low: vec![-2.0, 0.0], act_high: vec![2.0, 1.0] };
+    let env = hand_env();
     let cfg = CvaeConfig { hidden: 5, latent_dim: Some(3), kl: 0.7, action_weight: 1.5, residual_weight: 0.3, ..CvaeConfig::default() };
     let cvae = Cvae::new(cfg.clone(), env.clone(), &Device::flex(), 4).unwrap();
-    let batch = ChunkBatch {
-        n: 2,
-        k: 1,
-        obs_dim: 2,
-        act_dim: 2,
-        s_t: vec![0.5, -1.0, 2.0, 0.25],
-        chunk: vec![1.5, 0.2, -0.75, 0.9],
-        reward_sum: vec![0.0, 0.0],
-        s_tk: vec![0.75, -0.5, 1.0, 0.5],
-    };
+    let batch = hand_batch();
     let eps = [0.3f32, -1.2, 0.8, 0.0, 2.0, -0.4];
     let (_, total, residual, action, kl) = cvae.loss(cvae.nets(), &batch, &eps);
     let residual = residual.expect("the CVAE has a residual head");
 
     let nets = cvae.nets();
-    let rows = |v: &[f32], d: usize| v.chunks(d).map(|r| r.iter().map(|&x| f64::from(x)).collect::<Vec<f64>>()).collect::<Vec<_>>();
     let (s, a, s2) = (rows(&batch.s_t, 2), rows(&batch.chunk, 2), rows(&batch.s_tk, 2));
-    let cat = |x: &[Vec<f64>], y: &[Vec<f64>]| x.iter().zip(y).map(|(p, q)| p.iter().chain(q).copied().collect()).collect::<Vec<Vec<f64>>>();
     let h = linear(&linear(&cat(&s, &a), &nets.enc[0], true), &nets.enc[1], true);
     let mean = linear(&h, &nets.mean, false);
     let log_std: Vec<Vec<f64>> = linear(&h, &nets.log_std, false).into_iter().map(|r| r.into_iter().map(|v| v.clamp(-4.0, 15.0)).collect()).collect();
     let z: Vec<Vec<f64>> = (0..2).map(|i| (0..3).map(|d| mean[i][d] + log_std[i][d].exp() * f64::from(eps[i * 3 + d])).collect()).collect();
     let g = linear(&linear(&cat(&s, &z), &nets.dec[0], true), &nets.dec[1], true);
     let raw = linear(&g, &nets.dec[2], false);
-    let (mid, half) = ([0.0, 0.5], [2.0, 0.5]);
-    let a_hat: Vec<Vec<f64>> = raw.iter().map(|r| (0..2).map(|j| mid[j] + half[j] * r[j].tanh()).collect()).collect();
+    let a_hat = squash(&raw);
     let r_hat = linear(&linear(&g, &nets.residual[0], true), &nets.residual[1], false);
     // Fresh: the residual's whitening is (0, 1), so the target is s' − s.
     let (mut res, mut act, mut klsum) = (0.0, 0.0, 0.0);
@@ -128,7 +76,6 @@ fn the_loss_is_the_formula_at_hand_made_inputs() {
     }
     let (res, act, klv) = (res / 4.0, act / 4.0, -0.5 * klsum / 6.0);
     let expected = 0.3 * res + 1.5 * act + 0.7 * klv;
-    let close = |what: &str, got: f32, want: f64| assert!((f64::from(got) - want).abs() <= 1e-5 * (1.0 + want.abs()), "{what}: {got} against {want}");
     close("residual", residual, res);
     close("action", action, act);
     close("KL", kl, klv);
@@ -151,7 +98,6 @@ fn pretraining_reconstructs_the_action_from_the_state_and_its_latent() {
     let batch = sample(n, &mut rng);
     let z = cvae.encode(&batch.s_t, &batch.chunk, n).unwrap();
     let decoded = cvae.decode(&batch.s_t, &z, n).unwrap();
-    let rms = |x: &[f32], y: &[f32]| (x.iter().zip(y).map(|(a, b)| (a - b).powi(2)).sum::<f32>() / x.len() as f32).sqrt();
     let other = sample(n, &mut rng).chunk;
     let (kept, baseline) = (rms(&decoded, &batch.chunk), rms(&other, &batch.chunk));
     assert!(kept < 0.35 * baseline, "D(s, E(s, a)) misses a by {kept} (two random actions: {baseline})");
@@ -164,34 +110,6 @@ fn pretraining_reconstructs_the_action_from_the_state_and_its_latent() {
     assert!(inside as f32 >= 0.85 * n as f32, "{inside} of {n} encodings inside the range");
 }
 
-/// The snapshot's decoder, as the actors run it (reading the state), decodes what the
-/// representation decodes, from policy outputs `z` in `[−b, b]`.
-fn actors_decode_alike(r: &dyn Representation, rng: &mut ChaCha8Rng) {
-    let layout = r.snapshot_layout(&PolicyLayout::deterministic(&[8, 8]));
-    assert_eq!(layout.k, 1);
-    let mut values = vec![0.0f32; layout.len()];
-    r.export_into(&layout, &mut values).unwrap();
-    let snap = Snapshot::new(&layout, &values).unwrap();
-    assert_eq!(snap.b(), r.range().b);
-    let (n, lat) = (300, r.latent_dim());
-    let states = sample(n, rng).s_t;
-    let b = r.range().b;
-    let z: Vec<f32> = (0..n * lat).map(|_| rng.random_range(-b..b)).collect();
-    let mut latent = z.clone();
-    snap.latent_from_z(&mut latent);
-    assert_eq!(latent, r.range().latent_from_z(&z));
-    let mine = r.decode(&states, &latent, n).unwrap();
-    let mut scratch = ForwardScratch::new(&layout, n);
-    let mut theirs = vec![0.0f32; n * ACT_DIM];
-    snap.decode(&states, &latent, n, &mut scratch, &mut theirs).unwrap();
-    let worst = theirs.iter().zip(&mine).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-    assert!(worst < 1e-5, "the actors' forward differs from the learner's by {worst}");
-    // The decoder reads the state: one latent under two states gives two actions.
-    let one = r.decode(&states[..OBS_DIM], &latent[..lat], 1).unwrap();
-    let two = r.decode(&states[OBS_DIM..2 * OBS_DIM], &latent[..lat], 1).unwrap();
-    assert_ne!(one, two);
-}
-
 #[test]
 fn the_actors_decode_with_the_state_as_the_learner_does() {
     let (cvae, mut rng) = pretrained(5);
@@ -200,9 +118,9 @@ fn the_actors_decode_with_the_state_as_the_learner_does() {
         layout.decoder,
         DecoderLayout::Mlp { input: DecoderInput::StateLatent, hidden: vec![Hidden::new(64, Activation::Relu); 2] }
     );
-    actors_decode_alike(&cvae, &mut rng);
+    actors_decode_alike(&cvae, &mut rng, Reads::StateAndLatent);
     let (plas, mut rng) = pretrained_plas(6);
-    actors_decode_alike(&plas, &mut rng);
+    actors_decode_alike(&plas, &mut rng, Reads::StateAndLatent);
 }
 
 #[test]
@@ -282,9 +200,7 @@ fn plas_loss_is_reconstruction_and_kl_at_hand_made_inputs() {
     let (_, total, residual, action, kl) = plas.loss(plas.nets(), &batch, &eps);
     assert_eq!(residual, None);
     let nets = plas.nets();
-    let rows = |v: &[f32], d: usize| v.chunks(d).map(|r| r.iter().map(|&x| f64::from(x)).collect::<Vec<f64>>()).collect::<Vec<_>>();
     let (s, a) = (rows(&batch.s_t, 2), rows(&batch.chunk, 1));
-    let cat = |x: &[Vec<f64>], y: &[Vec<f64>]| x.iter().zip(y).map(|(p, q)| p.iter().chain(q).copied().collect()).collect::<Vec<Vec<f64>>>();
     let h = linear(&linear(&cat(&s, &a), &nets.enc[0], true), &nets.enc[1], true);
     let mean = linear(&h, &nets.mean, false);
     let log_std: Vec<Vec<f64>> = linear(&h, &nets.log_std, false).into_iter().map(|r| r.into_iter().map(|v| v.clamp(-4.0, 15.0)).collect()).collect();
@@ -294,7 +210,6 @@ fn plas_loss_is_reconstruction_and_kl_at_hand_made_inputs() {
     // Bounds [−3, 1]: mid −1, half 2.
     let act: f64 = (0..2).map(|i| (-1.0 + 2.0 * raw[i][0].tanh() - a[i][0]).powi(2)).sum::<f64>() / 2.0;
     let klv = -0.5 * (0..2).flat_map(|i| (0..2).map(move |d| (i, d))).map(|(i, d)| 1.0 + 2.0 * log_std[i][d] - mean[i][d].powi(2) - (2.0 * log_std[i][d]).exp()).sum::<f64>() / 4.0;
-    let close = |what: &str, got: f32, want: f64| assert!((f64::from(got) - want).abs() <= 1e-5 * (1.0 + want.abs()), "{what}: {got} against {want}");
     close("action", action, act);
     close("KL", kl, klv);
     close("total", total, act + 0.5 * klv);
@@ -320,7 +235,6 @@ fn plas_acts_in_its_fixed_range_and_reconstructs() {
     let batch = sample(n, &mut rng);
     let z = plas.encode(&batch.s_t, &batch.chunk, n).unwrap();
     let decoded = plas.decode(&batch.s_t, &z, n).unwrap();
-    let rms = |x: &[f32], y: &[f32]| (x.iter().zip(y).map(|(a, b)| (a - b).powi(2)).sum::<f32>() / x.len() as f32).sqrt();
     let other = sample(n, &mut rng).chunk;
     let (kept, baseline) = (rms(&decoded, &batch.chunk), rms(&other, &batch.chunk));
     assert!(kept < 0.35 * baseline, "D(s, E(s, a)) misses a by {kept} (two random actions: {baseline})");
@@ -378,52 +292,26 @@ fn pretrained_laser(seed: u64) -> (Laser, ChaCha8Rng) {
     (laser, rng)
 }
 
-/// `LayerNorm` over each row: `(x − mean) / sqrt(var + 1e-5) · γ + β` (burn's, biased variance).
-fn layer_norm(x: &[Vec<f64>], norm: &burn::nn::LayerNorm) -> Vec<Vec<f64>> {
-    let gamma = host(norm.gamma.val());
-    let beta = host(norm.beta.as_ref().unwrap().val());
-    x.iter()
-        .map(|row| {
-            let n = row.len() as f64;
-            let mean = row.iter().sum::<f64>() / n;
-            let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
-            row.iter().enumerate().map(|(j, v)| (v - mean) / (var + 1e-5).sqrt() * gamma[j] + beta[j]).collect()
-        })
-        .collect()
-}
-
 #[test]
 fn laser_loss_is_reconstruction_transition_and_kl_at_hand_made_inputs() {
-    let env = EnvDims { obs_dim: 2, act_dim: 2, act_low: vec![-2.0, 0.0], act_high: vec![2.0, 1.0] };
+    let env = hand_env();
     let cfg = LaserConfig { hidden: 5, latent_dim: 3, kl: 0.7, transition_weight: 0.4, ..LaserConfig::default() };
     let laser = Laser::new(cfg, env, &Device::flex(), 12).unwrap();
     let nets = laser.nets();
     assert_eq!((nets.enc.len(), nets.dec.len()), (2, 2), "Table 3: two encoder layers, one decoder hidden layer");
     assert!(nets.residual.is_empty() && nets.transition.is_some(), "a transition model, no cascade");
-    let batch = ChunkBatch {
-        n: 2,
-        k: 1,
-        obs_dim: 2,
-        act_dim: 2,
-        s_t: vec![0.5, -1.0, 2.0, 0.25],
-        chunk: vec![1.5, 0.2, -0.75, 0.9],
-        reward_sum: vec![0.0, 0.0],
-        s_tk: vec![0.75, -0.5, 1.0, 0.5],
-    };
+    let batch = hand_batch();
     let eps = [0.3f32, -1.2, 0.8, 0.0, 2.0, -0.4];
     let (_, total, transition, action, kl) = laser.loss(nets, &batch, &eps);
     let transition = transition.expect("LASER predicts the state");
 
-    let rows = |v: &[f32], d: usize| v.chunks(d).map(|r| r.iter().map(|&x| f64::from(x)).collect::<Vec<f64>>()).collect::<Vec<_>>();
     let (s, a, s2) = (rows(&batch.s_t, 2), rows(&batch.chunk, 2), rows(&batch.s_tk, 2));
-    let cat = |x: &[Vec<f64>], y: &[Vec<f64>]| x.iter().zip(y).map(|(p, q)| p.iter().chain(q).copied().collect()).collect::<Vec<Vec<f64>>>();
     let h = linear(&linear(&cat(&s, &a), &nets.enc[0], true), &nets.enc[1], true);
     let mean = linear(&h, &nets.mean, false);
     let log_std: Vec<Vec<f64>> = linear(&h, &nets.log_std, false).into_iter().map(|r| r.into_iter().map(|v| v.clamp(-4.0, 15.0)).collect()).collect();
     let z: Vec<Vec<f64>> = (0..2).map(|i| (0..3).map(|d| mean[i][d] + log_std[i][d].exp() * f64::from(eps[i * 3 + d])).collect()).collect();
     let raw = linear(&linear(&cat(&s, &z), &nets.dec[0], true), &nets.dec[1], false);
-    let (mid, half) = ([0.0, 0.5], [2.0, 0.5]);
-    let a_hat: Vec<Vec<f64>> = raw.iter().map(|r| (0..2).map(|j| mid[j] + half[j] * r[j].tanh()).collect()).collect();
+    let a_hat = squash(&raw);
     let t = nets.transition.as_ref().unwrap();
     let normed: Vec<Vec<f64>> = layer_norm(&linear(&cat(&s, &z), &t.fc_in, false), &t.norm).into_iter().map(|r| r.into_iter().map(|v| v.max(0.0)).collect()).collect();
     let s_hat = linear(&normed, &t.fc_out, false);
@@ -439,7 +327,6 @@ fn laser_loss_is_reconstruction_transition_and_kl_at_hand_made_inputs() {
         }
     }
     let (tr, act, klv) = (tr / 4.0, act / 4.0, -0.5 * klsum / 6.0);
-    let close = |what: &str, got: f32, want: f64| assert!((f64::from(got) - want).abs() <= 1e-5 * (1.0 + want.abs()), "{what}: {got} against {want}");
     close("transition", transition, tr);
     close("action", action, act);
     close("KL", kl, klv);
@@ -457,13 +344,12 @@ fn laser_learns_its_transition_acts_in_plas_range_and_restores_exactly() {
         laser.snapshot_layout(&PolicyLayout::deterministic(&[8, 8])).decoder,
         DecoderLayout::Mlp { input: DecoderInput::StateLatent, hidden: vec![Hidden::new(64, Activation::Relu)] }
     );
-    actors_decode_alike(&laser, &mut rng);
+    actors_decode_alike(&laser, &mut rng, Reads::StateAndLatent);
 
     let n = 1000;
     let batch = sample(n, &mut rng);
     let z = laser.encode(&batch.s_t, &batch.chunk, n).unwrap();
     let decoded = laser.decode(&batch.s_t, &z, n).unwrap();
-    let rms = |x: &[f32], y: &[f32]| (x.iter().zip(y).map(|(a, b)| (a - b).powi(2)).sum::<f32>() / x.len() as f32).sqrt();
     let other = sample(n, &mut rng).chunk;
     let (kept, baseline) = (rms(&decoded, &batch.chunk), rms(&other, &batch.chunk));
     assert!(kept < 0.35 * baseline, "D(s, E(s, a)) misses a by {kept} (two random actions: {baseline})");

@@ -5,138 +5,16 @@
 //! and a state that restores exactly (the next update included). Small widths keep this to
 //! seconds.
 
+mod common;
+
 use burn::tensor::Device;
-use learner::batch::ChunkBatch;
 use learner::repr::merlion::derangement;
-use learner::repr::{EnvDims, Merlion, MerlionConfig, Pgra, PgraConfig, Plas, PlasConfig, Representation};
-use protocol::snapshot::{Activation, DecoderInput, DecoderLayout, ForwardScratch, Hidden, PolicyLayout, Snapshot};
-use rand::{Rng, RngCore, SeedableRng};
+use learner::repr::{Merlion, MerlionConfig, Pgra, PgraConfig, Plas, PlasConfig, Representation};
+use protocol::snapshot::{Activation, DecoderInput, DecoderLayout, Hidden, PolicyLayout};
+use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-const ACT_DIM: usize = 2;
-const OBS_DIM: usize = 3;
-
-fn env() -> EnvDims {
-    EnvDims { obs_dim: OBS_DIM, act_dim: ACT_DIM, act_low: vec![-1.0; ACT_DIM], act_high: vec![1.0; ACT_DIM] }
-}
-
-/// `s' = s + 0.25 · (a_x, a_y, 0)`, `r = −‖s'_xy‖`.
-fn sample(n: usize, rng: &mut dyn RngCore) -> ChunkBatch {
-    let mut b = ChunkBatch { n, k: 1, obs_dim: OBS_DIM, act_dim: ACT_DIM, ..ChunkBatch::default() };
-    for _ in 0..n {
-        let s = [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0), 0.5];
-        let a = [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0)];
-        let next = [s[0] + 0.25 * a[0], s[1] + 0.25 * a[1], s[2]];
-        b.reward_sum.push(-(next[0].powi(2) + next[1].powi(2)).sqrt());
-        b.s_tk.extend(next);
-        b.s_t.extend_from_slice(&s);
-        b.chunk.extend_from_slice(&a);
-    }
-    b
-}
-
-fn host(t: burn::tensor::Tensor<1>) -> Vec<f64> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap().into_iter().map(f64::from).collect()
-}
-
-/// `y = x W + b` for each row of `x`, burn's layout (`W: [din, dout]`), then ReLU where asked.
-fn linear(x: &[Vec<f64>], l: &burn::nn::Linear, relu: bool) -> Vec<Vec<f64>> {
-    let [din, dout] = l.weight.dims();
-    let w: Vec<f64> = l.weight.val().into_data().convert::<f32>().try_into_vec::<f32>().unwrap().into_iter().map(f64::from).collect();
-    let b = host(l.bias.as_ref().unwrap().val());
-    x.iter()
-        .map(|row| {
-            assert_eq!(row.len(), din);
-            (0..dout).map(|j| b[j] + (0..din).map(|i| row[i] * w[i * dout + j]).sum::<f64>()).map(|y| if relu { y.max(0.0) } else { y }).collect()
-        })
-        .collect()
-}
-
-/// `x` through ReLU layers, the last one linear.
-fn mlp(x: &[Vec<f64>], layers: &[burn::nn::Linear]) -> Vec<Vec<f64>> {
-    let mut h = x.to_vec();
-    for (i, l) in layers.iter().enumerate() {
-        h = linear(&h, l, i + 1 < layers.len());
-    }
-    h
-}
-
-fn layer_norm(x: &[Vec<f64>], norm: &burn::nn::LayerNorm) -> Vec<Vec<f64>> {
-    let gamma = host(norm.gamma.val());
-    let beta = host(norm.beta.as_ref().unwrap().val());
-    x.iter()
-        .map(|row| {
-            let n = row.len() as f64;
-            let mean = row.iter().sum::<f64>() / n;
-            let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
-            row.iter().enumerate().map(|(j, v)| (v - mean) / (var + 1e-5).sqrt() * gamma[j] + beta[j]).collect()
-        })
-        .collect()
-}
-
-fn rows(v: &[f32], d: usize) -> Vec<Vec<f64>> {
-    v.chunks(d).map(|r| r.iter().map(|&x| f64::from(x)).collect()).collect()
-}
-
-fn cat(x: &[Vec<f64>], y: &[Vec<f64>]) -> Vec<Vec<f64>> {
-    x.iter().zip(y).map(|(p, q)| p.iter().chain(q).copied().collect()).collect()
-}
-
-fn close(what: &str, got: f32, want: f64) {
-    assert!((f64::from(got) - want).abs() <= 1e-5 * (1.0 + want.abs()), "{what}: {got} against {want}");
-}
-
-fn rms(x: &[f32], y: &[f32]) -> f32 {
-    (x.iter().zip(y).map(|(a, b)| (a - b).powi(2)).sum::<f32>() / x.len() as f32).sqrt()
-}
-
-fn hand_batch() -> ChunkBatch {
-    ChunkBatch {
-        n: 2,
-        k: 1,
-        obs_dim: 2,
-        act_dim: 2,
-        s_t: vec![0.5, -1.0, 2.0, 0.25],
-        chunk: vec![1.5, 0.2, -0.75, 0.9],
-        reward_sum: vec![-0.4, 1.3],
-        s_tk: vec![0.75, -0.5, 1.0, 0.5],
-    }
-}
-
-/// Bounds `[−2, 2] × [0, 1]` (mid `(0, 0.5)`, half `(2, 0.5)`), so that the squashing is part
-/// of what is checked.
-fn hand_env() -> EnvDims {
-    EnvDims { obs_dim: 2, act_dim: 2, act_low: vec![-2.0, 0.0], act_high: vec![2.0, 1.0] }
-}
-
-fn squash(raw: &[Vec<f64>]) -> Vec<Vec<f64>> {
-    let (mid, half) = ([0.0, 0.5], [2.0, 0.5]);
-    raw.iter().map(|r| (0..2).map(|j| mid[j] + half[j] * r[j].tanh()).collect()).collect()
-}
-
-/// The snapshot's decoder, as the actors run it, decodes what the representation decodes, from
-/// policy outputs `z` in `[−b, b]`.
-fn actors_decode_alike(r: &dyn Representation, rng: &mut ChaCha8Rng) {
-    let layout = r.snapshot_layout(&PolicyLayout::deterministic(&[8, 8]));
-    assert_eq!(layout.k, 1);
-    let mut values = vec![0.0f32; layout.len()];
-    r.export_into(&layout, &mut values).unwrap();
-    let snap = Snapshot::new(&layout, &values).unwrap();
-    assert_eq!(snap.b(), r.range().b);
-    let (n, lat) = (300, r.latent_dim());
-    let states = sample(n, rng).s_t;
-    let b = r.range().b;
-    let z: Vec<f32> = (0..n * lat).map(|_| rng.random_range(-b..b)).collect();
-    let mut latent = z.clone();
-    snap.latent_from_z(&mut latent);
-    assert_eq!(latent, r.range().latent_from_z(&z));
-    let mine = r.decode(&states, &latent, n).unwrap();
-    let mut scratch = ForwardScratch::new(&layout, n);
-    let mut theirs = vec![0.0f32; n * ACT_DIM];
-    snap.decode(&states, &latent, n, &mut scratch, &mut theirs).unwrap();
-    let worst = theirs.iter().zip(&mine).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-    assert!(worst < 1e-5, "the actors' forward differs from the learner's by {worst}");
-}
+use common::*;
 
 // ---------------------------------------------------------------------------------------- PGRA
 
@@ -195,7 +73,7 @@ fn pgra_infers_the_action_from_the_change_of_state_and_decodes_it() {
         pgra.snapshot_layout(&PolicyLayout::deterministic(&[8, 8])).decoder,
         DecoderLayout::Mlp { input: DecoderInput::Latent, hidden: vec![Hidden::new(64, Activation::Relu); 2] }
     );
-    actors_decode_alike(&pgra, &mut rng);
+    actors_decode_alike(&pgra, &mut rng, Reads::LatentOnly);
     let one = pgra.decode(&batch.s_t[..OBS_DIM], &z[..ACT_DIM], 1).unwrap();
     let two = pgra.decode(&batch.s_t[OBS_DIM..2 * OBS_DIM], &z[..ACT_DIM], 1).unwrap();
     assert_eq!(one, two);
@@ -357,7 +235,7 @@ fn merlion_pretraining_gives_a_metric_encoder_and_an_inverse_decoder() {
         merlion.snapshot_layout(&PolicyLayout::deterministic(&[8, 8])).decoder,
         DecoderLayout::Mlp { input: DecoderInput::StateLatent, hidden: vec![Hidden::new(64, Activation::Relu); 2] }
     );
-    actors_decode_alike(&merlion, &mut rng);
+    actors_decode_alike(&merlion, &mut rng, Reads::StateAndLatent);
 }
 
 #[test]
