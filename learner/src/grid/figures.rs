@@ -140,30 +140,60 @@ struct LegendItem {
     dashed: bool,
 }
 
-/// Draws `items` in one centred row across `area` (a figure-wide legend, so that no panel's
-/// curves are hidden under a legend box).
-fn legend_row(area: &DrawingArea<BitMapBackend<'_>, Shift>, items: &[LegendItem]) -> anyhow::Result<()> {
+/// Splits a figure-wide legend off the top of `body` and draws `items` in it, in centred lines
+/// across the width (so that no panel's curves are hidden under a legend box), as many lines as
+/// the labels need; returns the rest of `body`.
+fn legend<'a>(
+    body: DrawingArea<BitMapBackend<'a>, Shift>,
+    items: &[LegendItem],
+) -> anyhow::Result<DrawingArea<BitMapBackend<'a>, Shift>> {
     let font: TextStyle = ("sans-serif", 14).into();
     let widths: Vec<i32> = items
         .iter()
-        .map(|i| area.estimate_text_size(&i.label, &font).map(|(w, _)| w as i32 + 30 + 22))
+        .map(|i| body.estimate_text_size(&i.label, &font).map(|(w, _)| w as i32 + 30 + 22))
         .collect::<Result<_, _>>()?;
-    let total: i32 = widths.iter().sum();
-    let (w, h) = area.dim_in_pixel();
-    let mut x = ((w as i32 - total) / 2).max(8);
-    let y = h as i32 / 2;
-    for (item, width) in items.iter().zip(&widths) {
-        if item.dashed {
-            for k in 0..3 {
-                area.draw(&PathElement::new(vec![(x + k * 9, y), (x + k * 9 + 6, y)], item.color.stroke_width(3)))?;
+    let (w, _) = body.dim_in_pixel();
+    let lines = legend_lines(&widths, w as i32 - 2 * LEGEND_MARGIN);
+    let (area, rest) = body.split_vertically(LEGEND_LINE * lines.len() as i32 + 6);
+    for (n, line) in lines.iter().enumerate() {
+        let total: i32 = line.clone().map(|i| widths[i]).sum();
+        let mut x = ((w as i32 - total) / 2).max(LEGEND_MARGIN);
+        let y = LEGEND_LINE * n as i32 + LEGEND_LINE / 2 + 3;
+        for i in line.clone() {
+            let item = &items[i];
+            if item.dashed {
+                for k in 0..3 {
+                    area.draw(&PathElement::new(vec![(x + k * 9, y), (x + k * 9 + 6, y)], item.color.stroke_width(3)))?;
+                }
+            } else {
+                area.draw(&PathElement::new(vec![(x, y), (x + 24, y)], item.color.stroke_width(3)))?;
             }
-        } else {
-            area.draw(&PathElement::new(vec![(x, y), (x + 24, y)], item.color.stroke_width(3)))?;
+            area.draw(&Text::new(item.label.clone(), (x + 30, y - 8), font.clone()))?;
+            x += widths[i];
         }
-        area.draw(&Text::new(item.label.clone(), (x + 30, y - 8), font.clone()))?;
-        x += width;
     }
-    Ok(())
+    Ok(rest)
+}
+
+/// Height of one legend line and the least margin at either side, in pixels.
+const LEGEND_LINE: i32 = 24;
+const LEGEND_MARGIN: i32 = 8;
+
+/// Items of the given widths, in order, into lines no wider than `avail` (greedy; an item wider
+/// than `avail` gets a line of its own). At least one line, so that an empty legend keeps its
+/// place.
+fn legend_lines(widths: &[i32], avail: i32) -> Vec<std::ops::Range<usize>> {
+    let mut lines = Vec::new();
+    let (mut start, mut used) = (0, 0);
+    for (i, &w) in widths.iter().enumerate() {
+        if i > start && used + w > avail {
+            lines.push(start..i);
+            (start, used) = (i, 0);
+        }
+        used += w;
+    }
+    lines.push(start..widths.len());
+    lines
 }
 
 fn rows_of<'a>(report: &'a Report, task: &str) -> Vec<&'a Row> {
@@ -188,7 +218,6 @@ pub fn curves(report: &Report, path: &Path) -> anyhow::Result<()> {
         seeds_text(report)
     );
     let body = header(&root, "Evaluation return against environment steps", &subtitle)?;
-    let (legend, body) = body.split_vertically(30);
     let mut items: Vec<LegendItem> = report
         .grid
         .file
@@ -198,7 +227,7 @@ pub fn curves(report: &Report, path: &Path) -> anyhow::Result<()> {
         .collect();
     items.push(LegendItem { label: "zero-action policy".into(), color: ZERO_COLOR, dashed: true });
     items.push(LegendItem { label: "random policy".into(), color: RANDOM_COLOR, dashed: true });
-    legend_row(&legend, &items)?;
+    let body = legend(body, &items)?;
     let panels = body.split_evenly((n_rows, cols));
     for (panel, task) in panels.iter().zip(tasks) {
         let rows = rows_of(report, &task.name);
@@ -464,6 +493,14 @@ mod tests {
         let other = method_color("my-new-method", None);
         assert_eq!(other, method_color("my-new-method", None));
         assert!(PALETTE.iter().any(|&(r, g, b)| RGBColor(r, g, b) == other));
+    }
+
+    #[test]
+    fn a_legend_wider_than_the_figure_wraps_into_lines() {
+        assert_eq!(legend_lines(&[100, 100, 100], 400), vec![0..3]);
+        assert_eq!(legend_lines(&[150, 150, 150, 150, 150], 400), vec![0..2, 2..4, 4..5]);
+        assert_eq!(legend_lines(&[500, 100], 400), vec![0..1, 1..2]);
+        assert_eq!(legend_lines(&[], 400), vec![0..0]);
     }
 
     /// Every grid file of the project draws its methods in colours of their own.
