@@ -321,7 +321,16 @@ pub fn finals(report: &Report, path: &Path) -> anyhow::Result<()> {
     let tasks = &report.grid.file.tasks;
     let methods = &report.grid.file.methods;
     let (cols, n_rows) = layout(tasks.len());
-    let panel_w = (200 + 110 * methods.len()).max(520);
+    // Each method's slot is as wide as its widest label needs (13 px sans-serif), so that the
+    // x labels do not run into each other.
+    let widest = methods
+        .iter()
+        .map(|m| ("sans-serif", 13).into_font().box_size(report.grid.label(m)).map(|(w, _)| w as usize))
+        .collect::<Result<Vec<_>, _>>()?
+        .into_iter()
+        .max()
+        .unwrap_or(0);
+    let panel_w = (200 + (widest + 24).max(110) * methods.len()).max(520);
     let size = ((cols * panel_w).max(760) as u32, (n_rows * 440 + 66) as u32);
     let root = BitMapBackend::new(path, size).into_drawing_area();
     let subtitle = format!(
