@@ -510,3 +510,66 @@ fn status_into_a_closed_pipe_ends_quietly() {
     use std::os::unix::process::ExitStatusExt;
     assert!(out.status.success() || out.status.signal() == Some(13 /* SIGPIPE */), "{:?}: {err}", out.status);
 }
+
+/// `keep-done.sh carry`: a done cell of one grid counts as done in another grid that has the
+/// same cell with the same config (it is not run again), and is refused, naming the field, by
+/// a grid that gives that cell other settings.
+#[test]
+fn a_cell_carried_into_another_grid_counts_there_only_with_the_same_config() {
+    let scratch = Scratch::new("grid-carry");
+    let dir = scratch.path();
+    scratch.write("task.toml", &task());
+    let grid = |name: &str, extra: &str| {
+        format!(
+            r#"
+name = "{name}"
+seeds = [0]
+schedule_from_budget = false
+baseline_episodes = 2
+
+[[tasks]]
+name = "reacher-vertical"
+config = "task.toml"
+budget = 8000
+
+[[methods]]
+name = "td3"
+overrides = ['run.representation="identity"'{extra}]
+"#
+        )
+    };
+    scratch.write("from.toml", &grid("carry-from", ""));
+    scratch.write("same.toml", &grid("carry-same", ""));
+    scratch.write("other.toml", &grid("carry-other", ", \"policy.hidden=48\""));
+    let out = acr_grid(dir, &["run", "from.toml", "--runs-dir", "runs", "--no-report"]);
+    assert!(out.status.success(), "{}", acr_tests::stderr(&out));
+    let cell = "reacher-vertical/td3/seed-0";
+    let from_summary = std::fs::read(dir.join("runs/carry-from").join(cell).join("summary.json")).unwrap();
+
+    let keep_done = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/experiments/keep-done.sh");
+    let carry = |to: &str| {
+        let out = Command::new("bash")
+            .arg(&keep_done)
+            .args(["carry", "from.toml", "runs", to, "td3"])
+            .env("ACR_GRID", bin("acr-grid"))
+            .current_dir(dir)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", acr_tests::stderr(&out));
+        acr_tests::stdout(&out)
+    };
+    assert!(carry("same.toml").contains("carried 1 done cells"));
+    assert!(carry("same.toml").contains("carried 0 done cells"), "a cell already there is left alone");
+    let carried = dir.join("runs/carry-same").join(cell);
+    assert_eq!(std::fs::read_to_string(carried.join("carried_from")).unwrap().trim(), "carry-from");
+    assert!(!carried.join("checkpoints").exists(), "checkpoints are not carried");
+    let out = acr_grid(dir, &["run", "same.toml", "--runs-dir", "runs", "--no-report"]);
+    assert!(out.status.success(), "{}", acr_tests::stderr(&out));
+    assert_eq!(std::fs::read(carried.join("summary.json")).unwrap(), from_summary, "the carried cell was run again");
+
+    assert!(carry("other.toml").contains("carried 1 done cells"));
+    let out = acr_grid(dir, &["run", "other.toml", "--runs-dir", "runs", "--no-report"]);
+    let err = acr_tests::stderr(&out);
+    assert!(!out.status.success(), "a cell run with other settings was counted: {err}");
+    assert!(err.contains(&format!("cell {cell}")) && err.contains("policy.hidden"), "{err}");
+}
