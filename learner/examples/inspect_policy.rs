@@ -8,8 +8,9 @@
 //! - `z_abs_over_b`: mean `|z| / b` of the policy's latents, `z_edge`: the fraction of latent
 //!   coordinates beyond `0.9 b` (how often the policy sits at its box's edge);
 //! - `inverse_rms`: RMS of `E(D(μ + σz)) − z` in standardised coordinates over the policy's own
-//!   `z` (ACR only): whether the policy acts where the decoder is an inverse of the encoder
-//!   (inside the encoder's image) or outside it; `z_rms` for scale.
+//!   `z` (every representation whose encoder reads the chunk and the state alone; not the
+//!   identity, not PGRA): whether the policy acts where the decoder is an inverse of the
+//!   encoder (inside the encoder's image) or outside it; `z_rms` for scale.
 //!
 //! `cargo run --release -p learner --example inspect_policy`, environment variables `RUN` (a run
 //! folder holding `checkpoints/`), `EPISODES` (10), `SEED` (12345: the episodes' resets).
@@ -41,7 +42,8 @@ fn main() -> anyhow::Result<()> {
     let td3 = Td3State::from_bytes(checkpoint.algorithm.as_deref().ok_or_else(|| anyhow::anyhow!("the checkpoint holds no algorithm state"))?)?;
     let (k, act_dim, ld) = (repr.k(), spec.act_dim, repr.latent_dim());
     let range = repr.range().clone();
-    let is_acr = cfg.run.representation == RepresentationKind::Acr;
+    // The identity's inverse is exact; PGRA's encoder needs the next state (refused by name).
+    let mut measure_inverse = cfg.run.representation != RepresentationKind::Identity;
 
     let (mut returns, mut action_sq, mut steps) = (Vec::new(), 0.0f64, 0usize);
     let (mut z_abs, mut z_edge, mut z_n) = (0.0f64, 0usize, 0usize);
@@ -58,13 +60,17 @@ fn main() -> anyhow::Result<()> {
             }
             let latent = range.latent_from_z(&z);
             let chunk = repr.decode(&obs, &latent, 1)?;
-            if is_acr {
-                let mut again = repr.encode(&obs, &chunk, 1)?;
-                range.standardise(&mut again);
-                for (a, b) in again.iter().zip(&z) {
-                    inv_sq += ((a - b) as f64).powi(2);
-                    z_sq += (*b as f64).powi(2);
-                    inv_n += 1;
+            if measure_inverse {
+                match repr.encode(&obs, &chunk, 1) {
+                    Ok(mut again) => {
+                        range.standardise(&mut again);
+                        for (a, b) in again.iter().zip(&z) {
+                            inv_sq += ((a - b) as f64).powi(2);
+                            z_sq += (*b as f64).powi(2);
+                            inv_n += 1;
+                        }
+                    }
+                    Err(_) => measure_inverse = false,
                 }
             }
             for i in 0..k {
