@@ -10,8 +10,8 @@
 #       puts them back into RUNS_DIR/<grid name>/ (a cell folder already there is left alone)
 #   deploy/experiments/keep-done.sh carry FROM_GRID_FILE RUNS_DIR TO_GRID_FILE [METHOD,...]
 #       copies every done cell of FROM (of the methods named, or all) into TO's folder under
-#       RUNS_DIR where TO has the same cell (task/method/seed) and has not started it: its folder less checkpoints, with a
-#       carried_from file naming FROM. `acr-grid run TO` then counts it done if, and only if,
+#       RUNS_DIR where TO has the same cell (task/method/seed) and has not started it: its
+#       folder less checkpoints, with a carried_from file naming FROM. `acr-grid run TO` then counts it done if, and only if,
 #       its config.toml is the config TO gives that cell (run.name apart); otherwise it refuses
 #       the grid, naming the field, and the folder is to be removed.
 #

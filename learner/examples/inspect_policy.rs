@@ -15,7 +15,7 @@
 //! `cargo run --release -p learner --example inspect_policy`, environment variables `RUN` (a run
 //! folder holding `checkpoints/`), `EPISODES` (10), `SEED` (12345: the episodes' resets).
 use learner::config::{LearnerConfig, RepresentationKind};
-use learner::repr::{EnvDims, Representation};
+use learner::repr::{EnvDims, ReprError, Representation};
 use learner::service::checkpoint::{CheckpointDir, LoadOutcome};
 use learner::td3::Td3State;
 use std::path::PathBuf;
@@ -70,7 +70,8 @@ fn main() -> anyhow::Result<()> {
                             inv_n += 1;
                         }
                     }
-                    Err(_) => measure_inverse = false,
+                    Err(ReprError::NeedsNextState { .. }) => measure_inverse = false,
+                    Err(e) => return Err(e.into()),
                 }
             }
             for i in 0..k {
