@@ -72,6 +72,23 @@ pub fn resume_may_change(key: &str) -> bool {
         || key == "schedule.max_random_steps"
 }
 
+/// The fields only the ACR representation reads (`repr/acr/`, which `run.representation =
+/// "acr"` alone builds; its ablations are switches of it): two configs of any other
+/// representation describe the same run whatever these hold, so neither `--resume` nor a grid's
+/// done cell is refused over them (an ACR default that moved since a TD3 run started, say).
+pub const READ_ONLY_BY_ACR: [&str; 4] =
+    ["acr.lambda", "acr.range_quantile", "acr.decoder_box_fraction", "acr.decoder_reconstruction"];
+
+/// Whether neither of the configs `a` and `b` (TOML tables) reads the dotted field `key`: one of
+/// [`READ_ONLY_BY_ACR`] where both runs' `run.representation` is another (a table without one
+/// is ACR's, the default).
+pub fn unread_by_both(a: &toml::Value, b: &toml::Value, key: &str) -> bool {
+    let acr = |v: &toml::Value| {
+        v.get("run").and_then(|r| r.get("representation")).and_then(|r| r.as_str()).is_none_or(|r| r == "acr")
+    };
+    READ_ONLY_BY_ACR.contains(&key) && !acr(a) && !acr(b)
+}
+
 /// The first dotted key (in key order) whose value differs between the configs `a` and `b`
 /// (TOML tables), leaving out the keys `ignored` accepts, with both values (`(not set)` where
 /// one has none). `None` when they agree.
@@ -793,12 +810,14 @@ impl LearnerConfig {
     }
 
     /// The fields that must be the same for `--resume` to continue a run: everything but
-    /// `[actors]`, `[checkpoint]`, `run.total_env_steps` (a run may be extended) and
-    /// `schedule.metrics_interval_s`. Returns the first field that differs, with both values
+    /// `[actors]`, `[checkpoint]`, `run.total_env_steps` (a run may be extended),
+    /// `schedule.metrics_interval_s` and the fields the run's representation does not read
+    /// ([`unread_by_both`]). Returns the first field that differs, with both values
     /// (`self` is the checkpoint's config).
     pub fn resume_mismatch(&self, config: &LearnerConfig) -> Option<(String, String, String)> {
         let value = |c: &LearnerConfig| toml::Value::try_from(c).expect("the config serialises");
-        first_difference(&value(self), &value(config), resume_may_change)
+        let (ours, theirs) = (value(self), value(config));
+        first_difference(&ours, &theirs, |k| resume_may_change(k) || unread_by_both(&ours, &theirs, k))
     }
 
     /// The resolved configuration as TOML, every default written out.
@@ -1113,6 +1132,20 @@ mod tests {
         assert!(ours.contains("pusher") && theirs.contains("thrower"), "{ours} {theirs}");
         let narrower = parse(MINIMAL, &["policy.hidden=64"]).unwrap();
         assert_eq!(config.resume_mismatch(&narrower).unwrap().0, "policy.hidden");
+    }
+
+    /// ACR's own fields stop a resume of an ACR run only: a TD3 run does not read them.
+    #[test]
+    fn resume_ignores_fields_the_representation_does_not_read() {
+        for key in READ_ONLY_BY_ACR {
+            let set = format!("{key}=0.5");
+            let td3 = parse(MINIMAL, &["run.representation=\"identity\""]).unwrap();
+            let moved = parse(MINIMAL, &["run.representation=\"identity\"", &set]).unwrap();
+            assert_eq!(td3.resume_mismatch(&moved), None, "{key}");
+            let acr = parse(MINIMAL, &["run.representation=\"acr\""]).unwrap();
+            let moved = parse(MINIMAL, &["run.representation=\"acr\"", &set]).unwrap();
+            assert_eq!(acr.resume_mismatch(&moved).map(|m| m.0).as_deref(), Some(key), "{key}");
+        }
     }
 
     #[test]

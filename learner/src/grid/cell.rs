@@ -331,11 +331,10 @@ pub fn finish_from_checkpoint(dir: &Path, budget: u64) -> anyhow::Result<Option<
 pub fn config_mismatch(planned: &toml::Table, in_folder: &toml::Table) -> Option<(String, String, String)> {
     // The fields a resumed run may change (the learner's rule), and `run.name`, which the grid
     // sets per cell.
-    crate::config::first_difference(
-        &resolved(planned),
-        &resolved(in_folder),
-        |k| crate::config::resume_may_change(k) || k == "run.name",
-    )
+    let (planned, in_folder) = (resolved(planned), resolved(in_folder));
+    crate::config::first_difference(&planned, &in_folder, |k| {
+        crate::config::resume_may_change(k) || k == "run.name" || crate::config::unread_by_both(&planned, &in_folder, k)
+    })
 }
 
 /// `config` resolved by this build and written out again, so that both sides of a comparison
@@ -550,6 +549,21 @@ mod tests {
         assert_eq!(config_mismatch(&a, &b), None);
         let c: toml::Table = "[run]\nname = \"a\"\nseed = 0\n[policy]\nhidden = 64\n".parse().unwrap();
         assert_eq!(config_mismatch(&a, &c), Some(("policy.hidden".into(), "32".into(), "64".into())));
+    }
+
+    /// A TD3 cell run before an ACR-only default moved is the same run; an ACR cell is not.
+    #[test]
+    fn config_mismatches_skip_what_the_representation_does_not_read() {
+        let cell = |representation: &str, lambda: f64| -> toml::Table {
+            format!("[run]\nname = \"a\"\nenv = \"pusher\"\nrepresentation = \"{representation}\"\n[acr]\nlambda = {lambda}\n").parse().unwrap()
+        };
+        assert_eq!(config_mismatch(&cell("identity", 0.1), &cell("identity", 1e-4)), None);
+        assert_eq!(config_mismatch(&cell("dyne", 0.1), &cell("dyne", 1e-4)), None);
+        assert_eq!(config_mismatch(&cell("acr", 0.1), &cell("acr", 1e-4)).map(|m| m.0), Some("acr.lambda".to_string()));
+        // A field every representation reads is still compared.
+        let mut other = cell("identity", 1e-4);
+        other["acr"].as_table_mut().unwrap().insert("k".into(), toml::Value::Integer(8));
+        assert_eq!(config_mismatch(&cell("identity", 1e-4), &other).map(|m| m.0), Some("acr.k".to_string()));
     }
 
     /// A folder run by an older build lacks fields added since (at their defaults) and spells
