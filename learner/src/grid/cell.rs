@@ -329,8 +329,8 @@ pub fn finish_from_checkpoint(dir: &Path, budget: u64) -> anyhow::Result<Option<
 /// config the grid gives a cell differs from the one its folder was run with (`config.toml`),
 /// apart from the fields a resume may change. `None` when they agree.
 pub fn config_mismatch(planned: &toml::Table, in_folder: &toml::Table) -> Option<(String, String, String)> {
-    // The fields a resumed run may change (the learner's rule), and `run.name`, which the grid
-    // sets per cell.
+    // The fields a resumed run may change and those neither run reads (the learner's rules),
+    // and `run.name`, which the grid sets per cell.
     let (planned, in_folder) = (resolved(planned), resolved(in_folder));
     crate::config::first_difference(&planned, &in_folder, |k| {
         crate::config::resume_may_change(k) || k == "run.name" || crate::config::unread_by_both(&planned, &in_folder, k)
